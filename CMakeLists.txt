@@ -1,0 +1,73 @@
+cmake_minimum_required(VERSION 3.18)
+project(sage VERSION 0.1.0 LANGUAGES C CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+# -fPIC everywhere (not CMake's PIC property, which adds -fPIE to executables and so
+# invalidates the shared precompiled header): the C API shared library links the static ones.
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+option(SAGE_BUILD_TESTS "Build the test suite" ON)
+option(SAGE_BUILD_BENCH "Build the benchmarks" ON)
+
+# LibTorch: Debian's libtorch-dev by default; on a CUDA machine pass
+# -DCMAKE_PREFIX_PATH=$(python3 -c 'import torch; print(torch.utils.cmake_prefix_path)').
+find_package(Torch REQUIRED)
+find_package(ZLIB REQUIRED)
+find_package(nlohmann_json 3 REQUIRED)
+find_package(CLI11 QUIET CONFIG)
+find_package(Threads REQUIRED)
+
+# Every library links this interface target: common flags, include paths, and the shared
+# precompiled torch header (torch/torch.h costs ~20 s per file without it).
+add_library(sage_common INTERFACE)
+target_include_directories(sage_common INTERFACE
+  ${PROJECT_SOURCE_DIR}/include ${PROJECT_SOURCE_DIR}/src)
+target_link_libraries(sage_common INTERFACE ${TORCH_LIBRARIES} ZLIB::ZLIB nlohmann_json::nlohmann_json
+  Threads::Threads)
+target_compile_definitions(sage_common INTERFACE SAGE_VERSION="${PROJECT_VERSION}")
+target_compile_options(sage_common INTERFACE -fPIC -Wall -Wextra -Wno-unused-parameter)
+
+add_library(sage_pch OBJECT cmake/pch_anchor.cpp)
+target_link_libraries(sage_pch PUBLIC sage_common)
+target_precompile_headers(sage_pch PUBLIC <torch/torch.h> <string> <vector> <map> <memory>)
+
+# One static library per concern; a file in src/<concern>/ joins its library automatically.
+function(sage_concern_library name)
+  cmake_parse_arguments(ARG "" "" "DEPS" ${ARGN})
+  file(GLOB_RECURSE srcs CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/src/${name}/*.cpp)
+  if(NOT srcs)
+    set(srcs ${PROJECT_SOURCE_DIR}/cmake/pch_anchor.cpp)
+  endif()
+  add_library(sage_${name} STATIC ${srcs})
+  target_link_libraries(sage_${name} PUBLIC sage_common ${ARG_DEPS})
+  target_precompile_headers(sage_${name} REUSE_FROM sage_pch)
+endfunction()
+
+sage_concern_library(core)
+sage_concern_library(geometry DEPS sage_core)
+sage_concern_library(io       DEPS sage_geometry)
+sage_concern_library(model    DEPS sage_io)
+sage_concern_library(data     DEPS sage_io)
+sage_concern_library(eval     DEPS sage_data sage_model)
+sage_concern_library(train    DEPS sage_eval)
+sage_concern_library(runtime  DEPS sage_eval)
+
+# The `sage` command: every tools/sage/*.cpp registers its own subcommand.
+file(GLOB sage_cli_srcs CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/tools/sage/*.cpp)
+add_executable(sage ${sage_cli_srcs})
+target_link_libraries(sage PRIVATE sage_train sage_runtime)
+target_precompile_headers(sage REUSE_FROM sage_pch)
+if(TARGET CLI11::CLI11)
+  target_link_libraries(sage PRIVATE CLI11::CLI11)
+endif()
+
+if(SAGE_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()
+if(SAGE_BUILD_BENCH AND EXISTS ${PROJECT_SOURCE_DIR}/bench/CMakeLists.txt)
+  add_subdirectory(bench)
+endif()

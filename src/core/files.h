@@ -1,0 +1,22 @@
+#pragma once
+// File helpers shared by every reader and writer: whole-file reads with clear errors, gzip
+// transparently, and atomic writes (temporary file in the same folder, then rename) so that an
+// interrupted program never leaves a half-written checkpoint or output behind.
+#include <string>
+
+namespace sage {
+
+// Reads a whole file; `.gz` files (detected by their magic bytes) are inflated.
+std::string read_file(const std::string& path);
+
+// Writes `data` to `path` atomically, creating parent folders as needed.
+void write_file_atomic(const std::string& path, const std::string& data);
+
+// Fails with a clear message unless `path` names an existing regular file.
+void require_regular_file(const std::string& path);
+
+// gzip helpers (zlib).
+bool is_gzip(const std::string& data);
+std::string gunzip(const std::string& data, const std::string& where);
+
+}  // namespace sage

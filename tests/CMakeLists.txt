@@ -1,0 +1,34 @@
+find_package(GTest REQUIRED)
+include(GoogleTest)
+
+# One test executable per folder tests/<concern>/, linked against that concern's library.
+# Tests find fixtures through SAGE_SOURCE_DIR and ../shared through SAGE_SHARED_DIR.
+function(sage_test_suite concern)
+  cmake_parse_arguments(ARG "" "" "LIBS" ${ARGN})
+  if(NOT ARG_LIBS)
+    set(ARG_LIBS sage_${concern})
+  endif()
+  file(GLOB srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${concern}/*.cpp)
+  if(NOT srcs)
+    return()
+  endif()
+  add_executable(test_${concern} ${srcs} ${CMAKE_CURRENT_SOURCE_DIR}/support/test_main.cpp)
+  target_link_libraries(test_${concern} PRIVATE ${ARG_LIBS} GTest::gtest)
+  target_include_directories(test_${concern} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support)
+  target_compile_definitions(test_${concern} PRIVATE
+    SAGE_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+    SAGE_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared"
+    SAGE_BINARY="$<TARGET_FILE:sage>")
+  target_precompile_headers(test_${concern} REUSE_FROM sage_pch)
+  gtest_discover_tests(test_${concern} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+endfunction()
+
+foreach(concern core geometry io data model eval train runtime)
+  sage_test_suite(${concern})
+endforeach()
+
+# End-to-end tests of the `sage` command itself (tests/cli/): they run the built binary.
+sage_test_suite(cli LIBS sage_train sage_runtime)
+if(TARGET test_cli)
+  add_dependencies(test_cli sage)
+endif()

@@ -1,0 +1,26 @@
+// sage version: build and runtime facts a bug report needs.
+#include <ATen/Parallel.h>
+#include <torch/cuda.h>
+#include <torch/version.h>
+
+#include <cstdio>
+
+#include "command.h"
+#include "core/runtime.h"
+
+namespace {
+sage::cli::CommandRegistrar reg(100, [](CLI::App& app) {
+  auto* cmd = app.add_subcommand("version", "Print version, LibTorch, BLAS, threads and CUDA");
+  cmd->callback([] {
+    std::printf("sage %s\n", SAGE_VERSION);
+    std::printf("libtorch %s\n", TORCH_VERSION);
+    std::printf("blas %s\n", sage::blas_backend().c_str());
+    std::printf("threads %d\n", at::get_num_threads());
+    bool cuda = torch::cuda::is_available();
+    std::printf("cuda %s", cuda ? "available" : "not available");
+    if (cuda) std::printf(" (%d device%s)", int(torch::cuda::device_count()),
+                          torch::cuda::device_count() == 1 ? "" : "s");
+    std::printf("\n");
+  });
+});
+}  // namespace
