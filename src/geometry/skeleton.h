@@ -1,0 +1,42 @@
+#pragma once
+// A kinematic tree: joint names, parents (parent index < child index) and rest offsets of each
+// joint from its parent (the root's offset is its rest position), plus SAGE's joint groups.
+#include <ATen/ATen.h>
+
+#include <array>
+#include <string>
+#include <vector>
+
+namespace sage::geo {
+
+struct Skeleton {
+  std::vector<std::string> names;
+  std::vector<int> parents;  // -1 for the root
+  at::Tensor offsets;        // (J,3) float, metres
+
+  int num_joints() const { return static_cast<int>(parents.size()); }
+  int index_of(const std::string& name) const;  // -1 when absent
+  // Rest positions of the joints (sum of offsets along the chain), (J,3).
+  at::Tensor rest_positions() const;
+  // Checks parents are topologically ordered and sizes agree; fails with `where` in the message.
+  void validate(const std::string& where) const;
+};
+
+// SMPL body (22 joints), SAGE.md section 1.
+namespace smpl {
+constexpr int kNumJoints = 22;
+extern const std::array<const char*, 22> kJointNames;
+extern const std::array<int, 22> kParents;
+constexpr int kHead = 15, kLeftWrist = 20, kRightWrist = 21;
+extern const std::array<int, 3> kObserved;       // {15, 20, 21}
+extern const std::vector<int> kUpperPart;        // 14 joints, root included (model part)
+extern const std::vector<int> kLowerPart;        // 9 joints, root included (model part)
+extern const std::vector<int> kEvalUpper;        // 13 joints (evaluation group)
+extern const std::vector<int> kEvalLower;        // 9 joints
+extern const std::vector<int> kEvalHands;        // {20, 21}
+extern const std::vector<int> kEvalRoot;         // {0}
+// A skeleton with SMPL names/parents and the given (22,3) rest joint positions.
+Skeleton skeleton_from_rest_joints(const at::Tensor& joints);
+}  // namespace smpl
+
+}  // namespace sage::geo

@@ -1,0 +1,39 @@
+#pragma once
+// numpy .npy and .npz, read and write. Numeric arrays become tensors of the matching dtype
+// (float16/32/64, int8..int64, uint8, bool; others widened: uint16->int32, uint32/uint64->int64);
+// 0-d unicode ('<U') and byte-string ('|S') scalars and 1-d arrays of them become strings.
+// Big-endian data is byte-swapped; Fortran order is handled on read.
+#include <ATen/ATen.h>
+
+#include <map>
+#include <string>
+#include <vector>
+
+namespace sage::io {
+
+struct NpyValue {
+  at::Tensor tensor;                 // defined for numeric and bool arrays
+  std::vector<std::string> strings;  // for string arrays (row-major), one item for a 0-d scalar
+  std::vector<int64_t> shape;        // numpy shape (also for strings)
+  std::string dtype;                 // numpy descr as stored, e.g. "<f4", "<U6", "|b1"
+  bool is_string() const { return !tensor.defined(); }
+};
+
+using NpzArchive = std::map<std::string, NpyValue>;
+
+NpyValue parse_npy(const std::string& bytes, const std::string& where);
+NpyValue read_npy(const std::string& path);
+NpzArchive read_npz(const std::string& path);
+
+std::string serialize_npy(const at::Tensor& tensor);  // C order, little-endian, native dtype
+std::string serialize_npy_string(const std::string& value);  // 0-d '<U' scalar
+void write_npy(const std::string& path, const at::Tensor& tensor);  // atomic
+// Writes an npz atomically; `deflate` chooses np.savez_compressed-style entries.
+void write_npz(const std::string& path, const std::map<std::string, at::Tensor>& arrays,
+               const std::map<std::string, std::string>& strings = {}, bool deflate = false);
+
+// Typed access with clear errors: "<file>[<key>]: expected float array of shape (T,156), got ..."
+const NpyValue& npz_get(const NpzArchive& npz, const std::string& key, const std::string& where);
+bool npz_has(const NpzArchive& npz, const std::string& key);
+
+}  // namespace sage::io
