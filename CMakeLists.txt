@@ -54,11 +54,12 @@ sage_concern_library(data     DEPS sage_io)
 sage_concern_library(eval     DEPS sage_data sage_model)
 sage_concern_library(train    DEPS sage_eval)
 sage_concern_library(runtime  DEPS sage_eval)
+sage_concern_library(render   DEPS sage_data)
 
 # The `sage` command: every tools/sage/*.cpp registers its own subcommand.
 file(GLOB sage_cli_srcs CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/tools/sage/*.cpp)
 add_executable(sage ${sage_cli_srcs})
-target_link_libraries(sage PRIVATE sage_train sage_runtime)
+target_link_libraries(sage PRIVATE sage_train sage_runtime sage_render)
 target_precompile_headers(sage REUSE_FROM sage_pch)
 if(TARGET CLI11::CLI11)
   target_link_libraries(sage PRIVATE CLI11::CLI11)

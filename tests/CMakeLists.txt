@@ -23,12 +23,12 @@ function(sage_test_suite concern)
   gtest_discover_tests(test_${concern} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
 endfunction()
 
-foreach(concern core geometry io data model eval train runtime)
+foreach(concern core geometry io data model eval train runtime render)
   sage_test_suite(${concern})
 endforeach()
 
 # End-to-end tests of the `sage` command itself (tests/cli/): they run the built binary.
-sage_test_suite(cli LIBS sage_train sage_runtime)
+sage_test_suite(cli LIBS sage_train sage_runtime sage_render)
 if(TARGET test_cli)
   add_dependencies(test_cli sage)
 endif()
