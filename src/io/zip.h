@@ -2,6 +2,7 @@
 // Minimal ZIP archive support (what npz files and torch.save archives use): stored and deflated
 // entries, ZIP64 sizes on read. Errors name the archive and the entry.
 #include <cstdint>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -29,6 +30,7 @@ class ZipReader {
   std::string bytes_, where_;
   std::vector<Entry> entries_;
   std::vector<std::string> names_;
+  std::map<std::string, size_t> index_;  // name -> position in entries_
 };
 
 class ZipWriter {

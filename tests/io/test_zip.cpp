@@ -1,0 +1,144 @@
+// ZIP reader/writer: round trips, archives made by Python's zipfile (ZIP64, extra fields,
+// deflate) and torch.save, and clear errors on damaged archives.
+#include <gtest/gtest.h>
+
+#include "io/zip.h"
+#include "sage/error.h"
+#include "test_util.h"
+
+using sage::io::ZipReader;
+using sage::io::ZipWriter;
+using sage::test::TempDir;
+
+namespace {
+
+std::string pseudo_random_bytes(size_t n, uint32_t seed) {
+  std::string s(n, '\0');
+  std::mt19937 rng(seed);
+  for (auto& c : s) c = char(rng() % 7);  // compressible but not trivial
+  return s;
+}
+
+TEST(Zip, RoundTripStoredAndDeflated) {
+  ZipWriter w;
+  std::string big = pseudo_random_bytes(100000, 1);
+  w.add("a.txt", "hello");
+  w.add("dir/b.bin", big, /*deflate=*/true);
+  w.add("empty", "");
+  w.add("empty_deflated", "", true);
+  ZipReader r(w.finish(), "mem.zip");
+  ASSERT_EQ(r.names(), (std::vector<std::string>{"a.txt", "dir/b.bin", "empty", "empty_deflated"}));
+  EXPECT_EQ(r.read("a.txt"), "hello");
+  EXPECT_EQ(r.read("dir/b.bin"), big);
+  EXPECT_EQ(r.read("empty"), "");
+  EXPECT_EQ(r.read("empty_deflated"), "");
+  EXPECT_TRUE(r.contains("a.txt"));
+  EXPECT_FALSE(r.contains("missing"));
+}
+
+TEST(Zip, MissingEntryNamesArchiveAndEntry) {
+  ZipWriter w;
+  w.add("x", "1");
+  ZipReader r(w.finish(), "arch.zip");
+  try {
+    r.read("nope");
+    FAIL() << "expected an error";
+  } catch (const sage::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("arch.zip[nope]"), std::string::npos) << e.what();
+  }
+}
+
+TEST(Zip, PythonReadsWhatWeWrite) {
+  SKIP_WITHOUT_PYTHON();
+  TempDir dir;
+  ZipWriter w;
+  w.add("s.txt", "stored entry");
+  w.add("d.txt", std::string(5000, 'z') + "tail", true);
+  w.write(dir.file("out.zip"));
+  EXPECT_EQ(sage::test::run_python(
+                "import zipfile\n"
+                "z = zipfile.ZipFile(r'" + dir.file("out.zip") + "')\n"
+                "assert z.testzip() is None\n"
+                "assert z.read('s.txt') == b'stored entry'\n"
+                "assert z.read('d.txt') == b'z' * 5000 + b'tail'\n"
+                "assert z.getinfo('d.txt').compress_type == zipfile.ZIP_DEFLATED\n"),
+            0);
+}
+
+TEST(Zip, ReadsPythonZip64AndExtraFields) {
+  SKIP_WITHOUT_PYTHON();
+  TempDir dir;
+  std::string path = dir.file("py.zip");
+  ASSERT_EQ(sage::test::run_python(
+                "import zipfile\n"
+                "with zipfile.ZipFile(r'" + path + "', 'w') as z:\n"
+                "    with z.open('z64.bin', 'w', force_zip64=True) as f: f.write(bytes(range(256)) * 4)\n"
+                "    i = zipfile.ZipInfo('extra.txt'); i.extra = b'\\xfe\\xca\\x04\\x00abcd'\n"
+                "    z.writestr(i, 'with extra')\n"
+                "    z.writestr('def.txt', 'q' * 3000, compress_type=zipfile.ZIP_DEFLATED)\n"
+                "    z.comment = b'archive comment'\n"),
+            0);
+  ZipReader r(path);
+  std::string expected;
+  for (int k = 0; k < 4; ++k)
+    for (int i = 0; i < 256; ++i) expected.push_back(char(i));
+  EXPECT_EQ(r.read("z64.bin"), expected);
+  EXPECT_EQ(r.read("extra.txt"), "with extra");
+  EXPECT_EQ(r.read("def.txt"), std::string(3000, 'q'));
+}
+
+TEST(Zip, ReadsTorchSaveArchive) {
+  SKIP_WITHOUT_PYTHON();
+  TempDir dir;
+  std::string path = dir.file("t.pt");
+  // torch aligns stored data to 64 bytes with padding in the local extra field.
+  if (sage::test::run_python("import torch\ntorch.save({'w': torch.arange(10, dtype=torch.float32)}, r'" +
+                             path + "')\n") != 0)
+    GTEST_SKIP() << "python3-torch not available";
+  ZipReader r(path);
+  std::string data_entry;
+  for (const auto& n : r.names())
+    if (n.size() > 7 && n.substr(n.size() - 7) == "/data/0") data_entry = n;
+  ASSERT_FALSE(data_entry.empty());
+  std::string raw = r.read(data_entry);
+  ASSERT_EQ(raw.size(), 40u);
+  float v[10];
+  std::memcpy(v, raw.data(), 40);
+  for (int i = 0; i < 10; ++i) EXPECT_EQ(v[i], float(i));
+}
+
+TEST(Zip, CrcMismatchIsDetected) {
+  ZipWriter w;
+  w.add("f", "some stored content");
+  std::string bytes = w.finish();
+  size_t at = bytes.find("some stored");
+  bytes[at] = 'S';
+  ZipReader r(bytes, "bad.zip");
+  EXPECT_THROW(r.read("f"), sage::Error);
+}
+
+TEST(Zip, CorruptArchivesOnlyThrowSageError) {
+  ZipWriter w;
+  w.add("one", pseudo_random_bytes(3000, 2), true);
+  w.add("two", "stored");
+  const std::string good = w.finish();
+  std::mt19937 rng(1234);
+  int errors = 0;
+  for (int trial = 0; trial < 400; ++trial) {
+    std::string bytes = good;
+    if (trial % 2 == 0) {
+      bytes.resize(rng() % bytes.size());
+    } else {
+      for (int k = 0, n = 1 + rng() % 4; k < n; ++k) bytes[rng() % bytes.size()] ^= char(1 + rng() % 255);
+    }
+    try {
+      ZipReader r(bytes, "fuzz.zip");
+      for (const auto& n : r.names()) r.read(n);
+    } catch (const sage::Error&) {
+      ++errors;
+    }
+  }
+  EXPECT_GT(errors, 200);  // every truncation fails; most flips are caught by the CRC
+}
+
+}  // namespace
