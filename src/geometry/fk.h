@@ -16,4 +16,9 @@ struct FkResult {
 FkResult forward_kinematics(const Skeleton& skeleton, const at::Tensor& local_rotations,
                             const at::Tensor& root_translation = at::Tensor());
 
+// The general form: per-joint local translations (...,J,3) that may change every frame (BVH
+// position channels); the root's is its world position. parents[j] < j, -1 for the root.
+FkResult forward_kinematics(const std::vector<int>& parents, const at::Tensor& local_rotations,
+                            const at::Tensor& local_translations);
+
 }  // namespace sage::geo

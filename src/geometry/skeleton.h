@@ -12,7 +12,7 @@ namespace sage::geo {
 struct Skeleton {
   std::vector<std::string> names;
   std::vector<int> parents;  // -1 for the root
-  at::Tensor offsets;        // (J,3) float, metres
+  at::Tensor offsets;        // (J,3) floating (the BVH reader keeps float64), metres or file units
 
   int num_joints() const { return static_cast<int>(parents.size()); }
   int index_of(const std::string& name) const;  // -1 when absent
