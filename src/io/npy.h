@@ -24,6 +24,9 @@ using NpzArchive = std::map<std::string, NpyValue>;
 NpyValue parse_npy(const std::string& bytes, const std::string& where);
 NpyValue read_npy(const std::string& path);
 NpzArchive read_npz(const std::string& path);
+// Only the named keys (those present; the others are left out and never parsed), so a file with
+// unsupported extra arrays (e.g. pickled objects) still yields the arrays a reader needs.
+NpzArchive read_npz(const std::string& path, const std::vector<std::string>& keys);
 
 std::string serialize_npy(const at::Tensor& tensor);  // C order, little-endian, native dtype
 std::string serialize_npy_string(const std::string& value);  // 0-d '<U' scalar
@@ -35,5 +38,14 @@ void write_npz(const std::string& path, const std::map<std::string, at::Tensor>&
 // Typed access with clear errors: "<file>[<key>]: expected float array of shape (T,156), got ..."
 const NpyValue& npz_get(const NpzArchive& npz, const std::string& key, const std::string& where);
 bool npz_has(const NpzArchive& npz, const std::string& key);
+// A numeric array as float64, its shape checked against `shape` (-1 = any size in that axis).
+at::Tensor npz_float_array(const NpzArchive& npz, const std::string& key, const std::string& where,
+                           const std::vector<int64_t>& shape);
+// A 0-d (or one-element) string.
+std::string npz_string(const NpzArchive& npz, const std::string& key, const std::string& where);
+
+// For messages and summaries: "float64 array of shape (601, 156)", "string (<U6) scalar".
+std::string npy_describe(const NpyValue& value);
+std::string npy_shape_text(const std::vector<int64_t>& shape);  // numpy style: "(3,)", "(2, 3)"
 
 }  // namespace sage::io

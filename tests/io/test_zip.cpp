@@ -65,7 +65,7 @@ TEST(Zip, PythonReadsWhatWeWrite) {
             0);
 }
 
-TEST(Zip, ReadsPythonZip64AndExtraFields) {
+TEST(Zip, ReadsPythonZipWithExtraFieldsAndComment) {
   SKIP_WITHOUT_PYTHON();
   TempDir dir;
   std::string path = dir.file("py.zip");
@@ -85,6 +85,34 @@ TEST(Zip, ReadsPythonZip64AndExtraFields) {
   EXPECT_EQ(r.read("z64.bin"), expected);
   EXPECT_EQ(r.read("extra.txt"), "with extra");
   EXPECT_EQ(r.read("def.txt"), std::string(3000, 'q'));
+}
+
+TEST(Zip, ReadsZip64CentralDirectory) {
+  SKIP_WITHOUT_PYTHON();
+  TempDir dir;
+  std::string path = dir.file("z64.zip");
+  // Hand-made ZIP64 archive (as writers produce for > 4 GiB): saturated sizes and offset in the
+  // central directory, the real values in the ZIP64 extra field, ZIP64 end records, and 5 bytes
+  // of prefix so that a misread offset shows.
+  ASSERT_EQ(sage::test::run_python(
+                "import struct, zlib, zipfile\n"
+                "data = b'zip64 payload ' * 10; name = b'big.bin'; crc = zlib.crc32(data); pre = b'#####'\n"
+                "lx = struct.pack('<HHQQ', 1, 16, len(data), len(data))\n"
+                "local = struct.pack('<IHHHHHIIIHH', 0x04034b50, 45, 0, 0, 0, 0x21, crc, 0xffffffff, 0xffffffff, len(name), len(lx)) + name + lx + data\n"
+                "cx = struct.pack('<HHQQQ', 1, 24, len(data), len(data), len(pre))\n"
+                "central = struct.pack('<IHHHHHHIIIHHHHHII', 0x02014b50, 45, 45, 0, 0, 0, 0x21, crc, 0xffffffff, 0xffffffff, len(name), len(cx), 0, 0, 0, 0, 0xffffffff) + name + cx\n"
+                "off = len(pre) + len(local)\n"
+                "end64 = struct.pack('<IQHHIIQQQQ', 0x06064b50, 44, 45, 45, 0, 0, 1, 1, len(central), off)\n"
+                "loc = struct.pack('<IIQI', 0x07064b50, 0, off + len(central), 1)\n"
+                "end = struct.pack('<IHHHHIIH', 0x06054b50, 0, 0, 0xffff, 0xffff, 0xffffffff, 0xffffffff, 0)\n"
+                "open(r'" + path + "', 'wb').write(pre + local + central + end64 + loc + end)\n"
+                "assert zipfile.ZipFile(r'" + path + "').read('big.bin') == data\n"),
+            0);
+  ZipReader r(path);
+  ASSERT_EQ(r.names(), std::vector<std::string>{"big.bin"});
+  std::string expected;
+  for (int i = 0; i < 10; ++i) expected += "zip64 payload ";
+  EXPECT_EQ(r.read("big.bin"), expected);
 }
 
 TEST(Zip, ReadsTorchSaveArchive) {
