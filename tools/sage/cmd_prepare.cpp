@@ -1,0 +1,74 @@
+// sage prepare amass|bvh: motion capture to SAGE-ready sequences (src/data/prepare.h).
+#include <cstdio>
+#include <functional>
+#include <memory>
+
+#include "command.h"
+#include "data/prepare.h"
+
+namespace {
+
+void add_common_options(CLI::App* cmd, sage::data::PrepareCommon& c) {
+  cmd->add_option("--out", c.out_dir, "Output folder (one .npz per sequence + manifest)")
+      ->required();
+  cmd->add_option("--val-fraction", c.split.val_fraction,
+                  "Share of files (or groups) for validation")
+      ->check(CLI::Range(0.0, 1.0));
+  cmd->add_option("--test-fraction", c.split.test_fraction, "Share of files (or groups) for test")
+      ->check(CLI::Range(0.0, 1.0));
+  cmd->add_option("--seed", c.split.seed, "Seed of the split");
+  cmd->add_option("--group-regex", c.split.group_regex,
+                  "Files whose first capture group is equal share a split (e.g. a style)");
+  cmd->add_option("--holdout-regex", c.split.holdout_regex,
+                  "Files matching this go to validation (e.g. one whole style)");
+  cmd->add_option("--manifest", c.manifest_name, "Manifest file name inside --out")
+      ->capture_default_str();
+  cmd->add_flag("--force", c.force, "Rewrite outputs even when up to date");
+}
+
+void run(const std::function<sage::data::PrepareReport()>& prepare,
+         sage::data::PrepareCommon& common) {
+  const auto& global = sage::cli::global_options();
+  common.threads = global.threads;
+  common.quiet = global.quiet;
+  auto report = prepare();
+  std::fputs(report.summary().c_str(), stdout);
+}
+
+sage::cli::CommandRegistrar reg(20, [](CLI::App& app) {
+  auto* prepare = app.add_subcommand(
+      "prepare", "Motion capture (AMASS npz, BVH) to SAGE-ready 60 fps sequences");
+  prepare->require_subcommand(1);
+
+  auto amass_common = std::make_shared<sage::data::PrepareCommon>();
+  auto amass = std::make_shared<sage::data::AmassOptions>();
+  auto* a = prepare->add_subcommand("amass", "AMASS motion npz files");
+  a->add_option("--body-model", amass->body_model, "SMPL-H male model.npz")->required();
+  a->add_option("--root", amass->root, "AMASS folder")->required();
+  a->add_option("--splits", amass->splits_dir,
+                "Folder of <dataset>_train.txt / _test.txt lists (protocol 1)");
+  a->add_option("--protocol", amass->protocol,
+                "1: the --splits lists; 2: train 12 datasets, test HumanEva + Transitions; "
+                "3: random 90/10")
+      ->check(CLI::Range(1, 3));
+  add_common_options(a, *amass_common);
+  a->callback([a, amass, amass_common] {
+    // A protocol fixes the test set; validation is only carved from its train part on request.
+    if (amass->protocol && a->count("--val-fraction") == 0) amass_common->split.val_fraction = 0;
+    run([&] { return sage::data::prepare_amass(*amass, *amass_common); }, *amass_common);
+  });
+
+  auto bvh_common = std::make_shared<sage::data::PrepareCommon>();
+  auto bvh = std::make_shared<sage::data::BvhOptions>();
+  auto* b = prepare->add_subcommand("bvh", "BVH files (.bvh, .bvh.gz), any naming with --map");
+  b->add_option("--in", bvh->inputs, "BVH files or folders")->required()->expected(1, -1);
+  b->add_option("--map", bvh->map_path, "JSON joint map: SMPL joint name -> source joint name");
+  b->add_option("--scale", bvh->scale, "Metres per file unit (default: from skeleton height)")
+      ->check(CLI::PositiveNumber);
+  add_common_options(b, *bvh_common);
+  b->callback([bvh, bvh_common] {
+    run([&] { return sage::data::prepare_bvh(*bvh, *bvh_common); }, *bvh_common);
+  });
+});
+
+}  // namespace
