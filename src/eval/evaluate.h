@@ -1,0 +1,84 @@
+#pragma once
+// Evaluation of a predictor over a folder of prepared sequences (data/sequence.h) by the
+// protocol of SAGE.md section 7: the predictor maps each sequence's sparse input to 6D local
+// rotations, the body is placed by the observed head, metrics are computed per sequence and
+// averaged over sequences, overall and per source.
+#include <ATen/ATen.h>
+
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "data/sequence.h"
+#include "eval/metrics.h"
+
+namespace sage::eval {
+
+// sparse (T,54) float32 feature-major -> rotations (T,132) 6D local, any device.
+using Predictor = std::function<at::Tensor(const at::Tensor& sparse)>;
+
+// Converts a prediction to local rotation matrices (T,22,3,3) float64: (T,132) 6D or (T,66)
+// axis-angle. Fails naming `where` on any other shape or a frame count other than `frames`.
+at::Tensor prediction_to_rotations(const at::Tensor& prediction, int64_t frames,
+                                   const std::string& where);
+
+// Metrics of one prepared sequence against predicted local rotations (T,22,3,3): placed by the
+// sequence's head_transform on its own skeleton, compared with joints_world and with the
+// stored axis-angle (root_orient, pose_body).
+Metrics evaluate_sequence(const data::PreparedSequence& sequence,
+                          const at::Tensor& predicted_rotations, const std::string& where);
+
+struct SequenceResult {
+  std::string path;    // relative to the data folder
+  std::string source;  // first folder of `path`, else the data folder's name
+  int64_t frames = 0;
+  double predict_seconds = 0;
+  Metrics metrics;
+};
+
+struct SourceSummary {
+  std::string source;
+  int64_t sequences = 0, frames = 0;
+  Metrics mean;
+};
+
+struct EvalReport {
+  std::string data_dir, split;
+  std::vector<SequenceResult> sequences;
+  Metrics mean;                         // over sequences
+  std::vector<SourceSummary> by_source;  // sorted by source name
+  std::vector<std::string> notes;        // split fallback, skipped sequences
+  int64_t frames = 0;
+  double predict_seconds = 0, wall_seconds = 0;
+  nlohmann::ordered_json settings = nlohmann::ordered_json::object();  // the caller's (model...)
+  double frames_per_second() const { return predict_seconds > 0 ? frames / predict_seconds : 0; }
+};
+
+struct EvalOptions {
+  std::string split = "test";  // sequences of this manifest split; none there: all sequences
+  bool progress = true;
+  int64_t max_sequences = 0;   // 0: all (a quick look at a large set)
+};
+
+// Sequences of DIR: from DIR/manifest.json (entries with "path" and "split"), else every .npz
+// below DIR. Paths relative to DIR, sorted. `notes` receives the split fallback.
+std::vector<std::string> list_sequences(const std::string& data_dir, const std::string& split,
+                                        std::vector<std::string>& notes);
+
+// The source a sequence counts under: the first folder of its relative path, else `fallback`.
+std::string source_of(const std::string& relative_path, const std::string& fallback);
+
+EvalReport evaluate_dataset(const std::string& data_dir, const Predictor& predictor,
+                            const EvalOptions& options = {});
+
+// JSON: {"data", "split", "settings", "units", "summary", "by_source", "sequences", "notes"};
+// every metric under its key (mpjre, upperre, ..., gt_jitter).
+nlohmann::ordered_json report_to_json(const EvalReport& report);
+void write_report_json(const std::string& path, const EvalReport& report);  // atomic
+nlohmann::ordered_json metrics_to_json(const Metrics& metrics);
+
+// A table for the terminal: one row per metric, a column for all sequences and one per source.
+std::string format_report_table(const EvalReport& report);
+
+}  // namespace sage::eval

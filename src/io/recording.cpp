@@ -1,0 +1,412 @@
+#include "io/recording.h"
+
+#include <nlohmann/json.hpp>
+
+#include <algorithm>
+#include <array>
+#include <cctype>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <sstream>
+
+#include "core/files.h"
+#include "geometry/rotation.h"
+#include "sage/error.h"
+
+namespace sage::io {
+
+namespace {
+
+constexpr std::array<const char*, 3> kTrackers = {"head", "left", "right"};
+// Per tracker in a row: position x y z, then quaternion x y z w (the OpenXR/Unity order).
+constexpr std::array<const char*, 7> kComponents = {"px", "py", "pz", "qx", "qy", "qz", "qw"};
+constexpr int kValuesPerRow = 21;
+constexpr double kUnitTolerance = 1e-3;
+constexpr int kMaxListedGaps = 5;
+
+struct Row {
+  double time = 0;
+  std::array<double, kValuesPerRow> values{};
+  std::string where;  // "file:line" or "file[frames.N]"
+};
+
+std::string lower(std::string s) {
+  std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return std::tolower(c); });
+  return s;
+}
+
+std::string trim(const std::string& s) {
+  size_t b = s.find_first_not_of(" \t\r\n"), e = s.find_last_not_of(" \t\r\n");
+  return b == std::string::npos ? std::string() : s.substr(b, e - b + 1);
+}
+
+std::vector<std::string> split_commas(const std::string& line) {
+  std::vector<std::string> out;
+  std::string field;
+  std::istringstream in(line);
+  while (std::getline(in, field, ',')) out.push_back(trim(field));
+  if (!line.empty() && line.back() == ',') out.emplace_back();
+  return out;
+}
+
+std::string format_number(double v) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%.6g", v);
+  return buf;
+}
+
+void require_finite(double v, const std::string& where, const std::string& field) {
+  if (std::isnan(v)) fail(where, field + " is NaN");
+  if (!std::isfinite(v)) fail(where, field + " is infinite");
+}
+
+std::string column_name(int tracker, int component) {
+  return std::string(kTrackers[tracker]) + "_" + kComponents[component];
+}
+
+std::vector<Row> parse_csv(const std::string& text, const std::string& path) {
+  std::vector<Row> rows;
+  std::vector<int> column_of;  // value slot -> CSV column
+  int time_column = -1;
+  size_t num_columns = 0;
+  std::istringstream in(text);
+  std::string line;
+  for (int line_no = 1; std::getline(in, line); ++line_no) {
+    std::string content = trim(line);
+    if (content.empty() || content[0] == '#') continue;
+    const std::string where = path + ":" + std::to_string(line_no);
+    auto fields = split_commas(content);
+    if (column_of.empty()) {  // the header row
+      num_columns = fields.size();
+      auto find = [&](const std::string& name) {
+        for (size_t c = 0; c < fields.size(); ++c)
+          if (lower(fields[c]) == name) return int(c);
+        fail(where, "missing column '" + name + "' in the header (docs/recording-format.md: "
+                    "timestamp, then head_/left_/right_ px py pz qx qy qz qw)");
+      };
+      time_column = find("timestamp");
+      for (int t = 0; t < 3; ++t)
+        for (int c = 0; c < 7; ++c) column_of.push_back(find(column_name(t, c)));
+      continue;
+    }
+    if (fields.size() != num_columns)
+      fail(where, std::to_string(fields.size()) + " fields, expected " +
+                      std::to_string(num_columns) + " as in the header");
+    auto number = [&](int column, const std::string& name) {
+      const std::string& s = fields[size_t(column)];
+      char* end = nullptr;
+      double v = std::strtod(s.c_str(), &end);
+      if (s.empty() || end != s.c_str() + s.size())
+        fail(where, "column '" + name + "': '" + s + "' is not a number");
+      require_finite(v, where, "column '" + name + "'");
+      return v;
+    };
+    Row row;
+    row.where = where;
+    row.time = number(time_column, "timestamp");
+    for (int slot = 0; slot < kValuesPerRow; ++slot)
+      row.values[size_t(slot)] = number(column_of[size_t(slot)], column_name(slot / 7, slot % 7));
+    rows.push_back(std::move(row));
+  }
+  if (column_of.empty()) fail(path, "empty recording: no header row");
+  return rows;
+}
+
+std::vector<Row> parse_json(const std::string& text, const std::string& path,
+                            std::optional<TrackerFrame>& file_frame) {
+  nlohmann::json doc;
+  try {
+    doc = nlohmann::json::parse(text);
+  } catch (const nlohmann::json::parse_error& e) {
+    fail(path, std::string("invalid JSON: ") + e.what());
+  }
+  if (!doc.is_object()) fail(path, "expected a JSON object with a \"frames\" array");
+  if (doc.contains("frame")) {
+    if (!doc["frame"].is_string()) fail(path + "[frame]", "expected a string");
+    file_frame = parse_tracker_frame(doc["frame"].get<std::string>(), path + "[frame]");
+  }
+  if (!doc.contains("frames") || !doc["frames"].is_array())
+    fail(path, "expected a \"frames\" array (docs/recording-format.md)");
+  std::vector<Row> rows;
+  const auto& frames = doc["frames"];
+  for (size_t i = 0; i < frames.size(); ++i) {
+    const std::string where = path + "[frames." + std::to_string(i) + "]";
+    const auto& f = frames[i];
+    if (!f.is_object()) fail(where, "expected an object with t, head, left, right");
+    auto number = [&](const nlohmann::json& v, const std::string& field) {
+      // JSON has no NaN; some writers emit null or a string for it.
+      if (v.is_null()) fail(where, field + " is null (NaN?)");
+      if (!v.is_number()) fail(where, field + " is not a number");
+      double x = v.get<double>();
+      require_finite(x, where, field);
+      return x;
+    };
+    if (!f.contains("t")) fail(where, "missing \"t\" (timestamp in seconds)");
+    Row row;
+    row.where = where;
+    row.time = number(f["t"], "t");
+    for (int t = 0; t < 3; ++t) {
+      const std::string name = kTrackers[size_t(t)];
+      if (!f.contains(name) || !f[name].is_object())
+        fail(where, "missing \"" + name + "\" {position, orientation}");
+      const auto& tracker = f[name];
+      const std::pair<const char*, size_t> parts[2] = {{"position", 3}, {"orientation", 4}};
+      int slot = t * 7;
+      for (const auto& [key, count] : parts) {
+        const std::string field = name + "." + key;
+        if (!tracker.contains(key) || !tracker[key].is_array() || tracker[key].size() != count)
+          fail(where, field + ": expected an array of " + std::to_string(count) + " numbers" +
+                          (count == 4 ? " (x, y, z, w)" : ""));
+        for (size_t k = 0; k < count; ++k)
+          row.values[size_t(slot++)] = number(tracker[key][k], field + "[" + std::to_string(k) + "]");
+      }
+    }
+    rows.push_back(std::move(row));
+  }
+  return rows;
+}
+
+// Normalises the quaternions in place; warns once per tracker with the count of rows.
+void check_quaternions(std::vector<Row>& rows, std::vector<std::string>& warnings) {
+  for (int t = 0; t < 3; ++t) {
+    int count = 0;
+    std::string first;
+    for (auto& row : rows) {
+      double* q = &row.values[size_t(t * 7 + 3)];
+      double norm = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+      if (norm < 1e-6) fail(row.where, std::string(kTrackers[t]) + " quaternion is zero");
+      if (std::abs(norm - 1) > kUnitTolerance) {
+        if (count++ == 0)
+          first = row.where + ": " + kTrackers[t] + " quaternion has norm " + format_number(norm);
+        for (int k = 0; k < 4; ++k) q[k] /= norm;
+      }
+    }
+    if (count > 0)
+      warnings.push_back(first + " (normalised" +
+                         (count > 1 ? "; " + std::to_string(count - 1) + " more rows too" : "") +
+                         ")");
+  }
+}
+
+double check_timestamps(const std::vector<Row>& rows, const std::string& path,
+                        const RecordingOptions& options, std::vector<std::string>& warnings) {
+  if (rows.size() < 2)
+    fail(path, std::to_string(rows.size()) + " frame" + (rows.size() == 1 ? "" : "s") +
+                   "; a recording needs at least 2");
+  std::vector<double> intervals;
+  for (size_t i = 1; i < rows.size(); ++i) {
+    double dt = rows[i].time - rows[i - 1].time;
+    if (dt < 0)
+      fail(rows[i].where, "timestamp " + format_number(rows[i].time) + " goes backwards (" +
+                              format_number(rows[i - 1].time) + " at " + rows[i - 1].where + ")");
+    if (dt == 0)
+      fail(rows[i].where, "timestamp " + format_number(rows[i].time) + " repeats the previous one");
+    intervals.push_back(dt);
+  }
+  auto sorted = intervals;
+  std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
+  const double median = sorted[sorted.size() / 2];
+  if (median > 0.5)
+    fail(path, "median frame interval " + format_number(median) +
+                   " s: timestamps must be in seconds (milliseconds or nanoseconds?)");
+  int gaps = 0;
+  for (size_t i = 0; i < intervals.size(); ++i) {
+    if (intervals[i] <= options.gap_factor * median) continue;
+    if (gaps++ < kMaxListedGaps)
+      warnings.push_back(rows[i + 1].where + ": gap of " + format_number(intervals[i]) +
+                         " s before this frame (median interval " + format_number(median) +
+                         " s), filled by interpolation");
+  }
+  if (gaps > kMaxListedGaps)
+    warnings.push_back(path + ": " + std::to_string(gaps - kMaxListedGaps) + " more gaps");
+  return 1.0 / median;
+}
+
+bool uniform_at(const std::vector<Row>& rows, double fps) {
+  for (size_t i = 1; i < rows.size(); ++i)
+    if (std::abs((rows[i].time - rows[i - 1].time) * fps - 1.0) > 1e-3) return false;
+  return true;
+}
+
+// Row values -> positions (N,3,3) and quaternions (N,3,4) as (w,x,y,z).
+void rows_to_tensors(const std::vector<Row>& rows, at::Tensor& positions, at::Tensor& quats) {
+  const int64_t N = int64_t(rows.size());
+  positions = at::empty({N, 3, 3}, at::kDouble);
+  quats = at::empty({N, 3, 4}, at::kDouble);
+  auto p = positions.accessor<double, 3>();
+  auto q = quats.accessor<double, 3>();
+  for (int64_t i = 0; i < N; ++i) {
+    const auto& v = rows[size_t(i)].values;
+    for (int t = 0; t < 3; ++t) {
+      const double* s = &v[size_t(t * 7)];
+      p[i][t][0] = s[0], p[i][t][1] = s[1], p[i][t][2] = s[2];
+      q[i][t][0] = s[6], q[i][t][1] = s[3], q[i][t][2] = s[4], q[i][t][3] = s[5];
+    }
+  }
+}
+
+// Uniform samples at `fps` from the first timestamp to the last: positions interpolated
+// linearly, rotations by slerp (shortest path).
+void resample(const std::vector<Row>& rows, double fps, at::Tensor& positions, at::Tensor& quats) {
+  const double t0 = rows.front().time, span = rows.back().time - t0;
+  const int64_t M = int64_t(std::floor(span * fps + 1e-6)) + 1;
+  std::vector<int64_t> segments(static_cast<size_t>(M));
+  std::vector<double> fractions(static_cast<size_t>(M));
+  size_t seg = 0;
+  for (int64_t k = 0; k < M; ++k) {
+    double tau = t0 + double(k) / fps;
+    while (seg + 2 < rows.size() && rows[seg + 1].time <= tau) ++seg;
+    double w = (tau - rows[seg].time) / (rows[seg + 1].time - rows[seg].time);
+    segments[size_t(k)] = int64_t(seg);
+    fractions[size_t(k)] = std::clamp(w, 0.0, 1.0);
+  }
+  auto index = at::tensor(segments, at::kLong);
+  auto weight = at::tensor(fractions, at::kDouble).view({M, 1, 1});
+  auto p0 = positions.index_select(0, index), p1 = positions.index_select(0, index + 1);
+  auto q0 = quats.index_select(0, index), q1 = quats.index_select(0, index + 1);
+  positions = p0 + (p1 - p0) * weight;
+  quats = geo::quaternion_slerp(q0, q1, weight);
+}
+
+at::Tensor matrix3(std::initializer_list<double> values) {
+  return at::tensor(std::vector<double>(values), at::kDouble).view({3, 3});
+}
+
+// World change of basis into the AMASS frame (v_amass = W v) and the joint-frame change
+// (rest orientation of an SMPL joint expressed in the source convention's axes), so that
+// R_amass = W R B. OpenXR: x right, y up, forward -z. Unity: x right, y up, forward +z,
+// left-handed (a mirror of x makes it right-handed and SMPL-like).
+struct FrameChange {
+  at::Tensor world, joint;
+};
+
+FrameChange frame_change(TrackerFrame frame) {
+  const auto y_up_to_z_up = matrix3({1, 0, 0, 0, 0, -1, 0, 1, 0});  // rotation +90 deg about x
+  switch (frame) {
+    case TrackerFrame::Amass:
+      return {at::eye(3, at::kDouble), at::eye(3, at::kDouble)};
+    case TrackerFrame::OpenXR:
+      // SMPL joint axes (left, up, forward) are (-x, y, -z) in OpenXR: a half turn about y.
+      return {y_up_to_z_up, matrix3({-1, 0, 0, 0, 1, 0, 0, 0, -1})};
+    case TrackerFrame::Unity: {
+      const auto mirror_x = matrix3({-1, 0, 0, 0, 1, 0, 0, 0, 1});
+      return {at::matmul(y_up_to_z_up, mirror_x), mirror_x};
+    }
+  }
+  fail("frame_change", "unknown tracker frame");
+}
+
+}  // namespace
+
+TrackerFrame parse_tracker_frame(const std::string& name, const std::string& where) {
+  const std::string n = lower(name);
+  if (n == "amass") return TrackerFrame::Amass;
+  if (n == "openxr") return TrackerFrame::OpenXR;
+  if (n == "unity") return TrackerFrame::Unity;
+  fail(where, "unknown frame '" + name + "', expected amass, openxr or unity");
+}
+
+std::string tracker_frame_name(TrackerFrame frame) {
+  switch (frame) {
+    case TrackerFrame::Amass: return "amass";
+    case TrackerFrame::OpenXR: return "openxr";
+    case TrackerFrame::Unity: return "unity";
+  }
+  return "?";
+}
+
+at::Tensor rotation_to_amass(const at::Tensor& rotations, TrackerFrame frame) {
+  auto change = frame_change(frame);
+  auto R = rotations.to(at::kDouble);
+  return at::matmul(at::matmul(change.world, R), change.joint);
+}
+
+at::Tensor position_to_amass(const at::Tensor& positions, TrackerFrame frame) {
+  auto change = frame_change(frame);
+  return at::matmul(change.world, positions.to(at::kDouble).unsqueeze(-1)).squeeze(-1);
+}
+
+TrackerRecording read_recording(const std::string& path, const RecordingOptions& options) {
+  require_regular_file(path);
+  std::string ext = lower(path.substr(path.find_last_of('.') == std::string::npos
+                                          ? path.size() : path.find_last_of('.')));
+  if (ext == ".gz") {
+    std::string stem = path.substr(0, path.size() - 3);
+    auto dot = stem.find_last_of('.');
+    ext = dot == std::string::npos ? "" : lower(stem.substr(dot));
+  }
+  const std::string text = read_file(path);
+  std::optional<TrackerFrame> file_frame;
+  std::vector<Row> rows;
+  if (ext == ".csv")
+    rows = parse_csv(text, path);
+  else if (ext == ".json")
+    rows = parse_json(text, path, file_frame);
+  else
+    fail(path, "unknown recording format '" + ext + "', expected .csv or .json");
+
+  TrackerRecording rec;
+  if (options.frame && file_frame && *options.frame != *file_frame)
+    fail(path, "the file says frame '" + tracker_frame_name(*file_frame) + "' but '" +
+                   tracker_frame_name(*options.frame) + "' was asked for");
+  rec.frame = options.frame ? *options.frame : file_frame.value_or(TrackerFrame::Amass);
+
+  check_quaternions(rows, rec.warnings);
+  rec.source_fps = check_timestamps(rows, path, options, rec.warnings);
+  rec.fps = options.target_fps;
+
+  at::Tensor positions, quats;
+  rows_to_tensors(rows, positions, quats);
+  if (!uniform_at(rows, rec.fps)) {
+    resample(rows, rec.fps, positions, quats);
+    rec.resampled = true;
+    rec.warnings.push_back(path + ": resampled from " + format_number(rec.source_fps) +
+                           " fps to " + format_number(rec.fps) + " fps (" +
+                           std::to_string(rows.size()) + " -> " +
+                           std::to_string(positions.size(0)) + " frames)");
+  }
+  rec.rotations = rotation_to_amass(geo::quaternion_to_matrix(quats), rec.frame);
+  rec.positions = position_to_amass(positions, rec.frame);
+  if (rec.num_frames() < options.window)
+    rec.warnings.push_back(path + ": " + std::to_string(rec.num_frames()) +
+                           " frames, shorter than the model window of " +
+                           std::to_string(options.window) +
+                           "; the window is padded with copies of the first frame");
+  return rec;
+}
+
+void write_recording_csv(const std::string& path, const at::Tensor& rotations,
+                         const at::Tensor& positions, double fps) {
+  if (!rotations.defined() || rotations.dim() != 4 || rotations.size(1) != 3 ||
+      rotations.size(2) != 3 || rotations.size(3) != 3)
+    fail(path, "expected rotations of shape (T,3,3,3)");
+  const int64_t T = rotations.size(0);
+  if (!positions.defined() || positions.sizes() != at::IntArrayRef({T, 3, 3}))
+    fail(path, "expected positions of shape (" + std::to_string(T) + ",3,3)");
+  auto q = geo::matrix_to_quaternion(rotations.to(at::kDouble)).contiguous();  // (w,x,y,z)
+  auto p = positions.to(at::kDouble).contiguous();
+  auto qa = q.accessor<double, 3>();
+  auto pa = p.accessor<double, 3>();
+  std::string out = "# sage tracker recording, frame amass (z-up, metres)\ntimestamp";
+  for (int t = 0; t < 3; ++t)
+    for (int c = 0; c < 7; ++c) out += "," + column_name(t, c);
+  out += "\n";
+  char buf[64];
+  for (int64_t i = 0; i < T; ++i) {
+    std::snprintf(buf, sizeof buf, "%.9g", double(i) / fps);
+    out += buf;
+    for (int t = 0; t < 3; ++t) {
+      const double values[7] = {pa[i][t][0], pa[i][t][1], pa[i][t][2], qa[i][t][1],
+                                qa[i][t][2], qa[i][t][3], qa[i][t][0]};
+      for (double v : values) {
+        std::snprintf(buf, sizeof buf, ",%.9g", v);
+        out += buf;
+      }
+    }
+    out += "\n";
+  }
+  write_file_atomic(path, out);
+}
+
+}  // namespace sage::io

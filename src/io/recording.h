@@ -1,0 +1,61 @@
+#pragma once
+// Tracker recordings: timestamped world poses of the headset and both controllers, as CSV or
+// JSON (docs/recording-format.md), in the AMASS, OpenXR or Unity world convention. Reading
+// checks every value, converts to the AMASS frame (z-up, right-handed, metres) and resamples to
+// a uniform 60 fps, so that the sparse features can be built exactly as for training data.
+//
+// Convention: each pose stands for an SMPL joint's global transform (head 15, left wrist 20,
+// right wrist 21), the "controller" of AMASS-based training. In OpenXR and Unity recordings the
+// identity rotation means the joint in the rest (T-) pose with the body facing the convention's
+// forward direction (OpenXR -z, Unity +z) and y up; applications apply their own
+// controller-to-wrist offset before writing. See docs/recording-format.md.
+#include <ATen/ATen.h>
+
+#include <optional>
+#include <string>
+#include <vector>
+
+namespace sage::io {
+
+enum class TrackerFrame { Amass, OpenXR, Unity };
+
+// "amass", "openxr", "unity" (case-insensitive); fails naming `where` otherwise.
+TrackerFrame parse_tracker_frame(const std::string& name, const std::string& where);
+std::string tracker_frame_name(TrackerFrame frame);
+
+struct RecordingOptions {
+  std::optional<TrackerFrame> frame;  // unset: the file's own "frame" (JSON), else AMASS
+  double target_fps = 60.0;
+  int64_t window = 20;                // shorter recordings are accepted with a warning
+  double gap_factor = 2.5;            // an interval above this many median intervals is a gap
+};
+
+struct TrackerRecording {
+  // Observed joints in SMPL order (head, left wrist, right wrist), AMASS frame, float64.
+  at::Tensor rotations;  // (T,3,3,3) global rotation matrices
+  at::Tensor positions;  // (T,3,3) metres
+  double fps = 60.0;
+  double source_fps = 0;     // median rate of the file's timestamps
+  bool resampled = false;    // timestamps were not already uniform at `fps`
+  TrackerFrame frame = TrackerFrame::Amass;  // the convention the file was read in
+  std::vector<std::string> warnings;  // each "file:line: ..." (or "file[frames.N]: ...")
+  int64_t num_frames() const { return rotations.defined() ? rotations.size(0) : 0; }
+};
+
+// Reads a `.csv` or `.json` recording (chosen by extension). Fails with "file:line: ..." on
+// unreadable input: missing columns, non-numbers, NaN/Inf, zero quaternions, timestamps that go
+// backwards or repeat, fewer than 2 frames. Warns (returned in `warnings`) on non-unit
+// quaternions (normalised), gaps, resampling and recordings shorter than the window.
+TrackerRecording read_recording(const std::string& path, const RecordingOptions& options = {});
+
+// Conversion of one world convention to the AMASS frame, exposed for tests and for callers with
+// poses in memory: rotations (...,3,3), positions (...,3), float64.
+at::Tensor rotation_to_amass(const at::Tensor& rotations, TrackerFrame frame);
+at::Tensor position_to_amass(const at::Tensor& positions, TrackerFrame frame);
+
+// Writes a recording (AMASS frame) as CSV with the documented columns, e.g. to export the
+// observed joints of a prepared sequence as a test input for `sage infer`. Atomic.
+void write_recording_csv(const std::string& path, const at::Tensor& rotations,
+                         const at::Tensor& positions, double fps);
+
+}  // namespace sage::io

@@ -1,0 +1,70 @@
+// sage metrics: the evaluation metrics of one prepared sequence against a prediction file.
+#include <cstdio>
+#include <filesystem>
+
+#include "command.h"
+#include "data/sequence.h"
+#include "eval/evaluate.h"
+#include "io/npy.h"
+#include "sage/error.h"
+
+namespace {
+
+struct MetricsArgs {
+  std::string data, prediction, json;
+};
+
+// (T,132) 6D or (T,66) axis-angle from a .npy, or the `poses` of an AMASS-style .npz.
+at::Tensor read_prediction(const std::string& path) {
+  if (std::filesystem::path(path).extension() == ".npz") {
+    auto npz = sage::io::read_npz(path);
+    const auto& poses = sage::io::npz_get(npz, "poses", path);
+    if (poses.is_string()) sage::fail(path + "[poses]", "expected a numeric array");
+    auto t = poses.tensor;
+    // AMASS files carry hand joints after the 22 body joints; the body is the first 66 values.
+    if (t.dim() == 2 && t.size(1) > 66 && t.size(1) != 132) t = t.narrow(1, 0, 66);
+    return t;
+  }
+  auto value = sage::io::read_npy(path);
+  if (value.is_string()) sage::fail(path, "expected a numeric array");
+  return value.tensor;
+}
+
+void run(const MetricsArgs& args) {
+  auto sequence = sage::data::read_sequence(args.data);
+  auto prediction = read_prediction(args.prediction);
+  auto rotations =
+      sage::eval::prediction_to_rotations(prediction, sequence.num_frames(), args.prediction);
+  sage::eval::EvalReport report;
+  report.data_dir = args.data;
+  report.split = "";
+  sage::eval::SequenceResult result;
+  result.path = std::filesystem::path(args.data).filename().string();
+  result.source = sequence.source;
+  result.frames = sequence.num_frames();
+  result.metrics = sage::eval::evaluate_sequence(sequence, rotations, args.data);
+  report.frames = result.frames;
+  report.mean = result.metrics;
+  report.sequences.push_back(result);
+  report.settings["prediction"] = args.prediction;
+  std::printf("%s", sage::eval::format_report_table(report).c_str());
+  if (!args.json.empty()) {
+    sage::eval::write_report_json(args.json, report);
+    if (!sage::cli::global_options().quiet) std::printf("wrote %s\n", args.json.c_str());
+  }
+}
+
+sage::cli::CommandRegistrar reg(60, [](CLI::App& app) {
+  auto args = std::make_shared<MetricsArgs>();
+  auto* cmd = app.add_subcommand(
+      "metrics", "Evaluation metrics (MPJRE, MPJPE, MPJVE, jitter...) of one prepared sequence "
+                 "against a prediction (.npy (T,132) 6D or (T,66) axis-angle, or .npz poses)");
+  cmd->add_option("--data", args->data, "Prepared sequence (.npz from sage prepare)")
+      ->required()->check(CLI::ExistingFile);
+  cmd->add_option("--prediction", args->prediction, "Predicted local rotations")
+      ->required()->check(CLI::ExistingFile);
+  cmd->add_option("--json", args->json, "Also write the metrics as JSON");
+  cmd->callback([args] { run(*args); });
+});
+
+}  // namespace
