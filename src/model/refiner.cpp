@@ -1,0 +1,19 @@
+#include "model/refiner.h"
+
+namespace sage::model {
+
+namespace nn = torch::nn;
+
+RefinerImpl::RefinerImpl(int64_t motion_dim, const RefinerConfig& config) {
+  refine_net = register_module(
+      "refine_net",
+      nn::GRU(nn::GRUOptions(motion_dim, config.hidden).num_layers(config.layers).batch_first(true)));
+  linear = register_module("linear", nn::Linear(config.hidden, motion_dim));
+}
+
+RefinerOutput RefinerImpl::forward(const torch::Tensor& x, const torch::Tensor& hidden) {
+  auto [features, next] = refine_net(x, hidden);
+  return {x + linear(features), next};
+}
+
+}  // namespace sage::model

@@ -1,0 +1,150 @@
+#include "model/sage_model.h"
+
+#include <ATen/CPUGeneratorImpl.h>
+
+#include <sstream>
+
+#include "model/sparse_layout.h"
+#include "sage/error.h"
+
+namespace sage::model {
+namespace {
+
+std::string shape_string(const torch::Tensor& t) {
+  std::ostringstream out;
+  out << t.sizes();
+  return out.str();
+}
+
+torch::Tensor last_frames(const WindowPrediction& p) { return p.motion.select(1, -1); }
+
+}  // namespace
+
+at::Generator make_generator(uint64_t seed) {
+  return at::detail::createCPUGenerator(seed);
+}
+
+SageModelImpl::SageModelImpl(const ModelConfig& config) : config_(config) {
+  config.validate("model configuration");
+  const int64_t sparse_joints = int64_t(config.sparse_joints.size());
+  vqvae_upper = register_module(
+      "vqvae_upper", Vqvae(config.vqvae, int64_t(config.upper_joints.size()), sparse_joints));
+  vqvae_lower = register_module(
+      "vqvae_lower", Vqvae(config.vqvae, int64_t(config.lower_joints.size()), sparse_joints));
+  diffusion_upper = register_module("diffusion_upper", LatentDiffusion(config, /*lower=*/false));
+  diffusion_lower = register_module("diffusion_lower", LatentDiffusion(config, /*lower=*/true));
+  decoder = register_module("decoder", FullBodyDecoder(config));
+  refiner = register_module("refiner", Refiner(config.motion_dim(), config.refiner));
+}
+
+torch::Device SageModelImpl::device() const { return parameters().front().device(); }
+
+torch::Tensor SageModelImpl::initial_latent(int64_t batch, double sigma,
+                                            c10::optional<at::Generator> generator) const {
+  auto options = torch::TensorOptions().dtype(torch::kFloat).device(device());
+  std::vector<int64_t> shape{batch, config_.latent_length(), config_.vqvae.latent_dim};
+  if (sigma == 0) return torch::zeros(shape, options);
+  return draw_normal(shape, generator, options) * sigma;
+}
+
+torch::Tensor SageModelImpl::joint_major(const torch::Tensor& sparse, int64_t frame_dims) const {
+  const int64_t s = int64_t(config_.sparse_joints.size());
+  torch::Tensor x = sparse.to(device(), torch::kFloat);
+  if (x.dim() == frame_dims + 1 && x.size(-1) == s * 18) return sparse_to_joint_major(x);
+  if (x.dim() == frame_dims + 2 && x.size(-2) == s && x.size(-1) == 18) return x;
+  fail("sparse input", "expected (..., " + std::to_string(s * 18) + ") feature-major or (..., " +
+                           std::to_string(s) + ", 18) joint-major with " +
+                           std::to_string(frame_dims) + " leading dimension(s), got " +
+                           shape_string(sparse));
+}
+
+WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
+                                                const torch::Tensor& upper_start,
+                                                const torch::Tensor& lower_start,
+                                                c10::optional<at::Generator> step_noise) {
+  torch::Tensor sparse = joint_major(windows, 2);
+  if (sparse.size(1) != config_.window)
+    fail("sparse input", "expected windows of " + std::to_string(config_.window) +
+                             " frames, got " + shape_string(windows));
+  WindowPrediction out;
+  out.upper_latent = diffusion_upper->sample(sparse, upper_start, {}, step_noise);
+  out.lower_latent = diffusion_lower->sample(sparse, lower_start, out.upper_latent, step_noise);
+  out.motion = decoder(out.upper_latent, out.lower_latent, sparse);
+  return out;
+}
+
+WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
+                                                const InferenceOptions& options) {
+  const double sigma = options.init_noise_sigma.value_or(config_.diffusion.init_noise_sigma);
+  const int64_t batch = windows.size(0);
+  torch::Tensor upper_start = initial_latent(batch, sigma, options.generator);
+  torch::Tensor lower_start = initial_latent(batch, sigma, options.generator);
+  return predict_windows(windows, upper_start, lower_start, options.generator);
+}
+
+torch::Tensor sliding_windows(const torch::Tensor& sequence, int64_t window) {
+  const int64_t T = sequence.size(0);
+  std::vector<int64_t> repeats(sequence.dim(), 1);
+  repeats[0] = window - 1;
+  torch::Tensor padded = torch::cat({sequence.narrow(0, 0, 1).repeat(repeats), sequence}, 0);
+  // unfold puts the window last: (T, ..., N) -> (T, N, ...).
+  torch::Tensor windows = padded.unfold(0, window, 1);
+  std::vector<int64_t> order{0, windows.dim() - 1};
+  for (int64_t d = 1; d < windows.dim() - 1; ++d) order.push_back(d);
+  return windows.permute(order).contiguous().narrow(0, 0, T);
+}
+
+torch::Tensor SageModelImpl::infer_unrefined(const torch::Tensor& sparse,
+                                             const InferenceOptions& options) {
+  if (is_training()) fail("inference", "the model is in training mode; call eval() first");
+  std::vector<torch::Tensor> frames;
+  {
+    c10::InferenceMode guard;
+    torch::Tensor sequence = joint_major(sparse, 1);
+    if (sequence.size(0) == 0) fail("sparse input", "the sequence has no frames");
+    torch::Tensor windows = sliding_windows(sequence, config_.window);
+    const int64_t T = windows.size(0), step = std::max<int64_t>(1, options.batch_size);
+    for (int64_t start = 0; start < T; start += step) {
+      torch::Tensor batch = windows.narrow(0, start, std::min(step, T - start));
+      frames.push_back(last_frames(predict_windows(batch, options)));
+    }
+  }
+  // Concatenated outside inference mode: the result may feed training (the refiner's input).
+  return torch::cat(frames, 0).to(sparse.device());
+}
+
+torch::Tensor SageModelImpl::infer_sequence(const torch::Tensor& sparse,
+                                            const InferenceOptions& options) {
+  torch::Tensor frames = infer_unrefined(sparse, options);
+  c10::InferenceMode guard;
+  return refiner(frames.to(device()).unsqueeze(0)).refined.squeeze(0).to(sparse.device());
+}
+
+SageStream::SageStream(SageModel model, InferenceOptions options)
+    : model_(std::move(model)), options_(std::move(options)) {}
+
+torch::Tensor SageStream::push(const torch::Tensor& frame) {
+  if (model_->is_training()) fail("inference", "the model is in training mode; call eval() first");
+  c10::InferenceMode guard;
+  const auto& config = model_->config();
+  const int64_t s = int64_t(config.sparse_joints.size());
+  torch::Tensor x = frame.to(model_->device(), torch::kFloat);
+  if (x.dim() == 1 && x.size(0) == s * 18) {
+    x = sparse_to_joint_major(x);
+  } else if (!(x.dim() == 2 && x.size(0) == s && x.size(1) == 18)) {
+    fail("sparse frame", "expected (" + std::to_string(s * 18) + ") or (" + std::to_string(s) +
+                             ", 18), got " + shape_string(frame));
+  }
+  if (state_.frames == 0) {
+    state_.window = x.unsqueeze(0).repeat({config.window, 1, 1});
+  } else {
+    state_.window = torch::cat({state_.window.narrow(0, 1, config.window - 1), x.unsqueeze(0)}, 0);
+  }
+  ++state_.frames;
+  torch::Tensor last = last_frames(model_->predict_windows(state_.window.unsqueeze(0), options_));
+  RefinerOutput refined = model_->refiner(last.unsqueeze(0), state_.refiner_hidden);
+  state_.refiner_hidden = refined.hidden;
+  return refined.refined.reshape({config.motion_dim()}).to(frame.device());
+}
+
+}  // namespace sage::model

@@ -1,0 +1,98 @@
+#pragma once
+// The assembled SAGE model and its online pipeline (SAGE.md section 7). Submodules are named
+// as the released checkpoints, so the full state dict keys are "<checkpoint>.<key>":
+//   vqvae_upper, vqvae_lower, diffusion_upper, diffusion_lower, decoder, refiner.
+#include <torch/torch.h>
+
+#include <optional>
+
+#include "model/config.h"
+#include "model/full_body_decoder.h"
+#include "model/latent_diffusion.h"
+#include "model/refiner.h"
+#include "model/vqvae.h"
+
+namespace sage::model {
+
+struct InferenceOptions {
+  std::optional<double> init_noise_sigma;  // unset: the configuration's; 0: deterministic
+  // Draws the initial latents (and DDIM step noise when eta > 0). A CPU generator gives the
+  // same numbers on every device; unset uses the global generator.
+  c10::optional<at::Generator> generator;
+  int64_t batch_size = 1024;  // windows per batch for whole sequences
+};
+
+// A seeded CPU generator for InferenceOptions::generator.
+at::Generator make_generator(uint64_t seed);
+
+struct WindowPrediction {
+  torch::Tensor upper_latent;  // (B, N/2, D)
+  torch::Tensor lower_latent;  // (B, N/2, D)
+  torch::Tensor motion;        // (B, N, 132) decoder output, before the refiner
+};
+
+class SageModelImpl : public torch::nn::Module {
+ public:
+  explicit SageModelImpl(const ModelConfig& config);
+  const ModelConfig& config() const { return config_; }
+  torch::Device device() const;
+
+  // x_T = sigma * N(0, I), (batch, N/2, D) on the model's device; zeros when sigma is 0.
+  torch::Tensor initial_latent(int64_t batch, double sigma,
+                               c10::optional<at::Generator> generator = c10::nullopt) const;
+
+  // Windows (B, N, S*18) feature-major or (B, N, S, 18) joint-major -> upper latents (DDIM),
+  // lower latents (DDIM conditioned on them), decoder. No grad guard: training uses it too.
+  // `step_noise` draws the DDIM step noise when eta > 0.
+  WindowPrediction predict_windows(const torch::Tensor& windows, const torch::Tensor& upper_start,
+                                   const torch::Tensor& lower_start,
+                                   c10::optional<at::Generator> step_noise = c10::nullopt);
+  // The same, drawing the starting latents (upper first, then lower) by `options`.
+  WindowPrediction predict_windows(const torch::Tensor& windows, const InferenceOptions& options);
+
+  // A whole sequence (T, S*18) feature-major or (T, S, 18) -> (T, 132) refined, by the online
+  // protocol: frame t sees the last N frames (left-padded with copies of frame 0), windows are
+  // batched, the last decoder frame of each goes through the refiner over the sequence.
+  // Inference mode; the model must be in eval mode. The result is on the input's device.
+  torch::Tensor infer_sequence(const torch::Tensor& sparse, const InferenceOptions& options = {});
+  // Per-frame decoder outputs (T, 132) before the refiner (the refiner's training input).
+  torch::Tensor infer_unrefined(const torch::Tensor& sparse, const InferenceOptions& options = {});
+
+  Vqvae vqvae_upper{nullptr}, vqvae_lower{nullptr};
+  LatentDiffusion diffusion_upper{nullptr}, diffusion_lower{nullptr};
+  FullBodyDecoder decoder{nullptr};
+  Refiner refiner{nullptr};
+
+ private:
+  torch::Tensor joint_major(const torch::Tensor& sparse, int64_t frame_dims) const;
+  ModelConfig config_;
+};
+TORCH_MODULE(SageModel);
+
+// The N-frame windows of a sequence (T, S, 18) -> (T, N, S, 18), window t ending at frame t,
+// the first ones left-padded with copies of frame 0.
+torch::Tensor sliding_windows(const torch::Tensor& sequence, int64_t window);
+
+// Streaming: one frame in, one refined frame out, with the window and the refiner's GRU state
+// carried across calls. Equal to infer_sequence over the same frames (up to the noise draws).
+struct StreamState {
+  torch::Tensor window;          // (N, S, 18) last N frames, undefined before the first frame
+  torch::Tensor refiner_hidden;  // (layers, 1, hidden), undefined before the first frame
+  int64_t frames = 0;
+};
+
+class SageStream {
+ public:
+  explicit SageStream(SageModel model, InferenceOptions options = {});
+  // frame (S*18) feature-major or (S, 18) -> (132) refined, on the frame's device.
+  torch::Tensor push(const torch::Tensor& frame);
+  void reset() { state_ = StreamState(); }
+  const StreamState& state() const { return state_; }
+
+ private:
+  SageModel model_;
+  InferenceOptions options_;
+  StreamState state_;
+};
+
+}  // namespace sage::model
