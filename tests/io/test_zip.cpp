@@ -1,6 +1,8 @@
-// ZIP reader/writer: round trips, archives made by Python's zipfile (ZIP64, extra fields,
-// deflate) and torch.save, and clear errors on damaged archives.
+// ZIP reader/writer: round trips, archives made by Python's zipfile, hand-made ZIP64 and
+// torch-style (padded local extra field) archives, and clear errors on damaged archives.
 #include <gtest/gtest.h>
+
+#include <cstring>
 
 #include "io/zip.h"
 #include "sage/error.h"
@@ -115,24 +117,28 @@ TEST(Zip, ReadsZip64CentralDirectory) {
   EXPECT_EQ(r.read("big.bin"), expected);
 }
 
-TEST(Zip, ReadsTorchSaveArchive) {
-  SKIP_WITHOUT_PYTHON();
-  TempDir dir;
-  std::string path = dir.file("t.pt");
-  // torch aligns stored data to 64 bytes with padding in the local extra field.
-  if (sage::test::run_python("import torch\ntorch.save({'w': torch.arange(10, dtype=torch.float32)}, r'" +
-                             path + "')\n") != 0)
-    GTEST_SKIP() << "python3-torch not available";
-  ZipReader r(path);
-  std::string data_entry;
-  for (const auto& n : r.names())
-    if (n.size() > 7 && n.substr(n.size() - 7) == "/data/0") data_entry = n;
-  ASSERT_FALSE(data_entry.empty());
-  std::string raw = r.read(data_entry);
-  ASSERT_EQ(raw.size(), 40u);
-  float v[10];
-  std::memcpy(v, raw.data(), 40);
-  for (int i = 0; i < 10; ++i) EXPECT_EQ(v[i], float(i));
+TEST(Zip, LocalExtraFieldMayDifferFromCentral) {
+  // torch.save pads the local header's extra field so that the data starts 64-byte aligned;
+  // the central directory carries no such field.
+  const std::string name = "archive/data/0";
+  ZipWriter w;
+  w.add(name, "0123456789");
+  std::string bytes = w.finish();
+  const size_t pad = 64 - (30 + name.size() + 4) % 64;
+  std::string extra = "FB";
+  extra += char(pad & 0xff);
+  extra += char(pad >> 8);
+  extra += std::string(pad, 'Z');
+  bytes[28] = char(extra.size());
+  bytes.insert(30 + name.size(), extra);
+  const size_t end = bytes.size() - 22, dir_offset_at = end + 16;  // shift the directory offset
+  uint32_t dir_offset = 0;
+  std::memcpy(&dir_offset, &bytes[dir_offset_at], 4);
+  dir_offset += uint32_t(extra.size());
+  std::memcpy(&bytes[dir_offset_at], &dir_offset, 4);
+  ASSERT_EQ((30 + name.size() + extra.size()) % 64, 0u);
+  ZipReader r(bytes, "torch-like.pt");
+  EXPECT_EQ(r.read(name), "0123456789");
 }
 
 TEST(Zip, CrcMismatchIsDetected) {
