@@ -23,8 +23,11 @@ at::Tensor sixd_to_axis_angle(const at::Tensor& d6);
 
 // Euler angles in degrees for a BVH channel order such as "ZXY": the rotation is
 // R = R_Z(a0) * R_X(a1) * R_Y(a2) (channels applied in the order listed, as BVH defines).
-// `angles_deg` is (...,3) in the listed order.
+// `angles_deg` is (...,3) in the listed order. euler_to_matrix also takes orders of one, two or
+// repeated axes (BVH joints with fewer channels: "Y" with (...,1)); axes may be lower case.
 at::Tensor euler_to_matrix(const at::Tensor& angles_deg, const std::string& order);
+// The inverse for the six orders of three distinct axes: middle angle in [-90, 90], the others in
+// (-180, 180]; at gimbal lock (middle angle +-90) the last angle is set to 0.
 at::Tensor matrix_to_euler(const at::Tensor& R, const std::string& order);
 
 // Rotation change between consecutive frames: R_{t-1}^T R_t, for R (T,...,3,3); the first frame

@@ -35,12 +35,16 @@ struct BvhMotion {
   at::Tensor joint_positions() const;
 };
 
+// Errors (sage::Error) name "<where>:<line>" and what was expected; the frame section must have
+// one line of num_channels() finite values per frame and exactly `Frames:` lines.
 BvhMotion read_bvh(const std::string& path);
 BvhMotion parse_bvh(const std::string& text, const std::string& where);
 
 // Writes a BVH whose joints are the skeleton's, rotation channels in `order` ("ZXY"...), the
 // root with position channels. local_rotations (T,J,3,3), root_positions (T,3) = world position
-// of the root joint. Atomic.
+// of the root joint. Joints appear depth-first (BVH nesting), which may differ from the
+// skeleton's order (SMPL's is not depth-first): match joints read back by name. Leaves get a
+// zero End Site. Atomic.
 void write_bvh(const std::string& path, const geo::Skeleton& skeleton,
                const at::Tensor& local_rotations, const at::Tensor& root_positions, double fps,
                const std::string& order = "ZXY");

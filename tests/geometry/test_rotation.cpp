@@ -247,6 +247,10 @@ TEST(Rotation, GradientsAreFiniteAndMatchFiniteDifferences) {
   auto eye = torch::eye(3, kF64).requires_grad_(true);
   auto ge = torch::autograd::grad({matrix_to_axis_angle(eye).sum()}, {eye})[0];
   EXPECT_TRUE(torch::isfinite(ge).all().item<bool>());
+  // So is it at exactly 180 degrees, where the axis sign flips.
+  auto half_turn = axis_angle_to_matrix(torch::tensor({0.0, M_PI, 0.0}, kF64)).requires_grad_(true);
+  auto gh = torch::autograd::grad({matrix_to_axis_angle(half_turn).sum()}, {half_turn})[0];
+  EXPECT_TRUE(torch::isfinite(gh).all().item<bool>());
 }
 
 TEST(Rotation, RunsOnCudaWhenAvailable) {
