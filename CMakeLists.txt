@@ -55,6 +55,10 @@ sage_concern_library(eval     DEPS sage_data sage_model)
 sage_concern_library(train    DEPS sage_eval)
 sage_concern_library(runtime  DEPS sage_eval)
 sage_concern_library(render   DEPS sage_data)
+# The viewer's page template and three.js travel inside the binary (no network at build or run).
+include(cmake/embed_assets.cmake)
+sage_embed_asset(sage_render three_js ${PROJECT_SOURCE_DIR}/third_party/three/three.min.js)
+sage_embed_asset(sage_render viewer_html ${PROJECT_SOURCE_DIR}/web/viewer.html)
 
 # The `sage` command: every tools/sage/*.cpp registers its own subcommand.
 file(GLOB sage_cli_srcs CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/tools/sage/*.cpp)
