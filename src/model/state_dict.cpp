@@ -1,0 +1,69 @@
+#include "model/state_dict.h"
+
+#include <torch/torch.h>
+
+#include <unordered_map>
+#include <unordered_set>
+
+#include "sage/error.h"
+
+namespace sage::model {
+
+namespace {
+
+void collect(const torch::nn::Module& module, const std::string& prefix, NamedTensors& out) {
+  for (const auto& p : module.named_parameters(/*recurse=*/false)) out.emplace_back(prefix + p.key(), p.value());
+  for (const auto& b : module.named_buffers(/*recurse=*/false)) out.emplace_back(prefix + b.key(), b.value());
+  for (const auto& child : module.named_children()) collect(*child.value(), prefix + child.key() + ".", out);
+}
+
+// "3 missing keys (a, b, c)" listing at most kShown names.
+std::string listing(const std::vector<std::string>& items, const std::string& what) {
+  constexpr size_t kShown = 5;
+  std::string s = std::to_string(items.size()) + " " + what + (items.size() == 1 ? "" : "s") + " (";
+  for (size_t i = 0; i < items.size() && i < kShown; ++i) s += (i ? ", " : "") + items[i];
+  if (items.size() > kShown) s += ", ...";
+  return s + ")";
+}
+
+}  // namespace
+
+NamedTensors named_state(const torch::nn::Module& module) {
+  NamedTensors out;
+  collect(module, "", out);
+  return out;
+}
+
+void load_state_dict(torch::nn::Module& module, const NamedTensors& values, const std::string& where) {
+  NamedTensors targets = named_state(module);
+  std::unordered_map<std::string, const torch::Tensor*> given;
+  for (const auto& [name, tensor] : values) given.emplace(name, &tensor);
+
+  std::vector<std::string> missing, unexpected, misshaped;
+  std::unordered_set<std::string> known;
+  for (const auto& [name, target] : targets) {
+    known.insert(name);
+    auto it = given.find(name);
+    if (it == given.end()) missing.push_back(name);
+    else if (it->second->sizes() != target.sizes())
+      misshaped.push_back(name + ": file " + c10::str(it->second->sizes()) + ", model " +
+                          c10::str(target.sizes()));
+  }
+  for (const auto& [name, tensor] : values)
+    if (!known.count(name)) unexpected.push_back(name);
+
+  if (!missing.empty() || !unexpected.empty() || !misshaped.empty()) {
+    std::vector<std::string> parts;
+    if (!missing.empty()) parts.push_back(listing(missing, "missing key"));
+    if (!unexpected.empty()) parts.push_back(listing(unexpected, "unexpected key"));
+    if (!misshaped.empty()) parts.push_back(listing(misshaped, "mis-shaped key"));
+    std::string what = "state dict does not match the model:";
+    for (size_t i = 0; i < parts.size(); ++i) what += (i ? "; " : " ") + parts[i];
+    fail(where, what);
+  }
+
+  torch::NoGradGuard no_grad;
+  for (auto& [name, target] : targets) target.copy_(*given.at(name));
+}
+
+}  // namespace sage::model

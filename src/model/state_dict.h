@@ -1,0 +1,25 @@
+#pragma once
+// State dicts of any torch::nn::Module, named and ordered exactly as PyTorch's
+// Module.state_dict() (per module: its parameters, then its buffers, then its children in
+// registration order), and a strict loader with one error listing every mismatch.
+#include <torch/nn/module.h>
+
+#include <string>
+#include <utility>
+#include <vector>
+
+namespace sage::model {
+
+using NamedTensors = std::vector<std::pair<std::string, torch::Tensor>>;
+
+// Parameters and buffers of `module` and its descendants ("blocks.0.ln1.weight"), state-dict
+// order. The tensors are the module's own (not copies).
+NamedTensors named_state(const torch::nn::Module& module);
+
+// Copies `values` into the module's parameters and buffers (converted to their dtype and
+// device) under NoGradGuard. Strict: missing, unexpected or mis-shaped keys fail with one
+// sage::Error "<where>: state dict does not match the model: ..." naming the first few of each
+// and their counts, before anything is copied.
+void load_state_dict(torch::nn::Module& module, const NamedTensors& values, const std::string& where);
+
+}  // namespace sage::model
