@@ -52,7 +52,7 @@ sage_concern_library(io       DEPS sage_geometry)
 sage_concern_library(model    DEPS sage_io)
 sage_concern_library(data     DEPS sage_io)
 sage_concern_library(eval     DEPS sage_data sage_model)
-sage_concern_library(train    DEPS sage_eval)
+sage_concern_library(train    DEPS sage_eval sage_render)
 sage_concern_library(runtime  DEPS sage_eval)
 sage_concern_library(render   DEPS sage_data)
 # The viewer's page template and three.js travel inside the binary (no network at build or run).
@@ -68,6 +68,18 @@ target_precompile_headers(sage REUSE_FROM sage_pch)
 if(TARGET CLI11::CLI11)
   target_link_libraries(sage PRIVATE CLI11::CLI11)
 endif()
+
+# libsage.so: the C API (include/sage/sage.h) for engines, and an example that uses only it.
+# The C API objects are shared by the library and the runtime tests.
+add_library(sage_capi OBJECT ${PROJECT_SOURCE_DIR}/src/capi/c_api.cpp)
+target_link_libraries(sage_capi PUBLIC sage_runtime)
+target_precompile_headers(sage_capi REUSE_FROM sage_pch)
+add_library(sage_shared SHARED $<TARGET_OBJECTS:sage_capi>)
+set_target_properties(sage_shared PROPERTIES OUTPUT_NAME sage)
+target_link_libraries(sage_shared PRIVATE sage_runtime)
+add_executable(sage_replay ${PROJECT_SOURCE_DIR}/examples/replay.c)
+target_include_directories(sage_replay PRIVATE ${PROJECT_SOURCE_DIR}/include)
+target_link_libraries(sage_replay PRIVATE sage_shared m)
 
 if(SAGE_BUILD_TESTS)
   enable_testing()

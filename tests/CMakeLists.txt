@@ -27,6 +27,11 @@ foreach(concern core geometry io data model eval train runtime render)
   sage_test_suite(${concern})
 endforeach()
 
+# The runtime suite also covers the C API.
+if(TARGET test_runtime)
+  target_link_libraries(test_runtime PRIVATE sage_capi)
+endif()
+
 # End-to-end tests of the `sage` command itself (tests/cli/): they run the built binary.
 sage_test_suite(cli LIBS sage_train sage_runtime sage_render)
 if(TARGET test_cli)

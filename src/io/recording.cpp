@@ -327,6 +327,27 @@ at::Tensor position_to_amass(const at::Tensor& positions, TrackerFrame frame) {
   return at::matmul(change.world, positions.to(at::kDouble).unsqueeze(-1)).squeeze(-1);
 }
 
+at::Tensor rotation_from_amass(const at::Tensor& rotations, TrackerFrame frame) {
+  auto change = frame_change(frame);
+  auto R = rotations.to(at::kDouble);
+  return at::matmul(at::matmul(change.world.t(), R), change.joint.t());
+}
+
+at::Tensor position_from_amass(const at::Tensor& positions, TrackerFrame frame) {
+  auto change = frame_change(frame);
+  return at::matmul(change.world.t(), positions.to(at::kDouble).unsqueeze(-1)).squeeze(-1);
+}
+
+at::Tensor local_rotation_from_amass(const at::Tensor& local_rotations, TrackerFrame frame) {
+  auto change = frame_change(frame);
+  return at::matmul(at::matmul(change.joint, local_rotations.to(at::kDouble)), change.joint.t());
+}
+
+at::Tensor joint_offset_from_amass(const at::Tensor& offsets, TrackerFrame frame) {
+  auto change = frame_change(frame);
+  return at::matmul(change.joint, offsets.to(at::kDouble).unsqueeze(-1)).squeeze(-1);
+}
+
 TrackerRecording read_recording(const std::string& path, const RecordingOptions& options) {
   require_regular_file(path);
   std::string ext = lower(path.substr(path.find_last_of('.') == std::string::npos

@@ -52,6 +52,14 @@ TrackerRecording read_recording(const std::string& path, const RecordingOptions&
 // poses in memory: rotations (...,3,3), positions (...,3), float64.
 at::Tensor rotation_to_amass(const at::Tensor& rotations, TrackerFrame frame);
 at::Tensor position_to_amass(const at::Tensor& positions, TrackerFrame frame);
+// The inverses, for results given back in the caller's convention: global rotations, world
+// positions, and joint-local rotations (a local rotation L becomes B L B^T).
+at::Tensor rotation_from_amass(const at::Tensor& rotations, TrackerFrame frame);
+at::Tensor position_from_amass(const at::Tensor& positions, TrackerFrame frame);
+at::Tensor local_rotation_from_amass(const at::Tensor& local_rotations, TrackerFrame frame);
+// Skeleton rest offsets (vectors in the parent joint's frame) become B v, so that FK with the
+// converted local rotations and offsets gives the converted world positions.
+at::Tensor joint_offset_from_amass(const at::Tensor& offsets, TrackerFrame frame);
 
 // Writes a recording (AMASS frame) as CSV with the documented columns, e.g. to export the
 // observed joints of a prepared sequence as a test input for `sage infer`. Atomic.

@@ -1,0 +1,171 @@
+/* replay: streams a tracker recording through the C API (sage.h), writes the body as BVH and
+ * prints per-push latency. Shows the whole engine integration in one file.
+ *
+ *   sage_replay MODEL.sage RECORDING.csv OUT.bvh [amass|openxr|unity]
+ *
+ * The CSV has the columns of docs/recording-format.md in that order:
+ *   timestamp, head p(3) q(4: x y z w), left p q, right p q. */
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "sage/sage.h"
+
+static double now_seconds(void) {
+  struct timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+static int compare_doubles(const void* a, const void* b) {
+  double x = *(const double*)a, y = *(const double*)b;
+  return (x > y) - (x < y);
+}
+
+/* Euler angles (degrees) of R = Rz(z) Rx(x) Ry(y), the BVH channel order written below. */
+static void quaternion_to_zxy(const float q[4], double out[3]) {
+  double x = q[0], y = q[1], z = q[2], w = q[3];
+  double r01 = 2 * (x * y - z * w), r11 = 1 - 2 * (x * x + z * z), r21 = 2 * (y * z + x * w);
+  double r20 = 2 * (x * z - y * w), r22 = 1 - 2 * (x * x + y * y);
+  if (r21 > 1) r21 = 1;
+  if (r21 < -1) r21 = -1;
+  const double deg = 180.0 / 3.14159265358979323846;
+  out[0] = atan2(-r01, r11) * deg;
+  out[1] = asin(r21) * deg;
+  out[2] = atan2(-r20, r22) * deg;
+}
+
+static void write_joint(FILE* f, int j, int depth, const int32_t* parents, const float* offsets) {
+  for (int i = 0; i < depth; ++i) fputc('\t', f);
+  fprintf(f, "%s %s\n", j == 0 ? "ROOT" : "JOINT", sage_joint_name(j));
+  for (int i = 0; i < depth; ++i) fputc('\t', f);
+  fprintf(f, "{\n");
+  for (int i = 0; i <= depth; ++i) fputc('\t', f);
+  if (j == 0) {
+    fprintf(f, "OFFSET 0 0 0\n");
+    for (int i = 0; i <= depth; ++i) fputc('\t', f);
+    fprintf(f, "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n");
+  } else {
+    fprintf(f, "OFFSET %.6f %.6f %.6f\n", offsets[j * 3], offsets[j * 3 + 1], offsets[j * 3 + 2]);
+    for (int i = 0; i <= depth; ++i) fputc('\t', f);
+    fprintf(f, "CHANNELS 3 Zrotation Xrotation Yrotation\n");
+  }
+  int children = 0;
+  for (int c = j + 1; c < SAGE_NUM_JOINTS; ++c)
+    if (parents[c] == j) {
+      write_joint(f, c, depth + 1, parents, offsets);
+      ++children;
+    }
+  if (!children) {
+    for (int i = 0; i <= depth; ++i) fputc('\t', f);
+    fprintf(f, "End Site\n");
+    for (int i = 0; i <= depth; ++i) fputc('\t', f);
+    fprintf(f, "{\n");
+    for (int i = 0; i <= depth + 1; ++i) fputc('\t', f);
+    fprintf(f, "OFFSET 0 0 0\n");
+    for (int i = 0; i <= depth; ++i) fputc('\t', f);
+    fprintf(f, "}\n");
+  }
+  for (int i = 0; i < depth; ++i) fputc('\t', f);
+  fprintf(f, "}\n");
+}
+
+int main(int argc, char** argv) {
+  if (argc < 4 || !strcmp(argv[1], "--help")) {
+    fprintf(stderr, "usage: %s MODEL.sage RECORDING.csv OUT.bvh [amass|openxr|unity]\n", argv[0]);
+    return argc < 4 ? 2 : 0;
+  }
+  sage_options options;
+  sage_options_default(&options);
+  if (argc > 4) {
+    if (!strcmp(argv[4], "openxr")) options.world = SAGE_WORLD_OPENXR;
+    else if (!strcmp(argv[4], "unity")) options.world = SAGE_WORLD_UNITY;
+    else if (strcmp(argv[4], "amass")) { fprintf(stderr, "unknown world '%s'\n", argv[4]); return 2; }
+  }
+  sage_tracker* tracker = NULL;
+  sage_status status = sage_tracker_create(argv[1], &options, &tracker);
+  if (status != SAGE_OK) {
+    fprintf(stderr, "sage_tracker_create: %s: %s\n", sage_status_string(status), sage_last_error());
+    return 1;
+  }
+  FILE* in = fopen(argv[2], "r");
+  if (!in) { fprintf(stderr, "%s: cannot open\n", argv[2]); sage_tracker_destroy(tracker); return 1; }
+
+  size_t capacity = 1024, frames = 0, pushes = 0;
+  sage_body* bodies = malloc(capacity * sizeof *bodies);
+  double* latencies = malloc(capacity * sizeof *latencies);
+  char line[4096];
+  int line_number = 0;
+  while (fgets(line, sizeof line, in)) {
+    ++line_number;
+    if (line[0] == '#' || line[0] == '\n' || !strncmp(line, "timestamp", 9)) continue;
+    double v[22];
+    char* p = line;
+    int n = 0;
+    for (; n < 22; ++n) {
+      char* end;
+      v[n] = strtod(p, &end);
+      if (end == p) break;
+      p = (*end == ',') ? end + 1 : end;
+    }
+    if (n != 22) { fprintf(stderr, "%s:%d: expected 22 numbers\n", argv[2], line_number); continue; }
+    sage_pose poses[3];
+    for (int d = 0; d < 3; ++d) {
+      for (int k = 0; k < 3; ++k) poses[d].position[k] = (float)v[1 + d * 7 + k];
+      for (int k = 0; k < 4; ++k) poses[d].rotation[k] = (float)v[4 + d * 7 + k];
+      poses[d].valid = 1;
+    }
+    double start = now_seconds();
+    status = sage_tracker_push(tracker, v[0], &poses[0], &poses[1], &poses[2]);
+    double elapsed = now_seconds() - start;
+    if (status < 0) {
+      fprintf(stderr, "%s:%d: %s\n", argv[2], line_number, sage_last_error());
+      continue;
+    }
+    if (pushes == capacity || frames == capacity) {
+      capacity *= 2;
+      bodies = realloc(bodies, capacity * sizeof *bodies);
+      latencies = realloc(latencies, capacity * sizeof *latencies);
+    }
+    latencies[pushes++] = elapsed;
+    sage_body body;
+    if (status == SAGE_OK && sage_tracker_get_body(tracker, &body) == SAGE_OK &&
+        (frames == 0 || body.frame_index != bodies[frames - 1].frame_index))
+      bodies[frames++] = body;
+  }
+  fclose(in);
+
+  int32_t parents[SAGE_NUM_JOINTS];
+  float offsets[SAGE_NUM_JOINTS * 3];
+  sage_tracker_get_skeleton(tracker, parents, offsets);
+  FILE* out = fopen(argv[3], "w");
+  if (!out) { fprintf(stderr, "%s: cannot open for writing\n", argv[3]); return 1; }
+  fprintf(out, "HIERARCHY\n");
+  write_joint(out, 0, 0, parents, offsets);
+  fprintf(out, "MOTION\nFrames: %zu\nFrame Time: %.8f\n", frames, 1.0 / 60.0);
+  for (size_t t = 0; t < frames; ++t) {
+    fprintf(out, "%.6f %.6f %.6f", bodies[t].root_position[0], bodies[t].root_position[1],
+            bodies[t].root_position[2]);
+    for (int j = 0; j < SAGE_NUM_JOINTS; ++j) {
+      double e[3];
+      quaternion_to_zxy(bodies[t].local_rotations[j], e);
+      fprintf(out, " %.5f %.5f %.5f", e[0], e[1], e[2]);
+    }
+    fputc('\n', out);
+  }
+  fclose(out);
+
+  qsort(latencies, pushes, sizeof *latencies, compare_doubles);
+  if (pushes) {
+    double median = latencies[pushes / 2] * 1e3;
+    double p99 = latencies[(size_t)((pushes - 1) * 0.99)] * 1e3;
+    printf("%zu pushes, %zu body frames -> %s\n", pushes, frames, argv[3]);
+    printf("push latency: median %.2f ms, p99 %.2f ms\n", median, p99);
+  }
+  free(bodies);
+  free(latencies);
+  sage_tracker_destroy(tracker);
+  return 0;
+}

@@ -1,0 +1,90 @@
+/* sage.h: C API of the SAGE streaming body tracker, for engines (Unity P/Invoke, Unreal, Godot).
+ *
+ * Opaque handles, status codes, no exceptions or C++ types across the boundary.
+ * Units: metres; quaternions (x, y, z, w); world convention chosen at creation.
+ * Thread safety: a tracker may be used from any thread; calls on one tracker are serialised by
+ * an internal lock. sage_last_error() is per thread: it describes the last failed call made on
+ * the calling thread.
+ */
+#ifndef SAGE_H
+#define SAGE_H
+
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#if defined(_WIN32)
+#define SAGE_API __declspec(dllexport)
+#else
+#define SAGE_API __attribute__((visibility("default")))
+#endif
+
+#define SAGE_NUM_JOINTS 22
+
+typedef struct sage_tracker sage_tracker;
+
+typedef enum sage_status {
+  SAGE_OK = 0,
+  SAGE_BUFFERED = 1,          /* push accepted, no model frame produced yet */
+  SAGE_IGNORED_STALE = 2,     /* push ignored: timestamp not after the previous one */
+  SAGE_RESTARTED = 3,         /* push accepted after a long gap: motion history restarted */
+  SAGE_ERROR_INVALID_ARGUMENT = -1,
+  SAGE_ERROR_FILE = -2,       /* model file missing or unreadable */
+  SAGE_ERROR_MODEL_VERSION = -3,
+  SAGE_ERROR_NOT_READY = -4,  /* no body yet */
+  SAGE_ERROR_INTERNAL = -5
+} sage_status;
+
+typedef enum sage_world { SAGE_WORLD_AMASS = 0, SAGE_WORLD_OPENXR = 1, SAGE_WORLD_UNITY = 2 } sage_world;
+
+typedef struct sage_pose {
+  float position[3];
+  float rotation[4]; /* x, y, z, w */
+  int32_t valid;     /* 0: tracking lost for this device, its last pose is held */
+} sage_pose;
+
+typedef struct sage_options {
+  const char* device;       /* "cpu" (default) or "cuda" */
+  int32_t threads;          /* 0 = all cores */
+  int32_t world;            /* sage_world */
+  int32_t diffusion_steps;  /* 0 = the model's */
+  int32_t use_refiner;      /* 1 (default) or 0 */
+  float init_noise_sigma;   /* 0 (default): deterministic */
+  uint64_t seed;
+  float max_gap_seconds;    /* default 0.5 */
+  const char* skeleton_path;/* NULL: the model's */
+} sage_options;
+
+typedef struct sage_body {
+  double timestamp;
+  int64_t frame_index;
+  float local_rotations[SAGE_NUM_JOINTS][4]; /* x, y, z, w; SMPL joint order */
+  float joint_positions[SAGE_NUM_JOINTS][3];
+  float root_position[3];
+  float root_rotation[4];
+} sage_body;
+
+SAGE_API const char* sage_version(void);
+SAGE_API void sage_options_default(sage_options* options);
+SAGE_API sage_status sage_tracker_create(const char* model_path, const sage_options* options,
+                                         sage_tracker** out_tracker);
+SAGE_API void sage_tracker_destroy(sage_tracker* tracker);
+SAGE_API sage_status sage_tracker_push(sage_tracker* tracker, double timestamp,
+                                       const sage_pose* head, const sage_pose* left_wrist,
+                                       const sage_pose* right_wrist);
+SAGE_API sage_status sage_tracker_get_body(sage_tracker* tracker, sage_body* out_body);
+SAGE_API sage_status sage_tracker_reset(sage_tracker* tracker);
+/* parents[22] (-1 for the root) and offsets[22][3] of the model's skeleton. */
+SAGE_API sage_status sage_tracker_get_skeleton(sage_tracker* tracker, int32_t* parents,
+                                               float* offsets);
+SAGE_API const char* sage_joint_name(int32_t joint);
+SAGE_API const char* sage_status_string(sage_status status);
+SAGE_API const char* sage_last_error(void);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* SAGE_H */

@@ -1,0 +1,81 @@
+#pragma once
+// sage::Tracker: the streaming body tracker for engines. Push the latest headset and controller
+// poses each frame, read the body. No LibTorch types cross this header.
+//
+// Conventions: positions in metres, quaternions (x, y, z, w), both in the caller's world
+// convention (TrackerOptions::frame). A controller pose stands for the wrist joint's global
+// transform (apply your controller-to-wrist offset first; see docs/recording-format.md).
+// Local joint rotations are relative to the model's skeleton rest pose (Tracker::skeleton()).
+//
+// Thread safety: all methods of one Tracker may be called from any thread; calls on the same
+// tracker are serialised by an internal mutex. Separate trackers are independent.
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+namespace sage {
+
+enum class WorldConvention { Amass, OpenXR, Unity };
+
+struct TrackedPose {
+  std::array<float, 3> position{0, 0, 0};
+  std::array<float, 4> rotation{0, 0, 0, 1};  // x, y, z, w
+  bool valid = true;  // false: tracking lost for this device (its last pose is held)
+};
+
+struct TrackerOptions {
+  std::string device = "cpu";       // "cpu" or "cuda[:N]"
+  int threads = 0;                  // CPU threads; 0 = all cores
+  WorldConvention frame = WorldConvention::Amass;
+  int diffusion_steps = 0;          // DDIM steps; 0 = the model's (5)
+  bool refiner = true;
+  double init_noise_sigma = 0.0;    // 0: deterministic; the paper's sampling uses 0.01
+  uint64_t seed = 0;                // for init_noise_sigma > 0
+  double max_gap_seconds = 0.5;     // a longer gap between pushes restarts the motion history
+  std::string skeleton_path;        // optional npz skeleton overriding the model's
+};
+
+struct BodyPose {
+  double timestamp = 0;             // of the 60 fps model frame this body belongs to
+  int64_t frame_index = -1;         // model frames produced since creation or reset
+  std::array<std::array<float, 4>, 22> local_rotations{};  // SMPL joint order, x y z w
+  std::array<std::array<float, 3>, 22> joint_positions{};  // world, metres
+  std::array<float, 3> root_position{0, 0, 0};
+  std::array<float, 4> root_rotation{0, 0, 0, 1};           // global rotation of the pelvis
+};
+
+enum class PushResult {
+  Accepted,      // one or more model frames were produced (or the first pose was stored)
+  Buffered,      // accepted, but no 60 fps tick fell before it yet
+  IgnoredStale,  // timestamp not after the previous push (out of order or duplicated)
+  Restarted,     // accepted after a gap longer than max_gap_seconds: history restarted
+};
+
+class Tracker {
+ public:
+  // Loads the model file; throws sage::Error (missing file, wrong format version, bad options).
+  Tracker(const std::string& model_path, const TrackerOptions& options = {});
+  ~Tracker();
+  Tracker(const Tracker&) = delete;
+  Tracker& operator=(const Tracker&) = delete;
+
+  // Throws sage::Error on non-finite values or a zero quaternion; such a frame changes nothing.
+  PushResult push(double timestamp, const TrackedPose& head, const TrackedPose& left_wrist,
+                  const TrackedPose& right_wrist);
+  // False until the first model frame exists.
+  bool latest(BodyPose& body) const;
+  void reset();
+
+  // The model's skeleton in the caller's convention: parents and rest offsets (metres).
+  std::vector<int> skeleton_parents() const;
+  std::vector<std::array<float, 3>> skeleton_offsets() const;
+  static const std::array<const char*, 22>& joint_names();
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace sage

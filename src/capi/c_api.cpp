@@ -1,0 +1,185 @@
+// The C ABI over sage::Tracker: every exception stops here and becomes a status code plus a
+// per-thread message.
+#include <c10/util/Exception.h>
+
+#include <cstring>
+#include <exception>
+#include <memory>
+#include <string>
+
+#include "sage/error.h"
+#include "sage/sage.h"
+#include "sage/tracker.h"
+
+struct sage_tracker {
+  std::unique_ptr<sage::Tracker> tracker;
+};
+
+namespace {
+
+thread_local std::string last_error;
+
+sage_status set_error(sage_status status, const std::string& message) {
+  last_error = message;
+  return status;
+}
+
+// Model-file problems get their own codes so engines can tell users what to do.
+sage_status classify(const std::string& message) {
+  if (message.find("format version") != std::string::npos) return SAGE_ERROR_MODEL_VERSION;
+  if (message.find("no such file") != std::string::npos ||
+      message.find("not a sage model file") != std::string::npos ||
+      message.find("is a directory") != std::string::npos ||
+      message.find("cannot open") != std::string::npos)
+    return SAGE_ERROR_FILE;
+  return SAGE_ERROR_INVALID_ARGUMENT;
+}
+
+template <typename F>
+sage_status guarded(F&& body) {
+  try {
+    return body();
+  } catch (const sage::Error& e) {
+    return set_error(classify(e.what()), e.what());
+  } catch (const c10::Error& e) {
+    return set_error(SAGE_ERROR_INTERNAL, e.what_without_backtrace());
+  } catch (const std::exception& e) {
+    return set_error(SAGE_ERROR_INTERNAL, e.what());
+  } catch (...) {
+    return set_error(SAGE_ERROR_INTERNAL, "unknown error");
+  }
+}
+
+sage::TrackedPose to_pose(const sage_pose& p) {
+  sage::TrackedPose pose;
+  std::memcpy(pose.position.data(), p.position, sizeof p.position);
+  std::memcpy(pose.rotation.data(), p.rotation, sizeof p.rotation);
+  pose.valid = p.valid != 0;
+  return pose;
+}
+
+}  // namespace
+
+extern "C" {
+
+const char* sage_version(void) { return SAGE_VERSION; }
+
+void sage_options_default(sage_options* options) {
+  if (!options) return;
+  std::memset(options, 0, sizeof *options);
+  options->device = "cpu";
+  options->world = SAGE_WORLD_AMASS;
+  options->use_refiner = 1;
+  options->max_gap_seconds = 0.5f;
+}
+
+sage_status sage_tracker_create(const char* model_path, const sage_options* options,
+                                sage_tracker** out_tracker) {
+  if (!out_tracker) return set_error(SAGE_ERROR_INVALID_ARGUMENT, "out_tracker is NULL");
+  *out_tracker = nullptr;
+  if (!model_path) return set_error(SAGE_ERROR_INVALID_ARGUMENT, "model_path is NULL");
+  return guarded([&] {
+    sage_options defaults;
+    sage_options_default(&defaults);
+    const sage_options& o = options ? *options : defaults;
+    if (o.world < SAGE_WORLD_AMASS || o.world > SAGE_WORLD_UNITY)
+      return set_error(SAGE_ERROR_INVALID_ARGUMENT, "options.world: expected 0 (AMASS), 1 (OpenXR) or 2 (Unity)");
+    sage::TrackerOptions to;
+    to.device = o.device ? o.device : "cpu";
+    to.threads = o.threads;
+    to.frame = static_cast<sage::WorldConvention>(o.world);
+    to.diffusion_steps = o.diffusion_steps;
+    to.refiner = o.use_refiner != 0;
+    to.init_noise_sigma = o.init_noise_sigma;
+    to.seed = o.seed;
+    to.max_gap_seconds = o.max_gap_seconds > 0 ? o.max_gap_seconds : 0.5;
+    if (o.skeleton_path) to.skeleton_path = o.skeleton_path;
+    auto handle = std::make_unique<sage_tracker>();
+    handle->tracker = std::make_unique<sage::Tracker>(model_path, to);
+    *out_tracker = handle.release();
+    return SAGE_OK;
+  });
+}
+
+void sage_tracker_destroy(sage_tracker* tracker) { delete tracker; }
+
+sage_status sage_tracker_push(sage_tracker* tracker, double timestamp, const sage_pose* head,
+                              const sage_pose* left_wrist, const sage_pose* right_wrist) {
+  if (!tracker) return set_error(SAGE_ERROR_INVALID_ARGUMENT, "tracker is NULL");
+  if (!head || !left_wrist || !right_wrist)
+    return set_error(SAGE_ERROR_INVALID_ARGUMENT, "a pose pointer is NULL");
+  return guarded([&] {
+    switch (tracker->tracker->push(timestamp, to_pose(*head), to_pose(*left_wrist),
+                                   to_pose(*right_wrist))) {
+      case sage::PushResult::Accepted: return SAGE_OK;
+      case sage::PushResult::Buffered: return SAGE_BUFFERED;
+      case sage::PushResult::IgnoredStale: return SAGE_IGNORED_STALE;
+      case sage::PushResult::Restarted: return SAGE_RESTARTED;
+    }
+    return SAGE_OK;
+  });
+}
+
+sage_status sage_tracker_get_body(sage_tracker* tracker, sage_body* out_body) {
+  if (!tracker || !out_body) return set_error(SAGE_ERROR_INVALID_ARGUMENT, "NULL argument");
+  return guarded([&] {
+    sage::BodyPose body;
+    if (!tracker->tracker->latest(body))
+      return set_error(SAGE_ERROR_NOT_READY, "no body yet: push poses first");
+    out_body->timestamp = body.timestamp;
+    out_body->frame_index = body.frame_index;
+    for (int j = 0; j < SAGE_NUM_JOINTS; ++j) {
+      std::memcpy(out_body->local_rotations[j], body.local_rotations[j].data(), 4 * sizeof(float));
+      std::memcpy(out_body->joint_positions[j], body.joint_positions[j].data(), 3 * sizeof(float));
+    }
+    std::memcpy(out_body->root_position, body.root_position.data(), 3 * sizeof(float));
+    std::memcpy(out_body->root_rotation, body.root_rotation.data(), 4 * sizeof(float));
+    return SAGE_OK;
+  });
+}
+
+sage_status sage_tracker_reset(sage_tracker* tracker) {
+  if (!tracker) return set_error(SAGE_ERROR_INVALID_ARGUMENT, "tracker is NULL");
+  return guarded([&] {
+    tracker->tracker->reset();
+    return SAGE_OK;
+  });
+}
+
+sage_status sage_tracker_get_skeleton(sage_tracker* tracker, int32_t* parents, float* offsets) {
+  if (!tracker || !parents || !offsets)
+    return set_error(SAGE_ERROR_INVALID_ARGUMENT, "NULL argument");
+  return guarded([&] {
+    auto p = tracker->tracker->skeleton_parents();
+    auto o = tracker->tracker->skeleton_offsets();
+    for (int j = 0; j < SAGE_NUM_JOINTS; ++j) {
+      parents[j] = p[j];
+      for (int k = 0; k < 3; ++k) offsets[j * 3 + k] = o[j][k];
+    }
+    return SAGE_OK;
+  });
+}
+
+const char* sage_joint_name(int32_t joint) {
+  if (joint < 0 || joint >= SAGE_NUM_JOINTS) return nullptr;
+  return sage::Tracker::joint_names()[joint];
+}
+
+const char* sage_status_string(sage_status status) {
+  switch (status) {
+    case SAGE_OK: return "ok";
+    case SAGE_BUFFERED: return "buffered";
+    case SAGE_IGNORED_STALE: return "ignored: timestamp not after the previous push";
+    case SAGE_RESTARTED: return "restarted after a tracking gap";
+    case SAGE_ERROR_INVALID_ARGUMENT: return "invalid argument";
+    case SAGE_ERROR_FILE: return "model file missing or unreadable";
+    case SAGE_ERROR_MODEL_VERSION: return "model file of another format version";
+    case SAGE_ERROR_NOT_READY: return "no body yet";
+    case SAGE_ERROR_INTERNAL: return "internal error";
+  }
+  return "unknown status";
+}
+
+const char* sage_last_error(void) { return last_error.c_str(); }
+
+}  // extern "C"

@@ -1,0 +1,327 @@
+// The streaming tracker and its C API: streaming equals whole-sequence inference, resampling,
+// robustness to bad timestamps, tracking loss and gaps, conventions, and the C error paths.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <cmath>
+#include <limits>
+
+#include "../model/model_test_util.h"
+#include "data/features.h"
+#include "eval/export.h"
+#include "geometry/rotation.h"
+#include "geometry/skeleton.h"
+#include "io/model_file.h"
+#include "io/npy.h"
+#include "io/recording.h"
+#include "model/model_loading.h"
+#include "sage/error.h"
+#include "sage/sage.h"
+#include "sage/tracker.h"
+#include "test_util.h"
+
+namespace {
+
+using sage::test::TempDir;
+
+at::Tensor test_offsets() {
+  torch::manual_seed(3);
+  at::Tensor offsets = torch::randn({22, 3}, torch::kDouble) * 0.1;
+  offsets[0] = torch::tensor({0.0, 0.0, 0.9}, torch::kDouble);
+  return offsets;
+}
+
+std::string make_model(const TempDir& dir) {
+  sage::model::SageModel model(sage::test::tiny_model_config());
+  sage::test::randomize_weights(*model, 11);
+  nlohmann::json meta;
+  at::Tensor offsets = test_offsets();
+  for (int j = 0; j < 22; ++j)
+    meta["skeleton_offsets"].push_back({offsets[j][0].item<double>(), offsets[j][1].item<double>(),
+                                        offsets[j][2].item<double>()});
+  std::string path = dir.file("tiny.sage");
+  sage::io::save_model_file(path, sage::model::model_file_of(*model, meta.dump()));
+  return path;
+}
+
+// Observed joints (head, lwrist, rwrist) of a smooth synthetic motion at 60 fps, AMASS frame.
+struct Motion {
+  at::Tensor rotations;  // (T,3,3,3)
+  at::Tensor positions;  // (T,3,3)
+};
+
+Motion synthetic_motion(int64_t frames) {
+  at::Tensor t = torch::arange(frames, torch::kDouble) / 60.0;
+  at::Tensor aa = torch::zeros({frames, 3, 3}, torch::kDouble);
+  aa.select(2, 2) = 0.4 * torch::sin(2.0 * t).unsqueeze(1) + torch::tensor({0.0, 0.3, -0.3}, torch::kDouble);
+  aa.select(2, 0) = 0.2 * torch::cos(3.0 * t).unsqueeze(1);
+  at::Tensor pos = torch::zeros({frames, 3, 3}, torch::kDouble);
+  pos.select(2, 0) = 0.1 * torch::sin(t).unsqueeze(1) + torch::tensor({0.0, 0.2, -0.2}, torch::kDouble);
+  pos.select(2, 1) = 0.3 * t.unsqueeze(1);
+  pos.select(2, 2) = torch::tensor({1.6, 1.0, 1.0}, torch::kDouble) + 0.05 * torch::cos(4.0 * t).unsqueeze(1);
+  return {sage::geo::axis_angle_to_matrix(aa), pos};
+}
+
+sage::TrackedPose pose_of(const at::Tensor& R, const at::Tensor& p) {
+  at::Tensor q = sage::geo::matrix_to_quaternion(R).to(torch::kDouble);
+  sage::TrackedPose pose;
+  for (int k = 0; k < 3; ++k) pose.position[k] = float(p[k].item<double>());
+  pose.rotation = {float(q[1].item<double>()), float(q[2].item<double>()),
+                   float(q[3].item<double>()), float(q[0].item<double>())};
+  return pose;
+}
+
+sage::PushResult push_frame(sage::Tracker& tracker, double time, const Motion& m, int64_t i) {
+  return tracker.push(time, pose_of(m.rotations[i][0], m.positions[i][0]),
+                      pose_of(m.rotations[i][1], m.positions[i][1]),
+                      pose_of(m.rotations[i][2], m.positions[i][2]));
+}
+
+double body_distance(const sage::BodyPose& a, const sage::BodyPose& b) {
+  double worst = 0;
+  for (int j = 0; j < 22; ++j)
+    for (int k = 0; k < 3; ++k)
+      worst = std::max(worst, double(std::abs(a.joint_positions[j][k] - b.joint_positions[j][k])));
+  return worst;
+}
+
+// Joint positions the whole-sequence pipeline gives, placed as evaluation places them.
+at::Tensor whole_sequence_positions(const std::string& model_path, const Motion& m) {
+  auto model = sage::model::load_sage_model(model_path, torch::kCPU);
+  // The model file rounds the synthetic poses through float32 quaternions like the tracker does.
+  at::Tensor R = sage::geo::quaternion_to_matrix(
+      sage::geo::matrix_to_quaternion(m.rotations).to(torch::kFloat).to(torch::kDouble));
+  at::Tensor P = m.positions.to(torch::kFloat).to(torch::kDouble);
+  at::Tensor sparse = sage::data::sparse_features(R, P).to(torch::kFloat);
+  sage::model::InferenceOptions options;
+  options.init_noise_sigma = 0.0;
+  at::Tensor motion = model->infer_sequence(sparse, options);
+  sage::geo::Skeleton skeleton;
+  for (const char* name : sage::geo::smpl::kJointNames) skeleton.names.emplace_back(name);
+  skeleton.parents.assign(sage::geo::smpl::kParents.begin(), sage::geo::smpl::kParents.end());
+  skeleton.offsets = test_offsets();
+  return sage::eval::place_motion(motion, P.select(1, 0), skeleton).positions;
+}
+
+TEST(Tracker, StreamingEqualsWholeSequenceInference) {
+  TempDir dir;
+  std::string path = make_model(dir);
+  Motion m = synthetic_motion(45);
+  at::Tensor expected = whole_sequence_positions(path, m);
+  sage::Tracker tracker(path);
+  for (int64_t i = 0; i < 45; ++i) {
+    EXPECT_EQ(push_frame(tracker, 10.0 + i / 60.0, m, i), sage::PushResult::Accepted);
+    sage::BodyPose body;
+    ASSERT_TRUE(tracker.latest(body));
+    EXPECT_EQ(body.frame_index, i);
+    for (int j = 0; j < 22; ++j)
+      for (int k = 0; k < 3; ++k)
+        ASSERT_NEAR(body.joint_positions[j][k], expected[i][j][k].item<double>(), 1e-4)
+            << "frame " << i << " joint " << j;
+  }
+}
+
+TEST(Tracker, ThirtyFpsPushesFillTheSixtyFpsGrid) {
+  TempDir dir;
+  sage::Tracker tracker(make_model(dir));
+  Motion m = synthetic_motion(20);
+  sage::BodyPose body;
+  EXPECT_FALSE(tracker.latest(body));
+  for (int64_t i = 0; i < 10; ++i) push_frame(tracker, i / 30.0, m, 2 * i);
+  ASSERT_TRUE(tracker.latest(body));
+  EXPECT_EQ(body.frame_index, 18);  // ticks 0..18 at 60 fps up to t = 9/30
+  EXPECT_NEAR(body.timestamp, 9 / 30.0, 1e-9);
+  // A push between ticks produces nothing new yet.
+  EXPECT_EQ(push_frame(tracker, 9 / 30.0 + 0.005, m, 19), sage::PushResult::Buffered);
+}
+
+TEST(Tracker, StaleTimestampsAreIgnoredAndChangeNothing) {
+  TempDir dir;
+  sage::Tracker tracker(make_model(dir));
+  Motion m = synthetic_motion(5);
+  push_frame(tracker, 1.0, m, 0);
+  push_frame(tracker, 1.0 + 1 / 60.0, m, 1);
+  sage::BodyPose before, after;
+  tracker.latest(before);
+  EXPECT_EQ(push_frame(tracker, 1.0 + 1 / 60.0, m, 4), sage::PushResult::IgnoredStale);
+  EXPECT_EQ(push_frame(tracker, 0.5, m, 4), sage::PushResult::IgnoredStale);
+  tracker.latest(after);
+  EXPECT_EQ(after.frame_index, before.frame_index);
+  EXPECT_EQ(body_distance(before, after), 0.0);
+}
+
+TEST(Tracker, LostDeviceHoldsItsLastPose) {
+  TempDir dir;
+  std::string path = make_model(dir);
+  sage::Tracker lost(path), held(path);
+  Motion m = synthetic_motion(6);
+  for (int64_t i = 0; i < 6; ++i) {
+    double t = i / 60.0;
+    push_frame(held, t, m, i);
+    auto left = pose_of(m.rotations[i][1], m.positions[i][1]);
+    if (i >= 3) {
+      left = pose_of(m.rotations[2][1], m.positions[2][1]);
+      left.valid = false;
+      left.position = {std::numeric_limits<float>::quiet_NaN(), 0, 0};  // ignored when invalid
+    }
+    lost.push(t, pose_of(m.rotations[i][0], m.positions[i][0]), left,
+              pose_of(m.rotations[i][2], m.positions[i][2]));
+  }
+  sage::Tracker reference(path);
+  for (int64_t i = 0; i < 6; ++i) {
+    int64_t li = i >= 3 ? 2 : i;
+    reference.push(i / 60.0, pose_of(m.rotations[i][0], m.positions[i][0]),
+                   pose_of(m.rotations[li][1], m.positions[li][1]),
+                   pose_of(m.rotations[i][2], m.positions[i][2]));
+  }
+  sage::BodyPose a, b, c;
+  lost.latest(a);
+  reference.latest(b);
+  held.latest(c);
+  EXPECT_LT(body_distance(a, b), 1e-6);
+  EXPECT_GT(body_distance(a, c), 1e-4);  // holding really changed the input
+}
+
+TEST(Tracker, LongGapRestartsTheHistory) {
+  TempDir dir;
+  std::string path = make_model(dir);
+  sage::Tracker tracker(path), fresh(path);
+  Motion m = synthetic_motion(10);
+  for (int64_t i = 0; i < 5; ++i) push_frame(tracker, i / 60.0, m, i);
+  EXPECT_EQ(push_frame(tracker, 3.0, m, 9), sage::PushResult::Restarted);
+  push_frame(fresh, 7.0, m, 9);
+  sage::BodyPose a, b;
+  tracker.latest(a);
+  fresh.latest(b);
+  EXPECT_LT(body_distance(a, b), 1e-6);
+  EXPECT_EQ(a.frame_index, 5);
+}
+
+TEST(Tracker, ResetForgetsEverything) {
+  TempDir dir;
+  std::string path = make_model(dir);
+  sage::Tracker tracker(path), fresh(path);
+  Motion m = synthetic_motion(6);
+  for (int64_t i = 0; i < 6; ++i) push_frame(tracker, i / 60.0, m, i);
+  tracker.reset();
+  sage::BodyPose a, b;
+  EXPECT_FALSE(tracker.latest(a));
+  push_frame(tracker, 0.0, m, 3);
+  push_frame(fresh, 0.0, m, 3);
+  tracker.latest(a);
+  fresh.latest(b);
+  EXPECT_EQ(a.frame_index, 0);
+  EXPECT_LT(body_distance(a, b), 1e-6);
+}
+
+TEST(Tracker, OpenXRInputGivesTheAmassBodyInOpenXRAxes) {
+  TempDir dir;
+  std::string path = make_model(dir);
+  sage::TrackerOptions xr_options;
+  xr_options.frame = sage::WorldConvention::OpenXR;
+  sage::Tracker amass(path), xr(path, xr_options);
+  Motion m = synthetic_motion(8);
+  at::Tensor xr_rot = sage::io::rotation_from_amass(m.rotations, sage::io::TrackerFrame::OpenXR);
+  at::Tensor xr_pos = sage::io::position_from_amass(m.positions, sage::io::TrackerFrame::OpenXR);
+  for (int64_t i = 0; i < 8; ++i) {
+    push_frame(amass, i / 60.0, m, i);
+    xr.push(i / 60.0, pose_of(xr_rot[i][0], xr_pos[i][0]), pose_of(xr_rot[i][1], xr_pos[i][1]),
+            pose_of(xr_rot[i][2], xr_pos[i][2]));
+  }
+  sage::BodyPose a, x;
+  amass.latest(a);
+  xr.latest(x);
+  for (int j = 0; j < 22; ++j) {
+    // OpenXR (x, y, z) = AMASS (x, z, -y).
+    EXPECT_NEAR(x.joint_positions[j][0], a.joint_positions[j][0], 1e-4);
+    EXPECT_NEAR(x.joint_positions[j][1], a.joint_positions[j][2], 1e-4);
+    EXPECT_NEAR(x.joint_positions[j][2], -a.joint_positions[j][1], 1e-4);
+  }
+}
+
+TEST(Tracker, NonFiniteInputIsRejectedWithItsName) {
+  TempDir dir;
+  sage::Tracker tracker(make_model(dir));
+  Motion m = synthetic_motion(2);
+  auto head = pose_of(m.rotations[0][0], m.positions[0][0]);
+  head.position[1] = std::numeric_limits<float>::infinity();
+  auto wrist = pose_of(m.rotations[0][1], m.positions[0][1]);
+  try {
+    tracker.push(0.0, head, wrist, wrist);
+    FAIL() << "expected sage::Error";
+  } catch (const sage::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("head"), std::string::npos) << e.what();
+  }
+  sage::BodyPose body;
+  EXPECT_FALSE(tracker.latest(body));
+}
+
+TEST(CApi, ErrorPathsGiveCodesAndMessages) {
+  TempDir dir;
+  sage_tracker* tracker = reinterpret_cast<sage_tracker*>(0x1);
+  EXPECT_EQ(sage_tracker_create(dir.file("missing.sage").c_str(), nullptr, &tracker), SAGE_ERROR_FILE);
+  EXPECT_EQ(tracker, nullptr);
+  EXPECT_NE(std::string(sage_last_error()).find("missing.sage"), std::string::npos);
+
+  std::string future = dir.file("future.sage");
+  sage::io::write_npz(future, {{"format_version", torch::tensor(int64_t(99))}},
+                      {{"format", "sage-model"}, {"config", "{}"}, {"meta", "{}"}});
+  EXPECT_EQ(sage_tracker_create(future.c_str(), nullptr, &tracker), SAGE_ERROR_MODEL_VERSION);
+  EXPECT_NE(std::string(sage_last_error()).find("version"), std::string::npos);
+
+  EXPECT_EQ(sage_tracker_create(nullptr, nullptr, &tracker), SAGE_ERROR_INVALID_ARGUMENT);
+  EXPECT_EQ(sage_tracker_push(nullptr, 0, nullptr, nullptr, nullptr), SAGE_ERROR_INVALID_ARGUMENT);
+
+  std::string path = make_model(dir);
+  sage_options options;
+  sage_options_default(&options);
+  options.world = 7;
+  EXPECT_EQ(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_ERROR_INVALID_ARGUMENT);
+  sage_options_default(&options);
+  ASSERT_EQ(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_OK) << sage_last_error();
+  sage_body body;
+  EXPECT_EQ(sage_tracker_get_body(tracker, &body), SAGE_ERROR_NOT_READY);
+  sage_pose pose = {{0, 0, 1.6f}, {0, 0, 0, 0}, 1};  // zero quaternion
+  EXPECT_EQ(sage_tracker_push(tracker, 0, &pose, &pose, &pose), SAGE_ERROR_INVALID_ARGUMENT);
+  EXPECT_NE(std::string(sage_last_error()).find("zero quaternion"), std::string::npos);
+  sage_tracker_destroy(tracker);
+}
+
+TEST(CApi, MatchesTheCppTracker) {
+  TempDir dir;
+  std::string path = make_model(dir);
+  sage::Tracker cpp(path);
+  sage_tracker* c = nullptr;
+  ASSERT_EQ(sage_tracker_create(path.c_str(), nullptr, &c), SAGE_OK) << sage_last_error();
+  Motion m = synthetic_motion(4);
+  for (int64_t i = 0; i < 4; ++i) {
+    push_frame(cpp, i / 60.0, m, i);
+    sage_pose poses[3];
+    for (int d = 0; d < 3; ++d) {
+      auto p = pose_of(m.rotations[i][d], m.positions[i][d]);
+      for (int k = 0; k < 3; ++k) poses[d].position[k] = p.position[k];
+      for (int k = 0; k < 4; ++k) poses[d].rotation[k] = p.rotation[k];
+      poses[d].valid = 1;
+    }
+    EXPECT_EQ(sage_tracker_push(c, i / 60.0, &poses[0], &poses[1], &poses[2]), SAGE_OK);
+  }
+  EXPECT_EQ(sage_tracker_push(c, 0.0, nullptr, nullptr, nullptr), SAGE_ERROR_INVALID_ARGUMENT);
+  sage::BodyPose expected;
+  cpp.latest(expected);
+  sage_body body;
+  ASSERT_EQ(sage_tracker_get_body(c, &body), SAGE_OK);
+  EXPECT_EQ(body.frame_index, expected.frame_index);
+  for (int j = 0; j < 22; ++j)
+    for (int k = 0; k < 3; ++k) EXPECT_EQ(body.joint_positions[j][k], expected.joint_positions[j][k]);
+  int32_t parents[22];
+  float offsets[66];
+  ASSERT_EQ(sage_tracker_get_skeleton(c, parents, offsets), SAGE_OK);
+  EXPECT_EQ(parents[0], -1);
+  EXPECT_EQ(parents[15], 12);
+  EXPECT_NEAR(offsets[2], 0.9f, 1e-6);
+  EXPECT_STREQ(sage_joint_name(15), "head");
+  EXPECT_EQ(sage_joint_name(22), nullptr);
+  sage_tracker_destroy(c);
+}
+
+}  // namespace
