@@ -264,15 +264,16 @@ PrepareReport run_jobs(std::vector<Job> jobs, const Converter& convert, const st
   return report;
 }
 
-std::vector<std::string> read_list_file(const std::string& path) {
-  std::vector<std::string> lines;
+// Non-empty, non-comment lines of a list file with their 1-based line numbers.
+std::vector<std::pair<int, std::string>> read_list_file(const std::string& path) {
+  std::vector<std::pair<int, std::string>> lines;
   std::istringstream in(read_file(path));
   std::string line;
-  while (std::getline(in, line)) {
+  for (int number = 1; std::getline(in, line); ++number) {
     auto begin = line.find_first_not_of(" \t\r");
     if (begin == std::string::npos || line[begin] == '#') continue;
     auto end = line.find_last_not_of(" \t\r");
-    lines.push_back(line.substr(begin, end - begin + 1));
+    lines.emplace_back(number, line.substr(begin, end - begin + 1));
   }
   return lines;
 }
@@ -329,16 +330,15 @@ std::vector<Job> amass_jobs(const AmassOptions& options, int64_t& excluded) {
          })) {
       ++lists;
       const std::string split = ends_with(lower(list), "_train.txt") ? "train" : "test";
-      const auto entries = read_list_file(list);
-      for (size_t i = 0; i < entries.size(); ++i) {
-        auto path = (fs::path(options.root) / entries[i]).string();
+      for (const auto& [line, entry] : read_list_file(list)) {
+        auto path = (fs::path(options.root) / entry).string();
         std::error_code ec;
         if (fs::is_regular_file(path, ec)) {
           add(path, split);
         } else {
           Job job;
           job.source = path;
-          job.skip = "listed in " + list + " line " + std::to_string(i + 1) + ", not found";
+          job.skip = "listed in " + list + " line " + std::to_string(line) + ", not found";
           jobs.push_back(job);
         }
       }
