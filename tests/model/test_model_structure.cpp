@@ -1,0 +1,142 @@
+// The assembled model against the released checkpoints' tensor list, and the presets.
+#include <gtest/gtest.h>
+
+#include <fstream>
+#include <map>
+#include <sstream>
+
+#include "io/model_file.h"
+#include "model/config.h"
+#include "model/model_loading.h"
+#include "model/sage_model.h"
+#include "sage/error.h"
+#include "model_test_util.h"
+#include "test_util.h"
+
+namespace sm = sage::model;
+
+namespace {
+
+struct TsvEntry {
+  std::vector<int64_t> shape;
+  bool buffer = false;
+};
+
+// Lines "module<TAB>key<TAB>(a, b)<TAB>param|buffer"; '#' lines are comments.
+std::map<std::string, TsvEntry> read_official_tsv(const std::string& path) {
+  std::map<std::string, TsvEntry> out;
+  std::ifstream in(path);
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.empty() || line[0] == '#') continue;
+    std::istringstream fields(line);
+    std::string module, key, shape, kind;
+    std::getline(fields, module, '\t');
+    std::getline(fields, key, '\t');
+    std::getline(fields, shape, '\t');
+    std::getline(fields, kind, '\t');
+    TsvEntry entry;
+    entry.buffer = kind == "buffer";
+    for (char& c : shape)
+      if (c == '(' || c == ')' || c == ',') c = ' ';
+    std::istringstream dims(shape);
+    int64_t d;
+    while (dims >> d) entry.shape.push_back(d);
+    out[module + "." + key] = entry;
+  }
+  return out;
+}
+
+}  // namespace
+
+TEST(ModelStructure, FullPresetMatchesOfficialStateDict) {
+  const std::string tsv = std::string(SAGE_SHARED_DIR) + "/reference/sage_official_state_dict.tsv";
+  if (!std::ifstream(tsv)) GTEST_SKIP() << tsv << " not available";
+  auto official = read_official_tsv(tsv);
+  ASSERT_EQ(official.size(), 692u);
+
+  sm::SageModel model(sm::load_model_config("sage"));
+  std::map<std::string, TsvEntry> ours;
+  int64_t parameters = 0;
+  for (const auto& p : model->named_parameters()) {
+    ours[p.key()] = {p.value().sizes().vec(), false};
+    parameters += p.value().numel();
+  }
+  for (const auto& b : model->named_buffers()) ours[b.key()] = {b.value().sizes().vec(), true};
+
+  EXPECT_EQ(parameters, 137345864);
+  for (const auto& [name, entry] : official) {
+    auto it = ours.find(name);
+    if (it == ours.end()) {
+      ADD_FAILURE() << "missing " << name;
+      continue;
+    }
+    EXPECT_EQ(it->second.shape, entry.shape) << name;
+    EXPECT_EQ(it->second.buffer, entry.buffer) << name;
+  }
+  for (const auto& [name, entry] : ours) EXPECT_TRUE(official.count(name)) << "extra " << name;
+}
+
+TEST(ModelConfig, PresetsRoundTripAndValidate) {
+  for (const char* name : {"sage", "sage-small"}) {
+    sm::ModelConfig config = sm::load_model_config(name);
+    EXPECT_EQ(config.name, name);
+    EXPECT_FALSE(config.description.empty());
+    sm::ModelConfig again = sm::parse_model_config(sm::model_config_document(config), "doc");
+    EXPECT_EQ(sm::model_config_to_json(again), sm::model_config_to_json(config));
+  }
+  // The released preset is the defaults.
+  EXPECT_EQ(sm::model_config_to_json(sm::load_model_config("sage")),
+            sm::model_config_to_json(sm::ModelConfig{}));
+  // The size its description states.
+  sm::SageModel small(sm::load_model_config("sage-small"));
+  int64_t parameters = 0;
+  for (const auto& p : small->parameters()) parameters += p.numel();
+  EXPECT_EQ(parameters, 13823944);
+  // A bare "model" object and a path are accepted; "train" is ignored.
+  EXPECT_EQ(sm::parse_model_config(R"({"window": 10})", "x").window, 10);
+  EXPECT_EQ(sm::parse_model_config(R"({"model": {}, "train": {"lr": 1}})", "x").window, 20);
+  EXPECT_EQ(sm::load_model_config(sm::find_preset("sage-small")).name, "sage-small");
+}
+
+TEST(ModelConfig, RejectsBadFieldsWithTheirName) {
+  auto message = [](const std::string& text) {
+    try {
+      sm::parse_model_config(text, "cfg.json");
+    } catch (const sage::Error& e) {
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  EXPECT_NE(message(R"({"model": {"vqvae": {"widht": 3}}})").find("model.vqvae.widht\": unknown field"),
+            std::string::npos);
+  EXPECT_NE(message(R"({"model": {"vqvae": {"heads": "4"}}})").find("model.vqvae.heads"),
+            std::string::npos);
+  EXPECT_NE(message(R"({"model": {"window": 7}})").find("model.window"), std::string::npos);
+  EXPECT_NE(message(R"({"model": {"vqvae": {"latent_dim": 100}}})").find("cfg.json"),
+            std::string::npos);
+  EXPECT_NE(message("{oops").find("invalid JSON"), std::string::npos);
+  EXPECT_THROW(sm::find_preset("no-such-preset"), sage::Error);
+}
+
+TEST(ModelLoading, ModelFileRoundTripGivesTheSameModel) {
+  sm::SageModel model(sage::test::tiny_model_config());
+  sage::test::randomize_weights(*model, 4);
+  model->eval();
+  sage::test::TempDir dir;
+  const std::string path = dir.file("tiny.sage");
+  sage::io::save_model_file(path, sm::model_file_of(*model, R"({"source": "test"})"));
+  sm::SageModel loaded = sm::load_sage_model(path, torch::kCPU);
+  EXPECT_FALSE(loaded->is_training());
+  EXPECT_EQ(sm::model_config_to_json(loaded->config()), sm::model_config_to_json(model->config()));
+  sm::InferenceOptions options;
+  options.init_noise_sigma = 0.0;
+  torch::Tensor sparse = torch::randn({5, 54});
+  EXPECT_TRUE(torch::equal(loaded->infer_sequence(sparse, options),
+                           model->infer_sequence(sparse, options)));
+
+  // A file whose tensors do not fit its configuration fails clearly.
+  sage::io::ModelFile wrong = sm::model_file_of(*model);
+  wrong.config_json = sm::model_config_document(sm::load_model_config("sage-small"));
+  EXPECT_THROW(sm::sage_model_from_file(wrong, torch::kCPU, "wrong.sage"), sage::Error);
+}
