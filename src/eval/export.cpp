@@ -3,11 +3,14 @@
 #include <algorithm>
 #include <cctype>
 
+#include "data/features.h"
 #include "eval/metrics.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
+#include "io/body_model.h"
 #include "io/bvh.h"
 #include "io/npy.h"
+#include "io/recording.h"
 #include "sage/error.h"
 
 namespace sage::eval {
@@ -49,6 +52,35 @@ PlacedMotion place_motion(const at::Tensor& rotation_6d, const at::Tensor& head_
   return m;
 }
 
+geo::Skeleton read_skeleton(const std::string& path) {
+  auto npz = io::read_npz(path);
+  if (!io::npz_has(npz, "skeleton_offsets")) {
+    if (io::npz_has(npz, "J_regressor") && io::npz_has(npz, "v_template"))
+      return io::load_body_model(path).body_skeleton();
+    fail(path, "expected skeleton_parents and skeleton_offsets (a prepared sequence or an "
+               "exported motion) or an SMPL body model (J_regressor, v_template)");
+  }
+  const auto& parents = io::npz_get(npz, "skeleton_parents", path);
+  const auto& offsets = io::npz_get(npz, "skeleton_offsets", path);
+  if (parents.is_string() || offsets.is_string())
+    fail(path, "skeleton_parents and skeleton_offsets must be numeric arrays");
+  auto p = parents.tensor.to(at::kLong).contiguous();
+  if (p.numel() != geo::smpl::kNumJoints)
+    fail(path + "[skeleton_parents]",
+         "expected the 22-joint SMPL body, got " + std::to_string(p.numel()) + " joints");
+  geo::Skeleton skeleton;
+  skeleton.parents.assign(p.data_ptr<int64_t>(), p.data_ptr<int64_t>() + p.numel());
+  skeleton.offsets = offsets.tensor.to(at::kDouble);
+  skeleton.names.assign(geo::smpl::kJointNames.begin(), geo::smpl::kJointNames.end());
+  skeleton.validate(path);
+  return skeleton;
+}
+
+at::Tensor head_positions_from_sparse(const at::Tensor& sparse) {
+  // joint-major per joint: [rot 6, drot 6, position 3, position change 3]; the head is first
+  return data::sparse_to_joint_major(sparse).select(-2, 0).narrow(-1, 12, 3);
+}
+
 at::Tensor z_up_to_y_up() {
   return at::tensor({1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0}, at::kDouble).view({3, 3});
 }
@@ -82,6 +114,47 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d,
   rotations.select(1, 0).copy_(at::matmul(to_y_up, rotations.select(1, 0)));
   auto root = at::matmul(motion.positions.select(1, 0), to_y_up.t());
   io::write_bvh(path, skeleton, rotations, root, fps);
+}
+
+void write_prediction(const std::string& path, const at::Tensor& rotation_6d,
+                      const at::Tensor& head_positions, const std::string& skeleton_path,
+                      double fps) {
+  if (motion_format_for(path) == MotionFormat::Npy) {
+    write_motion(path, rotation_6d, head_positions, geo::Skeleton(), fps);
+    return;
+  }
+  if (skeleton_path.empty())
+    fail(path, ".npz and .bvh outputs place the body on a skeleton: give --skeleton (a prepared "
+               "sequence, an exported motion or an SMPL body model .npz)");
+  write_motion(path, rotation_6d, head_positions, read_skeleton(skeleton_path), fps);
+}
+
+SparseInput read_sparse_input(const std::string& path, const std::string& frame, int64_t window) {
+  SparseInput input;
+  const std::string ext = lower_extension(path);
+  if (ext == ".csv" || ext == ".json") {
+    io::RecordingOptions options;
+    if (!frame.empty()) options.frame = io::parse_tracker_frame(frame, "--frame");
+    options.window = window;
+    auto recording = io::read_recording(path, options);
+    input.sparse = data::sparse_features(recording.rotations, recording.positions).to(at::kFloat);
+    input.head_positions = recording.positions.select(1, 0);
+    input.fps = recording.fps;
+    input.warnings = std::move(recording.warnings);
+    return input;
+  }
+  if (!frame.empty())
+    fail(path, "--frame applies to tracker recordings (.csv, .json), not to sparse features");
+  auto value = io::read_npy(path);
+  if (value.is_string() || value.tensor.dim() != 2 || value.tensor.size(1) != data::kSparseFeatures ||
+      !value.tensor.is_floating_point())
+    fail(path, "expected a float array of shape (T," + std::to_string(data::kSparseFeatures) +
+                   ") (sparse input, feature-major) or a .csv/.json recording, got dtype " +
+                   value.dtype);
+  if (value.tensor.size(0) == 0) fail(path, "the sequence has no frames");
+  input.sparse = value.tensor.to(at::kFloat);
+  input.head_positions = head_positions_from_sparse(value.tensor.to(at::kDouble));
+  return input;
 }
 
 }  // namespace sage::eval

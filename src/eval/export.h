@@ -10,6 +10,7 @@
 #include <ATen/ATen.h>
 
 #include <string>
+#include <vector>
 
 #include "geometry/skeleton.h"
 
@@ -31,6 +32,14 @@ struct PlacedMotion {
 PlacedMotion place_motion(const at::Tensor& rotation_6d, const at::Tensor& head_positions,
                           const geo::Skeleton& skeleton);
 
+// The skeleton to place a prediction on, from an npz with skeleton_parents and skeleton_offsets
+// (a prepared sequence, or a motion this module wrote) or an SMPL/SMPL-H body model npz (its
+// first 22 joints, zero shape).
+geo::Skeleton read_skeleton(const std::string& path);
+
+// The observed head positions (T,3) inside a feature-major sparse input (T,54).
+at::Tensor head_positions_from_sparse(const at::Tensor& sparse);
+
 // The rotation taking AMASS's z-up world to BVH's y-up world: (x, y, z) -> (x, z, -y).
 at::Tensor z_up_to_y_up();
 
@@ -38,5 +47,22 @@ at::Tensor z_up_to_y_up();
 // the extension. Atomic.
 void write_motion(const std::string& path, const at::Tensor& rotation_6d,
                   const at::Tensor& head_positions, const geo::Skeleton& skeleton, double fps);
+
+// The same for `sage infer`: .npy needs no skeleton; .npz and .bvh read it from
+// `skeleton_path` (read_skeleton) and fail clearly when it is empty.
+void write_prediction(const std::string& path, const at::Tensor& rotation_6d,
+                      const at::Tensor& head_positions, const std::string& skeleton_path,
+                      double fps);
+
+// The input of `sage infer`: a sparse .npy (T,54) feature-major as is, or a tracker recording
+// (.csv/.json, docs/recording-format.md) read in `frame` ("" = the file's, else amass),
+// resampled to 60 fps and turned into features by data/features.h.
+struct SparseInput {
+  at::Tensor sparse;          // (T,54) float32
+  at::Tensor head_positions;  // (T,3) float64, AMASS frame
+  double fps = 60;
+  std::vector<std::string> warnings;  // from the recording checks
+};
+SparseInput read_sparse_input(const std::string& path, const std::string& frame, int64_t window);
 
 }  // namespace sage::eval

@@ -266,7 +266,7 @@ void resample(const std::vector<Row>& rows, double fps, at::Tensor& positions, a
   auto p0 = positions.index_select(0, index), p1 = positions.index_select(0, index + 1);
   auto q0 = quats.index_select(0, index), q1 = quats.index_select(0, index + 1);
   positions = p0 + (p1 - p0) * weight;
-  quats = geo::quaternion_slerp(q0, q1, weight);
+  quats = geo::quaternion_slerp(q0, q1, weight.view({M, 1}));  // u per leading index
 }
 
 at::Tensor matrix3(std::initializer_list<double> values) {

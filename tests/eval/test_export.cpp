@@ -1,5 +1,8 @@
 #include <gtest/gtest.h>
 
+#include <filesystem>
+
+#include "data/sequence.h"
 #include "eval/export.h"
 #include "eval/metrics.h"
 #include "eval_fixtures.h"
@@ -8,6 +11,7 @@
 #include "io/body_model.h"
 #include "io/bvh.h"
 #include "io/npy.h"
+#include "io/recording.h"
 #include "sage/error.h"
 #include "test_util.h"
 
@@ -82,6 +86,61 @@ TEST(Export, BvhReadsBackWithTheSameJointPositions) {
   }();
   ASSERT_GE(head_index, 0);
   EXPECT_NEAR(read[0][head_index][1].item<double>(), 1.6, 1e-4);
+}
+
+TEST(Export, SkeletonReadsBackFromAnExportedMotionAndAPreparedSequence) {
+  TempDir dir;
+  auto m = make_motion();
+  auto path = dir.file("out.npz");
+  write_motion(path, m.rotation_6d, m.head, m.skeleton, 60);
+  auto skeleton = read_skeleton(path);
+  EXPECT_EQ(skeleton.parents, m.skeleton.parents);
+  EXPECT_EQ(skeleton.names, m.skeleton.names);
+  EXPECT_TRUE(at::allclose(skeleton.offsets, m.skeleton.offsets.to(at::kDouble)));
+
+  auto R = geo::axis_angle_to_matrix(sage::test::smooth_axis_angles(6));
+  auto seq = data::build_sequence(R, at::zeros({6, 3}, at::kDouble), m.skeleton, 60, false);
+  auto seq_path = dir.file("seq.npz");
+  data::write_sequence(seq_path, seq);
+  EXPECT_TRUE(at::allclose(read_skeleton(seq_path).offsets, m.skeleton.offsets.to(at::kDouble),
+                           1e-6, 1e-6));
+  // the head positions inside the sparse input are the head joint's
+  auto head = head_positions_from_sparse(seq.sparse);
+  EXPECT_TRUE(at::allclose(head, seq.joints_world.select(1, 15), 1e-6, 1e-6));
+
+  io::write_npz(dir.file("other.npz"), {{"x", at::zeros({3})}});
+  EXPECT_THROW(read_skeleton(dir.file("other.npz")), sage::Error);
+}
+
+TEST(Export, InferInputsFromRecordingsAndSparseFiles) {
+  TempDir dir;
+  const int64_t T = 8;
+  auto R = geo::axis_angle_to_matrix(sage::test::smooth_axis_angles(T).narrow(1, 0, 3));
+  auto p = at::rand({T, 3, 3}, at::kDouble);
+  io::write_recording_csv(dir.file("rec.csv"), R, p, 60);
+  auto input = read_sparse_input(dir.file("rec.csv"), "", 20);
+  ASSERT_EQ(input.sparse.sizes(), at::IntArrayRef({T, 54}));
+  EXPECT_EQ(input.sparse.scalar_type(), at::kFloat);
+  EXPECT_TRUE(at::allclose(input.head_positions, p.select(1, 0), 1e-8, 1e-8));
+  EXPECT_EQ(input.warnings.size(), 1u);  // shorter than the window
+
+  io::write_npy(dir.file("sparse.npy"), input.sparse);
+  auto again = read_sparse_input(dir.file("sparse.npy"), "", 20);
+  EXPECT_TRUE(at::equal(again.sparse, input.sparse));
+  EXPECT_TRUE(at::allclose(again.head_positions, p.select(1, 0), 1e-6, 1e-6));
+  EXPECT_THROW(read_sparse_input(dir.file("sparse.npy"), "openxr", 20), sage::Error);
+  io::write_npy(dir.file("wrong.npy"), at::zeros({T, 50}));
+  EXPECT_THROW(read_sparse_input(dir.file("wrong.npy"), "", 20), sage::Error);
+
+  auto m = make_motion();
+  try {
+    write_prediction(dir.file("out.bvh"), m.rotation_6d, m.head, "", 60);
+    FAIL() << "expected an error";
+  } catch (const sage::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("give --skeleton"), std::string::npos) << e.what();
+  }
+  write_prediction(dir.file("out.npy"), m.rotation_6d, m.head, "", 60);
+  EXPECT_TRUE(std::filesystem::exists(dir.file("out.npy")));
 }
 
 TEST(Export, NpyKeepsThe6dOutput) {
