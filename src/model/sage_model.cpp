@@ -4,6 +4,7 @@
 
 #include <sstream>
 
+#include "model/fast_pipeline.h"
 #include "model/sparse_layout.h"
 #include "sage/error.h"
 
@@ -58,14 +59,25 @@ torch::Tensor SageModelImpl::joint_major(const torch::Tensor& sparse, int64_t fr
                            shape_string(sparse));
 }
 
-WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
-                                                const torch::Tensor& upper_start,
-                                                const torch::Tensor& lower_start,
-                                                c10::optional<at::Generator> step_noise) {
+torch::Tensor SageModelImpl::window_batch(const torch::Tensor& windows) const {
   torch::Tensor sparse = joint_major(windows, 2);
   if (sparse.size(1) != config_.window)
     fail("sparse input", "expected windows of " + std::to_string(config_.window) +
                              " frames, got " + shape_string(windows));
+  return sparse;
+}
+
+FastPipeline& SageModelImpl::fast_pipeline(bool bf16) {
+  bf16 = bf16 && bf16_matmul_supported(device());
+  if (!fast_ || !fast_->matches(*this, bf16)) fast_ = std::make_shared<FastPipeline>(*this, bf16);
+  return *fast_;
+}
+
+WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
+                                                const torch::Tensor& upper_start,
+                                                const torch::Tensor& lower_start,
+                                                c10::optional<at::Generator> step_noise) {
+  torch::Tensor sparse = window_batch(windows);
   WindowPrediction out;
   out.upper_latent = diffusion_upper->sample(sparse, upper_start, {}, step_noise);
   out.lower_latent = diffusion_lower->sample(sparse, lower_start, out.upper_latent, step_noise);
@@ -79,6 +91,9 @@ WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
   const int64_t batch = windows.size(0);
   torch::Tensor upper_start = initial_latent(batch, sigma, options.generator);
   torch::Tensor lower_start = initial_latent(batch, sigma, options.generator);
+  if (options.fast && !is_training() && !torch::GradMode::is_enabled())
+    return fast_pipeline(options.bf16)
+        .predict_windows(window_batch(windows), upper_start, lower_start, options.generator);
   return predict_windows(windows, upper_start, lower_start, options.generator);
 }
 

@@ -14,12 +14,19 @@
 
 namespace sage::model {
 
+class FastPipeline;
+
 struct InferenceOptions {
   std::optional<double> init_noise_sigma;  // unset: the configuration's; 0: deterministic
   // Draws the initial latents (and DDIM step noise when eta > 0). A CPU generator gives the
   // same numbers on every device; unset uses the global generator.
   c10::optional<at::Generator> generator;
   int64_t batch_size = 1024;  // windows per batch for whole sequences
+  // In inference (eval mode, no grad) the fast path of model/fast_pipeline.h, with bf16 matrix
+  // products in the DiT blocks when `bf16` and the device has them; false: the modules' own
+  // forward (the plain path).
+  bool fast = true;
+  bool bf16 = true;
 };
 
 // A seeded CPU generator for InferenceOptions::generator.
@@ -58,6 +65,10 @@ class SageModelImpl : public torch::nn::Module {
   // Per-frame decoder outputs (T, 132) before the refiner (the refiner's training input).
   torch::Tensor infer_unrefined(const torch::Tensor& sparse, const InferenceOptions& options = {});
 
+  // The fast path's snapshot of the current weights (rebuilt when they changed); `bf16` is
+  // honoured only where bf16_matmul_supported.
+  FastPipeline& fast_pipeline(bool bf16);
+
   Vqvae vqvae_upper{nullptr}, vqvae_lower{nullptr};
   LatentDiffusion diffusion_upper{nullptr}, diffusion_lower{nullptr};
   FullBodyDecoder decoder{nullptr};
@@ -65,7 +76,9 @@ class SageModelImpl : public torch::nn::Module {
 
  private:
   torch::Tensor joint_major(const torch::Tensor& sparse, int64_t frame_dims) const;
+  torch::Tensor window_batch(const torch::Tensor& windows) const;  // checked, joint-major
   ModelConfig config_;
+  std::shared_ptr<FastPipeline> fast_;
 };
 TORCH_MODULE(SageModel);
 

@@ -1,0 +1,307 @@
+// sage_bench: inference speed of the fast path, the plain LibTorch path and PyTorch eager fp32
+// (bench/pytorch_eager.py on the reference module), from one run on identical random weights
+// and inputs, for the released preset and sage-small. Prints a table; see README "Performance".
+//
+//   sage_bench [--quick] [--presets sage,sage-small] [--threads 2] [--no-python]
+#include <ATen/Parallel.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <sstream>
+
+#include "core/runtime.h"
+#include "geometry/rotation.h"
+#include "io/npy.h"
+#include "model/config.h"
+#include "model/fast_pipeline.h"
+#include "model/sage_model.h"
+#include "model/sparse_layout.h"
+#include "model/state_dict.h"
+#include "sage/error.h"
+
+namespace sm = sage::model;
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double seconds_since(Clock::time_point start) {
+  return std::chrono::duration<double>(Clock::now() - start).count();
+}
+
+struct Settings {
+  bool quick = false, python = true;
+  int threads = 2;
+  std::vector<std::string> presets{"sage", "sage-small"};
+  std::string python_exe = "/usr/bin/python3";
+};
+
+struct Sizes {
+  int64_t warmup, stream_frames, batch_frames, batch_size = 64;
+};
+
+// Frames measured per preset: enough for a stable median, the whole run under ~5 minutes.
+Sizes sizes_for(const sm::ModelConfig& c, bool quick) {
+  const bool large = c.diffusion.width >= 512;
+  if (quick) return large ? Sizes{2, 8, 64} : Sizes{3, 30, 128};
+  return large ? Sizes{3, 30, 192} : Sizes{5, 120, 512};
+}
+
+// Multiply-adds of one frame's useful work (the fast path's: adaLN modulations excluded).
+double frame_flops(const sm::ModelConfig& c) {
+  const double T = double(c.latent_length()), N = double(c.window), D = double(c.vqvae.latent_dim);
+  const double S = double(c.sparse_joints.size());
+  const auto& d = c.diffusion;
+  const double W = double(d.width), hidden = double(d.mlp_ratio * d.width);
+  auto block = [](double tokens, double w, double h) {
+    return tokens * (4 * w * w + 2 * w * h) + 2 * tokens * tokens * w;
+  };
+  double macs = 0;
+  for (int lower = 0; lower < 2; ++lower) {
+    const double layers = double(lower ? d.lower_layers : d.upper_layers);
+    macs += N * (S * d.condition_rows * 18 + d.condition_rows * 18 * W) + T * N * W + T * W * W;
+    if (lower) macs += T * D * D;  // upper columns of down_dim_init
+    double step = T * T * D + T * D * W + layers * block(T, W, hidden) + T * W * D;
+    if (lower) step += T * D * D;
+    macs += d.inference_steps * step;
+  }
+  const auto& e = c.decoder;
+  const double w = double(e.width);
+  macs += N * (S * e.condition_rows * 18 + e.condition_rows * 18 * e.condition_dim) +
+          T * N * e.condition_dim + T * (e.condition_dim + 2 * D) * w +
+          e.layers * block(T, w, double(e.mlp_ratio) * w) + T * 3 * w * w + N * w * w +
+          N * (2 * w * w + w * (c.motion_dim() - 6) + w * 6);
+  const double H = double(c.refiner.hidden), M = double(c.motion_dim());
+  macs += 3 * (M * H + H * H) + (c.refiner.layers - 1) * 3 * (2 * H * H) + H * M;
+  return 2 * macs;
+}
+
+double matmul_gflops(torch::ScalarType dtype, int64_t n, int reps) {
+  c10::InferenceMode guard;
+  torch::Tensor a = torch::randn({n, n}).to(dtype), b = torch::randn({n, n}).to(dtype);
+  at::matmul(a, b);
+  auto start = Clock::now();
+  for (int i = 0; i < reps; ++i) at::matmul(a, b);
+  return 2.0 * n * n * n * reps / seconds_since(start) / 1e9;
+}
+
+struct PathResult {
+  std::string name;
+  std::vector<double> frame_seconds;  // single stream, after warm-up
+  double batch_fps = 0;
+  bool measured = false;
+};
+
+double percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  const size_t i = std::min(v.size() - 1, size_t(q * double(v.size() - 1) + 0.5));
+  return v[i];
+}
+
+// The sequence's windows (T, N, S, 18) as SageModelImpl::infer_unrefined builds them.
+torch::Tensor windows_of(const sm::ModelConfig& c, const torch::Tensor& sequence) {
+  return sm::sliding_windows(sm::sparse_to_joint_major(sequence), c.window);
+}
+
+PathResult run_libtorch(const std::string& name, sm::SageModel& model, bool fast, bool bf16,
+                        const torch::Tensor& stream_input, const torch::Tensor& batch_input,
+                        const Sizes& sizes, torch::Tensor* batch_output) {
+  PathResult r;
+  r.name = name;
+  sm::InferenceOptions options;
+  options.fast = fast;
+  options.bf16 = bf16;
+  options.generator = sm::make_generator(1);
+  sm::SageStream stream(model, options);
+  for (int64_t t = 0; t < stream_input.size(0); ++t) {
+    auto start = Clock::now();
+    stream.push(stream_input[t]);
+    if (t >= sizes.warmup) r.frame_seconds.push_back(seconds_since(start));
+  }
+  options.batch_size = sizes.batch_size;
+  options.generator = sm::make_generator(2);
+  auto start = Clock::now();
+  torch::Tensor out = model->infer_sequence(batch_input, options);
+  r.batch_fps = double(batch_input.size(0)) / seconds_since(start);
+  if (batch_output) *batch_output = out;
+  r.measured = true;
+  return r;
+}
+
+std::string shell_quote(const std::string& s) { return "'" + s + "'"; }
+
+PathResult run_eager(const Settings& settings, sm::SageModel& model,
+                     const torch::Tensor& stream_input, const torch::Tensor& batch_input,
+                     const Sizes& sizes, const std::filesystem::path& dir) {
+  PathResult r;
+  r.name = "PyTorch eager fp32";
+  const auto& c = model->config();
+  std::ofstream(dir / "config.json") << sm::model_config_document(c);
+  std::map<std::string, torch::Tensor> weights;
+  for (const auto& [key, t] : sm::named_state(*model)) weights[key] = t.detach().contiguous();
+  sage::io::write_npz((dir / "weights.npz").string(), weights);
+  sage::io::write_npz((dir / "inputs.npz").string(),
+                      {{"stream", windows_of(c, stream_input)},
+                       {"batch", windows_of(c, batch_input)},
+                       {"batch_size", torch::tensor(sizes.batch_size)},
+                       {"warmup", torch::tensor(sizes.warmup)}});
+  const std::string script = std::string(SAGE_SOURCE_DIR) + "/bench/pytorch_eager.py";
+  std::string command = settings.python_exe + " " + shell_quote(script) + " " +
+                        shell_quote((dir / "config.json").string()) + " " +
+                        shell_quote((dir / "weights.npz").string()) + " " +
+                        shell_quote((dir / "inputs.npz").string()) + " " +
+                        std::to_string(settings.threads) + " 2>&1";
+  FILE* pipe = popen(command.c_str(), "r");
+  if (!pipe) return r;
+  std::string text;
+  char buffer[4096];
+  while (size_t n = fread(buffer, 1, sizeof buffer, pipe)) text.append(buffer, n);
+  const int status = pclose(pipe);
+  const auto brace = text.rfind("\n{") == std::string::npos ? text.find('{') : text.rfind("\n{") + 1;
+  if (status != 0 || brace == std::string::npos) {
+    std::fprintf(stderr, "sage_bench: PyTorch eager run failed:\n%s\n", text.c_str());
+    return r;
+  }
+  auto json = nlohmann::json::parse(text.substr(brace));
+  r.frame_seconds = json["stream_seconds"].get<std::vector<double>>();
+  r.batch_fps = json["batch_frames"].get<double>() / json["batch_seconds"].get<double>();
+  r.measured = true;
+  return r;
+}
+
+// Mean geodesic angle (degrees) between the joint rotations of two (T, 132) 6D outputs.
+double mean_rotation_difference_deg(const torch::Tensor& a, const torch::Tensor& b) {
+  torch::Tensor ra = sage::geo::sixd_to_matrix(a.reshape({-1, 6}).to(torch::kDouble));
+  torch::Tensor rb = sage::geo::sixd_to_matrix(b.reshape({-1, 6}).to(torch::kDouble));
+  torch::Tensor trace = at::matmul(ra.transpose(-1, -2), rb).diagonal(0, -2, -1).sum(-1);
+  return (at::acos(((trace - 1) / 2).clamp(-1, 1)) * (180.0 / M_PI)).mean().item<double>();
+}
+
+void bench_preset(const Settings& settings, const std::string& preset, double bf16_peak) {
+  sm::ModelConfig c = sm::load_model_config(preset);
+  const Sizes sizes = sizes_for(c, settings.quick);
+  torch::manual_seed(0);
+  sm::SageModel model(c);  // the modules' default (random) initialisation
+  model->eval();
+  int64_t params = 0;
+  for (const auto& p : model->parameters()) params += p.numel();
+  torch::Tensor stream_input = torch::randn({sizes.warmup + sizes.stream_frames, c.sparse_dim()});
+  torch::Tensor batch_input = torch::randn({sizes.batch_frames, c.sparse_dim()});
+
+  const bool bf16 = sm::bf16_matmul_supported(torch::kCPU);
+  std::vector<PathResult> results;
+  torch::Tensor out_bf16, out_fp32, out_plain;
+  if (bf16)
+    results.push_back(run_libtorch("fast (bf16)", model, true, true, stream_input, batch_input,
+                                   sizes, &out_bf16));
+  results.push_back(run_libtorch("fast (fp32)", model, true, false, stream_input, batch_input,
+                                 sizes, &out_fp32));
+  results.push_back(run_libtorch("plain LibTorch fp32", model, false, false, stream_input,
+                                 batch_input, sizes, &out_plain));
+  if (settings.python) {
+    auto dir = std::filesystem::temp_directory_path() / ("sage_bench_" + std::to_string(getpid()));
+    std::filesystem::create_directories(dir);
+    results.push_back(run_eager(settings, model, stream_input, batch_input, sizes, dir));
+    std::filesystem::remove_all(dir);
+  }
+
+  const double flops = frame_flops(c);
+  const PathResult* eager = nullptr;
+  for (const auto& r : results)
+    if (r.name.rfind("PyTorch", 0) == 0 && r.measured) eager = &r;
+  std::printf("\n%s: %.1f M parameters, %.2f GFLOP per frame; stream: %lld frames after %lld "
+              "warm-up, batched: %lld frames in batches of %lld windows\n",
+              preset.c_str(), double(params) / 1e6, flops / 1e9,
+              (long long)sizes.stream_frames, (long long)sizes.warmup,
+              (long long)sizes.batch_frames, (long long)sizes.batch_size);
+  std::printf("%-20s %9s %9s %9s %10s %11s %9s %9s %10s\n", "path", "median ms", "p90 ms",
+              "stream/s", "batched/s", "GFLOP/s s|b", "%% bf16pk", "x eager s", "x eager b");
+  for (const auto& r : results) {
+    if (!r.measured) {
+      std::printf("%-20s (not measured)\n", r.name.c_str());
+      continue;
+    }
+    const double median = percentile(r.frame_seconds, 0.5), p90 = percentile(r.frame_seconds, 0.9);
+    const double stream_gflops = flops / median / 1e9, batch_gflops = flops * r.batch_fps / 1e9;
+    char ratio_s[32] = "-", ratio_b[32] = "-";
+    if (eager) {
+      std::snprintf(ratio_s, sizeof ratio_s, "%.1f",
+                    percentile(eager->frame_seconds, 0.5) / median);
+      std::snprintf(ratio_b, sizeof ratio_b, "%.1f", r.batch_fps / eager->batch_fps);
+    }
+    char gflops[32];
+    std::snprintf(gflops, sizeof gflops, "%.0f|%.0f", stream_gflops, batch_gflops);
+    std::printf("%-20s %9.1f %9.1f %9.1f %10.1f %11s %4.0f|%-4.0f %9s %10s\n", r.name.c_str(),
+                median * 1e3, p90 * 1e3, 1.0 / median, r.batch_fps, gflops,
+                100 * stream_gflops / bf16_peak, 100 * batch_gflops / bf16_peak, ratio_s,
+                ratio_b);
+  }
+  auto compare = [&](const char* what, const torch::Tensor& a) {
+    if (!a.defined()) return;
+    std::printf("  %s vs plain on the batched outputs: max |6D diff| %.2e, mean joint rotation "
+                "difference %.4f deg\n",
+                what, (a - out_plain).abs().max().item<double>(),
+                mean_rotation_difference_deg(a, out_plain));
+  };
+  compare("fast fp32", out_fp32);
+  compare("fast bf16", out_bf16);
+}
+
+Settings parse_args(int argc, char** argv) {
+  Settings s;
+  for (int i = 1; i < argc; ++i) {
+    std::string a = argv[i];
+    auto value = [&]() -> std::string {
+      if (i + 1 >= argc) sage::fail("sage_bench", a + " needs a value");
+      return argv[++i];
+    };
+    if (a == "--quick") {
+      s.quick = true;
+    } else if (a == "--no-python") {
+      s.python = false;
+    } else if (a == "--threads") {
+      s.threads = std::stoi(value());
+    } else if (a == "--python") {
+      s.python_exe = value();
+    } else if (a == "--presets") {
+      s.presets.clear();
+      std::stringstream list(value());
+      for (std::string p; std::getline(list, p, ',');) s.presets.push_back(p);
+    } else {
+      sage::fail("sage_bench", "unknown argument '" + a +
+                                   "' (expected --quick, --presets a,b, --threads N, --python "
+                                   "PATH, --no-python)");
+    }
+  }
+  return s;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    Settings settings = parse_args(argc, argv);
+    sage::configure_threads(settings.threads);
+    std::printf("sage_bench: %d threads, %s, bf16 products %s; %s\n", at::get_num_threads(),
+                sage::blas_backend().c_str(),
+                sm::bf16_matmul_supported(torch::kCPU) ? "on (AVX512-BF16, oneDNN)" : "off",
+                settings.quick ? "quick" : "full");
+    const int64_t n = settings.quick ? 1024 : 2048;
+    const double peak_bf16 = matmul_gflops(torch::kBFloat16, n, settings.quick ? 3 : 5);
+    const double peak_fp32 = matmul_gflops(torch::kFloat, n, settings.quick ? 3 : 5);
+    std::printf("matrix product %lldx%lld: bf16 %.0f GFLOP/s, fp32 %.0f GFLOP/s (the %% column "
+                "is against this bf16 figure)\n",
+                (long long)n, (long long)n, peak_bf16, peak_fp32);
+    for (const auto& preset : settings.presets) bench_preset(settings, preset, peak_bf16);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "sage_bench: error: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}

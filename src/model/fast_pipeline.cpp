@@ -1,0 +1,182 @@
+#include "model/fast_pipeline.h"
+
+#include <cmath>
+
+namespace sage::model {
+namespace {
+
+namespace nn = torch::nn;
+
+// A detached contiguous copy, so that the snapshot never aliases a trained parameter.
+torch::Tensor snapshot(const torch::Tensor& t, torch::ScalarType dtype = torch::kFloat) {
+  return t.detach().to(dtype, /*non_blocking=*/false, /*copy=*/true).contiguous();
+}
+
+// A kernel-1 Conv1d over (B, C_in, L) as a (C_out, C_in) matrix: it mixes the tokens.
+torch::Tensor conv_matrix(const nn::Conv1d& conv) { return snapshot(conv->weight.squeeze(-1)); }
+
+// Token mixing of x (B, C_in, L) by a kernel-1 convolution (C_out, C_in), bias (C_out).
+torch::Tensor mix_tokens(const torch::Tensor& w, const torch::Tensor& b, const torch::Tensor& x) {
+  return at::matmul(w, x) + b.unsqueeze(-1);
+}
+
+// x (..., in) @ w^T + b with x cast to w's dtype, the result back in float32.
+torch::Tensor linear_as(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b) {
+  return at::linear(x.to(w.scalar_type()), w, b).to(torch::kFloat);
+}
+
+std::vector<std::pair<const void*, int64_t>> parameter_stamp(const SageModelImpl& model) {
+  std::vector<std::pair<const void*, int64_t>> stamp;
+  for (const auto& p : model.parameters()) stamp.emplace_back(p.data_ptr(), p._version());
+  return stamp;
+}
+
+FastPipeline::Denoiser rearrange(DenoiserImpl& d, const DiffusionConfig& config,
+                                 const DdimScheduler& scheduler, int64_t latent_dim,
+                                 torch::ScalarType dtype) {
+  FastPipeline::Denoiser out;
+  const int64_t W = config.width, hd = W / config.heads;
+  out.lower = d.is_lower();
+  out.heads = config.heads;
+  out.width = W;
+  out.dtype = dtype;
+  out.sparse_up_w = conv_matrix(d.sparse_up_conv);
+  out.sparse_up_b = snapshot(d.sparse_up_conv->bias);
+  out.down_cond_w = snapshot(d.down_dim->weight.narrow(1, 0, W));
+  out.down_latent_w = snapshot(d.down_dim->weight.narrow(1, W, latent_dim));
+  out.down_b = snapshot(d.down_dim->bias);
+  if (out.lower) {
+    out.init_upper_w = snapshot(d.down_dim_init->weight.narrow(1, 0, latent_dim));
+    out.init_noisy_w = snapshot(d.down_dim_init->weight.narrow(1, latent_dim, latent_dim));
+    out.init_b = snapshot(d.down_dim_init->bias);
+    out.upper_align_w = conv_matrix(d.upper_align_net);
+    out.upper_align_b = snapshot(d.upper_align_net->bias);
+  } else {
+    out.align_w = conv_matrix(d.align_net);
+    out.align_b = snapshot(d.align_net->bias);
+  }
+  out.last_w = snapshot(d.last->weight);
+  out.last_b = snapshot(d.last->bias);
+
+  std::vector<int64_t> steps = scheduler.timesteps();
+  auto device = d.last->weight.device();
+  torch::Tensor t_emb =
+      d.embed_timestep(torch::tensor(steps, torch::TensorOptions(torch::kLong)).to(device));
+  for (const auto& module : *d.blocks) {
+    auto& block = *module->as<DitBlockImpl>();
+    FastPipeline::Denoiser::Block b;
+    // Queries pre-scaled by hd^-1/2 (exact for power-of-two head sizes).
+    torch::Tensor qkv_w = snapshot(block.attn->qkv->weight), qkv_b = snapshot(block.attn->qkv->bias);
+    const double scale = std::pow(double(hd), -0.5);
+    qkv_w.narrow(0, 0, W).mul_(scale);
+    qkv_b.narrow(0, 0, W).mul_(scale);
+    b.qkv_w = qkv_w.to(dtype);
+    b.qkv_b = qkv_b.to(dtype);
+    b.proj_w = snapshot(block.attn->proj->weight, dtype);
+    b.proj_b = snapshot(block.attn->proj->bias, dtype);
+    b.fc1_w = snapshot(block.mlp->fc1->weight, dtype);
+    b.fc1_b = snapshot(block.mlp->fc1->bias, dtype);
+    b.fc2_w = snapshot(block.mlp->fc2->weight, dtype);
+    b.fc2_b = snapshot(block.mlp->fc2->bias, dtype);
+    torch::Tensor mod = block.adaLN_modulation->forward(t_emb).detach().to(torch::kFloat);
+    for (size_t s = 0; s < steps.size(); ++s) {
+      std::vector<torch::Tensor> m = mod[int64_t(s)].chunk(6, 0);
+      b.shift1.push_back(m[0].contiguous());
+      b.scale1.push_back((1 + m[1]).contiguous());
+      b.gate1.push_back(m[2].contiguous());
+      b.shift2.push_back(m[3].contiguous());
+      b.scale2.push_back((1 + m[4]).contiguous());
+      b.gate2.push_back(m[5].contiguous());
+    }
+    out.blocks.push_back(std::move(b));
+  }
+  return out;
+}
+
+}  // namespace
+
+bool bf16_matmul_supported(const torch::Device& device) {
+  if (device.is_cuda()) return true;
+#if defined(__x86_64__) && defined(__GNUC__) && __GNUC__ >= 12
+  return __builtin_cpu_supports("avx512bf16");
+#else
+  return false;
+#endif
+}
+
+FastPipeline::FastPipeline(SageModelImpl& model, bool bf16)
+    : model_(&model), bf16_(bf16), stamp_(parameter_stamp(model)) {
+  torch::NoGradGuard no_grad;
+  const auto& c = model.config();
+  const torch::ScalarType dtype = bf16 ? torch::kBFloat16 : torch::kFloat;
+  upper_ = rearrange(*model.diffusion_upper->denoiser_upper, c.diffusion,
+                     model.diffusion_upper->scheduler(), c.vqvae.latent_dim, dtype);
+  lower_ = rearrange(*model.diffusion_lower->denoiser_upper, c.diffusion,
+                     model.diffusion_lower->scheduler(), c.vqvae.latent_dim, dtype);
+}
+
+bool FastPipeline::matches(const SageModelImpl& model, bool bf16) const {
+  return &model == model_ && bf16 == bf16_ && parameter_stamp(model) == stamp_;
+}
+
+FastPipeline::Denoiser::FrameTerms FastPipeline::Denoiser::frame_terms(
+    const torch::Tensor& condition, const torch::Tensor& upper) const {
+  FrameTerms terms;
+  terms.condition =
+      at::linear(mix_tokens(sparse_up_w, sparse_up_b, condition), down_cond_w, down_b);
+  if (lower) terms.upper = at::linear(upper, init_upper_w, init_b);
+  return terms;
+}
+
+torch::Tensor FastPipeline::Denoiser::forward(const torch::Tensor& noisy, size_t step,
+                                              const FrameTerms& terms) const {
+  torch::Tensor latent =
+      lower ? mix_tokens(upper_align_w, upper_align_b,
+                         terms.upper + at::linear(noisy, init_noisy_w))
+            : mix_tokens(align_w, align_b, noisy);
+  torch::Tensor x = terms.condition + at::linear(latent, down_latent_w);
+  const int64_t B = x.size(0), T = x.size(1), hd = width / heads;
+  for (const Block& b : blocks) {
+    torch::Tensor h = at::layer_norm(x, {width}, b.scale1[step], b.shift1[step], 1e-6);
+    torch::Tensor qkv = linear_as(h, b.qkv_w, b.qkv_b).view({B, T, 3, heads, hd});
+    torch::Tensor parts = qkv.permute({2, 0, 3, 1, 4});  // (3, B, H, T, hd)
+    torch::Tensor att = at::softmax(at::matmul(parts[0], parts[1].transpose(-2, -1)), -1);
+    torch::Tensor y = at::matmul(att, parts[2]).transpose(1, 2).reshape({B, T, width});
+    x.addcmul_(linear_as(y, b.proj_w, b.proj_b), b.gate1[step]);
+    h = at::layer_norm(x, {width}, b.scale2[step], b.shift2[step], 1e-6);
+    torch::Tensor hidden = at::gelu(at::linear(h.to(dtype), b.fc1_w, b.fc1_b), "tanh");
+    x.addcmul_(at::linear(hidden, b.fc2_w, b.fc2_b).to(torch::kFloat), b.gate2[step]);
+  }
+  return at::linear(x, last_w, last_b);
+}
+
+torch::Tensor FastPipeline::sample(LatentDiffusionImpl& diffusion, const Denoiser& denoiser,
+                                   const torch::Tensor& sparse, const torch::Tensor& start,
+                                   const torch::Tensor& upper,
+                                   c10::optional<at::Generator> step_noise) {
+  Denoiser::FrameTerms terms = denoiser.frame_terms(diffusion.condition(sparse), upper);
+  const DdimScheduler& scheduler = diffusion.scheduler();
+  torch::Tensor x = start.to(torch::kFloat);
+  for (size_t s = 0; s < scheduler.timesteps().size(); ++s) {
+    torch::Tensor z0 = denoiser.forward(x, s, terms);
+    torch::Tensor noise;
+    if (scheduler.eta() > 0) noise = draw_normal(x.sizes(), step_noise, x.options());
+    x = scheduler.step(z0, scheduler.timesteps()[s], x, noise);
+  }
+  return x;
+}
+
+WindowPrediction FastPipeline::predict_windows(const torch::Tensor& sparse,
+                                               const torch::Tensor& upper_start,
+                                               const torch::Tensor& lower_start,
+                                               c10::optional<at::Generator> step_noise) {
+  WindowPrediction out;
+  out.upper_latent =
+      sample(*model_->diffusion_upper, upper_, sparse, upper_start, {}, step_noise);
+  out.lower_latent =
+      sample(*model_->diffusion_lower, lower_, sparse, lower_start, out.upper_latent, step_noise);
+  out.motion = model_->decoder(out.upper_latent, out.lower_latent, sparse);
+  return out;
+}
+
+}  // namespace sage::model

@@ -1,0 +1,86 @@
+#pragma once
+// The fast inference path of SageModel (selected by InferenceOptions::fast): the same
+// computation as predict_windows in eval mode, rearranged for inference.
+//  - Everything that depends only on the timestep is computed once per snapshot: the timestep
+//    embeddings and the adaLN modulations of every block for every DDIM step (the adaLN
+//    weights, a third of the diffusion weights, leave the per-frame path). The modulations are
+//    the same for all windows of a batch, so LayerNorm + modulate is one layer_norm call with
+//    (1 + scale, shift) as its affine parameters.
+//  - Everything that depends only on the frame is computed once per frame, not once per step:
+//    the condition branch of down_dim (sparse_up_conv + the condition columns of down_dim) and,
+//    for the lower model, the upper-latent columns of down_dim_init.
+//  - The attention scale is folded into the query rows of qkv.
+//  - Optionally (`bf16`) the DiT matrix products run in bfloat16 (weights stored in bf16,
+//    activations cast at each product); the residual stream, LayerNorm, softmax and the DDIM
+//    update stay float32. The full-body decoder and the refiner are small and run as they are.
+// The snapshot copies the weights: FastPipeline::matches tells whether the model's parameters
+// changed since (SageModelImpl rebuilds it then).
+#include <torch/torch.h>
+
+#include <vector>
+
+#include "model/sage_model.h"
+
+namespace sage::model {
+
+// True when bf16 matrix products are fast on `device` (CUDA, or a CPU with AVX512-BF16).
+bool bf16_matmul_supported(const torch::Device& device);
+
+class FastPipeline {
+ public:
+  FastPipeline(SageModelImpl& model, bool bf16);
+
+  // Whether this snapshot still describes `model` (same parameter storage and versions).
+  bool matches(const SageModelImpl& model, bool bf16) const;
+  bool bf16() const { return bf16_; }
+
+  // As SageModelImpl::predict_windows in eval mode: sparse (B, N, S, 18) joint-major on the
+  // model's device, starts (B, N/2, D). Call under InferenceMode or NoGradGuard.
+  WindowPrediction predict_windows(const torch::Tensor& sparse, const torch::Tensor& upper_start,
+                                   const torch::Tensor& lower_start,
+                                   c10::optional<at::Generator> step_noise = c10::nullopt);
+
+  // One model's denoiser, rearranged (public for the module-by-module tests).
+  struct Denoiser {
+    struct Block {
+      torch::Tensor qkv_w, qkv_b, proj_w, proj_b, fc1_w, fc1_b, fc2_w, fc2_b;
+      // Per DDIM step: 1 + scale and shift of both LayerNorms, both gates, each (W).
+      std::vector<torch::Tensor> scale1, shift1, gate1, scale2, shift2, gate2;
+    };
+    // Frame-constant part of the token input: (B, N/2, W) = down_dim's condition columns
+    // applied to sparse_up_conv(condition) plus down_dim's bias; for the lower model also
+    // the upper latents through down_dim_init's upper columns plus its bias (B, N/2, D).
+    struct FrameTerms {
+      torch::Tensor condition, upper;
+    };
+    FrameTerms frame_terms(const torch::Tensor& condition, const torch::Tensor& upper) const;
+    // The denoiser's prediction of the clean latent at DDIM step `step` (index into the
+    // scheduler's timesteps), equal to LatentDiffusion::denoiser_upper(noisy, t, ...).
+    torch::Tensor forward(const torch::Tensor& noisy, size_t step, const FrameTerms& terms) const;
+
+    bool lower = false;
+    int64_t heads = 0, width = 0;
+    torch::ScalarType dtype = torch::kFloat;  // of the matrix products
+    torch::Tensor sparse_up_w, sparse_up_b;   // token mixing (N/2, N), (N/2)
+    torch::Tensor down_cond_w, down_latent_w, down_b;
+    torch::Tensor align_w, align_b;               // upper: align_net (N/2, N/2), (N/2)
+    torch::Tensor init_upper_w, init_noisy_w, init_b, upper_align_w, upper_align_b;  // lower
+    std::vector<Block> blocks;
+    torch::Tensor last_w, last_b;
+  };
+
+  const Denoiser& upper() const { return upper_; }
+  const Denoiser& lower() const { return lower_; }
+
+ private:
+  torch::Tensor sample(LatentDiffusionImpl& diffusion, const Denoiser& denoiser,
+                       const torch::Tensor& sparse, const torch::Tensor& start,
+                       const torch::Tensor& upper, c10::optional<at::Generator> step_noise);
+
+  SageModelImpl* model_;
+  bool bf16_;
+  std::vector<std::pair<const void*, int64_t>> stamp_;  // parameter storage and versions
+  Denoiser upper_, lower_;
+};
+
+}  // namespace sage::model
