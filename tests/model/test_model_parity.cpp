@@ -18,6 +18,14 @@ using sage::test::max_abs_diff;
 namespace {
 
 constexpr double kTolerance = 1e-4;
+
+// Float32 inference: the modules' own forward (plain) or the rearranged fast path without bf16.
+sm::InferenceOptions float32_options(bool fast) {
+  sm::InferenceOptions options;
+  options.fast = fast;
+  options.bf16 = false;
+  return options;
+}
 const std::vector<int64_t> kTimesteps{999, 800, 500, 1, 0};
 
 class ModelParity : public ::testing::Test {
@@ -149,11 +157,13 @@ TEST_F(ModelParity, DdimSamplingAndDecoderWithGivenAndZeroNoise) {
   // The feature-major file layout gives the same result.
   sm::WindowPrediction p = model().predict_windows(sm::sparse_to_feature_major(sparse), up0, low0);
   EXPECT_LT(diff(p.motion, ref("pw.motion")), kTolerance);
-  // Options with init_noise_sigma 0 are the zero start.
-  sm::InferenceOptions options;
-  options.init_noise_sigma = 0.0;
-  EXPECT_LT(diff(model().predict_windows(sparse, options).motion, ref("pw0.motion")),
-            kTolerance);
+  // Options with init_noise_sigma 0 are the zero start, on the plain and the fp32 fast path.
+  for (bool fast : {false, true}) {
+    sm::InferenceOptions options = float32_options(fast);
+    options.init_noise_sigma = 0.0;
+    EXPECT_LT(diff(model().predict_windows(sparse, options).motion, ref("pw0.motion")), kTolerance)
+        << "fast " << fast;
+  }
 }
 
 TEST_F(ModelParity, FullBodyDecoder) {
@@ -180,20 +190,24 @@ TEST_F(ModelParity, RefinerWithCarriedStateEqualsOnePass) {
 }
 
 TEST_F(ModelParity, WholeSequenceAndStreamingOnlinePipeline) {
-  sm::InferenceOptions options;
-  options.init_noise_sigma = 0.0;
-  options.batch_size = 8;  // several batches of windows
   torch::Tensor sparse = inputs_.at("seq.sparse");
-  EXPECT_LT(diff(model().infer_sequence(sparse, options), ref("seq.out")), kTolerance);
-  // Joint-major input is accepted as well.
-  EXPECT_LT(diff(model().infer_sequence(sm::sparse_to_joint_major(sparse), options),
-                         ref("seq.out")),
-            kTolerance);
-  sm::SageStream stream(*model_, options);
-  std::vector<torch::Tensor> frames;
-  for (int64_t t = 0; t < sparse.size(0); ++t) frames.push_back(stream.push(sparse[t]));
-  EXPECT_EQ(stream.state().frames, sparse.size(0));
-  EXPECT_LT(diff(torch::stack(frames), ref("seq.out")), kTolerance);
+  for (bool fast : {false, true}) {
+    sm::InferenceOptions options = float32_options(fast);
+    options.init_noise_sigma = 0.0;
+    options.batch_size = 8;  // several batches of windows
+    EXPECT_LT(diff(model().infer_sequence(sparse, options), ref("seq.out")), kTolerance)
+        << "fast " << fast;
+    // Joint-major input is accepted as well.
+    EXPECT_LT(diff(model().infer_sequence(sm::sparse_to_joint_major(sparse), options),
+                   ref("seq.out")),
+              kTolerance)
+        << "fast " << fast;
+    sm::SageStream stream(*model_, options);
+    std::vector<torch::Tensor> frames;
+    for (int64_t t = 0; t < sparse.size(0); ++t) frames.push_back(stream.push(sparse[t]));
+    EXPECT_EQ(stream.state().frames, sparse.size(0));
+    EXPECT_LT(diff(torch::stack(frames), ref("seq.out")), kTolerance) << "fast " << fast;
+  }
 }
 
 }  // namespace
