@@ -20,10 +20,14 @@ std::vector<Rgb> make_palette(const std::vector<Rgb>& key_colours);
 
 // Builds an animated GIF in memory. Frames after the first store only the bounding box of the
 // pixels that changed (unchanged ones transparent), which keeps follow-camera clips small.
+// With a tolerance, a pixel whose colour differs from the one shown by at most that much in
+// every channel is left as shown: faint anti-aliased grid lines sliding under a moving camera
+// then cost nothing, while bodies (high contrast) are redrawn exactly.
 class GifEncoder {
  public:
-  // palette: at most 255 colours; loop_count 0 = forever.
-  GifEncoder(int width, int height, std::vector<Rgb> palette, int loop_count = 0);
+  // palette: at most 255 colours; loop_count 0 = forever; tolerance 0 = exact frames.
+  GifEncoder(int width, int height, std::vector<Rgb> palette, int loop_count = 0,
+             int tolerance = 0);
   ~GifEncoder();
   GifEncoder(const GifEncoder&) = delete;
   GifEncoder& operator=(const GifEncoder&) = delete;
@@ -35,7 +39,7 @@ class GifEncoder {
 
  private:
   struct Quantizer;
-  int width_, height_, frames_ = 0;
+  int width_, height_, tolerance_, frames_ = 0;
   std::vector<Rgb> palette_;
   std::unique_ptr<Quantizer> quantizer_;
   std::vector<uint8_t> previous_;  // palette indices of the last composed frame

@@ -149,14 +149,34 @@ Motion motion_from_bvh(const io::BvhMotion& bvh, const std::string& where,
                        const std::string& label) {
   at::NoGradGuard no_grad;
   if (bvh.num_frames() < 1) fail(where, "BVH has no frames");
-  auto positions = bvh.joint_positions().to(at::kDouble);  // (T,J,3), file units
+  auto all_positions = bvh.joint_positions().to(at::kDouble);  // (T,J,3), file units
+  const int J = int(bvh.joints.size()), T = bvh.num_frames();
 
-  // BVH is y-up by convention; a file whose body extends further along z is already z-up.
+  // A root that stays put while its children move (Bandai-Namco's joint_Root at the origin)
+  // is a placeholder, not part of the body: drawing it would add a bone across the floor.
+  auto moves = [&](int j) {
+    auto p = all_positions.select(1, j);
+    double range = (p - p[0]).abs().max().item<double>();
+    return range > 1e-6 * (1 + p.abs().max().item<double>());
+  };
+  std::vector<bool> keep(J, true);
+  for (int j = 0; j < J && T > 1; ++j) {
+    if (bvh.joints[j].parent >= 0 || moves(j)) continue;
+    for (int c = 0; c < J; ++c)
+      if (bvh.joints[c].parent == j && moves(c)) keep[j] = false;
+  }
+  std::vector<int64_t> kept;
+  std::vector<int> new_index(J, -1);
+  for (int j = 0; j < J; ++j)
+    if (keep[j]) new_index[j] = int(kept.size()), kept.push_back(j);
+  auto positions = all_positions.index_select(1, at::tensor(kept, at::kLong));
+
+  // BVH is y-up by convention; only a body clearly taller along z is taken as z-up already.
   auto extent = [&](int axis) {
     auto c = positions.select(2, axis);
     return (std::get<0>(c.max(1)) - std::get<0>(c.min(1))).mean().item<double>();
   };
-  if (extent(1) > extent(2)) {
+  if (!(extent(2) > 1.5 * extent(1))) {
     auto turned = positions.clone();  // +90 degrees about x: (x, y, z) -> (x, -z, y)
     turned.select(2, 1).copy_(-positions.select(2, 2));
     turned.select(2, 2).copy_(positions.select(2, 1));
@@ -166,7 +186,8 @@ Motion motion_from_bvh(const io::BvhMotion& bvh, const std::string& where,
   // Units from the skeleton along its bones where the naming is known, else a 1.7 m body.
   double metres_per_unit;
   try {
-    metres_per_unit = data::detect_units(bvh, data::detect_joint_map(bvh, where), where).metres_per_unit;
+    metres_per_unit =
+        data::detect_units(bvh, data::detect_joint_map(bvh, where), where).metres_per_unit;
   } catch (const sage::Error&) {
     double height = body_height(positions);
     if (!(height > 0)) fail(where, "the skeleton has no height; cannot scale it");
@@ -178,24 +199,21 @@ Motion motion_from_bvh(const io::BvhMotion& bvh, const std::string& where,
   m.joints = float_joints(positions * metres_per_unit);
   m.fps = bvh.fps() > 0 ? bvh.fps() : 30;
   int head = -1, wrist[2] = {-1, -1}, hand[2] = {-1, -1};
-  for (size_t j = 0; j < bvh.joints.size(); ++j) {
-    const std::string name = lower(bare_name(bvh.joints[j].name));
-    const int side = side_from_name(bvh.joints[j].name);
-    m.parents.push_back(bvh.joints[j].parent);
+  for (int64_t source : kept) {
+    const auto& joint = bvh.joints[source];
+    const int j = new_index[source];
+    const std::string name = lower(bare_name(joint.name));
+    const int side = side_from_name(joint.name);
+    m.parents.push_back(joint.parent >= 0 ? new_index[joint.parent] : -1);
     m.sides.push_back(side);
-    bool finger = name.find("thumb") != std::string::npos ||
-                  name.find("index") != std::string::npos ||
-                  name.find("middle") != std::string::npos ||
-                  name.find("ring") != std::string::npos ||
-                  name.find("pinky") != std::string::npos ||
-                  name.find("finger") != std::string::npos;
-    if (head < 0 && name.find("head") != std::string::npos && name.find("end") == std::string::npos &&
-        name.find("top") == std::string::npos)
-      head = int(j);
+    auto has = [&](const char* part) { return name.find(part) != std::string::npos; };
+    bool finger = has("thumb") || has("index") || has("middle") || has("ring") || has("pinky") ||
+                  has("finger");
+    if (head < 0 && has("head") && !has("end") && !has("top")) head = j;
     if (side != 0 && !finger) {
       int s = side > 0 ? 0 : 1;
-      if (wrist[s] < 0 && name.find("wrist") != std::string::npos) wrist[s] = int(j);
-      if (hand[s] < 0 && name.find("hand") != std::string::npos) hand[s] = int(j);
+      if (wrist[s] < 0 && has("wrist")) wrist[s] = j;
+      if (hand[s] < 0 && has("hand")) hand[s] = j;
     }
   }
   m.head = head;

@@ -40,8 +40,10 @@ Motion motion_from_sequence(const data::PreparedSequence& sequence,
 Motion motion_from_prediction(const data::PreparedSequence& sequence, const at::Tensor& rotations,
                               const std::string& where, const std::string& label = "prediction");
 
-// Every joint of a BVH file. Files whose bodies extend along y are taken as y-up and turned
-// z-up (+90 degrees about x); units become metres by the skeleton's height.
+// The joints of a BVH file, less a root that stays put while the body moves (a placeholder
+// such as Bandai-Namco's joint_Root). y-up (BVH's convention; only a body clearly taller along
+// z is taken as z-up) is turned z-up by +90 degrees about x; units become metres by the
+// skeleton's height (data/bvh_retarget.h's detection for known namings, else a 1.7 m body).
 Motion motion_from_bvh(const io::BvhMotion& bvh, const std::string& where,
                        const std::string& label);
 

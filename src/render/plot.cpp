@@ -189,13 +189,17 @@ Image plot_image(const std::vector<Series>& series, const PlotOptions& o) {
     }
   }
 
-  // Legend inside the plot area, in the corner that hides the fewest points.
-  if (!series.empty()) {
+  // Legend inside the plot area, in the corner that hides the fewest points; unnamed series
+  // are left out of it.
+  std::vector<size_t> named;
+  for (size_t k = 0; k < series.size(); ++k)
+    if (!series[k].name.empty()) named.push_back(k);
+  if (!named.empty()) {
     int w = 0;
-    for (const auto& sr : series) w = std::max(w, text_width(sr.name, s));
+    for (size_t k : named) w = std::max(w, text_width(series[k].name, s));
     const int pad = 5 * s, line = th + 4 * s, swatch = 14 * s;
     w += swatch + 3 * pad;
-    int h = int(series.size()) * line + 2 * pad - 4 * s;
+    int h = int(named.size()) * line + 2 * pad - 4 * s;
     int x0 = right - w - 6 * s, y0 = top + 6 * s;
     long fewest = -1;
     for (int corner = 0; corner < 4; ++corner) {
@@ -211,8 +215,9 @@ Image plot_image(const std::vector<Series>& series, const PlotOptions& o) {
       if (fewest < 0 || hidden < fewest) fewest = hidden, x0 = cx, y0 = cy;
     }
     fill_rect(img, x0, y0, w, h, {255, 255, 255}, 0.85);
-    for (size_t k = 0; k < series.size(); ++k) {
-      int y = y0 + pad + int(k) * line;
+    for (size_t row = 0; row < named.size(); ++row) {
+      size_t k = named[row];
+      int y = y0 + pad + int(row) * line;
       draw_line(img, x0 + pad, y + th / 2.0, x0 + pad + swatch, y + th / 2.0, 2 * s,
                 kSeriesColours[k % 10]);
       draw_text(img, x0 + 2 * pad + swatch, y, series[k].name, kText, s);

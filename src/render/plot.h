@@ -9,7 +9,7 @@
 namespace sage::render {
 
 struct Series {
-  std::string name;
+  std::string name;          // its legend entry; unnamed series have none
   std::vector<double> x, y;  // same length; non-finite y (and y <= 0 on a log axis) are gaps
 };
 

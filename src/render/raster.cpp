@@ -81,6 +81,19 @@ const uint8_t kFont[95][7] = {
     {0x00, 0x00, 0x08, 0x15, 0x02, 0x00, 0x00},
 };
 
+// Lowercase letters with descenders take two rows below the baseline (9 rows in all).
+struct Descender {
+  char c;
+  uint8_t rows[9];
+};
+const Descender kDescenders[] = {
+    {'g', {0x00, 0x00, 0x0F, 0x11, 0x11, 0x11, 0x0F, 0x01, 0x0E}},
+    {'j', {0x02, 0x00, 0x06, 0x02, 0x02, 0x02, 0x02, 0x12, 0x0C}},
+    {'p', {0x00, 0x00, 0x1E, 0x11, 0x11, 0x11, 0x1E, 0x10, 0x10}},
+    {'q', {0x00, 0x00, 0x0F, 0x11, 0x11, 0x11, 0x0F, 0x01, 0x01}},
+    {'y', {0x00, 0x00, 0x11, 0x11, 0x11, 0x11, 0x0F, 0x01, 0x0E}},
+};
+
 }  // namespace
 
 Rgb mix(Rgb a, Rgb b, double t) {
@@ -179,8 +192,11 @@ void draw_text(Image& img, int x, int y, const std::string& text, Rgb c, int sca
     int code = static_cast<unsigned char>(text[i]);
     if (code < 32 || code > 126) code = '?';
     const uint8_t* glyph = kFont[code - 32];
+    int rows = kGlyphHeight;
+    for (const auto& d : kDescenders)
+      if (d.c == code) glyph = d.rows, rows = kGlyphHeight + 2;
     int gx = x + static_cast<int>(i) * kGlyphAdvance * scale;
-    for (int row = 0; row < kGlyphHeight; ++row)
+    for (int row = 0; row < rows; ++row)
       for (int col = 0; col < kGlyphWidth; ++col)
         if (glyph[row] & (0x10 >> col))
           fill_rect(img, gx + col * scale, y + row * scale, scale, scale, c);

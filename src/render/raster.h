@@ -52,7 +52,8 @@ void draw_ring(Image& img, double cx, double cy, double radius, double thickness
                double alpha = 1.0);
 
 // Text in the 5x7 font, each font pixel drawn as a scale x scale block; (x, y) is the top-left
-// corner. Characters outside printable ASCII draw as '?'.
+// corner, text_height the cap height (g, j, p, q, y hang two font rows below it). Characters
+// outside printable ASCII draw as '?'.
 constexpr int kGlyphWidth = 5, kGlyphHeight = 7, kGlyphAdvance = 6;
 void draw_text(Image& img, int x, int y, const std::string& text, Rgb c, int scale = 1);
 int text_width(const std::string& text, int scale = 1);

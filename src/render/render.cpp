@@ -42,7 +42,7 @@ class Renderer {
     floor_z_ = 1e30;
     for (const auto& m : motions) floor_z_ = std::min(floor_z_, floor_height(m));
     camera_ = follow_camera(motions.front(), floor_z_, double(panel_width_) / options.height);
-    text_scale_ = options.height >= 400 ? 2 : 1;
+    text_scale_ = options.height >= 300 ? 2 : 1;
   }
 
   int num_frames() const { return motions_.front().num_frames(); }
@@ -184,7 +184,8 @@ void render_to_file(const std::vector<Motion>& motions, const std::string& path,
   }
   int stride = options.stride;
   if (stride < 0) fail(path, "stride must be positive");
-  if (stride == 0) stride = ext == ".gif" ? std::max(1, int(std::ceil(renderer.fps() / 30 - 1e-6))) : 1;
+  // GIFs play well at 20-30 fps (60 fps data: every 3rd frame) and stay far smaller.
+  if (stride == 0) stride = ext == ".gif" ? std::max(1, int(std::lround(renderer.fps() / 24))) : 1;
   auto writer = open_frame_writer(path, options.width, options.height, renderer.fps() / stride,
                                   renderer.palette_keys());
   const int count = (end - begin + stride - 1) / stride;

@@ -149,7 +149,7 @@ bool clip_to_near(const Camera& cam, Vec3& a, Vec3& b) {
 }
 
 void draw_grid(Image& img, const Camera& cam, Vec3 centre, double floor_z, const SceneStyle& s) {
-  const double extent = 8.0;
+  const double extent = s.grid_radius;
   const int lines = static_cast<int>(extent / s.grid_step);
   double cx = std::round(centre.x / s.grid_step) * s.grid_step;
   double cy = std::round(centre.y / s.grid_step) * s.grid_step;

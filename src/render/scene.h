@@ -65,6 +65,7 @@ struct SceneStyle {
   double joint_radius = 0.032;
   double head_radius = 0.10;
   double grid_step = 0.5;       // metres between grid lines
+  double grid_radius = 6.0;     // metres around the body the grid fades out over
   double shadow_strength = 0.22;
 };
 

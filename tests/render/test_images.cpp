@@ -145,6 +145,29 @@ TEST(Gif, StructureFramesDelaysAndLoopDecode) {
   EXPECT_EQ(first[(10 * 48 + 10) * 3], kRed.r);
 }
 
+TEST(Gif, ToleranceKeepsFaintChangesAndRedrawsStrongOnes) {
+  std::vector<Rgb> palette;
+  for (int v = 0; v < 255; ++v) palette.push_back({uint8_t(v), uint8_t(v), uint8_t(v)});
+  GifEncoder gif(20, 20, palette, 0, 12);
+  gif.add_frame(Image(20, 20, {100, 100, 100}), 1);
+  Image faint(20, 20, {100, 100, 100});
+  fill_rect(faint, 2, 2, 5, 5, {110, 110, 110});  // within tolerance: not stored
+  gif.add_frame(faint, 1);
+  Image strong = faint;
+  fill_rect(strong, 10, 10, 4, 3, {160, 160, 160});  // beyond it: stored exactly
+  gif.add_frame(strong, 1);
+  auto g = sage::test::decode_gif(gif.finish());
+  ASSERT_EQ(g.error, "");
+  ASSERT_EQ(g.frames.size(), 3u);
+  EXPECT_EQ(g.frames[1].width * g.frames[1].height, 1);
+  EXPECT_EQ(g.frames[2].x, 10);
+  EXPECT_EQ(g.frames[2].width, 4);
+  EXPECT_EQ(g.frames[2].height, 3);
+  auto rgb = sage::test::compose_gif(g, 3);
+  EXPECT_EQ(rgb[(11 * 20 + 11) * 3], 160);
+  EXPECT_EQ(rgb[(3 * 20 + 3) * 3], 100);  // the faint change never shown
+}
+
 TEST(Gif, NoisyFramesRoundTripThroughTableResets) {
   // 160x120 of noise: far more than 4096 codes, so clear codes and 12-bit codes are exercised.
   std::vector<Rgb> palette;

@@ -37,7 +37,7 @@ std::pair<int, int> series_columns(const Image& img) {
 }
 
 Series exponential() {
-  Series s{"loss", {}, {}};
+  Series s{"", {}, {}};
   for (int i = 0; i <= 100; ++i) s.x.push_back(i), s.y.push_back(std::pow(10.0, -3 * i / 100.0));
   return s;
 }
@@ -45,7 +45,7 @@ Series exponential() {
 }  // namespace
 
 TEST(Plot, StraightLineRisesAcrossThePlot) {
-  Series s{"train", {}, {}};
+  Series s{"", {}, {}};  // unnamed: no legend to get in the way of the measurement
   for (int i = 0; i <= 50; ++i) s.x.push_back(i * 2), s.y.push_back(i * 0.1);
   PlotOptions o;
   o.width = 400;

@@ -221,6 +221,45 @@ Frame Time: 0.0333333
   EXPECT_NEAR(j[1][0][1].item<double>() - j[0][0][1].item<double>(), -30 * scale, 1e-4);
 }
 
+TEST(Motion, BvhPlaceholderRootThatStaysPutIsDropped) {
+  // Bandai-Namco style: a static root at the origin; Hips, its child, carries the motion.
+  const std::string text = R"(HIERARCHY
+ROOT joint_Root
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Hips
+  {
+    OFFSET 0 0 0
+    CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+    JOINT Head
+    {
+      OFFSET 0 80 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+    }
+    JOINT Foot_L
+    {
+      OFFSET 10 -90 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+    }
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.0333333
+0 0 0 0 0 0 0 95 0 0 0 0 0 0 0 0 0 0
+0 0 0 0 0 0 0 95 40 0 0 0 0 0 0 0 0 0
+0 0 0 0 0 0 0 95 80 0 0 0 0 0 0 0 0 0
+)";
+  Motion m = motion_from_bvh(sage::io::parse_bvh(text, "placeholder.bvh"), "placeholder.bvh", "p");
+  ASSERT_EQ(m.num_joints(), 3);
+  EXPECT_EQ(m.parents, (std::vector<int>{-1, 0, 0}));
+  EXPECT_EQ(m.head, 1);
+  EXPECT_EQ(m.sides, (std::vector<int>{0, 0, 1}));
+  // The body walks along the file's +z (-y turned), so the camera follows Hips, not the origin.
+  EXPECT_LT(m.joints[2][0][1].item<double>(), m.joints[0][0][1].item<double>() - 0.5);
+}
+
 TEST(Render, PngOfAPredictionBesideItsGroundTruth) {
   SKIP_WITHOUT_PYTHON();
   sage::test::TempDir dir;
@@ -263,7 +302,7 @@ TEST(Render, ComparisonGifHasOneFramePerStrideAndRealTimeDelays) {
   EXPECT_EQ(gif.width, 240);
   EXPECT_EQ(gif.height, 160);
   EXPECT_TRUE(gif.loops);
-  ASSERT_EQ(gif.frames.size(), 30u);  // automatic stride 2: 30 fps
+  ASSERT_EQ(gif.frames.size(), 20u);  // automatic stride 3: 20 fps
   int total = 0;
   for (const auto& f : gif.frames) total += f.delay_cs;
   EXPECT_EQ(total, 100);

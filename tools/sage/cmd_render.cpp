@@ -11,14 +11,14 @@ namespace {
 
 struct RenderArgs {
   std::string input, gt, pred, out;
-  std::string layout = "side", size = "800x450", frames;
+  std::string layout = "side", size = "640x360", frames;
   int stride = 0, frame = -1;
 };
 
 void parse_size(const std::string& text, sage::render::RenderOptions& o) {
   std::smatch m;
   if (!std::regex_match(text, m, std::regex(R"((\d{1,5})[xX](\d{1,5}))")))
-    sage::fail("--size", "expected WIDTHxHEIGHT such as 800x450, got '" + text + "'");
+    sage::fail("--size", "expected WIDTHxHEIGHT such as 640x360, got '" + text + "'");
   o.width = std::stoi(m[1]);
   o.height = std::stoi(m[2]);
 }
@@ -68,7 +68,7 @@ sage::cli::CommandRegistrar reg(70, [](CLI::App& app) {
   cmd->add_option("--size", args->size, "image size WIDTHxHEIGHT")->capture_default_str();
   cmd->add_option("--frames", args->frames, "frame range A:B of the first motion (B exclusive)");
   cmd->add_option("--stride", args->stride,
-                  "render every N-th frame (default: GIF at most 30 fps, MP4 every frame)")
+                  "render every N-th frame (default: GIF 20-30 fps, MP4 every frame)")
       ->check(CLI::PositiveNumber);
   cmd->add_option("--frame", args->frame, "PNG: the frame to draw (default: the middle one)")
       ->check(CLI::NonNegativeNumber);
