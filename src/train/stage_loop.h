@@ -1,0 +1,97 @@
+#pragma once
+// Internals of `sage train` shared by the loop (trainer.cpp) and the stage definitions
+// (stages.cpp): the run being trained and the description of one stage.
+#include <torch/torch.h>
+
+#include <nlohmann/json.hpp>
+
+#include <functional>
+#include <memory>
+#include <optional>
+#include <random>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "data/sequence.h"
+#include "model/config.h"
+#include "model/sage_model.h"
+#include "train/checkpoint.h"
+#include "train/dataset.h"
+#include "train/losses.h"
+#include "train/train_config.h"
+#include "train/trainer.h"
+
+namespace sage::train::detail {
+
+using Values = std::vector<std::pair<std::string, double>>;
+
+// One run folder: its configuration, the model, the data (loaded on first use).
+class RunContext {
+ public:
+  explicit RunContext(const RunOptions& options);
+
+  const RunOptions& options() const { return options_; }
+  const nlohmann::json& document() const { return document_; }
+  const model::ModelConfig& model_config() const { return model_config_; }
+  const TrainConfig& config() const { return config_; }
+  const torch::Device& device() const { return device_; }
+  model::SageModel& model() { return model_; }
+  const MotionSet& train_set();
+  const MotionSet& validation_set();
+  // The validation sequences for metrics and whole-sequence losses (validation.sequences).
+  const MotionSet& metric_set();
+  // The same sequences as prepared (ground truth for the metrics).
+  const std::vector<data::PreparedSequence>& metric_sequences();
+  // Fixed validation windows of the model's length (drawn once from validation.seed).
+  const std::vector<Crop>& validation_windows();
+  std::string stage_dir(Stage stage) const;
+  // Loads RUN/<stage>/weights.sage into the model; fails naming the stage to train first.
+  void load_stage_weights(Stage stage);
+  bool stage_finished(Stage stage) const;
+  ObservedJoints observed() const;
+
+ private:
+  RunOptions options_;
+  nlohmann::json document_;
+  model::ModelConfig model_config_;
+  TrainConfig config_;
+  torch::Device device_;
+  model::SageModel model_{nullptr};
+  std::optional<MotionSet> train_, validation_, metric_;
+  std::optional<std::vector<data::PreparedSequence>> metric_sequences_;
+  std::vector<Crop> validation_windows_;
+};
+
+// A stage as the generic loop sees it.
+struct StageSpec {
+  Stage stage = Stage::VqvaeUpper;
+  int64_t epochs = 0;
+  int64_t batch_size = 1;
+  NamedModules saved;  // checkpointed every epoch, written to weights.sage at the end
+  // Optimizer phases (the decoder switches to joint fine-tuning with a fresh AdamW).
+  std::function<int(int64_t epoch)> phase = [](int64_t) { return 0; };
+  std::function<std::unique_ptr<torch::optim::AdamW>(int phase)> make_optimizer;
+  std::function<double(int64_t epoch)> learning_rate;
+  std::function<void(int64_t epoch)> set_modes;
+  // The epoch's crops, drawn from the loop's sampler.
+  std::function<std::vector<Crop>(std::mt19937_64& sampler)> plan;
+  // Loss terms ("total" first) of crops [begin, begin + count).
+  std::function<LossTerms(const std::vector<Crop>& plan, int64_t begin, int64_t count,
+                          int64_t epoch)>
+      step;
+  // Validation losses and metrics after an epoch (the model is left in any mode).
+  std::function<Values(int64_t epoch)> validate;
+};
+
+StageSpec make_stage(RunContext& run, Stage stage);
+
+// Metrics on the validation metric sequences of the finished model, of the model without its
+// refiner and of the mean training pose placed at the tracked head (the same evaluation).
+nlohmann::json reference_metrics(RunContext& run);
+
+// AdamW over `params` with the settings of `optimizer`.
+std::unique_ptr<torch::optim::AdamW> make_adamw(const std::vector<torch::Tensor>& params,
+                                                const OptimizerConfig& optimizer, double lr);
+
+}  // namespace sage::train::detail

@@ -1,0 +1,479 @@
+// The six SAGE training stages (SAGE.md sections 3-6) as StageSpecs for the generic loop.
+#include <filesystem>
+#include <optional>
+#include <sstream>
+
+#include "core/files.h"
+#include "core/progress.h"
+#include "data/sequence.h"
+#include "eval/evaluate.h"
+#include "model/sage_model.h"
+#include "sage/error.h"
+#include "train/stage_loop.h"
+
+namespace sage::train::detail {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+std::vector<torch::Tensor> parameters_of(const std::vector<torch::nn::Module*>& modules) {
+  std::vector<torch::Tensor> params;
+  for (auto* m : modules)
+    for (const auto& p : m->parameters()) params.push_back(p);
+  return params;
+}
+
+torch::Tensor long_tensor(const std::vector<int64_t>& values, const torch::Device& device) {
+  return torch::tensor(values, torch::TensorOptions().dtype(torch::kLong)).to(device);
+}
+
+// A training batch of windows (or crops).
+struct Batch {
+  torch::Tensor rotations;  // (B, N, J*6)
+  torch::Tensor sparse;     // (B, N, S, 18)
+  torch::Tensor offsets;    // (B, J, 3)
+};
+
+Batch gather_batch(const MotionSet& set, const std::vector<Crop>& crops, int64_t begin,
+                   int64_t count) {
+  return {gather(set, set.rotations, crops, begin, count), gather(set, set.sparse, crops, begin, count),
+          gather_offsets(set, crops, begin, count)};
+}
+
+// World positions (B, S, 3) of the observed joints on the last frame of sparse windows.
+torch::Tensor observed_positions(const torch::Tensor& sparse) {
+  return sparse.select(1, -1).narrow(-1, 12, 3);
+}
+
+// Running means of loss terms over validation batches, weighted by batch size.
+class TermMeans {
+ public:
+  void add(const LossTerms& terms, int64_t weight) {
+    if (sums_.empty())
+      for (const auto& [key, value] : terms) sums_.emplace_back(key, 0.0);
+    for (size_t i = 0; i < terms.size(); ++i) sums_[i].second += terms[i].second.item<double>() * double(weight);
+    count_ += weight;
+  }
+  void add_to(Values& out, const std::string& prefix) const {
+    for (const auto& [key, value] : sums_) out.emplace_back(prefix + key, value / double(std::max<int64_t>(1, count_)));
+  }
+
+ private:
+  Values sums_;
+  int64_t count_ = 0;
+};
+
+// Calls `fn(begin, count)` over the validation windows in batches.
+template <class Fn>
+void over_validation_windows(RunContext& run, Fn fn) {
+  const auto& windows = run.validation_windows();
+  const int64_t n = int64_t(windows.size()), step = run.config().validation.batch_size;
+  for (int64_t begin = 0; begin < n; begin += step) fn(begin, std::min(step, n - begin));
+}
+
+// The pipeline's per-frame outputs before the refiner (infer_unrefined) for every sequence of
+// `set`, aligned with its rows; cached in `cache` so that a resumed stage uses the same ones.
+torch::Tensor pipeline_outputs(RunContext& run, const MotionSet& set, const std::string& cache,
+                               const std::string& label) {
+  std::error_code ec;
+  if (fs::is_regular_file(cache, ec)) {
+    torch::Tensor cached;
+    std::istringstream in(read_file(cache));
+    torch::load(cached, in);
+    if (cached.dim() == 2 && cached.size(0) == set.rows()) return cached.to(run.device());
+  }
+  auto& model = run.model();
+  model->eval();
+  model::InferenceOptions options;
+  options.batch_size = run.config().validation.batch_size;
+  std::vector<torch::Tensor> outputs;
+  std::optional<Progress> progress;
+  if (!run.options().quiet) progress.emplace(label, set.size(), "seq");
+  for (int64_t i = 0; i < set.size(); ++i) {
+    options.generator = model::make_generator(run.config().validation.seed + uint64_t(i));
+    outputs.push_back(model->infer_unrefined(set.rows_of(set.sparse, i), options));
+    if (progress) progress->update(i + 1);
+  }
+  if (progress) progress->finish();
+  torch::Tensor all = torch::cat(outputs, 0).detach();
+  std::ostringstream out;
+  torch::save(all.cpu(), out);
+  write_file_atomic(cache, out.str());
+  return all;
+}
+
+LossTerms vqvae_batch_loss(RunContext& run, model::VqvaeImpl& vqvae, const std::vector<int64_t>& part,
+                           bool upper, const Batch& b, c10::optional<at::Generator> mask_generator) {
+  const auto& cfg = run.config().vqvae;
+  const int64_t B = b.rotations.size(0), N = b.rotations.size(1);
+  const int64_t J = run.model_config().joints;
+  torch::Tensor part_rot =
+      b.rotations.view({B, N, J, 6}).index_select(2, long_tensor(part, b.rotations.device()));
+  int64_t root_slot = -1;
+  for (size_t i = 0; i < part.size(); ++i)
+    if (part[i] == 0) root_slot = int64_t(i);
+  torch::Tensor input =
+      mask_part_joints(part_rot, root_slot, cfg.mask_probability, cfg.mask_value, mask_generator);
+  model::VqvaeOutput out = vqvae.forward(input, b.sparse);
+  const int64_t P = int64_t(part.size());
+  VqvaeLossWeights w{cfg.root_weight, cfg.vq_weight, cfg.fk_weight, cfg.hand_weight};
+  return vqvae_loss(out.reconstruction.select(1, -1), part_rot.select(1, -1).reshape({B, P * 6}),
+                    out.vq_loss + out.contrastive_loss, part, b.offsets, run.train_set().parents,
+                    observed_positions(b.sparse), run.observed(), w, upper);
+}
+
+StageSpec vqvae_stage(RunContext& run, bool upper) {
+  StageSpec spec;
+  spec.stage = upper ? Stage::VqvaeUpper : Stage::VqvaeLower;
+  const auto& cfg = run.config().vqvae;
+  auto& model = run.model();
+  model::VqvaeImpl* vqvae = (upper ? model->vqvae_upper : model->vqvae_lower).get();
+  const std::vector<int64_t> part =
+      upper ? run.model_config().upper_joints : run.model_config().lower_joints;
+  spec.epochs = cfg.epochs;
+  spec.batch_size = cfg.batch_size;
+  spec.saved = {{upper ? "vqvae_upper" : "vqvae_lower", vqvae}};
+  spec.make_optimizer = [&run, vqvae](int) {
+    const auto& o = run.config().vqvae.optimizer;
+    return make_adamw(vqvae->parameters(), o, o.lr);
+  };
+  spec.learning_rate = [&run](int64_t epoch) { return run.config().vqvae.optimizer.lr_at(epoch); };
+  spec.set_modes = [&run, vqvae](int64_t) {
+    run.model()->eval();
+    vqvae->train();
+  };
+  spec.plan = [&run](std::mt19937_64& rng) {
+    return draw_crops(run.train_set(), run.model_config().window,
+                      run.config().vqvae.windows_per_sequence, rng);
+  };
+  spec.step = [&run, vqvae, part, upper](const std::vector<Crop>& plan, int64_t begin,
+                                         int64_t count, int64_t) {
+    return vqvae_batch_loss(run, *vqvae, part, upper, gather_batch(run.train_set(), plan, begin, count),
+                            c10::nullopt);
+  };
+  spec.validate = [&run, vqvae, part, upper](int64_t) {
+    Values out;
+    if (run.validation_windows().empty()) return out;
+    vqvae->eval();
+    at::Generator masks = model::make_generator(run.config().validation.seed);
+    TermMeans means;
+    over_validation_windows(run, [&](int64_t begin, int64_t count) {
+      Batch b = gather_batch(run.validation_set(), run.validation_windows(), begin, count);
+      means.add(vqvae_batch_loss(run, *vqvae, part, upper, b, masks), count);
+    });
+    means.add_to(out, "val_");
+    return out;
+  };
+  return spec;
+}
+
+// zq of the frozen VQ-VAE of a part for ground-truth windows.
+torch::Tensor target_latent(RunContext& run, model::VqvaeImpl& vqvae, const std::vector<int64_t>& part,
+                            const Batch& b) {
+  torch::NoGradGuard no_grad;
+  const int64_t B = b.rotations.size(0), N = b.rotations.size(1);
+  torch::Tensor part_rot = b.rotations.view({B, N, run.model_config().joints, 6})
+                               .index_select(2, long_tensor(part, b.rotations.device()));
+  return vqvae.quantize(vqvae.encode(part_rot, b.sparse)).zq;
+}
+
+StageSpec diffusion_stage(RunContext& run, bool upper) {
+  StageSpec spec;
+  spec.stage = upper ? Stage::DiffusionUpper : Stage::DiffusionLower;
+  auto& model = run.model();
+  if (upper) {
+    run.load_stage_weights(Stage::VqvaeUpper);
+  } else {
+    run.load_stage_weights(Stage::VqvaeLower);
+    run.load_stage_weights(Stage::DiffusionUpper);
+  }
+  const DiffusionTrainConfig cfg = upper ? run.config().diffusion_upper : run.config().diffusion_lower;
+  model::LatentDiffusionImpl* diffusion = (upper ? model->diffusion_upper : model->diffusion_lower).get();
+  model::VqvaeImpl* vqvae = (upper ? model->vqvae_upper : model->vqvae_lower).get();
+  const std::vector<int64_t> part =
+      upper ? run.model_config().upper_joints : run.model_config().lower_joints;
+  const double sigma = run.model_config().diffusion.init_noise_sigma;
+  spec.epochs = cfg.epochs;
+  spec.batch_size = cfg.batch_size;
+  spec.saved = {{upper ? "diffusion_upper" : "diffusion_lower", diffusion}};
+  spec.make_optimizer = [cfg, diffusion](int) {
+    return make_adamw(diffusion->parameters(), cfg.optimizer, cfg.optimizer.lr);
+  };
+  spec.learning_rate = [cfg](int64_t epoch) { return cfg.optimizer.lr_at(epoch); };
+  spec.set_modes = [&run, diffusion](int64_t) {
+    run.model()->eval();
+    diffusion->train();
+  };
+  spec.plan = [&run, cfg](std::mt19937_64& rng) {
+    return draw_crops(run.train_set(), run.model_config().window, cfg.windows_per_sequence, rng);
+  };
+  // The lower model is conditioned on the upper latents the trained upper model predicts.
+  auto upper_condition = [&run, upper, sigma](const Batch& b,
+                                              c10::optional<at::Generator> generator) {
+    if (upper) return torch::Tensor();
+    torch::NoGradGuard no_grad;
+    auto& m = run.model();
+    return m->diffusion_upper->sample(b.sparse, m->initial_latent(b.sparse.size(0), sigma, generator));
+  };
+  spec.step = [&run, vqvae, diffusion, part, upper_condition](
+                  const std::vector<Crop>& plan, int64_t begin, int64_t count, int64_t) {
+    Batch b = gather_batch(run.train_set(), plan, begin, count);
+    torch::Tensor target = target_latent(run, *vqvae, part, b);
+    torch::Tensor predicted = diffusion->forward(target, b.sparse, upper_condition(b, c10::nullopt));
+    return diffusion_loss(predicted, target);
+  };
+  spec.validate = [&run, vqvae, diffusion, part, upper_condition, sigma](int64_t) {
+    Values out;
+    if (run.validation_windows().empty()) return out;
+    run.model()->eval();
+    at::Generator generator = model::make_generator(run.config().validation.seed);
+    TermMeans objective, sampled;
+    over_validation_windows(run, [&](int64_t begin, int64_t count) {
+      Batch b = gather_batch(run.validation_set(), run.validation_windows(), begin, count);
+      torch::Tensor target = target_latent(run, *vqvae, part, b);
+      torch::Tensor upper = upper_condition(b, generator);
+      objective.add(diffusion_loss(diffusion->forward(target, b.sparse, upper, generator), target), count);
+      torch::Tensor start = run.model()->initial_latent(count, sigma, generator);
+      sampled.add(diffusion_loss(diffusion->sample(b.sparse, start, upper), target), count);
+    });
+    objective.add_to(out, "val_");
+    // The reverse process as inference runs it, against the same target.
+    Values s;
+    sampled.add_to(s, "");
+    out.emplace_back("val_sample", s.front().second);
+    return out;
+  };
+  return spec;
+}
+
+// Evaluation metrics (SAGE.md section 7, the per-sequence evaluation of `sage eval`) of
+// per-frame 6D predictions (T, J*6) of the metric sequences, averaged over sequences.
+Values metrics_of(RunContext& run, const std::function<torch::Tensor(int64_t)>& predict) {
+  const auto& sequences = run.metric_sequences();
+  std::vector<eval::Metrics> per_sequence;
+  for (size_t i = 0; i < sequences.size(); ++i) {
+    const data::PreparedSequence& seq = sequences[i];
+    if (seq.num_frames() < eval::kMinMetricFrames) continue;
+    const std::string& where = run.metric_set().paths[i];
+    torch::Tensor rotations =
+        eval::prediction_to_rotations(predict(int64_t(i)).cpu(), seq.num_frames(), where);
+    per_sequence.push_back(eval::evaluate_sequence(seq, rotations, where));
+  }
+  Values out;
+  if (per_sequence.empty()) return out;
+  const eval::Metrics mean = eval::mean_over_sequences(per_sequence);
+  for (const auto& field : eval::metric_fields()) out.emplace_back(field.key, mean.*field.value);
+  return out;
+}
+
+LossTerms decoder_batch_loss(RunContext& run, const Batch& b, bool joint,
+                             c10::optional<at::Generator> generator) {
+  auto& m = run.model();
+  const auto& cfg = run.config().decoder;
+  const double sigma = run.model_config().diffusion.init_noise_sigma;
+  const int64_t B = b.sparse.size(0);
+  torch::Tensor upper_start = m->initial_latent(B, sigma, generator);
+  torch::Tensor lower_start = m->initial_latent(B, sigma, generator);
+  torch::Tensor motion;
+  if (joint) {
+    motion = m->predict_windows(b.sparse, upper_start, lower_start).motion;
+  } else {
+    torch::Tensor upper, lower;
+    {
+      torch::NoGradGuard no_grad;
+      upper = m->diffusion_upper->sample(b.sparse, upper_start);
+      lower = m->diffusion_lower->sample(b.sparse, lower_start, upper);
+    }
+    motion = m->decoder(upper, lower, b.sparse);
+  }
+  DecoderLossWeights w{cfg.root_weight, cfg.joint_weight, cfg.position_weight};
+  return decoder_loss(motion.select(1, -1), b.rotations.select(1, -1), b.offsets,
+                      run.train_set().parents, run.observed().head, w);
+}
+
+StageSpec decoder_stage(RunContext& run) {
+  StageSpec spec;
+  spec.stage = Stage::Decoder;
+  run.load_stage_weights(Stage::DiffusionUpper);
+  run.load_stage_weights(Stage::DiffusionLower);
+  auto& model = run.model();
+  const auto cfg = run.config().decoder;
+  spec.epochs = cfg.epochs;
+  spec.batch_size = cfg.batch_size;
+  spec.saved = {{"diffusion_upper", model->diffusion_upper.get()},
+                {"diffusion_lower", model->diffusion_lower.get()},
+                {"decoder", model->decoder.get()}};
+  spec.phase = [cfg](int64_t epoch) { return epoch < cfg.decoder_only_epochs ? 0 : 1; };
+  spec.make_optimizer = [&run, cfg](int phase) {
+    auto& m = run.model();
+    if (phase == 0) return make_adamw(m->decoder->parameters(), cfg.optimizer, cfg.optimizer.lr);
+    return make_adamw(parameters_of({m->diffusion_upper.get(), m->diffusion_lower.get(), m->decoder.get()}),
+                      cfg.optimizer, cfg.finetune_lr);
+  };
+  spec.learning_rate = [cfg](int64_t epoch) {
+    const double base = epoch < cfg.decoder_only_epochs ? cfg.optimizer.lr : cfg.finetune_lr;
+    return base * cfg.optimizer.lr_at(epoch) / cfg.optimizer.lr;
+  };
+  spec.set_modes = [&run, cfg](int64_t epoch) {
+    auto& m = run.model();
+    m->eval();
+    m->decoder->train();
+    if (epoch >= cfg.decoder_only_epochs) {
+      m->diffusion_upper->train();
+      m->diffusion_lower->train();
+    }
+  };
+  spec.plan = [&run, cfg](std::mt19937_64& rng) {
+    return draw_crops(run.train_set(), run.model_config().window, cfg.windows_per_sequence, rng);
+  };
+  spec.step = [&run, cfg](const std::vector<Crop>& plan, int64_t begin, int64_t count,
+                          int64_t epoch) {
+    return decoder_batch_loss(run, gather_batch(run.train_set(), plan, begin, count),
+                              epoch >= cfg.decoder_only_epochs, c10::nullopt);
+  };
+  spec.validate = [&run](int64_t) {
+    Values out;
+    if (run.validation_windows().empty()) return out;
+    auto& m = run.model();
+    m->eval();
+    at::Generator generator = model::make_generator(run.config().validation.seed);
+    TermMeans means;
+    over_validation_windows(run, [&](int64_t begin, int64_t count) {
+      Batch b = gather_batch(run.validation_set(), run.validation_windows(), begin, count);
+      means.add(decoder_batch_loss(run, b, false, generator), count);
+    });
+    means.add_to(out, "val_");
+    const MotionSet& set = run.metric_set();
+    model::InferenceOptions options;
+    options.batch_size = run.config().validation.batch_size;
+    for (const auto& v : metrics_of(run, [&](int64_t i) {
+           options.generator = model::make_generator(run.config().validation.seed + uint64_t(i));
+           return m->infer_unrefined(set.rows_of(set.sparse, i), options);
+         }))
+      out.push_back(v);
+    return out;
+  };
+  return spec;
+}
+
+StageSpec refiner_stage(RunContext& run) {
+  StageSpec spec;
+  spec.stage = Stage::Refiner;
+  for (Stage s : {Stage::VqvaeUpper, Stage::VqvaeLower, Stage::Decoder}) run.load_stage_weights(s);
+  auto& model = run.model();
+  const auto cfg = run.config().refiner;
+  const std::string dir = run.stage_dir(Stage::Refiner);
+  fs::create_directories(dir);
+  // The frozen pipeline runs once per sequence; the refiner trains on crops of its outputs.
+  const MotionSet& all = run.train_set();
+  std::vector<int64_t> chosen = random_subset(all, cfg.sequences, run.config().seed);
+  std::shared_ptr<const MotionSet> train =
+      int64_t(chosen.size()) == all.size()
+          ? std::shared_ptr<const MotionSet>(&all, [](const MotionSet*) {})
+          : std::make_shared<const MotionSet>(select_sequences(all, chosen));
+  auto inputs = std::make_shared<torch::Tensor>(
+      pipeline_outputs(run, *train, (fs::path(dir) / "train_inputs.pt").string(),
+                       "refiner inputs (train)"));
+  auto val_inputs = std::make_shared<torch::Tensor>();
+  if (run.metric_set().size() > 0)
+    *val_inputs = pipeline_outputs(run, run.metric_set(),
+                                   (fs::path(dir) / "validation_inputs.pt").string(),
+                                   "refiner inputs (validation)");
+  spec.epochs = cfg.epochs;
+  spec.batch_size = cfg.batch_size;
+  spec.saved = {{"refiner", model->refiner.get()}};
+  spec.make_optimizer = [&run, cfg](int) {
+    return make_adamw(run.model()->refiner->parameters(), cfg.optimizer, cfg.optimizer.lr);
+  };
+  spec.learning_rate = [cfg](int64_t epoch) { return cfg.optimizer.lr_at(epoch); };
+  spec.set_modes = [&run](int64_t) {
+    run.model()->eval();
+    run.model()->refiner->train();
+  };
+  spec.plan = [train, cfg](std::mt19937_64& rng) {
+    return draw_crops(*train, cfg.crop_frames, cfg.crops_per_sequence, rng);
+  };
+  RefinerLossWeights w{cfg.recon_weight, cfg.velocity_weight, cfg.stride_velocity_weight,
+                       cfg.fk_weight, cfg.hand_weight, cfg.jitter_weight, cfg.velocity_stride};
+  spec.step = [&run, train, inputs, w](const std::vector<Crop>& plan, int64_t begin,
+                                       int64_t count, int64_t) {
+    // Crops of one step share the shortest one's length (sequences shorter than a crop).
+    std::vector<Crop> crops(plan.begin() + begin, plan.begin() + begin + count);
+    int64_t length = crops.front().length;
+    for (const auto& c : crops) length = std::min(length, c.length);
+    for (auto& c : crops) c.length = length;
+    torch::Tensor input = gather(*train, *inputs, crops, 0, count);
+    torch::Tensor target = gather(*train, train->rotations, crops, 0, count);
+    torch::Tensor refined = run.model()->refiner->forward(input).refined;
+    return refiner_loss(refined, target, gather_offsets(*train, crops, 0, count),
+                        train->parents, run.observed(), w);
+  };
+  spec.validate = [&run, val_inputs, w](int64_t) {
+    Values out;
+    const MotionSet& set = run.metric_set();
+    if (set.size() == 0) return out;
+    auto& m = run.model();
+    m->eval();
+    TermMeans means;
+    auto refine = [&](int64_t i) {
+      return m->refiner->forward(set.rows_of(*val_inputs, i).unsqueeze(0)).refined.squeeze(0);
+    };
+    for (int64_t i = 0; i < set.size(); ++i) {
+      if (set.frames[size_t(i)] < 4) continue;
+      std::vector<Crop> whole{{i, 0, set.frames[size_t(i)]}};
+      means.add(refiner_loss(refine(i).unsqueeze(0), gather(set, set.rotations, whole, 0, 1),
+                             gather_offsets(set, whole, 0, 1), set.parents, run.observed(), w),
+                1);
+    }
+    means.add_to(out, "val_");
+    for (const auto& v : metrics_of(run, refine)) out.push_back(v);
+    return out;
+  };
+  return spec;
+}
+
+nlohmann::json values_json(const Values& values) {
+  nlohmann::json out = nlohmann::json::object();
+  for (const auto& [key, value] : values) out[key] = value;
+  return out;
+}
+
+}  // namespace
+
+nlohmann::json reference_metrics(RunContext& run) {
+  const MotionSet& set = run.metric_set();
+  if (set.size() == 0) return nlohmann::json();
+  torch::Tensor unrefined = pipeline_outputs(
+      run, set, (fs::path(run.stage_dir(Stage::Refiner)) / "validation_inputs.pt").string(),
+      "pipeline (validation)");
+  auto& m = run.model();
+  m->eval();
+  torch::NoGradGuard no_grad;
+  torch::Tensor mean_pose = run.train_set().rotations.mean(0);
+  nlohmann::json out = {
+      {"split", "validation"},
+      {"sequences", set.paths},
+      {"model", values_json(metrics_of(run, [&](int64_t i) {
+         return m->refiner->forward(set.rows_of(unrefined, i).unsqueeze(0)).refined.squeeze(0);
+       }))},
+      {"without_refiner", values_json(metrics_of(run, [&](int64_t i) { return set.rows_of(unrefined, i); }))},
+      {"mean_training_pose", values_json(metrics_of(run, [&](int64_t i) {
+         return mean_pose.expand({set.frames[size_t(i)], mean_pose.size(0)});
+       }))}};
+  return out;
+}
+
+StageSpec make_stage(RunContext& run, Stage stage) {
+  switch (stage) {
+    case Stage::VqvaeUpper: return vqvae_stage(run, true);
+    case Stage::VqvaeLower: return vqvae_stage(run, false);
+    case Stage::DiffusionUpper: return diffusion_stage(run, true);
+    case Stage::DiffusionLower: return diffusion_stage(run, false);
+    case Stage::Decoder: return decoder_stage(run);
+    case Stage::Refiner: return refiner_stage(run);
+  }
+  fail("sage train", "unknown stage");
+}
+
+}  // namespace sage::train::detail

@@ -1,0 +1,108 @@
+#pragma once
+// Every training hyper-parameter (SAGE.md sections 3-6), read from a preset's "train" object.
+// Defaults are the released values; a preset's "train" overrides them key by key, and
+// command-line `--set stage.key=value` overrides the preset (the key must exist and keep its
+// type). Unknown keys fail, naming the key, so a typo never trains with a silent default.
+#include <nlohmann/json.hpp>
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace sage::train {
+
+// AdamW with a MultiStepLR schedule: lr * gamma^(number of milestones <= epoch).
+struct OptimizerConfig {
+  double lr = 1e-4;
+  std::vector<double> betas{0.9, 0.999};
+  double weight_decay = 1e-4;
+  std::vector<int64_t> milestones;
+  double gamma = 1.0;
+
+  double lr_at(int64_t epoch) const;
+};
+
+// Both part VQ-VAEs (section 3).
+struct VqvaeTrainConfig {
+  int64_t epochs = 40;
+  int64_t batch_size = 512;
+  int64_t windows_per_sequence = 500;  // random windows per sequence per epoch ("dataset repeat")
+  OptimizerConfig optimizer{1e-4, {0.9, 0.99}, 1e-4, {30, 50}, 0.25};
+  double mask_probability = 0.5;  // per non-root part joint, for the whole window
+  double mask_value = 0.01;
+  double root_weight = 0.2;   // recon: root x root_weight + other joints
+  double vq_weight = 0.25;    // commitment + contrastive
+  double fk_weight = 5.0;
+  double hand_weight = 5.0;   // upper part only
+};
+
+// One latent diffusion model (section 4).
+struct DiffusionTrainConfig {
+  int64_t epochs = 51;
+  int64_t batch_size = 400;
+  int64_t windows_per_sequence = 500;
+  OptimizerConfig optimizer{2e-4, {0.9, 0.999}, 1e-4, {20, 30}, 0.25};
+};
+
+// Full-body decoder (section 5): `decoder_only_epochs` on latents of the frozen reverse
+// processes, then decoder and both diffusion models together at `finetune_lr` (fresh AdamW).
+struct DecoderTrainConfig {
+  int64_t epochs = 12;
+  int64_t decoder_only_epochs = 6;
+  int64_t batch_size = 300;
+  int64_t windows_per_sequence = 500;
+  OptimizerConfig optimizer{1e-4, {0.9, 0.999}, 1e-4, {}, 1.0};
+  double finetune_lr = 8e-5;
+  double root_weight = 0.02;      // mean ||root 6D error||
+  double joint_weight = 1.0;      // mean ||6D error|| of the other joints
+  double position_weight = 5.0;   // mean ||position error|| after head alignment
+};
+
+// Refiner (section 6): random crops of the frozen pipeline's per-frame outputs.
+struct RefinerTrainConfig {
+  int64_t epochs = 18;
+  int64_t crop_frames = 500;
+  int64_t crops_per_sequence = 1;  // crops per sequence per epoch
+  int64_t batch_size = 1;          // crops per step
+  // Training sequences whose frozen-pipeline outputs are computed (a random subset; 0: all).
+  int64_t sequences = 0;
+  OptimizerConfig optimizer{8e-5, {0.9, 0.999}, 1e-4, {15}, 0.2};
+  double recon_weight = 0.01;
+  double velocity_weight = 60.0;         // 1-frame differences
+  double stride_velocity_weight = 20.0;  // differences at `velocity_stride` frames
+  int64_t velocity_stride = 3;
+  double fk_weight = 0.01;
+  double hand_weight = 0.01;
+  double jitter_weight = 0.03;
+};
+
+// Per-epoch validation: the loss on fixed windows of the validation split (drawn once from
+// `seed`); for the decoder and refiner also the evaluation metrics, and for the refiner its loss
+// over whole sequences, on `sequences` validation sequences (a fixed random subset; 0: all).
+struct ValidationConfig {
+  int64_t windows = 2048;
+  int64_t sequences = 0;
+  int64_t batch_size = 1024;  // windows per forward pass
+  uint64_t seed = 20240617;
+};
+
+struct TrainConfig {
+  uint64_t seed = 0;
+  VqvaeTrainConfig vqvae;
+  DiffusionTrainConfig diffusion_upper;
+  DiffusionTrainConfig diffusion_lower{41, 512, 500, {2e-4, {0.9, 0.999}, 1e-4, {15, 20}, 0.2}};
+  DecoderTrainConfig decoder;
+  RefinerTrainConfig refiner;
+  ValidationConfig validation;
+
+  // Fails (naming `where` and the key) on values no training can use.
+  void validate(const std::string& where) const;
+};
+
+nlohmann::json train_config_to_json(const TrainConfig& config);
+// `train` over the defaults; unknown keys or mistyped values fail naming `where` and the key.
+TrainConfig train_config_from_json(const nlohmann::json& train, const std::string& where);
+// Applies "a.b=value" assignments to a "train" object (value parsed as JSON, else a string).
+nlohmann::json apply_overrides(const nlohmann::json& train, const std::vector<std::string>& sets);
+
+}  // namespace sage::train

@@ -1,0 +1,482 @@
+#include "train/trainer.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <map>
+#include <sstream>
+
+#include "core/files.h"
+#include "core/progress.h"
+#include "core/runtime.h"
+#include "eval/metrics.h"
+#include "io/model_file.h"
+#include "render/plot.h"
+#include "model/state_dict.h"
+#include "sage/error.h"
+#include "train/stage_loop.h"
+
+namespace sage::train {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+
+std::atomic<bool>& interrupt_flag() {
+  static std::atomic<bool> flag{false};
+  return flag;
+}
+
+const std::vector<Stage>& all_stages() {
+  static const std::vector<Stage> stages{Stage::VqvaeUpper,     Stage::VqvaeLower,
+                                         Stage::DiffusionUpper, Stage::DiffusionLower,
+                                         Stage::Decoder,        Stage::Refiner};
+  return stages;
+}
+
+std::string stage_command(Stage stage) {
+  switch (stage) {
+    case Stage::VqvaeUpper: return "sage train vqvae --part upper";
+    case Stage::VqvaeLower: return "sage train vqvae --part lower";
+    case Stage::DiffusionUpper: return "sage train diffusion --part upper";
+    case Stage::DiffusionLower: return "sage train diffusion --part lower";
+    case Stage::Decoder: return "sage train decoder";
+    case Stage::Refiner: return "sage train refiner";
+  }
+  return "?";
+}
+
+std::string stage_name(Stage stage) {
+  switch (stage) {
+    case Stage::VqvaeUpper: return "vqvae-upper";
+    case Stage::VqvaeLower: return "vqvae-lower";
+    case Stage::DiffusionUpper: return "diffusion-upper";
+    case Stage::DiffusionLower: return "diffusion-lower";
+    case Stage::Decoder: return "decoder";
+    case Stage::Refiner: return "refiner";
+  }
+  return "?";
+}
+
+namespace detail {
+
+namespace {
+
+constexpr const char* kCheckpoint = "checkpoint.pt";
+constexpr const char* kWeights = "weights.sage";
+
+json load_run_document(const RunOptions& options, const std::string& config_path) {
+  std::error_code ec;
+  if (fs::is_regular_file(config_path, ec)) {
+    json doc;
+    try {
+      doc = json::parse(read_file(config_path));
+    } catch (const json::parse_error& e) {
+      fail(config_path, std::string("invalid JSON: ") + e.what());
+    }
+    if (!options.config.empty()) {
+      json preset = model::load_preset_document(options.config);
+      if (preset["model"] != doc["model"])
+        fail(config_path, "this run was made with another model configuration than --config " +
+                              options.config + "; use a new --run folder");
+    }
+    return doc;
+  }
+  return model::load_preset_document(options.config.empty() ? "sage" : options.config);
+}
+
+}  // namespace
+
+RunContext::RunContext(const RunOptions& options)
+    : options_(options), device_(parse_device(options.device)) {
+  if (options.run_dir.empty()) fail("--run", "a run folder is required");
+  if (options.data_dir.empty()) fail("--data", "a folder of prepared sequences is required");
+  fs::create_directories(options.run_dir);
+  const std::string config_path = (fs::path(options.run_dir) / "config.json").string();
+  document_ = load_run_document(options, config_path);
+  const std::string where = config_path;
+  json train = train_config_to_json(
+      train_config_from_json(document_.value("train", json::object()), where));
+  train = apply_overrides(train, options.overrides);
+  if (options.seed) train["seed"] = *options.seed;
+  config_ = train_config_from_json(train, "--set");
+  document_["train"] = train_config_to_json(config_);
+  model_config_ = model::parse_model_config(document_.dump(), where);
+  write_file_atomic(config_path, document_.dump(2) + "\n");
+  torch::manual_seed(config_.seed);  // the initial weights
+  model_ = model::SageModel(model_config_);
+  model_->to(device_);
+}
+
+const MotionSet& RunContext::train_set() {
+  if (!train_) {
+    train_ = load_motion_set(options_.data_dir, "train", model_config_.window, 0, device_);
+    if (train_->size() == 0)
+      fail(options_.data_dir, "no \"train\" sequences of at least " +
+                                  std::to_string(model_config_.window) + " frames in manifest.json");
+  }
+  return *train_;
+}
+
+const MotionSet& RunContext::validation_set() {
+  if (!validation_)
+    validation_ = load_motion_set(options_.data_dir, "validation", model_config_.window, 0, device_);
+  return *validation_;
+}
+
+const MotionSet& RunContext::metric_set() {
+  if (!metric_) {
+    const MotionSet& all = validation_set();
+    metric_ = select_sequences(
+        all, random_subset(all, config_.validation.sequences, config_.validation.seed));
+  }
+  return *metric_;
+}
+
+const std::vector<Crop>& RunContext::validation_windows() {
+  const MotionSet& set = validation_set();
+  if (validation_windows_.empty() && set.size() > 0) {
+    std::mt19937_64 rng(config_.validation.seed);
+    const int64_t wanted = config_.validation.windows;
+    const int64_t per_sequence = (wanted + set.size() - 1) / set.size();
+    validation_windows_ = draw_crops(set, model_config_.window, per_sequence, rng);
+    if (int64_t(validation_windows_.size()) > wanted) validation_windows_.resize(size_t(wanted));
+  }
+  return validation_windows_;
+}
+
+const std::vector<data::PreparedSequence>& RunContext::metric_sequences() {
+  if (!metric_sequences_) {
+    metric_sequences_.emplace();
+    for (const auto& path : metric_set().paths)
+      metric_sequences_->push_back(data::read_sequence((fs::path(options_.data_dir) / path).string()));
+  }
+  return *metric_sequences_;
+}
+
+std::string RunContext::stage_dir(Stage stage) const {
+  return (fs::path(options_.run_dir) / stage_name(stage)).string();
+}
+
+bool RunContext::stage_finished(Stage stage) const {
+  std::error_code ec;
+  return fs::is_regular_file(fs::path(stage_dir(stage)) / kWeights, ec);
+}
+
+void RunContext::load_stage_weights(Stage stage) {
+  const std::string path = (fs::path(stage_dir(stage)) / kWeights).string();
+  if (!stage_finished(stage))
+    fail(path, "missing: train the " + stage_name(stage) + " stage first (" +
+                   stage_command(stage) + " --run " + options_.run_dir + ")");
+  io::ModelFile file = io::load_model_file(path);
+  std::map<std::string, model::NamedTensors> by_module;
+  for (auto& [name, tensor] : file.tensors) {
+    const auto dot = name.find('.');
+    if (dot == std::string::npos) fail(path, "tensor '" + name + "' names no module");
+    by_module[name.substr(0, dot)].emplace_back(name.substr(dot + 1), tensor);
+  }
+  for (const auto& child : model_->named_children()) {
+    auto it = by_module.find(child.key());
+    if (it == by_module.end()) continue;
+    model::load_state_dict(*child.value(), it->second, path + " (" + child.key() + ")");
+    by_module.erase(it);
+  }
+  if (!by_module.empty()) fail(path, "unknown module '" + by_module.begin()->first + "'");
+}
+
+ObservedJoints RunContext::observed() const {
+  ObservedJoints o;
+  o.head = model_config_.sparse_joints.front();
+  o.hands.assign(model_config_.sparse_joints.begin() + 1, model_config_.sparse_joints.end());
+  return o;
+}
+
+std::unique_ptr<torch::optim::AdamW> make_adamw(const std::vector<torch::Tensor>& params,
+                                                const OptimizerConfig& optimizer, double lr) {
+  torch::optim::AdamWOptions options(lr);
+  options.betas({optimizer.betas[0], optimizer.betas[1]});
+  options.weight_decay(optimizer.weight_decay);
+  return std::make_unique<torch::optim::AdamW>(params, options);
+}
+
+namespace {
+
+std::string sampler_state(const std::mt19937_64& rng) {
+  std::ostringstream out;
+  out << rng;
+  return out.str();
+}
+
+void restore_sampler(std::mt19937_64& rng, const std::string& state) {
+  std::istringstream in(state);
+  in >> rng;
+}
+
+// The epoch records as CSV (columns in order of first appearance) and as JSON lines.
+void write_logs(const std::string& dir, const json& history) {
+  std::vector<std::string> columns;
+  for (const auto& record : history)
+    for (const auto& item : record.items())
+      if (std::find(columns.begin(), columns.end(), item.key()) == columns.end())
+        columns.push_back(item.key());
+  std::ostringstream csv, jsonl;
+  for (size_t i = 0; i < columns.size(); ++i) csv << (i ? "," : "") << columns[i];
+  csv << "\n";
+  for (const auto& record : history) {
+    for (size_t i = 0; i < columns.size(); ++i) {
+      if (i) csv << ",";
+      if (!record.contains(columns[i])) continue;
+      const json& v = record[columns[i]];
+      if (v.is_number_float()) {
+        char buf[32];
+        std::snprintf(buf, sizeof buf, "%.7g", v.get<double>());
+        csv << buf;
+      } else {
+        csv << (v.is_string() ? v.get<std::string>() : v.dump());
+      }
+    }
+    csv << "\n";
+    jsonl << record.dump() << "\n";
+  }
+  write_file_atomic((fs::path(dir) / "log.csv").string(), csv.str());
+  write_file_atomic((fs::path(dir) / "log.jsonl").string(), jsonl.str());
+}
+
+// loss.png (training and validation totals) and, where the stage has them, metrics.png.
+void write_curves(const std::string& dir, const std::string& stage, const json& history) {
+  std::vector<render::Series> losses, metrics;
+  auto series_of = [&](const std::string& key) {
+    render::Series s;
+    s.name = key;
+    for (const auto& record : history) {
+      if (!record.contains(key)) continue;
+      s.x.push_back(record["epoch"].get<double>());
+      s.y.push_back(record[key].get<double>());
+    }
+    return s;
+  };
+  for (const char* key : {"train_total", "val_total", "val_sample"})
+    if (!history.empty() && history.back().contains(key)) losses.push_back(series_of(key));
+  for (const auto& field : eval::metric_fields()) {
+    const std::string key = field.key;
+    if (key.find("jitter") != std::string::npos) continue;  // m/s^3: another scale
+    if (!history.empty() && history.back().contains(key)) metrics.push_back(series_of(key));
+  }
+  render::PlotOptions options;
+  options.x_label = "epoch";
+  options.log_y = true;
+  options.title = stage + ": loss";
+  options.y_label = "loss";
+  if (!losses.empty()) render::plot_curves(losses, (fs::path(dir) / "loss.png").string(), options);
+  options.title = stage + ": validation metrics";
+  options.y_label = "cm, deg, cm/s";
+  if (!metrics.empty()) render::plot_curves(metrics, (fs::path(dir) / "metrics.png").string(), options);
+}
+
+std::string running_summary(const std::vector<std::pair<std::string, double>>& sums, int64_t n) {
+  std::ostringstream out;
+  out.precision(4);
+  for (size_t i = 0; i < sums.size() && i < 5; ++i)
+    out << (i ? " " : "") << (sums[i].first == "total" ? "loss" : sums[i].first) << " "
+        << sums[i].second / double(std::max<int64_t>(1, n));
+  return out.str();
+}
+
+void set_learning_rate(torch::optim::Optimizer& optimizer, double lr) {
+  for (auto& group : optimizer.param_groups())
+    static_cast<torch::optim::AdamWOptions&>(group.options()).lr(lr);
+}
+
+void save_weights(RunContext& run, const StageSpec& spec, const std::string& path,
+                  const json& history) {
+  io::ModelFile file;
+  file.config_json = run.document().dump();
+  file.meta_json = json{{"stage", stage_name(spec.stage)},
+                        {"epochs", spec.epochs},
+                        {"training_data", run.options().data_dir},
+                        {"last_epoch", history.empty() ? json() : history.back()}}
+                       .dump();
+  for (const auto& [prefix, module] : spec.saved)
+    for (const auto& [key, tensor] : model::named_state(*module))
+      file.tensors.emplace_back(prefix + "." + key, tensor.detach().cpu());
+  io::save_model_file(path, file, /*half_precision=*/false);
+}
+
+}  // namespace
+
+StageResult run_stage(RunContext& run, StageSpec& spec) {
+  StageResult result;
+  result.stage = spec.stage;
+  const auto started = std::chrono::steady_clock::now();
+  const std::string name = stage_name(spec.stage);
+  const std::string dir = run.stage_dir(spec.stage);
+  fs::create_directories(dir);
+  const std::string checkpoint = (fs::path(dir) / kCheckpoint).string();
+  const std::string weights = (fs::path(dir) / kWeights).string();
+  const RunOptions& options = run.options();
+  std::error_code ec;
+  const bool have_checkpoint = fs::is_regular_file(checkpoint, ec);
+  if (have_checkpoint && !options.resume)
+    fail(checkpoint, "exists: pass --resume to continue this run, or use a new --run folder");
+
+  // Each stage draws from its own seed, so a stage trained alone matches the same stage of
+  // `train all`.
+  const uint64_t seed = run.config().seed * 1000003ULL + uint64_t(spec.stage) + 1;
+  std::mt19937_64 sampler(seed);
+  torch::manual_seed(seed);
+  int64_t epoch = 0, first_step = 0;
+  int phase = spec.phase(0);
+  std::vector<std::pair<std::string, double>> sums;
+  json history = json::array();
+  std::unique_ptr<torch::optim::AdamW> optimizer;
+  if (have_checkpoint) {
+    json info = read_checkpoint_info(checkpoint);
+    phase = info.at("phase").get<int>();
+    optimizer = spec.make_optimizer(phase);
+    load_checkpoint(checkpoint, spec.saved, *optimizer, run.device());
+    epoch = info.at("epoch").get<int64_t>();
+    first_step = info.at("step").get<int64_t>();
+    restore_sampler(sampler, info.at("sampler").get<std::string>());
+    for (const auto& item : info.at("sums")) sums.emplace_back(item[0].get<std::string>(), item[1].get<double>());
+    history = info.at("history");
+    if (epoch >= spec.epochs && fs::is_regular_file(weights, ec)) {
+      result.already_done = true;
+      if (!history.empty()) result.last_epoch = history.back();
+      if (!options.quiet) std::fprintf(stderr, "%s: already trained (%s)\n", name.c_str(), weights.c_str());
+      return result;
+    }
+    if (!options.quiet)
+      std::fprintf(stderr, "%s: resuming at epoch %lld step %lld\n", name.c_str(),
+                   (long long)epoch + 1, (long long)first_step);
+  } else {
+    optimizer = spec.make_optimizer(phase);
+  }
+
+  auto save = [&](int64_t at_epoch, int64_t at_step, const std::string& epoch_start) {
+    json sums_json = json::array();
+    for (const auto& [key, value] : sums) sums_json.push_back({key, value});
+    save_checkpoint(checkpoint, spec.saved, *optimizer, run.device(),
+                    {{"stage", name}, {"epoch", at_epoch}, {"step", at_step}, {"phase", phase},
+                     {"sampler", epoch_start}, {"sums", sums_json}, {"history", history}});
+  };
+
+  int64_t steps_this_call = 0;
+  for (; epoch < spec.epochs; ++epoch) {
+    const auto epoch_started = std::chrono::steady_clock::now();
+    if (spec.phase(epoch) != phase) {
+      phase = spec.phase(epoch);
+      optimizer = spec.make_optimizer(phase);
+    }
+    const double lr = spec.learning_rate(epoch);
+    set_learning_rate(*optimizer, lr);
+    const std::string epoch_start = sampler_state(sampler);
+    const std::vector<Crop> plan = spec.plan(sampler);
+    const int64_t batch = std::min<int64_t>(spec.batch_size, int64_t(plan.size()));
+    const int64_t steps = batch > 0 ? int64_t(plan.size()) / batch : 0;
+    spec.set_modes(epoch);
+    std::optional<Progress> progress;
+    if (!options.quiet)
+      progress.emplace(name + " " + std::to_string(epoch + 1) + "/" + std::to_string(spec.epochs),
+                       steps, "step");
+    for (int64_t s = first_step; s < steps; ++s) {
+      LossTerms terms = spec.step(plan, s * batch, batch, epoch);
+      optimizer->zero_grad();
+      terms.front().second.backward();
+      optimizer->step();
+      if (sums.empty())
+        for (const auto& [key, value] : terms) sums.emplace_back(key, 0.0);
+      for (size_t i = 0; i < terms.size(); ++i) sums[i].second += terms[i].second.item<double>();
+      result.step_losses.push_back(terms.front().second.item<double>());
+      ++steps_this_call;
+      if (progress) progress->update(s + 1, running_summary(sums, s + 1));
+      const bool stop = interrupt_flag().load() ||
+                        (options.stop_after_steps >= 0 && steps_this_call >= options.stop_after_steps);
+      if (stop && s + 1 < steps) {
+        save(epoch, s + 1, epoch_start);
+        result.interrupted = true;
+        result.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+        if (progress) {
+          progress->finish("interrupted");
+          std::fprintf(stderr, "%s: stopped at epoch %lld step %lld; checkpoint %s (continue with --resume)\n",
+                       name.c_str(), (long long)epoch + 1, (long long)s + 1, checkpoint.c_str());
+        }
+        return result;
+      }
+    }
+    if (progress) progress->finish(running_summary(sums, steps));
+    first_step = 0;
+    json record = {{"epoch", epoch + 1}, {"phase", phase}, {"lr", lr}, {"steps", steps}};
+    for (const auto& [key, value] : sums) record["train_" + key] = value / double(std::max<int64_t>(1, steps));
+    {
+      torch::NoGradGuard no_grad;
+      for (const auto& [key, value] : spec.validate(epoch)) record[key] = value;
+    }
+    record["seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - epoch_started).count();
+    history.push_back(record);
+    sums.clear();
+    write_logs(dir, history);
+    write_curves(dir, name, history);
+    save(epoch + 1, 0, sampler_state(sampler));
+    ++result.epochs_run;
+    if (!options.quiet) std::fprintf(stderr, "%s epoch %lld: %s\n", name.c_str(), (long long)epoch + 1, record.dump().c_str());
+    const bool stop = interrupt_flag().load() ||
+                      (options.stop_after_steps >= 0 && steps_this_call >= options.stop_after_steps);
+    if (stop && epoch + 1 < spec.epochs) {
+      result.interrupted = true;
+      break;
+    }
+  }
+  if (!result.interrupted) save_weights(run, spec, weights, history);
+  if (!history.empty()) result.last_epoch = history.back();
+  result.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+  return result;
+}
+
+}  // namespace detail
+
+StageResult train_stage(Stage stage, const RunOptions& options) {
+  detail::RunContext run(options);
+  detail::StageSpec spec = detail::make_stage(run, stage);
+  return detail::run_stage(run, spec);
+}
+
+std::vector<StageResult> train_all(const RunOptions& options) {
+  detail::RunContext run(options);
+  std::vector<StageResult> results;
+  for (Stage stage : all_stages()) {
+    detail::StageSpec spec = detail::make_stage(run, stage);
+    results.push_back(detail::run_stage(run, spec));
+    if (results.back().interrupted) return results;
+  }
+  // The whole model: every stage's weights, loaded in training order.
+  for (Stage stage : all_stages()) run.load_stage_weights(stage);
+  io::ModelFile file;
+  file.config_json = run.document().dump();
+  json stages = json::object();
+  for (const auto& r : results)
+    stages[stage_name(r.stage)] = {{"seconds", r.wall_seconds}, {"last_epoch", r.last_epoch}};
+  const MotionSet& train = run.train_set();
+  int64_t frames = 0;
+  for (int64_t f : train.frames) frames += f;
+  file.meta_json = json{{"source", "sage train all"},
+                        {"training_data",
+                         {{"dir", options.data_dir}, {"sequences", train.size()}, {"frames", frames}}},
+                        {"license", options.data_note},
+                        {"stages", stages}}
+                       .dump();
+  for (const auto& [key, tensor] : model::named_state(*run.model()))
+    file.tensors.emplace_back(key, tensor.detach().cpu());
+  const json references = detail::reference_metrics(run);
+  write_file_atomic((fs::path(options.run_dir) / "metrics.json").string(), references.dump(2) + "\n");
+  if (references.contains("model")) {
+    json meta = json::parse(file.meta_json);
+    meta["validation_metrics"] = references["model"];
+    file.meta_json = meta.dump();
+  }
+  io::save_model_file((fs::path(options.run_dir) / "model.sage").string(), file,
+                      options.half_precision);
+  return results;
+}
+
+}  // namespace sage::train

@@ -1,0 +1,58 @@
+#pragma once
+// `sage train`: every SAGE stage (SAGE.md sections 3-6) from prepared sequences into one run
+// folder:
+//   RUN/config.json          the preset document the run trains (model + merged "train")
+//   RUN/<stage>/checkpoint.pt  written every epoch (and on Ctrl-C), atomically
+//   RUN/<stage>/weights.sage   the stage's modules when it is done; later stages load these
+//   RUN/<stage>/log.csv, log.jsonl, curves.png   per-epoch training and validation losses/metrics
+//   RUN/model.sage           after `train all`: the whole model, config and provenance
+// Stages: vqvae-upper, vqvae-lower, diffusion-upper, diffusion-lower, decoder, refiner.
+#include <atomic>
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+namespace sage::train {
+
+enum class Stage { VqvaeUpper, VqvaeLower, DiffusionUpper, DiffusionLower, Decoder, Refiner };
+
+const std::vector<Stage>& all_stages();  // in training order
+std::string stage_name(Stage stage);     // "vqvae-upper", ...
+std::string stage_command(Stage stage);  // "sage train vqvae --part upper", ...
+
+struct RunOptions {
+  std::string run_dir;
+  std::string data_dir;
+  std::string config;                  // preset name or file; empty: the run's, else "sage"
+  std::vector<std::string> overrides;  // "stage.key=value" over the preset's "train"
+  std::optional<uint64_t> seed;        // overrides train.seed
+  std::string device = "cpu";
+  bool resume = false;                 // continue a stage from its checkpoint
+  bool quiet = false;
+  bool half_precision = true;          // model.sage storage (train all)
+  std::string data_note;               // provenance/licence of the training data, for model.sage
+  // Tests: behave as if interrupted once this many optimizer steps ran in this call.
+  int64_t stop_after_steps = -1;
+};
+
+struct StageResult {
+  Stage stage = Stage::VqvaeUpper;
+  bool interrupted = false;        // stopped early; the checkpoint holds where
+  bool already_done = false;       // --resume found the stage finished
+  int64_t epochs_run = 0;          // in this call
+  std::vector<double> step_losses;  // total loss of every optimizer step in this call
+  double wall_seconds = 0;
+  nlohmann::json last_epoch;       // the last log record (losses, validation, metrics)
+};
+
+// Set from a SIGINT handler: the loop finishes its step, saves a checkpoint and returns.
+std::atomic<bool>& interrupt_flag();
+
+StageResult train_stage(Stage stage, const RunOptions& options);
+// Every stage in order, then RUN/model.sage (stops early, without it, when interrupted).
+std::vector<StageResult> train_all(const RunOptions& options);
+
+}  // namespace sage::train

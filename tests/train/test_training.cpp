@@ -1,0 +1,250 @@
+// The training stages end to end on tiny synthetic data: every stage's loss falls, logs and
+// weights are written, an interrupted stage resumes exactly where it stopped, and settings come
+// from the preset's "train" object with command-line overrides.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <numeric>
+
+#include "core/files.h"
+#include "io/model_file.h"
+#include "model/config.h"
+#include "model/sage_model.h"
+#include "model/state_dict.h"
+#include "sage/error.h"
+#include "test_util.h"
+#include "train/train_config.h"
+#include "train/trainer.h"
+#include "train_fixtures.h"
+
+namespace sage::train {
+namespace {
+
+namespace fs = std::filesystem;
+using sage::test::TempDir;
+
+double mean_of(const std::vector<double>& v, size_t begin, size_t count) {
+  return std::accumulate(v.begin() + begin, v.begin() + begin + count, 0.0) / double(count);
+}
+
+// One `train all` on the tiny preset, shared by the tests below.
+class TrainRun : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir_ = new TempDir();
+    test::write_training_data(dir_->file("data"));
+    preset_ = test::write_tiny_preset(dir_->path());
+    results_ = new std::vector<StageResult>(train_all(options("run")));
+  }
+  static void TearDownTestSuite() {
+    delete results_;
+    delete dir_;
+  }
+  static RunOptions options(const std::string& run) {
+    RunOptions o;
+    o.run_dir = dir_->file(run);
+    o.data_dir = dir_->file("data");
+    o.config = preset_;
+    o.quiet = true;
+    o.data_note = "synthetic test data";
+    return o;
+  }
+  // A new run folder holding copies of the finished stages of the shared run.
+  static RunOptions copy_run(const std::string& name, const std::vector<Stage>& stages) {
+    RunOptions o = options(name);
+    fs::create_directories(o.run_dir);
+    fs::copy_file(dir_->file("run/config.json"), o.run_dir + "/config.json");
+    for (Stage s : stages) {
+      fs::create_directories(o.run_dir + "/" + stage_name(s));
+      fs::copy_file(dir_->file("run/" + stage_name(s) + "/weights.sage"),
+                    o.run_dir + "/" + stage_name(s) + "/weights.sage");
+    }
+    return o;
+  }
+  // Trains `stage` straight through and, in another folder, stopped after `stop_after` steps
+  // then resumed: the resumed steps must repeat the uninterrupted ones.
+  static void expect_exact_resume(Stage stage, const std::vector<Stage>& before, int64_t stop_after) {
+    const std::string tag = stage_name(stage) + "_" + std::to_string(stop_after);
+    StageResult straight = train_stage(stage, copy_run("straight_" + tag, before));
+    RunOptions o = copy_run("resumed_" + tag, before);
+    o.stop_after_steps = stop_after;
+    StageResult first = train_stage(stage, o);
+    ASSERT_TRUE(first.interrupted);
+    ASSERT_EQ(first.step_losses.size(), size_t(stop_after));
+    o.stop_after_steps = -1;
+    o.resume = true;
+    StageResult rest = train_stage(stage, o);
+    EXPECT_FALSE(rest.interrupted);
+    ASSERT_EQ(first.step_losses.size() + rest.step_losses.size(), straight.step_losses.size());
+    for (size_t i = 0; i < rest.step_losses.size(); ++i)
+      EXPECT_NEAR(rest.step_losses[i], straight.step_losses[size_t(stop_after) + i], 1e-6)
+          << stage_name(stage) << " step " << stop_after + int64_t(i);
+    EXPECT_NEAR(straight.last_epoch["train_total"].get<double>(),
+                rest.last_epoch["train_total"].get<double>(), 1e-6);
+  }
+
+  static TempDir* dir_;
+  static std::string preset_;
+  static std::vector<StageResult>* results_;
+};
+
+TempDir* TrainRun::dir_ = nullptr;
+std::string TrainRun::preset_;
+std::vector<StageResult>* TrainRun::results_ = nullptr;
+
+TEST_F(TrainRun, EveryStageRunsAndItsLossFalls) {
+  ASSERT_EQ(results_->size(), all_stages().size());
+  for (const StageResult& r : *results_) {
+    SCOPED_TRACE(stage_name(r.stage));
+    EXPECT_FALSE(r.interrupted);
+    EXPECT_EQ(r.epochs_run, 3);
+    const auto& losses = r.step_losses;
+    ASSERT_GE(losses.size(), 12u);
+    for (double l : losses) EXPECT_TRUE(std::isfinite(l));
+    EXPECT_LT(mean_of(losses, losses.size() - 3, 3), mean_of(losses, 0, 3));
+    EXPECT_TRUE(r.last_epoch.contains("val_total")) << r.last_epoch.dump();
+  }
+}
+
+TEST_F(TrainRun, WritesLogsCurvesWeightsAndTheModelFile) {
+  for (Stage s : all_stages()) {
+    const std::string d = dir_->file("run/" + stage_name(s));
+    for (const char* f : {"log.csv", "log.jsonl", "loss.png", "weights.sage", "checkpoint.pt"})
+      EXPECT_TRUE(fs::is_regular_file(d + "/" + f)) << d << "/" << f;
+    const std::string csv = read_file(d + "/log.csv");
+    EXPECT_EQ(std::count(csv.begin(), csv.end(), '\n'), 4) << csv;  // header + 3 epochs
+  }
+  // The decoder and refiner stages carry the evaluation metrics.
+  for (size_t i : {4u, 5u}) {
+    const auto& last = (*results_)[i].last_epoch;
+    for (const char* key : {"mpjre", "mpjpe", "mpjve", "handpe", "upperpe", "lowerpe", "rootpe"}) {
+      ASSERT_TRUE(last.contains(key)) << last.dump();
+      EXPECT_GT(last[key].get<double>(), 0.0);
+    }
+    EXPECT_TRUE(fs::is_regular_file(dir_->file("run/" + stage_name((*results_)[i].stage) + "/metrics.png")));
+  }
+  // The finished model against its two references, by the same evaluation.
+  auto references = nlohmann::json::parse(read_file(dir_->file("run/metrics.json")));
+  for (const char* kind : {"model", "without_refiner", "mean_training_pose"})
+    EXPECT_GT(references[kind]["mpjpe"].get<double>(), 0.0) << kind;
+  EXPECT_EQ(references["sequences"].size(), 2u);
+  EXPECT_DOUBLE_EQ(references["without_refiner"]["mpjpe"].get<double>(),
+                   (*results_)[4].last_epoch["mpjpe"].get<double>());
+  EXPECT_DOUBLE_EQ(references["model"]["mpjpe"].get<double>(),
+                   (*results_)[5].last_epoch["mpjpe"].get<double>());
+  io::ModelFile file = io::load_model_file(dir_->file("run/model.sage"));
+  EXPECT_EQ(model::parse_model_config(file.config_json, "model.sage").window, 8);
+  auto meta = nlohmann::json::parse(file.meta_json);
+  EXPECT_EQ(meta["license"], "synthetic test data");
+  EXPECT_EQ(meta["training_data"]["sequences"], 4);
+  // Every tensor of every module (stored in half precision, read back as float32).
+  model::SageModel reference(model::parse_model_config(file.config_json, "model.sage"));
+  EXPECT_EQ(file.tensors.size(), model::named_state(*reference).size());
+  for (const auto& [name, tensor] : file.tensors)
+    if (tensor.is_floating_point()) {
+      EXPECT_EQ(tensor.scalar_type(), torch::kFloat) << name;
+    }
+}
+
+TEST_F(TrainRun, ResumingRepeatsTheUninterruptedStepsMidEpoch) {
+  expect_exact_resume(Stage::VqvaeUpper, {}, 3);
+}
+
+TEST_F(TrainRun, ResumingRepeatsTheUninterruptedStepsAtAnEpochBoundary) {
+  expect_exact_resume(Stage::DiffusionLower, {Stage::VqvaeLower, Stage::DiffusionUpper}, 4);
+}
+
+TEST_F(TrainRun, ResumingRepeatsTheDecoderThroughItsPhaseSwitch) {
+  expect_exact_resume(Stage::Decoder, {Stage::DiffusionUpper, Stage::DiffusionLower}, 9);
+}
+
+TEST_F(TrainRun, ResumingRepeatsTheRefiner) {
+  expect_exact_resume(Stage::Refiner, {Stage::VqvaeUpper, Stage::VqvaeLower, Stage::Decoder}, 5);
+}
+
+TEST_F(TrainRun, InterruptFlagSavesACheckpointAndStops) {
+  RunOptions o = copy_run("interrupted", {});
+  interrupt_flag().store(true);
+  StageResult r = train_stage(Stage::VqvaeLower, o);
+  interrupt_flag().store(false);
+  EXPECT_TRUE(r.interrupted);
+  EXPECT_EQ(r.step_losses.size(), 1u);
+  EXPECT_TRUE(fs::is_regular_file(o.run_dir + "/vqvae-lower/checkpoint.pt"));
+  EXPECT_FALSE(fs::exists(o.run_dir + "/vqvae-lower/weights.sage"));
+  // Without --resume an existing checkpoint is never overwritten.
+  try {
+    train_stage(Stage::VqvaeLower, o);
+    FAIL() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("--resume"), std::string::npos) << e.what();
+  }
+}
+
+TEST_F(TrainRun, ALaterStageNamesTheStageItNeeds) {
+  RunOptions o = copy_run("missing", {Stage::VqvaeUpper});
+  try {
+    train_stage(Stage::DiffusionLower, o);
+    FAIL() << "expected an error";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("sage train vqvae --part lower"), std::string::npos)
+        << e.what();
+  }
+}
+
+TEST_F(TrainRun, ResumeSkipsAFinishedStage) {
+  RunOptions o = options("run");
+  o.resume = true;
+  StageResult r = train_stage(Stage::VqvaeUpper, o);
+  EXPECT_TRUE(r.already_done);
+  EXPECT_TRUE(r.step_losses.empty());
+}
+
+TEST(TrainConfig, ReleasedPresetHoldsTheDefaults) {
+  auto doc = model::load_preset_document(std::string(SAGE_SOURCE_DIR) + "/configs/sage.json");
+  ASSERT_TRUE(doc.contains("train"));
+  TrainConfig released = train_config_from_json(doc["train"], "sage.json");
+  EXPECT_EQ(train_config_to_json(released), train_config_to_json(TrainConfig()));
+  EXPECT_EQ(released.vqvae.optimizer.betas, (std::vector<double>{0.9, 0.99}));
+  EXPECT_EQ(released.diffusion_lower.optimizer.milestones, (std::vector<int64_t>{15, 20}));
+  EXPECT_DOUBLE_EQ(released.refiner.optimizer.lr_at(14), 8e-5);
+  EXPECT_DOUBLE_EQ(released.refiner.optimizer.lr_at(15), 8e-5 * 0.2);
+  EXPECT_DOUBLE_EQ(released.vqvae.optimizer.lr_at(50), 1e-4 * 0.25 * 0.25);
+  auto small = model::load_preset_document(std::string(SAGE_SOURCE_DIR) + "/configs/sage-small.json");
+  ASSERT_TRUE(small.contains("train"));
+  EXPECT_NO_THROW(train_config_from_json(small["train"], "sage-small.json"));
+}
+
+TEST(TrainConfig, OverridesChangeOneKeyAndRejectMistakes) {
+  nlohmann::json base = train_config_to_json(TrainConfig());
+  TrainConfig c = train_config_from_json(
+      apply_overrides(base, {"vqvae.lr=2e-4", "decoder.epochs=3", "refiner.milestones=[4,8]"}),
+      "--set");
+  EXPECT_DOUBLE_EQ(c.vqvae.optimizer.lr, 2e-4);
+  EXPECT_EQ(c.decoder.epochs, 3);
+  EXPECT_EQ(c.refiner.optimizer.milestones, (std::vector<int64_t>{4, 8}));
+  EXPECT_DOUBLE_EQ(c.diffusion_upper.optimizer.lr, 2e-4);  // untouched default
+  auto fails_with = [&](const std::string& set, const std::string& needle) {
+    try {
+      train_config_from_json(apply_overrides(base, {set}), "--set");
+      ADD_FAILURE() << set << " was accepted";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find(needle), std::string::npos) << e.what();
+    }
+  };
+  fails_with("vqvae.lrr=1", "no training setting 'vqvae.lrr'");
+  fails_with("decoder.epochs=2.5", "expected an integer");
+  fails_with("vqvae.lr=fast", "expected a number");
+  fails_with("vqvae.lr", "expected KEY=VALUE");
+  fails_with("vqvae.batch_size=0", "train.vqvae.batch_size");
+  try {
+    train_config_from_json(nlohmann::json{{"vqvae", {{"epoch", 3}}}}, "preset.json");
+    ADD_FAILURE() << "unknown key accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("preset.json: train.vqvae.epoch: unknown key"),
+              std::string::npos)
+        << e.what();
+  }
+}
+
+}  // namespace
+}  // namespace sage::train
