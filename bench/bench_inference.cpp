@@ -1,8 +1,8 @@
-// sage_bench: inference speed of the fast path, the plain LibTorch path and PyTorch eager fp32
+// bench_inference: inference speed of the fast path, the plain LibTorch path and PyTorch eager fp32
 // (bench/pytorch_eager.py on the reference module), from one run on identical random weights
 // and inputs, for the released preset and sage-small. Prints a table; see README "Performance".
 //
-//   sage_bench [--quick] [--presets sage,sage-small] [--threads 2] [--no-python]
+//   bench_inference [--quick] [--presets sage,sage-small] [--threads 2] [--no-python]
 #include <ATen/Parallel.h>
 #include <unistd.h>
 
@@ -49,7 +49,7 @@ struct Sizes {
 Sizes sizes_for(const sm::ModelConfig& c, bool quick) {
   const bool large = c.diffusion.width >= 512;
   if (quick) return large ? Sizes{2, 8, 64} : Sizes{3, 30, 128};
-  return large ? Sizes{3, 30, 192} : Sizes{5, 120, 512};
+  return large ? Sizes{3, 20, 128} : Sizes{5, 100, 384};
 }
 
 // Multiply-adds of one frame's useful work (the fast path's: adaLN modulations excluded).
@@ -165,7 +165,7 @@ PathResult run_eager(const Settings& settings, sm::SageModel& model,
   const int status = pclose(pipe);
   const auto brace = text.rfind("\n{") == std::string::npos ? text.find('{') : text.rfind("\n{") + 1;
   if (status != 0 || brace == std::string::npos) {
-    std::fprintf(stderr, "sage_bench: PyTorch eager run failed:\n%s\n", text.c_str());
+    std::fprintf(stderr, "bench_inference: PyTorch eager run failed:\n%s\n", text.c_str());
     return r;
   }
   auto json = nlohmann::json::parse(text.substr(brace));
@@ -205,7 +205,7 @@ void bench_preset(const Settings& settings, const std::string& preset, double bf
   results.push_back(run_libtorch("plain LibTorch fp32", model, false, false, stream_input,
                                  batch_input, sizes, &out_plain));
   if (settings.python) {
-    auto dir = std::filesystem::temp_directory_path() / ("sage_bench_" + std::to_string(getpid()));
+    auto dir = std::filesystem::temp_directory_path() / ("fastbench_" + std::to_string(getpid()));
     std::filesystem::create_directories(dir);
     results.push_back(run_eager(settings, model, stream_input, batch_input, sizes, dir));
     std::filesystem::remove_all(dir);
@@ -221,7 +221,7 @@ void bench_preset(const Settings& settings, const std::string& preset, double bf
               (long long)sizes.stream_frames, (long long)sizes.warmup,
               (long long)sizes.batch_frames, (long long)sizes.batch_size);
   std::printf("%-20s %9s %9s %9s %10s %11s %9s %9s %10s\n", "path", "median ms", "p90 ms",
-              "stream/s", "batched/s", "GFLOP/s s|b", "%% bf16pk", "x eager s", "x eager b");
+              "stream/s", "batched/s", "GFLOP/s s|b", "% bf16pk", "x eager s", "x eager b");
   for (const auto& r : results) {
     if (!r.measured) {
       std::printf("%-20s (not measured)\n", r.name.c_str());
@@ -258,7 +258,7 @@ Settings parse_args(int argc, char** argv) {
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
     auto value = [&]() -> std::string {
-      if (i + 1 >= argc) sage::fail("sage_bench", a + " needs a value");
+      if (i + 1 >= argc) sage::fail("bench_inference", a + " needs a value");
       return argv[++i];
     };
     if (a == "--quick") {
@@ -274,7 +274,7 @@ Settings parse_args(int argc, char** argv) {
       std::stringstream list(value());
       for (std::string p; std::getline(list, p, ',');) s.presets.push_back(p);
     } else {
-      sage::fail("sage_bench", "unknown argument '" + a +
+      sage::fail("bench_inference", "unknown argument '" + a +
                                    "' (expected --quick, --presets a,b, --threads N, --python "
                                    "PATH, --no-python)");
     }
@@ -288,7 +288,7 @@ int main(int argc, char** argv) {
   try {
     Settings settings = parse_args(argc, argv);
     sage::configure_threads(settings.threads);
-    std::printf("sage_bench: %d threads, %s, bf16 products %s; %s\n", at::get_num_threads(),
+    std::printf("bench_inference: %d threads, %s, bf16 products %s; %s\n", at::get_num_threads(),
                 sage::blas_backend().c_str(),
                 sm::bf16_matmul_supported(torch::kCPU) ? "on (AVX512-BF16, oneDNN)" : "off",
                 settings.quick ? "quick" : "full");
@@ -300,7 +300,7 @@ int main(int argc, char** argv) {
                 (long long)n, (long long)n, peak_bf16, peak_fp32);
     for (const auto& preset : settings.presets) bench_preset(settings, preset, peak_bf16);
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "sage_bench: error: %s\n", e.what());
+    std::fprintf(stderr, "bench_inference: error: %s\n", e.what());
     return 1;
   }
   return 0;
