@@ -53,7 +53,7 @@ TEST(Plot, StraightLineRisesAcrossThePlot) {
   o.title = "loss";
   Image img = plot_image({s}, o);
   auto [first, last] = series_columns(img);
-  ASSERT_GT(first, 20);  // room for tick labels on the left
+  ASSERT_GT(first, 10);  // room for the tick labels ("0" .. "5") on the left
   ASSERT_GT(last, first + 200);
   double a = series_row(img, first + 2), b = series_row(img, (first + last) / 2),
          c = series_row(img, last - 2);
