@@ -73,6 +73,7 @@ void run(const EvalArgs& args) {
                       args.init_noise_sigma >= 0 ? args.init_noise_sigma
                                                  : config.diffusion.init_noise_sigma},
                      {"seed", args.seed},
+                     {"path", args.plain ? "plain" : args.fp32 ? "fast fp32" : "fast bf16"},
                      {"device", device.str()}};
   for (const auto& note : report.notes) std::fprintf(stderr, "sage: note: %s\n", note.c_str());
   std::printf("%s", sage::eval::format_report_table(report).c_str());

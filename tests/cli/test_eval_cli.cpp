@@ -1,0 +1,159 @@
+// sage eval, sage metrics and sage infer's recording inputs and motion outputs, end to end on
+// a tiny random model and synthetic prepared sequences.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <filesystem>
+#include <fstream>
+
+#include <nlohmann/json.hpp>
+
+#include "data/sequence.h"
+#include "geometry/fk.h"
+#include "geometry/rotation.h"
+#include "io/bvh.h"
+#include "io/model_file.h"
+#include "io/npy.h"
+#include "io/recording.h"
+#include "model/config.h"
+#include "model/model_loading.h"
+#include "test_util.h"
+
+namespace {
+
+using sage::test::run_command;
+using sage::test::TempDir;
+
+const char* kTinyModel = R"({
+  "name": "tiny-eval",
+  "model": {
+    "vqvae": {"width": 32, "heads": 4, "encoder_layers": 1, "decoder_layers": 1,
+              "latent_dim": 48, "codebooks": 4, "codebook_size": 16, "max_length": 64},
+    "diffusion": {"width": 32, "heads": 4, "upper_layers": 1, "lower_layers": 1,
+                  "timestep_frequencies": 32},
+    "decoder": {"width": 32, "heads": 4, "layers": 1, "condition_dim": 24, "max_length": 64},
+    "refiner": {"hidden": 16, "layers": 1}
+  }})";
+
+std::string sage_binary() { return SAGE_BINARY; }
+
+at::Tensor rest_joints() {
+  auto j = at::zeros({22, 3}, at::kDouble);
+  // a rough T-pose, y-up, as SMPL's rest frame
+  const double y[22] = {0.93, 0.84, 0.84, 1.04, 0.46, 0.46, 1.17, 0.06, 0.06, 1.22, 0.0,
+                        0.0,  1.44, 1.35, 1.35, 1.53, 1.38, 1.38, 1.37, 1.37, 1.37, 1.37};
+  const double x[22] = {0, 0.06, -0.06, 0, 0.1, -0.1, 0, 0.09, -0.09, 0, 0.11,
+                        -0.11, 0, 0.08, -0.08, 0, 0.18, -0.18, 0.44, -0.44, 0.69, -0.69};
+  for (int i = 0; i < 22; ++i) j[i][0] = x[i], j[i][1] = y[i];
+  return j;
+}
+
+sage::data::PreparedSequence make_sequence(int64_t T, int64_t seed) {
+  auto skeleton = sage::geo::smpl::skeleton_from_rest_joints(rest_joints());
+  auto t = at::arange(T + 1, at::kDouble).view({T + 1, 1, 1}) / 60.0;
+  auto phase = at::arange(66, at::kDouble).view({1, 22, 3}) * 0.37 + double(seed);
+  auto aa = 0.3 * at::sin(2.0 * t + phase);
+  auto R = sage::geo::axis_angle_to_matrix(aa);
+  auto trans = at::cat({0.4 * t.view({T + 1, 1}), at::zeros({T + 1, 2}, at::kDouble)}, 1);
+  return sage::data::build_sequence(R, trans, skeleton, 60.0, true);
+}
+
+class EvalCli : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    torch::manual_seed(3);
+    auto config = sage::model::parse_model_config(kTinyModel, "tiny");
+    sage::model::SageModel model(config);
+    model_path = dir.file("tiny.sage");
+    sage::io::save_model_file(model_path, sage::model::model_file_of(*model));
+    data_dir = dir.file("data");
+    nlohmann::json list = nlohmann::json::array();
+    for (int i = 0; i < 3; ++i) {
+      std::string rel = std::string(i < 2 ? "A" : "B") + "/seq" + std::to_string(i) + ".npz";
+      sage::data::write_sequence(data_dir + "/" + rel, make_sequence(24 + 6 * i, i));
+      list.push_back({{"path", rel}, {"split", i == 1 ? "train" : "test"}});
+    }
+    std::ofstream(data_dir + "/manifest.json") << nlohmann::json{{"sequences", list}}.dump();
+  }
+  TempDir dir;
+  std::string model_path, data_dir;
+};
+
+TEST_F(EvalCli, EvalWritesEveryMetricPerSequenceAndSource) {
+  auto json_path = dir.file("report.json");
+  auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir +
+                       " --json " + json_path + " --init-noise-sigma 0 --steps 2");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("mpjpe (cm)"), std::string::npos) << r.out;
+  auto j = nlohmann::json::parse(sage::test::read_bytes(json_path));
+  EXPECT_EQ(j["summary"]["sequences"], 2);  // the test split
+  EXPECT_EQ(j["settings"]["steps"], 2);
+  for (const char* key : {"mpjre", "upperre", "lowerre", "mpjpe", "mpjve", "handpe", "upperpe",
+                          "lowerpe", "rootpe", "pred_jitter", "gt_jitter"}) {
+    ASSERT_TRUE(j["summary"][key].is_number()) << key;
+    EXPECT_GE(j["summary"][key].get<double>(), 0) << key;
+  }
+  EXPECT_TRUE(j["by_source"].contains("A"));
+  EXPECT_TRUE(j["by_source"].contains("B"));
+  // a random model is far from the truth
+  EXPECT_GT(j["summary"]["mpjre"].get<double>(), 1.0);
+
+  auto bad = run_command(sage_binary() + " eval --model " + model_path + " --data " + data_dir +
+                         " --window 10");
+  EXPECT_EQ(bad.exit_code, 1);
+  EXPECT_NE(bad.out.find("trained with a window of 20 frames"), std::string::npos) << bad.out;
+}
+
+TEST_F(EvalCli, MetricsOfTheTruthAreZeroAndMismatchesFailClearly) {
+  auto seq_path = data_dir + "/A/seq0.npz";
+  auto seq = sage::data::read_sequence(seq_path);
+  auto pred = dir.file("pred.npy");
+  sage::io::write_npy(pred, seq.rotation_local);
+  auto json_path = dir.file("m.json");
+  auto r = run_command(sage_binary() + " metrics --data " + seq_path + " --prediction " + pred +
+                       " --json " + json_path);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  auto j = nlohmann::json::parse(sage::test::read_bytes(json_path));
+  EXPECT_LT(j["summary"]["mpjpe"].get<double>(), 1e-3);
+  EXPECT_LT(j["summary"]["mpjre"].get<double>(), 1e-3);
+
+  sage::io::write_npy(pred, seq.rotation_local.narrow(0, 0, 10));
+  auto bad = run_command(sage_binary() + " metrics --data " + seq_path + " --prediction " + pred);
+  EXPECT_EQ(bad.exit_code, 1);
+  EXPECT_NE(bad.out.find("prediction has 10 frames but the sequence has 24"), std::string::npos)
+      << bad.out;
+}
+
+TEST_F(EvalCli, InferFromARecordingToBvhAndNpz) {
+  // the observed joints of a sequence as an AMASS-frame CSV recording
+  auto seq_path = data_dir + "/B/seq2.npz";
+  auto seq = sage::data::read_sequence(seq_path);
+  const int64_t T = seq.num_frames();
+  auto R = sage::geo::sixd_to_matrix(seq.rotation_local.to(at::kDouble).view({T, 22, 6}));
+  auto fk = sage::geo::forward_kinematics(seq.skeleton, R, seq.trans.to(at::kDouble));
+  auto observed = at::tensor({15, 20, 21}, at::kLong);
+  auto rec = dir.file("rec.csv");
+  sage::io::write_recording_csv(rec, fk.global_rotations.index_select(1, observed),
+                                fk.positions.index_select(1, observed), 60);
+
+  auto bvh = dir.file("out.bvh");
+  auto r = run_command(sage_binary() + " -q infer --model " + model_path + " --input " + rec +
+                       " --frame amass --output " + bvh + " --skeleton " + seq_path);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  auto motion = sage::io::read_bvh(bvh);
+  EXPECT_EQ(motion.num_frames(), T);
+
+  auto npz = dir.file("out.npz");
+  r = run_command(sage_binary() + " -q infer --model " + model_path + " --input " + rec +
+                  " --output " + npz + " --skeleton " + seq_path);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  auto archive = sage::io::read_npz(npz);
+  EXPECT_EQ(sage::io::npz_get(archive, "poses", npz).shape, (std::vector<int64_t>{T, 66}));
+
+  auto missing = run_command(sage_binary() + " infer --model " + model_path + " --input " + rec +
+                             " --output " + dir.file("x.bvh"));
+  EXPECT_EQ(missing.exit_code, 1);
+  EXPECT_NE(missing.out.find("give --skeleton"), std::string::npos) << missing.out;
+}
+
+}  // namespace
