@@ -131,6 +131,7 @@ torch::Tensor SageModelImpl::infer_unrefined(const torch::Tensor& sparse,
 torch::Tensor SageModelImpl::infer_sequence(const torch::Tensor& sparse,
                                             const InferenceOptions& options) {
   torch::Tensor frames = infer_unrefined(sparse, options);
+  if (!options.refine) return frames;
   c10::InferenceMode guard;
   return refiner(frames.to(device()).unsqueeze(0)).refined.squeeze(0).to(sparse.device());
 }
@@ -157,6 +158,7 @@ torch::Tensor SageStream::push(const torch::Tensor& frame) {
   }
   ++state_.frames;
   torch::Tensor last = last_frames(model_->predict_windows(state_.window.unsqueeze(0), options_));
+  if (!options_.refine) return last.reshape({config.motion_dim()}).to(frame.device());
   RefinerOutput refined = model_->refiner(last.unsqueeze(0), state_.refiner_hidden);
   state_.refiner_hidden = refined.hidden;
   return refined.refined.reshape({config.motion_dim()}).to(frame.device());

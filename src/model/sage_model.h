@@ -22,6 +22,7 @@ struct InferenceOptions {
   // same numbers on every device; unset uses the global generator.
   c10::optional<at::Generator> generator;
   int64_t batch_size = 1024;  // windows per batch for whole sequences
+  bool refine = true;         // false: the decoder's frames as they are (ablation, --no-refiner)
   // In inference (eval mode, no grad) the fast path of model/fast_pipeline.h, with bf16 matrix
   // products in the DiT blocks when `bf16` and the device has them; false: the modules' own
   // forward (the plain path).

@@ -73,11 +73,12 @@ void over_validation_windows(RunContext& run, Fn fn) {
 }
 
 // The pipeline's per-frame outputs before the refiner (infer_unrefined) for every sequence of
-// `set`, aligned with its rows; cached in `cache` so that a resumed stage uses the same ones.
+// `set`, aligned with its rows. Written to `cache`, and read back from there when `reuse` (a
+// resumed stage trains on the very same inputs).
 torch::Tensor pipeline_outputs(RunContext& run, const MotionSet& set, const std::string& cache,
-                               const std::string& label) {
+                               bool reuse, const std::string& label) {
   std::error_code ec;
-  if (fs::is_regular_file(cache, ec)) {
+  if (reuse && fs::is_regular_file(cache, ec)) {
     torch::Tensor cached;
     std::istringstream in(read_file(cache));
     torch::load(cached, in);
@@ -374,12 +375,12 @@ StageSpec refiner_stage(RunContext& run) {
           : std::make_shared<const MotionSet>(select_sequences(all, chosen));
   auto inputs = std::make_shared<torch::Tensor>(
       pipeline_outputs(run, *train, (fs::path(dir) / "train_inputs.pt").string(),
-                       "refiner inputs (train)"));
+                       run.options().resume, "refiner inputs (train)"));
   auto val_inputs = std::make_shared<torch::Tensor>();
   if (run.metric_set().size() > 0)
     *val_inputs = pipeline_outputs(run, run.metric_set(),
                                    (fs::path(dir) / "validation_inputs.pt").string(),
-                                   "refiner inputs (validation)");
+                                   run.options().resume, "refiner inputs (validation)");
   spec.epochs = cfg.epochs;
   spec.batch_size = cfg.batch_size;
   spec.saved = {{"refiner", model->refiner.get()}};
@@ -446,7 +447,7 @@ nlohmann::json reference_metrics(RunContext& run) {
   if (set.size() == 0) return nlohmann::json();
   torch::Tensor unrefined = pipeline_outputs(
       run, set, (fs::path(run.stage_dir(Stage::Refiner)) / "validation_inputs.pt").string(),
-      "pipeline (validation)");
+      /*reuse=*/true, "pipeline (validation)");
   auto& m = run.model();
   m->eval();
   torch::NoGradGuard no_grad;

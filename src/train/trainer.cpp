@@ -317,8 +317,6 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
   const RunOptions& options = run.options();
   std::error_code ec;
   const bool have_checkpoint = fs::is_regular_file(checkpoint, ec);
-  if (have_checkpoint && !options.resume)
-    fail(checkpoint, "exists: pass --resume to continue this run, or use a new --run folder");
 
   // Each stage draws from its own seed, so a stage trained alone matches the same stage of
   // `train all`.
@@ -433,10 +431,19 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
   return result;
 }
 
+// Before any work: a stage with a checkpoint continues only when asked to.
+void check_can_start(const RunContext& run, Stage stage) {
+  const std::string checkpoint = (fs::path(run.stage_dir(stage)) / kCheckpoint).string();
+  std::error_code ec;
+  if (fs::is_regular_file(checkpoint, ec) && !run.options().resume)
+    fail(checkpoint, "exists: pass --resume to continue this run, or use a new --run folder");
+}
+
 }  // namespace detail
 
 StageResult train_stage(Stage stage, const RunOptions& options) {
   detail::RunContext run(options);
+  detail::check_can_start(run, stage);
   detail::StageSpec spec = detail::make_stage(run, stage);
   return detail::run_stage(run, spec);
 }
@@ -444,6 +451,7 @@ StageResult train_stage(Stage stage, const RunOptions& options) {
 std::vector<StageResult> train_all(const RunOptions& options) {
   detail::RunContext run(options);
   std::vector<StageResult> results;
+  for (Stage stage : all_stages()) detail::check_can_start(run, stage);
   for (Stage stage : all_stages()) {
     detail::StageSpec spec = detail::make_stage(run, stage);
     results.push_back(detail::run_stage(run, spec));
