@@ -40,8 +40,8 @@ TEST(TrainLosses, BodyPositionsPutTheRootAtTheOriginOnEachSamplesBody) {
   torch::Tensor o = offsets(2);
   o[1] *= 2;  // a second body twice as large
   torch::Tensor p = body_positions(rotations, o, kParents);
-  torch::Tensor expected = torch::tensor({0.f, 0, 0, 1, 0, 0, 2, 0, 0, 1, 1, 0,   //
-                                          0.f, 0, 0, 2, 0, 0, 2, 2, 0, 0, 0, 0})
+  torch::Tensor expected = torch::tensor({0.f, 0.f, 0.f, 1.f, 0.f, 0.f, 2.f, 0.f, 0.f, 1.f, 1.f, 0.f,
+                                          0.f, 0.f, 0.f, 2.f, 0.f, 0.f, 2.f, 2.f, 0.f, 0.f, 0.f, 0.f})
                                .view({2, 4, 3});
   EXPECT_TRUE(torch::allclose(p, expected, 1e-5, 1e-6)) << p;
 }
