@@ -1,7 +1,12 @@
 #!/usr/bin/env bash
-# Sets up, builds and runs the main job on the example shipped in the repository.
+# Sets up, builds and runs the shipped model on the example recording: six seconds of headset
+# and wrist poses in, the full body out as a BVH (for Blender) and an animated GIF.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh
-./scripts/build.sh
+./scripts/build.sh --target sage
+mkdir -p out
 ./build/sage version
+./build/sage infer --model models/sage-small.sage --input examples/walk-elderly.csv \
+  --output out/example.bvh
+./build/sage render out/example.bvh --out out/example.gif

@@ -8,6 +8,7 @@ PACKAGES=(
   zlib1g-dev nlohmann-json3-dev libcli11-dev
   googletest libgtest-dev libgmock-dev libbenchmark-dev
   python3-torch python3-numpy
+  chromium  # the viewer test opens the page headless
 )
 
 missing=()

@@ -38,6 +38,7 @@ typedef enum sage_status {
 } sage_status;
 
 typedef enum sage_world { SAGE_WORLD_AMASS = 0, SAGE_WORLD_OPENXR = 1, SAGE_WORLD_UNITY = 2 } sage_world;
+typedef enum sage_path { SAGE_PATH_FAST = 0, SAGE_PATH_FAST_FP32 = 1, SAGE_PATH_PLAIN = 2 } sage_path;
 
 typedef struct sage_pose {
   float position[3];
@@ -55,6 +56,7 @@ typedef struct sage_options {
   uint64_t seed;
   float max_gap_seconds;    /* default 0.5 */
   const char* skeleton_path;/* NULL: the model's */
+  int32_t inference_path;   /* sage_path: 0 fast with bf16 products (default), 1 fast float32, 2 plain */
 } sage_options;
 
 typedef struct sage_body {

@@ -35,6 +35,8 @@ struct TrackerOptions {
   uint64_t seed = 0;                // for init_noise_sigma > 0
   double max_gap_seconds = 0.5;     // a longer gap between pushes restarts the motion history
   std::string skeleton_path;        // optional npz skeleton overriding the model's
+  bool fast = true;                 // the fast inference path (false: the networks' own forward)
+  bool bf16 = true;                 // fast path: bf16 matrix products where the CPU has them
 };
 
 struct BodyPose {

@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <cctype>
 
+#include <nlohmann/json.hpp>
+
 #include "data/features.h"
 #include "eval/metrics.h"
 #include "geometry/fk.h"
@@ -116,17 +118,42 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d,
   io::write_bvh(path, skeleton, rotations, root, fps);
 }
 
+std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_json,
+                                                      const std::string& where) {
+  auto meta = nlohmann::json::parse(meta_json, nullptr, false);
+  if (meta.is_discarded() || !meta.is_object() || !meta.contains("skeleton_offsets"))
+    return std::nullopt;
+  std::vector<double> flat;
+  for (const auto& row : meta["skeleton_offsets"])
+    for (const auto& v : row) {
+      if (!v.is_number()) fail(where + "[meta.skeleton_offsets]", "expected numbers");
+      flat.push_back(v.get<double>());
+    }
+  if (flat.size() != size_t(geo::smpl::kNumJoints) * 3)
+    fail(where + "[meta.skeleton_offsets]", "expected 22x3 numbers");
+  geo::Skeleton skeleton;
+  skeleton.names.assign(geo::smpl::kJointNames.begin(), geo::smpl::kJointNames.end());
+  skeleton.parents.assign(geo::smpl::kParents.begin(), geo::smpl::kParents.end());
+  skeleton.offsets = at::tensor(flat, at::kDouble).reshape({geo::smpl::kNumJoints, 3});
+  return skeleton;
+}
+
 void write_prediction(const std::string& path, const at::Tensor& rotation_6d,
                       const at::Tensor& head_positions, const std::string& skeleton_path,
-                      double fps) {
+                      double fps, const std::optional<geo::Skeleton>& model_skeleton) {
   if (motion_format_for(path) == MotionFormat::Npy) {
     write_motion(path, rotation_6d, head_positions, geo::Skeleton(), fps);
     return;
   }
-  if (skeleton_path.empty())
-    fail(path, ".npz and .bvh outputs place the body on a skeleton: give --skeleton (a prepared "
-               "sequence, an exported motion or an SMPL body model .npz)");
-  write_motion(path, rotation_6d, head_positions, read_skeleton(skeleton_path), fps);
+  if (!skeleton_path.empty()) {
+    write_motion(path, rotation_6d, head_positions, read_skeleton(skeleton_path), fps);
+  } else if (model_skeleton) {
+    write_motion(path, rotation_6d, head_positions, *model_skeleton, fps);
+  } else {
+    fail(path, ".npz and .bvh outputs place the body on a skeleton and the model carries none: "
+               "give --skeleton (a prepared sequence, an exported motion or an SMPL body model "
+               ".npz)");
+  }
 }
 
 SparseInput read_sparse_input(const std::string& path, const std::string& frame, int64_t window) {

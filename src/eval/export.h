@@ -9,6 +9,7 @@
 // position, then the body translated so its head joint lies on the observed head position.
 #include <ATen/ATen.h>
 
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -37,6 +38,11 @@ PlacedMotion place_motion(const at::Tensor& rotation_6d, const at::Tensor& head_
 // first 22 joints, zero shape).
 geo::Skeleton read_skeleton(const std::string& path);
 
+// The body a model file carries (meta "skeleton_offsets", 22x3, SMPL tree), which `sage train
+// all` stores: unset when the meta has none; fails naming `where` when it is malformed.
+std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_json,
+                                                      const std::string& where);
+
 // The observed head positions (T,3) inside a feature-major sparse input (T,54).
 at::Tensor head_positions_from_sparse(const at::Tensor& sparse);
 
@@ -49,10 +55,10 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d,
                   const at::Tensor& head_positions, const geo::Skeleton& skeleton, double fps);
 
 // The same for `sage infer`: .npy needs no skeleton; .npz and .bvh read it from
-// `skeleton_path` (read_skeleton) and fail clearly when it is empty.
+// `skeleton_path` (read_skeleton), else use `model_skeleton`, and fail clearly without either.
 void write_prediction(const std::string& path, const at::Tensor& rotation_6d,
                       const at::Tensor& head_positions, const std::string& skeleton_path,
-                      double fps);
+                      double fps, const std::optional<geo::Skeleton>& model_skeleton = {});
 
 // The input of `sage infer`: a sparse .npy (T,54) feature-major as is, or a tracker recording
 // (.csv/.json, docs/recording-format.md) read in `frame` ("" = the file's, else amass),

@@ -245,7 +245,10 @@ std::string model_config_document(const ModelConfig& config) {
 
 std::string find_preset(const std::string& name_or_path) {
   std::error_code ec;
-  if (fs::is_regular_file(name_or_path, ec)) return name_or_path;
+  // A bare name ("sage") is a preset even where a file of that name exists (the executable).
+  const bool bare_name = name_or_path.find('/') == std::string::npos &&
+                         fs::path(name_or_path).extension() != ".json";
+  if (!bare_name && fs::is_regular_file(name_or_path, ec)) return name_or_path;
   std::vector<fs::path> dirs;
   if (const char* env = std::getenv("SAGE_CONFIG_DIR")) dirs.emplace_back(env);
   fs::path exe = executable_dir();

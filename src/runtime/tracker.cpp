@@ -34,20 +34,11 @@ io::TrackerFrame to_tracker_frame(WorldConvention c) {
 geo::Skeleton model_skeleton(const io::ModelFile& file, const std::string& model_path,
                              const std::string& skeleton_path) {
   if (!skeleton_path.empty()) return eval::read_skeleton(skeleton_path);
-  auto meta = nlohmann::json::parse(file.meta_json, nullptr, false);
-  if (meta.is_discarded() || !meta.contains("skeleton_offsets"))
+  auto skeleton = eval::skeleton_from_model_meta(file.meta_json, model_path);
+  if (!skeleton)
     fail(model_path, "the model file carries no skeleton (meta.skeleton_offsets); pass a "
                      "skeleton npz (prepared sequence or body model) in the tracker options");
-  std::vector<double> flat;
-  for (const auto& row : meta["skeleton_offsets"])
-    for (const auto& v : row) flat.push_back(v.get<double>());
-  if (flat.size() != 22 * 3) fail(model_path + "[meta.skeleton_offsets]", "expected 22x3 numbers");
-  at::Tensor offsets = torch::tensor(flat, torch::kDouble).reshape({22, 3});
-  geo::Skeleton skeleton;
-  for (const char* name : geo::smpl::kJointNames) skeleton.names.emplace_back(name);
-  skeleton.parents.assign(geo::smpl::kParents.begin(), geo::smpl::kParents.end());
-  skeleton.offsets = offsets;
-  return skeleton;
+  return *skeleton;
 }
 
 void check_pose(const TrackedPose& pose, const char* device) {
@@ -153,6 +144,8 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
   model::InferenceOptions inference;
   inference.init_noise_sigma = options.init_noise_sigma;
   inference.refine = options.refiner;
+  inference.fast = options.fast;
+  inference.bf16 = options.bf16;
   if (options.init_noise_sigma > 0) inference.generator = model::make_generator(options.seed);
   s.stream = std::make_unique<model::SageStream>(s.model, inference);
 }
@@ -208,7 +201,7 @@ PushResult Tracker::push(double timestamp, const TrackedPose& head, const Tracke
       s.step(t, quats, positions);
     } else {
       const double u = (t - s.last_time) / (timestamp - s.last_time);
-      at::Tensor uu = torch::full({3, 1}, u, torch::kDouble);
+      at::Tensor uu = torch::full({3}, u, torch::kDouble);  // one fraction per device
       at::Tensor q = geo::quaternion_slerp(s.last_quats, quats, uu);
       at::Tensor pos = s.last_positions + (positions - s.last_positions) * u;
       s.step(t, q, pos);

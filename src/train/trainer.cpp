@@ -467,7 +467,15 @@ std::vector<StageResult> train_all(const RunOptions& options) {
   const MotionSet& train = run.train_set();
   int64_t frames = 0;
   for (int64_t f : train.frames) frames += f;
+  // The body the tracker and the exports place predictions on: the mean training skeleton.
+  const torch::Tensor mean_offsets = train.offsets.mean(0).to(torch::kCPU, torch::kDouble);
+  json offsets = json::array();
+  for (int64_t j = 0; j < mean_offsets.size(0); ++j)
+    offsets.push_back({mean_offsets[j][0].item<double>(), mean_offsets[j][1].item<double>(),
+                       mean_offsets[j][2].item<double>()});
   file.meta_json = json{{"source", "sage train all"},
+                        {"skeleton_parents", train.parents},
+                        {"skeleton_offsets", offsets},
                         {"training_data",
                          {{"dir", options.data_dir}, {"sequences", train.size()}, {"frames", frames}}},
                         {"license", options.data_note},

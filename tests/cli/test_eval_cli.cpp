@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 
@@ -11,6 +12,7 @@
 #include "data/sequence.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
+#include "geometry/skeleton.h"
 #include "io/bvh.h"
 #include "io/model_file.h"
 #include "io/npy.h"
@@ -154,6 +156,83 @@ TEST_F(EvalCli, InferFromARecordingToBvhAndNpz) {
                              " --output " + dir.file("x.bvh"));
   EXPECT_EQ(missing.exit_code, 1);
   EXPECT_NE(missing.out.find("give --skeleton"), std::string::npos) << missing.out;
+}
+
+}  // namespace
+
+namespace {
+
+TEST_F(EvalCli, EvalRendersTheWorstSequences) {
+  auto out = dir.file("worst");
+  auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir +
+                       " --init-noise-sigma 0 --steps 1 --render 1 " + out);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  // Two test sequences, one rendered: the one with the larger MPJPE, ranked first.
+  std::vector<std::string> gifs;
+  for (const auto& e : std::filesystem::directory_iterator(out)) gifs.push_back(e.path().filename());
+  ASSERT_EQ(gifs.size(), 1u);
+  EXPECT_EQ(gifs[0].rfind("1_seq", 0), 0u) << gifs[0];
+  EXPECT_EQ(sage::test::read_bytes(out + "/" + gifs[0]).substr(0, 6), "GIF89a");
+
+  auto bad = run_command(sage_binary() + " eval --model " + model_path + " --data " + data_dir +
+                         " --render many " + out);
+  EXPECT_EQ(bad.exit_code, 1);
+  EXPECT_NE(bad.out.find("--render"), std::string::npos) << bad.out;
+}
+
+TEST_F(EvalCli, RecordWritesTheObservedJointsOfASequence) {
+  auto seq_path = data_dir + "/B/seq2.npz";
+  auto seq = sage::data::read_sequence(seq_path);  // 36 frames at 60 fps
+  auto rec = dir.file("rec.csv");
+  auto r = run_command(sage_binary() + " record " + seq_path + " --out " + rec +
+                       " --start 0.1 --seconds 0.25");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("15 frames"), std::string::npos) << r.out;
+  auto recording = sage::io::read_recording(rec);
+  ASSERT_EQ(recording.num_frames(), 15);
+  // Frame 6 onwards of the sequence: the head is joint 15, the wrists 20 and 21.
+  auto expected = seq.joints_world.narrow(0, 6, 15).to(at::kDouble);
+  EXPECT_TRUE(at::allclose(recording.positions.select(1, 0), expected.select(1, 15), 0, 1e-5));
+  EXPECT_TRUE(at::allclose(recording.positions.select(1, 2), expected.select(1, 21), 0, 1e-5));
+
+  auto late = run_command(sage_binary() + " record " + seq_path + " --out " + rec + " --start 9");
+  EXPECT_EQ(late.exit_code, 1);
+  EXPECT_NE(late.out.find("past its end"), std::string::npos) << late.out;
+}
+
+TEST_F(EvalCli, InferPlacesBvhOutputsOnTheModelsOwnSkeleton) {
+  // A model whose meta carries a body: .bvh needs no --skeleton, and the BVH has that body.
+  auto file = sage::io::load_model_file(model_path);
+  at::Tensor offsets = rest_joints();
+  auto skeleton = sage::geo::smpl::skeleton_from_rest_joints(offsets);
+  nlohmann::json rows = nlohmann::json::array();
+  for (int j = 0; j < 22; ++j)
+    rows.push_back({skeleton.offsets[j][0].item<double>(), skeleton.offsets[j][1].item<double>(),
+                    skeleton.offsets[j][2].item<double>()});
+  file.meta_json = nlohmann::json{{"skeleton_offsets", rows}}.dump();
+  auto with_body = dir.file("with-body.sage");
+  sage::io::save_model_file(with_body, file);
+
+  auto seq_path = data_dir + "/A/seq0.npz";
+  auto sparse = dir.file("sparse.npy");
+  sage::io::write_npy(sparse, sage::data::read_sequence(seq_path).sparse);
+  auto bvh = dir.file("out.bvh");
+  auto r = run_command(sage_binary() + " -q infer --model " + with_body + " --input " + sparse +
+                       " --output " + bvh + " --init-noise-sigma 0");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  auto motion = sage::io::read_bvh(bvh);
+  EXPECT_EQ(motion.num_frames(), 24);
+  // The bones have the model's lengths (the writer may turn the axes, not the lengths).
+  for (int j : {4, 18}) {
+    const sage::io::BvhJoint* joint = nullptr;
+    for (const auto& candidate : motion.joints)
+      if (candidate.name == sage::geo::smpl::kJointNames[size_t(j)]) joint = &candidate;
+    ASSERT_NE(joint, nullptr) << j;
+    const double length = std::sqrt(joint->offset[0] * joint->offset[0] +
+                                    joint->offset[1] * joint->offset[1] +
+                                    joint->offset[2] * joint->offset[2]);
+    EXPECT_NEAR(length, skeleton.offsets[j].norm().item<double>(), 1e-5) << j;
+  }
 }
 
 }  // namespace

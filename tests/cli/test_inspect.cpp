@@ -1,5 +1,7 @@
 // `sage inspect`: summaries of generated npz, npy and BVH files, and one-line errors.
 #include <gtest/gtest.h>
+
+#include <cmath>
 #include <torch/torch.h>
 
 #include "io/npy.h"
@@ -19,7 +21,7 @@ TEST(Inspect, Npz) {
   TempDir dir;
   std::string path = dir.file("motion.npz");
   at::Tensor poses = torch::arange(12, torch::kDouble).reshape({4, 3});  // 0..11
-  at::Tensor with_nan = torch::tensor({1.0, NAN, 3.0}, torch::kDouble);
+  at::Tensor with_nan = torch::tensor({1.0, std::nan(""), 3.0}, torch::kDouble);
   sage::io::write_npz(path,
                       {{"poses", poses}, {"rate", torch::tensor(30.0, torch::kDouble)},
                        {"mask", torch::tensor({true, false, true})}, {"gaps", with_nan},

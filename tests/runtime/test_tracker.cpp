@@ -95,6 +95,7 @@ at::Tensor whole_sequence_positions(const std::string& model_path, const Motion&
   at::Tensor sparse = sage::data::sparse_features(R, P).to(torch::kFloat);
   sage::model::InferenceOptions options;
   options.init_noise_sigma = 0.0;
+  options.bf16 = false;  // float32 throughout: batched and single-window products round alike
   at::Tensor motion = model->infer_sequence(sparse, options);
   sage::geo::Skeleton skeleton;
   for (const char* name : sage::geo::smpl::kJointNames) skeleton.names.emplace_back(name);
@@ -108,7 +109,9 @@ TEST(Tracker, StreamingEqualsWholeSequenceInference) {
   std::string path = make_model(dir);
   Motion m = synthetic_motion(45);
   at::Tensor expected = whole_sequence_positions(path, m);
-  sage::Tracker tracker(path);
+  sage::TrackerOptions options;
+  options.bf16 = false;
+  sage::Tracker tracker(path, options);
   for (int64_t i = 0; i < 45; ++i) {
     EXPECT_EQ(push_frame(tracker, 10.0 + i / 60.0, m, i), sage::PushResult::Accepted);
     sage::BodyPose body;
@@ -217,9 +220,10 @@ TEST(Tracker, ResetForgetsEverything) {
 TEST(Tracker, OpenXRInputGivesTheAmassBodyInOpenXRAxes) {
   TempDir dir;
   std::string path = make_model(dir);
-  sage::TrackerOptions xr_options;
+  sage::TrackerOptions amass_options, xr_options;
+  amass_options.bf16 = xr_options.bf16 = false;  // float32: the two runs differ by rounding only
   xr_options.frame = sage::WorldConvention::OpenXR;
-  sage::Tracker amass(path), xr(path, xr_options);
+  sage::Tracker amass(path, amass_options), xr(path, xr_options);
   Motion m = synthetic_motion(8);
   at::Tensor xr_rot = sage::io::rotation_from_amass(m.rotations, sage::io::TrackerFrame::OpenXR);
   at::Tensor xr_pos = sage::io::position_from_amass(m.positions, sage::io::TrackerFrame::OpenXR);
@@ -277,6 +281,10 @@ TEST(CApi, ErrorPathsGiveCodesAndMessages) {
   sage_options_default(&options);
   options.world = 7;
   EXPECT_EQ(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_ERROR_INVALID_ARGUMENT);
+  sage_options_default(&options);
+  options.inference_path = 3;
+  EXPECT_EQ(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_ERROR_INVALID_ARGUMENT);
+  EXPECT_NE(std::string(sage_last_error()).find("inference_path"), std::string::npos);
   sage_options_default(&options);
   ASSERT_EQ(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_OK) << sage_last_error();
   sage_body body;

@@ -1,29 +1,55 @@
 // sage eval: a model over a folder of prepared sequences by the online protocol, with the
 // metrics of SAGE.md section 7 per sequence, per source and overall.
+#include <algorithm>
 #include <cstdio>
+#include <filesystem>
 
 #include "command.h"
+#include "inference_args.h"
 #include "core/runtime.h"
 #include "eval/evaluate.h"
 #include "io/model_file.h"
 #include "model/config.h"
 #include "model/model_loading.h"
+#include "render/render.h"
 #include "sage/error.h"
 
 namespace {
 
 struct EvalArgs {
-  std::string model, data, split = "test", json, device = "cpu";
+  std::string model, data, split = "test", json;
   bool no_refiner = false;
   int64_t steps = 0;   // 0: the model's
   int64_t window = 0;  // 0: the model's
-  double init_noise_sigma = -1;  // < 0: the model's
-  uint64_t seed = 0;
-  int64_t batch_size = 1024;
   int64_t max_sequences = 0;
-  bool plain = false;  // the modules' own forward instead of the fast path
-  bool fp32 = false;   // the fast path without bf16 products
+  sage::cli::InferenceArgs inference;
+  std::vector<std::string> render;  // N DIR: GIFs of the N sequences with the largest MPJPE
 };
+
+// Ground truth beside the prediction for the `count` sequences with the largest MPJPE, as
+// DIR/<rank>_<sequence>.gif (predicted again: the evaluation keeps no predictions).
+void render_worst(const sage::eval::EvalReport& report, const sage::eval::Predictor& predictor,
+                  const std::string& data_dir, int64_t count, const std::string& out_dir,
+                  bool quiet) {
+  namespace fs = std::filesystem;
+  std::vector<const sage::eval::SequenceResult*> order;
+  for (const auto& r : report.sequences) order.push_back(&r);
+  std::sort(order.begin(), order.end(),
+            [](auto* a, auto* b) { return a->metrics.mpjpe > b->metrics.mpjpe; });
+  if (int64_t(order.size()) > count) order.resize(size_t(count));
+  fs::create_directories(out_dir);
+  for (size_t i = 0; i < order.size(); ++i) {
+    const std::string path = (fs::path(data_dir) / order[i]->path).string();
+    auto sequence = sage::data::read_sequence(path);
+    at::Tensor prediction = predictor(sequence.sparse).to(at::kCPU);
+    const std::string gif =
+        (fs::path(out_dir) / (std::to_string(i + 1) + "_" +
+                              fs::path(order[i]->path).stem().string() + ".gif"))
+            .string();
+    sage::render::render_comparison_gif(sequence, prediction, gif);
+    if (!quiet) std::printf("rendered %s (MPJPE %.2f cm)\n", gif.c_str(), order[i]->metrics.mpjpe);
+  }
+}
 
 // The model file with the evaluation's overrides applied to its configuration.
 sage::model::SageModel load_model(const EvalArgs& args, const c10::Device& device) {
@@ -44,16 +70,11 @@ sage::model::SageModel load_model(const EvalArgs& args, const c10::Device& devic
 
 void run(const EvalArgs& args) {
   const bool quiet = sage::cli::global_options().quiet;
-  c10::Device device = sage::parse_device(args.device);
+  c10::Device device = sage::parse_device(args.inference.device);
   auto model = load_model(args, device);
   const auto& config = model->config();
 
-  sage::model::InferenceOptions options;
-  if (args.init_noise_sigma >= 0) options.init_noise_sigma = args.init_noise_sigma;
-  options.generator = sage::model::make_generator(args.seed);
-  options.batch_size = args.batch_size;
-  options.fast = !args.plain;
-  options.bf16 = !args.fp32;
+  sage::model::InferenceOptions options = args.inference.options();
   sage::eval::Predictor predictor = [&](const at::Tensor& sparse) {
     auto input = sparse.to(device);
     return args.no_refiner ? model->infer_unrefined(input, options)
@@ -70,16 +91,25 @@ void run(const EvalArgs& args) {
                      {"window", config.window},
                      {"steps", config.diffusion.inference_steps},
                      {"init_noise_sigma",
-                      args.init_noise_sigma >= 0 ? args.init_noise_sigma
-                                                 : config.diffusion.init_noise_sigma},
-                     {"seed", args.seed},
-                     {"path", args.plain ? "plain" : args.fp32 ? "fast fp32" : "fast bf16"},
+                      options.init_noise_sigma.value_or(config.diffusion.init_noise_sigma)},
+                     {"seed", args.inference.seed},
+                     {"path", args.inference.path_name()},
                      {"device", device.str()}};
   for (const auto& note : report.notes) std::fprintf(stderr, "sage: note: %s\n", note.c_str());
   std::printf("%s", sage::eval::format_report_table(report).c_str());
   if (!args.json.empty()) {
     sage::eval::write_report_json(args.json, report);
     if (!quiet) std::printf("wrote %s\n", args.json.c_str());
+  }
+  if (!args.render.empty()) {
+    int64_t count = 0;
+    try {
+      count = std::stoll(args.render[0]);
+    } catch (const std::exception&) {
+      sage::fail("--render", "expected a number of sequences then a folder, got '" +
+                                 args.render[0] + "'");
+    }
+    render_worst(report, predictor, args.data, count, args.render[1], quiet);
   }
 }
 
@@ -100,19 +130,13 @@ sage::cli::CommandRegistrar reg(50, [](CLI::App& app) {
   cmd->add_option("--window", args->window,
                   "Window length; must be the model's (checked, default: the model's)")
       ->check(CLI::PositiveNumber);
-  cmd->add_option("--init-noise-sigma", args->init_noise_sigma,
-                  "Scale of the initial diffusion noise (default: the model's; 0 = deterministic)")
-      ->check(CLI::NonNegativeNumber);
-  cmd->add_option("--seed", args->seed, "Seed of the initial noise")->capture_default_str();
-  cmd->add_option("--device", args->device, "cpu, cuda or cuda:N")->capture_default_str();
-  cmd->add_option("--batch-size", args->batch_size, "Windows per batch")
-      ->check(CLI::PositiveNumber)->capture_default_str();
+  args->inference.add_to(cmd);
   cmd->add_option("--max-sequences", args->max_sequences,
                   "Evaluate only the first N sequences (0: all)")->check(CLI::NonNegativeNumber);
-  cmd->add_flag("--plain", args->plain,
-                 "Run the networks' own forward instead of the fast inference path");
-  cmd->add_flag("--fp32", args->fp32,
-                "Fast path in float32 only (default: bf16 products where the CPU has them)");
+  cmd->add_option("--render", args->render,
+                  "N DIR: render ground truth beside prediction (GIF) for the N sequences with "
+                  "the largest MPJPE into DIR")
+      ->expected(2);
   cmd->callback([args] { run(*args); });
 });
 

@@ -4,8 +4,10 @@
 #include <cstdio>
 
 #include "command.h"
+#include "inference_args.h"
 #include "core/runtime.h"
 #include "eval/export.h"
+#include "io/model_file.h"
 #include "io/npy.h"
 #include "model/model_loading.h"
 #include "sage/error.h"
@@ -13,19 +15,16 @@
 namespace {
 
 struct InferArgs {
-  std::string model, input, output, device = "cpu";
+  std::string model, input, output;
   std::string frame;     // recordings: amass, openxr or unity ("" = the file's, else amass)
   std::string skeleton;  // .npz/.bvh outputs: the body to place the motion on
-  double init_noise_sigma = -1;  // < 0: the model's configuration
-  uint64_t seed = 0;
-  int64_t batch_size = 1024;
-  bool plain = false;  // the modules' own forward instead of the fast path
-  bool fp32 = false;   // the fast path without bf16 products
+  sage::cli::InferenceArgs inference;
 };
 
 void run(const InferArgs& args) {
-  c10::Device device = sage::parse_device(args.device);
-  sage::model::SageModel model = sage::model::load_sage_model(args.model, device);
+  c10::Device device = sage::parse_device(args.inference.device);
+  sage::io::ModelFile file = sage::io::load_model_file(args.model);
+  sage::model::SageModel model = sage::model::sage_model_from_file(file, device, args.model);
   const auto& config = model->config();
 
   sage::eval::motion_format_for(args.output);  // an unknown extension fails before inference
@@ -36,15 +35,11 @@ void run(const InferArgs& args) {
                                " sparse features per frame, the input has " +
                                std::to_string(input.sparse.size(1)));
 
-  sage::model::InferenceOptions options;
-  if (args.init_noise_sigma >= 0) options.init_noise_sigma = args.init_noise_sigma;
-  options.generator = sage::model::make_generator(args.seed);
-  options.batch_size = args.batch_size;
-  options.fast = !args.plain;
-  options.bf16 = !args.fp32;
-  at::Tensor rotations = model->infer_sequence(input.sparse, options).to(torch::kCPU);
+  at::Tensor rotations =
+      model->infer_sequence(input.sparse, args.inference.options()).to(torch::kCPU);
   sage::eval::write_prediction(args.output, rotations, input.head_positions, args.skeleton,
-                               input.fps);
+                               input.fps,
+                               sage::eval::skeleton_from_model_meta(file.meta_json, args.model));
   if (!sage::cli::global_options().quiet)
     std::printf("wrote %s (%lld frames x %lld)\n", args.output.c_str(),
                 static_cast<long long>(rotations.size(0)), static_cast<long long>(rotations.size(1)));
@@ -68,21 +63,9 @@ sage::cli::CommandRegistrar reg(40, [](CLI::App& app) {
       ->check(CLI::IsMember({"amass", "openxr", "unity"}, CLI::ignore_case));
   cmd->add_option("--skeleton", args->skeleton,
                   "Body for .npz/.bvh outputs: a prepared sequence, an exported motion or an "
-                  "SMPL body model .npz")
+                  "SMPL body model .npz (default: the model file's own, when it has one)")
       ->check(CLI::ExistingFile);
-  cmd->add_option("--init-noise-sigma", args->init_noise_sigma,
-                  "Scale of the initial diffusion noise (default: the model's, 0.01; 0 = "
-                  "deterministic)")
-      ->check(CLI::NonNegativeNumber);
-  cmd->add_option("--device", args->device, "cpu, cuda or cuda:N")->capture_default_str();
-  cmd->add_option("--seed", args->seed, "Seed of the initial noise")->capture_default_str();
-  cmd->add_option("--batch-size", args->batch_size, "Windows per batch")
-      ->check(CLI::PositiveNumber)
-      ->capture_default_str();
-  cmd->add_flag("--plain", args->plain,
-                 "Run the networks' own forward instead of the fast inference path");
-  cmd->add_flag("--fp32", args->fp32,
-                "Fast path in float32 only (default: bf16 products where the CPU has them)");
+  args->inference.add_to(cmd);
   cmd->callback([args] { run(*args); });
 });
 

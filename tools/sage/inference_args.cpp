@@ -1,0 +1,30 @@
+#include "inference_args.h"
+
+namespace sage::cli {
+
+void InferenceArgs::add_to(CLI::App* cmd) {
+  cmd->add_option("--init-noise-sigma", init_noise_sigma,
+                  "Scale of the initial diffusion noise (default: the model's, 0.01; 0 = "
+                  "deterministic)")
+      ->check(CLI::NonNegativeNumber);
+  cmd->add_option("--device", device, "cpu, cuda or cuda:N")->capture_default_str();
+  cmd->add_option("--seed", seed, "Seed of the initial noise")->capture_default_str();
+  cmd->add_option("--batch-size", batch_size, "Windows per batch")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
+  cmd->add_flag("--plain", plain, "Run the networks' own forward instead of the fast inference path");
+  cmd->add_flag("--fp32", fp32,
+                "Fast path in float32 only (default: bf16 products where the CPU has them)");
+}
+
+model::InferenceOptions InferenceArgs::options() const {
+  model::InferenceOptions options;
+  if (init_noise_sigma >= 0) options.init_noise_sigma = init_noise_sigma;
+  options.generator = model::make_generator(seed);
+  options.batch_size = batch_size;
+  options.fast = !plain;
+  options.bf16 = !fp32;
+  return options;
+}
+
+}  // namespace sage::cli
