@@ -49,7 +49,8 @@ TEST_F(TrainCli, BadSettingsFailWithOneLine) {
       << r.out;
   r = run_command(train("refiner --run " + dir.file("run2")));
   EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("sage train decoder"), std::string::npos) << r.out;  // what to train first
+  // what to train first: the earliest stage the refiner needs
+  EXPECT_NE(r.out.find("sage train vqvae --part upper"), std::string::npos) << r.out;
 }
 
 TEST_F(TrainCli, CtrlCSavesACheckpointAndResumeFinishes) {
