@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <functional>
@@ -261,7 +262,17 @@ Settings parse_args(int argc, char** argv) {
       if (i + 1 >= argc) sage::fail("bench_inference", a + " needs a value");
       return argv[++i];
     };
-    if (a == "--quick") {
+    if (a == "--help" || a == "-h") {
+      std::printf(
+          "bench_inference: single-stream latency and batched throughput of the fast path, the\n"
+          "plain LibTorch path and PyTorch eager fp32, side by side on identical weights.\n"
+          "  --quick            fewer frames (a rough look)\n"
+          "  --presets a,b      presets to measure (default: sage,sage-small)\n"
+          "  --threads N        CPU threads (default: 2)\n"
+          "  --python PATH      interpreter with torch for the eager reference (/usr/bin/python3)\n"
+          "  --no-python        skip PyTorch eager\n");
+      std::exit(0);
+    } else if (a == "--quick") {
       s.quick = true;
     } else if (a == "--no-python") {
       s.python = false;

@@ -415,7 +415,7 @@ void write_recording_csv(const std::string& path, const at::Tensor& rotations,
   out += "\n";
   char buf[64];
   for (int64_t i = 0; i < T; ++i) {
-    std::snprintf(buf, sizeof buf, "%.9g", double(i) / fps);
+    std::snprintf(buf, sizeof buf, "%.12f", double(i) / fps);
     out += buf;
     for (int t = 0; t < 3; ++t) {
       const double values[7] = {pa[i][t][0], pa[i][t][1], pa[i][t][2], qa[i][t][1],

@@ -193,7 +193,8 @@ PushResult Tracker::push(double timestamp, const TrackedPose& head, const Tracke
   }
 
   // Every 60 fps tick up to this push, interpolated between the previous push and this one.
-  const double eps = 1e-9;
+  // Timestamps written with fewer digits than a double holds still land on their tick.
+  const double eps = 1e-6;
   while (s.grid_origin + double(s.next_tick) * s.frame_time <= timestamp + eps) {
     const double t = s.grid_origin + double(s.next_tick) * s.frame_time;
     ++s.next_tick;

@@ -4,6 +4,8 @@
 #include <torch/torch.h>
 
 #include <cmath>
+#include <cstdio>
+#include <cstdlib>
 #include <limits>
 
 #include "../model/model_test_util.h"
@@ -136,6 +138,23 @@ TEST(Tracker, ThirtyFpsPushesFillTheSixtyFpsGrid) {
   EXPECT_NEAR(body.timestamp, 9 / 30.0, 1e-9);
   // A push between ticks produces nothing new yet.
   EXPECT_EQ(push_frame(tracker, 9 / 30.0 + 0.005, m, 19), sage::PushResult::Buffered);
+}
+
+TEST(Tracker, TimestampsRoundedToFewDigitsGiveOneBodyPerPush) {
+  // 60 Hz timestamps printed with 9 significant digits (e.g. 5.98333333 for 359/60) fall a few
+  // nanoseconds short of their tick; each must still produce its own body.
+  TempDir dir;
+  sage::Tracker tracker(make_model(dir));
+  Motion m = synthetic_motion(3);
+  for (int64_t i = 0; i < 400; ++i) {
+    char text[32];
+    std::snprintf(text, sizeof text, "%.9g", 5.0 + double(i) / 60.0);
+    ASSERT_EQ(push_frame(tracker, std::strtod(text, nullptr), m, i % 3), sage::PushResult::Accepted)
+        << "push " << i << " at " << text;
+    sage::BodyPose body;
+    ASSERT_TRUE(tracker.latest(body));
+    ASSERT_EQ(body.frame_index, i);
+  }
 }
 
 TEST(Tracker, StaleTimestampsAreIgnoredAndChangeNothing) {
