@@ -271,9 +271,13 @@ std::string format_report_table(const EvalReport& report) {
     out += buf;
   }
   out += "\n";
-  std::snprintf(buf, sizeof buf, "%lld frames, %.1f frames/s inference, %.1fs wall\n",
-                static_cast<long long>(report.frames), report.frames_per_second(),
-                report.wall_seconds);
+  // A scored prediction file (sage metrics) has no inference time to report.
+  if (report.predict_seconds > 0)
+    std::snprintf(buf, sizeof buf, "%lld frames, %.1f frames/s inference, %.1fs wall\n",
+                  static_cast<long long>(report.frames), report.frames_per_second(),
+                  report.wall_seconds);
+  else
+    std::snprintf(buf, sizeof buf, "%lld frames\n", static_cast<long long>(report.frames));
   out += buf;
   return out;
 }

@@ -363,6 +363,15 @@ StageSpec refiner_stage(RunContext& run) {
   spec.stage = Stage::Refiner;
   for (Stage s : {Stage::VqvaeUpper, Stage::VqvaeLower, Stage::Decoder}) run.load_stage_weights(s);
   auto& model = run.model();
+  // The refiner starts as the identity (its residual layer at zero): a short schedule then only
+  // adds corrections to the pipeline's output instead of first undoing a random residual (with
+  // the default initialisation, 3 epochs on the sage-small run left MPJPE 1.5 cm worse than no
+  // refiner). A resumed stage loads its checkpoint over this.
+  {
+    torch::NoGradGuard no_grad;
+    model->refiner->linear->weight.zero_();
+    model->refiner->linear->bias.zero_();
+  }
   const auto cfg = run.config().refiner;
   const std::string dir = run.stage_dir(Stage::Refiner);
   fs::create_directories(dir);

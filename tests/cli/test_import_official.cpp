@@ -12,21 +12,10 @@
 #include "io/model_file.h"
 #include "io/npy.h"
 #include "model/config.h"
+#include "../model/model_test_util.h"
 #include "test_util.h"
 
 namespace {
-
-// A small configuration of the same architecture (sizes only).
-const char* kTinyPreset = R"({
-  "name": "tiny-import",
-  "model": {
-    "vqvae": {"width": 32, "heads": 4, "encoder_layers": 2, "decoder_layers": 2,
-              "latent_dim": 48, "codebooks": 4, "codebook_size": 16, "max_length": 64},
-    "diffusion": {"width": 64, "heads": 4, "upper_layers": 2, "lower_layers": 2,
-                  "timestep_frequencies": 32},
-    "decoder": {"width": 32, "heads": 4, "layers": 2, "condition_dim": 24, "max_length": 64},
-    "refiner": {"hidden": 32, "layers": 2}
-  }})";
 
 // Writes <out>/release/{upper_vqvae,lower_vqvae,decoder,refiner}/best.pth.tar as the release
 // does (the lower vqvae and refiner wrapped under "state_dict", as training checkpoints are, to
@@ -80,7 +69,7 @@ class ImportOfficial : public ::testing::Test {
     dir_ = new sage::test::TempDir();
     // Complete (every field spelled out) for the reference, which reads no defaults.
     std::ofstream(dir_->file("tiny.json"))
-        << sage::model::model_config_document(sage::model::parse_model_config(kTinyPreset, "tiny preset"));
+        << sage::model::model_config_document(sage::test::tiny_model_config());
     setenv("SAGE_IMPORT_DIR", dir_->path().c_str(), 1);
     setenv("SAGE_SOURCE_DIR", SAGE_SOURCE_DIR, 1);
     written_ = sage::test::run_python(kReleaseWriter) == 0;
@@ -111,7 +100,7 @@ class ImportOfficial : public ::testing::Test {
 TEST_F(ImportOfficial, ImportedModelReproducesTheReferencePipeline) {
   EXPECT_NE(import_.out.find("wrote " + file("tiny.sage")), std::string::npos) << import_.out;
   auto model = sage::io::load_model_file(file("tiny.sage"));
-  EXPECT_NE(model.config_json.find("tiny-import"), std::string::npos);
+  EXPECT_NE(model.config_json.find("\"tiny\""), std::string::npos);
   EXPECT_NE(model.meta_json.find("official SAGE release"), std::string::npos);
   for (const char* prefix : {"vqvae_upper.", "vqvae_lower.", "diffusion_upper.", "diffusion_lower.", "decoder.",
                              "refiner."}) {
@@ -166,7 +155,7 @@ TEST_F(ImportOfficial, BrokenReleaseNamesFileAndKeys) {
 TEST_F(ImportOfficial, InspectSummarisesTheModelFile) {
   auto r = sage_cli("inspect " + file("tiny.sage"));
   ASSERT_EQ(r.exit_code, 0) << r.out;
-  for (const char* part : {"sage model file", "format version 1", "tiny-import", "official SAGE release"})
+  for (const char* part : {"sage model file", "format version 1", "tiny", "official SAGE release"})
     EXPECT_NE(r.out.find(part), std::string::npos) << part << " not in: " << r.out;
   // Parameter counts as PyTorch counts them (buffers apart), per module and in total.
   auto counts = nlohmann::json::parse(sage::test::read_bytes(file("counts.json")));

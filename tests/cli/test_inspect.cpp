@@ -12,9 +12,6 @@ using sage::test::TempDir;
 
 namespace {
 
-#define EXPECT_CONTAINS(haystack, needle) \
-  EXPECT_NE(std::string(haystack).find(needle), std::string::npos) << "in: " << (haystack)
-
 std::string inspect(const std::string& path) { return std::string(SAGE_BINARY) + " inspect '" + path + "'"; }
 
 TEST(Inspect, Npz) {

@@ -14,17 +14,8 @@ using sage::test::TempDir;
 
 namespace {
 
-std::string error_of(const std::function<void()>& fn) {
-  try {
-    fn();
-  } catch (const sage::Error& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
+std::string error_of(const std::function<void()>& fn) { return sage::test::message_of<sage::Error>(fn); }
 
-#define EXPECT_CONTAINS(haystack, needle) \
-  EXPECT_NE(std::string(haystack).find(needle), std::string::npos) << "in: " << (haystack)
 
 // A random SMPL-H-shaped model (50 vertices, 52 joints, 16 betas) and the rest joints numpy
 // computes for zero and for given betas. Extra keys as in real model files, one of them a

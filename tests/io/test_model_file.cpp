@@ -22,14 +22,7 @@ sage::io::ModelFile sample_model() {
   return m;
 }
 
-std::string error_of(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const sage::Error& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
+std::string error_of(const std::function<void()>& fn) { return sage::test::message_of<sage::Error>(fn); }
 
 TEST(ModelFile, Float32RoundTripIsExactAndKeepsOrder) {
   sage::test::TempDir dir;

@@ -15,17 +15,8 @@ using sage::test::TempDir;
 
 namespace {
 
-std::string error_of(const std::function<void()>& fn) {
-  try {
-    fn();
-  } catch (const sage::Error& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
+std::string error_of(const std::function<void()>& fn) { return sage::test::message_of<sage::Error>(fn); }
 
-#define EXPECT_CONTAINS(haystack, needle) \
-  EXPECT_NE(std::string(haystack).find(needle), std::string::npos) << "in: " << (haystack)
 
 const std::vector<at::ScalarType> kTypes = {at::kHalf, at::kFloat, at::kDouble, at::kChar, at::kShort,
                                             at::kInt,  at::kLong,  at::kByte,   at::kBool};

@@ -34,14 +34,7 @@ std::vector<std::string> names(const sage::model::NamedTensors& tensors) {
   return out;
 }
 
-std::string error_of(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const sage::Error& e) {
-    return e.what();
-  }
-  return "(no error)";
-}
+std::string error_of(const std::function<void()>& fn) { return sage::test::message_of<sage::Error>(fn); }
 
 TEST(StateDict, NamesAndOrderFollowPyTorch) {
   Tiny tiny;

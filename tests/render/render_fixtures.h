@@ -9,28 +9,14 @@
 #include "data/sequence.h"
 #include "geometry/rotation.h"
 #include "geometry/skeleton.h"
+#include "../eval/eval_fixtures.h"
 
 namespace sage::test {
-
-// An SMPL-like T-pose, y-up and facing +z as SMPL's rest pose (left side at +x).
-inline at::Tensor render_rest_joints() {
-  const double joints[22][3] = {
-      {0, 0.93, 0},         {0.06, 0.84, 0},   {-0.06, 0.84, 0},  {0, 1.04, 0},
-      {0.10, 0.46, 0},      {-0.10, 0.46, 0},  {0, 1.17, 0},      {0.09, 0.06, -0.02},
-      {-0.09, 0.06, -0.02}, {0, 1.22, 0},      {0.11, 0.0, 0.10}, {-0.11, 0.0, 0.10},
-      {0, 1.44, 0},         {0.08, 1.35, 0},   {-0.08, 1.35, 0},  {0, 1.53, 0.03},
-      {0.18, 1.38, 0},      {-0.18, 1.38, 0},  {0.44, 1.37, 0},   {-0.44, 1.37, 0},
-      {0.69, 1.37, 0},      {-0.69, 1.37, 0}};
-  auto t = at::empty({22, 3}, at::kDouble);
-  for (int j = 0; j < 22; ++j)
-    for (int k = 0; k < 3; ++k) t[j][k] = joints[j][k];
-  return t;
-}
 
 // A prepared sequence of `frames` frames: the body turned z-up (+90 degrees about x, as AMASS's
 // root orientation does), walking along -y with swinging limbs.
 inline data::PreparedSequence walking_sequence(int64_t frames, double fps = 60) {
-  auto skeleton = geo::smpl::skeleton_from_rest_joints(render_rest_joints());
+  auto skeleton = geo::smpl::skeleton_from_rest_joints(smpl_like_rest_joints());
   auto t = at::arange(frames, at::kDouble) / fps;
   auto aa = at::zeros({frames, 22, 3}, at::kDouble);
   auto swing = 0.5 * at::sin(2 * M_PI * t);

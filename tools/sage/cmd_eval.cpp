@@ -18,7 +18,6 @@ namespace {
 
 struct EvalArgs {
   std::string model, data, split = "test", json;
-  bool no_refiner = false;
   int64_t steps = 0;   // 0: the model's
   int64_t window = 0;  // 0: the model's
   int64_t max_sequences = 0;
@@ -77,8 +76,7 @@ void run(const EvalArgs& args) {
   sage::model::InferenceOptions options = args.inference.options();
   sage::eval::Predictor predictor = [&](const at::Tensor& sparse) {
     auto input = sparse.to(device);
-    return args.no_refiner ? model->infer_unrefined(input, options)
-                           : model->infer_sequence(input, options);
+    return model->infer_sequence(input, options);
   };
 
   sage::eval::EvalOptions eval_options;
@@ -87,7 +85,7 @@ void run(const EvalArgs& args) {
   eval_options.max_sequences = args.max_sequences;
   auto report = sage::eval::evaluate_dataset(args.data, predictor, eval_options);
   report.settings = {{"model", args.model},
-                     {"refiner", !args.no_refiner},
+                     {"refiner", options.refine},
                      {"window", config.window},
                      {"steps", config.diffusion.inference_steps},
                      {"init_noise_sigma",
@@ -124,7 +122,6 @@ sage::cli::CommandRegistrar reg(50, [](CLI::App& app) {
                   "Manifest split to evaluate (all sequences when it has none)")
       ->capture_default_str();
   cmd->add_option("--json", args->json, "Write per-sequence results and the summary as JSON");
-  cmd->add_flag("--no-refiner", args->no_refiner, "Evaluate the decoder output before the refiner");
   cmd->add_option("--steps", args->steps, "DDIM inference steps (default: the model's, 5)")
       ->check(CLI::PositiveNumber);
   cmd->add_option("--window", args->window,

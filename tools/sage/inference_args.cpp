@@ -15,6 +15,7 @@ void InferenceArgs::add_to(CLI::App* cmd) {
   cmd->add_flag("--plain", plain, "Run the networks' own forward instead of the fast inference path");
   cmd->add_flag("--fp32", fp32,
                 "Fast path in float32 only (default: bf16 products where the CPU has them)");
+  cmd->add_flag("--no-refiner", no_refiner, "Skip the refiner: the decoder's frames as they are");
 }
 
 model::InferenceOptions InferenceArgs::options() const {
@@ -24,6 +25,7 @@ model::InferenceOptions InferenceArgs::options() const {
   options.batch_size = batch_size;
   options.fast = !plain;
   options.bf16 = !fp32;
+  options.refine = !no_refiner;
   return options;
 }
 

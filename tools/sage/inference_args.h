@@ -17,8 +17,9 @@ struct InferenceArgs {
   int64_t batch_size = 1024;
   bool plain = false;  // the networks' own forward instead of the fast path
   bool fp32 = false;   // the fast path without bf16 products
+  bool no_refiner = false;  // the decoder's frames as they are
 
-  // --init-noise-sigma, --device, --seed, --batch-size, --plain, --fp32.
+  // --init-noise-sigma, --device, --seed, --batch-size, --plain, --fp32, --no-refiner.
   void add_to(CLI::App* cmd);
   model::InferenceOptions options() const;
   // "plain", "fast fp32" or "fast bf16", for reports.
