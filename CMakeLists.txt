@@ -50,6 +50,13 @@ sage_concern_library(core)
 sage_concern_library(geometry DEPS sage_core)
 sage_concern_library(io       DEPS sage_geometry)
 sage_concern_library(model    DEPS sage_io)
+# The fused DiT kernel is plain C++ with OpenMP barriers inside one parallel team; it needs no
+# torch header (and a PCH built without -fopenmp would not match it).
+find_package(OpenMP REQUIRED COMPONENTS CXX)
+set_source_files_properties(${PROJECT_SOURCE_DIR}/src/model/dit_kernel.cpp PROPERTIES
+  SKIP_PRECOMPILE_HEADERS ON COMPILE_OPTIONS "${OpenMP_CXX_FLAGS};-O3")
+# The libraries only, not the OpenMP target: its -fopenmp would reach every file.
+target_link_libraries(sage_model PUBLIC ${OpenMP_CXX_LIBRARIES})
 sage_concern_library(data     DEPS sage_io)
 sage_concern_library(eval     DEPS sage_data sage_model)
 sage_concern_library(train    DEPS sage_eval sage_render)

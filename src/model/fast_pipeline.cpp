@@ -62,14 +62,43 @@ FastPipeline::Denoiser rearrange(DenoiserImpl& d, const DiffusionConfig& config,
   auto device = d.last->weight.device();
   torch::Tensor t_emb =
       d.embed_timestep(torch::tensor(steps, torch::TensorOptions(torch::kLong)).to(device));
+  const int64_t hidden = config.mlp_ratio * W;
+  const bool fused = dtype == torch::kBFloat16 && device.is_cpu() &&
+                     dit_kernel::supports(W, config.heads, hidden);
+  auto packed = std::make_shared<std::vector<dit_kernel::Block>>();
   for (const auto& module : *d.blocks) {
     auto& block = *module->as<DitBlockImpl>();
-    FastPipeline::Denoiser::Block b;
     // Queries pre-scaled by hd^-1/2 (exact for power-of-two head sizes).
     torch::Tensor qkv_w = snapshot(block.attn->qkv->weight), qkv_b = snapshot(block.attn->qkv->bias);
     const double scale = std::pow(double(hd), -0.5);
     qkv_w.narrow(0, 0, W).mul_(scale);
     qkv_b.narrow(0, 0, W).mul_(scale);
+    torch::Tensor mod = block.adaLN_modulation->forward(t_emb).detach().to(torch::kFloat);
+    std::vector<std::vector<torch::Tensor>> per_step;  // shift1, 1 + scale1, gate1, ... (W)
+    for (size_t s = 0; s < steps.size(); ++s) {
+      std::vector<torch::Tensor> m = mod[int64_t(s)].chunk(6, 0);
+      per_step.push_back({m[0].contiguous(), (1 + m[1]).contiguous(), m[2].contiguous(),
+                          m[3].contiguous(), (1 + m[4]).contiguous(), m[5].contiguous()});
+    }
+    if (fused) {
+      auto pack = [](const torch::Tensor& w, const torch::Tensor& b) {
+        torch::Tensor wc = w.to(torch::kCPU).contiguous(), bc = b.to(torch::kCPU).contiguous();
+        return dit_kernel::pack_linear(wc.data_ptr<float>(), bc.data_ptr<float>(), wc.size(0),
+                                       wc.size(1));
+      };
+      dit_kernel::Block k;
+      k.qkv = pack(qkv_w, qkv_b);
+      k.proj = pack(snapshot(block.attn->proj->weight), snapshot(block.attn->proj->bias));
+      k.fc1 = pack(snapshot(block.mlp->fc1->weight), snapshot(block.mlp->fc1->bias));
+      k.fc2 = pack(snapshot(block.mlp->fc2->weight), snapshot(block.mlp->fc2->bias));
+      for (const auto& m : per_step) {
+        torch::Tensor all = torch::cat(m).to(torch::kCPU).contiguous();
+        k.modulation.emplace_back(all.data_ptr<float>(), all.data_ptr<float>() + all.numel());
+      }
+      packed->push_back(std::move(k));
+      continue;
+    }
+    FastPipeline::Denoiser::Block b;
     b.qkv_w = qkv_w.to(dtype);
     b.qkv_b = qkv_b.to(dtype);
     b.proj_w = snapshot(block.attn->proj->weight, dtype);
@@ -78,18 +107,17 @@ FastPipeline::Denoiser rearrange(DenoiserImpl& d, const DiffusionConfig& config,
     b.fc1_b = snapshot(block.mlp->fc1->bias, dtype);
     b.fc2_w = snapshot(block.mlp->fc2->weight, dtype);
     b.fc2_b = snapshot(block.mlp->fc2->bias, dtype);
-    torch::Tensor mod = block.adaLN_modulation->forward(t_emb).detach().to(torch::kFloat);
-    for (size_t s = 0; s < steps.size(); ++s) {
-      std::vector<torch::Tensor> m = mod[int64_t(s)].chunk(6, 0);
-      b.shift1.push_back(m[0].contiguous());
-      b.scale1.push_back((1 + m[1]).contiguous());
-      b.gate1.push_back(m[2].contiguous());
-      b.shift2.push_back(m[3].contiguous());
-      b.scale2.push_back((1 + m[4]).contiguous());
-      b.gate2.push_back(m[5].contiguous());
+    for (const auto& m : per_step) {
+      b.shift1.push_back(m[0]);
+      b.scale1.push_back(m[1]);
+      b.gate1.push_back(m[2]);
+      b.shift2.push_back(m[3]);
+      b.scale2.push_back(m[4]);
+      b.gate2.push_back(m[5]);
     }
     out.blocks.push_back(std::move(b));
   }
+  if (fused) out.fused = std::move(packed);
   return out;
 }
 
@@ -136,6 +164,12 @@ torch::Tensor FastPipeline::Denoiser::forward(const torch::Tensor& noisy, size_t
             : mix_tokens(align_w, align_b, noisy);
   torch::Tensor x = terms.condition + at::linear(latent, down_latent_w);
   const int64_t B = x.size(0), T = x.size(1), hd = width / heads;
+  if (fused) {
+    x = x.contiguous();  // a fresh sum: updated in place
+    dit_kernel::run_blocks(x.data_ptr<float>(), B, T, width, heads, *fused, step,
+                           at::get_num_threads());
+    return at::linear(x, last_w, last_b);
+  }
   for (const Block& b : blocks) {
     torch::Tensor h = at::layer_norm(x, {width}, b.scale1[step], b.shift1[step], 1e-6);
     torch::Tensor qkv = linear_as(h, b.qkv_w, b.qkv_b).view({B, T, 3, heads, hd});

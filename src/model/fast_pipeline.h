@@ -12,13 +12,16 @@
 //  - The attention scale is folded into the query rows of qkv.
 //  - Optionally (`bf16`) the DiT matrix products run in bfloat16 (weights stored in bf16,
 //    activations cast at each product); the residual stream, LayerNorm, softmax and the DDIM
-//    update stay float32. The full-body decoder and the refiner are small and run as they are.
+//    update stay float32. On CPUs with AVX512-BF16 the blocks then run as one fused kernel
+//    (model/dit_kernel.h) instead of LibTorch operators. The full-body decoder and the refiner
+//    are small and run as they are.
 // The snapshot copies the weights: FastPipeline::matches tells whether the model's parameters
 // changed since (SageModelImpl rebuilds it then).
 #include <torch/torch.h>
 
 #include <vector>
 
+#include "model/dit_kernel.h"
 #include "model/sage_model.h"
 
 namespace sage::model {
@@ -65,7 +68,8 @@ class FastPipeline {
     torch::Tensor down_cond_w, down_latent_w, down_b;
     torch::Tensor align_w, align_b;               // upper: align_net (N/2, N/2), (N/2)
     torch::Tensor init_upper_w, init_noisy_w, init_b, upper_align_w, upper_align_b;  // lower
-    std::vector<Block> blocks;
+    std::vector<Block> blocks;  // empty when `fused` runs them
+    std::shared_ptr<const std::vector<dit_kernel::Block>> fused;
     torch::Tensor last_w, last_b;
   };
 

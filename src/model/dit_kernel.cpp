@@ -1,0 +1,305 @@
+#include "model/dit_kernel.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <stdexcept>
+
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 12
+#define SAGE_DIT_KERNEL 1
+// GCC 12's AVX-512 reductions start from _mm512_undefined_*: a false "used uninitialized".
+#pragma GCC diagnostic ignored "-Wuninitialized"
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#include <immintrin.h>
+#include <omp.h>
+#define SAGE_BF16 __attribute__((target("avx512f,avx512bw,avx512dq,avx512vl,avx512bf16,fma")))
+#endif
+
+namespace sage::model::dit_kernel {
+namespace {
+
+constexpr int64_t kPanel = 32;     // output columns per panel: two zmm accumulators per row
+constexpr int kTileRows = 12;      // rows per micro-tile: 24 accumulators + 2 weights + 1
+constexpr int64_t kRowBlock = 240;  // rows whose activations stay in cache across panels
+
+uint16_t to_bf16(float f) {  // round to nearest even, as LibTorch's conversion
+  uint32_t u;
+  std::memcpy(&u, &f, 4);
+  if ((u & 0x7fffffffu) > 0x7f800000u) return uint16_t((u >> 16) | 0x40);  // quiet NaN
+  u += 0x7fffu + ((u >> 16) & 1u);
+  return uint16_t(u >> 16);
+}
+
+}  // namespace
+
+PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, int64_t in) {
+  if (in % 2 != 0 || out % kPanel != 0)
+    throw std::invalid_argument("dit_kernel::pack_linear: needs an even input width and an "
+                                "output width that is a multiple of 32");
+  PackedLinear p;
+  p.in = in;
+  p.out = out;
+  p.bias.assign(bias, bias + out);
+  p.panels.resize(size_t(in * out));
+  const int64_t pairs = in / 2;
+  for (int64_t panel = 0; panel < out / kPanel; ++panel)
+    for (int64_t k = 0; k < in; ++k)
+      for (int64_t c = 0; c < kPanel; ++c)
+        p.panels[size_t(((panel * pairs + k / 2) * kPanel + c) * 2 + (k & 1))] =
+            to_bf16(weight[(panel * kPanel + c) * in + k]);
+  return p;
+}
+
+#ifdef SAGE_DIT_KERNEL
+namespace {
+
+SAGE_BF16 inline __m512 exp_ps(__m512 x) {  // e^x, relative error ~1e-7 over float range
+  x = _mm512_max_ps(_mm512_min_ps(x, _mm512_set1_ps(88.0f)), _mm512_set1_ps(-88.0f));
+  const __m512 t = _mm512_mul_ps(x, _mm512_set1_ps(1.4426950408889634f));
+  const __m512 n = _mm512_roundscale_ps(t, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  const __m512 f = _mm512_sub_ps(t, n);  // 2^f on [-0.5, 0.5] by Taylor series of e^(f ln 2)
+  __m512 p = _mm512_set1_ps(1.5252733804059841e-05f);
+  p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(1.5403530393381609e-04f));
+  p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(1.3333558146428443e-03f));
+  p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(9.6181291076284772e-03f));
+  p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(5.5504108664821580e-02f));
+  p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(2.4022650695910071e-01f));
+  p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(6.9314718055994531e-01f));
+  p = _mm512_fmadd_ps(p, f, _mm512_set1_ps(1.0f));
+  return _mm512_scalef_ps(p, n);
+}
+
+// GELU, tanh approximation: 0.5 v (1 + tanh(u)) = v / (1 + e^(-2u)), u = sqrt(2/pi)(v + 0.044715 v^3).
+SAGE_BF16 inline __m512 gelu_tanh_ps(__m512 v) {
+  const __m512 v3 = _mm512_mul_ps(_mm512_mul_ps(v, v), v);
+  const __m512 u = _mm512_mul_ps(_mm512_set1_ps(0.7978845608028654f),
+                                 _mm512_fmadd_ps(v3, _mm512_set1_ps(0.044715f), v));
+  const __m512 e = exp_ps(_mm512_mul_ps(u, _mm512_set1_ps(-2.0f)));
+  return _mm512_div_ps(v, _mm512_add_ps(_mm512_set1_ps(1.0f), e));
+}
+
+// Two float vectors (32 values, `lo` first) as bf16, round to nearest even.
+SAGE_BF16 inline void store_bf16x32(uint16_t* dst, __m512 lo, __m512 hi) {
+  _mm512_storeu_si512(dst, (__m512i)_mm512_cvtne2ps_pbh(hi, lo));
+}
+
+enum class Epilogue { kStore, kGeluBf16, kGatedAdd };
+
+struct Output {
+  float* f32 = nullptr;       // kStore: the result; kGatedAdd: the residual stream
+  uint16_t* bf16 = nullptr;   // kGeluBf16: the result
+  int64_t ld = 0;             // row stride of the output, elements
+  const float* gate = nullptr;  // kGatedAdd: (out)
+};
+
+// Rows [row, row + R) of a (rows, in) bf16 times one weight panel, with the epilogue.
+template <int R, Epilogue E>
+SAGE_BF16 void tile(const uint16_t* a, int64_t in, const uint16_t* panel, const float* bias,
+                    int64_t col, int64_t row, const Output& out) {
+  __m512 acc0[R], acc1[R];
+  for (int r = 0; r < R; ++r) acc0[r] = acc1[r] = _mm512_setzero_ps();
+  const int32_t* pairs = reinterpret_cast<const int32_t*>(a + row * in);
+  const int64_t row_pairs = in / 2;
+  for (int64_t p = 0; p < row_pairs; ++p) {
+    const __m512bh b0 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel);
+    const __m512bh b1 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel + kPanel);
+    for (int r = 0; r < R; ++r) {
+      const __m512bh x = (__m512bh)_mm512_set1_epi32(pairs[r * row_pairs + p]);
+      acc0[r] = _mm512_dpbf16_ps(acc0[r], x, b0);
+      acc1[r] = _mm512_dpbf16_ps(acc1[r], x, b1);
+    }
+  }
+  const __m512 bias0 = _mm512_loadu_ps(bias), bias1 = _mm512_loadu_ps(bias + 16);
+  for (int r = 0; r < R; ++r) {
+    const __m512 v0 = _mm512_add_ps(acc0[r], bias0), v1 = _mm512_add_ps(acc1[r], bias1);
+    const int64_t at = (row + r) * out.ld + col;
+    if constexpr (E == Epilogue::kStore) {
+      _mm512_storeu_ps(out.f32 + at, v0);
+      _mm512_storeu_ps(out.f32 + at + 16, v1);
+    } else if constexpr (E == Epilogue::kGeluBf16) {
+      store_bf16x32(out.bf16 + at, gelu_tanh_ps(v0), gelu_tanh_ps(v1));
+    } else {
+      float* x = out.f32 + at;
+      _mm512_storeu_ps(x, _mm512_fmadd_ps(v0, _mm512_loadu_ps(out.gate + col), _mm512_loadu_ps(x)));
+      _mm512_storeu_ps(x + 16, _mm512_fmadd_ps(v1, _mm512_loadu_ps(out.gate + col + 16),
+                                               _mm512_loadu_ps(x + 16)));
+    }
+  }
+}
+
+template <Epilogue E, int R = kTileRows>
+SAGE_BF16 void tile_rows(int rows, const uint16_t* a, int64_t in, const uint16_t* panel,
+                         const float* bias, int64_t col, int64_t row, const Output& out) {
+  if constexpr (R > 1) {
+    if (rows < R) return tile_rows<E, R - 1>(rows, a, in, panel, bias, col, row, out);
+  }
+  tile<R, E>(a, in, panel, bias, col, row, out);
+}
+
+// This thread's share (panels [first, last)) of a (rows, in) bf16 times w.
+template <Epilogue E>
+SAGE_BF16 void product(const uint16_t* a, int64_t rows, const PackedLinear& w, int64_t first,
+                       int64_t last, const Output& out) {
+  const int64_t panel_size = w.in * kPanel;
+  for (int64_t block = 0; block < rows; block += kRowBlock) {
+    const int64_t block_end = std::min(rows, block + kRowBlock);
+    for (int64_t p = first; p < last; ++p) {
+      const uint16_t* panel = w.panels.data() + p * panel_size;
+      for (int64_t row = block; row < block_end; row += kTileRows)
+        tile_rows<E>(int(std::min<int64_t>(kTileRows, block_end - row)), a, w.in, panel,
+                     w.bias.data() + p * kPanel, p * kPanel, row, out);
+    }
+  }
+}
+
+// [begin, end) of n items for thread `id` of `team`.
+std::pair<int64_t, int64_t> share(int64_t n, int id, int team) {
+  return {n * id / team, n * (id + 1) / team};
+}
+
+template <Epilogue E>
+SAGE_BF16 void product_share(const uint16_t* a, int64_t rows, const PackedLinear& w,
+                             const Output& out, int id, int team) {
+  auto [first, last] = share(w.out / kPanel, id, team);
+  product<E>(a, rows, w, first, last, out);
+}
+
+SAGE_BF16 inline float reduce_add(__m512 v) { return _mm512_reduce_add_ps(v); }
+
+// h = LayerNorm(x) * scale + shift (eps 1e-6, no affine of its own) as bf16, one row.
+SAGE_BF16 void norm_modulate(const float* x, int64_t width, const float* shift,
+                             const float* scale, uint16_t* h) {
+  __m512 sum = _mm512_setzero_ps();
+  for (int64_t i = 0; i < width; i += 16) sum = _mm512_add_ps(sum, _mm512_loadu_ps(x + i));
+  const float mean = reduce_add(sum) / float(width);
+  const __m512 m = _mm512_set1_ps(mean);
+  __m512 sq = _mm512_setzero_ps();
+  for (int64_t i = 0; i < width; i += 16) {
+    const __m512 d = _mm512_sub_ps(_mm512_loadu_ps(x + i), m);
+    sq = _mm512_fmadd_ps(d, d, sq);
+  }
+  const __m512 rstd = _mm512_set1_ps(1.0f / std::sqrt(reduce_add(sq) / float(width) + 1e-6f));
+  for (int64_t i = 0; i < width; i += 32) {
+    __m512 v[2];
+    for (int j = 0; j < 2; ++j) {
+      const __m512 n = _mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(x + i + 16 * j), m), rstd);
+      v[j] = _mm512_fmadd_ps(n, _mm512_loadu_ps(scale + i + 16 * j),
+                             _mm512_loadu_ps(shift + i + 16 * j));
+    }
+    store_bf16x32(h + i, v[0], v[1]);
+  }
+}
+
+// Softmax attention of one (window, head): q (pre-scaled), k, v rows of qkv (stride 3 W), the
+// result as bf16 into y (stride W). `scores` holds tokens floats.
+SAGE_BF16 void attend(const float* qkv, int64_t tokens, int64_t width, int64_t head_size,
+                      uint16_t* y, float* scores) {
+  const int64_t stride = 3 * width;
+  for (int64_t i = 0; i < tokens; ++i) {
+    const float* q = qkv + i * stride;
+    float top = -1e30f;
+    for (int64_t j = 0; j < tokens; ++j) {
+      const float* k = qkv + j * stride + width;
+      __m512 dot = _mm512_setzero_ps();
+      for (int64_t d = 0; d < head_size; d += 16)
+        dot = _mm512_fmadd_ps(_mm512_loadu_ps(q + d), _mm512_loadu_ps(k + d), dot);
+      scores[j] = reduce_add(dot);
+      top = std::max(top, scores[j]);
+    }
+    float total = 0;
+    for (int64_t j = 0; j < tokens; j += 16) {
+      const __mmask16 mask = tokens - j >= 16 ? __mmask16(0xffff)
+                                              : __mmask16((1u << (tokens - j)) - 1);
+      __m512 e = exp_ps(_mm512_sub_ps(_mm512_maskz_loadu_ps(mask, scores + j),
+                                      _mm512_set1_ps(top)));
+      e = _mm512_maskz_mov_ps(mask, e);
+      _mm512_mask_storeu_ps(scores + j, mask, e);
+      total += reduce_add(e);
+    }
+    const float inv = 1.0f / total;
+    for (int64_t d = 0; d < head_size; d += 16) {
+      __m512 acc = _mm512_setzero_ps();
+      for (int64_t j = 0; j < tokens; ++j)
+        acc = _mm512_fmadd_ps(_mm512_set1_ps(scores[j]),
+                              _mm512_loadu_ps(qkv + j * stride + 2 * width + d), acc);
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(y + i * width + d),
+                          (__m256i)_mm512_cvtneps_pbh(_mm512_mul_ps(acc, _mm512_set1_ps(inv))));
+    }
+  }
+}
+
+struct Workspace {
+  std::vector<uint16_t> normed, attended, hidden;
+  std::vector<float> qkv, scores;
+};
+
+}  // namespace
+
+bool available() { return __builtin_cpu_supports("avx512bf16"); }
+
+bool supports(int64_t width, int64_t heads, int64_t hidden) {
+  return available() && heads > 0 && width % kPanel == 0 && hidden % kPanel == 0 &&
+         width % heads == 0 && (width / heads) % 16 == 0;
+}
+
+void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
+                const std::vector<Block>& blocks, size_t step, int threads) {
+  if (blocks.empty()) return;
+  const int64_t rows = batch * tokens, hidden = blocks.front().fc1.out;
+  const int64_t head_size = width / heads;
+  thread_local Workspace ws;
+  ws.normed.resize(size_t(rows * width));
+  ws.attended.resize(size_t(rows * width));
+  ws.hidden.resize(size_t(rows * hidden));
+  ws.qkv.resize(size_t(rows * 3 * width));
+  ws.scores.resize(size_t(std::max(threads, 1) * tokens));
+  uint16_t *normed = ws.normed.data(), *attended = ws.attended.data(), *act = ws.hidden.data();
+  float *qkv = ws.qkv.data(), *scores = ws.scores.data();
+
+#pragma omp parallel num_threads(std::max(threads, 1))
+  {
+    const int id = omp_get_thread_num(), team = omp_get_num_threads();
+    const auto [row_first, row_last] = share(rows, id, team);
+    const auto [pair_first, pair_last] = share(batch * heads, id, team);
+    for (const Block& b : blocks) {
+      const float* mod = b.modulation[step].data();
+      for (int64_t r = row_first; r < row_last; ++r)
+        norm_modulate(x + r * width, width, mod, mod + width, normed + r * width);
+#pragma omp barrier
+      product_share<Epilogue::kStore>(normed, rows, b.qkv, {qkv, nullptr, 3 * width, nullptr},
+                                      id, team);
+#pragma omp barrier
+      for (int64_t pair = pair_first; pair < pair_last; ++pair) {
+        const int64_t window = pair / heads, head = pair % heads;
+        attend(qkv + window * tokens * 3 * width + head * head_size, tokens, width, head_size,
+               attended + window * tokens * width + head * head_size, scores + id * tokens);
+      }
+#pragma omp barrier
+      product_share<Epilogue::kGatedAdd>(attended, rows, b.proj, {x, nullptr, width, mod + 2 * width},
+                                         id, team);
+#pragma omp barrier
+      for (int64_t r = row_first; r < row_last; ++r)
+        norm_modulate(x + r * width, width, mod + 3 * width, mod + 4 * width, normed + r * width);
+#pragma omp barrier
+      product_share<Epilogue::kGeluBf16>(normed, rows, b.fc1, {nullptr, act, hidden, nullptr}, id,
+                                         team);
+#pragma omp barrier
+      product_share<Epilogue::kGatedAdd>(act, rows, b.fc2, {x, nullptr, width, mod + 5 * width},
+                                         id, team);
+#pragma omp barrier
+    }
+  }
+}
+
+#else  // no kernel in this build: the LibTorch path runs instead
+
+bool available() { return false; }
+bool supports(int64_t, int64_t, int64_t) { return false; }
+void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<Block>&, size_t,
+                int) {
+  throw std::logic_error("dit_kernel::run_blocks: not built for this CPU");
+}
+
+#endif
+
+}  // namespace sage::model::dit_kernel

@@ -1,0 +1,45 @@
+#pragma once
+// Fused DiT blocks for CPUs with AVX512-BF16: the fast path's bf16 blocks without a LibTorch
+// operator per step. At 10 latent tokens per window a block's products have 10 rows, where
+// library GEMMs are far from peak and the ~15 operator dispatches of a block cost as much as
+// its arithmetic. Here one OpenMP team runs a whole stack of blocks: LayerNorm + modulate
+// (rows split over threads), each product with its epilogue fused (bias; GELU and the bf16
+// cast for fc1; gated residual add for proj and fc2) on weights packed for the AVX512-BF16
+// pair dot product (output columns split over threads), attention over the few tokens.
+// Residual stream, LayerNorm statistics, softmax and accumulation stay float32, as in the
+// LibTorch bf16 path; unlike it, product outputs are not rounded to bf16 before the residual.
+// No LibTorch here: this file builds with OpenMP and without the precompiled torch header.
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+namespace sage::model::dit_kernel {
+
+// True when this build has the kernel and the CPU has AVX512-BF16.
+bool available();
+// Whether blocks of this shape can run here (available(), widths multiples of 32, head size a
+// multiple of 16).
+bool supports(int64_t width, int64_t heads, int64_t hidden);
+
+// A linear layer's weight (out, in) in bf16 (round to nearest even), in panels of 32 output
+// columns, each (in/2, 32, 2): the operand layout of the bf16 pair dot product.
+struct PackedLinear {
+  int64_t in = 0, out = 0;
+  std::vector<uint16_t> panels;
+  std::vector<float> bias;
+};
+// weight (out, in) row-major, bias (out). `in` even, `out` a multiple of 32.
+PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, int64_t in);
+
+struct Block {
+  PackedLinear qkv, proj, fc1, fc2;  // queries of qkv pre-scaled by head_size^-1/2
+  // Per DDIM step, 6 * width floats: shift1, 1 + scale1, gate1, shift2, 1 + scale2, gate2.
+  std::vector<std::vector<float>> modulation;
+};
+
+// x (batch * tokens, width) float32, updated in place by every block at DDIM step `step`,
+// on up to `threads` threads.
+void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
+                const std::vector<Block>& blocks, size_t step, int threads);
+
+}  // namespace sage::model::dit_kernel
