@@ -53,7 +53,7 @@ sage_concern_library(model    DEPS sage_io)
 # The fused DiT kernel is plain C++ with OpenMP barriers inside one parallel team; it needs no
 # torch header (and a PCH built without -fopenmp would not match it).
 find_package(OpenMP REQUIRED COMPONENTS CXX)
-set_source_files_properties(${PROJECT_SOURCE_DIR}/src/model/dit_kernel.cpp PROPERTIES
+set_source_files_properties(${PROJECT_SOURCE_DIR}/src/model/cpu_kernels.cpp PROPERTIES
   SKIP_PRECOMPILE_HEADERS ON COMPILE_OPTIONS "${OpenMP_CXX_FLAGS};-O3")
 # The libraries only, not the OpenMP target: its -fopenmp would reach every file.
 target_link_libraries(sage_model PUBLIC ${OpenMP_CXX_LIBRARIES})

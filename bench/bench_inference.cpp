@@ -2,7 +2,8 @@
 // (bench/pytorch_eager.py on the reference module), from one run on identical random weights
 // and inputs, for the released preset and sage-small. Prints a table; see README "Performance".
 //
-//   bench_inference [--quick] [--presets sage,sage-small] [--threads 2] [--no-python]
+//   bench_inference [--quick] [--presets sage,sage-small] [--paths bf16,fp32,plain,eager]
+//                   [--threads 2] [--no-python]
 #include <ATen/Parallel.h>
 #include <unistd.h>
 
@@ -39,6 +40,7 @@ struct Settings {
   bool quick = false, python = true;
   int threads = 2;
   std::vector<std::string> presets{"sage", "sage-small"};
+  std::vector<std::string> paths{"bf16", "fp32", "plain", "eager"};
   std::string python_exe = "/usr/bin/python3";
 };
 
@@ -184,6 +186,38 @@ double mean_rotation_difference_deg(const torch::Tensor& a, const torch::Tensor&
   return (at::acos(((trace - 1) / 2).clamp(-1, 1)) * (180.0 / M_PI)).mean().item<double>();
 }
 
+// Where a single-stream frame of the fast bf16 path spends its time, per stage.
+void print_stage_breakdown(sm::SageModel& model, const torch::Tensor& stream_input,
+                           const Sizes& sizes) {
+  c10::InferenceMode guard;
+  const auto& c = model->config();
+  torch::Tensor windows = windows_of(c, stream_input);
+  sm::FastPipeline& fast = model->fast_pipeline(true);
+  sm::StageSeconds seconds;
+  double refiner = 0;
+  torch::Tensor hidden;
+  for (int64_t t = 0; t < windows.size(0); ++t) {
+    const bool measured = t >= sizes.warmup;
+
+    torch::Tensor start = model->initial_latent(1, 0.01);
+    sm::StageSeconds frame;
+    sm::WindowPrediction p = fast.predict_windows(windows[t].unsqueeze(0), start, start,
+                                                  c10::nullopt, &frame);
+    auto clock = Clock::now();
+    sm::RefinerOutput r = model->refiner(p.motion.select(1, -1).unsqueeze(0), hidden);
+    hidden = r.hidden;
+    if (!measured) continue;
+    refiner += seconds_since(clock);
+    seconds.upper += frame.upper;
+    seconds.lower += frame.lower;
+    seconds.decoder += frame.decoder;
+  }
+  const double n = double(sizes.stream_frames) / 1e3;
+  std::printf("  fast bf16 stream frame by stage (mean ms): upper diffusion %.2f, lower diffusion "
+              "%.2f, decoder %.2f, refiner %.2f\n",
+              seconds.upper / n, seconds.lower / n, seconds.decoder / n, refiner / n);
+}
+
 void bench_preset(const Settings& settings, const std::string& preset, double bf16_peak) {
   sm::ModelConfig c = sm::load_model_config(preset);
   const Sizes sizes = sizes_for(c, settings.quick);
@@ -198,14 +232,19 @@ void bench_preset(const Settings& settings, const std::string& preset, double bf
   const bool bf16 = sm::bf16_matmul_supported(torch::kCPU);
   std::vector<PathResult> results;
   torch::Tensor out_bf16, out_fp32, out_plain;
-  if (bf16)
+  auto wanted = [&](const char* path) {
+    return std::find(settings.paths.begin(), settings.paths.end(), path) != settings.paths.end();
+  };
+  if (bf16 && wanted("bf16"))
     results.push_back(run_libtorch("fast (bf16)", model, true, true, stream_input, batch_input,
                                    sizes, &out_bf16));
-  results.push_back(run_libtorch("fast (fp32)", model, true, false, stream_input, batch_input,
-                                 sizes, &out_fp32));
-  results.push_back(run_libtorch("plain LibTorch fp32", model, false, false, stream_input,
-                                 batch_input, sizes, &out_plain));
-  if (settings.python) {
+  if (wanted("fp32"))
+    results.push_back(run_libtorch("fast (fp32)", model, true, false, stream_input, batch_input,
+                                   sizes, &out_fp32));
+  if (wanted("plain"))
+    results.push_back(run_libtorch("plain LibTorch fp32", model, false, false, stream_input,
+                                   batch_input, sizes, &out_plain));
+  if (settings.python && wanted("eager")) {
     auto dir = std::filesystem::temp_directory_path() / ("fastbench_" + std::to_string(getpid()));
     std::filesystem::create_directories(dir);
     results.push_back(run_eager(settings, model, stream_input, batch_input, sizes, dir));
@@ -243,8 +282,9 @@ void bench_preset(const Settings& settings, const std::string& preset, double bf
                 100 * stream_gflops / bf16_peak, 100 * batch_gflops / bf16_peak, ratio_s,
                 ratio_b);
   }
+  if (bf16 && wanted("bf16")) print_stage_breakdown(model, stream_input, sizes);
   auto compare = [&](const char* what, const torch::Tensor& a) {
-    if (!a.defined()) return;
+    if (!a.defined() || !out_plain.defined()) return;
     std::printf("  %s vs plain on the batched outputs: max |6D diff| %.2e, mean joint rotation "
                 "difference %.4f deg\n",
                 what, (a - out_plain).abs().max().item<double>(),
@@ -268,6 +308,7 @@ Settings parse_args(int argc, char** argv) {
           "plain LibTorch path and PyTorch eager fp32, side by side on identical weights.\n"
           "  --quick            fewer frames (a rough look)\n"
           "  --presets a,b      presets to measure (default: sage,sage-small)\n"
+          "  --paths a,b        paths to measure: bf16, fp32, plain, eager (default: all)\n"
           "  --threads N        CPU threads (default: 2)\n"
           "  --python PATH      interpreter with torch for the eager reference (/usr/bin/python3)\n"
           "  --no-python        skip PyTorch eager\n");
@@ -280,13 +321,14 @@ Settings parse_args(int argc, char** argv) {
       s.threads = std::stoi(value());
     } else if (a == "--python") {
       s.python_exe = value();
-    } else if (a == "--presets") {
-      s.presets.clear();
-      std::stringstream list(value());
-      for (std::string p; std::getline(list, p, ',');) s.presets.push_back(p);
+    } else if (a == "--presets" || a == "--paths") {
+      auto& list = a == "--presets" ? s.presets : s.paths;
+      list.clear();
+      std::stringstream items(value());
+      for (std::string p; std::getline(items, p, ',');) list.push_back(p);
     } else {
       sage::fail("bench_inference", "unknown argument '" + a +
-                                   "' (expected --quick, --presets a,b, --threads N, --python "
+                                   "' (expected --quick, --presets a,b, --paths a,b, --threads N, --python "
                                    "PATH, --no-python)");
     }
   }

@@ -1,5 +1,6 @@
 #include "model/fast_pipeline.h"
 
+#include <chrono>
 #include <cmath>
 
 namespace sage::model {
@@ -23,6 +24,26 @@ torch::Tensor mix_tokens(const torch::Tensor& w, const torch::Tensor& b, const t
 // x (..., in) @ w^T + b with x cast to w's dtype, the result back in float32.
 torch::Tensor linear_as(const torch::Tensor& x, const torch::Tensor& w, const torch::Tensor& b) {
   return at::linear(x.to(w.scalar_type()), w, b).to(torch::kFloat);
+}
+
+cpu_kernels::PackedLinearF32 pack_f32(const torch::Tensor& weight, const torch::Tensor& bias = {}) {
+  torch::Tensor w = weight.detach().to(torch::kCPU, torch::kFloat).contiguous();
+  torch::Tensor b = bias.defined() ? bias.detach().to(torch::kCPU, torch::kFloat).contiguous() : bias;
+  return cpu_kernels::pack_linear_f32(w.data_ptr<float>(), b.defined() ? b.data_ptr<float>() : nullptr,
+                                      w.size(0), w.size(1));
+}
+
+// x (..., in) W^T + b by the float32 kernel, added to `base` (same shape as the result) if given.
+torch::Tensor packed_linear(const torch::Tensor& x, const cpu_kernels::PackedLinearF32& w,
+                            const torch::Tensor& base = {}) {
+  torch::Tensor input = x.to(torch::kFloat).contiguous();
+  std::vector<int64_t> shape = x.sizes().vec();
+  shape.back() = w.out;
+  torch::Tensor y = base.defined() ? base.to(torch::kFloat).clone(at::MemoryFormat::Contiguous)
+                                   : torch::empty(shape, input.options());
+  cpu_kernels::linear_f32(input.data_ptr<float>(), input.numel() / w.in, w, y.data_ptr<float>(),
+                          base.defined(), at::get_num_threads());
+  return y;
 }
 
 std::vector<std::pair<const void*, int64_t>> parameter_stamp(const SageModelImpl& model) {
@@ -63,9 +84,19 @@ FastPipeline::Denoiser rearrange(DenoiserImpl& d, const DiffusionConfig& config,
   torch::Tensor t_emb =
       d.embed_timestep(torch::tensor(steps, torch::TensorOptions(torch::kLong)).to(device));
   const int64_t hidden = config.mlp_ratio * W;
-  const bool fused = dtype == torch::kBFloat16 && device.is_cpu() &&
-                     dit_kernel::supports(W, config.heads, hidden);
-  auto packed = std::make_shared<std::vector<dit_kernel::Block>>();
+  const bool kernels = device.is_cpu() && cpu_kernels::float32_available();
+  const bool fused = kernels && dtype == torch::kBFloat16 &&
+                     cpu_kernels::supports(W, config.heads, hidden);
+  auto packed = std::make_shared<FastPipeline::Denoiser::Packed>();
+  if (kernels) {
+    packed->down_cond = pack_f32(out.down_cond_w, out.down_b);
+    packed->down_latent = pack_f32(out.down_latent_w);
+    if (out.lower) {
+      packed->init_upper = pack_f32(out.init_upper_w, out.init_b);
+      packed->init_noisy = pack_f32(out.init_noisy_w);
+    }
+    packed->last = pack_f32(out.last_w, out.last_b);
+  }
   for (const auto& module : *d.blocks) {
     auto& block = *module->as<DitBlockImpl>();
     // Queries pre-scaled by hd^-1/2 (exact for power-of-two head sizes).
@@ -83,10 +114,10 @@ FastPipeline::Denoiser rearrange(DenoiserImpl& d, const DiffusionConfig& config,
     if (fused) {
       auto pack = [](const torch::Tensor& w, const torch::Tensor& b) {
         torch::Tensor wc = w.to(torch::kCPU).contiguous(), bc = b.to(torch::kCPU).contiguous();
-        return dit_kernel::pack_linear(wc.data_ptr<float>(), bc.data_ptr<float>(), wc.size(0),
+        return cpu_kernels::pack_linear(wc.data_ptr<float>(), bc.data_ptr<float>(), wc.size(0),
                                        wc.size(1));
       };
-      dit_kernel::Block k;
+      cpu_kernels::Block k;
       k.qkv = pack(qkv_w, qkv_b);
       k.proj = pack(snapshot(block.attn->proj->weight), snapshot(block.attn->proj->bias));
       k.fc1 = pack(snapshot(block.mlp->fc1->weight), snapshot(block.mlp->fc1->bias));
@@ -95,7 +126,7 @@ FastPipeline::Denoiser rearrange(DenoiserImpl& d, const DiffusionConfig& config,
         torch::Tensor all = torch::cat(m).to(torch::kCPU).contiguous();
         k.modulation.emplace_back(all.data_ptr<float>(), all.data_ptr<float>() + all.numel());
       }
-      packed->push_back(std::move(k));
+      packed->blocks.push_back(std::move(k));
       continue;
     }
     FastPipeline::Denoiser::Block b;
@@ -117,7 +148,7 @@ FastPipeline::Denoiser rearrange(DenoiserImpl& d, const DiffusionConfig& config,
     }
     out.blocks.push_back(std::move(b));
   }
-  if (fused) out.fused = std::move(packed);
+  if (kernels) out.packed = std::move(packed);
   return out;
 }
 
@@ -150,25 +181,32 @@ bool FastPipeline::matches(const SageModelImpl& model, bool bf16) const {
 FastPipeline::Denoiser::FrameTerms FastPipeline::Denoiser::frame_terms(
     const torch::Tensor& condition, const torch::Tensor& upper) const {
   FrameTerms terms;
+  torch::Tensor mixed = mix_tokens(sparse_up_w, sparse_up_b, condition);
   terms.condition =
-      at::linear(mix_tokens(sparse_up_w, sparse_up_b, condition), down_cond_w, down_b);
-  if (lower) terms.upper = at::linear(upper, init_upper_w, init_b);
+      packed ? packed_linear(mixed, packed->down_cond) : at::linear(mixed, down_cond_w, down_b);
+  if (lower)
+    terms.upper =
+        packed ? packed_linear(upper, packed->init_upper) : at::linear(upper, init_upper_w, init_b);
   return terms;
 }
 
 torch::Tensor FastPipeline::Denoiser::forward(const torch::Tensor& noisy, size_t step,
                                               const FrameTerms& terms) const {
-  torch::Tensor latent =
-      lower ? mix_tokens(upper_align_w, upper_align_b,
-                         terms.upper + at::linear(noisy, init_noisy_w))
-            : mix_tokens(align_w, align_b, noisy);
-  torch::Tensor x = terms.condition + at::linear(latent, down_latent_w);
+  torch::Tensor latent;
+  if (lower) {
+    torch::Tensor noisy_part = packed ? packed_linear(noisy, packed->init_noisy, terms.upper)
+                                      : terms.upper + at::linear(noisy, init_noisy_w);
+    latent = mix_tokens(upper_align_w, upper_align_b, noisy_part);
+  } else {
+    latent = mix_tokens(align_w, align_b, noisy);
+  }
+  torch::Tensor x = packed ? packed_linear(latent, packed->down_latent, terms.condition)
+                           : terms.condition + at::linear(latent, down_latent_w);
   const int64_t B = x.size(0), T = x.size(1), hd = width / heads;
-  if (fused) {
-    x = x.contiguous();  // a fresh sum: updated in place
-    dit_kernel::run_blocks(x.data_ptr<float>(), B, T, width, heads, *fused, step,
-                           at::get_num_threads());
-    return at::linear(x, last_w, last_b);
+  if (packed && !packed->blocks.empty()) {
+    x = x.contiguous();  // a fresh result: updated in place
+    cpu_kernels::run_blocks(x.data_ptr<float>(), B, T, width, heads, packed->blocks, step,
+                            at::get_num_threads());
   }
   for (const Block& b : blocks) {
     torch::Tensor h = at::layer_norm(x, {width}, b.scale1[step], b.shift1[step], 1e-6);
@@ -181,7 +219,7 @@ torch::Tensor FastPipeline::Denoiser::forward(const torch::Tensor& noisy, size_t
     torch::Tensor hidden = at::gelu(at::linear(h.to(dtype), b.fc1_w, b.fc1_b), "tanh");
     x.addcmul_(at::linear(hidden, b.fc2_w, b.fc2_b).to(torch::kFloat), b.gate2[step]);
   }
-  return at::linear(x, last_w, last_b);
+  return packed ? packed_linear(x, packed->last) : at::linear(x, last_w, last_b);
 }
 
 torch::Tensor FastPipeline::sample(LatentDiffusionImpl& diffusion, const Denoiser& denoiser,
@@ -203,13 +241,24 @@ torch::Tensor FastPipeline::sample(LatentDiffusionImpl& diffusion, const Denoise
 WindowPrediction FastPipeline::predict_windows(const torch::Tensor& sparse,
                                                const torch::Tensor& upper_start,
                                                const torch::Tensor& lower_start,
-                                               c10::optional<at::Generator> step_noise) {
+                                               c10::optional<at::Generator> step_noise,
+                                               StageSeconds* seconds) {
+  auto clock = std::chrono::steady_clock::now();
+  auto lap = [&](double StageSeconds::*stage) {
+    if (!seconds) return;
+    const auto now = std::chrono::steady_clock::now();
+    seconds->*stage += std::chrono::duration<double>(now - clock).count();
+    clock = now;
+  };
   WindowPrediction out;
   out.upper_latent =
       sample(*model_->diffusion_upper, upper_, sparse, upper_start, {}, step_noise);
+  lap(&StageSeconds::upper);
   out.lower_latent =
       sample(*model_->diffusion_lower, lower_, sparse, lower_start, out.upper_latent, step_noise);
+  lap(&StageSeconds::lower);
   out.motion = model_->decoder(out.upper_latent, out.lower_latent, sparse);
+  lap(&StageSeconds::decoder);
   return out;
 }
 

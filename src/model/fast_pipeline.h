@@ -13,7 +13,7 @@
 //  - Optionally (`bf16`) the DiT matrix products run in bfloat16 (weights stored in bf16,
 //    activations cast at each product); the residual stream, LayerNorm, softmax and the DDIM
 //    update stay float32. On CPUs with AVX512-BF16 the blocks then run as one fused kernel
-//    (model/dit_kernel.h) instead of LibTorch operators. The full-body decoder and the refiner
+//    (model/cpu_kernels.h) instead of LibTorch operators. The full-body decoder and the refiner
 //    are small and run as they are.
 // The snapshot copies the weights: FastPipeline::matches tells whether the model's parameters
 // changed since (SageModelImpl rebuilds it then).
@@ -21,13 +21,18 @@
 
 #include <vector>
 
-#include "model/dit_kernel.h"
+#include "model/cpu_kernels.h"
 #include "model/sage_model.h"
 
 namespace sage::model {
 
 // True when bf16 matrix products are fast on `device` (CUDA, or a CPU with AVX512-BF16).
 bool bf16_matmul_supported(const torch::Device& device);
+
+// Wall seconds spent per stage, accumulated by predict_windows when given (benchmarks).
+struct StageSeconds {
+  double upper = 0, lower = 0, decoder = 0;
+};
 
 class FastPipeline {
  public:
@@ -41,7 +46,8 @@ class FastPipeline {
   // model's device, starts (B, N/2, D). Call under InferenceMode or NoGradGuard.
   WindowPrediction predict_windows(const torch::Tensor& sparse, const torch::Tensor& upper_start,
                                    const torch::Tensor& lower_start,
-                                   c10::optional<at::Generator> step_noise = c10::nullopt);
+                                   c10::optional<at::Generator> step_noise = c10::nullopt,
+                                   StageSeconds* seconds = nullptr);
 
   // One model's denoiser, rearranged (public for the module-by-module tests).
   struct Denoiser {
@@ -68,9 +74,16 @@ class FastPipeline {
     torch::Tensor down_cond_w, down_latent_w, down_b;
     torch::Tensor align_w, align_b;               // upper: align_net (N/2, N/2), (N/2)
     torch::Tensor init_upper_w, init_noisy_w, init_b, upper_align_w, upper_align_b;  // lower
-    std::vector<Block> blocks;  // empty when `fused` runs them
-    std::shared_ptr<const std::vector<dit_kernel::Block>> fused;
+    std::vector<Block> blocks;  // empty when `packed` has them
     torch::Tensor last_w, last_b;
+    // The CPU kernels' copy of the weights (model/cpu_kernels.h), when they run this denoiser
+    // (a CPU with AVX-512): the linear layers outside the blocks in float32, and with bf16 on
+    // an AVX512-BF16 CPU the blocks themselves.
+    struct Packed {
+      cpu_kernels::PackedLinearF32 down_cond, down_latent, init_upper, init_noisy, last;
+      std::vector<cpu_kernels::Block> blocks;
+    };
+    std::shared_ptr<const Packed> packed;
   };
 
   const Denoiser& upper() const { return upper_; }

@@ -1,4 +1,4 @@
-#include "model/dit_kernel.h"
+#include "model/cpu_kernels.h"
 
 #include <algorithm>
 #include <cmath>
@@ -15,12 +15,16 @@
 #define SAGE_BF16 __attribute__((target("avx512f,avx512bw,avx512dq,avx512vl,avx512bf16,fma")))
 #endif
 
-namespace sage::model::dit_kernel {
+namespace sage::model::cpu_kernels {
 namespace {
 
 constexpr int64_t kPanel = 32;     // output columns per panel: two zmm accumulators per row
 constexpr int kTileRows = 12;      // rows per micro-tile: 24 accumulators + 2 weights + 1
 constexpr int64_t kRowBlock = 240;  // rows whose activations stay in cache across panels
+#ifndef SAGE_PREFETCH
+#define SAGE_PREFETCH 96
+#endif
+constexpr int64_t kPrefetchPairs = SAGE_PREFETCH;  // weight pairs (128 bytes each) ahead
 
 uint16_t to_bf16(float f) {  // round to nearest even, as LibTorch's conversion
   uint32_t u;
@@ -34,7 +38,7 @@ uint16_t to_bf16(float f) {  // round to nearest even, as LibTorch's conversion
 
 PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, int64_t in) {
   if (in % 2 != 0 || out % kPanel != 0)
-    throw std::invalid_argument("dit_kernel::pack_linear: needs an even input width and an "
+    throw std::invalid_argument("cpu_kernels::pack_linear: needs an even input width and an "
                                 "output width that is a multiple of 32");
   PackedLinear p;
   p.in = in;
@@ -47,6 +51,20 @@ PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, in
       for (int64_t c = 0; c < kPanel; ++c)
         p.panels[size_t(((panel * pairs + k / 2) * kPanel + c) * 2 + (k & 1))] =
             to_bf16(weight[(panel * kPanel + c) * in + k]);
+  return p;
+}
+
+PackedLinearF32 pack_linear_f32(const float* weight, const float* bias, int64_t out, int64_t in) {
+  PackedLinearF32 p;
+  p.in = in;
+  p.out = out;
+  p.bias.assign(size_t(out), 0.0f);
+  if (bias) p.bias.assign(bias, bias + out);
+  const int64_t panels = (out + kPanel - 1) / kPanel;
+  p.panels.assign(size_t(panels * in * kPanel), 0.0f);
+  for (int64_t o = 0; o < out; ++o)
+    for (int64_t k = 0; k < in; ++k)
+      p.panels[size_t(((o / kPanel) * in + k) * kPanel + o % kPanel)] = weight[o * in + k];
   return p;
 }
 
@@ -101,6 +119,10 @@ SAGE_BF16 void tile(const uint16_t* a, int64_t in, const uint16_t* panel, const 
   const int32_t* pairs = reinterpret_cast<const int32_t*>(a + row * in);
   const int64_t row_pairs = in / 2;
   for (int64_t p = 0; p < row_pairs; ++p) {
+    // Weights stream from memory once per pass: fetch ahead of the hardware prefetcher.
+    const char* ahead = reinterpret_cast<const char*>(panel + (p + kPrefetchPairs) * 2 * kPanel);
+    _mm_prefetch(ahead, _MM_HINT_T0);
+    _mm_prefetch(ahead + 64, _MM_HINT_T0);
     const __m512bh b0 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel);
     const __m512bh b1 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel + kPanel);
     for (int r = 0; r < R; ++r) {
@@ -228,6 +250,53 @@ SAGE_BF16 void attend(const float* qkv, int64_t tokens, int64_t width, int64_t h
   }
 }
 
+// Rows [row, row + R) of x (rows, in) times one float32 panel (in, 32): y (+)= x W^T + b on the
+// panel's `cols` valid columns.
+template <int R>
+SAGE_BF16 void tile_f32(const float* x, int64_t in, const float* panel, const float* bias,
+                        int64_t col, int cols, int64_t row, float* y, int64_t ld, bool accumulate) {
+  __m512 acc0[R], acc1[R];
+  for (int r = 0; r < R; ++r) acc0[r] = acc1[r] = _mm512_setzero_ps();
+  const float* a = x + row * in;
+  for (int64_t k = 0; k < in; ++k) {
+    _mm_prefetch(reinterpret_cast<const char*>(panel + (k + kPrefetchPairs) * kPanel), _MM_HINT_T0);
+    _mm_prefetch(reinterpret_cast<const char*>(panel + (k + kPrefetchPairs) * kPanel + 16),
+                 _MM_HINT_T0);
+    const __m512 b0 = _mm512_loadu_ps(panel + k * kPanel);
+    const __m512 b1 = _mm512_loadu_ps(panel + k * kPanel + 16);
+    for (int r = 0; r < R; ++r) {
+      const __m512 v = _mm512_set1_ps(a[r * in + k]);
+      acc0[r] = _mm512_fmadd_ps(v, b0, acc0[r]);
+      acc1[r] = _mm512_fmadd_ps(v, b1, acc1[r]);
+    }
+  }
+  const __mmask16 m0 = cols >= 16 ? __mmask16(0xffff) : __mmask16((1u << cols) - 1);
+  const __mmask16 m1 = cols >= 32 ? __mmask16(0xffff)
+                                  : cols <= 16 ? __mmask16(0) : __mmask16((1u << (cols - 16)) - 1);
+  const __m512 bias0 = _mm512_maskz_loadu_ps(m0, bias), bias1 = _mm512_maskz_loadu_ps(m1, bias + 16);
+  for (int r = 0; r < R; ++r) {
+    float* out = y + (row + r) * ld + col;
+    __m512 v0 = _mm512_add_ps(acc0[r], bias0), v1 = _mm512_add_ps(acc1[r], bias1);
+    if (accumulate) {
+      v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, out));
+      v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, out + 16));
+    }
+    _mm512_mask_storeu_ps(out, m0, v0);
+    _mm512_mask_storeu_ps(out + 16, m1, v1);
+  }
+}
+
+template <int R = kTileRows>
+SAGE_BF16 void tile_f32_rows(int rows, const float* x, int64_t in, const float* panel,
+                             const float* bias, int64_t col, int cols, int64_t row, float* y,
+                             int64_t ld, bool accumulate) {
+  if constexpr (R > 1) {
+    if (rows < R)
+      return tile_f32_rows<R - 1>(rows, x, in, panel, bias, col, cols, row, y, ld, accumulate);
+  }
+  tile_f32<R>(x, in, panel, bias, col, cols, row, y, ld, accumulate);
+}
+
 struct Workspace {
   std::vector<uint16_t> normed, attended, hidden;
   std::vector<float> qkv, scores;
@@ -236,6 +305,26 @@ struct Workspace {
 }  // namespace
 
 bool available() { return __builtin_cpu_supports("avx512bf16"); }
+bool float32_available() { return __builtin_cpu_supports("avx512f"); }
+
+void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y, bool accumulate,
+                int threads) {
+  const int64_t panels = (w.out + kPanel - 1) / kPanel, panel_size = w.in * kPanel;
+#pragma omp parallel num_threads(std::max(threads, 1))
+  {
+    const auto [first, last] = share(panels, omp_get_thread_num(), omp_get_num_threads());
+    for (int64_t block = 0; block < rows; block += kRowBlock) {
+      const int64_t block_end = std::min(rows, block + kRowBlock);
+      for (int64_t p = first; p < last; ++p) {
+        const int cols = int(std::min<int64_t>(kPanel, w.out - p * kPanel));
+        for (int64_t row = block; row < block_end; row += kTileRows)
+          tile_f32_rows(int(std::min<int64_t>(kTileRows, block_end - row)), x, w.in,
+                        w.panels.data() + p * panel_size, w.bias.data() + p * kPanel,
+                        p * kPanel, cols, row, y, w.out, accumulate);
+      }
+    }
+  }
+}
 
 bool supports(int64_t width, int64_t heads, int64_t hidden) {
   return available() && heads > 0 && width % kPanel == 0 && hidden % kPanel == 0 &&
@@ -294,12 +383,16 @@ void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t 
 #else  // no kernel in this build: the LibTorch path runs instead
 
 bool available() { return false; }
+bool float32_available() { return false; }
 bool supports(int64_t, int64_t, int64_t) { return false; }
+void linear_f32(const float*, int64_t, const PackedLinearF32&, float*, bool, int) {
+  throw std::logic_error("cpu_kernels::linear_f32: not built for this CPU");
+}
 void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<Block>&, size_t,
                 int) {
-  throw std::logic_error("dit_kernel::run_blocks: not built for this CPU");
+  throw std::logic_error("cpu_kernels::run_blocks: not built for this CPU");
 }
 
 #endif
 
-}  // namespace sage::model::dit_kernel
+}  // namespace sage::model::cpu_kernels

@@ -1,4 +1,9 @@
 #pragma once
+// CPU kernels of the fast path for AVX-512 machines, on weights packed once per snapshot.
+//
+// Linear layers in float32 for few rows (linear_f32): library GEMMs repack the weight matrix on
+// every call, which at 10 rows costs more than the product itself.
+//
 // Fused DiT blocks for CPUs with AVX512-BF16: the fast path's bf16 blocks without a LibTorch
 // operator per step. At 10 latent tokens per window a block's products have 10 rows, where
 // library GEMMs are far from peak and the ~15 operator dispatches of a block cost as much as
@@ -13,7 +18,7 @@
 #include <cstdint>
 #include <vector>
 
-namespace sage::model::dit_kernel {
+namespace sage::model::cpu_kernels {
 
 // True when this build has the kernel and the CPU has AVX512-BF16.
 bool available();
@@ -31,6 +36,21 @@ struct PackedLinear {
 // weight (out, in) row-major, bias (out). `in` even, `out` a multiple of 32.
 PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, int64_t in);
 
+// A float32 linear layer (out, in) in panels of 32 output columns, each (in, 32); the last
+// panel zero-padded.
+struct PackedLinearF32 {
+  int64_t in = 0, out = 0;
+  std::vector<float> panels;
+  std::vector<float> bias;  // (out), zeros when the layer has none
+};
+PackedLinearF32 pack_linear_f32(const float* weight, const float* bias, int64_t out, int64_t in);
+
+// y (rows, out) = x (rows, in) W^T + b, or y += x W^T + b when `accumulate`. Needs
+// float32_available().
+void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y, bool accumulate,
+                int threads);
+bool float32_available();  // this build has the kernels and the CPU AVX-512 F
+
 struct Block {
   PackedLinear qkv, proj, fc1, fc2;  // queries of qkv pre-scaled by head_size^-1/2
   // Per DDIM step, 6 * width floats: shift1, 1 + scale1, gate1, shift2, 1 + scale2, gate2.
@@ -42,4 +62,4 @@ struct Block {
 void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
                 const std::vector<Block>& blocks, size_t step, int threads);
 
-}  // namespace sage::model::dit_kernel
+}  // namespace sage::model::cpu_kernels
