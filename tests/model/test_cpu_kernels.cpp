@@ -1,0 +1,139 @@
+// The fast path's CPU kernels (model/cpu_kernels.h) against LibTorch on random weights: the
+// float32 linear layer, bf16 packing, and the fused DiT blocks (one window and many at once).
+#include <gtest/gtest.h>
+
+#include "model/cpu_kernels.h"
+#include "model_test_util.h"
+
+namespace ck = sage::model::cpu_kernels;
+using sage::test::max_abs_diff;
+
+namespace {
+
+ck::PackedLinearF32 pack_f32(const torch::Tensor& w, const torch::Tensor& b) {
+  return ck::pack_linear_f32(w.data_ptr<float>(), b.defined() ? b.data_ptr<float>() : nullptr,
+                             w.size(0), w.size(1));
+}
+
+TEST(CpuKernels, LinearF32EqualsLibTorchForAnyRowsAndWidths) {
+  if (!ck::float32_available()) GTEST_SKIP() << "CPU without AVX-512";
+  torch::manual_seed(5);
+  // 40 outputs: one full panel of 32 and a partial one; 300 rows: two row blocks and tiles of
+  // every size on the way.
+  for (int64_t out : {32, 40, 7}) {
+    torch::Tensor w = torch::randn({out, 37}), b = torch::randn({out});
+    const ck::PackedLinearF32 packed = pack_f32(w, b);
+    const ck::PackedLinearF32 no_bias = pack_f32(w, {});
+    for (int64_t rows : {1, 10, 13, 300}) {
+      SCOPED_TRACE("out " + std::to_string(out) + ", rows " + std::to_string(rows));
+      torch::Tensor x = torch::randn({rows, 37});
+      torch::Tensor y = torch::full({rows, out}, 123.0f);
+      ck::linear_f32(x.data_ptr<float>(), rows, packed, y.data_ptr<float>(), false, 2);
+      EXPECT_LT(max_abs_diff(y, at::linear(x, w, b)), 1e-4);
+      torch::Tensor base = torch::randn({rows, out}), acc = base.clone();
+      ck::linear_f32(x.data_ptr<float>(), rows, no_bias, acc.data_ptr<float>(), true, 2);
+      EXPECT_LT(max_abs_diff(acc, base + at::linear(x, w)), 1e-4);
+    }
+  }
+}
+
+TEST(CpuKernels, Bf16PackingRoundsAsLibTorchAndLaysOutPairs) {
+  torch::manual_seed(6);
+  torch::Tensor w = torch::randn({64, 6}) * 3, b = torch::randn({64});
+  w[0][0] = 1.00390625f;  // halfway between two bf16 values: rounds to even (1.0)
+  w[1][0] = 1.01171875f;  // halfway, rounds up to even (1.015625)
+  const ck::PackedLinear packed = ck::pack_linear(w.data_ptr<float>(), b.data_ptr<float>(), 64, 6);
+  torch::Tensor bits = w.to(torch::kBFloat16).view(torch::kShort);
+  ASSERT_EQ(packed.panels.size(), size_t(64 * 6));
+  for (int64_t o = 0; o < 64; ++o)
+    for (int64_t k = 0; k < 6; ++k) {
+      // Panel o / 32, pair k / 2, column o % 32, member k % 2.
+      const size_t at = size_t((((o / 32) * 3 + k / 2) * 32 + o % 32) * 2 + k % 2);
+      ASSERT_EQ(packed.panels[at], uint16_t(bits[o][k].item<int16_t>())) << o << ", " << k;
+    }
+  EXPECT_EQ(packed.panels[0], 0x3f80);  // 1.0
+  EXPECT_EQ(packed.panels[2], 0x3f82);  // 1.015625 (row 1, pair 0, member 0)
+  EXPECT_THROW(ck::pack_linear(w.data_ptr<float>(), b.data_ptr<float>(), 40, 6),
+               std::invalid_argument);
+}
+
+// One DiT block in float32 LibTorch, as the kernel computes it (queries pre-scaled in qkv).
+struct ReferenceBlock {
+  torch::Tensor qkv_w, qkv_b, proj_w, proj_b, fc1_w, fc1_b, fc2_w, fc2_b, modulation;
+
+  torch::Tensor forward(torch::Tensor x, int64_t heads) const {
+    const int64_t B = x.size(0), T = x.size(1), W = x.size(2);
+    std::vector<torch::Tensor> m = modulation.chunk(6);
+    torch::Tensor h = at::layer_norm(x, {W}, m[1], m[0], 1e-6);
+    torch::Tensor qkv = at::linear(h, qkv_w, qkv_b).view({B, T, 3, heads, W / heads});
+    torch::Tensor parts = qkv.permute({2, 0, 3, 1, 4});
+    torch::Tensor att = at::softmax(at::matmul(parts[0], parts[1].transpose(-2, -1)), -1);
+    torch::Tensor y = at::matmul(att, parts[2]).transpose(1, 2).reshape({B, T, W});
+    x = x + m[2] * at::linear(y, proj_w, proj_b);
+    h = at::layer_norm(x, {W}, m[4], m[3], 1e-6);
+    return x + m[5] * at::linear(at::gelu(at::linear(h, fc1_w, fc1_b), "tanh"), fc2_w, fc2_b);
+  }
+};
+
+class FusedBlocks : public ::testing::Test {
+ protected:
+  static constexpr int64_t kWidth = 64, kHeads = 4, kHidden = 128, kTokens = 10;
+
+  void SetUp() override {
+    if (!ck::supports(kWidth, kHeads, kHidden)) GTEST_SKIP() << "CPU without AVX512-BF16";
+    torch::manual_seed(7);
+    auto weight = [](int64_t out, int64_t in) { return torch::randn({out, in}) / std::sqrt(in); };
+    for (int i = 0; i < 2; ++i) {
+      ReferenceBlock r{weight(3 * kWidth, kWidth), torch::randn({3 * kWidth}) * 0.1,
+                       weight(kWidth, kWidth),     torch::randn({kWidth}) * 0.1,
+                       weight(kHidden, kWidth),    torch::randn({kHidden}) * 0.1,
+                       weight(kWidth, kHidden),    torch::randn({kWidth}) * 0.1,
+                       torch::randn({6 * kWidth}) * 0.5};
+      r.modulation.narrow(0, kWidth, kWidth).add_(1);      // 1 + scale1
+      r.modulation.narrow(0, 4 * kWidth, kWidth).add_(1);  // 1 + scale2
+      ck::Block k;
+      auto pack = [](const torch::Tensor& w, const torch::Tensor& b) {
+        return ck::pack_linear(w.data_ptr<float>(), b.data_ptr<float>(), w.size(0), w.size(1));
+      };
+      k.qkv = pack(r.qkv_w, r.qkv_b);
+      k.proj = pack(r.proj_w, r.proj_b);
+      k.fc1 = pack(r.fc1_w, r.fc1_b);
+      k.fc2 = pack(r.fc2_w, r.fc2_b);
+      k.modulation.emplace_back(r.modulation.data_ptr<float>(),
+                                r.modulation.data_ptr<float>() + 6 * kWidth);
+      reference_.push_back(r);
+      blocks_.push_back(std::move(k));
+    }
+  }
+
+  torch::Tensor run(torch::Tensor x) const {  // (B, T, W)
+    torch::Tensor y = x.clone();
+    ck::run_blocks(y.data_ptr<float>(), y.size(0), y.size(1), kWidth, kHeads, blocks_, 0, 2);
+    return y;
+  }
+
+  std::vector<ReferenceBlock> reference_;
+  std::vector<ck::Block> blocks_;
+};
+
+TEST_F(FusedBlocks, EqualFloat32LibTorchBlocksWithinBf16Rounding) {
+  torch::Tensor x = torch::randn({3, kTokens, kWidth});
+  torch::Tensor expected = x;
+  for (const auto& r : reference_) expected = r.forward(expected, kHeads);
+  torch::Tensor got = run(x);
+  const double scale = expected.abs().max().item<double>();
+  // bf16 operands (8-bit mantissa) through two blocks: ~1% of the largest value, far below
+  // what a wrong head, gate or shift gives (tens of percent).
+  EXPECT_LT(max_abs_diff(got, expected) / scale, 2e-2);
+  EXPECT_GT(max_abs_diff(got, x) / scale, 0.1);  // the blocks did change x
+}
+
+TEST_F(FusedBlocks, ManyWindowsAtOnceEqualOneAtATimeExactly) {
+  // 31 windows of 10 tokens: 310 rows, more than one row block, a partial last tile.
+  torch::Tensor x = torch::randn({31, kTokens, kWidth});
+  torch::Tensor together = run(x);
+  for (int64_t b = 0; b < x.size(0); ++b)
+    ASSERT_TRUE(torch::equal(together[b], run(x.narrow(0, b, 1))[0])) << "window " << b;
+}
+
+}  // namespace
