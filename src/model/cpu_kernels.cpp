@@ -6,12 +6,13 @@
 #include <stdexcept>
 
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 12
-#define SAGE_DIT_KERNEL 1
+#define SAGE_CPU_KERNELS 1
 // GCC 12's AVX-512 reductions start from _mm512_undefined_*: a false "used uninitialized".
 #pragma GCC diagnostic ignored "-Wuninitialized"
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #include <immintrin.h>
 #include <omp.h>
+#define SAGE_AVX512 __attribute__((target("avx512f,avx512bw,avx512dq,avx512vl,fma")))
 #define SAGE_BF16 __attribute__((target("avx512f,avx512bw,avx512dq,avx512vl,avx512bf16,fma")))
 #endif
 
@@ -21,10 +22,9 @@ namespace {
 constexpr int64_t kPanel = 32;     // output columns per panel: two zmm accumulators per row
 constexpr int kTileRows = 12;      // rows per micro-tile: 24 accumulators + 2 weights + 1
 constexpr int64_t kRowBlock = 240;  // rows whose activations stay in cache across panels
-#ifndef SAGE_PREFETCH
-#define SAGE_PREFETCH 96
-#endif
-constexpr int64_t kPrefetchPairs = SAGE_PREFETCH;  // weight pairs (128 bytes each) ahead
+// Weight rows (128 bytes each) fetched ahead: 12 KB, the fastest of 4 to 192 when the weights
+// stream from memory (2.8 -> 1.9 ms per 12-block pass of the released DiT at 10 rows).
+constexpr int64_t kPrefetchRows = 96;
 
 uint16_t to_bf16(float f) {  // round to nearest even, as LibTorch's conversion
   uint32_t u;
@@ -68,7 +68,7 @@ PackedLinearF32 pack_linear_f32(const float* weight, const float* bias, int64_t 
   return p;
 }
 
-#ifdef SAGE_DIT_KERNEL
+#ifdef SAGE_CPU_KERNELS
 namespace {
 
 SAGE_BF16 inline __m512 exp_ps(__m512 x) {  // e^x, relative error ~1e-7 over float range
@@ -120,7 +120,7 @@ SAGE_BF16 void tile(const uint16_t* a, int64_t in, const uint16_t* panel, const 
   const int64_t row_pairs = in / 2;
   for (int64_t p = 0; p < row_pairs; ++p) {
     // Weights stream from memory once per pass: fetch ahead of the hardware prefetcher.
-    const char* ahead = reinterpret_cast<const char*>(panel + (p + kPrefetchPairs) * 2 * kPanel);
+    const char* ahead = reinterpret_cast<const char*>(panel + (p + kPrefetchRows) * 2 * kPanel);
     _mm_prefetch(ahead, _MM_HINT_T0);
     _mm_prefetch(ahead + 64, _MM_HINT_T0);
     const __m512bh b0 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel);
@@ -253,14 +253,14 @@ SAGE_BF16 void attend(const float* qkv, int64_t tokens, int64_t width, int64_t h
 // Rows [row, row + R) of x (rows, in) times one float32 panel (in, 32): y (+)= x W^T + b on the
 // panel's `cols` valid columns.
 template <int R>
-SAGE_BF16 void tile_f32(const float* x, int64_t in, const float* panel, const float* bias,
+SAGE_AVX512 void tile_f32(const float* x, int64_t in, const float* panel, const float* bias,
                         int64_t col, int cols, int64_t row, float* y, int64_t ld, bool accumulate) {
   __m512 acc0[R], acc1[R];
   for (int r = 0; r < R; ++r) acc0[r] = acc1[r] = _mm512_setzero_ps();
   const float* a = x + row * in;
   for (int64_t k = 0; k < in; ++k) {
-    _mm_prefetch(reinterpret_cast<const char*>(panel + (k + kPrefetchPairs) * kPanel), _MM_HINT_T0);
-    _mm_prefetch(reinterpret_cast<const char*>(panel + (k + kPrefetchPairs) * kPanel + 16),
+    _mm_prefetch(reinterpret_cast<const char*>(panel + (k + kPrefetchRows) * kPanel), _MM_HINT_T0);
+    _mm_prefetch(reinterpret_cast<const char*>(panel + (k + kPrefetchRows) * kPanel + 16),
                  _MM_HINT_T0);
     const __m512 b0 = _mm512_loadu_ps(panel + k * kPanel);
     const __m512 b1 = _mm512_loadu_ps(panel + k * kPanel + 16);
@@ -287,7 +287,7 @@ SAGE_BF16 void tile_f32(const float* x, int64_t in, const float* panel, const fl
 }
 
 template <int R = kTileRows>
-SAGE_BF16 void tile_f32_rows(int rows, const float* x, int64_t in, const float* panel,
+SAGE_AVX512 void tile_f32_rows(int rows, const float* x, int64_t in, const float* panel,
                              const float* bias, int64_t col, int cols, int64_t row, float* y,
                              int64_t ld, bool accumulate) {
   if constexpr (R > 1) {

@@ -152,7 +152,78 @@ FastPipeline::Denoiser rearrange(DenoiserImpl& d, const DiffusionConfig& config,
   return out;
 }
 
+FastPipeline::Decoder rearrange_decoder(FullBodyDecoderImpl& d, const DecoderConfig& config) {
+  FastPipeline::Decoder out;
+  if (!d.post_quant_emb->weight.device().is_cpu() || !cpu_kernels::float32_available()) return out;
+  auto& stack = *d.decoder_stacks[0]->as<TransformerStackImpl>();
+  out.active = true;
+  out.heads = config.heads;
+  out.width = config.width;
+  out.cond_w = conv_matrix(d.cond_encoder);
+  out.cond_b = snapshot(d.cond_encoder->bias);
+  out.frames_w = conv_matrix(d.sparse_up_conv);
+  out.frames_b = snapshot(d.sparse_up_conv->bias);
+  auto pack_linear = [](const nn::LinearImpl& l) { return pack_f32(l.weight, l.bias); };
+  auto pack_seq = [&](const nn::Sequential& seq, size_t i) {
+    return pack_linear(*seq->ptr(i)->as<nn::Linear>());
+  };
+  out.cond2 = pack_linear(*d.cond_encoder2);
+  out.post_quant = pack_linear(*d.post_quant_emb);
+  out.head = pack_linear(*stack.head);
+  out.root1 = pack_seq(d.reg_root, 0);
+  out.root2 = pack_seq(d.reg_root, 2);
+  out.body1 = pack_seq(d.reg_body, 0);
+  out.body2 = pack_seq(d.reg_body, 2);
+  const double scale = std::pow(double(config.width / config.heads), -0.5);
+  for (const auto& module : *stack.blocks) {
+    auto& block = *module->as<TransformerBlockImpl>();
+    FastPipeline::Decoder::Block b;
+    b.ln1_w = snapshot(block.ln1->weight);
+    b.ln1_b = snapshot(block.ln1->bias);
+    b.ln2_w = snapshot(block.ln2->weight);
+    b.ln2_b = snapshot(block.ln2->bias);
+    const auto& attn = *block.attn;
+    b.qkv = pack_f32(torch::cat({attn.query->weight * scale, attn.key->weight, attn.value->weight}),
+                     torch::cat({attn.query->bias * scale, attn.key->bias, attn.value->bias}));
+    b.proj = pack_linear(*attn.proj);
+    b.fc1 = pack_seq(block.mlp, 0);
+    b.fc2 = pack_seq(block.mlp, 2);
+    out.blocks.push_back(std::move(b));
+  }
+  out.pe = snapshot(stack.pos[0]->as<PositionalEncodingImpl>()->pe);
+  out.ln_f_w = snapshot(stack.ln_f->weight);
+  out.ln_f_b = snapshot(stack.ln_f->bias);
+  return out;
+}
+
 }  // namespace
+
+torch::Tensor FastPipeline::Decoder::forward(const torch::Tensor& upper, const torch::Tensor& lower,
+                                             const torch::Tensor& sparse,
+                                             FullBodyDecoderImpl& module) const {
+  if (!active) return module.forward(upper, lower, sparse);
+  const int64_t B = sparse.size(0), N = sparse.size(1), hd = width / heads;
+  torch::Tensor cond = mix_tokens(cond_w, cond_b, sparse.reshape({B * N, sparse.size(2), 18}));
+  cond = mix_tokens(frames_w, frames_b, packed_linear(cond.reshape({B, N, -1}), cond2));
+  torch::Tensor x = packed_linear(torch::cat({cond, upper, lower}, -1), post_quant);
+  const int64_t T = x.size(1);
+  x = x + pe.narrow(1, 0, T);
+  for (const Block& b : blocks) {
+    torch::Tensor qkv = packed_linear(at::layer_norm(x, {width}, b.ln1_w, b.ln1_b), b.qkv)
+                            .view({B, T, 3, heads, hd})
+                            .permute({2, 0, 3, 1, 4});
+    torch::Tensor att = at::softmax(at::matmul(qkv[0], qkv[1].transpose(-2, -1)), -1);
+    torch::Tensor y = at::matmul(att, qkv[2]).transpose(1, 2).reshape({B, T, width});
+    x = packed_linear(y, b.proj, x);
+    torch::Tensor h = at::gelu(packed_linear(at::layer_norm(x, {width}, b.ln2_w, b.ln2_b), b.fc1));
+    x = packed_linear(h, b.fc2, x);
+  }
+  auto& stack = *module.decoder_stacks[0]->as<TransformerStackImpl>();
+  x = packed_linear(at::layer_norm(stack.up_conv->forward(x), {width}, ln_f_w, ln_f_b), head);
+  torch::Tensor root = packed_linear(at::relu(packed_linear(x, root1)), root2);
+  torch::Tensor body = packed_linear(at::relu(packed_linear(x, body1)), body2);
+  return torch::cat({root, body}, -1);
+}
 
 bool bf16_matmul_supported(const torch::Device& device) {
   if (device.is_cuda()) return true;
@@ -172,6 +243,7 @@ FastPipeline::FastPipeline(SageModelImpl& model, bool bf16)
                      model.diffusion_upper->scheduler(), c.vqvae.latent_dim, dtype);
   lower_ = rearrange(*model.diffusion_lower->denoiser_upper, c.diffusion,
                      model.diffusion_lower->scheduler(), c.vqvae.latent_dim, dtype);
+  decoder_ = rearrange_decoder(*model.decoder, c.decoder);
 }
 
 bool FastPipeline::matches(const SageModelImpl& model, bool bf16) const {
@@ -257,7 +329,7 @@ WindowPrediction FastPipeline::predict_windows(const torch::Tensor& sparse,
   out.lower_latent =
       sample(*model_->diffusion_lower, lower_, sparse, lower_start, out.upper_latent, step_noise);
   lap(&StageSeconds::lower);
-  out.motion = model_->decoder(out.upper_latent, out.lower_latent, sparse);
+  out.motion = decoder_.forward(out.upper_latent, out.lower_latent, sparse, *model_->decoder);
   lap(&StageSeconds::decoder);
   return out;
 }

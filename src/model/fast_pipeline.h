@@ -86,6 +86,25 @@ class FastPipeline {
     std::shared_ptr<const Packed> packed;
   };
 
+  // The full-body decoder with its linear layers on the float32 kernel (CPUs with AVX-512;
+  // otherwise `active` is false and the module's own forward runs). Equal to
+  // FullBodyDecoderImpl::forward in eval mode.
+  struct Decoder {
+    struct Block {
+      torch::Tensor ln1_w, ln1_b, ln2_w, ln2_b;
+      cpu_kernels::PackedLinearF32 qkv, proj, fc1, fc2;  // qkv: query (pre-scaled), key, value
+    };
+    bool active = false;
+    int64_t heads = 0, width = 0;
+    torch::Tensor cond_w, cond_b, frames_w, frames_b;  // cond_encoder, sparse_up_conv as matrices
+    cpu_kernels::PackedLinearF32 cond2, post_quant, head, root1, root2, body1, body2;
+    std::vector<Block> blocks;
+    torch::Tensor pe, ln_f_w, ln_f_b;
+    torch::Tensor forward(const torch::Tensor& upper, const torch::Tensor& lower,
+                          const torch::Tensor& sparse, FullBodyDecoderImpl& module) const;
+  };
+  const Decoder& decoder() const { return decoder_; }
+
   const Denoiser& upper() const { return upper_; }
   const Denoiser& lower() const { return lower_; }
 
@@ -98,6 +117,7 @@ class FastPipeline {
   bool bf16_;
   std::vector<std::pair<const void*, int64_t>> stamp_;  // parameter storage and versions
   Denoiser upper_, lower_;
+  Decoder decoder_;
 };
 
 }  // namespace sage::model

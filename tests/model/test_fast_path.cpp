@@ -79,8 +79,9 @@ TEST_F(FastPath, PredictWindowsEqualsThePlainPath) {
   sm::WindowPrediction plain = model_->predict_windows(sparse_, upper_start_, lower_start_);
   for (bool bf16 : {false, true}) {
     if (bf16 && !sm::bf16_matmul_supported(torch::kCPU)) continue;
-    sm::WindowPrediction fast =
-        model_->fast_pipeline(bf16).predict_windows(sparse_, upper_start_, lower_start_);
+    sm::FastPipeline& pipeline = model_->fast_pipeline(bf16);
+    EXPECT_EQ(pipeline.decoder().active, sm::cpu_kernels::float32_available());
+    sm::WindowPrediction fast = pipeline.predict_windows(sparse_, upper_start_, lower_start_);
     SCOPED_TRACE(bf16 ? "bf16" : "fp32");
     if (bf16) {
       EXPECT_LT(relative_diff(fast.upper_latent, plain.upper_latent), kBf16RelativeTolerance);
