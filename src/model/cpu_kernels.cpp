@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstring>
 #include <stdexcept>
+#include <type_traits>
 
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 12
 #define SAGE_CPU_KERNELS 1
@@ -12,7 +13,7 @@
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #include <immintrin.h>
 #include <omp.h>
-#define SAGE_AVX512 __attribute__((target("avx512f,avx512bw,avx512dq,avx512vl,fma")))
+// One target for both variants: the float32 instantiations contain no BF16 instruction.
 #define SAGE_BF16 __attribute__((target("avx512f,avx512bw,avx512dq,avx512vl,avx512bf16,fma")))
 #endif
 
@@ -22,7 +23,7 @@ namespace {
 constexpr int64_t kPanel = 32;     // output columns per panel: two zmm accumulators per row
 constexpr int kTileRows = 12;      // rows per micro-tile: 24 accumulators + 2 weights + 1
 constexpr int64_t kRowBlock = 240;  // rows whose activations stay in cache across panels
-// Weight rows (128 bytes each) fetched ahead: 12 KB, the fastest of 4 to 192 when the weights
+// Panel rows (128 bytes each) fetched ahead: 12 KB, the fastest of 4 to 192 when the weights
 // stream from memory (2.8 -> 1.9 ms per 12-block pass of the released DiT at 10 rows).
 constexpr int64_t kPrefetchRows = 96;
 
@@ -101,45 +102,95 @@ SAGE_BF16 inline void store_bf16x32(uint16_t* dst, __m512 lo, __m512 hi) {
   _mm512_storeu_si512(dst, (__m512i)_mm512_cvtne2ps_pbh(hi, lo));
 }
 
-enum class Epilogue { kStore, kGeluBf16, kGatedAdd };
+// Activations of the products: bf16 (uint16_t) with bf16 weight pairs, or float32 with float32.
+template <typename T>
+struct Operands;
+template <>
+struct Operands<uint16_t> {
+  using Linear = PackedLinear;
+};
+template <>
+struct Operands<float> {
+  using Linear = PackedLinearF32;
+};
 
+SAGE_BF16 inline void store32(uint16_t* dst, __m512 lo, __m512 hi) { store_bf16x32(dst, lo, hi); }
+SAGE_BF16 inline void store32(float* dst, __m512 lo, __m512 hi) {
+  _mm512_storeu_ps(dst, lo);
+  _mm512_storeu_ps(dst + 16, hi);
+}
+SAGE_BF16 inline void store16(uint16_t* dst, __m512 v) {
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(dst), (__m256i)_mm512_cvtneps_pbh(v));
+}
+SAGE_BF16 inline void store16(float* dst, __m512 v) { _mm512_storeu_ps(dst, v); }
+
+enum class Epilogue { kStore, kAccumulate, kGelu, kGatedAdd };
+
+template <typename T>
 struct Output {
-  float* f32 = nullptr;       // kStore: the result; kGatedAdd: the residual stream
-  uint16_t* bf16 = nullptr;   // kGeluBf16: the result
-  int64_t ld = 0;             // row stride of the output, elements
+  float* f32 = nullptr;         // kStore, kAccumulate: the result; kGatedAdd: the residual stream
+  T* act = nullptr;             // kGelu: the result, as activations
+  int64_t ld = 0;               // row stride of the output, elements
   const float* gate = nullptr;  // kGatedAdd: (out)
 };
 
-// Rows [row, row + R) of a (rows, in) bf16 times one weight panel, with the epilogue.
-template <int R, Epilogue E>
-SAGE_BF16 void tile(const uint16_t* a, int64_t in, const uint16_t* panel, const float* bias,
-                    int64_t col, int64_t row, const Output& out) {
+// Rows [row, row + R) of activations a (rows, in) times one weight panel, with the epilogue on
+// the panel's `cols` valid columns (kGelu and kGatedAdd: all 32).
+template <int R, Epilogue E, typename T>
+SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, const float* bias, int64_t col,
+                    int cols, int64_t row, const Output<T>& out) {
   __m512 acc0[R], acc1[R];
   for (int r = 0; r < R; ++r) acc0[r] = acc1[r] = _mm512_setzero_ps();
-  const int32_t* pairs = reinterpret_cast<const int32_t*>(a + row * in);
-  const int64_t row_pairs = in / 2;
-  for (int64_t p = 0; p < row_pairs; ++p) {
-    // Weights stream from memory once per pass: fetch ahead of the hardware prefetcher.
-    const char* ahead = reinterpret_cast<const char*>(panel + (p + kPrefetchRows) * 2 * kPanel);
-    _mm_prefetch(ahead, _MM_HINT_T0);
-    _mm_prefetch(ahead + 64, _MM_HINT_T0);
-    const __m512bh b0 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel);
-    const __m512bh b1 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel + kPanel);
-    for (int r = 0; r < R; ++r) {
-      const __m512bh x = (__m512bh)_mm512_set1_epi32(pairs[r * row_pairs + p]);
-      acc0[r] = _mm512_dpbf16_ps(acc0[r], x, b0);
-      acc1[r] = _mm512_dpbf16_ps(acc1[r], x, b1);
+  // Each step reads one 128-byte row of the panel; weights stream from memory once per pass,
+  // so fetch ahead of the hardware prefetcher.
+  const char* ahead = reinterpret_cast<const char*>(panel) + kPrefetchRows * 128;
+  if constexpr (std::is_same_v<T, uint16_t>) {
+    const int32_t* pairs = reinterpret_cast<const int32_t*>(a + row * in);
+    const int64_t row_pairs = in / 2;
+    for (int64_t p = 0; p < row_pairs; ++p) {
+      _mm_prefetch(ahead + p * 128, _MM_HINT_T0);
+      _mm_prefetch(ahead + p * 128 + 64, _MM_HINT_T0);
+      const __m512bh b0 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel);
+      const __m512bh b1 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel + kPanel);
+      for (int r = 0; r < R; ++r) {
+        const __m512bh x = (__m512bh)_mm512_set1_epi32(pairs[r * row_pairs + p]);
+        acc0[r] = _mm512_dpbf16_ps(acc0[r], x, b0);
+        acc1[r] = _mm512_dpbf16_ps(acc1[r], x, b1);
+      }
+    }
+  } else {
+    const float* x = a + row * in;
+    for (int64_t k = 0; k < in; ++k) {
+      _mm_prefetch(ahead + k * 128, _MM_HINT_T0);
+      _mm_prefetch(ahead + k * 128 + 64, _MM_HINT_T0);
+      const __m512 b0 = _mm512_loadu_ps(panel + k * kPanel);
+      const __m512 b1 = _mm512_loadu_ps(panel + k * kPanel + 16);
+      for (int r = 0; r < R; ++r) {
+        const __m512 v = _mm512_set1_ps(x[r * in + k]);
+        acc0[r] = _mm512_fmadd_ps(v, b0, acc0[r]);
+        acc1[r] = _mm512_fmadd_ps(v, b1, acc1[r]);
+      }
     }
   }
-  const __m512 bias0 = _mm512_loadu_ps(bias), bias1 = _mm512_loadu_ps(bias + 16);
+  const __mmask16 m0 = cols >= 16 ? __mmask16(0xffff) : __mmask16((1u << cols) - 1);
+  const __mmask16 m1 = cols >= 32   ? __mmask16(0xffff)
+                       : cols <= 16 ? __mmask16(0)
+                                    : __mmask16((1u << (cols - 16)) - 1);
+  const __m512 bias0 = _mm512_maskz_loadu_ps(m0, bias);
+  const __m512 bias1 = _mm512_maskz_loadu_ps(m1, bias + 16);
   for (int r = 0; r < R; ++r) {
-    const __m512 v0 = _mm512_add_ps(acc0[r], bias0), v1 = _mm512_add_ps(acc1[r], bias1);
+    __m512 v0 = _mm512_add_ps(acc0[r], bias0), v1 = _mm512_add_ps(acc1[r], bias1);
     const int64_t at = (row + r) * out.ld + col;
-    if constexpr (E == Epilogue::kStore) {
-      _mm512_storeu_ps(out.f32 + at, v0);
-      _mm512_storeu_ps(out.f32 + at + 16, v1);
-    } else if constexpr (E == Epilogue::kGeluBf16) {
-      store_bf16x32(out.bf16 + at, gelu_tanh_ps(v0), gelu_tanh_ps(v1));
+    if constexpr (E == Epilogue::kStore || E == Epilogue::kAccumulate) {
+      float* y = out.f32 + at;
+      if constexpr (E == Epilogue::kAccumulate) {
+        v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, y));
+        v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, y + 16));
+      }
+      _mm512_mask_storeu_ps(y, m0, v0);
+      _mm512_mask_storeu_ps(y + 16, m1, v1);
+    } else if constexpr (E == Epilogue::kGelu) {
+      store32(out.act + at, gelu_tanh_ps(v0), gelu_tanh_ps(v1));
     } else {
       float* x = out.f32 + at;
       _mm512_storeu_ps(x, _mm512_fmadd_ps(v0, _mm512_loadu_ps(out.gate + col), _mm512_loadu_ps(x)));
@@ -149,29 +200,13 @@ SAGE_BF16 void tile(const uint16_t* a, int64_t in, const uint16_t* panel, const 
   }
 }
 
-template <Epilogue E, int R = kTileRows>
-SAGE_BF16 void tile_rows(int rows, const uint16_t* a, int64_t in, const uint16_t* panel,
-                         const float* bias, int64_t col, int64_t row, const Output& out) {
+template <Epilogue E, typename T, int R = kTileRows>
+SAGE_BF16 void tile_rows(int rows, const T* a, int64_t in, const T* panel, const float* bias,
+                         int64_t col, int cols, int64_t row, const Output<T>& out) {
   if constexpr (R > 1) {
-    if (rows < R) return tile_rows<E, R - 1>(rows, a, in, panel, bias, col, row, out);
+    if (rows < R) return tile_rows<E, T, R - 1>(rows, a, in, panel, bias, col, cols, row, out);
   }
-  tile<R, E>(a, in, panel, bias, col, row, out);
-}
-
-// This thread's share (panels [first, last)) of a (rows, in) bf16 times w.
-template <Epilogue E>
-SAGE_BF16 void product(const uint16_t* a, int64_t rows, const PackedLinear& w, int64_t first,
-                       int64_t last, const Output& out) {
-  const int64_t panel_size = w.in * kPanel;
-  for (int64_t block = 0; block < rows; block += kRowBlock) {
-    const int64_t block_end = std::min(rows, block + kRowBlock);
-    for (int64_t p = first; p < last; ++p) {
-      const uint16_t* panel = w.panels.data() + p * panel_size;
-      for (int64_t row = block; row < block_end; row += kTileRows)
-        tile_rows<E>(int(std::min<int64_t>(kTileRows, block_end - row)), a, w.in, panel,
-                     w.bias.data() + p * kPanel, p * kPanel, row, out);
-    }
-  }
+  tile<R, E, T>(a, in, panel, bias, col, cols, row, out);
 }
 
 // [begin, end) of n items for thread `id` of `team`.
@@ -179,18 +214,30 @@ std::pair<int64_t, int64_t> share(int64_t n, int id, int team) {
   return {n * id / team, n * (id + 1) / team};
 }
 
-template <Epilogue E>
-SAGE_BF16 void product_share(const uint16_t* a, int64_t rows, const PackedLinear& w,
-                             const Output& out, int id, int team) {
-  auto [first, last] = share(w.out / kPanel, id, team);
-  product<E>(a, rows, w, first, last, out);
+// Thread `id`'s share of the panels of a (rows, in) times w.
+template <Epilogue E, typename T>
+SAGE_BF16 void product(const T* a, int64_t rows, const typename Operands<T>::Linear& w,
+                       const Output<T>& out, int id, int team) {
+  const int64_t panel_size = w.in * kPanel;
+  const auto [first, last] = share((w.out + kPanel - 1) / kPanel, id, team);
+  for (int64_t block = 0; block < rows; block += kRowBlock) {
+    const int64_t block_end = std::min(rows, block + kRowBlock);
+    for (int64_t p = first; p < last; ++p) {
+      const int cols = int(std::min<int64_t>(kPanel, w.out - p * kPanel));
+      for (int64_t row = block; row < block_end; row += kTileRows)
+        tile_rows<E, T>(int(std::min<int64_t>(kTileRows, block_end - row)), a, w.in,
+                        w.panels.data() + p * panel_size, w.bias.data() + p * kPanel,
+                        p * kPanel, cols, row, out);
+    }
+  }
 }
 
 SAGE_BF16 inline float reduce_add(__m512 v) { return _mm512_reduce_add_ps(v); }
 
-// h = LayerNorm(x) * scale + shift (eps 1e-6, no affine of its own) as bf16, one row.
+// h = LayerNorm(x) * scale + shift (eps 1e-6, no affine of its own), one row.
+template <typename T>
 SAGE_BF16 void norm_modulate(const float* x, int64_t width, const float* shift,
-                             const float* scale, uint16_t* h) {
+                             const float* scale, T* h) {
   __m512 sum = _mm512_setzero_ps();
   for (int64_t i = 0; i < width; i += 16) sum = _mm512_add_ps(sum, _mm512_loadu_ps(x + i));
   const float mean = reduce_add(sum) / float(width);
@@ -208,14 +255,15 @@ SAGE_BF16 void norm_modulate(const float* x, int64_t width, const float* shift,
       v[j] = _mm512_fmadd_ps(n, _mm512_loadu_ps(scale + i + 16 * j),
                              _mm512_loadu_ps(shift + i + 16 * j));
     }
-    store_bf16x32(h + i, v[0], v[1]);
+    store32(h + i, v[0], v[1]);
   }
 }
 
 // Softmax attention of one (window, head): q (pre-scaled), k, v rows of qkv (stride 3 W), the
-// result as bf16 into y (stride W). `scores` holds tokens floats.
-SAGE_BF16 void attend(const float* qkv, int64_t tokens, int64_t width, int64_t head_size,
-                      uint16_t* y, float* scores) {
+// result into y (stride W). `scores` holds tokens floats.
+template <typename T>
+SAGE_BF16 void attend(const float* qkv, int64_t tokens, int64_t width, int64_t head_size, T* y,
+                      float* scores) {
   const int64_t stride = 3 * width;
   for (int64_t i = 0; i < tokens; ++i) {
     const float* q = qkv + i * stride;
@@ -238,69 +286,73 @@ SAGE_BF16 void attend(const float* qkv, int64_t tokens, int64_t width, int64_t h
       _mm512_mask_storeu_ps(scores + j, mask, e);
       total += reduce_add(e);
     }
-    const float inv = 1.0f / total;
+    const __m512 inv = _mm512_set1_ps(1.0f / total);
     for (int64_t d = 0; d < head_size; d += 16) {
       __m512 acc = _mm512_setzero_ps();
       for (int64_t j = 0; j < tokens; ++j)
         acc = _mm512_fmadd_ps(_mm512_set1_ps(scores[j]),
                               _mm512_loadu_ps(qkv + j * stride + 2 * width + d), acc);
-      _mm256_storeu_si256(reinterpret_cast<__m256i*>(y + i * width + d),
-                          (__m256i)_mm512_cvtneps_pbh(_mm512_mul_ps(acc, _mm512_set1_ps(inv))));
+      store16(y + i * width + d, _mm512_mul_ps(acc, inv));
     }
   }
 }
 
-// Rows [row, row + R) of x (rows, in) times one float32 panel (in, 32): y (+)= x W^T + b on the
-// panel's `cols` valid columns.
-template <int R>
-SAGE_AVX512 void tile_f32(const float* x, int64_t in, const float* panel, const float* bias,
-                        int64_t col, int cols, int64_t row, float* y, int64_t ld, bool accumulate) {
-  __m512 acc0[R], acc1[R];
-  for (int r = 0; r < R; ++r) acc0[r] = acc1[r] = _mm512_setzero_ps();
-  const float* a = x + row * in;
-  for (int64_t k = 0; k < in; ++k) {
-    _mm_prefetch(reinterpret_cast<const char*>(panel + (k + kPrefetchRows) * kPanel), _MM_HINT_T0);
-    _mm_prefetch(reinterpret_cast<const char*>(panel + (k + kPrefetchRows) * kPanel + 16),
-                 _MM_HINT_T0);
-    const __m512 b0 = _mm512_loadu_ps(panel + k * kPanel);
-    const __m512 b1 = _mm512_loadu_ps(panel + k * kPanel + 16);
-    for (int r = 0; r < R; ++r) {
-      const __m512 v = _mm512_set1_ps(a[r * in + k]);
-      acc0[r] = _mm512_fmadd_ps(v, b0, acc0[r]);
-      acc1[r] = _mm512_fmadd_ps(v, b1, acc1[r]);
-    }
-  }
-  const __mmask16 m0 = cols >= 16 ? __mmask16(0xffff) : __mmask16((1u << cols) - 1);
-  const __mmask16 m1 = cols >= 32 ? __mmask16(0xffff)
-                                  : cols <= 16 ? __mmask16(0) : __mmask16((1u << (cols - 16)) - 1);
-  const __m512 bias0 = _mm512_maskz_loadu_ps(m0, bias), bias1 = _mm512_maskz_loadu_ps(m1, bias + 16);
-  for (int r = 0; r < R; ++r) {
-    float* out = y + (row + r) * ld + col;
-    __m512 v0 = _mm512_add_ps(acc0[r], bias0), v1 = _mm512_add_ps(acc1[r], bias1);
-    if (accumulate) {
-      v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, out));
-      v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, out + 16));
-    }
-    _mm512_mask_storeu_ps(out, m0, v0);
-    _mm512_mask_storeu_ps(out + 16, m1, v1);
-  }
-}
-
-template <int R = kTileRows>
-SAGE_AVX512 void tile_f32_rows(int rows, const float* x, int64_t in, const float* panel,
-                             const float* bias, int64_t col, int cols, int64_t row, float* y,
-                             int64_t ld, bool accumulate) {
-  if constexpr (R > 1) {
-    if (rows < R)
-      return tile_f32_rows<R - 1>(rows, x, in, panel, bias, col, cols, row, y, ld, accumulate);
-  }
-  tile_f32<R>(x, in, panel, bias, col, cols, row, y, ld, accumulate);
-}
-
+template <typename T>
 struct Workspace {
-  std::vector<uint16_t> normed, attended, hidden;
+  std::vector<T> normed, attended, hidden;
   std::vector<float> qkv, scores;
 };
+
+template <typename T>
+void run_stack(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
+               const std::vector<BlockOf<typename Operands<T>::Linear>>& blocks, size_t step,
+               int threads) {
+  if (blocks.empty()) return;
+  const int64_t rows = batch * tokens, hidden = blocks.front().fc1.out;
+  const int64_t head_size = width / heads;
+  threads = std::max(threads, 1);
+  thread_local Workspace<T> ws;
+  ws.normed.resize(size_t(rows * width));
+  ws.attended.resize(size_t(rows * width));
+  ws.hidden.resize(size_t(rows * hidden));
+  ws.qkv.resize(size_t(rows * 3 * width));
+  ws.scores.resize(size_t(threads * tokens));
+  T *normed = ws.normed.data(), *attended = ws.attended.data(), *act = ws.hidden.data();
+  float *qkv = ws.qkv.data(), *scores = ws.scores.data();
+
+#pragma omp parallel num_threads(threads)
+  {
+    const int id = omp_get_thread_num(), team = omp_get_num_threads();
+    const auto [row_first, row_last] = share(rows, id, team);
+    const auto [pair_first, pair_last] = share(batch * heads, id, team);
+    for (const auto& b : blocks) {
+      const float* mod = b.modulation[step].data();
+      for (int64_t r = row_first; r < row_last; ++r)
+        norm_modulate(x + r * width, width, mod, mod + width, normed + r * width);
+#pragma omp barrier
+      product<Epilogue::kStore, T>(normed, rows, b.qkv, {qkv, nullptr, 3 * width, nullptr}, id,
+                                   team);
+#pragma omp barrier
+      for (int64_t pair = pair_first; pair < pair_last; ++pair) {
+        const int64_t window = pair / heads, head = pair % heads;
+        attend(qkv + window * tokens * 3 * width + head * head_size, tokens, width, head_size,
+               attended + window * tokens * width + head * head_size, scores + id * tokens);
+      }
+#pragma omp barrier
+      product<Epilogue::kGatedAdd, T>(attended, rows, b.proj, {x, nullptr, width, mod + 2 * width},
+                                      id, team);
+#pragma omp barrier
+      for (int64_t r = row_first; r < row_last; ++r)
+        norm_modulate(x + r * width, width, mod + 3 * width, mod + 4 * width, normed + r * width);
+#pragma omp barrier
+      product<Epilogue::kGelu, T>(normed, rows, b.fc1, {nullptr, act, hidden, nullptr}, id, team);
+#pragma omp barrier
+      product<Epilogue::kGatedAdd, T>(act, rows, b.fc2, {x, nullptr, width, mod + 5 * width}, id,
+                                      team);
+#pragma omp barrier
+    }
+  }
+}
 
 }  // namespace
 
@@ -309,86 +361,46 @@ bool float32_available() { return __builtin_cpu_supports("avx512f"); }
 
 void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y, bool accumulate,
                 int threads) {
-  const int64_t panels = (w.out + kPanel - 1) / kPanel, panel_size = w.in * kPanel;
+  const Output<float> out{y, nullptr, w.out, nullptr};
 #pragma omp parallel num_threads(std::max(threads, 1))
   {
-    const auto [first, last] = share(panels, omp_get_thread_num(), omp_get_num_threads());
-    for (int64_t block = 0; block < rows; block += kRowBlock) {
-      const int64_t block_end = std::min(rows, block + kRowBlock);
-      for (int64_t p = first; p < last; ++p) {
-        const int cols = int(std::min<int64_t>(kPanel, w.out - p * kPanel));
-        for (int64_t row = block; row < block_end; row += kTileRows)
-          tile_f32_rows(int(std::min<int64_t>(kTileRows, block_end - row)), x, w.in,
-                        w.panels.data() + p * panel_size, w.bias.data() + p * kPanel,
-                        p * kPanel, cols, row, y, w.out, accumulate);
-      }
+    const int id = omp_get_thread_num(), team = omp_get_num_threads();
+    if (accumulate) {
+      product<Epilogue::kAccumulate, float>(x, rows, w, out, id, team);
+    } else {
+      product<Epilogue::kStore, float>(x, rows, w, out, id, team);
     }
   }
 }
 
-bool supports(int64_t width, int64_t heads, int64_t hidden) {
-  return available() && heads > 0 && width % kPanel == 0 && hidden % kPanel == 0 &&
-         width % heads == 0 && (width / heads) % 16 == 0;
+bool supports(int64_t width, int64_t heads, int64_t hidden, bool bf16) {
+  return (bf16 ? available() : float32_available()) && heads > 0 && width % kPanel == 0 &&
+         hidden % kPanel == 0 && width % heads == 0 && (width / heads) % 16 == 0;
 }
 
 void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
                 const std::vector<Block>& blocks, size_t step, int threads) {
-  if (blocks.empty()) return;
-  const int64_t rows = batch * tokens, hidden = blocks.front().fc1.out;
-  const int64_t head_size = width / heads;
-  thread_local Workspace ws;
-  ws.normed.resize(size_t(rows * width));
-  ws.attended.resize(size_t(rows * width));
-  ws.hidden.resize(size_t(rows * hidden));
-  ws.qkv.resize(size_t(rows * 3 * width));
-  ws.scores.resize(size_t(std::max(threads, 1) * tokens));
-  uint16_t *normed = ws.normed.data(), *attended = ws.attended.data(), *act = ws.hidden.data();
-  float *qkv = ws.qkv.data(), *scores = ws.scores.data();
+  run_stack<uint16_t>(x, batch, tokens, width, heads, blocks, step, threads);
+}
 
-#pragma omp parallel num_threads(std::max(threads, 1))
-  {
-    const int id = omp_get_thread_num(), team = omp_get_num_threads();
-    const auto [row_first, row_last] = share(rows, id, team);
-    const auto [pair_first, pair_last] = share(batch * heads, id, team);
-    for (const Block& b : blocks) {
-      const float* mod = b.modulation[step].data();
-      for (int64_t r = row_first; r < row_last; ++r)
-        norm_modulate(x + r * width, width, mod, mod + width, normed + r * width);
-#pragma omp barrier
-      product_share<Epilogue::kStore>(normed, rows, b.qkv, {qkv, nullptr, 3 * width, nullptr},
-                                      id, team);
-#pragma omp barrier
-      for (int64_t pair = pair_first; pair < pair_last; ++pair) {
-        const int64_t window = pair / heads, head = pair % heads;
-        attend(qkv + window * tokens * 3 * width + head * head_size, tokens, width, head_size,
-               attended + window * tokens * width + head * head_size, scores + id * tokens);
-      }
-#pragma omp barrier
-      product_share<Epilogue::kGatedAdd>(attended, rows, b.proj, {x, nullptr, width, mod + 2 * width},
-                                         id, team);
-#pragma omp barrier
-      for (int64_t r = row_first; r < row_last; ++r)
-        norm_modulate(x + r * width, width, mod + 3 * width, mod + 4 * width, normed + r * width);
-#pragma omp barrier
-      product_share<Epilogue::kGeluBf16>(normed, rows, b.fc1, {nullptr, act, hidden, nullptr}, id,
-                                         team);
-#pragma omp barrier
-      product_share<Epilogue::kGatedAdd>(act, rows, b.fc2, {x, nullptr, width, mod + 5 * width},
-                                         id, team);
-#pragma omp barrier
-    }
-  }
+void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
+                const std::vector<BlockF32>& blocks, size_t step, int threads) {
+  run_stack<float>(x, batch, tokens, width, heads, blocks, step, threads);
 }
 
 #else  // no kernel in this build: the LibTorch path runs instead
 
 bool available() { return false; }
 bool float32_available() { return false; }
-bool supports(int64_t, int64_t, int64_t) { return false; }
+bool supports(int64_t, int64_t, int64_t, bool) { return false; }
 void linear_f32(const float*, int64_t, const PackedLinearF32&, float*, bool, int) {
   throw std::logic_error("cpu_kernels::linear_f32: not built for this CPU");
 }
 void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<Block>&, size_t,
+                int) {
+  throw std::logic_error("cpu_kernels::run_blocks: not built for this CPU");
+}
+void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<BlockF32>&, size_t,
                 int) {
   throw std::logic_error("cpu_kernels::run_blocks: not built for this CPU");
 }

@@ -4,15 +4,16 @@
 // Linear layers in float32 for few rows (linear_f32): library GEMMs repack the weight matrix on
 // every call, which at 10 rows costs more than the product itself.
 //
-// Fused DiT blocks for CPUs with AVX512-BF16: the fast path's bf16 blocks without a LibTorch
-// operator per step. At 10 latent tokens per window a block's products have 10 rows, where
-// library GEMMs are far from peak and the ~15 operator dispatches of a block cost as much as
-// its arithmetic. Here one OpenMP team runs a whole stack of blocks: LayerNorm + modulate
-// (rows split over threads), each product with its epilogue fused (bias; GELU and the bf16
-// cast for fc1; gated residual add for proj and fc2) on weights packed for the AVX512-BF16
-// pair dot product (output columns split over threads), attention over the few tokens.
-// Residual stream, LayerNorm statistics, softmax and accumulation stay float32, as in the
-// LibTorch bf16 path; unlike it, product outputs are not rounded to bf16 before the residual.
+// Fused DiT blocks (run_blocks): the fast path's blocks without a LibTorch operator per step.
+// At 10 latent tokens per window a block's products have 10 rows, where library GEMMs are far
+// from peak and the ~15 operator dispatches of a block cost as much as its arithmetic. Here one
+// OpenMP team runs a whole stack of blocks: LayerNorm + modulate (rows split over threads),
+// each product with its epilogue fused (bias; GELU for fc1; gated residual add for proj and
+// fc2) on packed weights (output columns split over threads), attention over the few tokens.
+// Two variants: bf16 activations and weights with the AVX512-BF16 pair dot product (the
+// default fast path), or float32 throughout with AVX-512 F (--fp32, and CPUs without BF16).
+// Residual stream, LayerNorm statistics, softmax and accumulation are float32 in both; unlike
+// the LibTorch bf16 path, product outputs are not rounded to bf16 before the residual.
 // No LibTorch here: this file builds with OpenMP and without the precompiled torch header.
 #include <cstddef>
 #include <cstdint>
@@ -20,11 +21,8 @@
 
 namespace sage::model::cpu_kernels {
 
-// True when this build has the kernel and the CPU has AVX512-BF16.
+// True when this build has the kernels and the CPU has AVX512-BF16.
 bool available();
-// Whether blocks of this shape can run here (available(), widths multiples of 32, head size a
-// multiple of 16).
-bool supports(int64_t width, int64_t heads, int64_t hidden);
 
 // A linear layer's weight (out, in) in bf16 (round to nearest even), in panels of 32 output
 // columns, each (in/2, 32, 2): the operand layout of the bf16 pair dot product.
@@ -51,15 +49,24 @@ void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y
                 int threads);
 bool float32_available();  // this build has the kernels and the CPU AVX-512 F
 
-struct Block {
-  PackedLinear qkv, proj, fc1, fc2;  // queries of qkv pre-scaled by head_size^-1/2
+template <typename Linear>
+struct BlockOf {
+  Linear qkv, proj, fc1, fc2;  // queries of qkv pre-scaled by head_size^-1/2
   // Per DDIM step, 6 * width floats: shift1, 1 + scale1, gate1, shift2, 1 + scale2, gate2.
   std::vector<std::vector<float>> modulation;
 };
+using Block = BlockOf<PackedLinear>;        // bf16 products (AVX512-BF16)
+using BlockF32 = BlockOf<PackedLinearF32>;  // float32 products (AVX-512 F)
+
+// Whether blocks of this shape can run here with bf16 or float32 products (widths multiples of
+// 32, head size a multiple of 16, the CPU's instructions).
+bool supports(int64_t width, int64_t heads, int64_t hidden, bool bf16);
 
 // x (batch * tokens, width) float32, updated in place by every block at DDIM step `step`,
 // on up to `threads` threads.
 void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
                 const std::vector<Block>& blocks, size_t step, int threads);
+void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
+                const std::vector<BlockF32>& blocks, size_t step, int threads);
 
 }  // namespace sage::model::cpu_kernels

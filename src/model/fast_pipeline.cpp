@@ -85,8 +85,8 @@ FastPipeline::Denoiser rearrange(DenoiserImpl& d, const DiffusionConfig& config,
       d.embed_timestep(torch::tensor(steps, torch::TensorOptions(torch::kLong)).to(device));
   const int64_t hidden = config.mlp_ratio * W;
   const bool kernels = device.is_cpu() && cpu_kernels::float32_available();
-  const bool fused = kernels && dtype == torch::kBFloat16 &&
-                     cpu_kernels::supports(W, config.heads, hidden);
+  const bool fused =
+      kernels && cpu_kernels::supports(W, config.heads, hidden, dtype == torch::kBFloat16);
   auto packed = std::make_shared<FastPipeline::Denoiser::Packed>();
   if (kernels) {
     packed->down_cond = pack_f32(out.down_cond_w, out.down_b);
@@ -112,21 +112,30 @@ FastPipeline::Denoiser rearrange(DenoiserImpl& d, const DiffusionConfig& config,
                           m[3].contiguous(), (1 + m[4]).contiguous(), m[5].contiguous()});
     }
     if (fused) {
-      auto pack = [](const torch::Tensor& w, const torch::Tensor& b) {
-        torch::Tensor wc = w.to(torch::kCPU).contiguous(), bc = b.to(torch::kCPU).contiguous();
-        return cpu_kernels::pack_linear(wc.data_ptr<float>(), bc.data_ptr<float>(), wc.size(0),
-                                       wc.size(1));
+      auto modulation = [&](auto& block) {
+        for (const auto& m : per_step) {
+          torch::Tensor all = torch::cat(m).to(torch::kCPU).contiguous();
+          block.modulation.emplace_back(all.data_ptr<float>(), all.data_ptr<float>() + all.numel());
+        }
       };
-      cpu_kernels::Block k;
-      k.qkv = pack(qkv_w, qkv_b);
-      k.proj = pack(snapshot(block.attn->proj->weight), snapshot(block.attn->proj->bias));
-      k.fc1 = pack(snapshot(block.mlp->fc1->weight), snapshot(block.mlp->fc1->bias));
-      k.fc2 = pack(snapshot(block.mlp->fc2->weight), snapshot(block.mlp->fc2->bias));
-      for (const auto& m : per_step) {
-        torch::Tensor all = torch::cat(m).to(torch::kCPU).contiguous();
-        k.modulation.emplace_back(all.data_ptr<float>(), all.data_ptr<float>() + all.numel());
+      const auto &proj = block.attn->proj, &fc1 = block.mlp->fc1, &fc2 = block.mlp->fc2;
+      if (dtype == torch::kBFloat16) {
+        auto pack = [](const torch::Tensor& w, const torch::Tensor& b) {
+          torch::Tensor wc = snapshot(w).to(torch::kCPU), bc = snapshot(b).to(torch::kCPU);
+          return cpu_kernels::pack_linear(wc.data_ptr<float>(), bc.data_ptr<float>(), wc.size(0),
+                                          wc.size(1));
+        };
+        cpu_kernels::Block k{pack(qkv_w, qkv_b), pack(proj->weight, proj->bias),
+                             pack(fc1->weight, fc1->bias), pack(fc2->weight, fc2->bias), {}};
+        modulation(k);
+        packed->blocks.push_back(std::move(k));
+      } else {
+        cpu_kernels::BlockF32 k{pack_f32(qkv_w, qkv_b), pack_f32(proj->weight, proj->bias),
+                                pack_f32(fc1->weight, fc1->bias), pack_f32(fc2->weight, fc2->bias),
+                                {}};
+        modulation(k);
+        packed->blocks_f32.push_back(std::move(k));
       }
-      packed->blocks.push_back(std::move(k));
       continue;
     }
     FastPipeline::Denoiser::Block b;
@@ -275,10 +284,14 @@ torch::Tensor FastPipeline::Denoiser::forward(const torch::Tensor& noisy, size_t
   torch::Tensor x = packed ? packed_linear(latent, packed->down_latent, terms.condition)
                            : terms.condition + at::linear(latent, down_latent_w);
   const int64_t B = x.size(0), T = x.size(1), hd = width / heads;
-  if (packed && !packed->blocks.empty()) {
+  if (packed) {
     x = x.contiguous();  // a fresh result: updated in place
-    cpu_kernels::run_blocks(x.data_ptr<float>(), B, T, width, heads, packed->blocks, step,
-                            at::get_num_threads());
+    if (!packed->blocks.empty())
+      cpu_kernels::run_blocks(x.data_ptr<float>(), B, T, width, heads, packed->blocks, step,
+                              at::get_num_threads());
+    if (!packed->blocks_f32.empty())
+      cpu_kernels::run_blocks(x.data_ptr<float>(), B, T, width, heads, packed->blocks_f32, step,
+                              at::get_num_threads());
   }
   for (const Block& b : blocks) {
     torch::Tensor h = at::layer_norm(x, {width}, b.scale1[step], b.shift1[step], 1e-6);

@@ -12,9 +12,10 @@
 //  - The attention scale is folded into the query rows of qkv.
 //  - Optionally (`bf16`) the DiT matrix products run in bfloat16 (weights stored in bf16,
 //    activations cast at each product); the residual stream, LayerNorm, softmax and the DDIM
-//    update stay float32. On CPUs with AVX512-BF16 the blocks then run as one fused kernel
-//    (model/cpu_kernels.h) instead of LibTorch operators. The full-body decoder and the refiner
-//    are small and run as they are.
+//    update stay float32.
+//  - On CPUs with AVX-512 the blocks run as one fused kernel per denoiser pass, and the other
+//    linear layers of the denoisers and the decoder on a float32 kernel, all on weights packed
+//    once (model/cpu_kernels.h), instead of LibTorch operators. The refiner runs as it is.
 // The snapshot copies the weights: FastPipeline::matches tells whether the model's parameters
 // changed since (SageModelImpl rebuilds it then).
 #include <torch/torch.h>
@@ -77,11 +78,12 @@ class FastPipeline {
     std::vector<Block> blocks;  // empty when `packed` has them
     torch::Tensor last_w, last_b;
     // The CPU kernels' copy of the weights (model/cpu_kernels.h), when they run this denoiser
-    // (a CPU with AVX-512): the linear layers outside the blocks in float32, and with bf16 on
-    // an AVX512-BF16 CPU the blocks themselves.
+    // (a CPU with AVX-512): the linear layers outside the blocks in float32, and the blocks in
+    // bf16 (`blocks`, on AVX512-BF16 CPUs) or float32 (`blocks_f32`).
     struct Packed {
       cpu_kernels::PackedLinearF32 down_cond, down_latent, init_upper, init_noisy, last;
       std::vector<cpu_kernels::Block> blocks;
+      std::vector<cpu_kernels::BlockF32> blocks_f32;
     };
     std::shared_ptr<const Packed> packed;
   };

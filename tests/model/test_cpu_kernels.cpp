@@ -1,5 +1,6 @@
 // The fast path's CPU kernels (model/cpu_kernels.h) against LibTorch on random weights: the
-// float32 linear layer, bf16 packing, and the fused DiT blocks (one window and many at once).
+// float32 linear layer, bf16 packing, and the fused DiT blocks in bf16 and float32 (one window
+// and many at once).
 #include <gtest/gtest.h>
 
 #include "model/cpu_kernels.h"
@@ -80,7 +81,7 @@ class FusedBlocks : public ::testing::Test {
   static constexpr int64_t kWidth = 64, kHeads = 4, kHidden = 128, kTokens = 10;
 
   void SetUp() override {
-    if (!ck::supports(kWidth, kHeads, kHidden)) GTEST_SKIP() << "CPU without AVX512-BF16";
+    if (!ck::supports(kWidth, kHeads, kHidden, false)) GTEST_SKIP() << "CPU without AVX-512";
     torch::manual_seed(7);
     auto weight = [](int64_t out, int64_t in) { return torch::randn({out, in}) / std::sqrt(in); };
     for (int i = 0; i < 2; ++i) {
@@ -101,39 +102,59 @@ class FusedBlocks : public ::testing::Test {
       k.fc2 = pack(r.fc2_w, r.fc2_b);
       k.modulation.emplace_back(r.modulation.data_ptr<float>(),
                                 r.modulation.data_ptr<float>() + 6 * kWidth);
+      ck::BlockF32 f{pack_f32(r.qkv_w, r.qkv_b), pack_f32(r.proj_w, r.proj_b),
+                     pack_f32(r.fc1_w, r.fc1_b), pack_f32(r.fc2_w, r.fc2_b), k.modulation};
       reference_.push_back(r);
       blocks_.push_back(std::move(k));
+      blocks_f32_.push_back(std::move(f));
     }
   }
 
-  torch::Tensor run(torch::Tensor x) const {  // (B, T, W)
+  // The variants this CPU runs: float32 always (AVX-512 F), bf16 with AVX512-BF16.
+  std::vector<bool> variants() const {
+    if (ck::supports(kWidth, kHeads, kHidden, true)) return {false, true};
+    return {false};
+  }
+
+  torch::Tensor run(torch::Tensor x, bool bf16) const {  // (B, T, W)
     torch::Tensor y = x.clone();
-    ck::run_blocks(y.data_ptr<float>(), y.size(0), y.size(1), kWidth, kHeads, blocks_, 0, 2);
+    if (bf16) {
+      ck::run_blocks(y.data_ptr<float>(), y.size(0), y.size(1), kWidth, kHeads, blocks_, 0, 2);
+    } else {
+      ck::run_blocks(y.data_ptr<float>(), y.size(0), y.size(1), kWidth, kHeads, blocks_f32_, 0, 2);
+    }
     return y;
   }
 
   std::vector<ReferenceBlock> reference_;
   std::vector<ck::Block> blocks_;
+  std::vector<ck::BlockF32> blocks_f32_;
 };
 
-TEST_F(FusedBlocks, EqualFloat32LibTorchBlocksWithinBf16Rounding) {
+TEST_F(FusedBlocks, EqualFloat32LibTorchBlocks) {
   torch::Tensor x = torch::randn({3, kTokens, kWidth});
   torch::Tensor expected = x;
   for (const auto& r : reference_) expected = r.forward(expected, kHeads);
-  torch::Tensor got = run(x);
   const double scale = expected.abs().max().item<double>();
-  // bf16 operands (8-bit mantissa) through two blocks: ~1% of the largest value, far below
-  // what a wrong head, gate or shift gives (tens of percent).
-  EXPECT_LT(max_abs_diff(got, expected) / scale, 2e-2);
-  EXPECT_GT(max_abs_diff(got, x) / scale, 0.1);  // the blocks did change x
+  for (bool bf16 : variants()) {
+    SCOPED_TRACE(bf16 ? "bf16" : "float32");
+    torch::Tensor got = run(x, bf16);
+    // bf16 operands (8-bit mantissa) through two blocks: ~1% of the largest value, far below
+    // what a wrong head, gate or shift gives (tens of percent). float32: summation order only.
+    EXPECT_LT(max_abs_diff(got, expected) / scale, bf16 ? 2e-2 : 1e-5);
+    EXPECT_GT(max_abs_diff(got, x) / scale, 0.1);  // the blocks did change x
+  }
 }
 
 TEST_F(FusedBlocks, ManyWindowsAtOnceEqualOneAtATimeExactly) {
   // 31 windows of 10 tokens: 310 rows, more than one row block, a partial last tile.
   torch::Tensor x = torch::randn({31, kTokens, kWidth});
-  torch::Tensor together = run(x);
-  for (int64_t b = 0; b < x.size(0); ++b)
-    ASSERT_TRUE(torch::equal(together[b], run(x.narrow(0, b, 1))[0])) << "window " << b;
+  for (bool bf16 : variants()) {
+    torch::Tensor together = run(x, bf16);
+    for (int64_t b = 0; b < x.size(0); ++b)
+      ASSERT_TRUE(torch::equal(together[b], run(x.narrow(0, b, 1), bf16)[0]))
+          << (bf16 ? "bf16" : "float32") << ", window " << b;
+  }
 }
 
 }  // namespace

@@ -48,11 +48,12 @@ TEST_F(FastPath, DenoisersEqualThePlainOnesAtEveryStep) {
       sm::LatentDiffusionImpl& diffusion =
           lower ? *model_->diffusion_lower : *model_->diffusion_upper;
       const sm::FastPipeline::Denoiser& denoiser = lower ? fast.lower() : fast.upper();
-      // Where the CPU has the kernels they run the denoiser (and with bf16 its blocks).
+      // Where the CPU has the kernels they run the denoiser and its blocks, in bf16 or float32.
       if (sm::cpu_kernels::float32_available()) {
         ASSERT_TRUE(denoiser.packed);
-        EXPECT_EQ(denoiser.packed->blocks.empty(), !(bf16 && sm::cpu_kernels::available()));
-        EXPECT_EQ(denoiser.blocks.empty(), !denoiser.packed->blocks.empty());
+        EXPECT_TRUE(denoiser.blocks.empty());
+        EXPECT_EQ(denoiser.packed->blocks.empty(), !bf16);
+        EXPECT_EQ(denoiser.packed->blocks_f32.empty(), bf16);
       }
       torch::Tensor condition = diffusion.condition(sparse_);
       auto terms = denoiser.frame_terms(condition, lower ? upper : torch::Tensor());
