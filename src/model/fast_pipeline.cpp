@@ -39,6 +39,8 @@ torch::Tensor packed_linear(const torch::Tensor& x, const cpu_kernels::PackedLin
   torch::Tensor input = x.to(torch::kFloat).contiguous();
   std::vector<int64_t> shape = x.sizes().vec();
   shape.back() = w.out;
+  TORCH_CHECK(x.size(-1) == w.in && (!base.defined() || base.sizes().vec() == shape),
+              "packed_linear: input or base of the wrong shape");
   torch::Tensor y = base.defined() ? base.to(torch::kFloat).clone(at::MemoryFormat::Contiguous)
                                    : torch::empty(shape, input.options());
   cpu_kernels::linear_f32(input.data_ptr<float>(), input.numel() / w.in, w, y.data_ptr<float>(),
@@ -205,7 +207,49 @@ FastPipeline::Decoder rearrange_decoder(FullBodyDecoderImpl& d, const DecoderCon
   return out;
 }
 
+FastPipeline::Refiner rearrange_refiner(RefinerImpl& r) {
+  FastPipeline::Refiner out;
+  if (!r.linear->weight.device().is_cpu() || !cpu_kernels::float32_available()) return out;
+  const auto& gru = r.refine_net;
+  for (int64_t l = 0; l < gru->options.num_layers(); ++l) {
+    const std::string n = std::to_string(l);
+    auto parameter = [&](const std::string& name) { return gru->named_parameters()[name + n]; };
+    out.layers.push_back({pack_f32(parameter("weight_ih_l"), parameter("bias_ih_l")),
+                          pack_f32(parameter("weight_hh_l"), parameter("bias_hh_l"))});
+  }
+  out.linear = pack_f32(r.linear->weight, r.linear->bias);
+  out.active = true;
+  return out;
+}
+
 }  // namespace
+
+RefinerOutput FastPipeline::Refiner::forward(const torch::Tensor& x, const torch::Tensor& hidden,
+                                             RefinerImpl& module) const {
+  if (!active) return module.forward(x, hidden);
+  const int64_t B = x.size(0), T = x.size(1), H = layers.front().hidden.in;
+  torch::Tensor state = hidden.defined()
+                            ? hidden.to(torch::kFloat).clone(at::MemoryFormat::Contiguous)
+                            : torch::zeros({int64_t(layers.size()), B, H}, x.options());
+  torch::Tensor features = x;
+  for (size_t l = 0; l < layers.size(); ++l) {
+    // PyTorch's GRU: gates r, z, n; n = tanh(i_n + r (W_hn h + b_hn)); h' = (1 - z) n + z h.
+    torch::Tensor projected = packed_linear(features, layers[l].input);  // (B, T, 3H)
+    torch::Tensor h = state[int64_t(l)];
+    std::vector<torch::Tensor> outputs;
+    for (int64_t t = 0; t < T; ++t) {
+      std::vector<torch::Tensor> i = projected.select(1, t).chunk(3, -1);
+      std::vector<torch::Tensor> g = packed_linear(h, layers[l].hidden).chunk(3, -1);
+      torch::Tensor reset = at::sigmoid(i[0] + g[0]), update = at::sigmoid(i[1] + g[1]);
+      torch::Tensor candidate = at::tanh(i[2] + reset * g[2]);
+      h = candidate + update * (h - candidate);
+      outputs.push_back(h);
+    }
+    state[int64_t(l)].copy_(h);
+    features = at::stack(outputs, 1);
+  }
+  return {x + packed_linear(features, linear), state};
+}
 
 torch::Tensor FastPipeline::Decoder::forward(const torch::Tensor& upper, const torch::Tensor& lower,
                                              const torch::Tensor& sparse,
@@ -253,6 +297,7 @@ FastPipeline::FastPipeline(SageModelImpl& model, bool bf16)
   lower_ = rearrange(*model.diffusion_lower->denoiser_upper, c.diffusion,
                      model.diffusion_lower->scheduler(), c.vqvae.latent_dim, dtype);
   decoder_ = rearrange_decoder(*model.decoder, c.decoder);
+  refiner_ = rearrange_refiner(*model.refiner);
 }
 
 bool FastPipeline::matches(const SageModelImpl& model, bool bf16) const {

@@ -15,7 +15,7 @@
 //    update stay float32.
 //  - On CPUs with AVX-512 the blocks run as one fused kernel per denoiser pass, and the other
 //    linear layers of the denoisers and the decoder on a float32 kernel, all on weights packed
-//    once (model/cpu_kernels.h), instead of LibTorch operators. The refiner runs as it is.
+//    once (model/cpu_kernels.h), instead of LibTorch operators; so does the refiner's GRU.
 // The snapshot copies the weights: FastPipeline::matches tells whether the model's parameters
 // changed since (SageModelImpl rebuilds it then).
 #include <torch/torch.h>
@@ -107,6 +107,25 @@ class FastPipeline {
   };
   const Decoder& decoder() const { return decoder_; }
 
+  // The refiner with its GRU and output layer on the float32 kernel (CPUs with AVX-512;
+  // otherwise the module's forward runs), layer by layer: each layer's input projection for all
+  // frames at once, then the recurrence frame by frame. Equal to RefinerImpl::forward.
+  struct Refiner {
+    struct Layer {
+      cpu_kernels::PackedLinearF32 input, hidden;  // weight_ih, weight_hh with their biases
+    };
+    bool active = false;
+    std::vector<Layer> layers;
+    cpu_kernels::PackedLinearF32 linear;
+    RefinerOutput forward(const torch::Tensor& x, const torch::Tensor& hidden,
+                          RefinerImpl& module) const;
+  };
+  // x (B, T, 132), `hidden` (layers, B, H) or undefined for zeros. Call under InferenceMode.
+  RefinerOutput refine(const torch::Tensor& x, const torch::Tensor& hidden = {}) const {
+    return refiner_.forward(x, hidden, *model_->refiner);
+  }
+  const Refiner& refiner() const { return refiner_; }
+
   const Denoiser& upper() const { return upper_; }
   const Denoiser& lower() const { return lower_; }
 
@@ -120,6 +139,7 @@ class FastPipeline {
   std::vector<std::pair<const void*, int64_t>> stamp_;  // parameter storage and versions
   Denoiser upper_, lower_;
   Decoder decoder_;
+  Refiner refiner_;
 };
 
 }  // namespace sage::model

@@ -133,7 +133,9 @@ torch::Tensor SageModelImpl::infer_sequence(const torch::Tensor& sparse,
   torch::Tensor frames = infer_unrefined(sparse, options);
   if (!options.refine) return frames;
   c10::InferenceMode guard;
-  return refiner(frames.to(device()).unsqueeze(0)).refined.squeeze(0).to(sparse.device());
+  torch::Tensor x = frames.to(device()).unsqueeze(0);
+  RefinerOutput refined = options.fast ? fast_pipeline(options.bf16).refine(x) : refiner(x);
+  return refined.refined.squeeze(0).to(sparse.device());
 }
 
 SageStream::SageStream(SageModel model, InferenceOptions options)
@@ -159,7 +161,10 @@ torch::Tensor SageStream::push(const torch::Tensor& frame) {
   ++state_.frames;
   torch::Tensor last = last_frames(model_->predict_windows(state_.window.unsqueeze(0), options_));
   if (!options_.refine) return last.reshape({config.motion_dim()}).to(frame.device());
-  RefinerOutput refined = model_->refiner(last.unsqueeze(0), state_.refiner_hidden);
+  torch::Tensor input = last.unsqueeze(0);
+  RefinerOutput refined = options_.fast
+                              ? model_->fast_pipeline(options_.bf16).refine(input, state_.refiner_hidden)
+                              : model_->refiner(input, state_.refiner_hidden);
   state_.refiner_hidden = refined.hidden;
   return refined.refined.reshape({config.motion_dim()}).to(frame.device());
 }

@@ -109,6 +109,10 @@ TEST_F(FastPath, SequencesAndStreamsEqualThePlainPath) {
   options.generator = sm::make_generator(4);  // the same initial latents
   torch::Tensor fast = model_->infer_sequence(sequence, options);
   EXPECT_LT(max_abs_diff(fast, plain), kFp32Tolerance);
+  {
+    c10::InferenceMode guard;
+    EXPECT_EQ(model_->fast_pipeline(false).refiner().active, sm::cpu_kernels::float32_available());
+  }
 
   options.generator = sm::make_generator(4);
   sm::SageStream fast_stream(model_, options);
