@@ -204,7 +204,7 @@ void print_stage_breakdown(sm::SageModel& model, const torch::Tensor& stream_inp
     sm::WindowPrediction p = fast.predict_windows(windows[t].unsqueeze(0), start, start,
                                                   c10::nullopt, &frame);
     auto clock = Clock::now();
-    sm::RefinerOutput r = model->refiner(p.motion.select(1, -1).unsqueeze(0), hidden);
+    sm::RefinerOutput r = fast.refine(p.motion.select(1, -1).unsqueeze(0), hidden);
     hidden = r.hidden;
     if (!measured) continue;
     refiner += seconds_since(clock);
