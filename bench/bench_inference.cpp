@@ -198,7 +198,6 @@ void print_stage_breakdown(sm::SageModel& model, const torch::Tensor& stream_inp
   torch::Tensor hidden;
   for (int64_t t = 0; t < windows.size(0); ++t) {
     const bool measured = t >= sizes.warmup;
-
     torch::Tensor start = model->initial_latent(1, 0.01);
     sm::StageSeconds frame;
     sm::WindowPrediction p = fast.predict_windows(windows[t].unsqueeze(0), start, start,
@@ -328,8 +327,8 @@ Settings parse_args(int argc, char** argv) {
       for (std::string p; std::getline(items, p, ',');) list.push_back(p);
     } else {
       sage::fail("bench_inference", "unknown argument '" + a +
-                                   "' (expected --quick, --presets a,b, --paths a,b, --threads N, --python "
-                                   "PATH, --no-python)");
+                                   "' (expected --quick, --presets a,b, --paths a,b, --threads N, "
+                                   "--python PATH, --no-python)");
     }
   }
   return s;

@@ -356,7 +356,7 @@ void run_stack(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t h
 
 }  // namespace
 
-bool available() { return __builtin_cpu_supports("avx512bf16"); }
+bool bf16_available() { return __builtin_cpu_supports("avx512bf16"); }
 bool float32_available() { return __builtin_cpu_supports("avx512f"); }
 
 void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y, bool accumulate,
@@ -374,7 +374,7 @@ void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y
 }
 
 bool supports(int64_t width, int64_t heads, int64_t hidden, bool bf16) {
-  return (bf16 ? available() : float32_available()) && heads > 0 && width % kPanel == 0 &&
+  return (bf16 ? bf16_available() : float32_available()) && heads > 0 && width % kPanel == 0 &&
          hidden % kPanel == 0 && width % heads == 0 && (width / heads) % 16 == 0;
 }
 
@@ -390,7 +390,7 @@ void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t 
 
 #else  // no kernel in this build: the LibTorch path runs instead
 
-bool available() { return false; }
+bool bf16_available() { return false; }
 bool float32_available() { return false; }
 bool supports(int64_t, int64_t, int64_t, bool) { return false; }
 void linear_f32(const float*, int64_t, const PackedLinearF32&, float*, bool, int) {

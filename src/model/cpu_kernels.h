@@ -22,7 +22,7 @@
 namespace sage::model::cpu_kernels {
 
 // True when this build has the kernels and the CPU has AVX512-BF16.
-bool available();
+bool bf16_available();
 
 // A linear layer's weight (out, in) in bf16 (round to nearest even), in panels of 32 output
 // columns, each (in/2, 32, 2): the operand layout of the bf16 pair dot product.

@@ -26,11 +26,20 @@ torch::Tensor linear_as(const torch::Tensor& x, const torch::Tensor& w, const to
   return at::linear(x.to(w.scalar_type()), w, b).to(torch::kFloat);
 }
 
-cpu_kernels::PackedLinearF32 pack_f32(const torch::Tensor& weight, const torch::Tensor& bias = {}) {
+// A linear layer's weight (out, in) and bias (may be undefined) packed by `pack`, which takes
+// CPU float32 pointers as cpu_kernels::pack_linear*.
+template <typename Pack>
+auto pack_with(Pack pack, const torch::Tensor& weight, const torch::Tensor& bias) {
   torch::Tensor w = weight.detach().to(torch::kCPU, torch::kFloat).contiguous();
   torch::Tensor b = bias.defined() ? bias.detach().to(torch::kCPU, torch::kFloat).contiguous() : bias;
-  return cpu_kernels::pack_linear_f32(w.data_ptr<float>(), b.defined() ? b.data_ptr<float>() : nullptr,
-                                      w.size(0), w.size(1));
+  return pack(w.data_ptr<float>(), b.defined() ? b.data_ptr<float>() : nullptr, w.size(0),
+              w.size(1));
+}
+cpu_kernels::PackedLinearF32 pack_f32(const torch::Tensor& weight, const torch::Tensor& bias = {}) {
+  return pack_with(cpu_kernels::pack_linear_f32, weight, bias);
+}
+cpu_kernels::PackedLinear pack_bf16(const torch::Tensor& weight, const torch::Tensor& bias) {
+  return pack_with(cpu_kernels::pack_linear, weight, bias);
 }
 
 // x (..., in) W^T + b by the float32 kernel, added to `base` (same shape as the result) if given.
@@ -122,13 +131,9 @@ FastPipeline::Denoiser rearrange(DenoiserImpl& d, const DiffusionConfig& config,
       };
       const auto &proj = block.attn->proj, &fc1 = block.mlp->fc1, &fc2 = block.mlp->fc2;
       if (dtype == torch::kBFloat16) {
-        auto pack = [](const torch::Tensor& w, const torch::Tensor& b) {
-          torch::Tensor wc = snapshot(w).to(torch::kCPU), bc = snapshot(b).to(torch::kCPU);
-          return cpu_kernels::pack_linear(wc.data_ptr<float>(), bc.data_ptr<float>(), wc.size(0),
-                                          wc.size(1));
-        };
-        cpu_kernels::Block k{pack(qkv_w, qkv_b), pack(proj->weight, proj->bias),
-                             pack(fc1->weight, fc1->bias), pack(fc2->weight, fc2->bias), {}};
+        cpu_kernels::Block k{pack_bf16(qkv_w, qkv_b), pack_bf16(proj->weight, proj->bias),
+                             pack_bf16(fc1->weight, fc1->bias), pack_bf16(fc2->weight, fc2->bias),
+                             {}};
         modulation(k);
         packed->blocks.push_back(std::move(k));
       } else {
@@ -329,14 +334,11 @@ torch::Tensor FastPipeline::Denoiser::forward(const torch::Tensor& noisy, size_t
   torch::Tensor x = packed ? packed_linear(latent, packed->down_latent, terms.condition)
                            : terms.condition + at::linear(latent, down_latent_w);
   const int64_t B = x.size(0), T = x.size(1), hd = width / heads;
-  if (packed) {
-    x = x.contiguous();  // a fresh result: updated in place
-    if (!packed->blocks.empty())
-      cpu_kernels::run_blocks(x.data_ptr<float>(), B, T, width, heads, packed->blocks, step,
-                              at::get_num_threads());
-    if (!packed->blocks_f32.empty())
-      cpu_kernels::run_blocks(x.data_ptr<float>(), B, T, width, heads, packed->blocks_f32, step,
-                              at::get_num_threads());
+  if (packed) {  // x is a fresh contiguous result of packed_linear: updated in place
+    cpu_kernels::run_blocks(x.data_ptr<float>(), B, T, width, heads, packed->blocks, step,
+                            at::get_num_threads());
+    cpu_kernels::run_blocks(x.data_ptr<float>(), B, T, width, heads, packed->blocks_f32, step,
+                            at::get_num_threads());
   }
   for (const Block& b : blocks) {
     torch::Tensor h = at::layer_norm(x, {width}, b.scale1[step], b.shift1[step], 1e-6);

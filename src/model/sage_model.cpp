@@ -85,13 +85,22 @@ WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
   return out;
 }
 
+bool SageModelImpl::runs_fast(const InferenceOptions& options) const {
+  return options.fast && !is_training() && !torch::GradMode::is_enabled();
+}
+
+RefinerOutput SageModelImpl::refine(const torch::Tensor& x, const torch::Tensor& hidden,
+                                    const InferenceOptions& options) {
+  return runs_fast(options) ? fast_pipeline(options.bf16).refine(x, hidden) : refiner(x, hidden);
+}
+
 WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
                                                 const InferenceOptions& options) {
   const double sigma = options.init_noise_sigma.value_or(config_.diffusion.init_noise_sigma);
   const int64_t batch = windows.size(0);
   torch::Tensor upper_start = initial_latent(batch, sigma, options.generator);
   torch::Tensor lower_start = initial_latent(batch, sigma, options.generator);
-  if (options.fast && !is_training() && !torch::GradMode::is_enabled())
+  if (runs_fast(options))
     return fast_pipeline(options.bf16)
         .predict_windows(window_batch(windows), upper_start, lower_start, options.generator);
   return predict_windows(windows, upper_start, lower_start, options.generator);
@@ -133,9 +142,9 @@ torch::Tensor SageModelImpl::infer_sequence(const torch::Tensor& sparse,
   torch::Tensor frames = infer_unrefined(sparse, options);
   if (!options.refine) return frames;
   c10::InferenceMode guard;
-  torch::Tensor x = frames.to(device()).unsqueeze(0);
-  RefinerOutput refined = options.fast ? fast_pipeline(options.bf16).refine(x) : refiner(x);
-  return refined.refined.squeeze(0).to(sparse.device());
+  return refine(frames.to(device()).unsqueeze(0), {}, options)
+      .refined.squeeze(0)
+      .to(sparse.device());
 }
 
 SageStream::SageStream(SageModel model, InferenceOptions options)
@@ -161,10 +170,7 @@ torch::Tensor SageStream::push(const torch::Tensor& frame) {
   ++state_.frames;
   torch::Tensor last = last_frames(model_->predict_windows(state_.window.unsqueeze(0), options_));
   if (!options_.refine) return last.reshape({config.motion_dim()}).to(frame.device());
-  torch::Tensor input = last.unsqueeze(0);
-  RefinerOutput refined = options_.fast
-                              ? model_->fast_pipeline(options_.bf16).refine(input, state_.refiner_hidden)
-                              : model_->refiner(input, state_.refiner_hidden);
+  RefinerOutput refined = model_->refine(last.unsqueeze(0), state_.refiner_hidden, options_);
   state_.refiner_hidden = refined.hidden;
   return refined.refined.reshape({config.motion_dim()}).to(frame.device());
 }

@@ -69,6 +69,10 @@ class SageModelImpl : public torch::nn::Module {
   // The fast path's snapshot of the current weights (rebuilt when they changed); `bf16` is
   // honoured only where bf16_matmul_supported.
   FastPipeline& fast_pipeline(bool bf16);
+  // The refiner over x (B, T, 132) from `hidden` (undefined: zeros), on the fast path when
+  // `options` choose it and inference allows it, as predict_windows.
+  RefinerOutput refine(const torch::Tensor& x, const torch::Tensor& hidden,
+                       const InferenceOptions& options);
 
   Vqvae vqvae_upper{nullptr}, vqvae_lower{nullptr};
   LatentDiffusion diffusion_upper{nullptr}, diffusion_lower{nullptr};
@@ -78,6 +82,7 @@ class SageModelImpl : public torch::nn::Module {
  private:
   torch::Tensor joint_major(const torch::Tensor& sparse, int64_t frame_dims) const;
   torch::Tensor window_batch(const torch::Tensor& windows) const;  // checked, joint-major
+  bool runs_fast(const InferenceOptions& options) const;  // fast path chosen and allowed
   ModelConfig config_;
   std::shared_ptr<FastPipeline> fast_;
 };

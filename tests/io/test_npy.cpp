@@ -17,7 +17,6 @@ namespace {
 
 std::string error_of(const std::function<void()>& fn) { return sage::test::message_of<sage::Error>(fn); }
 
-
 const std::vector<at::ScalarType> kTypes = {at::kHalf, at::kFloat, at::kDouble, at::kChar, at::kShort,
                                             at::kInt,  at::kLong,  at::kByte,   at::kBool};
 const std::vector<std::vector<int64_t>> kShapes = {{}, {0}, {5}, {2, 3}, {2, 0, 3}, {2, 3, 4}};
