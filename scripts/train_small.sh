@@ -1,21 +1,26 @@
 #!/usr/bin/env bash
-# Reproduces models/sage-small.sage: prepares the Bandai-Namco BVH files with whole styles held
-# out (one style for validation, one for test), then trains every stage of the sage-small preset.
-#   scripts/train_small.sh [DATA_DIR] [WORK_DIR]   (defaults: ../shared/data/bandai-namco-2, work/)
+# Reproduces models/sage-small.sage: prepares the Bandai-Namco BVH files (and the CMU take) with
+# whole motion kinds and whole styles held out, then trains every stage of the sage-small preset.
+#   scripts/train_small.sh [DATA_DIR] [WORK_DIR]   (defaults: ../shared/data, work/)
+# Splits (first matching rule wins):
+#   content     every wave-* take, all styles: motion kinds never seen in training
+#   validation  the "elderly" style of the other kinds: a style never seen in training
+#   test        the "exhausted" style of the other kinds
+#   train       the rest (5 styles x 7 kinds, and the CMU take)
 # Resumable: run it again after an interruption and it continues where it stopped.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-DATA=${1:-../shared/data/bandai-namco-2}
+DATA=${1:-../shared/data}
 WORK=${2:-work}
 SAGE=./build/sage
 
 ./scripts/build.sh --target sage >/dev/null
-# Style = the part of `dataset-2_{content}_{style}_{id}.bvh.gz` before the take id.
-"$SAGE" prepare bvh --in "$DATA" --out "$WORK/bandai" \
-  --group-regex '_([a-z]+)_[0-9]+[.]' --val-fraction 0.143 --test-fraction 0.143 --seed 0
+"$SAGE" prepare bvh --in "$DATA/bandai-namco-2" "$DATA/cmu" --out "$WORK/bandai" \
+  --val-fraction 0 --test-fraction 0 \
+  --split content=_wave- --split validation=_elderly_ --split test=_exhausted_
 
 resume=()
 [ -f "$WORK/run-small/config.json" ] && resume=(--resume)
 "$SAGE" train all --config sage-small --data "$WORK/bandai" --run "$WORK/run-small" "${resume[@]}" \
-  --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0); see models/LICENSE"
+  --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
 echo "model: $WORK/run-small/model.sage"

@@ -57,6 +57,7 @@ typedef struct sage_options {
   float max_gap_seconds;    /* default 0.5 */
   const char* skeleton_path;/* NULL: the model's */
   int32_t inference_path;   /* sage_path: 0 fast with bf16 products (default), 1 fast float32, 2 plain */
+  int32_t use_ik;           /* 1 (default): hands and head locked to the tracked poses; 0: as predicted */
 } sage_options;
 
 typedef struct sage_body {

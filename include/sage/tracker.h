@@ -37,6 +37,9 @@ struct TrackerOptions {
   std::string skeleton_path;        // optional npz skeleton overriding the model's
   bool fast = true;                 // the fast inference path (false: the networks' own forward)
   bool bf16 = true;                 // fast path: bf16 matrix products where the CPU has them
+  // Tracked-point lock (IK): the body's head and wrists put on the pushed poses (arms by
+  // two-bone IK in the network's elbow plane, head and wrist rotations as tracked).
+  bool ik = true;
 };
 
 struct BodyPose {

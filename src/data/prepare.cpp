@@ -95,6 +95,10 @@ using Converter = std::function<Converted(const std::string& source)>;
 void validate_split_options(const SplitOptions& o) {
   if (o.val_fraction < 0 || o.test_fraction < 0 || o.val_fraction + o.test_fraction > 1)
     fail("--val-fraction/--test-fraction", "fractions must be >= 0 and sum to at most 1");
+  for (const auto& [split, regex] : o.rules)
+    if (split.empty() || split.find_first_of("/\\ ") != std::string::npos || regex.empty())
+      fail("--split " + split + "=" + regex,
+           "expected NAME=REGEX with a split name (no slashes or spaces) and a regex");
 }
 
 // Fills in the split of every job that converts: protocol presets first (validation drawn from
@@ -191,7 +195,7 @@ void write_manifest(const PrepareReport& report, const std::string& kind,
       {"options", fingerprint},
       {"split_options",
        {{"val_fraction", s.val_fraction}, {"test_fraction", s.test_fraction}, {"seed", s.seed},
-        {"group_regex", s.group_regex}, {"holdout_regex", s.holdout_regex}}},
+        {"group_regex", s.group_regex}, {"rules", s.rules}}},
       {"totals",
        {{"sequences", report.sequences}, {"frames", report.frames}, {"skipped", report.skipped},
         {"splits", splits}, {"max_fk_error_m", report.max_fk_error}}},
@@ -366,18 +370,21 @@ std::vector<Job> amass_jobs(const AmassOptions& options, int64_t& excluded) {
 std::vector<std::string> assign_splits(const std::vector<std::string>& keys,
                                        const SplitOptions& options) {
   validate_split_options(options);
-  std::optional<std::regex> group, holdout;
+  std::optional<std::regex> group;
   if (!options.group_regex.empty()) group = compile_regex(options.group_regex, "--group-regex");
-  if (!options.holdout_regex.empty())
-    holdout = compile_regex(options.holdout_regex, "--holdout-regex");
+  std::vector<std::pair<std::string, std::regex>> rules;
+  for (const auto& [split, regex] : options.rules)
+    rules.emplace_back(split, compile_regex(regex, "--split " + split + "=" + regex));
 
   std::vector<std::string> splits(keys.size()), group_of(keys.size());
   std::set<std::string> group_set;
   for (size_t i = 0; i < keys.size(); ++i) {
-    if (holdout && std::regex_search(keys[i], *holdout)) {
-      splits[i] = "validation";
-      continue;
-    }
+    for (const auto& [split, regex] : rules)
+      if (std::regex_search(keys[i], regex)) {
+        splits[i] = split;
+        break;
+      }
+    if (!splits[i].empty()) continue;
     group_of[i] = keys[i];
     std::smatch m;
     if (group && std::regex_search(keys[i], m, *group))

@@ -17,8 +17,10 @@ struct SplitOptions {
   uint64_t seed = 0;
   // Files whose first capture group (or whole match) is equal land in the same split.
   std::string group_regex;
-  // Files matching this go to validation whatever the fractions say (e.g. one whole style).
-  std::string holdout_regex;
+  // Named splits by regex, before the fractions: a file matching rules[k].second goes to split
+  // rules[k].first (the first matching rule wins), e.g. {"validation", "_elderly_"} for one whole
+  // style or {"content", "raise-up-"} for whole motion kinds.
+  std::vector<std::pair<std::string, std::string>> rules;
 };
 
 // One split name ("train", "validation", "test") per key (relative path). Groups are ordered by

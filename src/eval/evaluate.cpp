@@ -10,6 +10,7 @@
 
 #include "core/files.h"
 #include "core/progress.h"
+#include "eval/export.h"
 #include "geometry/rotation.h"
 #include "sage/error.h"
 
@@ -156,7 +157,9 @@ EvalReport evaluate_dataset(const std::string& data_dir, const Predictor& predic
       prediction = prediction.to(at::kCPU);  // waits for the device, so the timing is honest
     }
     result.predict_seconds = seconds_since(start);
-    result.metrics = evaluate_sequence(sequence, prediction_to_rotations(prediction, T, path), path);
+    at::Tensor rotations = prediction_to_rotations(prediction, T, path);
+    if (options.ik) rotations = lock_to_sparse(sequence.skeleton, rotations, sequence.sparse);
+    result.metrics = evaluate_sequence(sequence, rotations, path);
     report.frames += T;
     report.predict_seconds += result.predict_seconds;
     report.sequences.push_back(std::move(result));

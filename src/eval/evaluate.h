@@ -59,6 +59,9 @@ struct EvalOptions {
   std::string split = "test";  // sequences of this manifest split; none there: all sequences
   bool progress = true;
   int64_t max_sequences = 0;   // 0: all (a quick look at a large set)
+  // The tracked-point lock (geometry/ik.h) on each prediction before the metrics, towards the
+  // sequence's own sparse input on its own skeleton. Off: the published protocol.
+  bool ik = false;
 };
 
 // Sequences of DIR: from DIR/manifest.json (entries with "path" and "split"), else every .npz

@@ -46,12 +46,39 @@ PlacedMotion place_motion(const at::Tensor& rotation_6d, const at::Tensor& head_
     fail("place_motion", "expected rotations of shape (T," + std::to_string(J * 6) + "), got " +
                              (rotation_6d.defined() ? c10::str(rotation_6d.sizes()) : "none"));
   const int64_t T = rotation_6d.size(0);
+  return place_rotations(geo::sixd_to_matrix(rotation_6d.to(at::kCPU, at::kDouble).view({T, J, 6})),
+                         head_positions, skeleton);
+}
+
+PlacedMotion place_rotations(const at::Tensor& local_rotations, const at::Tensor& head_positions,
+                             const geo::Skeleton& skeleton) {
   PlacedMotion m;
-  m.local_rotations = geo::sixd_to_matrix(rotation_6d.to(at::kCPU, at::kDouble).view({T, J, 6}));
+  m.local_rotations = local_rotations.to(at::kCPU, at::kDouble);
   m.positions = place_by_head(skeleton, m.local_rotations, head_positions.to(at::kCPU));
   // Root at trans + offsets[0] (SMPL convention), as AMASS and the prepared sequences store it.
   m.trans = m.positions.select(1, 0) - skeleton.offsets.to(at::kDouble)[0];
   return m;
+}
+
+at::Tensor lock_to_sparse(const geo::Skeleton& skeleton, const at::Tensor& rotations,
+                          const at::Tensor& sparse, const geo::IkOptions& options) {
+  const int64_t J = geo::smpl::kNumJoints;
+  const bool sixd = rotations.defined() && rotations.dim() == 2 && rotations.size(1) == J * 6;
+  if (!sixd && !(rotations.defined() && rotations.dim() == 4))
+    fail("tracked-point lock", "expected rotations (T,132) 6D or (T,22,3,3), got " +
+                                   (rotations.defined() ? c10::str(rotations.sizes()) : "none"));
+  const int64_t T = rotations.size(0);
+  if (!sparse.defined() || sparse.dim() != 2 || sparse.size(0) != T ||
+      sparse.size(1) != data::kSparseFeatures)
+    fail("tracked-point lock", "expected a sparse input (" + std::to_string(T) + ",54), got " +
+                                   (sparse.defined() ? c10::str(sparse.sizes()) : "none"));
+  auto joints = data::sparse_to_joint_major(sparse.to(at::kCPU, at::kDouble));  // (T,3,18)
+  auto local = sixd ? geo::sixd_to_matrix(rotations.to(at::kCPU, at::kDouble).view({T, J, 6}))
+                    : rotations;
+  auto locked = geo::lock_to_tracked_points(skeleton, local,
+                                            geo::sixd_to_matrix(joints.narrow(-1, 0, 6)),
+                                            joints.narrow(-1, 12, 3), options);
+  return sixd ? geo::matrix_to_6d(locked).reshape({T, J * 6}) : locked;
 }
 
 geo::Skeleton read_skeleton(const std::string& path) {
@@ -138,17 +165,21 @@ std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_js
   return skeleton;
 }
 
+std::optional<geo::Skeleton> prediction_skeleton(
+    const std::string& skeleton_path, const std::optional<geo::Skeleton>& model_skeleton) {
+  if (!skeleton_path.empty()) return read_skeleton(skeleton_path);
+  return model_skeleton;
+}
+
 void write_prediction(const std::string& path, const at::Tensor& rotation_6d,
-                      const at::Tensor& head_positions, const std::string& skeleton_path,
-                      double fps, const std::optional<geo::Skeleton>& model_skeleton) {
+                      const at::Tensor& head_positions,
+                      const std::optional<geo::Skeleton>& skeleton, double fps) {
   if (motion_format_for(path) == MotionFormat::Npy) {
     write_motion(path, rotation_6d, head_positions, geo::Skeleton(), fps);
     return;
   }
-  if (!skeleton_path.empty()) {
-    write_motion(path, rotation_6d, head_positions, read_skeleton(skeleton_path), fps);
-  } else if (model_skeleton) {
-    write_motion(path, rotation_6d, head_positions, *model_skeleton, fps);
+  if (skeleton) {
+    write_motion(path, rotation_6d, head_positions, *skeleton, fps);
   } else {
     fail(path, ".npz and .bvh outputs place the body on a skeleton and the model carries none: "
                "give --skeleton (a prepared sequence, an exported motion or an SMPL body model "

@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "geometry/ik.h"
 #include "geometry/skeleton.h"
 
 namespace sage::eval {
@@ -32,6 +33,15 @@ struct PlacedMotion {
 // (T,3) on `skeleton`.
 PlacedMotion place_motion(const at::Tensor& rotation_6d, const at::Tensor& head_positions,
                           const geo::Skeleton& skeleton);
+// The same from local rotation matrices (T,22,3,3).
+PlacedMotion place_rotations(const at::Tensor& local_rotations, const at::Tensor& head_positions,
+                             const geo::Skeleton& skeleton);
+
+// The tracked-point lock (geometry/ik.h) of predicted local rotations towards the head and
+// wrists observed in the sparse input (T,54) feature-major, on `skeleton`. Rotations (T,22,3,3)
+// give (T,22,3,3) float64; the model's (T,132) 6D give (T,132) 6D float64.
+at::Tensor lock_to_sparse(const geo::Skeleton& skeleton, const at::Tensor& rotations,
+                          const at::Tensor& sparse, const geo::IkOptions& options = {});
 
 // The skeleton to place a prediction on, from an npz with skeleton_parents and skeleton_offsets
 // (a prepared sequence, or a motion this module wrote) or an SMPL/SMPL-H body model npz (its
@@ -54,11 +64,16 @@ at::Tensor z_up_to_y_up();
 void write_motion(const std::string& path, const at::Tensor& rotation_6d,
                   const at::Tensor& head_positions, const geo::Skeleton& skeleton, double fps);
 
-// The same for `sage infer`: .npy needs no skeleton; .npz and .bvh read it from
-// `skeleton_path` (read_skeleton), else use `model_skeleton`, and fail clearly without either.
+// The body `sage infer` places a prediction on: `skeleton_path` (read_skeleton) when given,
+// else `model_skeleton`; unset when neither.
+std::optional<geo::Skeleton> prediction_skeleton(
+    const std::string& skeleton_path, const std::optional<geo::Skeleton>& model_skeleton);
+
+// The same as write_motion for `sage infer`: .npy needs no skeleton; .npz and .bvh fail clearly
+// without one.
 void write_prediction(const std::string& path, const at::Tensor& rotation_6d,
-                      const at::Tensor& head_positions, const std::string& skeleton_path,
-                      double fps, const std::optional<geo::Skeleton>& model_skeleton = {});
+                      const at::Tensor& head_positions,
+                      const std::optional<geo::Skeleton>& skeleton, double fps);
 
 // The input of `sage infer`: a sparse .npy (T,54) feature-major as is, or a tracker recording
 // (.csv/.json, docs/recording-format.md) read in `frame` ("" = the file's, else amass),

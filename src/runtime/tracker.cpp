@@ -4,6 +4,7 @@
 
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <cmath>
 #include <mutex>
 
@@ -11,6 +12,7 @@
 #include "data/features.h"
 #include "eval/export.h"
 #include "geometry/fk.h"
+#include "geometry/ik.h"
 #include "geometry/rotation.h"
 #include "io/model_file.h"
 #include "io/recording.h"
@@ -64,6 +66,7 @@ struct Tracker::Impl {
   model::SageModel model{nullptr};
   std::unique_ptr<model::SageStream> stream;
   geo::Skeleton skeleton;  // AMASS frame
+  geo::IkBody ik_body;     // the same body for the tracked-point lock
   io::TrackerFrame frame = io::TrackerFrame::Amass;
   TrackerOptions options;
   double frame_time = 1.0 / 60.0;
@@ -89,6 +92,21 @@ struct Tracker::Impl {
     next_tick = 0;
   }
 
+  // The tracked-point lock of one frame's local rotations (1,22,3,3) float64 towards the
+  // observed rotations (3,3,3) and positions (3,3), in place.
+  void lock(at::Tensor& local_rotations, const at::Tensor& rotations,
+            const at::Tensor& positions) const {
+    auto R = rotations.to(torch::kDouble).contiguous();
+    auto P = positions.to(torch::kDouble).contiguous();
+    geo::TrackedFrame targets;
+    geo::TrackedPoint* points[3] = {&targets.head, &targets.left_wrist, &targets.right_wrist};
+    for (int k = 0; k < 3; ++k) {
+      std::copy_n(R.data_ptr<double>() + k * 9, 9, points[k]->rotation.begin());
+      std::copy_n(P.data_ptr<double>() + k * 3, 3, points[k]->position.begin());
+    }
+    geo::lock_frame(ik_body, targets, reinterpret_cast<geo::Mat3*>(local_rotations.data_ptr<double>()));
+  }
+
   // Runs one model frame on observed joints (3,4) quaternions and (3,3) positions, AMASS frame.
   void step(double time, const at::Tensor& quats, const at::Tensor& positions) {
     at::Tensor rotations = geo::quaternion_to_matrix(quats);
@@ -101,8 +119,11 @@ struct Tracker::Impl {
     previous_positions = positions;
     at::Tensor motion = stream->push(features.squeeze(0).to(torch::kFloat)).to(torch::kCPU);
 
-    eval::PlacedMotion placed =
-        eval::place_motion(motion.unsqueeze(0), positions.select(0, 0).unsqueeze(0), skeleton);
+    at::Tensor local_rotations =
+        geo::sixd_to_matrix(motion.to(torch::kDouble).view({1, 22, 6})).contiguous();
+    if (options.ik) lock(local_rotations, rotations, positions);
+    eval::PlacedMotion placed = eval::place_rotations(
+        local_rotations, positions.select(0, 0).unsqueeze(0), skeleton);
     at::Tensor local = io::local_rotation_from_amass(placed.local_rotations.squeeze(0), frame);
     at::Tensor world = io::position_from_amass(placed.positions.squeeze(0), frame).contiguous();
     at::Tensor root_global = io::rotation_from_amass(placed.local_rotations.select(1, 0).squeeze(0), frame);
@@ -141,6 +162,7 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
   s.model = model::sage_model_from_file(file, device, model_path);
   s.skeleton = model_skeleton(file, model_path, options.skeleton_path);
   s.skeleton.offsets = s.skeleton.offsets.to(torch::kDouble);
+  if (options.ik) s.ik_body = geo::ik_body(s.skeleton, model_path.c_str());
   model::InferenceOptions inference;
   inference.init_noise_sigma = options.init_noise_sigma;
   inference.refine = options.refiner;

@@ -82,6 +82,11 @@ struct StageSpec {
       step;
   // Validation losses and metrics after an epoch (the model is left in any mode).
   std::function<Values(int64_t epoch)> validate;
+  // Where set, the stage ships its best weights instead of its last: the loop validates the
+  // starting weights too (as epoch 0), scores every epoch's record against that start (lower
+  // is better; the largest double: not acceptable), keeps the best weights in RUN/<stage>/best.sage and
+  // writes them as the stage's weights.
+  std::function<double(const nlohmann::json& record, const nlohmann::json& start)> score;
 };
 
 StageSpec make_stage(RunContext& run, Stage stage);

@@ -1,5 +1,7 @@
 // The six SAGE training stages (SAGE.md sections 3-6) as StageSpecs for the generic loop.
+#include <cstdio>
 #include <filesystem>
+#include <limits>
 #include <optional>
 #include <sstream>
 
@@ -72,13 +74,37 @@ void over_validation_windows(RunContext& run, Fn fn) {
   for (int64_t begin = 0; begin < n; begin += step) fn(begin, std::min(step, n - begin));
 }
 
+// A fingerprint of the frozen networks before the refiner (every tensor but the refiner's):
+// cached refiner inputs are reused only when the same weights made them.
+std::string pipeline_fingerprint(model::SageModelImpl& model) {
+  torch::NoGradGuard no_grad;
+  double sum = 0, abs_sum = 0;
+  int64_t count = 0;
+  auto add = [&](const std::string& name, const torch::Tensor& t) {
+    if (name.rfind("refiner.", 0) == 0) return;
+    auto d = t.detach().to(torch::kCPU, torch::kDouble);
+    sum += d.sum().item<double>();
+    abs_sum += d.abs().sum().item<double>();
+    count += d.numel();
+  };
+  for (const auto& p : model.named_parameters()) add(p.key(), p.value());
+  for (const auto& b : model.named_buffers()) add(b.key(), b.value());
+  char text[96];
+  std::snprintf(text, sizeof text, "%lld %.17g %.17g", static_cast<long long>(count), sum, abs_sum);
+  return text;
+}
+
 // The pipeline's per-frame outputs before the refiner (infer_unrefined) for every sequence of
-// `set`, aligned with its rows. Written to `cache`, and read back from there when `reuse` (a
-// resumed stage trains on the very same inputs).
+// `set`, aligned with its rows. Written to `cache` (with the pipeline's fingerprint beside it),
+// and read back from there when `reuse` and the fingerprint matches (a resumed stage trains on
+// the very same inputs; retrained networks make new ones).
 torch::Tensor pipeline_outputs(RunContext& run, const MotionSet& set, const std::string& cache,
                                bool reuse, const std::string& label) {
   std::error_code ec;
-  if (reuse && fs::is_regular_file(cache, ec)) {
+  const std::string key_path = cache + ".key";
+  const std::string key = pipeline_fingerprint(*run.model());
+  if (reuse && fs::is_regular_file(cache, ec) && fs::is_regular_file(key_path, ec) &&
+      read_file(key_path) == key) {
     torch::Tensor cached;
     std::istringstream in(read_file(cache));
     torch::load(cached, in);
@@ -101,6 +127,7 @@ torch::Tensor pipeline_outputs(RunContext& run, const MotionSet& set, const std:
   std::ostringstream out;
   torch::save(all.cpu(), out);
   write_file_atomic(cache, out.str());
+  write_file_atomic(key_path, key);
   return all;
 }
 
@@ -358,6 +385,9 @@ StageSpec decoder_stage(RunContext& run) {
   return spec;
 }
 
+// How much MPJPE (cm) the refiner may add for its smoothing.
+constexpr double kRefinerMpjpeBudget = 0.1;
+
 StageSpec refiner_stage(RunContext& run) {
   StageSpec spec;
   spec.stage = Stage::Refiner;
@@ -439,6 +469,16 @@ StageSpec refiner_stage(RunContext& run) {
     means.add_to(out, "val_");
     for (const auto& v : metrics_of(run, refine)) out.push_back(v);
     return out;
+  };
+  // The refiner ships only where it helps: smoother motion (lower MPJVE) at no more than
+  // kRefinerMpjpeBudget cm of MPJPE above the unrefined pipeline (its identity start, epoch 0).
+  spec.score = [](const nlohmann::json& record, const nlohmann::json& start) {
+    constexpr double kRejected = std::numeric_limits<double>::max();
+    if (!record.contains("mpjpe") || !record.contains("mpjve") || !start.contains("mpjpe"))
+      return kRejected;
+    if (record["mpjpe"].get<double>() > start["mpjpe"].get<double>() + kRefinerMpjpeBudget)
+      return kRejected;
+    return record["mpjve"].get<double>();
   };
   return spec;
 }

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <limits>
 #include <map>
 #include <sstream>
 
@@ -65,6 +66,26 @@ namespace {
 
 constexpr const char* kCheckpoint = "checkpoint.pt";
 constexpr const char* kWeights = "weights.sage";
+constexpr const char* kBestWeights = "best.sage";
+
+// Loads the tensors "<module>.<key>" of a weights file into `modules` (those the file holds);
+// fails on a tensor of no module among them.
+void load_module_weights(const std::string& path, const NamedModules& modules) {
+  io::ModelFile file = io::load_model_file(path);
+  std::map<std::string, model::NamedTensors> by_module;
+  for (auto& [name, tensor] : file.tensors) {
+    const auto dot = name.find('.');
+    if (dot == std::string::npos) fail(path, "tensor '" + name + "' names no module");
+    by_module[name.substr(0, dot)].emplace_back(name.substr(dot + 1), tensor);
+  }
+  for (const auto& [name, module] : modules) {
+    auto it = by_module.find(name);
+    if (it == by_module.end()) continue;
+    model::load_state_dict(*module, it->second, path + " (" + name + ")");
+    by_module.erase(it);
+  }
+  if (!by_module.empty()) fail(path, "unknown module '" + by_module.begin()->first + "'");
+}
 
 json load_run_document(const RunOptions& options, const std::string& config_path) {
   std::error_code ec;
@@ -169,20 +190,10 @@ void RunContext::load_stage_weights(Stage stage) {
   if (!stage_finished(stage))
     fail(path, "missing: train the " + stage_name(stage) + " stage first (" +
                    stage_command(stage) + " --run " + options_.run_dir + ")");
-  io::ModelFile file = io::load_model_file(path);
-  std::map<std::string, model::NamedTensors> by_module;
-  for (auto& [name, tensor] : file.tensors) {
-    const auto dot = name.find('.');
-    if (dot == std::string::npos) fail(path, "tensor '" + name + "' names no module");
-    by_module[name.substr(0, dot)].emplace_back(name.substr(dot + 1), tensor);
-  }
-  for (const auto& child : model_->named_children()) {
-    auto it = by_module.find(child.key());
-    if (it == by_module.end()) continue;
-    model::load_state_dict(*child.value(), it->second, path + " (" + child.key() + ")");
-    by_module.erase(it);
-  }
-  if (!by_module.empty()) fail(path, "unknown module '" + by_module.begin()->first + "'");
+  NamedModules modules;
+  for (const auto& child : model_->named_children())
+    modules.emplace_back(child.key(), child.value().get());
+  load_module_weights(path, modules);
 }
 
 ObservedJoints RunContext::observed() const {
@@ -288,14 +299,24 @@ void set_learning_rate(torch::optim::Optimizer& optimizer, double lr) {
     static_cast<torch::optim::AdamWOptions&>(group.options()).lr(lr);
 }
 
+// The record with the lowest "score" (the first of equals), null when none has one.
+const json* best_record(const json& history) {
+  const json* best = nullptr;
+  for (const auto& r : history)
+    if (r.contains("score") && (!best || r["score"].get<double>() < (*best)["score"].get<double>()))
+      best = &r;
+  return best;
+}
+
+// `shipped`: the history record of the weights written (the last epoch, or the selected one).
 void save_weights(RunContext& run, const StageSpec& spec, const std::string& path,
-                  const json& history) {
+                  const json& shipped) {
   io::ModelFile file;
   file.config_json = run.document().dump();
   file.meta_json = json{{"stage", stage_name(spec.stage)},
                         {"epochs", spec.epochs},
                         {"training_data", run.options().data_dir},
-                        {"last_epoch", history.empty() ? json() : history.back()}}
+                        {"last_epoch", shipped}}
                        .dump();
   for (const auto& [prefix, module] : spec.saved)
     for (const auto& [key, tensor] : model::named_state(*module))
@@ -340,7 +361,9 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
     history = info.at("history");
     if (epoch >= spec.epochs && fs::is_regular_file(weights, ec)) {
       result.already_done = true;
-      if (!history.empty()) result.last_epoch = history.back();
+      const json* best = spec.score ? best_record(history) : nullptr;
+      if (best) result.last_epoch = *best;
+      else if (!history.empty()) result.last_epoch = history.back();
       if (!options.quiet) std::fprintf(stderr, "%s: already trained (%s)\n", name.c_str(), weights.c_str());
       return result;
     }
@@ -358,6 +381,21 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
                     {{"stage", name}, {"epoch", at_epoch}, {"step", at_step}, {"phase", phase},
                      {"sampler", epoch_start}, {"sums", sums_json}, {"history", history}});
   };
+
+  // Best-epoch selection: the starting weights are the first candidate.
+  const std::string best_weights = (fs::path(dir) / kBestWeights).string();
+  if (spec.score && history.empty()) {
+    json start = {{"epoch", 0}, {"phase", phase}, {"lr", 0.0}, {"steps", 0}};
+    {
+      torch::NoGradGuard no_grad;
+      for (const auto& [key, value] : spec.validate(-1)) start[key] = value;
+    }
+    start["score"] = spec.score(start, start);
+    history.push_back(start);
+    save_weights(run, spec, best_weights, start);
+    if (!options.quiet)
+      std::fprintf(stderr, "%s before training: %s\n", name.c_str(), start.dump().c_str());
+  }
 
   int64_t steps_this_call = 0;
   for (; epoch < spec.epochs; ++epoch) {
@@ -411,6 +449,12 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
       for (const auto& [key, value] : spec.validate(epoch)) record[key] = value;
     }
     record["seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - epoch_started).count();
+    if (spec.score) {
+      const json* best = best_record(history);
+      record["score"] = spec.score(record, history.front());
+      if (!best || record["score"].get<double>() < (*best)["score"].get<double>())
+        save_weights(run, spec, best_weights, record);
+    }
     history.push_back(record);
     sums.clear();
     write_logs(dir, history);
@@ -425,8 +469,20 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
       break;
     }
   }
-  if (!result.interrupted) save_weights(run, spec, weights, history);
-  if (!history.empty()) result.last_epoch = history.back();
+  json shipped = history.empty() ? json() : history.back();
+  if (!result.interrupted) {
+    if (const json* best = spec.score ? best_record(history) : nullptr) {
+      // The best candidate's weights become the stage's (the starting weights when no epoch
+      // beat them).
+      shipped = *best;
+      load_module_weights(best_weights, spec.saved);
+      if (!options.quiet)
+        std::fprintf(stderr, "%s: shipping the weights of epoch %lld (score %g)\n", name.c_str(),
+                     (long long)shipped["epoch"].get<int64_t>(), shipped["score"].get<double>());
+    }
+    save_weights(run, spec, weights, shipped);
+  }
+  result.last_epoch = shipped;
   result.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
   return result;
 }

@@ -481,10 +481,21 @@ TEST(AssignSplits, FractionsGroupsHoldoutAndSeed) {
 
   o = {};
   o.val_fraction = o.test_fraction = 0;
-  o.holdout_regex = "_elderly_";
+  o.rules = {{"validation", "_elderly_"}};
   auto held = data::assign_splits(keys, o);
   for (size_t i = 0; i < keys.size(); ++i)
     EXPECT_EQ(held[i], i % 7 == 1 ? "validation" : "train") << keys[i];
+  // Named rules before the fractions, the first match winning: a whole content and a style.
+  o.rules = {{"content", "raise-up-"}, {"validation", "_elderly_"}};
+  std::vector<std::string> mixed;
+  for (int i = 0; i < 140; ++i)
+    mixed.push_back(std::string("dataset-2_") + (i % 2 ? "raise-up-both-hands_" : "walk_") +
+                    styles[i % 7] + "_" + std::to_string(i) + ".npz");
+  auto named = data::assign_splits(mixed, o);
+  for (size_t i = 0; i < mixed.size(); ++i)
+    EXPECT_EQ(named[i], i % 2 ? "content" : i % 7 == 1 ? "validation" : "train") << mixed[i];
+  o.rules = {{"bad/name", "x"}};
+  EXPECT_THROW(data::assign_splits(keys, o), Error);
   o.group_regex = "(";
   EXPECT_THROW(data::assign_splits(keys, o), Error);
 }

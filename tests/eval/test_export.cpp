@@ -134,12 +134,12 @@ TEST(Export, InferInputsFromRecordingsAndSparseFiles) {
 
   auto m = make_motion();
   try {
-    write_prediction(dir.file("out.bvh"), m.rotation_6d, m.head, "", 60);
+    write_prediction(dir.file("out.bvh"), m.rotation_6d, m.head, std::nullopt, 60);
     FAIL() << "expected an error";
   } catch (const sage::Error& e) {
     EXPECT_NE(std::string(e.what()).find("give --skeleton"), std::string::npos) << e.what();
   }
-  write_prediction(dir.file("out.npy"), m.rotation_6d, m.head, "", 60);
+  write_prediction(dir.file("out.npy"), m.rotation_6d, m.head, std::nullopt, 60);
   EXPECT_TRUE(std::filesystem::exists(dir.file("out.npy")));
 }
 

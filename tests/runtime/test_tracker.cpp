@@ -21,6 +21,7 @@
 #include "sage/sage.h"
 #include "sage/tracker.h"
 #include "test_util.h"
+#include "../eval/eval_fixtures.h"
 
 namespace {
 
@@ -87,8 +88,9 @@ double body_distance(const sage::BodyPose& a, const sage::BodyPose& b) {
   return worst;
 }
 
-// Joint positions the whole-sequence pipeline gives, placed as evaluation places them.
-at::Tensor whole_sequence_positions(const std::string& model_path, const Motion& m) {
+// Joint positions the whole-sequence pipeline gives, placed as evaluation places them; with
+// `ik`, locked to the tracked points as `sage infer` locks them.
+at::Tensor whole_sequence_positions(const std::string& model_path, const Motion& m, bool ik) {
   auto model = sage::model::load_sage_model(model_path, torch::kCPU);
   // The model file rounds the synthetic poses through float32 quaternions like the tracker does.
   at::Tensor R = sage::geo::quaternion_to_matrix(
@@ -103,6 +105,7 @@ at::Tensor whole_sequence_positions(const std::string& model_path, const Motion&
   for (const char* name : sage::geo::smpl::kJointNames) skeleton.names.emplace_back(name);
   skeleton.parents.assign(sage::geo::smpl::kParents.begin(), sage::geo::smpl::kParents.end());
   skeleton.offsets = test_offsets();
+  if (ik) motion = sage::eval::lock_to_sparse(skeleton, motion, sparse);
   return sage::eval::place_motion(motion, P.select(1, 0), skeleton).positions;
 }
 
@@ -110,20 +113,65 @@ TEST(Tracker, StreamingEqualsWholeSequenceInference) {
   TempDir dir;
   std::string path = make_model(dir);
   Motion m = synthetic_motion(45);
-  at::Tensor expected = whole_sequence_positions(path, m);
-  sage::TrackerOptions options;
-  options.bf16 = false;
-  sage::Tracker tracker(path, options);
-  for (int64_t i = 0; i < 45; ++i) {
-    EXPECT_EQ(push_frame(tracker, 10.0 + i / 60.0, m, i), sage::PushResult::Accepted);
-    sage::BodyPose body;
-    ASSERT_TRUE(tracker.latest(body));
-    EXPECT_EQ(body.frame_index, i);
-    for (int j = 0; j < 22; ++j)
-      for (int k = 0; k < 3; ++k)
-        ASSERT_NEAR(body.joint_positions[j][k], expected[i][j][k].item<double>(), 1e-4)
-            << "frame " << i << " joint " << j;
+  for (bool ik : {false, true}) {
+    SCOPED_TRACE(ik ? "with IK" : "without IK");
+    at::Tensor expected = whole_sequence_positions(path, m, ik);
+    sage::TrackerOptions options;
+    options.bf16 = false;
+    options.ik = ik;
+    sage::Tracker tracker(path, options);
+    for (int64_t i = 0; i < 45; ++i) {
+      EXPECT_EQ(push_frame(tracker, 10.0 + i / 60.0, m, i), sage::PushResult::Accepted);
+      sage::BodyPose body;
+      ASSERT_TRUE(tracker.latest(body));
+      EXPECT_EQ(body.frame_index, i);
+      for (int j = 0; j < 22; ++j)
+        for (int k = 0; k < 3; ++k)
+          ASSERT_NEAR(body.joint_positions[j][k], expected[i][j][k].item<double>(), 1e-4)
+              << "frame " << i << " joint " << j;
+    }
   }
+}
+
+TEST(Tracker, IkPutsTheWristsOnTheirTrackedPoses) {
+  TempDir dir;
+  std::string path = make_model(dir);
+  // A human-sized body (arm reach 0.51 m, shoulders 0.24 m from the head) and wrists tracked
+  // within 0.19 m of the head: reachable whatever torso the random network predicts.
+  const std::string skeleton_path = dir.file("body.npz");
+  auto skeleton = sage::test::smpl_like_skeleton();
+  at::Tensor rest_pose = sage::geo::matrix_to_6d(torch::eye(3, torch::kDouble)).repeat({22});
+  sage::eval::write_motion(skeleton_path, rest_pose.unsqueeze(0), torch::zeros({1, 3}, torch::kDouble),
+                           skeleton, 60);
+  Motion m = synthetic_motion(30);
+  for (int64_t i = 0; i < 30; ++i)
+    for (int k = 1; k < 3; ++k)
+      m.positions[i][k] = m.positions[i][0] +
+                          torch::tensor({k == 1 ? 0.1 : -0.1, 0.05, -0.15}, torch::kDouble);
+  sage::TrackerOptions options;
+  options.skeleton_path = skeleton_path;
+  sage::Tracker locked(path, options);
+  options.ik = false;
+  sage::Tracker predicted(path, options);
+  double largest_correction = 0;
+  for (int64_t i = 0; i < 30; ++i) {
+    push_frame(locked, i / 60.0, m, i);
+    push_frame(predicted, i / 60.0, m, i);
+    sage::BodyPose a, b;
+    ASSERT_TRUE(locked.latest(a));
+    ASSERT_TRUE(predicted.latest(b));
+    for (int k = 0; k < 3; ++k) {
+      const int joint = k == 0 ? 15 : k == 1 ? 20 : 21;
+      double error = 0, correction = 0;
+      for (int c = 0; c < 3; ++c) {
+        error += std::pow(a.joint_positions[joint][c] - m.positions[i][k][c].item<double>(), 2);
+        correction += std::pow(a.joint_positions[joint][c] - b.joint_positions[joint][c], 2);
+      }
+      EXPECT_LT(std::sqrt(error), 1e-3) << "frame " << i << " joint " << joint;
+      largest_correction = std::max(largest_correction, std::sqrt(correction));
+    }
+  }
+  EXPECT_GT(largest_correction, 0.01);  // the network alone was off: the lock moved the wrists
 }
 
 TEST(Tracker, ThirtyFpsPushesFillTheSixtyFpsGrid) {

@@ -5,6 +5,7 @@
 
 #include <filesystem>
 #include <numeric>
+#include <sstream>
 
 #include "core/files.h"
 #include "io/model_file.h"
@@ -79,8 +80,11 @@ class TrainRun : public ::testing::Test {
     for (size_t i = 0; i < rest.step_losses.size(); ++i)
       EXPECT_NEAR(rest.step_losses[i], straight.step_losses[size_t(stop_after) + i], 1e-6)
           << stage_name(stage) << " step " << stop_after + int64_t(i);
-    EXPECT_NEAR(straight.last_epoch["train_total"].get<double>(),
-                rest.last_epoch["train_total"].get<double>(), 1e-6);
+    // The same weights ship (the refiner ships its best epoch, which may be its start).
+    EXPECT_EQ(straight.last_epoch["epoch"], rest.last_epoch["epoch"]);
+    if (straight.last_epoch.contains("train_total"))
+      EXPECT_NEAR(straight.last_epoch["train_total"].get<double>(),
+                  rest.last_epoch["train_total"].get<double>(), 1e-6);
   }
 
   static TempDir* dir_;
@@ -112,7 +116,8 @@ TEST_F(TrainRun, WritesLogsCurvesWeightsAndTheModelFile) {
     for (const char* f : {"log.csv", "log.jsonl", "loss.png", "weights.sage", "checkpoint.pt"})
       EXPECT_TRUE(fs::is_regular_file(d + "/" + f)) << d << "/" << f;
     const std::string csv = read_file(d + "/log.csv");
-    EXPECT_EQ(std::count(csv.begin(), csv.end(), '\n'), 4) << csv;  // header + 3 epochs
+    // header + 3 epochs; the refiner also scores its starting weights (epoch 0).
+    EXPECT_EQ(std::count(csv.begin(), csv.end(), '\n'), s == Stage::Refiner ? 5 : 4) << csv;
   }
   // The decoder and refiner stages carry the evaluation metrics.
   for (size_t i : {4u, 5u}) {
@@ -144,6 +149,36 @@ TEST_F(TrainRun, WritesLogsCurvesWeightsAndTheModelFile) {
     if (tensor.is_floating_point()) {
       EXPECT_EQ(tensor.scalar_type(), torch::kFloat) << name;
     }
+}
+
+TEST_F(TrainRun, TheRefinerShipsItsBestEpochOrNone) {
+  const std::string d = dir_->file("run/refiner");
+  std::vector<nlohmann::json> records;
+  std::istringstream log(read_file(d + "/log.jsonl"));
+  for (std::string line; std::getline(log, line);)
+    if (!line.empty()) records.push_back(nlohmann::json::parse(line));
+  ASSERT_EQ(records.size(), 4u);
+  // Epoch 0 is the identity start: the pipeline's own output, scored by its MPJVE.
+  EXPECT_EQ(records[0]["epoch"], 0);
+  EXPECT_DOUBLE_EQ(records[0]["score"].get<double>(), records[0]["mpjve"].get<double>());
+  EXPECT_DOUBLE_EQ(records[0]["mpjpe"].get<double>(), (*results_)[4].last_epoch["mpjpe"].get<double>());
+  // Shipped: the lowest score; a record over the MPJPE budget is never chosen.
+  const nlohmann::json* best = &records[0];
+  for (const auto& r : records) {
+    if (r["mpjpe"].get<double>() > records[0]["mpjpe"].get<double>() + 0.1)
+      EXPECT_GT(r["score"].get<double>(), 1e300) << r.dump();
+    if (r["score"].get<double>() < (*best)["score"].get<double>()) best = &r;
+  }
+  const auto& shipped = (*results_)[5].last_epoch;
+  EXPECT_EQ(shipped["epoch"], (*best)["epoch"]);
+  auto meta = nlohmann::json::parse(io::load_model_file(d + "/weights.sage").meta_json);
+  EXPECT_EQ(meta["last_epoch"]["epoch"], (*best)["epoch"]);
+  // The shipped weights are those kept as the best.
+  auto weights = io::load_model_file(d + "/weights.sage").tensors;
+  auto kept = io::load_model_file(d + "/best.sage").tensors;
+  ASSERT_EQ(weights.size(), kept.size());
+  for (size_t i = 0; i < weights.size(); ++i)
+    EXPECT_TRUE(at::equal(weights[i].second, kept[i].second)) << weights[i].first;
 }
 
 TEST_F(TrainRun, ResumingRepeatsTheUninterruptedStepsMidEpoch) {

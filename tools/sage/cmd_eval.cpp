@@ -8,6 +8,7 @@
 #include "inference_args.h"
 #include "core/runtime.h"
 #include "eval/evaluate.h"
+#include "eval/export.h"
 #include "io/model_file.h"
 #include "model/config.h"
 #include "model/model_loading.h"
@@ -21,6 +22,7 @@ struct EvalArgs {
   int64_t steps = 0;   // 0: the model's
   int64_t window = 0;  // 0: the model's
   int64_t max_sequences = 0;
+  bool ik = false;
   sage::cli::InferenceArgs inference;
   std::vector<std::string> render;  // N DIR: GIFs of the N sequences with the largest MPJPE
 };
@@ -29,7 +31,7 @@ struct EvalArgs {
 // DIR/<rank>_<sequence>.gif (predicted again: the evaluation keeps no predictions).
 void render_worst(const sage::eval::EvalReport& report, const sage::eval::Predictor& predictor,
                   const std::string& data_dir, int64_t count, const std::string& out_dir,
-                  bool quiet) {
+                  bool ik, bool quiet) {
   namespace fs = std::filesystem;
   std::vector<const sage::eval::SequenceResult*> order;
   for (const auto& r : report.sequences) order.push_back(&r);
@@ -41,6 +43,7 @@ void render_worst(const sage::eval::EvalReport& report, const sage::eval::Predic
     const std::string path = (fs::path(data_dir) / order[i]->path).string();
     auto sequence = sage::data::read_sequence(path);
     at::Tensor prediction = predictor(sequence.sparse).to(at::kCPU);
+    if (ik) prediction = sage::eval::lock_to_sparse(sequence.skeleton, prediction, sequence.sparse);
     const std::string gif =
         (fs::path(out_dir) / (std::to_string(i + 1) + "_" +
                               fs::path(order[i]->path).stem().string() + ".gif"))
@@ -83,9 +86,11 @@ void run(const EvalArgs& args) {
   eval_options.split = args.split;
   eval_options.progress = !quiet;
   eval_options.max_sequences = args.max_sequences;
+  eval_options.ik = args.ik;
   auto report = sage::eval::evaluate_dataset(args.data, predictor, eval_options);
   report.settings = {{"model", args.model},
                      {"refiner", options.refine},
+                     {"ik", args.ik},
                      {"window", config.window},
                      {"steps", config.diffusion.inference_steps},
                      {"init_noise_sigma",
@@ -107,7 +112,7 @@ void run(const EvalArgs& args) {
       sage::fail("--render", "expected a number of sequences then a folder, got '" +
                                  args.render[0] + "'");
     }
-    render_worst(report, predictor, args.data, count, args.render[1], quiet);
+    render_worst(report, predictor, args.data, count, args.render[1], args.ik, quiet);
   }
 }
 
@@ -127,6 +132,9 @@ sage::cli::CommandRegistrar reg(50, [](CLI::App& app) {
   cmd->add_option("--window", args->window,
                   "Window length; must be the model's (checked, default: the model's)")
       ->check(CLI::PositiveNumber);
+  cmd->add_flag("--ik", args->ik,
+                "Lock the hands and head to the tracked poses (IK, as sage infer and the tracker "
+                "do) before the metrics; off by default, the published protocol");
   args->inference.add_to(cmd);
   cmd->add_option("--max-sequences", args->max_sequences,
                   "Evaluate only the first N sequences (0: all)")->check(CLI::NonNegativeNumber);

@@ -18,6 +18,7 @@ struct InferArgs {
   std::string model, input, output;
   std::string frame;     // recordings: amass, openxr or unity ("" = the file's, else amass)
   std::string skeleton;  // .npz/.bvh outputs: the body to place the motion on
+  bool no_ik = false;    // the body as predicted, not locked to the tracked points
   sage::cli::InferenceArgs inference;
 };
 
@@ -35,14 +36,21 @@ void run(const InferArgs& args) {
                                " sparse features per frame, the input has " +
                                std::to_string(input.sparse.size(1)));
 
+  const auto skeleton = sage::eval::prediction_skeleton(
+      args.skeleton, sage::eval::skeleton_from_model_meta(file.meta_json, args.model));
   at::Tensor rotations =
       model->infer_sequence(input.sparse, args.inference.options()).to(torch::kCPU);
-  sage::eval::write_prediction(args.output, rotations, input.head_positions, args.skeleton,
-                               input.fps,
-                               sage::eval::skeleton_from_model_meta(file.meta_json, args.model));
+  const bool lock = !args.no_ik && skeleton.has_value();
+  if (!args.no_ik && !skeleton)
+    std::fprintf(stderr, "sage: warning: no skeleton to lock the hands and head on (the model "
+                         "carries none and no --skeleton was given): writing the motion as "
+                         "predicted\n");
+  if (lock) rotations = sage::eval::lock_to_sparse(*skeleton, rotations, input.sparse);
+  sage::eval::write_prediction(args.output, rotations, input.head_positions, skeleton, input.fps);
   if (!sage::cli::global_options().quiet)
-    std::printf("wrote %s (%lld frames x %lld)\n", args.output.c_str(),
-                static_cast<long long>(rotations.size(0)), static_cast<long long>(rotations.size(1)));
+    std::printf("wrote %s (%lld frames, %s)\n", args.output.c_str(),
+                static_cast<long long>(rotations.size(0)),
+                lock ? "hands and head locked to the tracked poses" : "as predicted");
 }
 
 sage::cli::CommandRegistrar reg(40, [](CLI::App& app) {
@@ -65,6 +73,9 @@ sage::cli::CommandRegistrar reg(40, [](CLI::App& app) {
                   "Body for .npz/.bvh outputs: a prepared sequence, an exported motion or an "
                   "SMPL body model .npz (default: the model file's own, when it has one)")
       ->check(CLI::ExistingFile);
+  cmd->add_flag("--no-ik", args->no_ik,
+                "Write the body as the network predicts it, without the tracked-point lock (by "
+                "default IK puts the wrists and head on their tracked poses)");
   args->inference.add_to(cmd);
   cmd->callback([args] { run(*args); });
 });

@@ -19,8 +19,25 @@ void add_common_options(CLI::App* cmd, sage::data::PrepareCommon& c) {
   cmd->add_option("--seed", c.split.seed, "Seed of the split");
   cmd->add_option("--group-regex", c.split.group_regex,
                   "Files whose first capture group is equal share a split (e.g. a style)");
-  cmd->add_option("--holdout-regex", c.split.holdout_regex,
-                  "Files matching this go to validation (e.g. one whole style)");
+  cmd->add_option_function<std::string>(
+         "--holdout-regex",
+         [&c](const std::string& regex) { c.split.rules.emplace_back("validation", regex); },
+         "Files matching this go to validation (e.g. one whole style); same as --split "
+         "validation=REGEX");
+  cmd->add_option_function<std::vector<std::string>>(
+         "--split",
+         [&c](const std::vector<std::string>& rules) {
+           for (const auto& rule : rules) {
+             const auto eq = rule.find('=');
+             if (eq == std::string::npos)
+               throw CLI::ValidationError("--split", "expected NAME=REGEX, got '" + rule + "'");
+             c.split.rules.emplace_back(rule.substr(0, eq), rule.substr(eq + 1));
+           }
+         },
+         "NAME=REGEX: files matching REGEX go to split NAME, before the fractions (repeatable; "
+         "the first matching rule wins), e.g. --split content=raise-up- --split "
+         "validation=_elderly_")
+      ->allow_extra_args(false);
   cmd->add_option("--manifest", c.manifest_name, "Manifest file name inside --out")
       ->capture_default_str();
   cmd->add_flag("--force", c.force, "Rewrite outputs even when up to date");
