@@ -3,6 +3,9 @@
  *
  *   sage_replay MODEL.sage RECORDING.csv OUT.bvh [amass|openxr|unity]
  *
+ * The BVH is y-up, metres, 60 fps: an AMASS (z-up) world is turned so that z becomes y, as every
+ * BVH the project writes; OpenXR and Unity worlds are y-up already and are written as they are.
+ *
  * The CSV has the columns of docs/recording-format.md in that order:
  *   timestamp, head p(3) q(4: x y z w), left p q, right p q. */
 #include <math.h>
@@ -37,7 +40,19 @@ static void quaternion_to_zxy(const float q[4], double out[3]) {
   out[2] = atan2(-r20, r22) * deg;
 }
 
-static void write_joint(FILE* f, int j, int depth, const int32_t* parents, const float* offsets) {
+/* q = a * b, quaternions (x, y, z, w). */
+static void quaternion_multiply(const float a[4], const float b[4], float q[4]) {
+  q[0] = a[3] * b[0] + a[0] * b[3] + a[1] * b[2] - a[2] * b[1];
+  q[1] = a[3] * b[1] - a[0] * b[2] + a[1] * b[3] + a[2] * b[0];
+  q[2] = a[3] * b[2] + a[0] * b[1] - a[1] * b[0] + a[2] * b[3];
+  q[3] = a[3] * b[3] - a[0] * b[0] - a[1] * b[1] - a[2] * b[2];
+}
+
+/* Writes joint j and its subtree; appends the joints in file (depth-first) order to `order`,
+ * the order the MOTION lines must list their channels in. */
+static void write_joint(FILE* f, int j, int depth, const int32_t* parents, const float* offsets,
+                        int* order, int* written) {
+  order[(*written)++] = j;
   for (int i = 0; i < depth; ++i) fputc('\t', f);
   fprintf(f, "%s %s\n", j == 0 ? "ROOT" : "JOINT", sage_joint_name(j));
   for (int i = 0; i < depth; ++i) fputc('\t', f);
@@ -55,7 +70,7 @@ static void write_joint(FILE* f, int j, int depth, const int32_t* parents, const
   int children = 0;
   for (int c = j + 1; c < SAGE_NUM_JOINTS; ++c)
     if (parents[c] == j) {
-      write_joint(f, c, depth + 1, parents, offsets);
+      write_joint(f, c, depth + 1, parents, offsets, order, written);
       ++children;
     }
   if (!children) {
@@ -142,16 +157,26 @@ int main(int argc, char** argv) {
   sage_tracker_get_skeleton(tracker, parents, offsets);
   FILE* out = fopen(argv[3], "w");
   if (!out) { fprintf(stderr, "%s: cannot open for writing\n", argv[3]); return 1; }
+  int order[SAGE_NUM_JOINTS], written = 0;
   fprintf(out, "HIERARCHY\n");
-  write_joint(out, 0, 0, parents, offsets);
+  write_joint(out, 0, 0, parents, offsets, order, &written);
   fprintf(out, "MOTION\nFrames: %zu\nFrame Time: %.8f\n", frames, 1.0 / 60.0);
+  /* AMASS is z-up: the world turns by -90 degrees about x, (x, y, z) -> (x, z, -y). Only the root
+   * sees the world; the offsets and the other joints' rotations are relative to their parents. */
+  const int z_up = options.world == SAGE_WORLD_AMASS;
+  const float to_y_up[4] = {-0.70710678f, 0.0f, 0.0f, 0.70710678f};
   for (size_t t = 0; t < frames; ++t) {
-    fprintf(out, "%.6f %.6f %.6f", bodies[t].root_position[0], bodies[t].root_position[1],
-            bodies[t].root_position[2]);
-    for (int j = 0; j < SAGE_NUM_JOINTS; ++j) {
+    const float* p = bodies[t].root_position;
+    if (z_up) fprintf(out, "%.6f %.6f %.6f", p[0], p[2], -p[1]);
+    else fprintf(out, "%.6f %.6f %.6f", p[0], p[1], p[2]);
+    for (int i = 0; i < SAGE_NUM_JOINTS; ++i) {
+      const int j = order[i];
+      float q[4];
+      if (j == 0 && z_up) quaternion_multiply(to_y_up, bodies[t].local_rotations[0], q);
+      else memcpy(q, bodies[t].local_rotations[j], sizeof q);
       double e[3];
-      quaternion_to_zxy(bodies[t].local_rotations[j], e);
-      fprintf(out, " %.5f %.5f %.5f", e[0], e[1], e[2]);
+      quaternion_to_zxy(q, e);
+      fprintf(out, " %.6f %.6f %.6f", e[0], e[1], e[2]);
     }
     fputc('\n', out);
   }

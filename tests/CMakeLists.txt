@@ -30,6 +30,7 @@ endforeach()
 # The runtime suite also covers the C API.
 if(TARGET test_runtime)
   target_link_libraries(test_runtime PRIVATE sage_capi)
+  add_dependencies(test_runtime sage_replay)  # the replay example's output is read back
 endif()
 
 # End-to-end tests of the `sage` command itself (tests/cli/): they run the built binary.

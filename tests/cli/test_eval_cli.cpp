@@ -126,6 +126,26 @@ TEST_F(EvalCli, MetricsOfTheTruthAreZeroAndMismatchesFailClearly) {
       << bad.out;
 }
 
+TEST_F(EvalCli, EvalWithIkLocksTheHandsToTheTrackedWrists) {
+  auto report = [&](const std::string& flags) {
+    auto json_path = dir.file("report" + std::to_string(flags.size()) + ".json");
+    auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir +
+                         " --json " + json_path + " --init-noise-sigma 0 --steps 2" + flags);
+    EXPECT_EQ(r.exit_code, 0) << r.out;
+    return nlohmann::json::parse(sage::test::read_bytes(json_path));
+  };
+  auto plain = report("");
+  auto locked = report(" --ik");
+  EXPECT_EQ(plain["settings"]["ik"], false);
+  EXPECT_EQ(locked["settings"]["ik"], true);
+  // A random network leaves the hands far away; the lock brings them to the tracked wrists as
+  // far as the arms reach, and the head rotation makes no position worse at the head.
+  const double before = plain["summary"]["handpe"].get<double>();
+  const double after = locked["summary"]["handpe"].get<double>();
+  EXPECT_GT(before, 10.0);
+  EXPECT_LT(after, 0.5 * before);
+}
+
 TEST_F(EvalCli, InferFromARecordingToBvhAndNpz) {
   // the observed joints of a sequence as an AMASS-frame CSV recording
   auto seq_path = data_dir + "/B/seq2.npz";

@@ -3,7 +3,10 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <cmath>
+#include <filesystem>
+#include <fstream>
 #include <cstdio>
 #include <cstdlib>
 #include <limits>
@@ -13,6 +16,7 @@
 #include "eval/export.h"
 #include "geometry/rotation.h"
 #include "geometry/skeleton.h"
+#include "io/bvh.h"
 #include "io/model_file.h"
 #include "io/npy.h"
 #include "io/recording.h"
@@ -397,6 +401,68 @@ TEST(CApi, MatchesTheCppTracker) {
   EXPECT_STREQ(sage_joint_name(15), "head");
   EXPECT_EQ(sage_joint_name(22), nullptr);
   sage_tracker_destroy(c);
+}
+
+}  // namespace
+
+namespace {
+
+// The C replay example's BVH, read back by the project's BVH reader and forward kinematics (an
+// independent path), against the bodies the tracker gives for the same recording: y-up, every
+// joint in its place to 1 mm.
+TEST(Replay, BvhReadsBackAsTheTrackersBodies) {
+  TempDir dir;
+  std::string model = make_model(dir);
+  Motion m = synthetic_motion(30);
+  const std::string recording = dir.file("rec.csv"), bvh = dir.file("replay.bvh");
+  // The replay's own CSV columns, written so that every value parses back to the very float
+  // pushed below (the model's output is compared, so its inputs must be identical).
+  {
+    std::ofstream csv(recording);
+    csv << "timestamp,head,left,right\n";
+    for (int64_t i = 0; i < 30; ++i) {
+      char text[64];
+      std::snprintf(text, sizeof text, "%.17g", i / 60.0);
+      csv << text;
+      for (int d = 0; d < 3; ++d) {
+        sage::TrackedPose pose = pose_of(m.rotations[i][d], m.positions[i][d]);
+        for (float v : pose.position) std::snprintf(text, sizeof text, ",%.9g", v), csv << text;
+        for (float v : pose.rotation) std::snprintf(text, sizeof text, ",%.9g", v), csv << text;
+      }
+      csv << "\n";
+    }
+  }
+  const std::string replay =
+      (std::filesystem::path(SAGE_BINARY).parent_path() / "sage_replay").string();
+  // As many threads as this process (test_main): the products' sums then round alike.
+  auto run = sage::test::run_command("OMP_NUM_THREADS=2 " + replay + " " + model + " " +
+                                     recording + " " + bvh);
+  ASSERT_EQ(run.exit_code, 0) << run.out;
+
+  sage::Tracker tracker(model);
+  std::vector<sage::BodyPose> bodies;
+  for (int64_t i = 0; i < 30; ++i) {
+    ASSERT_EQ(push_frame(tracker, i / 60.0, m, i), sage::PushResult::Accepted);
+    sage::BodyPose body;
+    ASSERT_TRUE(tracker.latest(body));
+    bodies.push_back(body);
+  }
+  auto motion = sage::io::read_bvh(bvh);
+  ASSERT_EQ(motion.num_frames(), 30);
+  at::Tensor positions = motion.joint_positions();  // (T,J,3) in file order
+  double worst = 0;
+  for (size_t file_joint = 0; file_joint < motion.joints.size(); ++file_joint) {
+    const auto& names = sage::geo::smpl::kJointNames;
+    const int j = int(std::find(names.begin(), names.end(), motion.joints[file_joint].name) - names.begin());
+    ASSERT_LT(j, 22) << motion.joints[file_joint].name;
+    for (int64_t t = 0; t < 30; ++t) {
+      const auto& p = bodies[size_t(t)].joint_positions[size_t(j)];
+      const double expected[3] = {p[0], p[2], -p[1]};  // AMASS z-up -> BVH y-up
+      for (int k = 0; k < 3; ++k)
+        worst = std::max(worst, std::abs(positions[t][int64_t(file_joint)][k].item<double>() - expected[k]));
+    }
+  }
+  EXPECT_LT(worst, 1e-3);
 }
 
 }  // namespace
