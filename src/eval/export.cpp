@@ -203,13 +203,24 @@ SparseInput read_sparse_input(const std::string& path, const std::string& frame,
   }
   if (!frame.empty())
     fail(path, "--frame applies to tracker recordings (.csv, .json), not to sparse features");
-  auto value = io::read_npy(path);
+  // A prepared sequence (sage prepare) carries its sparse input under "sparse".
+  const bool prepared = ext == ".npz";
+  const std::string where = prepared ? path + "[sparse]" : path;
+  io::NpyValue value;
+  if (prepared) {
+    auto archive = io::read_npz(path, {"sparse"});
+    if (!io::npz_has(archive, "sparse"))
+      fail(path, "expected a prepared sequence (sage prepare) with a \"sparse\" array");
+    value = io::npz_get(archive, "sparse", path);
+  } else {
+    value = io::read_npy(path);
+  }
   if (value.is_string() || value.tensor.dim() != 2 || value.tensor.size(1) != data::kSparseFeatures ||
       !value.tensor.is_floating_point())
-    fail(path, "expected a float array of shape (T," + std::to_string(data::kSparseFeatures) +
-                   ") (sparse input, feature-major) or a .csv/.json recording, got dtype " +
-                   value.dtype);
-  if (value.tensor.size(0) == 0) fail(path, "the sequence has no frames");
+    fail(where, "expected a float array of shape (T," + std::to_string(data::kSparseFeatures) +
+                    ") (sparse input, feature-major), a prepared sequence .npz or a .csv/.json "
+                    "recording, got " + io::npy_describe(value));
+  if (value.tensor.size(0) == 0) fail(where, "the sequence has no frames");
   input.sparse = value.tensor.to(at::kFloat);
   input.head_positions = head_positions_from_sparse(value.tensor.to(at::kDouble));
   return input;

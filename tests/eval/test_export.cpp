@@ -110,6 +110,25 @@ TEST(Export, SkeletonReadsBackFromAnExportedMotionAndAPreparedSequence) {
 
   io::write_npz(dir.file("other.npz"), {{"x", at::zeros({3})}});
   EXPECT_THROW(read_skeleton(dir.file("other.npz")), sage::Error);
+
+  // `sage infer --input` takes a prepared sequence for its sparse input.
+  auto input = read_sparse_input(seq_path, "", 20);
+  EXPECT_TRUE(at::equal(input.sparse, seq.sparse.to(at::kFloat)));
+  EXPECT_TRUE(at::allclose(input.head_positions, seq.joints_world.select(1, 15).to(at::kDouble),
+                           1e-6, 1e-6));
+  try {
+    read_sparse_input(dir.file("other.npz"), "", 20);
+    FAIL() << "expected an error";
+  } catch (const sage::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("\"sparse\""), std::string::npos) << e.what();
+  }
+  io::write_npy(dir.file("short.npy"), at::zeros({5, 50}));
+  try {
+    read_sparse_input(dir.file("short.npy"), "", 20);
+    FAIL() << "expected an error";
+  } catch (const sage::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("(5, 50)"), std::string::npos) << e.what();  // the shape
+  }
 }
 
 TEST(Export, InferInputsFromRecordingsAndSparseFiles) {

@@ -59,7 +59,8 @@ sage::cli::CommandRegistrar reg(40, [](CLI::App& app) {
       "infer", "Full-body motion from a sparse input (T,54) or a tracker recording with a model file");
   cmd->add_option("--model", args->model, "Model file (.sage)")->required();
   cmd->add_option("--input", args->input,
-                  "Sparse input .npy (T,54) feature-major, or a tracker recording .csv/.json")
+                  "Sparse input .npy (T,54) feature-major, a prepared sequence .npz (its sparse "
+                  "input), or a tracker recording .csv/.json")
       ->required();
   cmd->add_option("--output", args->output,
                   "Output by extension: .npy (T,132) 6D, root then 21 joints; .npz AMASS-style "
