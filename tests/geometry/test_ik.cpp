@@ -175,16 +175,25 @@ at::Tensor positions_of(const Skeleton& skeleton, const std::array<Mat3, 22>& po
 
 at::Tensor vec(const Vec3& v) { return at::tensor({v[0], v[1], v[2]}, at::kDouble); }
 
+double left_arm_reach(const Skeleton& skeleton) {
+  auto rest = skeleton.rest_positions();
+  return (rest[18] - rest[16]).norm().item<double>() + (rest[20] - rest[18]).norm().item<double>();
+}
+
+// The rest pose with the left elbow bent by `radians` about z.
+std::array<Mat3, 22> bent_left_elbow(double radians) {
+  auto pose = identity_pose();
+  auto bend = axis_angle_to_matrix(at::tensor({0.0, 0.0, radians}, at::kDouble)).contiguous();
+  std::memcpy(pose[kLeftElbow].data(), bend.data_ptr<double>(), sizeof(Mat3));
+  return pose;
+}
+
 TEST(TrackedPointLock, UnreachableTargetGivesAStraightArmPointingAtIt) {
   Skeleton skeleton = sage::test::smpl_like_skeleton();
   const IkBody body = ik_body(skeleton);
   auto rest = skeleton.rest_positions();
-  const double reach = (rest[18] - rest[16]).norm().item<double>() +
-                       (rest[20] - rest[18]).norm().item<double>();
-  // Bend the network's elbow so the lock has to straighten it.
-  auto pose = identity_pose();
-  auto bend = axis_angle_to_matrix(at::tensor({0.0, 0.0, 1.0}, at::kDouble)).contiguous();
-  std::memcpy(pose[kLeftElbow].data(), bend.data_ptr<double>(), sizeof(Mat3));
+  const double reach = left_arm_reach(skeleton);
+  auto pose = bent_left_elbow(1.0);  // the lock has to straighten it
   TrackedFrame targets = rest_targets(skeleton);
   for (auto direction : {Vec3{1, 0.3, 0.4}, Vec3{0.2, -1, 0.5}, Vec3{0.1, 1, -0.2}}) {
     auto d = vec(direction);
@@ -207,11 +216,8 @@ TEST(TrackedPointLock, NoSnapAcrossTheReach) {
   Skeleton skeleton = sage::test::smpl_like_skeleton();
   const IkBody body = ik_body(skeleton);
   auto rest = skeleton.rest_positions();
-  const double reach = (rest[18] - rest[16]).norm().item<double>() +
-                       (rest[20] - rest[18]).norm().item<double>();
-  auto pose = identity_pose();
-  auto bend = axis_angle_to_matrix(at::tensor({0.0, 0.0, 0.8}, at::kDouble)).contiguous();
-  std::memcpy(pose[kLeftElbow].data(), bend.data_ptr<double>(), sizeof(Mat3));
+  const double reach = left_arm_reach(skeleton);
+  auto pose = bent_left_elbow(0.8);
   TrackedFrame targets = rest_targets(skeleton);
   auto d = vec({1, 0.2, 0.3});
   d = d / d.norm();
