@@ -54,7 +54,7 @@ typedef struct sage_options {
   int32_t use_refiner;      /* 1 (default) or 0 */
   float init_noise_sigma;   /* 0 (default): deterministic */
   uint64_t seed;
-  float max_gap_seconds;    /* default 0.5 */
+  float max_gap_seconds;    /* default 0.5; at most 10 */
   const char* skeleton_path;/* NULL: the model's */
   int32_t inference_path;   /* sage_path: 0 fast with bf16 products (default), 1 fast float32, 2 plain */
   int32_t use_ik;           /* 1 (default): hands and head locked to the tracked poses; 0: as predicted */

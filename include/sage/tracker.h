@@ -33,7 +33,8 @@ struct TrackerOptions {
   bool refiner = true;
   double init_noise_sigma = 0.0;    // 0: deterministic; the paper's sampling uses 0.01
   uint64_t seed = 0;                // for init_noise_sigma > 0
-  double max_gap_seconds = 0.5;     // a longer gap between pushes restarts the motion history
+  double max_gap_seconds = 0.5;     // a longer gap between pushes restarts the motion history;
+                                    // at most 10 (gaps are interpolated tick by tick)
   std::string skeleton_path;        // optional npz skeleton overriding the model's
   bool fast = true;                 // the fast inference path (false: the networks' own forward)
   bool bf16 = true;                 // fast path: bf16 matrix products where the CPU has them

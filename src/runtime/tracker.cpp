@@ -23,6 +23,9 @@
 namespace sage {
 namespace {
 
+// The longest gap interpolated across (TrackerOptions::max_gap_seconds): 600 model frames.
+constexpr double kMaxGapSeconds = 10.0;
+
 io::TrackerFrame to_tracker_frame(WorldConvention c) {
   switch (c) {
     case WorldConvention::Amass: return io::TrackerFrame::Amass;
@@ -76,7 +79,9 @@ struct Tracker::Impl {
   bool has_last = false;
   double last_time = 0;
   at::Tensor last_quats, last_positions;
-  // 60 fps grid: tick n lies at grid_origin + n * frame_time.
+  // 60 fps grid: tick n lies at grid_origin + n * frame_time. The loop works in time relative
+  // to the origin, so that timestamps of any magnitude (nanoseconds since the epoch taken as
+  // seconds, say) still advance tick by tick.
   double grid_origin = 0;
   int64_t next_tick = 0;
   // The previous model frame's observed joints, for the rotation and position changes.
@@ -150,7 +155,10 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
   s.frame = to_tracker_frame(options.frame);
   if (options.threads > 0) configure_threads(options.threads);
   if (options.diffusion_steps < 0) fail("tracker options", "diffusion_steps must be >= 0");
-  if (!(options.max_gap_seconds > 0)) fail("tracker options", "max_gap_seconds must be > 0");
+  if (!(options.max_gap_seconds > 0) || options.max_gap_seconds > kMaxGapSeconds)
+    fail("tracker options", "max_gap_seconds must be in (0, " + std::to_string(int(kMaxGapSeconds)) +
+                                "] (a gap is interpolated tick by tick), got " +
+                                std::to_string(options.max_gap_seconds));
   c10::Device device = parse_device(options.device);
   io::ModelFile file = io::load_model_file(model_path);
   if (options.diffusion_steps > 0) {
@@ -217,17 +225,19 @@ PushResult Tracker::push(double timestamp, const TrackedPose& head, const Tracke
   // Every 60 fps tick up to this push, interpolated between the previous push and this one.
   // Timestamps written with fewer digits than a double holds still land on their tick.
   const double eps = 1e-6;
-  while (s.grid_origin + double(s.next_tick) * s.frame_time <= timestamp + eps) {
-    const double t = s.grid_origin + double(s.next_tick) * s.frame_time;
+  const double now = timestamp - s.grid_origin;  // 0 at a (re)start
+  const double last = s.last_time - s.grid_origin;
+  while (double(s.next_tick) * s.frame_time <= now + eps) {
+    const double t = double(s.next_tick) * s.frame_time;
     ++s.next_tick;
-    if (!s.has_last || result == PushResult::Restarted || t >= timestamp - eps) {
-      s.step(t, quats, positions);
+    if (!s.has_last || result == PushResult::Restarted || t >= now - eps) {
+      s.step(s.grid_origin + t, quats, positions);
     } else {
-      const double u = (t - s.last_time) / (timestamp - s.last_time);
+      const double u = (t - last) / (now - last);
       at::Tensor uu = torch::full({3}, u, torch::kDouble);  // one fraction per device
       at::Tensor q = geo::quaternion_slerp(s.last_quats, quats, uu);
       at::Tensor pos = s.last_positions + (positions - s.last_positions) * u;
-      s.step(t, q, pos);
+      s.step(s.grid_origin + t, q, pos);
     }
     if (result == PushResult::Buffered) result = PushResult::Accepted;
   }

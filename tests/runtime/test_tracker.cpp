@@ -178,6 +178,36 @@ TEST(Tracker, IkPutsTheWristsOnTheirTrackedPoses) {
   EXPECT_GT(largest_correction, 0.01);  // the network alone was off: the lock moved the wrists
 }
 
+TEST(Tracker, TimeIsKeptRelativeToTheFirstPush) {
+  TempDir dir;
+  std::string path = make_model(dir);
+  Motion m = synthetic_motion(12);
+  // Seconds since the epoch give the bodies of seconds since start.
+  sage::Tracker from_zero(path), from_epoch(path);
+  for (int64_t i = 0; i < 12; ++i) {
+    EXPECT_EQ(push_frame(from_zero, i / 60.0, m, i), sage::PushResult::Accepted);
+    EXPECT_EQ(push_frame(from_epoch, 1.7e9 + i / 60.0, m, i), sage::PushResult::Accepted);
+    sage::BodyPose a, b;
+    ASSERT_TRUE(from_zero.latest(a));
+    ASSERT_TRUE(from_epoch.latest(b));
+    EXPECT_EQ(a.frame_index, b.frame_index);
+    EXPECT_LT(body_distance(a, b), 1e-6) << "push " << i;
+    EXPECT_NEAR(b.timestamp - 1.7e9, a.timestamp, 1e-6);
+  }
+  // Nanoseconds passed as seconds, or absurd magnitudes: one body per push, never a hang.
+  for (double start : {1.7e18, 1e300}) {
+    sage::Tracker tracker(path);
+    EXPECT_EQ(push_frame(tracker, start, m, 0), sage::PushResult::Accepted);
+    EXPECT_EQ(push_frame(tracker, start * 1.5, m, 1), sage::PushResult::Restarted);
+    sage::BodyPose body;
+    ASSERT_TRUE(tracker.latest(body));
+    EXPECT_EQ(body.frame_index, 1);
+  }
+  sage::TrackerOptions options;
+  options.max_gap_seconds = 1e9;  // would interpolate 6e10 frames across one gap
+  EXPECT_THROW(sage::Tracker(path, options), sage::Error);
+}
+
 TEST(Tracker, ThirtyFpsPushesFillTheSixtyFpsGrid) {
   TempDir dir;
   sage::Tracker tracker(make_model(dir));
