@@ -21,6 +21,16 @@ void require_regular_file(const std::string& path) {
   if (!fs::is_regular_file(st)) fail(path, "not a regular file");
 }
 
+void require_not_an_input(const std::string& output, const std::vector<std::string>& inputs,
+                          const std::string& option) {
+  std::error_code ec;
+  if (output.empty() || !fs::exists(output, ec)) return;
+  for (const auto& input : inputs)
+    if (!input.empty() && fs::equivalent(output, input, ec))
+      fail(option + " " + output, "is an input of this command (" + input +
+                                      "); choose another output path");
+}
+
 bool is_gzip(const std::string& data) {
   return data.size() >= 2 && static_cast<unsigned char>(data[0]) == 0x1f &&
          static_cast<unsigned char>(data[1]) == 0x8b;

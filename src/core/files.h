@@ -3,6 +3,7 @@
 // transparently, and atomic writes (temporary file in the same folder, then rename) so that an
 // interrupted program never leaves a half-written checkpoint or output behind.
 #include <string>
+#include <vector>
 
 namespace sage {
 
@@ -14,6 +15,11 @@ void write_file_atomic(const std::string& path, const std::string& data);
 
 // Fails with a clear message unless `path` names an existing regular file.
 void require_regular_file(const std::string& path);
+
+// Fails, naming `option`, when the output path is one of the inputs (the same file, through
+// links too): a command never replaces what it reads. Empty paths are ignored.
+void require_not_an_input(const std::string& output, const std::vector<std::string>& inputs,
+                          const std::string& option);
 
 // gzip helpers (zlib).
 bool is_gzip(const std::string& data);

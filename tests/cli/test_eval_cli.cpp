@@ -146,6 +146,30 @@ TEST_F(EvalCli, EvalWithIkLocksTheHandsToTheTrackedWrists) {
   EXPECT_LT(after, 0.5 * before);
 }
 
+TEST_F(EvalCli, CommandsNeverOverwriteTheirInputs) {
+  const std::string seq = data_dir + "/B/seq2.npz";
+  const std::string sparse = dir.file("sparse.npy");
+  sage::io::write_npy(sparse, sage::data::read_sequence(seq).sparse);
+  const std::string link = dir.file("link.npz");
+  std::filesystem::create_symlink(seq, link);
+  const std::string b = sage_binary() + " -q ";
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {b + "infer --model " + model_path + " --input " + sparse + " --output " + sparse, sparse},
+      {b + "record " + seq + " -o " + seq, seq},
+      {b + "record " + seq + " -o " + link, seq},  // through a link
+      {b + "metrics --data " + seq + " --prediction " + sparse + " --json " + sparse, sparse},
+      {b + "eval --model " + model_path + " --data " + data_dir + " --json " + model_path, model_path},
+      {b + "view " + seq + " -o " + seq, seq},
+  };
+  for (const auto& [command, input] : cases) {
+    const std::string before = sage::test::read_bytes(input);
+    auto r = run_command(command);
+    EXPECT_EQ(r.exit_code, 1) << command << "\n" << r.out;
+    EXPECT_NE(r.out.find("is an input of this command"), std::string::npos) << command << "\n" << r.out;
+    EXPECT_EQ(sage::test::read_bytes(input), before) << command;
+  }
+}
+
 TEST_F(EvalCli, InferFromARecordingToBvhAndNpz) {
   // the observed joints of a sequence as an AMASS-frame CSV recording
   auto seq_path = data_dir + "/B/seq2.npz";

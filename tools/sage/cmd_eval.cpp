@@ -5,6 +5,7 @@
 #include <filesystem>
 
 #include "command.h"
+#include "core/files.h"
 #include "inference_args.h"
 #include "core/runtime.h"
 #include "eval/evaluate.h"
@@ -71,6 +72,7 @@ sage::model::SageModel load_model(const EvalArgs& args, const c10::Device& devic
 }
 
 void run(const EvalArgs& args) {
+  sage::require_not_an_input(args.json, {args.model}, "--json");
   const bool quiet = sage::cli::global_options().quiet;
   c10::Device device = sage::parse_device(args.inference.device);
   auto model = load_model(args, device);

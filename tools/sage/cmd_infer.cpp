@@ -5,6 +5,7 @@
 
 #include "command.h"
 #include "inference_args.h"
+#include "core/files.h"
 #include "core/runtime.h"
 #include "eval/export.h"
 #include "io/model_file.h"
@@ -29,6 +30,7 @@ void run(const InferArgs& args) {
   const auto& config = model->config();
 
   sage::eval::motion_format_for(args.output);  // an unknown extension fails before inference
+  sage::require_not_an_input(args.output, {args.input, args.model, args.skeleton}, "--output");
   auto input = sage::eval::read_sparse_input(args.input, args.frame, config.window);
   for (const auto& w : input.warnings) std::fprintf(stderr, "sage: warning: %s\n", w.c_str());
   if (input.sparse.size(1) != config.sparse_dim())

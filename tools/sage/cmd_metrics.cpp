@@ -3,6 +3,7 @@
 #include <filesystem>
 
 #include "command.h"
+#include "core/files.h"
 #include "data/sequence.h"
 #include "eval/evaluate.h"
 #include "io/npy.h"
@@ -31,6 +32,7 @@ at::Tensor read_prediction(const std::string& path) {
 }
 
 void run(const MetricsArgs& args) {
+  sage::require_not_an_input(args.json, {args.data, args.prediction}, "--json");
   auto sequence = sage::data::read_sequence(args.data);
   auto prediction = read_prediction(args.prediction);
   auto rotations =

@@ -3,6 +3,7 @@
 #include <cstdio>
 
 #include "command.h"
+#include "core/files.h"
 #include "data/sequence.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
@@ -29,6 +30,7 @@ sage::cli::CommandRegistrar reg(35, [](CLI::App& app) {
   cmd->add_option("--seconds", args->seconds, "Seconds to keep (0: to the end)")
       ->check(CLI::NonNegativeNumber);
   cmd->callback([args] {
+    sage::require_not_an_input(args->out, {args->sequence}, "--out");
     sage::data::PreparedSequence seq = sage::data::read_sequence(args->sequence);
     const int64_t T = seq.num_frames();
     const int64_t first = int64_t(args->start * seq.fps + 0.5);

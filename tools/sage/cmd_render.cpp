@@ -4,6 +4,7 @@
 #include <regex>
 
 #include "command.h"
+#include "core/files.h"
 #include "render/render.h"
 #include "sage/error.h"
 
@@ -33,6 +34,7 @@ void parse_frames(const std::string& text, sage::render::RenderOptions& o) {
 }
 
 void run(const RenderArgs& args) {
+  sage::require_not_an_input(args.out, {args.input, args.gt, args.pred}, "--out");
   sage::render::RenderOptions options;
   parse_size(args.size, options);
   if (!args.frames.empty()) parse_frames(args.frames, options);

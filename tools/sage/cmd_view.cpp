@@ -4,6 +4,7 @@
 #include <filesystem>
 
 #include "command.h"
+#include "core/files.h"
 #include "render/viewer.h"
 
 namespace {
@@ -14,6 +15,9 @@ struct ViewArgs {
 };
 
 void run(const ViewArgs& args) {
+  std::vector<std::string> inputs = args.files;
+  inputs.push_back(args.gt);
+  sage::require_not_an_input(args.out, inputs, "--out");
   auto motions = sage::render::load_motions(args.files, args.gt);
   sage::render::ViewerOptions options;
   options.layout = args.layout == "side" ? sage::render::Layout::kSide
