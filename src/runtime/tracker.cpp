@@ -25,6 +25,8 @@ namespace {
 
 // The longest gap interpolated across (TrackerOptions::max_gap_seconds): 600 model frames.
 constexpr double kMaxGapSeconds = 10.0;
+// Tracked positions farther from the origin are input errors (units, uninitialised memory).
+constexpr double kMaxPositionMetres = 1e4;
 
 io::TrackerFrame to_tracker_frame(WorldConvention c) {
   switch (c) {
@@ -47,8 +49,13 @@ geo::Skeleton model_skeleton(const io::ModelFile& file, const std::string& model
 }
 
 void check_pose(const TrackedPose& pose, const char* device) {
-  for (float v : pose.position)
+  for (float v : pose.position) {
     if (!std::isfinite(v)) fail(std::string("push: ") + device + " position", "not finite");
+    if (std::fabs(v) > kMaxPositionMetres)
+      fail(std::string("push: ") + device + " position",
+           std::to_string(v) + " m is beyond the " + std::to_string(int(kMaxPositionMetres)) +
+               " m a tracked space can span (positions are in metres)");
+  }
   double n2 = 0;
   for (float v : pose.rotation) {
     if (!std::isfinite(v)) fail(std::string("push: ") + device + " rotation", "not finite");
@@ -123,6 +130,12 @@ struct Tracker::Impl {
     previous_rotations = rotations;
     previous_positions = positions;
     at::Tensor motion = stream->push(features.squeeze(0).to(torch::kFloat)).to(torch::kCPU);
+    // A body the model could not compute is never kept, nor is the history that led to it.
+    if (!at::isfinite(motion).all().item<bool>()) {
+      restart(time);
+      fail("push", "the model produced non-finite values for this pose; its motion history was "
+                   "restarted and the previous body kept");
+    }
 
     at::Tensor local_rotations =
         geo::sixd_to_matrix(motion.to(torch::kDouble).view({1, 22, 6})).contiguous();
@@ -155,6 +168,9 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
   s.frame = to_tracker_frame(options.frame);
   if (options.threads > 0) configure_threads(options.threads);
   if (options.diffusion_steps < 0) fail("tracker options", "diffusion_steps must be >= 0");
+  if (!(options.init_noise_sigma >= 0 && options.init_noise_sigma <= 10))
+    fail("tracker options", "init_noise_sigma must be in [0, 10] (the paper samples with 0.01), got " +
+                                std::to_string(options.init_noise_sigma));
   if (!(options.max_gap_seconds > 0) || options.max_gap_seconds > kMaxGapSeconds)
     fail("tracker options", "max_gap_seconds must be in (0, " + std::to_string(int(kMaxGapSeconds)) +
                                 "] (a gap is interpolated tick by tick), got " +

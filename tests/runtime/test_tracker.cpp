@@ -359,6 +359,24 @@ TEST(Tracker, NonFiniteInputIsRejectedWithItsName) {
   }
   sage::BodyPose body;
   EXPECT_FALSE(tracker.latest(body));
+  // Finite but absurd: 1e22 m is no tracked space; the tracker stays usable.
+  head = pose_of(m.rotations[0][0], m.positions[0][0]);
+  head.position[0] = 1e22f;
+  try {
+    tracker.push(0.0, head, wrist, wrist);
+    FAIL() << "expected sage::Error";
+  } catch (const sage::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("head position"), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(tracker.latest(body));
+  head.position[0] = m.positions[0][0][0].item<float>();
+  EXPECT_EQ(tracker.push(0.0, head, wrist, wrist), sage::PushResult::Accepted);
+  ASSERT_TRUE(tracker.latest(body));
+  for (const auto& p : body.joint_positions)
+    for (float v : p) EXPECT_TRUE(std::isfinite(v));
+  sage::TrackerOptions options;
+  options.init_noise_sigma = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_THROW(sage::Tracker(make_model(dir), options), sage::Error);
 }
 
 TEST(CApi, ErrorPathsGiveCodesAndMessages) {
