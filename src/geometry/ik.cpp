@@ -91,6 +91,30 @@ Mat3 partial_rotation(const Mat3& R, double share) {
   return axis_angle(scale(axis, 1 / n), angle * share);
 }
 
+// The angle of the twist part of R about the unit `axis` (R = twist * swing, the swing about an
+// axis perpendicular to `axis`), in (-pi, pi].
+double twist_angle(const Mat3& R, const Vec3& axis) {
+  // Quaternion of R (Shepperd's method, w >= 0 branch chosen by the largest diagonal term).
+  const double trace = R[0] + R[4] + R[8];
+  double w, x, y, z;
+  if (trace > 0) {
+    const double s = 2 * std::sqrt(1 + trace);
+    w = s / 4, x = (R[7] - R[5]) / s, y = (R[2] - R[6]) / s, z = (R[3] - R[1]) / s;
+  } else if (R[0] >= R[4] && R[0] >= R[8]) {
+    const double s = 2 * std::sqrt(std::max(kTiny, 1 + R[0] - R[4] - R[8]));
+    w = (R[7] - R[5]) / s, x = s / 4, y = (R[1] + R[3]) / s, z = (R[2] + R[6]) / s;
+  } else if (R[4] >= R[8]) {
+    const double s = 2 * std::sqrt(std::max(kTiny, 1 + R[4] - R[0] - R[8]));
+    w = (R[2] - R[6]) / s, x = (R[1] + R[3]) / s, y = s / 4, z = (R[5] + R[7]) / s;
+  } else {
+    const double s = 2 * std::sqrt(std::max(kTiny, 1 + R[8] - R[0] - R[4]));
+    w = (R[3] - R[1]) / s, x = (R[2] + R[6]) / s, y = (R[5] + R[7]) / s, z = s / 4;
+  }
+  const double along = x * axis[0] + y * axis[1] + z * axis[2];
+  if (std::fabs(along) < kTiny && std::fabs(w) < kTiny) return 0;  // pure half-turn swing
+  return 2 * std::atan2(along, w);
+}
+
 // Global rotations and positions of every joint (root at its rest position).
 struct Posed {
   std::array<Mat3, 22> global;
@@ -197,6 +221,18 @@ void lock_arm(const IkBody& body, const Arm& arm, const TrackedPoint& target, Ma
   const Mat3 turn_lower = rotation_between(moved_forearm, sub(new_wrist, new_elbow));
   posed.global[arm.shoulder] = mul(turn_upper, posed.global[arm.shoulder]);
   posed.global[arm.elbow] = mul(turn_lower, mul(turn_upper, posed.global[arm.elbow]));
+  // Forearm twist: the smallest rotations above leave the forearm's roll about its own axis as
+  // it was, so the tracked wrist rotation would put the whole roll correction into the wrist
+  // joint. The forearm takes it instead, so that the wrist keeps the twist the network gave it
+  // (rolling the forearm about its axis moves no joint).
+  const double forearm_length = norm(body.offsets[arm.wrist]);
+  if (forearm_length > kTiny && options.forearm_roll_share != 0) {
+    const Vec3 axis = scale(body.offsets[arm.wrist], 1 / forearm_length);  // elbow frame
+    const double roll = twist_angle(transpose_mul(posed.global[arm.elbow], target.rotation), axis) -
+                        twist_angle(local[arm.wrist], axis);
+    posed.global[arm.elbow] = mul(posed.global[arm.elbow],
+                                  axis_angle(axis, options.forearm_roll_share * std::remainder(roll, 2 * kPi)));
+  }
   posed.global[arm.wrist] = target.rotation;
   posed.position[arm.elbow] = new_elbow;
   posed.position[arm.wrist] = new_wrist;

@@ -36,6 +36,9 @@ struct IkOptions {
   double collar_share = 0.5;
   // Share of the head's rotation correction the neck takes (0: the head joint alone).
   double neck_share = 0.5;
+  // Share of the wrist's roll correction (about the forearm) the elbow takes; the wrist keeps
+  // the rest (0: the tracked rotation's whole roll change lands in the wrist joint).
+  double forearm_roll_share = 1.0;
 };
 
 using Mat3 = std::array<double, 9>;  // row-major

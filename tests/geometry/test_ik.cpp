@@ -142,6 +142,38 @@ TEST(TrackedPointLock, ElbowStaysOnTheNetworksSide) {
   }
 }
 
+// Roll of local rotations (T,3,3) about the unit `axis` (R = twist * swing), radians.
+at::Tensor roll_about(const at::Tensor& R, const at::Tensor& axis) {
+  auto q = matrix_to_quaternion(R);  // (T,4) w x y z
+  auto along = (q.narrow(-1, 1, 3) * axis).sum(-1);
+  return 2 * at::atan2(along, q.select(-1, 0));
+}
+
+TEST(TrackedPointLock, WristKeepsTheNetworksRollAboutTheForearm) {
+  Scene s = make_scene(120, 0.15);
+  auto locked = lock_to_tracked_points(s.skeleton, s.predicted, s.target_rotations,
+                                       s.target_positions);
+  for (int wrist : {smpl::kLeftWrist, smpl::kRightWrist}) {
+    auto axis = s.skeleton.offsets[wrist].to(at::kDouble);
+    axis = axis / axis.norm();
+    auto difference = roll_about(locked.select(1, wrist), axis) -
+                      roll_about(s.predicted.select(1, wrist), axis);
+    difference = at::remainder(difference + M_PI, 2 * M_PI) - M_PI;
+    EXPECT_LT(difference.abs().max().item<double>(), 1e-6) << "wrist " << wrist;
+  }
+  // Without the transfer the tracked roll change lands in the wrist (the test can fail).
+  IkOptions wrist_alone;
+  wrist_alone.forearm_roll_share = 0;
+  auto plain = lock_to_tracked_points(s.skeleton, s.predicted, s.target_rotations,
+                                      s.target_positions, wrist_alone);
+  auto axis = s.skeleton.offsets[smpl::kLeftWrist].to(at::kDouble);
+  axis = axis / axis.norm();
+  auto difference = roll_about(plain.select(1, smpl::kLeftWrist), axis) -
+                    roll_about(s.predicted.select(1, smpl::kLeftWrist), axis);
+  difference = at::remainder(difference + M_PI, 2 * M_PI) - M_PI;
+  EXPECT_GT(difference.abs().max().item<double>(), 0.05);
+}
+
 // One frame of the rest pose.
 std::array<Mat3, 22> identity_pose() {
   std::array<Mat3, 22> pose;
