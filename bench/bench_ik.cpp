@@ -56,13 +56,7 @@ int main(int argc, char** argv) {
   const double* P = positions.data_ptr<double>();
   auto start = std::chrono::steady_clock::now();
   for (int64_t t = 0; t < frames; ++t) {
-    sage::geo::TrackedFrame f;
-    sage::geo::TrackedPoint* points[3] = {&f.head, &f.left_wrist, &f.right_wrist};
-    for (int k = 0; k < 3; ++k) {
-      std::memcpy(points[k]->rotation.data(), R + (t * 3 + k) * 9, sizeof(double) * 9);
-      std::memcpy(points[k]->position.data(), P + (t * 3 + k) * 3, sizeof(double) * 3);
-    }
-    sage::geo::lock_frame(body, f, L + t * 22);
+    sage::geo::lock_frame(body, sage::geo::tracked_frame(R + t * 27, P + t * 9), L + t * 22);
   }
   const double core = seconds_since(start) / double(frames);
 

@@ -250,6 +250,16 @@ bool all_finite(const Mat3* m, int count) {
 
 }  // namespace
 
+TrackedFrame tracked_frame(const double* rotations, const double* positions) {
+  TrackedFrame frame;
+  TrackedPoint* points[3] = {&frame.head, &frame.left_wrist, &frame.right_wrist};
+  for (int k = 0; k < 3; ++k) {
+    std::copy_n(rotations + k * 9, 9, points[k]->rotation.begin());
+    std::copy_n(positions + k * 3, 3, points[k]->position.begin());
+  }
+  return frame;
+}
+
 IkBody ik_body(const Skeleton& skeleton, const char* where) {
   skeleton.validate(where);
   if (skeleton.num_joints() != smpl::kNumJoints)
@@ -317,12 +327,7 @@ at::Tensor lock_to_tracked_points(const Skeleton& skeleton, const at::Tensor& lo
   const double* R = rotations.data_ptr<double>();
   const double* P = positions.data_ptr<double>();
   for (int64_t t = 0; t < T; ++t) {
-    TrackedFrame frame;
-    TrackedPoint* points[3] = {&frame.head, &frame.left_wrist, &frame.right_wrist};
-    for (int k = 0; k < 3; ++k) {
-      std::copy(R + (t * 3 + k) * 9, R + (t * 3 + k) * 9 + 9, points[k]->rotation.begin());
-      std::copy(P + (t * 3 + k) * 3, P + (t * 3 + k) * 3 + 3, points[k]->position.begin());
-    }
+    const TrackedFrame frame = tracked_frame(R + t * 27, P + t * 9);
     Mat3* frame_local = local + t * smpl::kNumJoints;
     std::array<Mat3, 22> before;
     std::copy(frame_local, frame_local + 22, before.begin());

@@ -54,6 +54,10 @@ struct TrackedFrame {
   TrackedPoint head, left_wrist, right_wrist;
 };
 
+// The targets of one frame from contiguous float64 rows: rotations 3 x (3x3 row-major) and
+// positions 3 x 3, in the order head, left wrist, right wrist.
+TrackedFrame tracked_frame(const double* rotations, const double* positions);
+
 // The SMPL body the lock works on: parents (SMPL's) and rest offsets from the skeleton.
 struct IkBody {
   std::array<int, 22> parents;

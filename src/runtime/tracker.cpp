@@ -110,13 +110,7 @@ struct Tracker::Impl {
             const at::Tensor& positions) const {
     auto R = rotations.to(torch::kDouble).contiguous();
     auto P = positions.to(torch::kDouble).contiguous();
-    geo::TrackedFrame targets;
-    geo::TrackedPoint* points[3] = {&targets.head, &targets.left_wrist, &targets.right_wrist};
-    for (int k = 0; k < 3; ++k) {
-      std::copy_n(R.data_ptr<double>() + k * 9, 9, points[k]->rotation.begin());
-      std::copy_n(P.data_ptr<double>() + k * 3, 3, points[k]->position.begin());
-    }
-    geo::lock_frame(ik_body, targets, reinterpret_cast<geo::Mat3*>(local_rotations.data_ptr<double>()));
+    geo::lock_frame(ik_body, geo::tracked_frame(R.data_ptr<double>(), P.data_ptr<double>()), reinterpret_cast<geo::Mat3*>(local_rotations.data_ptr<double>()));
   }
 
   // Runs one model frame on observed joints (3,4) quaternions and (3,3) positions, AMASS frame.
