@@ -8,3 +8,10 @@ target_precompile_headers(bench_inference REUSE_FROM sage_pch)
 add_executable(bench_ik ${CMAKE_CURRENT_SOURCE_DIR}/bench_ik.cpp)
 target_link_libraries(bench_ik PRIVATE sage_geometry)
 target_precompile_headers(bench_ik REUSE_FROM sage_pch)
+
+# bench_training: training steps/s per stage, float32 against bf16 against PyTorch eager.
+add_executable(bench_training ${CMAKE_CURRENT_SOURCE_DIR}/bench_training.cpp)
+target_link_libraries(bench_training PRIVATE sage_train sage_render)
+target_include_directories(bench_training PRIVATE ${PROJECT_SOURCE_DIR}/tests)
+target_compile_definitions(bench_training PRIVATE SAGE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+target_precompile_headers(bench_training REUSE_FROM sage_pch)

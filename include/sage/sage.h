@@ -51,7 +51,7 @@ typedef struct sage_options {
   int32_t threads;          /* 0 = all cores */
   int32_t world;            /* sage_world */
   int32_t diffusion_steps;  /* 0 = the model's */
-  int32_t use_refiner;      /* 1 (default) or 0 */
+  int32_t use_refiner;      /* -1 (default): the model's choice; 1 on; 0 off */
   float init_noise_sigma;   /* 0 (default): deterministic */
   uint64_t seed;
   float max_gap_seconds;    /* default 0.5; at most 10 */

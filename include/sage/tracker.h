@@ -12,6 +12,7 @@
 #include <array>
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -30,7 +31,7 @@ struct TrackerOptions {
   int threads = 0;                  // CPU threads; 0 = all cores
   WorldConvention frame = WorldConvention::Amass;
   int diffusion_steps = 0;          // DDIM steps; 0 = the model's (5)
-  bool refiner = true;
+  std::optional<bool> refiner;      // unset: the model's default (model.refiner.on_by_default)
   double init_noise_sigma = 0.0;    // 0: deterministic; the paper's sampling uses 0.01
   uint64_t seed = 0;                // for init_noise_sigma > 0
   double max_gap_seconds = 0.5;     // a longer gap between pushes restarts the motion history;

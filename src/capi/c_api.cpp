@@ -69,7 +69,7 @@ void sage_options_default(sage_options* options) {
   std::memset(options, 0, sizeof *options);
   options->device = "cpu";
   options->world = SAGE_WORLD_AMASS;
-  options->use_refiner = 1;
+  options->use_refiner = -1;
   options->use_ik = 1;
   options->max_gap_seconds = 0.5f;
 }
@@ -93,7 +93,7 @@ sage_status sage_tracker_create(const char* model_path, const sage_options* opti
     to.threads = o.threads;
     to.frame = static_cast<sage::WorldConvention>(o.world);
     to.diffusion_steps = o.diffusion_steps;
-    to.refiner = o.use_refiner != 0;
+    if (o.use_refiner >= 0) to.refiner = o.use_refiner != 0;
     to.ik = o.use_ik != 0;
     to.init_noise_sigma = o.init_noise_sigma;
     to.seed = o.seed;

@@ -9,6 +9,13 @@ namespace sage {
 // Sets intra-op (and inter-op, once) thread counts; n <= 0 means all hardware threads.
 int configure_threads(int n);
 
+// Training allocates and frees the same large activations every step; with glibc's defaults
+// many of those come from fresh mappings (or a trimmed heap) whose pages fault in again each
+// time. This keeps freed memory in the process instead (no mmap below 32 MiB, no trimming):
+// the process's peak memory stays reserved. Process-wide; call once, before the work. False
+// where the C library refused (not glibc).
+bool keep_freed_memory();
+
 // "cpu", "cuda", "cuda:1"; fails clearly when CUDA is asked for but not available.
 c10::Device parse_device(const std::string& name);
 

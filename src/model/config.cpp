@@ -73,6 +73,7 @@ template <class Visit>
 void visit_fields(RefinerConfig& c, Visit&& v) {
   v("hidden", c.hidden);
   v("layers", c.layers);
+  v("on_by_default", c.on_by_default);
 }
 
 template <class Visit>
@@ -130,6 +131,9 @@ void section_from_json(const json& in, Config& config, const std::string& where,
         if (!item.is_number_integer()) fail(where, "\"" + field + "\": expected integers");
         value.push_back(item.template get<int64_t>());
       }
+    } else if constexpr (std::is_same_v<T, bool>) {
+      if (!it->is_boolean()) fail(where, "\"" + field + "\": expected true or false");
+      value = it->template get<bool>();
     } else if constexpr (std::is_same_v<T, int64_t>) {
       if (!it->is_number_integer()) fail(where, "\"" + field + "\": expected an integer");
       value = it->template get<int64_t>();

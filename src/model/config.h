@@ -68,6 +68,9 @@ struct DecoderConfig {
 struct RefinerConfig {
   int64_t hidden = 512;
   int64_t layers = 2;
+  // Whether inference runs the refiner unless told otherwise: false where training found it
+  // made the motion worse (models/README.md says why for the shipped model).
+  bool on_by_default = true;
 };
 
 struct ModelConfig {

@@ -50,6 +50,17 @@ class FastPipeline {
                                    c10::optional<at::Generator> step_noise = c10::nullopt,
                                    StageSeconds* seconds = nullptr);
 
+  // One part's reverse process alone, as LatentDiffusionImpl::sample in eval mode: sparse
+  // (B, N, S, 18), start (B, N/2, D), for the lower part the upper latents (B, N/2, D). Training
+  // samples the frozen models' latents with these. Call under InferenceMode or NoGradGuard.
+  torch::Tensor sample_upper(const torch::Tensor& sparse, const torch::Tensor& start) {
+    return sample(*model_->diffusion_upper, upper_, sparse, start, {}, c10::nullopt);
+  }
+  torch::Tensor sample_lower(const torch::Tensor& sparse, const torch::Tensor& start,
+                             const torch::Tensor& upper) {
+    return sample(*model_->diffusion_lower, lower_, sparse, start, upper, c10::nullopt);
+  }
+
   // One model's denoiser, rearranged (public for the module-by-module tests).
   struct Denoiser {
     struct Block {

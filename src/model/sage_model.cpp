@@ -140,7 +140,7 @@ torch::Tensor SageModelImpl::infer_unrefined(const torch::Tensor& sparse,
 torch::Tensor SageModelImpl::infer_sequence(const torch::Tensor& sparse,
                                             const InferenceOptions& options) {
   torch::Tensor frames = infer_unrefined(sparse, options);
-  if (!options.refine) return frames;
+  if (!refines(options)) return frames;
   c10::InferenceMode guard;
   return refine(frames.to(device()).unsqueeze(0), {}, options)
       .refined.squeeze(0)
@@ -169,7 +169,7 @@ torch::Tensor SageStream::push(const torch::Tensor& frame) {
   }
   ++state_.frames;
   torch::Tensor last = last_frames(model_->predict_windows(state_.window.unsqueeze(0), options_));
-  if (!options_.refine) return last.reshape({config.motion_dim()}).to(frame.device());
+  if (!model_->refines(options_)) return last.reshape({config.motion_dim()}).to(frame.device());
   RefinerOutput refined = model_->refine(last.unsqueeze(0), state_.refiner_hidden, options_);
   state_.refiner_hidden = refined.hidden;
   return refined.refined.reshape({config.motion_dim()}).to(frame.device());

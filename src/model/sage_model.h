@@ -22,7 +22,9 @@ struct InferenceOptions {
   // same numbers on every device; unset uses the global generator.
   c10::optional<at::Generator> generator;
   int64_t batch_size = 1024;  // windows per batch for whole sequences
-  bool refine = true;         // false: the decoder's frames as they are (ablation, --no-refiner)
+  // The refiner: on, off (the decoder's frames as they are), or unset: the model's default
+  // (model.refiner.on_by_default).
+  std::optional<bool> refine;
   // In inference (eval mode, no grad) the fast path of model/fast_pipeline.h, with bf16 matrix
   // products in the DiT blocks when `bf16` and the device has them; false: the modules' own
   // forward (the plain path).
@@ -73,6 +75,10 @@ class SageModelImpl : public torch::nn::Module {
   // `options` choose it and inference allows it, as predict_windows.
   RefinerOutput refine(const torch::Tensor& x, const torch::Tensor& hidden,
                        const InferenceOptions& options);
+  // Whether inference with `options` runs the refiner (InferenceOptions::refine).
+  bool refines(const InferenceOptions& options) const {
+    return options.refine.value_or(config_.refiner.on_by_default);
+  }
 
   Vqvae vqvae_upper{nullptr}, vqvae_lower{nullptr};
   LatentDiffusion diffusion_upper{nullptr}, diffusion_lower{nullptr};

@@ -63,9 +63,13 @@ void VectorQuantizerImpl::update_codebooks(const std::vector<torch::Tensor>& fea
   }
 }
 
-QuantizerOutput VectorQuantizerImpl::forward(const torch::Tensor& z) {
-  TORCH_CHECK(z.dim() == 3 && z.size(2) == config_.latent_dim, "quantizer: expected (B, T, ",
-              config_.latent_dim, "), got ", z.sizes());
+QuantizerOutput VectorQuantizerImpl::forward(const torch::Tensor& encoded) {
+  TORCH_CHECK(encoded.dim() == 3 && encoded.size(2) == config_.latent_dim,
+              "quantizer: expected (B, T, ", config_.latent_dim, "), got ", encoded.sizes());
+  // Float32 whatever the caller's autocast: distances in bf16 would change which entry is
+  // nearest, and the losses and codebook updates need float32.
+  c10::impl::ExcludeDispatchKeyGuard no_autocast(c10::DispatchKey::AutocastCPU);
+  const torch::Tensor z = encoded.to(torch::kFloat);
   const int64_t dim = config_.latent_dim / config_.codebooks;
   std::vector<torch::Tensor> quantized, indices, features, similarities;
   for (int64_t i = 0; i < config_.codebooks; ++i) {

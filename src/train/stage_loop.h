@@ -50,6 +50,10 @@ class RunContext {
   void load_stage_weights(Stage stage);
   bool stage_finished(Stage stage) const;
   ObservedJoints observed() const;
+  // Whether the trained networks' forward passes run in bf16 (train.precision "bf16" on a CPU
+  // with AVX512-BF16), and the sentence saying which precision this run trains in and why.
+  bool bf16() const { return bf16_; }
+  const std::string& precision_note() const { return precision_note_; }
 
  private:
   RunOptions options_;
@@ -57,6 +61,8 @@ class RunContext {
   model::ModelConfig model_config_;
   TrainConfig config_;
   torch::Device device_;
+  bool bf16_ = false;
+  std::string precision_note_;
   model::SageModel model_{nullptr};
   std::optional<MotionSet> train_, validation_, metric_;
   std::optional<std::vector<data::PreparedSequence>> metric_sequences_;

@@ -1,4 +1,6 @@
 // The six SAGE training stages (SAGE.md sections 3-6) as StageSpecs for the generic loop.
+#include <ATen/autocast_mode.h>
+
 #include <cstdio>
 #include <filesystem>
 #include <limits>
@@ -9,6 +11,7 @@
 #include "core/progress.h"
 #include "data/sequence.h"
 #include "eval/evaluate.h"
+#include "model/fast_pipeline.h"
 #include "model/sage_model.h"
 #include "sage/error.h"
 #include "train/stage_loop.h"
@@ -28,6 +31,50 @@ std::vector<torch::Tensor> parameters_of(const std::vector<torch::nn::Module*>& 
 
 torch::Tensor long_tensor(const std::vector<int64_t>& values, const torch::Device& device) {
   return torch::tensor(values, torch::TensorOptions().dtype(torch::kLong)).to(device);
+}
+
+// CPU autocast to bf16 for the scope (restored after): matrix products and convolutions in
+// bf16 on float32 weights, cast once per scope.
+class Bf16Autocast {
+ public:
+  Bf16Autocast()
+      : was_enabled_(at::autocast::is_cpu_enabled()), was_dtype_(at::autocast::get_autocast_cpu_dtype()) {
+    at::autocast::set_cpu_enabled(true);
+    at::autocast::set_autocast_cpu_dtype(at::kBFloat16);
+    at::autocast::increment_nesting();
+  }
+  ~Bf16Autocast() {
+    if (at::autocast::decrement_nesting() == 0) at::autocast::clear_cache();
+    at::autocast::set_cpu_enabled(was_enabled_);
+    at::autocast::set_autocast_cpu_dtype(was_dtype_);
+  }
+  Bf16Autocast(const Bf16Autocast&) = delete;
+  Bf16Autocast& operator=(const Bf16Autocast&) = delete;
+
+ private:
+  bool was_enabled_;
+  at::ScalarType was_dtype_;
+};
+
+// `forward()`, the forward pass of the networks being trained, in the run's precision; its
+// output in float32 for the losses.
+template <class Fn>
+torch::Tensor trained_forward(const RunContext& run, Fn&& forward) {
+  if (!run.bf16()) return forward();
+  torch::Tensor out;
+  {
+    Bf16Autocast autocast;
+    out = forward();
+  }
+  return out.to(torch::kFloat);
+}
+
+// The fast inference path over the networks a stage keeps frozen, for sampling their latents
+// in a bf16 run (null in a float32 run: the modules' own forward then). Built after the
+// stage has loaded them; the networks it trains are in the snapshot too, never used from it.
+std::shared_ptr<model::FastPipeline> frozen_pipeline(RunContext& run) {
+  if (!run.bf16()) return nullptr;
+  return std::make_shared<model::FastPipeline>(*run.model(), /*bf16=*/true);
 }
 
 // A training batch of windows (or crops).
@@ -143,10 +190,14 @@ LossTerms vqvae_batch_loss(RunContext& run, model::VqvaeImpl& vqvae, const std::
     if (part[i] == 0) root_slot = int64_t(i);
   torch::Tensor input =
       mask_part_joints(part_rot, root_slot, cfg.mask_probability, cfg.mask_value, mask_generator);
-  model::VqvaeOutput out = vqvae.forward(input, b.sparse);
+  model::VqvaeOutput out;
+  torch::Tensor reconstruction = trained_forward(run, [&] {
+    out = vqvae.forward(input, b.sparse);
+    return out.reconstruction;
+  });
   const int64_t P = int64_t(part.size());
   VqvaeLossWeights w{cfg.root_weight, cfg.vq_weight, cfg.fk_weight, cfg.hand_weight};
-  return vqvae_loss(out.reconstruction.select(1, -1), part_rot.select(1, -1).reshape({B, P * 6}),
+  return vqvae_loss(reconstruction.select(1, -1), part_rot.select(1, -1).reshape({B, P * 6}),
                     out.vq_loss + out.contrastive_loss, part, b.offsets, run.train_set().parents,
                     observed_positions(b.sparse), run.observed(), w, upper);
 }
@@ -236,19 +287,25 @@ StageSpec diffusion_stage(RunContext& run, bool upper) {
   spec.plan = [&run, cfg](std::mt19937_64& rng) {
     return draw_crops(run.train_set(), run.model_config().window, cfg.windows_per_sequence, rng);
   };
-  // The lower model is conditioned on the upper latents the trained upper model predicts.
-  auto upper_condition = [&run, upper, sigma](const Batch& b,
-                                              c10::optional<at::Generator> generator) {
+  // The lower model is conditioned on the upper latents the trained upper model predicts
+  // (in training on the fast path in a bf16 run, as inference samples them; validation always
+  // on the module).
+  std::shared_ptr<model::FastPipeline> frozen = upper ? nullptr : frozen_pipeline(run);
+  auto upper_condition = [&run, upper, sigma](const Batch& b, c10::optional<at::Generator> generator,
+                                              model::FastPipeline* fast) {
     if (upper) return torch::Tensor();
     torch::NoGradGuard no_grad;
     auto& m = run.model();
-    return m->diffusion_upper->sample(b.sparse, m->initial_latent(b.sparse.size(0), sigma, generator));
+    torch::Tensor start = m->initial_latent(b.sparse.size(0), sigma, generator);
+    return fast ? fast->sample_upper(b.sparse, start) : m->diffusion_upper->sample(b.sparse, start);
   };
-  spec.step = [&run, vqvae, diffusion, part, upper_condition](
+  spec.step = [&run, vqvae, diffusion, part, upper_condition, frozen](
                   const std::vector<Crop>& plan, int64_t begin, int64_t count, int64_t) {
     Batch b = gather_batch(run.train_set(), plan, begin, count);
     torch::Tensor target = target_latent(run, *vqvae, part, b);
-    torch::Tensor predicted = diffusion->forward(target, b.sparse, upper_condition(b, c10::nullopt));
+    torch::Tensor upper = upper_condition(b, c10::nullopt, frozen.get());
+    torch::Tensor predicted =
+        trained_forward(run, [&] { return diffusion->forward(target, b.sparse, upper); });
     return diffusion_loss(predicted, target);
   };
   spec.validate = [&run, vqvae, diffusion, part, upper_condition, sigma](int64_t) {
@@ -260,7 +317,7 @@ StageSpec diffusion_stage(RunContext& run, bool upper) {
     over_validation_windows(run, [&](int64_t begin, int64_t count) {
       Batch b = gather_batch(run.validation_set(), run.validation_windows(), begin, count);
       torch::Tensor target = target_latent(run, *vqvae, part, b);
-      torch::Tensor upper = upper_condition(b, generator);
+      torch::Tensor upper = upper_condition(b, generator, nullptr);
       objective.add(diffusion_loss(diffusion->forward(target, b.sparse, upper, generator), target), count);
       torch::Tensor start = run.model()->initial_latent(count, sigma, generator);
       sampled.add(diffusion_loss(diffusion->sample(b.sparse, start, upper), target), count);
@@ -295,8 +352,11 @@ Values metrics_of(RunContext& run, const std::function<torch::Tensor(int64_t)>& 
   return out;
 }
 
+// `frozen`: in decoder-only steps of a bf16 run, the fast path that samples the latents (null:
+// the modules sample them; validation).
 LossTerms decoder_batch_loss(RunContext& run, const Batch& b, bool joint,
-                             c10::optional<at::Generator> generator) {
+                             c10::optional<at::Generator> generator,
+                             model::FastPipeline* frozen) {
   auto& m = run.model();
   const auto& cfg = run.config().decoder;
   const double sigma = run.model_config().diffusion.init_noise_sigma;
@@ -305,15 +365,18 @@ LossTerms decoder_batch_loss(RunContext& run, const Batch& b, bool joint,
   torch::Tensor lower_start = m->initial_latent(B, sigma, generator);
   torch::Tensor motion;
   if (joint) {
-    motion = m->predict_windows(b.sparse, upper_start, lower_start).motion;
+    motion = trained_forward(
+        run, [&] { return m->predict_windows(b.sparse, upper_start, lower_start).motion; });
   } else {
     torch::Tensor upper, lower;
     {
       torch::NoGradGuard no_grad;
-      upper = m->diffusion_upper->sample(b.sparse, upper_start);
-      lower = m->diffusion_lower->sample(b.sparse, lower_start, upper);
+      upper = frozen ? frozen->sample_upper(b.sparse, upper_start)
+                     : m->diffusion_upper->sample(b.sparse, upper_start);
+      lower = frozen ? frozen->sample_lower(b.sparse, lower_start, upper)
+                     : m->diffusion_lower->sample(b.sparse, lower_start, upper);
     }
-    motion = m->decoder(upper, lower, b.sparse);
+    motion = trained_forward(run, [&] { return m->decoder(upper, lower, b.sparse); });
   }
   DecoderLossWeights w{cfg.root_weight, cfg.joint_weight, cfg.position_weight};
   return decoder_loss(motion.select(1, -1), b.rotations.select(1, -1), b.offsets,
@@ -355,10 +418,13 @@ StageSpec decoder_stage(RunContext& run) {
   spec.plan = [&run, cfg](std::mt19937_64& rng) {
     return draw_crops(run.train_set(), run.model_config().window, cfg.windows_per_sequence, rng);
   };
-  spec.step = [&run, cfg](const std::vector<Crop>& plan, int64_t begin, int64_t count,
-                          int64_t epoch) {
-    return decoder_batch_loss(run, gather_batch(run.train_set(), plan, begin, count),
-                              epoch >= cfg.decoder_only_epochs, c10::nullopt);
+  std::shared_ptr<model::FastPipeline> frozen =
+      cfg.decoder_only_epochs > 0 ? frozen_pipeline(run) : nullptr;
+  spec.step = [&run, cfg, frozen](const std::vector<Crop>& plan, int64_t begin, int64_t count,
+                                  int64_t epoch) {
+    const bool joint = epoch >= cfg.decoder_only_epochs;
+    return decoder_batch_loss(run, gather_batch(run.train_set(), plan, begin, count), joint,
+                              c10::nullopt, joint ? nullptr : frozen.get());
   };
   spec.validate = [&run](int64_t) {
     Values out;
@@ -369,7 +435,7 @@ StageSpec decoder_stage(RunContext& run) {
     TermMeans means;
     over_validation_windows(run, [&](int64_t begin, int64_t count) {
       Batch b = gather_batch(run.validation_set(), run.validation_windows(), begin, count);
-      means.add(decoder_batch_loss(run, b, false, generator), count);
+      means.add(decoder_batch_loss(run, b, false, generator, nullptr), count);
     });
     means.add_to(out, "val_");
     const MotionSet& set = run.metric_set();
@@ -445,7 +511,8 @@ StageSpec refiner_stage(RunContext& run) {
     for (auto& c : crops) c.length = length;
     torch::Tensor input = gather(*train, *inputs, crops, 0, count);
     torch::Tensor target = gather(*train, train->rotations, crops, 0, count);
-    torch::Tensor refined = run.model()->refiner->forward(input).refined;
+    torch::Tensor refined =
+        trained_forward(run, [&] { return run.model()->refiner->forward(input).refined; });
     return refiner_loss(refined, target, gather_offsets(*train, crops, 0, count),
                         train->parents, run.observed(), w);
   };
@@ -470,13 +537,17 @@ StageSpec refiner_stage(RunContext& run) {
     for (const auto& v : metrics_of(run, refine)) out.push_back(v);
     return out;
   };
-  // The refiner ships only where it helps: smoother motion (lower MPJVE) at no more than
-  // kRefinerMpjpeBudget cm of MPJPE above the unrefined pipeline (its identity start, epoch 0).
+  // The refiner ships only where it helps: smoother motion (lower MPJVE, jitter no higher) at
+  // no more than kRefinerMpjpeBudget cm of MPJPE above the unrefined pipeline (its identity
+  // start, epoch 0). When no epoch qualifies the identity ships and `train all` turns the
+  // refiner off by default in model.sage.
   spec.score = [](const nlohmann::json& record, const nlohmann::json& start) {
     constexpr double kRejected = std::numeric_limits<double>::max();
-    if (!record.contains("mpjpe") || !record.contains("mpjve") || !start.contains("mpjpe"))
-      return kRejected;
+    for (const char* key : {"mpjpe", "mpjve", "pred_jitter"})
+      if (!record.contains(key) || !start.contains(key)) return kRejected;
     if (record["mpjpe"].get<double>() > start["mpjpe"].get<double>() + kRefinerMpjpeBudget)
+      return kRejected;
+    if (record["pred_jitter"].get<double>() > start["pred_jitter"].get<double>())
       return kRejected;
     return record["mpjve"].get<double>();
   };

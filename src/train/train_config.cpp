@@ -142,6 +142,10 @@ struct Reader {
       fail(where, "train." + key + ": expected a non-negative integer");
     value = j.get<uint64_t>();
   }
+  void get(const std::string& key, const json& j, std::string& value) {
+    if (!j.is_string()) fail(where, "train." + key + ": expected a string, got " + type_word(j));
+    value = j.get<std::string>();
+  }
   template <class T>
   void get(const std::string& key, const json& j, std::vector<T>& value) {
     if (!j.is_array()) fail(where, "train." + key + ": expected an array, got " + type_word(j));
@@ -223,6 +227,8 @@ void TrainConfig::validate(const std::string& where) const {
           "train.refiner.crop_frames: expected >= 4 (jitter needs a third difference)");
   require(refiner.sequences >= 0, where, "train.refiner.sequences: expected >= 0 (0: all)");
   require(refiner.velocity_stride >= 1, where, "train.refiner.velocity_stride: expected >= 1");
+  require(precision == "bf16" || precision == "fp32", where,
+          "train.precision: expected \"bf16\" or \"fp32\", got \"" + precision + "\"");
   require(validation.windows >= 1, where, "train.validation.windows: expected >= 1");
   require(validation.sequences >= 0, where, "train.validation.sequences: expected >= 0 (0: all)");
   require(validation.batch_size >= 1, where, "train.validation.batch_size: expected >= 1");
@@ -232,6 +238,7 @@ json train_config_to_json(const TrainConfig& config) {
   TrainConfig copy = config;
   Writer w;
   w("seed", copy.seed);
+  w("precision", copy.precision);
   visit_sections(copy, w);
   return w.out;
 }
@@ -242,6 +249,7 @@ TrainConfig train_config_from_json(const json& train, const std::string& where) 
   if (!train.is_object()) fail(where, "train: expected an object");
   Reader r{train, where, ""};
   r("seed", config.seed);
+  r("precision", config.precision);
   visit_sections(config, r);
   r.reject_unknown();
   config.validate(where);

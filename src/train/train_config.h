@@ -88,6 +88,11 @@ struct ValidationConfig {
 
 struct TrainConfig {
   uint64_t seed = 0;
+  // "bf16": the networks being trained run their forward passes under CPU autocast to
+  // bfloat16 (weights, optimizer state, losses and validation stay float32), and frozen
+  // networks sample on the fast bf16 inference path; "fp32": float32 throughout. bf16 applies
+  // on CPUs with AVX512-BF16 only; elsewhere the run trains in float32 and says so.
+  std::string precision = "bf16";
   VqvaeTrainConfig vqvae;
   DiffusionTrainConfig diffusion_upper;
   DiffusionTrainConfig diffusion_lower{41, 512, 500, {2e-4, {0.9, 0.999}, 1e-4, {15, 20}, 0.2}};

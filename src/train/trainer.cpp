@@ -15,6 +15,7 @@
 #include "eval/metrics.h"
 #include "io/model_file.h"
 #include "render/plot.h"
+#include "model/fast_pipeline.h"
 #include "model/state_dict.h"
 #include "sage/error.h"
 #include "train/stage_loop.h"
@@ -125,6 +126,14 @@ RunContext::RunContext(const RunOptions& options)
   document_["train"] = train_config_to_json(config_);
   model_config_ = model::parse_model_config(document_.dump(), where);
   write_file_atomic(config_path, document_.dump(2) + "\n");
+  bf16_ = config_.precision == "bf16" && device_.is_cpu() && model::bf16_matmul_supported(device_);
+  if (bf16_)
+    precision_note_ = "precision: bf16 products (AVX512-BF16), float32 weights and losses";
+  else if (config_.precision == "bf16")
+    precision_note_ = std::string("precision: float32 (train.precision is bf16, but ") +
+                      (device_.is_cpu() ? "this CPU has no AVX512-BF16)" : "bf16 is for CPUs only)");
+  else
+    precision_note_ = "precision: float32 (train.precision fp32)";
   torch::manual_seed(config_.seed);  // the initial weights
   model_ = model::SageModel(model_config_);
   model_->to(device_);
@@ -299,6 +308,23 @@ void set_learning_rate(torch::optim::Optimizer& optimizer, double lr) {
     static_cast<torch::optim::AdamWOptions&>(group.options()).lr(lr);
 }
 
+// Each stage draws from its own seed, so a stage trained alone matches the same stage of
+// `train all`.
+uint64_t stage_seed(const RunContext& run, Stage stage) {
+  return run.config().seed * 1000003ULL + uint64_t(stage) + 1;
+}
+
+// One optimizer step on crops [begin, begin + count) of `plan`; the step's loss terms.
+LossTerms optimizer_step(StageSpec& spec, torch::optim::Optimizer& optimizer,
+                         const std::vector<Crop>& plan, int64_t begin, int64_t count,
+                         int64_t epoch) {
+  LossTerms terms = spec.step(plan, begin, count, epoch);
+  optimizer.zero_grad();
+  terms.front().second.backward();
+  optimizer.step();
+  return terms;
+}
+
 // The record with the lowest "score" (the first of equals), null when none has one.
 const json* best_record(const json& history) {
   const json* best = nullptr;
@@ -339,9 +365,7 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
   std::error_code ec;
   const bool have_checkpoint = fs::is_regular_file(checkpoint, ec);
 
-  // Each stage draws from its own seed, so a stage trained alone matches the same stage of
-  // `train all`.
-  const uint64_t seed = run.config().seed * 1000003ULL + uint64_t(spec.stage) + 1;
+  const uint64_t seed = stage_seed(run, spec.stage);
   std::mt19937_64 sampler(seed);
   torch::manual_seed(seed);
   int64_t epoch = 0, first_step = 0;
@@ -397,6 +421,8 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
       std::fprintf(stderr, "%s before training: %s\n", name.c_str(), start.dump().c_str());
   }
 
+  if (!options.quiet && epoch < spec.epochs)
+    std::fprintf(stderr, "%s: %s\n", name.c_str(), run.precision_note().c_str());
   int64_t steps_this_call = 0;
   for (; epoch < spec.epochs; ++epoch) {
     const auto epoch_started = std::chrono::steady_clock::now();
@@ -416,10 +442,7 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
       progress.emplace(name + " " + std::to_string(epoch + 1) + "/" + std::to_string(spec.epochs),
                        steps, "step");
     for (int64_t s = first_step; s < steps; ++s) {
-      LossTerms terms = spec.step(plan, s * batch, batch, epoch);
-      optimizer->zero_grad();
-      terms.front().second.backward();
-      optimizer->step();
+      LossTerms terms = optimizer_step(spec, *optimizer, plan, s * batch, batch, epoch);
       if (sums.empty())
         for (const auto& [key, value] : terms) sums.emplace_back(key, 0.0);
       for (size_t i = 0; i < terms.size(); ++i) sums[i].second += terms[i].second.item<double>();
@@ -504,6 +527,39 @@ StageResult train_stage(Stage stage, const RunOptions& options) {
   return detail::run_stage(run, spec);
 }
 
+StepTimes time_training_steps(Stage stage, const RunOptions& options, int64_t epoch,
+                              int64_t warmup, int64_t steps) {
+  detail::RunContext run(options);
+  detail::StageSpec spec = detail::make_stage(run, stage);
+  const uint64_t seed = detail::stage_seed(run, stage);
+  std::mt19937_64 sampler(seed);
+  torch::manual_seed(seed);
+  auto optimizer = spec.make_optimizer(spec.phase(epoch));
+  detail::set_learning_rate(*optimizer, spec.learning_rate(epoch));
+  spec.set_modes(epoch);
+  StepTimes out;
+  out.precision = run.precision_note();
+  std::vector<Crop> plan;
+  int64_t next = 0;
+  for (int64_t i = 0; i < warmup + steps; ++i) {
+    if (plan.empty() || next + spec.batch_size > int64_t(plan.size())) {
+      plan = spec.plan(sampler);  // the next epoch's draw
+      next = 0;
+    }
+    const int64_t count = std::min<int64_t>(spec.batch_size, int64_t(plan.size()));
+    const auto started = std::chrono::steady_clock::now();
+    LossTerms terms = detail::optimizer_step(spec, *optimizer, plan, next, count, epoch);
+    const double loss = terms.front().second.item<double>();
+    const double seconds =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+    next += count;
+    if (i < warmup) continue;
+    out.seconds.push_back(seconds);
+    out.losses.push_back(loss);
+  }
+  return out;
+}
+
 std::vector<StageResult> train_all(const RunOptions& options) {
   detail::RunContext run(options);
   std::vector<StageResult> results;
@@ -516,7 +572,15 @@ std::vector<StageResult> train_all(const RunOptions& options) {
   // The whole model: every stage's weights, loaded in training order.
   for (Stage stage : all_stages()) run.load_stage_weights(stage);
   io::ModelFile file;
-  file.config_json = run.document().dump();
+  json document = run.document();
+  for (const auto& r : results)
+    if (r.stage == Stage::Refiner && r.last_epoch.value("epoch", -1) == 0) {
+      // No epoch made the motion smoother at the allowed cost: the identity ships, off.
+      document["model"]["refiner"]["on_by_default"] = false;
+      if (!options.quiet)
+        std::fprintf(stderr, "refiner: no epoch helped; model.sage runs without it by default\n");
+    }
+  file.config_json = document.dump();
   json stages = json::object();
   for (const auto& r : results)
     stages[stage_name(r.stage)] = {{"seconds", r.wall_seconds}, {"last_epoch", r.last_epoch}};

@@ -55,4 +55,15 @@ StageResult train_stage(Stage stage, const RunOptions& options);
 // Every stage in order, then RUN/model.sage (stops early, without it, when interrupted).
 std::vector<StageResult> train_all(const RunOptions& options);
 
+// Benchmarks (bench_training): `warmup` untimed then `steps` timed optimizer steps of one stage
+// at its preset batch, from the run's weights of the earlier stages, at `epoch`'s phase and
+// learning rate, with the loop's sampler and seed, without validation or checkpoints.
+struct StepTimes {
+  std::vector<double> seconds;  // wall seconds of each timed step (loss read back included)
+  std::vector<double> losses;   // its total loss
+  std::string precision;        // the run's precision note
+};
+StepTimes time_training_steps(Stage stage, const RunOptions& options, int64_t epoch,
+                              int64_t warmup, int64_t steps);
+
 }  // namespace sage::train

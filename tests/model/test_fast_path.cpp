@@ -96,6 +96,18 @@ TEST_F(FastPath, PredictWindowsEqualsThePlainPath) {
   }
 }
 
+TEST_F(FastPath, EachPartSampledAloneEqualsTheWholePrediction) {
+  c10::InferenceMode guard;
+  for (bool bf16 : {false, true}) {
+    if (bf16 && !sm::bf16_matmul_supported(torch::kCPU)) continue;
+    sm::FastPipeline& pipeline = model_->fast_pipeline(bf16);
+    sm::WindowPrediction whole = pipeline.predict_windows(sparse_, upper_start_, lower_start_);
+    torch::Tensor upper = pipeline.sample_upper(sparse_, upper_start_);
+    EXPECT_TRUE(torch::equal(upper, whole.upper_latent));
+    EXPECT_TRUE(torch::equal(pipeline.sample_lower(sparse_, lower_start_, upper), whole.lower_latent));
+  }
+}
+
 TEST_F(FastPath, SequencesAndStreamsEqualThePlainPath) {
   torch::manual_seed(8);
   torch::Tensor sequence = torch::randn({25, 54});

@@ -115,8 +115,39 @@ TEST(ModelConfig, RejectsBadFieldsWithTheirName) {
   EXPECT_NE(message(R"({"model": {"window": 7}})").find("model.window"), std::string::npos);
   EXPECT_NE(message(R"({"model": {"vqvae": {"latent_dim": 100}}})").find("cfg.json"),
             std::string::npos);
+  EXPECT_NE(message(R"({"model": {"refiner": {"on_by_default": 1}}})")
+                .find("model.refiner.on_by_default\": expected true or false"),
+            std::string::npos);
   EXPECT_NE(message("{oops").find("invalid JSON"), std::string::npos);
   EXPECT_THROW(sm::find_preset("no-such-preset"), sage::Error);
+}
+
+TEST(ModelConfig, TheRefinerRunsAsTheModelSaysUnlessTold) {
+  sm::ModelConfig config = sage::test::tiny_model_config();
+  EXPECT_TRUE(config.refiner.on_by_default);
+  config.refiner.on_by_default = false;
+  const sm::ModelConfig again = sm::parse_model_config(sm::model_config_document(config), "doc");
+  EXPECT_FALSE(again.refiner.on_by_default);
+  sm::SageModel model(again);
+  sage::test::randomize_weights(*model, 4);
+  model->eval();
+  torch::manual_seed(2);
+  const torch::Tensor sparse = torch::randn({12, again.sparse_dim()});
+  sm::InferenceOptions options;
+  options.init_noise_sigma = 0.0;
+  options.bf16 = false;  // float32: a stream's frames equal the batched ones to rounding
+  EXPECT_FALSE(model->refines(options));
+  const torch::Tensor unrefined = model->infer_unrefined(sparse, options);
+  EXPECT_TRUE(torch::equal(model->infer_sequence(sparse, options), unrefined));
+  options.refine = true;  // told: the refiner runs (random weights: the frames change)
+  EXPECT_TRUE(model->refines(options));
+  EXPECT_GT((model->infer_sequence(sparse, options) - unrefined).abs().max().item<double>(), 1e-4);
+  // Streaming follows the same choice.
+  options.refine.reset();
+  sm::SageStream stream(model, options);
+  torch::Tensor last;
+  for (int64_t t = 0; t < sparse.size(0); ++t) last = stream.push(sparse[t]);
+  EXPECT_LT((last - unrefined[-1]).abs().max().item<double>(), 1e-4);
 }
 
 TEST(ModelLoading, ModelFileRoundTripGivesTheSameModel) {

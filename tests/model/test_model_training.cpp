@@ -2,6 +2,8 @@
 // arithmetic, the sparse layouts and the sliding windows.
 #include <gtest/gtest.h>
 
+#include <ATen/autocast_mode.h>
+
 #include <cmath>
 
 #include "model/ddim_scheduler.h"
@@ -86,6 +88,29 @@ TEST(QuantizerTraining, UsageEmaReinitAndContrastiveOnHandMadeCase) {
   EXPECT_TRUE(torch::equal(q->embed_prob, prob));
   EXPECT_TRUE(torch::equal(q->codebook(0)->weight, w0));
   EXPECT_EQ(again.contrastive.item<float>(), 0.0f);
+}
+
+TEST(QuantizerTraining, RunsInFloat32UnderBf16Autocast) {
+  // Training in bf16 runs the encoder under CPU autocast; the nearest-entry search must not.
+  sm::VqvaeConfig config = sage::test::tiny_model_config().vqvae;
+  sm::VectorQuantizer q(config);
+  q->eval();
+  torch::manual_seed(5);
+  // Features a hair apart in distance to their two nearest entries: bf16 distances tie or swap.
+  torch::Tensor z = torch::randn({4, 6, config.latent_dim}) * 0.05;
+  sm::QuantizerOutput mixed;
+  {
+    at::autocast::set_cpu_enabled(true);
+    at::autocast::set_autocast_cpu_dtype(at::kBFloat16);
+    mixed = q->forward(z.to(torch::kBFloat16).to(torch::kFloat));
+    at::autocast::set_cpu_enabled(false);
+    at::autocast::clear_cache();
+  }
+  EXPECT_EQ(mixed.zq.scalar_type(), torch::kFloat);
+  EXPECT_EQ(mixed.commitment.scalar_type(), torch::kFloat);
+  sm::QuantizerOutput rounded = q->forward(z.to(torch::kBFloat16).to(torch::kFloat));
+  EXPECT_TRUE(torch::equal(mixed.indices, rounded.indices));
+  EXPECT_TRUE(torch::equal(mixed.zq, rounded.zq));
 }
 
 TEST(QuantizerTraining, ContrastiveLogitsAverageTheNearestFewAndKeepTheFarthestHalf) {

@@ -10,6 +10,7 @@
 #include "core/files.h"
 #include "io/model_file.h"
 #include "model/config.h"
+#include "model/fast_pipeline.h"
 #include "model/sage_model.h"
 #include "model/state_dict.h"
 #include "sage/error.h"
@@ -169,8 +170,16 @@ TEST_F(TrainRun, TheRefinerShipsItsBestEpochOrNone) {
       EXPECT_GT(r["score"].get<double>(), 1e300) << r.dump();
     if (r["score"].get<double>() < (*best)["score"].get<double>()) best = &r;
   }
+  // Nor one smoothing less than the start: its jitter no higher.
+  for (const auto& r : records)
+    if (r["pred_jitter"].get<double>() > records[0]["pred_jitter"].get<double>())
+      EXPECT_GT(r["score"].get<double>(), 1e300) << r.dump();
   const auto& shipped = (*results_)[5].last_epoch;
   EXPECT_EQ(shipped["epoch"], (*best)["epoch"]);
+  // The model runs the refiner by default only where an epoch of it was chosen.
+  const model::ModelConfig config =
+      model::parse_model_config(io::load_model_file(dir_->file("run/model.sage")).config_json, "model.sage");
+  EXPECT_EQ(config.refiner.on_by_default, (*best)["epoch"].get<int64_t>() != 0);
   auto meta = nlohmann::json::parse(io::load_model_file(d + "/weights.sage").meta_json);
   EXPECT_EQ(meta["last_epoch"]["epoch"], (*best)["epoch"]);
   // The shipped weights are those kept as the best.
@@ -179,6 +188,44 @@ TEST_F(TrainRun, TheRefinerShipsItsBestEpochOrNone) {
   ASSERT_EQ(weights.size(), kept.size());
   for (size_t i = 0; i < weights.size(); ++i)
     EXPECT_TRUE(at::equal(weights[i].second, kept[i].second)) << weights[i].first;
+}
+
+TEST_F(TrainRun, TimedStepsRepeatTheLoopsSteps) {
+  // The benchmark's steps are the loop's: same batches, noise and optimizer, same losses.
+  const auto& trained = (*results_)[0].step_losses;  // vqvae-upper, the run's precision
+  StepTimes timed = time_training_steps(Stage::VqvaeUpper, copy_run("timed", {}), 0, 1, 3);
+  ASSERT_EQ(timed.losses.size(), 3u);
+  ASSERT_EQ(timed.seconds.size(), 3u);
+  for (size_t i = 0; i < 3; ++i) {
+    EXPECT_NEAR(timed.losses[i], trained[i + 1], 1e-6) << i;
+    EXPECT_GT(timed.seconds[i], 0.0);
+  }
+  EXPECT_NE(timed.precision.find("precision:"), std::string::npos);
+}
+
+TEST_F(TrainRun, Bf16StepsFollowTheFloat32Ones) {
+  if (!model::bf16_matmul_supported(torch::kCPU)) GTEST_SKIP() << "no AVX512-BF16 on this CPU";
+  // From the same start, the first steps' losses of both precisions stay close (the products
+  // round to 8 bits of mantissa) but are not the same numbers: bf16 is really on.
+  for (Stage stage : {Stage::VqvaeUpper, Stage::DiffusionUpper}) {
+    SCOPED_TRACE(stage_name(stage));
+    const std::vector<Stage> before =
+        stage == Stage::VqvaeUpper ? std::vector<Stage>{} : std::vector<Stage>{Stage::VqvaeUpper};
+    RunOptions o = copy_run("precision_" + stage_name(stage), before);
+    o.overrides = {"precision=fp32"};
+    StepTimes fp32 = time_training_steps(stage, o, 0, 0, 4);
+    o.overrides = {"precision=bf16"};
+    StepTimes bf16 = time_training_steps(stage, o, 0, 0, 4);
+    EXPECT_NE(bf16.precision, fp32.precision);
+    double largest = 0;
+    bool differ = false;
+    for (size_t i = 0; i < 4; ++i) {
+      largest = std::max(largest, std::abs(bf16.losses[i] / fp32.losses[i] - 1));
+      differ = differ || bf16.losses[i] != fp32.losses[i];
+    }
+    EXPECT_LT(largest, 0.05);
+    EXPECT_TRUE(differ);
+  }
 }
 
 TEST_F(TrainRun, ResumingRepeatsTheUninterruptedStepsMidEpoch) {
@@ -271,6 +318,10 @@ TEST(TrainConfig, OverridesChangeOneKeyAndRejectMistakes) {
   fails_with("vqvae.lr=fast", "expected a number");
   fails_with("vqvae.lr", "expected KEY=VALUE");
   fails_with("vqvae.batch_size=0", "train.vqvae.batch_size");
+  fails_with("precision=fp16", "train.precision: expected \"bf16\" or \"fp32\", got \"fp16\"");
+  fails_with("precision=16", "expected a string");
+  EXPECT_EQ(train_config_from_json(apply_overrides(base, {"precision=fp32"}), "--set").precision, "fp32");
+  EXPECT_EQ(TrainConfig().precision, "bf16");
   try {
     train_config_from_json(nlohmann::json{{"vqvae", {{"epoch", 3}}}}, "preset.json");
     ADD_FAILURE() << "unknown key accepted";

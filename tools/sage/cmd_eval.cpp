@@ -91,7 +91,7 @@ void run(const EvalArgs& args) {
   eval_options.ik = args.ik;
   auto report = sage::eval::evaluate_dataset(args.data, predictor, eval_options);
   report.settings = {{"model", args.model},
-                     {"refiner", options.refine},
+                     {"refiner", model->refines(options)},
                      {"ik", args.ik},
                      {"window", config.window},
                      {"steps", config.diffusion.inference_steps},

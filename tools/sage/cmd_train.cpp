@@ -5,6 +5,7 @@
 
 #include "command.h"
 #include "core/progress.h"
+#include "core/runtime.h"
 #include "sage/error.h"
 #include "train/trainer.h"
 
@@ -56,6 +57,7 @@ void finish_options(TrainArgs& a) {
     a.run.overrides.push_back("validation.sequences=" + std::to_string(a.val_sequences));
   a.run.half_precision = !a.full_precision;
   if (a.seed >= 0) a.run.seed = uint64_t(a.seed);
+  sage::keep_freed_memory();
   std::signal(SIGINT, on_interrupt);
 }
 

@@ -15,7 +15,11 @@ void InferenceArgs::add_to(CLI::App* cmd) {
   cmd->add_flag("--plain", plain, "Run the networks' own forward instead of the fast inference path");
   cmd->add_flag("--fp32", fp32,
                 "Fast path in float32 only (default: bf16 products where the CPU has them)");
-  cmd->add_flag("--no-refiner", no_refiner, "Skip the refiner: the decoder's frames as they are");
+  auto* off = cmd->add_flag("--no-refiner", no_refiner,
+                            "Skip the refiner: the decoder's frames as they are (default: the "
+                            "model's choice, model.refiner.on_by_default)");
+  cmd->add_flag("--refiner", refiner, "Run the refiner even where the model ships it off")
+      ->excludes(off);
 }
 
 model::InferenceOptions InferenceArgs::options() const {
@@ -25,7 +29,8 @@ model::InferenceOptions InferenceArgs::options() const {
   options.batch_size = batch_size;
   options.fast = !plain;
   options.bf16 = !fp32;
-  options.refine = !no_refiner;
+  if (no_refiner) options.refine = false;
+  if (refiner) options.refine = true;
   return options;
 }
 

@@ -18,6 +18,7 @@ struct InferenceArgs {
   bool plain = false;  // the networks' own forward instead of the fast path
   bool fp32 = false;   // the fast path without bf16 products
   bool no_refiner = false;  // the decoder's frames as they are
+  bool refiner = false;     // the refiner even where the model ships it off
 
   // --init-noise-sigma, --device, --seed, --batch-size, --plain, --fp32, --no-refiner.
   void add_to(CLI::App* cmd);
