@@ -1,5 +1,7 @@
 #include "model/refiner.h"
 
+#include "model/gru.h"
+
 namespace sage::model {
 
 namespace nn = torch::nn;
@@ -12,6 +14,10 @@ RefinerImpl::RefinerImpl(int64_t motion_dim, const RefinerConfig& config) {
 }
 
 RefinerOutput RefinerImpl::forward(const torch::Tensor& x, const torch::Tensor& hidden) {
+  if (gru_forward_supports(x)) {
+    auto [features, next] = gru_forward(*refine_net, x, hidden);
+    return {x + linear(features), next};
+  }
   auto [features, next] = refine_net(x, hidden);
   return {x + linear(features), next};
 }

@@ -77,8 +77,18 @@ UpConvImpl::UpConvImpl(int64_t width) {
 }
 
 torch::Tensor UpConvImpl::forward(const torch::Tensor& x) {
-  torch::Tensor y = conv(x.permute({0, 2, 1}));
-  return y.narrow(2, 1, y.size(2) - 1).permute({0, 2, 1});
+  // The transposed convolution as one product and an interleave (LibTorch's CPU kernel for it,
+  // forward and backward, is a slow generic path: a quarter of a VQ-VAE training step). With
+  // Y_k = x W_k (W_k = weight[:, :, k]), output step p = 2t + k of the convolution collects
+  // Y_k[t]; dropping p = 0 leaves out[2t] = Y_1[t] and out[2t + 1] = Y_2[t] + Y_0[t + 1].
+  const int64_t B = x.size(0), T = x.size(1), C = conv->weight.size(1);
+  const torch::Tensor w = conv->weight.permute({0, 2, 1}).reshape({conv->weight.size(0), 3 * C});
+  const torch::Tensor y = torch::matmul(x, w).view({B, T, 3, C});
+  const torch::Tensor next_y0 =
+      torch::constant_pad_nd(y.select(2, 0).narrow(1, 1, T - 1), {0, 0, 0, 1});
+  const torch::Tensor even = y.select(2, 1) + conv->bias;
+  const torch::Tensor odd = y.select(2, 2) + next_y0 + conv->bias;
+  return torch::stack({even, odd}, 2).view({B, 2 * T, C});
 }
 
 TransformerStackImpl::TransformerStackImpl(const StackOptions& o) {
