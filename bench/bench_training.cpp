@@ -152,8 +152,8 @@ std::map<std::string, double> row_seconds_from(const std::string& command, const
   return out;
 }
 
-// Today's float32 (before train.precision and keep_freed_memory): this program again, in a
-// process of its own with the C library's default allocator, on the same run.
+// Float32 with the C library's default allocator settings (as `sage train` ran before
+// keep_freed_memory): this program again, in a process of its own, on the same run.
 std::map<std::string, double> run_default_allocator(const Settings& settings,
                                                     const std::vector<Row>& rows,
                                                     const fs::path& dir) {
@@ -318,14 +318,14 @@ int main(int argc, char** argv) {
     std::printf("run prepared in %.0f s (synthetic data, initial weights, refiner inputs)\n",
                 std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count());
     std::fflush(stdout);
-    std::map<std::string, double> today = run_default_allocator(settings, rows, dir);
+    std::map<std::string, double> libc = run_default_allocator(settings, rows, dir);
     std::map<std::string, double> eager;
     if (settings.python) eager = run_eager(settings, options, rows, dir);
     if (!sage::keep_freed_memory()) std::printf("(keep_freed_memory: not available here)\n");
-    std::printf("seconds per step (median); today = fp32 with the C library's default allocator, as "
-                "before train.precision\n");
-    std::printf("%-16s %9s %9s %9s %9s %8s %8s %9s %8s\n", "stage", "today s", "fp32 s", "bf16 s",
-                "bf16 st/s", "x today", "x fp32", "eager s", "x eager");
+    std::printf("seconds per step (median); fp32 libc: float32 with the C library's default "
+                "allocator settings (no keep_freed_memory)\n");
+    std::printf("%-16s %9s %9s %9s %9s %8s %8s %9s %8s\n", "stage", "fp32 libc", "fp32 s", "bf16 s",
+                "bf16 st/s", "x libc", "x fp32", "eager s", "x eager");
     auto cell = [](const std::map<std::string, double>& m, const std::string& key, double scale,
                    const char* format) {
       char text[32] = "-";
@@ -336,8 +336,8 @@ int main(int argc, char** argv) {
       const double fp32 = median(time_stage(options, row, "fp32", settings.warmup, settings.steps).seconds);
       const double bf16 = median(time_stage(options, row, "bf16", settings.warmup, settings.steps).seconds);
       std::printf("%-16s %9s %9.3f %9.3f %9.2f %8s %8.2f %9s %8s\n", row.name.c_str(),
-                  cell(today, row.name, 0, "%.3f").c_str(), fp32, bf16, 1 / bf16,
-                  cell(today, row.name, bf16, "%.2f").c_str(), fp32 / bf16,
+                  cell(libc, row.name, 0, "%.3f").c_str(), fp32, bf16, 1 / bf16,
+                  cell(libc, row.name, bf16, "%.2f").c_str(), fp32 / bf16,
                   cell(eager, row.name, 0, "%.3f").c_str(), cell(eager, row.name, bf16, "%.2f").c_str());
       std::fflush(stdout);
     }
