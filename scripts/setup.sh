@@ -9,6 +9,7 @@ PACKAGES=(
   googletest libgtest-dev libgmock-dev libbenchmark-dev
   python3-torch python3-numpy
   chromium  # the viewer test opens the page headless
+  clang libclang-rt-14-dev  # scripts/hardening.sh: ASan, UBSan and libFuzzer
 )
 
 missing=()

@@ -31,7 +31,7 @@ typedef enum sage_status {
   SAGE_IGNORED_STALE = 2,     /* push ignored: timestamp not after the previous one */
   SAGE_RESTARTED = 3,         /* push accepted after a long gap: motion history restarted */
   SAGE_ERROR_INVALID_ARGUMENT = -1,
-  SAGE_ERROR_FILE = -2,       /* model file missing or unreadable */
+  SAGE_ERROR_FILE = -2,       /* a file (model, skeleton) missing, unreadable or damaged */
   SAGE_ERROR_MODEL_VERSION = -3,
   SAGE_ERROR_NOT_READY = -4,  /* no body yet */
   SAGE_ERROR_INTERNAL = -5

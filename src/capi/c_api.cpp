@@ -24,14 +24,13 @@ sage_status set_error(sage_status status, const std::string& message) {
   return status;
 }
 
-// Model-file problems get their own codes so engines can tell users what to do.
-sage_status classify(const std::string& message) {
-  if (message.find("format version") != std::string::npos) return SAGE_ERROR_MODEL_VERSION;
-  if (message.find("no such file") != std::string::npos ||
-      message.find("not a sage model file") != std::string::npos ||
-      message.find("is a directory") != std::string::npos ||
-      message.find("cannot open") != std::string::npos)
-    return SAGE_ERROR_FILE;
+// File problems get their own codes so engines can tell users what to do.
+sage_status status_of(sage::ErrorKind kind) {
+  switch (kind) {
+    case sage::ErrorKind::File: return SAGE_ERROR_FILE;
+    case sage::ErrorKind::ModelVersion: return SAGE_ERROR_MODEL_VERSION;
+    case sage::ErrorKind::BadInput: break;
+  }
   return SAGE_ERROR_INVALID_ARGUMENT;
 }
 
@@ -40,7 +39,7 @@ sage_status guarded(F&& body) {
   try {
     return body();
   } catch (const sage::Error& e) {
-    return set_error(classify(e.what()), e.what());
+    return set_error(status_of(e.kind()), e.what());
   } catch (const c10::Error& e) {
     return set_error(SAGE_ERROR_INTERNAL, e.what_without_backtrace());
   } catch (const std::exception& e) {
@@ -179,7 +178,7 @@ const char* sage_status_string(sage_status status) {
     case SAGE_IGNORED_STALE: return "ignored: timestamp not after the previous push";
     case SAGE_RESTARTED: return "restarted after a tracking gap";
     case SAGE_ERROR_INVALID_ARGUMENT: return "invalid argument";
-    case SAGE_ERROR_FILE: return "model file missing or unreadable";
+    case SAGE_ERROR_FILE: return "a file missing, unreadable or damaged (model or skeleton)";
     case SAGE_ERROR_MODEL_VERSION: return "model file of another format version";
     case SAGE_ERROR_NOT_READY: return "no body yet";
     case SAGE_ERROR_INTERNAL: return "internal error";

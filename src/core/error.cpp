@@ -2,8 +2,8 @@
 
 namespace sage {
 
-void fail(const std::string& where, const std::string& what) {
-  throw Error(where.empty() ? what : where + ": " + what);
+void fail(const std::string& where, const std::string& what, ErrorKind kind) {
+  throw Error(where.empty() ? what : where + ": " + what, kind);
 }
 
 }  // namespace sage

@@ -1,12 +1,18 @@
 #include "core/files.h"
 
+#include <signal.h>
+#include <unistd.h>
 #include <zlib.h>
 
+#include <cerrno>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <random>
+#include <regex>
 #include <sstream>
 
+#include "core/limits.h"
 #include "sage/error.h"
 
 namespace fs = std::filesystem;
@@ -16,9 +22,9 @@ namespace sage {
 void require_regular_file(const std::string& path) {
   std::error_code ec;
   auto st = fs::status(path, ec);
-  if (ec || !fs::exists(st)) fail(path, "no such file");
-  if (fs::is_directory(st)) fail(path, "is a directory, expected a file");
-  if (!fs::is_regular_file(st)) fail(path, "not a regular file");
+  if (ec || !fs::exists(st)) fail(path, "no such file", ErrorKind::File);
+  if (fs::is_directory(st)) fail(path, "is a directory, expected a file", ErrorKind::File);
+  if (!fs::is_regular_file(st)) fail(path, "not a regular file", ErrorKind::File);
 }
 
 void require_not_an_input(const std::string& output, const std::vector<std::string>& inputs,
@@ -52,7 +58,13 @@ std::string gunzip(const std::string& data, const std::string& where) {
       inflateEnd(&zs);
       fail(where, "corrupt or truncated gzip data");
     }
-    out.append(buf, sizeof(buf) - zs.avail_out);
+    const size_t produced = sizeof(buf) - zs.avail_out;
+    if (out.size() + produced > kMaxInflatedBytes) {
+      inflateEnd(&zs);
+      fail(where, "gzip data inflates to more than " + format_bytes(kMaxInflatedBytes) +
+                      " (the most any input of this project holds)");
+    }
+    out.append(buf, produced);
     if (ret == Z_OK && zs.avail_in == 0 && zs.avail_out != 0) {
       inflateEnd(&zs);
       fail(where, "truncated gzip data");
@@ -62,15 +74,51 @@ std::string gunzip(const std::string& data, const std::string& where) {
   return out;
 }
 
+std::string gunzip_head(const std::string& path, size_t bytes) {
+  gzFile gz = gzopen(path.c_str(), "rb");
+  if (!gz) fail(path, "cannot open for reading", ErrorKind::File);
+  std::string head(bytes, '\0');
+  const int n = gzread(gz, head.data(), unsigned(bytes));
+  gzclose(gz);
+  if (n < 0) fail(path, "corrupt gzip data");
+  head.resize(size_t(n));
+  return head;
+}
+
 std::string read_file(const std::string& path) {
   require_regular_file(path);
+  std::error_code ec;
+  const uintmax_t size = fs::file_size(path, ec);
+  if (ec) fail(path, "cannot read its size: " + ec.message(), ErrorKind::File);
+  if (size > kMaxFileBytes)
+    fail(path, "file of " + std::to_string(size) + " bytes is larger than " + format_bytes(kMaxFileBytes) +
+                   " (the most any input of this project holds)");
   std::ifstream in(path, std::ios::binary);
-  if (!in) fail(path, "cannot open for reading");
-  std::ostringstream ss;
-  ss << in.rdbuf();
-  std::string data = ss.str();
+  if (!in) fail(path, "cannot open for reading", ErrorKind::File);
+  std::string data(size, '\0');
+  in.read(data.data(), std::streamsize(size));
+  if (!in && !in.eof()) fail(path, "read failed", ErrorKind::File);
+  data.resize(size_t(in.gcount()));
   if (is_gzip(data)) return gunzip(data, path);
   return data;
+}
+
+int remove_stale_temporaries(const std::string& folder) {
+  static const std::regex temporary(R"(.+\.tmp(\d+)-\d+)");
+  int removed = 0;
+  std::error_code ec;
+  for (fs::directory_iterator it(folder, ec), end; !ec && it != end; it.increment(ec)) {
+    const std::string name = it->path().filename().string();
+    std::smatch match;
+    if (!std::regex_match(name, match, temporary)) continue;
+    const long pid = std::strtol(match[1].str().c_str(), nullptr, 10);
+    // Only a writer that no longer runs: another process's write in progress is left alone.
+    if (pid > 0 && pid != long(getpid()) && kill(pid_t(pid), 0) != 0 && errno == ESRCH) {
+      std::error_code remove_error;
+      if (fs::remove(it->path(), remove_error)) ++removed;
+    }
+  }
+  return removed;
 }
 
 void write_file_atomic(const std::string& path, const std::string& data) {
@@ -82,7 +130,7 @@ void write_file_atomic(const std::string& path, const std::string& data) {
   }
   std::random_device rd;
   fs::path tmp = target;
-  tmp += ".tmp" + std::to_string(rd());
+  tmp += ".tmp" + std::to_string(getpid()) + "-" + std::to_string(rd());
   {
     std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
     if (!out) fail(path, "cannot open for writing");

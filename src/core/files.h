@@ -10,8 +10,13 @@ namespace sage {
 // Reads a whole file; `.gz` files (detected by their magic bytes) are inflated.
 std::string read_file(const std::string& path);
 
-// Writes `data` to `path` atomically, creating parent folders as needed.
+// Writes `data` to `path` atomically, creating parent folders as needed. The temporary file
+// is `<path>.tmp<pid>-<n>`, removed on failure.
 void write_file_atomic(const std::string& path, const std::string& data);
+
+// Removes the temporary files write_file_atomic left in `folder` (not below it) when its
+// process was killed mid-write: those whose writer no longer runs. Returns how many.
+int remove_stale_temporaries(const std::string& folder);
 
 // Fails with a clear message unless `path` names an existing regular file.
 void require_regular_file(const std::string& path);
@@ -24,5 +29,8 @@ void require_not_an_input(const std::string& output, const std::vector<std::stri
 // gzip helpers (zlib).
 bool is_gzip(const std::string& data);
 std::string gunzip(const std::string& data, const std::string& where);
+// The first `bytes` bytes a gzip file inflates to (fewer if it is shorter), without inflating
+// the rest: for sniffing a file's kind.
+std::string gunzip_head(const std::string& path, size_t bytes);
 
 }  // namespace sage

@@ -17,6 +17,7 @@
 #include <set>
 #include <sstream>
 #include <thread>
+#include <tuple>
 
 #include "core/files.h"
 #include "core/progress.h"
@@ -204,6 +205,22 @@ void write_manifest(const PrepareReport& report, const std::string& kind,
   write_file_atomic(report.manifest_path, manifest.dump(1) + "\n");
 }
 
+// The units and resampling notes of each output in the folder's manifest from an earlier run
+// (none when there is no readable manifest).
+std::map<std::string, std::pair<std::string, std::string>> earlier_conversion_notes(
+    const std::string& manifest_path) {
+  std::map<std::string, std::pair<std::string, std::string>> notes;
+  try {
+    const auto manifest = nlohmann::json::parse(read_file(manifest_path));
+    for (const auto& entry : manifest.at("sequences"))
+      notes[entry.at("path").get<std::string>()] = {entry.value("units", std::string()),
+                                                    entry.value("resampling", std::string())};
+  } catch (const std::exception&) {
+    // No manifest yet, or one this run replaces anyway.
+  }
+  return notes;
+}
+
 PrepareReport run_jobs(std::vector<Job> jobs, const Converter& convert, const std::string& kind,
                        const std::string& fingerprint, const PrepareCommon& common) {
   auto start = std::chrono::steady_clock::now();
@@ -220,7 +237,14 @@ PrepareReport run_jobs(std::vector<Job> jobs, const Converter& convert, const st
   }
   assign_job_splits(jobs, common.split);
 
+  std::set<std::string> folders = {common.out_dir};
+  for (const auto& job : jobs)
+    folders.insert((fs::path(common.out_dir) / job.output).parent_path().string());
+  for (const auto& folder : folders) remove_stale_temporaries(folder);  // from a killed run
+
   std::vector<FileOutcome> outcomes(jobs.size());
+  const auto earlier =
+      earlier_conversion_notes((fs::path(common.out_dir) / common.manifest_name).string());
   int workers = common.threads > 0 ? common.threads
                                    : int(std::max(1u, std::thread::hardware_concurrency()));
   workers = std::max(1, std::min<int>(workers, int(jobs.size())));
@@ -243,6 +267,11 @@ PrepareReport run_jobs(std::vector<Job> jobs, const Converter& convert, const st
   for (auto& t : pool) t.join();
   at::set_num_threads(saved_threads);
   if (progress) progress->finish();
+  // An output that is up to date keeps what the conversion that wrote it said.
+  for (auto& f : outcomes) {
+    auto it = earlier.find(f.output);
+    if (f.status == "up to date" && it != earlier.end()) std::tie(f.units, f.resampling) = it->second;
+  }
 
   PrepareReport report;
   std::stable_partition(outcomes.begin(), outcomes.end(),

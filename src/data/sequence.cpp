@@ -1,5 +1,8 @@
 #include "data/sequence.h"
 
+#include <cmath>
+#include <limits>
+
 #include "data/features.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
@@ -80,7 +83,41 @@ PreparedSequence build_sequence(const at::Tensor& local_rotations, const at::Ten
   return seq;
 }
 
+namespace {
+constexpr double kMaxMetres = 1e4, kMaxFps = 1000;
+}  // namespace
+
+int64_t first_bad_frame(const at::Tensor& t, double limit) {
+  if (t.numel() == 0) return -1;
+  const at::Tensor v = t.to(at::kDouble).reshape({t.size(0), -1});
+  const at::Tensor bad = (v.isfinite().logical_not() | (v.abs() > limit)).any(1);
+  if (!bad.any().item<bool>()) return -1;
+  return bad.nonzero()[0][0].item<int64_t>();
+}
+
+void require_usable_sequence(const PreparedSequence& s, const std::string& where) {
+  if (!std::isfinite(s.fps) || !(s.fps > 0) || s.fps > kMaxFps)
+    fail(where + "[fps]", "frame rate must be in (0, 1000], got " + std::to_string(s.fps));
+  const double any = std::numeric_limits<double>::infinity();
+  const std::pair<const char*, std::pair<const at::Tensor*, double>> arrays[] = {
+      {"rotation_local", {&s.rotation_local, any}}, {"sparse", {&s.sparse, kMaxMetres}},
+      {"joints_world", {&s.joints_world, kMaxMetres}}, {"head_transform", {&s.head_transform, kMaxMetres}},
+      {"root_orient", {&s.root_orient, any}},        {"pose_body", {&s.pose_body, any}},
+      {"trans", {&s.trans, kMaxMetres}}};
+  for (const auto& [key, array] : arrays) {
+    const int64_t frame = first_bad_frame(*array.first, array.second);
+    if (frame >= 0)
+      fail(where + "[" + key + "]",
+           "frame " + std::to_string(frame) + " holds NaN, Inf" +
+               (array.second < any ? " or a value beyond 1e4 m" : std::string()) +
+               " (a sequence must be finite to train or evaluate on)");
+  }
+  if (first_bad_frame(s.skeleton.offsets.reshape({1, -1}), kMaxMetres) >= 0)
+    fail(where + "[skeleton_offsets]", "holds NaN, Inf or a bone longer than 1e4 m");
+}
+
 void write_sequence(const std::string& path, const PreparedSequence& s) {
+  require_usable_sequence(s, path);
   std::map<std::string, at::Tensor> arrays = {
       {"rotation_local", s.rotation_local},
       {"sparse", s.sparse},
@@ -125,6 +162,7 @@ PreparedSequence read_sequence(const std::string& path) {
   if (io::npz_has(npz, "prepare_options"))
     s.prepare_options = io::npz_string(npz, "prepare_options", path);
   if (io::npz_has(npz, "fk_error")) s.fk_error = array("fk_error", {}).item<double>();
+  require_usable_sequence(s, path);
   return s;
 }
 

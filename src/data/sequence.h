@@ -46,9 +46,19 @@ PreparedSequence build_sequence(const at::Tensor& local_rotations, const at::Ten
 at::Tensor trans_from_root_positions(const at::Tensor& root_positions,
                                      const geo::Skeleton& skeleton);
 
+// The first frame of `t` (frame-major) holding a non-finite value or one beyond `limit` in
+// magnitude, or -1 when there is none.
+int64_t first_bad_frame(const at::Tensor& t, double limit);
+
+// Fails, naming `where`, the key and the first bad frame, unless every value is finite, every
+// position (joints, translations, sparse positions) lies within 1e4 m and fps is in (0, 1000].
+void require_usable_sequence(const PreparedSequence& sequence, const std::string& where);
+
+// Writes a sequence that require_usable_sequence accepts (else fails naming `path`). Atomic.
 void write_sequence(const std::string& path, const PreparedSequence& sequence);
 
-// Reads a prepared sequence back, every key checked for presence and shape.
+// Reads a prepared sequence back, every key checked for presence and shape, and the values by
+// require_usable_sequence.
 PreparedSequence read_sequence(const std::string& path);
 
 }  // namespace sage::data

@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 
 #include "data/features.h"
+#include "data/sequence.h"
 #include "eval/metrics.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
@@ -195,9 +196,19 @@ SparseInput read_sparse_input(const std::string& path, const std::string& frame,
     if (!frame.empty()) options.frame = io::parse_tracker_frame(frame, "--frame");
     options.window = window;
     auto recording = io::read_recording(path, options);
-    input.sparse = data::sparse_features(recording.rotations, recording.positions).to(at::kFloat);
+    // Features per segment: velocities never span a gap.
+    std::vector<at::Tensor> features;
+    for (size_t i = 0; i < recording.segment_starts.size(); ++i) {
+      const int64_t begin = recording.segment_starts[i];
+      const int64_t end = i + 1 < recording.segment_starts.size() ? recording.segment_starts[i + 1]
+                                                                   : recording.num_frames();
+      features.push_back(data::sparse_features(recording.rotations.slice(0, begin, end),
+                                               recording.positions.slice(0, begin, end)));
+    }
+    input.sparse = at::cat(features).to(at::kFloat);
     input.head_positions = recording.positions.select(1, 0);
     input.fps = recording.fps;
+    input.segment_starts = recording.segment_starts;
     input.warnings = std::move(recording.warnings);
     return input;
   }
@@ -221,6 +232,9 @@ SparseInput read_sparse_input(const std::string& path, const std::string& frame,
                     ") (sparse input, feature-major), a prepared sequence .npz or a .csv/.json "
                     "recording, got " + io::npy_describe(value));
   if (value.tensor.size(0) == 0) fail(where, "the sequence has no frames");
+  constexpr double kMaxFeature = 1e4;  // positions in metres, velocities in metres per frame
+  if (const int64_t frame = data::first_bad_frame(value.tensor, kMaxFeature); frame >= 0)
+    fail(where, "frame " + std::to_string(frame) + " holds NaN, Inf or a value beyond 1e4");
   input.sparse = value.tensor.to(at::kFloat);
   input.head_positions = head_positions_from_sparse(value.tensor.to(at::kDouble));
   return input;

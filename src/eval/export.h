@@ -82,6 +82,9 @@ struct SparseInput {
   at::Tensor sparse;          // (T,54) float32
   at::Tensor head_positions;  // (T,3) float64, AMASS frame
   double fps = 60;
+  // First frame of each segment (TrackerRecording::segment_starts): a recording's gaps longer
+  // than the tracker's max_gap_seconds restart the motion history; other inputs are one segment.
+  std::vector<int64_t> segment_starts{0};
   std::vector<std::string> warnings;  // from the recording checks
 };
 SparseInput read_sparse_input(const std::string& path, const std::string& frame, int64_t window);

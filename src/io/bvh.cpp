@@ -1,5 +1,6 @@
 #include "io/bvh.h"
 
+#include <algorithm>
 #include <cctype>
 #include <charconv>
 #include <cmath>
@@ -8,6 +9,7 @@
 #include <string_view>
 
 #include "core/files.h"
+#include "core/limits.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
 #include "sage/error.h"
@@ -253,19 +255,28 @@ BvhMotion parse_bvh(const std::string& text, const std::string& where) {
   else if (t != "Frames:")
     fail(lex.at(), "expected 'Frames:', found " + (t.empty() ? "end of file" : quote(t)));
   const long long declared_frames = lex.integer("the frame count", kMaxFrames);
+  if (uint64_t(declared_frames) > kMaxBvhValues / uint64_t(num_channels))
+    fail(lex.at(), "Frames: " + std::to_string(declared_frames) + " x " + std::to_string(num_channels) +
+                       " channels is more than the " + std::to_string(kMaxBvhValues) +
+                       " values any motion of this project holds");
   lex.expect("Frame");
   t = lex.token();
   if (t == "Time") lex.expect(":");
   else if (t != "Time:")
     fail(lex.at(), "expected 'Frame Time:', found " + (t.empty() ? "end of file" : quote(t)));
   motion.frame_time = lex.number("the frame time in seconds");
-  if (motion.frame_time <= 0) fail(lex.at(), "frame time must be positive, found " + format_number(motion.frame_time));
+  // 1000 fps to 1 fps: every capture rate there is; outside it the file is damaged.
+  if (!(motion.frame_time >= 1e-3 - 1e-12 && motion.frame_time <= 1))
+    fail(lex.at(), "frame time must be 0.001 to 1 s (1000 to 1 fps), found " + format_number(motion.frame_time));
   std::vector<std::string_view> tokens;
   lex.line_tokens(&tokens);
   if (!tokens.empty()) fail(lex.at(), "unexpected " + quote(tokens[0]) + " after the frame time");
   lex.next_line();
 
   std::vector<double> values;
+  // Each value takes at least two characters: a short file claiming many frames allocates
+  // only what its text can hold.
+  values.reserve(std::min(size_t(declared_frames) * size_t(num_channels), text.size() / 2));
   int64_t frames = 0;
   while (lex.line_tokens(&tokens)) {
     if (!tokens.empty()) {

@@ -51,7 +51,9 @@ void save_model_file(const std::string& path, const ModelFile& model, bool half_
   zip.write(path);
 }
 
-ModelFile load_model_file(const std::string& path) {
+namespace {
+
+ModelFile read_model_file(const std::string& path) {
   require_regular_file(path);
   ZipReader zip(path);
   if (!zip.contains("format.npy") || string_entry(zip, "format", path) != kFormat)
@@ -62,7 +64,8 @@ ModelFile load_model_file(const std::string& path) {
   int64_t v = version.tensor.item<int64_t>();
   if (v != kModelFormatVersion)
     fail(path, "model file " + path + " has format version " + std::to_string(v) + ", this build reads " +
-                   std::to_string(kModelFormatVersion));
+                   std::to_string(kModelFormatVersion),
+         ErrorKind::ModelVersion);
   ModelFile model;
   if (!zip.contains("config.npy")) fail(path, "model file without a 'config' entry");
   model.config_json = string_entry(zip, "config", path);
@@ -78,6 +81,18 @@ ModelFile load_model_file(const std::string& path) {
     model.tensors.emplace_back(key, t);
   }
   return model;
+}
+
+}  // namespace
+
+ModelFile load_model_file(const std::string& path) {
+  try {
+    return read_model_file(path);
+  } catch (const Error& e) {
+    // A damaged model file is a file problem, whatever part of it is damaged.
+    if (e.kind() == ErrorKind::BadInput) throw Error(e.what(), ErrorKind::File);
+    throw;
+  }
 }
 
 bool is_model_file(const std::string& path) {

@@ -118,7 +118,7 @@ std::vector<Row> parse_json(const std::string& text, const std::string& path,
   nlohmann::json doc;
   try {
     doc = nlohmann::json::parse(text);
-  } catch (const nlohmann::json::parse_error& e) {
+  } catch (const nlohmann::json::exception& e) {  // also numbers out of range, e.g. 1e400
     fail(path, std::string("invalid JSON: ") + e.what());
   }
   if (!doc.is_object()) fail(path, "expected a JSON object with a \"frames\" array");
@@ -212,7 +212,8 @@ double check_timestamps(const std::vector<Row>& rows, const std::string& path,
                    " s: timestamps must be in seconds (milliseconds or nanoseconds?)");
   int gaps = 0;
   for (size_t i = 0; i < intervals.size(); ++i) {
-    if (intervals[i] <= options.gap_factor * median) continue;
+    if (intervals[i] <= options.gap_factor * median || intervals[i] > options.max_gap_seconds)
+      continue;
     if (gaps++ < kMaxListedGaps)
       warnings.push_back(rows[i + 1].where + ": gap of " + format_number(intervals[i]) +
                          " s before this frame (median interval " + format_number(median) +
@@ -350,6 +351,11 @@ at::Tensor joint_offset_from_amass(const at::Tensor& offsets, TrackerFrame frame
 
 TrackerRecording read_recording(const std::string& path, const RecordingOptions& options) {
   require_regular_file(path);
+  return parse_recording(read_file(path), path, options);
+}
+
+TrackerRecording parse_recording(const std::string& text, const std::string& path,
+                                 const RecordingOptions& options) {
   std::string ext = lower(path.substr(path.find_last_of('.') == std::string::npos
                                           ? path.size() : path.find_last_of('.')));
   if (ext == ".gz") {
@@ -357,7 +363,6 @@ TrackerRecording read_recording(const std::string& path, const RecordingOptions&
     auto dot = stem.find_last_of('.');
     ext = dot == std::string::npos ? "" : lower(stem.substr(dot));
   }
-  const std::string text = read_file(path);
   std::optional<TrackerFrame> file_frame;
   std::vector<Row> rows;
   if (ext == ".csv")
@@ -377,16 +382,43 @@ TrackerRecording read_recording(const std::string& path, const RecordingOptions&
   rec.source_fps = check_timestamps(rows, path, options, rec.warnings);
   rec.fps = options.target_fps;
 
-  at::Tensor positions, quats;
-  rows_to_tensors(rows, positions, quats);
-  if (!uniform_at(rows, rec.fps)) {
-    resample(rows, rec.fps, positions, quats);
-    rec.resampled = true;
+  if (!(options.max_gap_seconds > 0) || !std::isfinite(options.max_gap_seconds))
+    fail(path, "max_gap_seconds must be a positive number of seconds");
+  // Segments end at gaps longer than max_gap_seconds; each is made uniform on its own.
+  std::vector<at::Tensor> segment_positions, segment_quats;
+  rec.segment_starts.clear();
+  int64_t frames = 0;
+  for (size_t begin = 0; begin < rows.size();) {
+    size_t end = begin + 1;
+    while (end < rows.size() && rows[end].time - rows[end - 1].time <= options.max_gap_seconds) ++end;
+    const std::vector<Row> segment(rows.begin() + std::ptrdiff_t(begin), rows.begin() + std::ptrdiff_t(end));
+    at::Tensor positions, quats;
+    rows_to_tensors(segment, positions, quats);
+    if (segment.size() > 1 && !uniform_at(segment, rec.fps)) {
+      resample(segment, rec.fps, positions, quats);
+      rec.resampled = true;
+    }
+    rec.segment_starts.push_back(frames);
+    frames += positions.size(0);
+    if (end < rows.size() && rec.segment_starts.size() <= size_t(kMaxListedGaps))
+      rec.warnings.push_back(rows[end].where + ": gap of " +
+                             format_number(rows[end].time - rows[end - 1].time) + " s, longer than " +
+                             format_number(options.max_gap_seconds) +
+                             " s: the motion restarts here (a new segment from output frame " +
+                             std::to_string(frames) + ")");
+    segment_positions.push_back(positions);
+    segment_quats.push_back(quats);
+    begin = end;
+  }
+  if (rec.segment_starts.size() > size_t(kMaxListedGaps) + 1)
+    rec.warnings.push_back(path + ": " + std::to_string(rec.segment_starts.size() - 1 - kMaxListedGaps) +
+                           " more gaps longer than " + format_number(options.max_gap_seconds) + " s");
+  at::Tensor positions = at::cat(segment_positions), quats = at::cat(segment_quats);
+  if (rec.resampled)
     rec.warnings.push_back(path + ": resampled from " + format_number(rec.source_fps) +
                            " fps to " + format_number(rec.fps) + " fps (" +
                            std::to_string(rows.size()) + " -> " +
                            std::to_string(positions.size(0)) + " frames)");
-  }
   rec.rotations = rotation_to_amass(geo::quaternion_to_matrix(quats), rec.frame);
   rec.positions = position_to_amass(positions, rec.frame);
   if (rec.num_frames() < options.window)

@@ -28,6 +28,9 @@ struct RecordingOptions {
   double target_fps = 60.0;
   int64_t window = 20;                // shorter recordings are accepted with a warning
   double gap_factor = 2.5;            // an interval above this many median intervals is a gap
+  // A gap longer than this is not interpolated: the recording splits there into segments whose
+  // motion history restarts, as the streaming tracker restarts (TrackerOptions::max_gap_seconds).
+  double max_gap_seconds = 0.5;
 };
 
 struct TrackerRecording {
@@ -38,6 +41,9 @@ struct TrackerRecording {
   double source_fps = 0;     // median rate of the file's timestamps
   bool resampled = false;    // timestamps were not already uniform at `fps`
   TrackerFrame frame = TrackerFrame::Amass;  // the convention the file was read in
+  // First frame of each segment (ascending, the first is 0): the frames of a segment are
+  // uniform in time; between segments lies a gap longer than max_gap_seconds, left out.
+  std::vector<int64_t> segment_starts{0};
   std::vector<std::string> warnings;  // each "file:line: ..." (or "file[frames.N]: ...")
   int64_t num_frames() const { return rotations.defined() ? rotations.size(0) : 0; }
 };
@@ -45,8 +51,14 @@ struct TrackerRecording {
 // Reads a `.csv` or `.json` recording (chosen by extension). Fails with "file:line: ..." on
 // unreadable input: missing columns, non-numbers, NaN/Inf, zero quaternions, timestamps that go
 // backwards or repeat, fewer than 2 frames. Warns (returned in `warnings`) on non-unit
-// quaternions (normalised), gaps, resampling and recordings shorter than the window.
+// quaternions (normalised), gaps, resampling and recordings shorter than the window. Gaps
+// longer than `max_gap_seconds` split the recording into segments (each resampled on its own),
+// so the output never grows with the length of a gap.
 TrackerRecording read_recording(const std::string& path, const RecordingOptions& options = {});
+// The same from the file's (inflated) text; `path` gives the format by its extension and names
+// the file in errors.
+TrackerRecording parse_recording(const std::string& text, const std::string& path,
+                                 const RecordingOptions& options = {});
 
 // Conversion of one world convention to the AMASS frame, exposed for tests and for callers with
 // poses in memory: rotations (...,3,3), positions (...,3), float64.

@@ -5,6 +5,7 @@
 #include <limits>
 
 #include "core/files.h"
+#include "core/limits.h"
 #include "sage/error.h"
 
 namespace sage::io {
@@ -237,6 +238,9 @@ std::string ZipReader::read(const std::string& name) const {
                   c.u16(local + 28, "local header");
   c.need(data, e.compressed_size, "entry data");
 
+  if (e.uncompressed_size > kMaxZipEntryBytes)
+    fail(entry_where, "entry of " + std::to_string(e.uncompressed_size) + " bytes is larger than " +
+                          format_bytes(kMaxZipEntryBytes) + " (the most any array of this project holds)");
   std::string out;
   if (e.method == kStored) {
     if (e.compressed_size != e.uncompressed_size)

@@ -222,7 +222,7 @@ ModelConfig parse_model_config(const std::string& json_text, const std::string& 
   json doc;
   try {
     doc = json::parse(json_text);
-  } catch (const json::parse_error& e) {
+  } catch (const json::exception& e) {
     fail(where, std::string("invalid JSON: ") + e.what());
   }
   if (!doc.is_object()) fail(where, "expected a JSON object");
@@ -253,6 +253,9 @@ std::string find_preset(const std::string& name_or_path) {
   const bool bare_name = name_or_path.find('/') == std::string::npos &&
                          fs::path(name_or_path).extension() != ".json";
   if (!bare_name && fs::is_regular_file(name_or_path, ec)) return name_or_path;
+  if (fs::is_directory(name_or_path, ec))
+    fail(name_or_path, "is a folder; expected a preset name (sage, sage-small) or a preset .json "
+                       "file (the folder of a run is --run)");
   std::vector<fs::path> dirs;
   if (const char* env = std::getenv("SAGE_CONFIG_DIR")) dirs.emplace_back(env);
   fs::path exe = executable_dir();
@@ -273,7 +276,7 @@ nlohmann::json load_preset_document(const std::string& name_or_path) {
   json doc;
   try {
     doc = json::parse(read_file(path));
-  } catch (const json::parse_error& e) {
+  } catch (const json::exception& e) {
     fail(path, std::string("invalid JSON: ") + e.what());
   }
   if (!doc.is_object() || !doc.contains("model"))

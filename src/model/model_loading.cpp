@@ -1,13 +1,20 @@
 #include "model/model_loading.h"
 
 #include "model/state_dict.h"
+#include "sage/error.h"
 
 namespace sage::model {
 
 SageModel sage_model_from_file(const io::ModelFile& file, const c10::Device& device,
                                const std::string& where) {
-  SageModel model(parse_model_config(file.config_json, where + "[config]"));
-  load_state_dict(*model, file.tensors, where);
+  SageModel model(nullptr);
+  try {
+    model = SageModel(parse_model_config(file.config_json, where + "[config]"));
+    load_state_dict(*model, file.tensors, where);
+  } catch (const sage::Error& e) {
+    // A configuration or tensor that does not fit is a damaged model file.
+    throw sage::Error(e.what(), e.kind() == ErrorKind::BadInput ? ErrorKind::File : e.kind());
+  }
   model->to(device);
   model->eval();
   return model;

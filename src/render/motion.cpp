@@ -230,7 +230,8 @@ at::Tensor read_prediction(const std::string& path) {
   std::string l = lower(path);
   if (ends_with(l, ".npy")) {
     auto value = io::read_npy(path);
-    if (value.is_string()) fail(path, "expected a numeric array of rotations");
+    if (value.is_string())
+      fail(path, "expected a numeric array of rotations, got " + io::npy_describe(value));
     return value.tensor;
   }
   if (!ends_with(l, ".npz")) fail(path, "expected a prediction as .npy or .npz");
@@ -240,7 +241,8 @@ at::Tensor read_prediction(const std::string& path) {
   for (const char* key : {"rotation_local", "prediction", "poses"})
     if (io::npz_has(npz, key)) {
       const auto& value = io::npz_get(npz, key, path);
-      if (value.is_string()) fail(path + "[" + key + "]", "expected a numeric array");
+      if (value.is_string())
+        fail(path + "[" + key + "]", "expected a numeric array, got " + io::npy_describe(value));
       return value.tensor;
     }
   std::vector<std::string> numeric;

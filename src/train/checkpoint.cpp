@@ -6,6 +6,7 @@
 #include <sstream>
 
 #include "core/files.h"
+#include "io/zip.h"
 #include "model/state_dict.h"
 #include "sage/error.h"
 
@@ -32,6 +33,12 @@ std::vector<at::Generator> generators(const torch::Device& device) {
 torch::serialize::InputArchive open_archive(const std::string& path, const torch::Device& device) {
   require_regular_file(path);
   std::string bytes = read_file(path);
+  // LibTorch's reader ignores the archive's CRCs; every entry is checked here, so a damaged or
+  // edited checkpoint is refused on --resume instead of training on from changed weights.
+  {
+    io::ZipReader zip(bytes, path);
+    for (const auto& name : zip.names()) zip.read(name);
+  }
   torch::serialize::InputArchive archive;
   try {
     archive.load_from(bytes.data(), bytes.size(), device);
@@ -48,7 +55,7 @@ json read_info(torch::serialize::InputArchive& archive, const std::string& path)
   json info;
   try {
     info = json::parse(value.toStringRef());
-  } catch (const json::parse_error& e) {
+  } catch (const json::exception& e) {
     fail(path, std::string("damaged checkpoint record: ") + e.what());
   }
   if (info.value("format", "") != kFormat) fail(path, "not a sage training checkpoint");

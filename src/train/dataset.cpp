@@ -21,7 +21,7 @@ std::vector<ManifestEntry> read_manifest(const std::string& data_dir) {
   json doc;
   try {
     doc = json::parse(read_file(path));
-  } catch (const json::parse_error& e) {
+  } catch (const json::exception& e) {
     fail(path, std::string("invalid JSON: ") + e.what());
   }
   if (!doc.is_object() || !doc.contains("sequences") || !doc["sequences"].is_array())

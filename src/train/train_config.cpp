@@ -278,7 +278,7 @@ json apply_overrides(const json& train, const std::vector<std::string>& sets) {
     json value;
     try {
       value = json::parse(text);
-    } catch (const json::parse_error&) {
+    } catch (const json::exception&) {
       value = text;
     }
     const bool same_kind = (node->is_number() && value.is_number()) ||

@@ -94,7 +94,7 @@ json load_run_document(const RunOptions& options, const std::string& config_path
     json doc;
     try {
       doc = json::parse(read_file(config_path));
-    } catch (const json::parse_error& e) {
+    } catch (const json::exception& e) {
       fail(config_path, std::string("invalid JSON: ") + e.what());
     }
     if (!options.config.empty()) {
@@ -116,6 +116,10 @@ RunContext::RunContext(const RunOptions& options)
   if (options.data_dir.empty()) fail("--data", "a folder of prepared sequences is required");
   fs::create_directories(options.run_dir);
   const std::string config_path = (fs::path(options.run_dir) / "config.json").string();
+  std::error_code ec;
+  if (options.resume && !fs::is_regular_file(config_path, ec))
+    fail(options.run_dir, "nothing to resume: the folder holds no run (no config.json); start "
+                          "without --resume");
   document_ = load_run_document(options, config_path);
   const std::string where = config_path;
   json train = train_config_to_json(
@@ -319,6 +323,15 @@ LossTerms optimizer_step(StageSpec& spec, torch::optim::Optimizer& optimizer,
                          const std::vector<Crop>& plan, int64_t begin, int64_t count,
                          int64_t epoch) {
   LossTerms terms = spec.step(plan, begin, count, epoch);
+  // A non-finite loss would turn every weight NaN: stop before the step, while the checkpoint
+  // still holds the last good weights.
+  const double loss = terms.front().second.item<double>();
+  if (!std::isfinite(loss))
+    fail(std::string(stage_name(spec.stage)) + " epoch " + std::to_string(epoch + 1) + " step " +
+             std::to_string(begin / std::max<int64_t>(1, count) + 1),
+         std::string("the loss is ") + (std::isnan(loss) ? "NaN" : "infinite") +
+             ": training stopped before this step changed the weights; the stage's checkpoint "
+             "holds the last epoch's (check the data, then continue with --resume)");
   optimizer.zero_grad();
   terms.front().second.backward();
   optimizer.step();
@@ -359,6 +372,8 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
   const std::string name = stage_name(spec.stage);
   const std::string dir = run.stage_dir(spec.stage);
   fs::create_directories(dir);
+  remove_stale_temporaries(dir);  // a checkpoint half-written when a run was killed
+  remove_stale_temporaries(run.options().run_dir);
   const std::string checkpoint = (fs::path(dir) / kCheckpoint).string();
   const std::string weights = (fs::path(dir) / kWeights).string();
   const RunOptions& options = run.options();

@@ -3,7 +3,9 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <cctype>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 
@@ -146,6 +148,36 @@ TEST_F(EvalCli, EvalWithIkLocksTheHandsToTheTrackedWrists) {
   EXPECT_LT(after, 0.5 * before);
 }
 
+// Bad numbers and arguments fail at once with the place named, before any work is done.
+TEST_F(EvalCli, BadNumbersAndArgumentsFailClearlyBeforeAnyWork) {
+  const std::string seq = data_dir + "/B/seq2.npz";
+  at::Tensor sparse = sage::data::read_sequence(seq).sparse.clone();
+  sparse[3][7] = NAN;
+  const std::string nan_input = dir.file("nan.npy");
+  sage::io::write_npy(nan_input, sparse);
+  const std::string out = dir.file("out.npy");
+  const std::string b = sage_binary() + " -q ";
+  const std::string infer = b + "infer --model " + model_path + " --output " + out + " --input ";
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {infer + nan_input, nan_input + ": frame 3 holds NaN, Inf or a value beyond 1e4"},
+      {infer + seq + " --init-noise-sigma 1e30", "--init-noise-sigma: Value 1e30 not in range"},
+      {infer + seq + " --init-noise-sigma nan", "--init-noise-sigma: expected a finite number, got 'nan'"},
+      {b + "eval --model " + model_path + " --data " + data_dir + " --render -1 " + dir.file("r"),
+       "--render: expected a positive number of sequences then a folder, got '-1'"},
+      {b + "record " + seq + " -o " + dir.file("r.csv") + " --start nan",
+       "--start: expected a finite number, got 'nan'"},
+      {b + "train vqvae --config " + dir.path() + " --data " + data_dir + " --run " + dir.file("run"),
+       dir.path() + ": is a folder; expected a preset name"},
+  };
+  for (const auto& [command, message] : cases) {
+    auto r = run_command(command);
+    EXPECT_NE(r.exit_code, 0) << command << "\n" << r.out;
+    EXPECT_NE(r.out.find(message), std::string::npos) << command << "\n" << r.out;
+    EXPECT_EQ(r.out.find("Evaluating"), std::string::npos) << r.out;
+  }
+  EXPECT_FALSE(std::filesystem::exists(out));
+}
+
 TEST_F(EvalCli, CommandsNeverOverwriteTheirInputs) {
   const std::string seq = data_dir + "/B/seq2.npz";
   const std::string sparse = dir.file("sparse.npy");
@@ -200,6 +232,48 @@ TEST_F(EvalCli, InferFromARecordingToBvhAndNpz) {
                              " --output " + dir.file("x.bvh"));
   EXPECT_EQ(missing.exit_code, 1);
   EXPECT_NE(missing.out.find("give --skeleton"), std::string::npos) << missing.out;
+}
+
+// A recording with an hour-long gap: two segments, each inferred with its motion history
+// restarted (as the tracker restarts), so the second equals that part inferred alone.
+TEST_F(EvalCli, InferRestartsTheMotionAfterALongGap) {
+  auto seq_path = data_dir + "/B/seq2.npz";
+  auto seq = sage::data::read_sequence(seq_path);
+  const int64_t T = seq.num_frames();
+  auto R = sage::geo::sixd_to_matrix(seq.rotation_local.to(at::kDouble).view({T, 22, 6}));
+  auto fk = sage::geo::forward_kinematics(seq.skeleton, R, seq.trans.to(at::kDouble));
+  auto observed = at::tensor({15, 20, 21}, at::kLong);
+  auto part = dir.file("part.csv");
+  sage::io::write_recording_csv(part, fk.global_rotations.index_select(1, observed),
+                                fk.positions.index_select(1, observed), 60);
+  // part.csv again, an hour later, after itself.
+  std::ifstream in(part);
+  std::string line, shifted;
+  while (std::getline(in, line)) {
+    const size_t comma = line.find(',');
+    if (line.empty() || !std::isdigit(static_cast<unsigned char>(line[0])) || comma == std::string::npos)
+      continue;  // comments and the header
+    char stamp[64];
+    std::snprintf(stamp, sizeof stamp, "%.9f", 3600.0 + std::stod(line.substr(0, comma)));
+    shifted += stamp + line.substr(comma) + "\n";
+  }
+  auto whole = dir.file("gap.csv");
+  std::ifstream again(part);
+  std::ofstream(whole) << again.rdbuf() << shifted;
+
+  auto out_part = dir.file("part.npy"), out_whole = dir.file("gap.npy");
+  auto r = run_command(sage_binary() + " infer --model " + model_path + " --input " + whole +
+                       " --output " + out_whole);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("gap of 3599.4"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("(" + std::to_string(2 * T) + " frames in 2 segments"), std::string::npos) << r.out;
+  r = run_command(sage_binary() + " -q infer --model " + model_path + " --input " + part +
+                  " --output " + out_part);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  auto both = sage::io::read_npy(out_whole).tensor, alone = sage::io::read_npy(out_part).tensor;
+  ASSERT_EQ(both.size(0), 2 * T);
+  EXPECT_TRUE(at::allclose(both.slice(0, T), alone, 1e-5, 1e-5));
+  EXPECT_TRUE(at::allclose(both.slice(0, 0, T), alone, 1e-5, 1e-5));
 }
 
 }  // namespace

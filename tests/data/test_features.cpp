@@ -3,11 +3,14 @@
 #include <torch/torch.h>
 
 #include <cmath>
+#include <filesystem>
+#include <map>
 
 #include "data/features.h"
 #include "data/sequence.h"
 #include "data_test_util.h"
 #include "geometry/rotation.h"
+#include "io/npy.h"
 #include "sage/error.h"
 
 namespace {
@@ -155,6 +158,54 @@ TEST(BuildSequence, WriteReadRoundTrip) {
   EXPECT_EQ(back.prepare_options, "options");
   EXPECT_DOUBLE_EQ(back.fk_error, 0.25);
   EXPECT_DOUBLE_EQ(back.fps, 60.0);
+}
+
+// Non-finite or absurd values never reach a file, and a file holding them (written by other
+// tools) is refused on reading, naming the key and the frame: training and evaluation only see
+// finite sequences.
+TEST(BuildSequence, NonFiniteOrAbsurdValuesAreNeitherWrittenNorRead) {
+  test::ScratchDir dir;
+  auto local = geo::axis_angle_to_matrix(at::rand({4, 22, 3}, at::kDouble) - 0.5);
+  const auto good = data::build_sequence(local, at::rand({4, 3}, at::kDouble), test_skeleton(), 60.0, false);
+  auto error_writing = [&](data::PreparedSequence seq) -> std::string {
+    try {
+      data::write_sequence(dir / "bad.npz", seq);
+    } catch (const Error& e) {
+      return e.what();
+    }
+    return "(written)";
+  };
+  auto joints = good;
+  joints.joints_world = good.joints_world.clone();
+  joints.joints_world[2][5][1] = INFINITY;
+  EXPECT_EQ(error_writing(joints), dir / "bad.npz" + "[joints_world]: frame 2 holds NaN, Inf or a value beyond 1e4 m "
+                                   "(a sequence must be finite to train or evaluate on)");
+  auto far = good;
+  far.trans = good.trans.clone();
+  far.trans[3][0] = 2e4;
+  EXPECT_NE(error_writing(far).find("[trans]: frame 3 holds"), std::string::npos);
+  auto rate = good;
+  rate.fps = 1e300;
+  EXPECT_NE(error_writing(rate).find("[fps]: frame rate must be in (0, 1000]"), std::string::npos);
+  EXPECT_FALSE(std::filesystem::exists(dir / "bad.npz"));
+
+  // Written by another tool: NaN in the sparse input is refused on reading.
+  data::write_sequence(dir / "good.npz", good);
+  auto arrays = io::read_npz(dir / "good.npz");
+  std::map<std::string, at::Tensor> tensors;
+  std::map<std::string, std::string> strings;
+  for (const auto& [key, value] : arrays)
+    if (value.is_string()) strings[key] = value.strings.front();
+    else tensors[key] = value.tensor;
+  tensors["sparse"] = tensors["sparse"].clone();
+  tensors["sparse"][1][0] = NAN;
+  io::write_npz(dir / "nan.npz", tensors, strings);
+  try {
+    data::read_sequence(dir / "nan.npz");
+    FAIL() << "a NaN was read";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("nan.npz[sparse]: frame 1 holds NaN"), std::string::npos) << e.what();
+  }
 }
 
 TEST(BuildSequence, RejectsNonSmplSkeletonAndShortInput) {

@@ -305,6 +305,16 @@ TEST_F(PrepareBvh, RerunSkipsUpToDateOutputs) {
   EXPECT_EQ(second.up_to_date, 4);
   EXPECT_EQ(second.frames, first.frames);
   EXPECT_EQ(second.skipped, 1);  // the bad file is reported again
+  // Up-to-date entries keep what their conversion said, in the report and the manifest.
+  for (const auto& f : first.files) {
+    if (f.status == "skipped") continue;
+    EXPECT_FALSE(f.units.empty()) << f.output;
+    EXPECT_EQ(by_output(second)[f.output]->units, f.units) << f.output;
+    EXPECT_EQ(by_output(second)[f.output]->resampling, f.resampling) << f.output;
+  }
+  std::ifstream manifest_file(second.manifest_path);
+  const auto manifest = nlohmann::json::parse(manifest_file);
+  for (const auto& entry : manifest["sequences"]) EXPECT_TRUE(entry.contains("units")) << entry.dump();
 
   // A newer input is converted again, and only that one.
   const std::string spin = dir / "bvh/bandai/spin.bvh";

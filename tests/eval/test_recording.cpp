@@ -234,6 +234,34 @@ TEST(Recording, WarnsOnGapsAndFillsThem) {
   EXPECT_NEAR(rec.positions[15][0][0].item<double>(), 0.15, 1e-9);
 }
 
+// A gap longer than max_gap_seconds is not interpolated (an hour would be 216,000 frames): the
+// recording splits into segments, each uniform on its own, with the gap reported.
+TEST(Recording, LongGapsSplitIntoSegments) {
+  TempDir dir;
+  auto path = dir.file("long.csv");
+  std::string body;
+  for (int i = 0; i < 30; ++i) body += row(i / 60.0, {i * 0.01, 0, 0});
+  for (int i = 0; i < 30; ++i) body += row(3600.0 + i / 30.0, {1 + i * 0.02, 0, 0});  // 30 fps
+  body += row(1e9, {5, 0, 0});  // one lone row after a huge gap: one frame of its own
+  sage::test::write_bytes(path, kHeader + body);
+  auto rec = read_recording(path);
+  EXPECT_EQ(rec.segment_starts, (std::vector<int64_t>{0, 30, 30 + 59}));
+  ASSERT_EQ(rec.num_frames(), 30 + 59 + 1);  // the 30 fps segment resampled: 29/30 s at 60 fps
+  EXPECT_TRUE(rec.resampled);
+  EXPECT_TRUE(has_warning(rec, "long.csv:32: gap of 3599.52 s, longer than 0.5 s: the motion restarts "
+                               "here (a new segment from output frame 30)"))
+      << rec.warnings.front();
+  EXPECT_TRUE(has_warning(rec, "a new segment from output frame 89"));
+  EXPECT_NEAR(rec.positions[29][0][0].item<double>(), 0.29, 1e-9);
+  EXPECT_NEAR(rec.positions[30][0][0].item<double>(), 1.0, 1e-9);
+  EXPECT_NEAR(rec.positions[31][0][0].item<double>(), 1.01, 1e-9);  // halfway to 1.02
+  EXPECT_NEAR(rec.positions[89][0][0].item<double>(), 5.0, 1e-9);
+
+  RecordingOptions bad;
+  bad.max_gap_seconds = std::nan("");
+  EXPECT_TRUE(contains(error_of(path, bad), "max_gap_seconds must be a positive number"));
+}
+
 TEST(Recording, WarnsWhenShorterThanTheWindow) {
   TempDir dir;
   auto path = dir.file("s.csv");

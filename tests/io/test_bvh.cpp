@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <random>
 
+#include "core/limits.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
 #include "io/bvh.h"
@@ -183,6 +184,34 @@ TEST(Bvh, ReadsGzip) {
   EXPECT_THROW(io::read_bvh(dir.file("missing.bvh")), Error);
 }
 
+// Bombs: a small .bvh.gz inflating past the limit, a header declaring more values than any
+// motion holds. Both fail at once with the limit named (nothing is allocated for them).
+TEST(Bvh, BombsStopAtTheLimits) {
+  test::TempDir dir;
+  const auto path = dir.file("bomb.bvh.gz");
+  gzFile gz = gzopen(path.c_str(), "wb1");
+  ASSERT_NE(gz, nullptr);
+  const std::string head = std::string(kMixedBvh).substr(0, std::string(kMixedBvh).find("Frames:"));
+  gzwrite(gz, head.data(), unsigned(head.size()));
+  const std::string zeros(1 << 20, '0');
+  for (uint64_t written = 0; written <= kMaxInflatedBytes; written += zeros.size())
+    ASSERT_EQ(gzwrite(gz, zeros.data(), unsigned(zeros.size())), int(zeros.size()));
+  gzclose(gz);
+  EXPECT_LT(std::filesystem::file_size(path), 2u << 20);
+  std::string message;
+  try {
+    io::read_bvh(path);
+  } catch (const Error& e) {
+    message = e.what();
+  }
+  EXPECT_EQ(message, path + ": gzip data inflates to more than 128 MiB (the most any input of this "
+                            "project holds)");
+
+  const std::string many = replace_once(kMixedBvh, "Frames: 2", "Frames: 2000000000");
+  EXPECT_EQ(parse_error(many), "test.bvh:27: Frames: 2000000000 x 16 channels is more than the 16777216 "
+                               "values any motion of this project holds");
+}
+
 TEST(Bvh, MalformedFilesNameTheLineAndTheProblem) {
   const std::string good = kMixedBvh;
   struct Case {
@@ -202,7 +231,9 @@ TEST(Bvh, MalformedFilesNameTheLineAndTheProblem) {
       {replace_once(good, "OFFSET 0 10 0", "OFFSET 0 1.0.0 0"), "test.bvh:8: expected an OFFSET value"},
       {good.substr(0, good.find("MOTION")), "expected MOTION after the hierarchy, found end of file"},
       {replace_once(good, "MOTION", "MOTON"), "test.bvh:26: expected MOTION"},
-      {replace_once(good, "Frame Time: .5", "Frame Time: 0"), "test.bvh:28: frame time must be positive"},
+      {replace_once(good, "Frame Time: .5", "Frame Time: 0"), "test.bvh:28: frame time must be 0.001 to 1 s"},
+      {replace_once(good, "Frame Time: .5", "Frame Time: 1e300"),
+       "test.bvh:28: frame time must be 0.001 to 1 s (1000 to 1 fps), found 1e+300"},
       {replace_once(good, "HIERARCHY", "HIERARCH"), "test.bvh:1: expected 'HIERARCHY'"},
       {replace_once(good, "\tOFFSET 1 2 3\n", ""), "joint 'Hips' has no OFFSET"},
       {good.substr(0, good.find("JOINT Left Leg")), "found end of file"},

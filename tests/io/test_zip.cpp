@@ -3,7 +3,9 @@
 #include <gtest/gtest.h>
 
 #include <cstring>
+#include <filesystem>
 
+#include "core/limits.h"
 #include "io/zip.h"
 #include "sage/error.h"
 #include "test_util.h"
@@ -149,6 +151,44 @@ TEST(Zip, CrcMismatchIsDetected) {
   bytes[at] = 'S';
   ZipReader r(bytes, "bad.zip");
   EXPECT_THROW(r.read("f"), sage::Error);
+}
+
+// A small archive whose entry claims more than any array holds (the npz bomb: 2 MB holding a
+// 2 GB array) fails before inflating, naming the entry and the limit.
+TEST(Zip, EntriesLargerThanTheLimitFailAtOnce) {
+  ZipWriter w;
+  w.add("big.npy", std::string(4096, '\0'), true);
+  std::string bytes = w.finish();
+  // The uncompressed size in the central directory entry: 24 bytes after its signature.
+  const size_t central = bytes.find("PK\x01\x02");
+  ASSERT_NE(central, std::string::npos);
+  const uint32_t claimed = uint32_t(sage::kMaxZipEntryBytes + 1);
+  std::memcpy(&bytes[central + 24], &claimed, 4);
+  ZipReader r(bytes, "bomb.npz");
+  std::string message;
+  try {
+    r.read("big.npy");
+  } catch (const sage::Error& e) {
+    message = e.what();
+  }
+  EXPECT_EQ(message, "bomb.npz[big.npy]: entry of 536870913 bytes is larger than 512 MiB (the most "
+                     "any array of this project holds)");
+}
+
+// Files are read whole only up to the limit; the size is checked before reading.
+TEST(Zip, FilesLargerThanTheLimitAreNotRead) {
+  TempDir dir;
+  const auto path = dir.file("huge.npz");
+  sage::test::write_bytes(path, "PK");
+  std::filesystem::resize_file(path, sage::kMaxFileBytes + 1);  // sparse: no disk used
+  std::string message;
+  try {
+    ZipReader r(path);
+  } catch (const sage::Error& e) {
+    message = e.what();
+  }
+  EXPECT_EQ(message, path + ": file of 1073741825 bytes is larger than 1024 MiB (the most any input "
+                            "of this project holds)");
 }
 
 TEST(Zip, CorruptArchivesOnlyThrowSageError) {

@@ -395,8 +395,29 @@ TEST(CApi, ErrorPathsGiveCodesAndMessages) {
   EXPECT_EQ(sage_tracker_create(nullptr, nullptr, &tracker), SAGE_ERROR_INVALID_ARGUMENT);
   EXPECT_EQ(sage_tracker_push(nullptr, 0, nullptr, nullptr, nullptr), SAGE_ERROR_INVALID_ARGUMENT);
 
+  // Empty, truncated or inconsistent model files are file problems, as is a missing skeleton;
+  // the codes come from the error's kind, whatever the message says.
   std::string path = make_model(dir);
+  const std::string bytes = sage::test::read_bytes(path);
+  const std::string empty = dir.file("empty.sage"), cut = dir.file("cut.sage");
+  sage::test::write_bytes(empty, "");
+  sage::test::write_bytes(cut, bytes.substr(0, bytes.size() / 2));
+  std::string wrong = dir.file("wrong.sage");
+  sage::io::write_npz(wrong, {{"format_version", torch::tensor(sage::io::kModelFormatVersion)}},
+                      {{"format", "sage-model"}, {"config", "{\"model\": {\"joints\": -3}}"}, {"meta", "{}"}});
+  for (const std::string& damaged : {empty, cut, wrong}) {
+    EXPECT_EQ(sage_tracker_create(damaged.c_str(), nullptr, &tracker), SAGE_ERROR_FILE) << damaged;
+    EXPECT_NE(std::string(sage_last_error()).find(damaged), std::string::npos) << sage_last_error();
+  }
   sage_options options;
+  sage_options_default(&options);
+  const std::string no_skeleton = dir.file("no-skeleton.npz");
+  options.skeleton_path = no_skeleton.c_str();
+  EXPECT_EQ(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_ERROR_FILE);
+  EXPECT_NE(std::string(sage_last_error()).find("no-skeleton.npz: no such file"), std::string::npos)
+      << sage_last_error();
+  EXPECT_STREQ(sage_status_string(SAGE_ERROR_FILE),
+               "a file missing, unreadable or damaged (model or skeleton)");
   sage_options_default(&options);
   options.world = 7;
   EXPECT_EQ(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_ERROR_INVALID_ARGUMENT);

@@ -273,6 +273,58 @@ TEST_F(TrainRun, ALaterStageNamesTheStageItNeeds) {
   }
 }
 
+TEST_F(TrainRun, ResumeRefusesAnEditedCheckpointAndAnEmptyFolder) {
+  RunOptions o = copy_run("edited", {});
+  o.stop_after_steps = 1;
+  ASSERT_TRUE(train_stage(Stage::VqvaeLower, o).interrupted);
+  const std::string checkpoint = o.run_dir + "/vqvae-lower/checkpoint.pt";
+  // One byte changed in the middle of the largest entry's data (a weight or optimizer tensor).
+  std::string bytes = read_file(checkpoint);
+  size_t best_begin = 0, best_length = 0;
+  for (size_t at = bytes.find("PK\x03\x04"); at != std::string::npos;) {
+    const size_t next = bytes.find("PK\x03\x04", at + 4);
+    const size_t end = next == std::string::npos ? bytes.find("PK\x01\x02") : next;
+    if (end - at > best_length) best_begin = at, best_length = end - at;
+    at = next;
+  }
+  ASSERT_GT(best_length, 1000u);
+  bytes[best_begin + best_length / 2] ^= 0x10;
+  test::write_bytes(checkpoint, bytes);
+  o.stop_after_steps = -1;
+  o.resume = true;
+  try {
+    train_stage(Stage::VqvaeLower, o);
+    FAIL() << "an edited checkpoint was accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find(checkpoint + "["), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("CRC mismatch"), std::string::npos) << e.what();
+  }
+  // --resume of a folder that holds no run says so instead of starting afresh.
+  RunOptions empty = options("never_started");
+  empty.resume = true;
+  try {
+    train_stage(Stage::VqvaeUpper, empty);
+    FAIL() << "resumed a run that never started";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("nothing to resume"), std::string::npos) << e.what();
+  }
+}
+
+TEST_F(TrainRun, ANonFiniteLossStopsTrainingWithTheWeightsUntouched) {
+  RunOptions o = copy_run("diverging", {});
+  o.overrides = {"vqvae.lr=1e30"};  // the first step throws every weight to +-1e30
+  try {
+    train_stage(Stage::VqvaeLower, o);
+    FAIL() << "training went on with a non-finite loss";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("vqvae-lower epoch 1 step "), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("training stopped before this step changed the weights"),
+              std::string::npos)
+        << e.what();
+  }
+  EXPECT_FALSE(fs::exists(o.run_dir + "/vqvae-lower/weights.sage"));
+}
+
 TEST_F(TrainRun, ResumeSkipsAFinishedStage) {
   RunOptions o = options("run");
   o.resume = true;

@@ -71,8 +71,24 @@ sage::model::SageModel load_model(const EvalArgs& args, const c10::Device& devic
   return sage::model::sage_model_from_file(file, device, args.model);
 }
 
+// --render N DIR: the count, checked before the evaluation runs.
+int64_t render_count(const EvalArgs& args) {
+  if (args.render.empty()) return 0;
+  size_t used = 0;
+  int64_t count = -1;
+  try {
+    count = std::stoll(args.render[0], &used);
+  } catch (const std::exception&) {
+  }
+  if (count < 1 || used != args.render[0].size())
+    sage::fail("--render", "expected a positive number of sequences then a folder, got '" +
+                               args.render[0] + "'");
+  return count;
+}
+
 void run(const EvalArgs& args) {
   sage::require_not_an_input(args.json, {args.model}, "--json");
+  const int64_t render = render_count(args);
   const bool quiet = sage::cli::global_options().quiet;
   c10::Device device = sage::parse_device(args.inference.device);
   auto model = load_model(args, device);
@@ -106,16 +122,7 @@ void run(const EvalArgs& args) {
     sage::eval::write_report_json(args.json, report);
     if (!quiet) std::printf("wrote %s\n", args.json.c_str());
   }
-  if (!args.render.empty()) {
-    int64_t count = 0;
-    try {
-      count = std::stoll(args.render[0]);
-    } catch (const std::exception&) {
-      sage::fail("--render", "expected a number of sequences then a folder, got '" +
-                                 args.render[0] + "'");
-    }
-    render_worst(report, predictor, args.data, count, args.render[1], args.ik, quiet);
-  }
+  if (render > 0) render_worst(report, predictor, args.data, render, args.render[1], args.ik, quiet);
 }
 
 sage::cli::CommandRegistrar reg(50, [](CLI::App& app) {

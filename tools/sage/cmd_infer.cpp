@@ -40,8 +40,16 @@ void run(const InferArgs& args) {
 
   const auto skeleton = sage::eval::prediction_skeleton(
       args.skeleton, sage::eval::skeleton_from_model_meta(file.meta_json, args.model));
-  at::Tensor rotations =
-      model->infer_sequence(input.sparse, args.inference.options()).to(torch::kCPU);
+  // Each segment on its own: after a long gap the motion history restarts, as in streaming.
+  std::vector<at::Tensor> segments;
+  for (size_t i = 0; i < input.segment_starts.size(); ++i) {
+    const int64_t begin = input.segment_starts[i];
+    const int64_t end = i + 1 < input.segment_starts.size() ? input.segment_starts[i + 1]
+                                                            : input.sparse.size(0);
+    segments.push_back(model->infer_sequence(input.sparse.slice(0, begin, end), args.inference.options())
+                           .to(torch::kCPU));
+  }
+  at::Tensor rotations = at::cat(segments);
   const bool lock = !args.no_ik && skeleton.has_value();
   if (!args.no_ik && !skeleton)
     std::fprintf(stderr, "sage: warning: no skeleton to lock the hands and head on (the model "
@@ -50,8 +58,11 @@ void run(const InferArgs& args) {
   if (lock) rotations = sage::eval::lock_to_sparse(*skeleton, rotations, input.sparse);
   sage::eval::write_prediction(args.output, rotations, input.head_positions, skeleton, input.fps);
   if (!sage::cli::global_options().quiet)
-    std::printf("wrote %s (%lld frames, %s)\n", args.output.c_str(),
+    std::printf("wrote %s (%lld frames%s, %s)\n", args.output.c_str(),
                 static_cast<long long>(rotations.size(0)),
+                input.segment_starts.size() > 1
+                    ? (" in " + std::to_string(input.segment_starts.size()) + " segments").c_str()
+                    : "",
                 lock ? "hands and head locked to the tracked poses" : "as predicted");
 }
 

@@ -58,15 +58,26 @@ std::string describe_array(const sage::io::NpyValue& v) {
     int64_t n = t.sum().item<int64_t>();
     return t.dim() == 0 ? (n ? "True" : "False") : std::to_string(n) + " of " + std::to_string(t.numel()) + " true";
   }
-  at::Tensor d = t.to(at::kDouble);
-  if (t.dim() == 0) return format_number(d.item<double>());
-  at::Tensor finite = d.isfinite();
-  int64_t non_finite = d.numel() - finite.sum().item<int64_t>();
+  if (t.dim() == 0) return format_number(t.to(at::kDouble).item<double>());
+  // In chunks, so that the summary needs no more memory than the array itself holds.
+  constexpr int64_t kChunk = int64_t(1) << 20;
+  const at::Tensor flat = t.contiguous().view(-1);
+  double lowest = INFINITY, highest = -INFINITY, sum = 0;
+  int64_t finite_count = 0;
+  for (int64_t start = 0; start < flat.numel(); start += kChunk) {
+    const at::Tensor d = flat.slice(0, start, std::min(start + kChunk, flat.numel())).to(at::kDouble);
+    const at::Tensor values = d.masked_select(d.isfinite());
+    if (values.numel() == 0) continue;
+    finite_count += values.numel();
+    lowest = std::min(lowest, values.min().item<double>());
+    highest = std::max(highest, values.max().item<double>());
+    sum += values.sum().item<double>();
+  }
+  const int64_t non_finite = flat.numel() - finite_count;
   std::string note = non_finite ? "  (" + std::to_string(non_finite) + " NaN/inf, left out)" : "";
-  if (non_finite == d.numel()) return "no finite values" + note;
-  at::Tensor values = d.masked_select(finite);
-  return "min " + format_number(values.min().item<double>()) + "  max " + format_number(values.max().item<double>()) +
-         "  mean " + format_number(values.mean().item<double>()) + note;
+  if (finite_count == 0) return "no finite values" + note;
+  return "min " + format_number(lowest) + "  max " + format_number(highest) + "  mean " +
+         format_number(sum / double(finite_count)) + note;
 }
 
 void print_arrays(const std::string& title, const sage::io::NpzArchive& arrays) {
@@ -158,7 +169,7 @@ Sniff sniff(const std::string& path) {
   std::string head(kHeadSize, '\0');
   in.read(head.data(), kHeadSize);
   head.resize(size_t(in.gcount()));
-  if (sage::is_gzip(head)) head = sage::read_file(path).substr(0, kHeadSize);
+  if (sage::is_gzip(head)) head = sage::gunzip_head(path, kHeadSize);
   return {path, head};
 }
 

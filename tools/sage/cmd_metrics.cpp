@@ -27,7 +27,7 @@ at::Tensor read_prediction(const std::string& path) {
     return t;
   }
   auto value = sage::io::read_npy(path);
-  if (value.is_string()) sage::fail(path, "expected a numeric array");
+  if (value.is_string()) sage::fail(path, "expected a numeric array, got " + sage::io::npy_describe(value));
   return value.tensor;
 }
 

@@ -13,9 +13,9 @@ void add_common_options(CLI::App* cmd, sage::data::PrepareCommon& c) {
       ->required();
   cmd->add_option("--val-fraction", c.split.val_fraction,
                   "Share of files (or groups) for validation")
-      ->check(CLI::Range(0.0, 1.0));
+      ->check(sage::cli::finite_number() & CLI::Range(0.0, 1.0));
   cmd->add_option("--test-fraction", c.split.test_fraction, "Share of files (or groups) for test")
-      ->check(CLI::Range(0.0, 1.0));
+      ->check(sage::cli::finite_number() & CLI::Range(0.0, 1.0));
   cmd->add_option("--seed", c.split.seed, "Seed of the split");
   cmd->add_option("--group-regex", c.split.group_regex,
                   "Files whose first capture group is equal share a split (e.g. a style)");
@@ -81,7 +81,7 @@ sage::cli::CommandRegistrar reg(20, [](CLI::App& app) {
   b->add_option("--in", bvh->inputs, "BVH files or folders")->required()->expected(1, -1);
   b->add_option("--map", bvh->map_path, "JSON joint map: SMPL joint name -> source joint name");
   b->add_option("--scale", bvh->scale, "Metres per file unit (default: from skeleton height)")
-      ->check(CLI::PositiveNumber);
+      ->check(sage::cli::finite_number() & CLI::Range(1e-6, 1e3));
   add_common_options(b, *bvh_common);
   b->callback([bvh, bvh_common] {
     run([&] { return sage::data::prepare_bvh(*bvh, *bvh_common); }, *bvh_common);

@@ -26,9 +26,10 @@ sage::cli::CommandRegistrar reg(35, [](CLI::App& app) {
       ->required();
   cmd->add_option("--out,-o", args->out, "Recording to write (.csv, docs/recording-format.md)")
       ->required();
-  cmd->add_option("--start", args->start, "First second to keep")->check(CLI::NonNegativeNumber);
+  cmd->add_option("--start", args->start, "First second to keep")
+      ->check(sage::cli::finite_number() & CLI::NonNegativeNumber);
   cmd->add_option("--seconds", args->seconds, "Seconds to keep (0: to the end)")
-      ->check(CLI::NonNegativeNumber);
+      ->check(sage::cli::finite_number() & CLI::NonNegativeNumber);
   cmd->callback([args] {
     sage::require_not_an_input(args->out, {args->sequence}, "--out");
     sage::data::PreparedSequence seq = sage::data::read_sequence(args->sequence);

@@ -15,6 +15,10 @@ struct GlobalOptions {
 };
 GlobalOptions& global_options();
 
+// Rejects NaN, infinities and trailing text, which CLI11's range checks let through; combine
+// it with them: ->check(finite_number() & CLI::NonNegativeNumber).
+CLI::Validator finite_number();
+
 using CommandSetup = std::function<void(CLI::App& app)>;
 
 struct CommandRegistrar {
