@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "io/npy.h"
+#include "io/zip.h"
 #include "sage/error.h"
 
 namespace sage::io {
@@ -47,7 +48,19 @@ std::vector<int> parents_from_kintree(const at::Tensor& table, int64_t num_joint
 }  // namespace
 
 BodyModel load_body_model(const std::string& path, const at::Tensor& betas) {
-  NpzArchive npz = read_npz(path, {"v_template", "shapedirs", "J_regressor", "kintree_table"});
+  const std::vector<std::string> required = {"v_template", "shapedirs", "J_regressor", "kintree_table"};
+  NpzArchive npz = read_npz(path, required);
+  for (const auto& key : required)
+    if (!npz_has(npz, key)) {
+      std::string keys;  // the file's own entries, not just those read
+      const ZipReader zip(path);
+      for (std::string name : zip.names()) {
+        if (name.size() > 4 && name.compare(name.size() - 4, 4, ".npy") == 0) name.resize(name.size() - 4);
+        keys += (keys.empty() ? "" : ", ") + name;
+      }
+      fail(path + "[" + key + "]", "missing key: not an SMPL/SMPL-H body model (the file has: " +
+                                       (keys.empty() ? "no arrays" : keys) + ")");
+    }
   BodyModel model;
   model.where = path;
   at::Tensor v_template = npz_float_array(npz, "v_template", path, {-1, 3});

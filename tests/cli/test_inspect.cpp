@@ -2,9 +2,11 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstring>
 #include <torch/torch.h>
 
 #include "io/npy.h"
+#include "io/zip.h"
 #include "test_util.h"
 
 using sage::test::run_command;
@@ -40,6 +42,29 @@ TEST(Inspect, Npz) {
   ASSERT_EQ(r.exit_code, 0) << r.out;
   EXPECT_CONTAINS(r.out, "one.npy: npy array");
   EXPECT_CONTAINS(r.out, "(array)  <i4  (2,)  min -2  max 4  mean 1\n");
+}
+
+// Statistics come in chunks (bounded memory) and must equal those of the whole array; a small
+// archive claiming a huge array fails at once with the limit named.
+TEST(Inspect, LargeArraysInChunksAndBombsRefused) {
+  TempDir dir;
+  std::string path = dir.file("large.npy");
+  sage::io::write_npy(path, torch::arange(3000001, torch::kFloat));  // three chunks and one value
+  auto r = run_command(inspect(path));
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_CONTAINS(r.out, "(array)  <f4  (3000001,)  min 0  max 3e+06  mean 1.5e+06\n");
+
+  sage::io::ZipWriter zip;
+  zip.add("big.npy", std::string(4096, '\0'), true);
+  std::string bytes = zip.finish();
+  const size_t central = bytes.find("PK\x01\x02");
+  const uint32_t claimed = 2160000000u;  // 2.16 GB in a 4 KB archive
+  std::memcpy(&bytes[central + 24], &claimed, 4);
+  const std::string bomb = dir.file("bomb.npz");
+  sage::test::write_bytes(bomb, bytes);
+  r = run_command(inspect(bomb));
+  EXPECT_EQ(r.exit_code, 1) << r.out;
+  EXPECT_CONTAINS(r.out, "bomb.npz[big.npy]: entry of 2160000000 bytes is larger than 512 MiB");
 }
 
 TEST(Inspect, Bvh) {

@@ -105,7 +105,9 @@ TEST(BodyModel, MinusOneRootAndBadTrees) {
 
   arrays.erase("kintree_table");
   write_npz(dir.file("nokin.npz"), arrays);
-  EXPECT_CONTAINS(error_of([&] { load_body_model(dir.file("nokin.npz")); }), "nokin.npz[kintree_table]: missing key");
+  EXPECT_CONTAINS(error_of([&] { load_body_model(dir.file("nokin.npz")); }),
+                  "nokin.npz[kintree_table]: missing key: not an SMPL/SMPL-H body model (the file has: "
+                  "J_regressor, shapedirs, v_template)");
 
   arrays = {};
   for (const auto& [k, v] : npz) arrays[k] = v.tensor;
