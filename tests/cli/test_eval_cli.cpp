@@ -146,6 +146,20 @@ TEST_F(EvalCli, EvalWithIkLocksTheHandsToTheTrackedWrists) {
   const double after = locked["summary"]["handpe"].get<double>();
   EXPECT_GT(before, 10.0);
   EXPECT_LT(after, 0.5 * before);
+
+  // --json-ik: both reports from one inference, equal to the two separate runs.
+  const std::string both = dir.file("both.json"), both_ik = dir.file("both-ik.json");
+  auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir +
+                       " --json " + both + " --json-ik " + both_ik + " --init-noise-sigma 0 --steps 2");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  auto one = nlohmann::json::parse(sage::test::read_bytes(both));
+  auto one_ik = nlohmann::json::parse(sage::test::read_bytes(both_ik));
+  EXPECT_EQ(one_ik["settings"]["ik"], true);
+  for (const char* key : {"mpjpe", "handpe", "mpjre", "jitter", "mpjve"}) {
+    if (!plain["summary"].contains(key)) continue;
+    EXPECT_DOUBLE_EQ(one["summary"][key].get<double>(), plain["summary"][key].get<double>()) << key;
+    EXPECT_DOUBLE_EQ(one_ik["summary"][key].get<double>(), locked["summary"][key].get<double>()) << key;
+  }
 }
 
 // Bad numbers and arguments fail at once with the place named, before any work is done.

@@ -20,6 +20,7 @@ namespace {
 
 struct EvalArgs {
   std::string model, data, split = "test", json;
+  std::string json_ik;  // the same predictions locked by IK, a second report
   int64_t steps = 0;   // 0: the model's
   int64_t window = 0;  // 0: the model's
   int64_t max_sequences = 0;
@@ -88,6 +89,8 @@ int64_t render_count(const EvalArgs& args) {
 
 void run(const EvalArgs& args) {
   sage::require_not_an_input(args.json, {args.model}, "--json");
+  sage::require_not_an_input(args.json_ik, {args.model}, "--json-ik");
+  if (!args.json_ik.empty() && args.ik) sage::fail("--json-ik", "needs the plain report (drop --ik)");
   const int64_t render = render_count(args);
   const bool quiet = sage::cli::global_options().quiet;
   c10::Device device = sage::parse_device(args.inference.device);
@@ -95,9 +98,16 @@ void run(const EvalArgs& args) {
   const auto& config = model->config();
 
   sage::model::InferenceOptions options = args.inference.options();
+  // With --json-ik the predictions are kept and evaluated a second time under the lock: the
+  // same numbers as a separate --ik run (same seed, same order) for half the inference.
+  std::vector<at::Tensor> kept;
+  size_t replayed = 0;
+  bool replay = false;
   sage::eval::Predictor predictor = [&](const at::Tensor& sparse) {
-    auto input = sparse.to(device);
-    return model->infer_sequence(input, options);
+    if (replay) return kept.at(replayed++);
+    at::Tensor prediction = model->infer_sequence(sparse.to(device), options);
+    if (!args.json_ik.empty()) kept.push_back(prediction.to(at::kCPU));
+    return prediction;
   };
 
   sage::eval::EvalOptions eval_options;
@@ -122,6 +132,19 @@ void run(const EvalArgs& args) {
     sage::eval::write_report_json(args.json, report);
     if (!quiet) std::printf("wrote %s\n", args.json.c_str());
   }
+  if (!args.json_ik.empty()) {
+    replay = true;
+    eval_options.ik = true;
+    auto locked = sage::eval::evaluate_dataset(args.data, predictor, eval_options);
+    for (size_t i = 0; i < locked.sequences.size(); ++i)  // the inference ran once, for both
+      locked.sequences[i].predict_seconds = report.sequences[i].predict_seconds;
+    locked.predict_seconds = report.predict_seconds;
+    locked.settings = report.settings;
+    locked.settings["ik"] = true;
+    std::printf("with the tracked-point lock (IK):\n%s", sage::eval::format_report_table(locked).c_str());
+    sage::eval::write_report_json(args.json_ik, locked);
+    if (!quiet) std::printf("wrote %s\n", args.json_ik.c_str());
+  }
   if (render > 0) render_worst(report, predictor, args.data, render, args.render[1], args.ik, quiet);
 }
 
@@ -136,6 +159,9 @@ sage::cli::CommandRegistrar reg(50, [](CLI::App& app) {
                   "Manifest split to evaluate (all sequences when it has none)")
       ->capture_default_str();
   cmd->add_option("--json", args->json, "Write per-sequence results and the summary as JSON");
+  cmd->add_option("--json-ik", args->json_ik,
+                  "Also evaluate the same predictions with the tracked-point lock (as --ik) and "
+                  "write that report here: both reports for one inference");
   cmd->add_option("--steps", args->steps, "DDIM inference steps (default: the model's, 5)")
       ->check(CLI::PositiveNumber);
   cmd->add_option("--window", args->window,
