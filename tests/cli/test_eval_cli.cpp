@@ -79,6 +79,17 @@ class EvalCli : public ::testing::Test {
     }
     std::ofstream(data_dir + "/manifest.json") << nlohmann::json{{"sequences", list}}.dump();
   }
+  // The observed joints of a prepared sequence as an AMASS-frame CSV recording; its frames.
+  static int64_t write_observed_recording(const std::string& sequence_path, const std::string& csv) {
+    auto seq = sage::data::read_sequence(sequence_path);
+    const int64_t T = seq.num_frames();
+    auto R = sage::geo::sixd_to_matrix(seq.rotation_local.to(at::kDouble).view({T, 22, 6}));
+    auto fk = sage::geo::forward_kinematics(seq.skeleton, R, seq.trans.to(at::kDouble));
+    auto observed = at::tensor({15, 20, 21}, at::kLong);
+    sage::io::write_recording_csv(csv, fk.global_rotations.index_select(1, observed),
+                                  fk.positions.index_select(1, observed), 60);
+    return T;
+  }
   TempDir dir;
   std::string model_path, data_dir;
 };
@@ -217,16 +228,9 @@ TEST_F(EvalCli, CommandsNeverOverwriteTheirInputs) {
 }
 
 TEST_F(EvalCli, InferFromARecordingToBvhAndNpz) {
-  // the observed joints of a sequence as an AMASS-frame CSV recording
   auto seq_path = data_dir + "/B/seq2.npz";
-  auto seq = sage::data::read_sequence(seq_path);
-  const int64_t T = seq.num_frames();
-  auto R = sage::geo::sixd_to_matrix(seq.rotation_local.to(at::kDouble).view({T, 22, 6}));
-  auto fk = sage::geo::forward_kinematics(seq.skeleton, R, seq.trans.to(at::kDouble));
-  auto observed = at::tensor({15, 20, 21}, at::kLong);
   auto rec = dir.file("rec.csv");
-  sage::io::write_recording_csv(rec, fk.global_rotations.index_select(1, observed),
-                                fk.positions.index_select(1, observed), 60);
+  const int64_t T = write_observed_recording(seq_path, rec);
 
   auto bvh = dir.file("out.bvh");
   auto r = run_command(sage_binary() + " -q infer --model " + model_path + " --input " + rec +
@@ -251,15 +255,8 @@ TEST_F(EvalCli, InferFromARecordingToBvhAndNpz) {
 // A recording with an hour-long gap: two segments, each inferred with its motion history
 // restarted (as the tracker restarts), so the second equals that part inferred alone.
 TEST_F(EvalCli, InferRestartsTheMotionAfterALongGap) {
-  auto seq_path = data_dir + "/B/seq2.npz";
-  auto seq = sage::data::read_sequence(seq_path);
-  const int64_t T = seq.num_frames();
-  auto R = sage::geo::sixd_to_matrix(seq.rotation_local.to(at::kDouble).view({T, 22, 6}));
-  auto fk = sage::geo::forward_kinematics(seq.skeleton, R, seq.trans.to(at::kDouble));
-  auto observed = at::tensor({15, 20, 21}, at::kLong);
   auto part = dir.file("part.csv");
-  sage::io::write_recording_csv(part, fk.global_rotations.index_select(1, observed),
-                                fk.positions.index_select(1, observed), 60);
+  const int64_t T = write_observed_recording(data_dir + "/B/seq2.npz", part);
   // part.csv again, an hour later, after itself.
   std::ifstream in(part);
   std::string line, shifted;
