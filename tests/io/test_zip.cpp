@@ -5,6 +5,9 @@
 #include <cstring>
 #include <filesystem>
 
+#include <unistd.h>
+
+#include "core/files.h"
 #include "core/limits.h"
 #include "io/zip.h"
 #include "sage/error.h"
@@ -189,6 +192,21 @@ TEST(Zip, FilesLargerThanTheLimitAreNotRead) {
   }
   EXPECT_EQ(message, path + ": file of 1073741825 bytes is larger than 1024 MiB (the most any input "
                             "of this project holds)");
+}
+
+// A temporary left by a killed writer is removed; one of a running writer, and other files, stay.
+TEST(Files, StaleTemporariesOfDeadWritersAreRemoved) {
+  TempDir dir;
+  const std::string dead = dir.file("ckpt.pt.tmp999999999-7");  // beyond any pid_max
+  const std::string alive = dir.file("ckpt.pt.tmp" + std::to_string(getpid()) + "-8");
+  const std::string other = dir.file("notes.tmp");
+  for (const auto& path : {dead, alive, other}) sage::test::write_bytes(path, "x");
+  sage::write_file_atomic(dir.file("ckpt.pt"), "weights");
+  EXPECT_EQ(sage::remove_stale_temporaries(dir.path()), 1);
+  EXPECT_FALSE(std::filesystem::exists(dead));
+  EXPECT_TRUE(std::filesystem::exists(alive));
+  EXPECT_TRUE(std::filesystem::exists(other));
+  EXPECT_EQ(sage::test::read_bytes(dir.file("ckpt.pt")), "weights");
 }
 
 TEST(Zip, CorruptArchivesOnlyThrowSageError) {
