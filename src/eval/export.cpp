@@ -199,9 +199,7 @@ SparseInput read_sparse_input(const std::string& path, const std::string& frame,
     // Features per segment: velocities never span a gap.
     std::vector<at::Tensor> features;
     for (size_t i = 0; i < recording.segment_starts.size(); ++i) {
-      const int64_t begin = recording.segment_starts[i];
-      const int64_t end = i + 1 < recording.segment_starts.size() ? recording.segment_starts[i + 1]
-                                                                   : recording.num_frames();
+      const auto [begin, end] = io::segment_bounds(recording.segment_starts, i, recording.num_frames());
       features.push_back(data::sparse_features(recording.rotations.slice(0, begin, end),
                                                recording.positions.slice(0, begin, end)));
     }

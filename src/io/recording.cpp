@@ -349,6 +349,11 @@ at::Tensor joint_offset_from_amass(const at::Tensor& offsets, TrackerFrame frame
   return at::matmul(change.joint, offsets.to(at::kDouble).unsqueeze(-1)).squeeze(-1);
 }
 
+std::pair<int64_t, int64_t> segment_bounds(const std::vector<int64_t>& segment_starts, size_t i,
+                                           int64_t frames) {
+  return {segment_starts[i], i + 1 < segment_starts.size() ? segment_starts[i + 1] : frames};
+}
+
 TrackerRecording read_recording(const std::string& path, const RecordingOptions& options) {
   require_regular_file(path);
   return parse_recording(read_file(path), path, options);

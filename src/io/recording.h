@@ -13,6 +13,7 @@
 
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace sage::io {
@@ -47,6 +48,10 @@ struct TrackerRecording {
   std::vector<std::string> warnings;  // each "file:line: ..." (or "file[frames.N]: ...")
   int64_t num_frames() const { return rotations.defined() ? rotations.size(0) : 0; }
 };
+
+// Frames [first, second) of segment `i` of `frames` frames cut at `segment_starts`.
+std::pair<int64_t, int64_t> segment_bounds(const std::vector<int64_t>& segment_starts, size_t i,
+                                           int64_t frames);
 
 // Reads a `.csv` or `.json` recording (chosen by extension). Fails with "file:line: ..." on
 // unreadable input: missing columns, non-numbers, NaN/Inf, zero quaternions, timestamps that go

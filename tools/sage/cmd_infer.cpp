@@ -9,6 +9,7 @@
 #include "core/runtime.h"
 #include "eval/export.h"
 #include "io/model_file.h"
+#include "io/recording.h"
 #include "io/npy.h"
 #include "model/model_loading.h"
 #include "sage/error.h"
@@ -43,9 +44,7 @@ void run(const InferArgs& args) {
   // Each segment on its own: after a long gap the motion history restarts, as in streaming.
   std::vector<at::Tensor> segments;
   for (size_t i = 0; i < input.segment_starts.size(); ++i) {
-    const int64_t begin = input.segment_starts[i];
-    const int64_t end = i + 1 < input.segment_starts.size() ? input.segment_starts[i + 1]
-                                                            : input.sparse.size(0);
+    const auto [begin, end] = sage::io::segment_bounds(input.segment_starts, i, input.sparse.size(0));
     segments.push_back(model->infer_sequence(input.sparse.slice(0, begin, end), args.inference.options())
                            .to(torch::kCPU));
   }
