@@ -11,6 +11,7 @@ endif()
 
 option(SAGE_BUILD_TESTS "Build the test suite" ON)
 option(SAGE_BUILD_BENCH "Build the benchmarks" ON)
+option(SAGE_BUILD_PYTHON "Build the Python module (needs pybind11)" ON)
 
 # LibTorch: Debian's libtorch-dev by default; on a CUDA machine pass
 # -DCMAKE_PREFIX_PATH=$(python3 -c 'import torch; print(torch.utils.cmake_prefix_path)').
@@ -88,9 +89,22 @@ add_executable(sage_replay ${PROJECT_SOURCE_DIR}/examples/replay.c)
 target_include_directories(sage_replay PRIVATE ${PROJECT_SOURCE_DIR}/include)
 target_link_libraries(sage_replay PRIVATE sage_shared m)
 
+# The C# (Unity) binding's Mono check; before tests/, which reads SAGE_CSHARP_REPLAY.
+add_subdirectory(bindings/unity)
 if(SAGE_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
+endif()
+if(SAGE_BUILD_PYTHON)
+  if(NOT DEFINED PYTHON_EXECUTABLE AND EXISTS /usr/bin/python3)
+    set(PYTHON_EXECUTABLE /usr/bin/python3)  # Debian's, with its numpy and pytest
+  endif()
+  find_package(pybind11 CONFIG QUIET)
+  if(pybind11_FOUND)
+    add_subdirectory(python)
+  else()
+    message(STATUS "pybind11 not found: the Python module is not built (scripts/setup.sh installs it)")
+  endif()
 endif()
 if(SAGE_BUILD_BENCH AND EXISTS ${PROJECT_SOURCE_DIR}/bench/CMakeLists.txt)
   add_subdirectory(bench)

@@ -1,12 +1,16 @@
-/* replay: streams a tracker recording through the C API (sage.h), writes the body as BVH and
- * prints per-push latency. Shows the whole engine integration in one file.
+/* replay: streams a tracker recording through the C API (sage.h), writes the body as BVH (or
+ * CSV) and prints per-push latency. Shows the whole engine integration in one file.
  *
- *   sage_replay MODEL.sage RECORDING.csv OUT.bvh [amass|openxr|unity]
+ *   sage_replay MODEL.sage RECORDING.csv OUT.bvh|OUT.csv [amass|openxr|unity]
  *
  * The BVH is y-up, metres, 60 fps: an AMASS (z-up) world is turned so that z becomes y, as every
  * BVH the project writes; OpenXR and Unity worlds are y-up already and are written as they are.
+ * OUT.csv holds the bodies exactly as the API returned them, in the tracker's world, one row per
+ * frame: frame_index, timestamp, the 22 joint positions (j{J}_px..pz), the 22 local rotations
+ * (j{J}_qx..qw), root_px..pz and root_qx..qw; %.9g and %.17g make every value read back exactly,
+ * so other clients of the API (bindings/unity/Tests/ReplayCheck.cs) can be compared with it.
  *
- * The CSV has the columns of docs/recording-format.md in that order:
+ * RECORDING.csv has the columns of docs/recording-format.md in that order:
  *   timestamp, head p(3) q(4: x y z w), left p q, right p q. */
 #include <math.h>
 #include <stdio.h>
@@ -87,9 +91,58 @@ static void write_joint(FILE* f, int j, int depth, const int32_t* parents, const
   fprintf(f, "}\n");
 }
 
+static void write_csv(FILE* f, const sage_body* bodies, size_t frames) {
+  fprintf(f, "frame_index,timestamp");
+  for (int j = 0; j < SAGE_NUM_JOINTS; ++j) fprintf(f, ",j%d_px,j%d_py,j%d_pz", j, j, j);
+  for (int j = 0; j < SAGE_NUM_JOINTS; ++j) fprintf(f, ",j%d_qx,j%d_qy,j%d_qz,j%d_qw", j, j, j, j);
+  fprintf(f, ",root_px,root_py,root_pz,root_qx,root_qy,root_qz,root_qw\n");
+  for (size_t t = 0; t < frames; ++t) {
+    const sage_body* b = &bodies[t];
+    fprintf(f, "%lld,%.17g", (long long)b->frame_index, b->timestamp);
+    for (int j = 0; j < SAGE_NUM_JOINTS; ++j)
+      for (int k = 0; k < 3; ++k) fprintf(f, ",%.9g", b->joint_positions[j][k]);
+    for (int j = 0; j < SAGE_NUM_JOINTS; ++j)
+      for (int k = 0; k < 4; ++k) fprintf(f, ",%.9g", b->local_rotations[j][k]);
+    for (int k = 0; k < 3; ++k) fprintf(f, ",%.9g", b->root_position[k]);
+    for (int k = 0; k < 4; ++k) fprintf(f, ",%.9g", b->root_rotation[k]);
+    fputc('\n', f);
+  }
+}
+
+static void write_bvh(FILE* out, sage_tracker* tracker, int world, const sage_body* bodies,
+                      size_t frames) {
+  int32_t parents[SAGE_NUM_JOINTS];
+  float offsets[SAGE_NUM_JOINTS * 3];
+  sage_tracker_get_skeleton(tracker, parents, offsets);
+  int order[SAGE_NUM_JOINTS], written = 0;
+  fprintf(out, "HIERARCHY\n");
+  write_joint(out, 0, 0, parents, offsets, order, &written);
+  fprintf(out, "MOTION\nFrames: %zu\nFrame Time: %.8f\n", frames, 1.0 / 60.0);
+  /* AMASS is z-up: the world turns by -90 degrees about x, (x, y, z) -> (x, z, -y). Only the root
+   * sees the world; the offsets and the other joints' rotations are relative to their parents. */
+  const int z_up = world == SAGE_WORLD_AMASS;
+  const float to_y_up[4] = {-0.70710678f, 0.0f, 0.0f, 0.70710678f};
+  for (size_t t = 0; t < frames; ++t) {
+    const float* p = bodies[t].root_position;
+    if (z_up) fprintf(out, "%.6f %.6f %.6f", p[0], p[2], -p[1]);
+    else fprintf(out, "%.6f %.6f %.6f", p[0], p[1], p[2]);
+    for (int i = 0; i < SAGE_NUM_JOINTS; ++i) {
+      const int j = order[i];
+      float q[4];
+      if (j == 0 && z_up) quaternion_multiply(to_y_up, bodies[t].local_rotations[0], q);
+      else memcpy(q, bodies[t].local_rotations[j], sizeof q);
+      double e[3];
+      quaternion_to_zxy(q, e);
+      fprintf(out, " %.6f %.6f %.6f", e[0], e[1], e[2]);
+    }
+    fputc('\n', out);
+  }
+}
+
 int main(int argc, char** argv) {
   if (argc < 4 || !strcmp(argv[1], "--help")) {
-    fprintf(stderr, "usage: %s MODEL.sage RECORDING.csv OUT.bvh [amass|openxr|unity]\n", argv[0]);
+    fprintf(stderr, "usage: %s MODEL.sage RECORDING.csv OUT.bvh|OUT.csv [amass|openxr|unity]\n",
+            argv[0]);
     return argc < 4 ? 2 : 0;
   }
   sage_options options;
@@ -152,34 +205,11 @@ int main(int argc, char** argv) {
   }
   fclose(in);
 
-  int32_t parents[SAGE_NUM_JOINTS];
-  float offsets[SAGE_NUM_JOINTS * 3];
-  sage_tracker_get_skeleton(tracker, parents, offsets);
   FILE* out = fopen(argv[3], "w");
   if (!out) { fprintf(stderr, "%s: cannot open for writing\n", argv[3]); return 1; }
-  int order[SAGE_NUM_JOINTS], written = 0;
-  fprintf(out, "HIERARCHY\n");
-  write_joint(out, 0, 0, parents, offsets, order, &written);
-  fprintf(out, "MOTION\nFrames: %zu\nFrame Time: %.8f\n", frames, 1.0 / 60.0);
-  /* AMASS is z-up: the world turns by -90 degrees about x, (x, y, z) -> (x, z, -y). Only the root
-   * sees the world; the offsets and the other joints' rotations are relative to their parents. */
-  const int z_up = options.world == SAGE_WORLD_AMASS;
-  const float to_y_up[4] = {-0.70710678f, 0.0f, 0.0f, 0.70710678f};
-  for (size_t t = 0; t < frames; ++t) {
-    const float* p = bodies[t].root_position;
-    if (z_up) fprintf(out, "%.6f %.6f %.6f", p[0], p[2], -p[1]);
-    else fprintf(out, "%.6f %.6f %.6f", p[0], p[1], p[2]);
-    for (int i = 0; i < SAGE_NUM_JOINTS; ++i) {
-      const int j = order[i];
-      float q[4];
-      if (j == 0 && z_up) quaternion_multiply(to_y_up, bodies[t].local_rotations[0], q);
-      else memcpy(q, bodies[t].local_rotations[j], sizeof q);
-      double e[3];
-      quaternion_to_zxy(q, e);
-      fprintf(out, " %.6f %.6f %.6f", e[0], e[1], e[2]);
-    }
-    fputc('\n', out);
-  }
+  const size_t out_length = strlen(argv[3]);
+  if (out_length >= 4 && !strcmp(argv[3] + out_length - 4, ".csv")) write_csv(out, bodies, frames);
+  else write_bvh(out, tracker, options.world, bodies, frames);
   fclose(out);
 
   qsort(latencies, pushes, sizeof *latencies, compare_doubles);

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Installs every Debian package the project needs. Idempotent: quiet and fast when all is there.
+# Installs every Debian package the project needs, and tests/web's npm packages. Idempotent:
+# quiet and fast when all is there.
 set -euo pipefail
 
 PACKAGES=(
@@ -8,8 +9,11 @@ PACKAGES=(
   zlib1g-dev nlohmann-json3-dev libcli11-dev
   googletest libgtest-dev libgmock-dev libbenchmark-dev
   python3-torch python3-numpy
-  chromium  # the viewer test opens the page headless
+  chromium  # the viewer and glTF tests open pages headless
+  nodejs  # tests/web: the glTF validator and three.js (npm packages, below)
   clang libclang-rt-14-dev  # scripts/hardening.sh: ASan, UBSan and libFuzzer
+  pybind11-dev python3-dev python3-pytest  # the Python module and its tests
+  mono-mcs mono-runtime  # the C# (Unity) binding's test
 )
 
 missing=()
@@ -36,3 +40,13 @@ for lib in libblas.so.3 liblapack.so.3 libopenblas.so.0; do
     ${SUDO:-} update-alternatives --quiet --set "$name" "$want"
   fi
 done
+
+# tests/web's npm packages (the Khronos glTF validator, three.js), pinned by package-lock.json.
+if ! command -v npm >/dev/null; then
+  $SUDO apt-get install -y -qq --no-install-recommends npm >/dev/null
+fi
+web="$(cd "$(dirname "$0")/.." && pwd)/tests/web"
+if [ ! -f "$web/node_modules/gltf-validator/package.json" ]; then
+  echo "setup: installing tests/web's npm packages"
+  (cd "$web" && npm ci --no-audit --no-fund --loglevel=error >/dev/null)
+fi

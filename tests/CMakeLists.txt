@@ -31,6 +31,10 @@ endforeach()
 if(TARGET test_runtime)
   target_link_libraries(test_runtime PRIVATE sage_capi)
   add_dependencies(test_runtime sage_replay)  # the replay example's output is read back
+  if(SAGE_CSHARP_REPLAY)  # the C# binding's replay is compared with the C example's
+    target_compile_definitions(test_runtime PRIVATE SAGE_CSHARP_REPLAY="${SAGE_CSHARP_REPLAY}")
+    add_dependencies(test_runtime sage_csharp)
+  endif()
 endif()
 
 # End-to-end tests of the `sage` command itself (tests/cli/): they run the built binary.
@@ -38,3 +42,9 @@ sage_test_suite(cli LIBS sage_train sage_runtime sage_render)
 if(TARGET test_cli)
   add_dependencies(test_cli sage)
 endif()
+
+# glTF as engines and the web read it: the Khronos validator and three.js's GLTFLoader in
+# headless Chromium (tests/web; skipped without node, its npm packages or Chromium).
+add_test(NAME web.gltf COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/web/gltf_test.sh $<TARGET_FILE:sage>
+         ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/web)
+set_tests_properties(web.gltf PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 ENVIRONMENT OMP_NUM_THREADS=2)

@@ -12,6 +12,7 @@
 #include "core/progress.h"
 #include "eval/export.h"
 #include "geometry/rotation.h"
+#include "io/npy.h"
 #include "sage/error.h"
 
 namespace sage::eval {
@@ -50,6 +51,21 @@ at::Tensor prediction_to_rotations(const at::Tensor& prediction, int64_t frames,
   const int64_t T = p.size(0);
   if (p.size(1) == J * 6) return geo::sixd_to_matrix(p.view({T, J, 6}));
   return geo::axis_angle_to_matrix(p.view({T, J, 3}));
+}
+
+at::Tensor read_prediction(const std::string& path) {
+  if (std::filesystem::path(path).extension() == ".npz") {
+    auto npz = io::read_npz(path);
+    const auto& poses = io::npz_get(npz, "poses", path);
+    if (poses.is_string()) fail(path + "[poses]", "expected a numeric array");
+    auto t = poses.tensor;
+    // AMASS files carry hand joints after the 22 body joints; the body is the first 66 values.
+    if (t.dim() == 2 && t.size(1) > 66 && t.size(1) != 132) t = t.narrow(1, 0, 66);
+    return t;
+  }
+  auto value = io::read_npy(path);
+  if (value.is_string()) fail(path, "expected a numeric array, got " + io::npy_describe(value));
+  return value.tensor;
 }
 
 Metrics evaluate_sequence(const data::PreparedSequence& sequence,

@@ -23,6 +23,10 @@ using Predictor = std::function<at::Tensor(const at::Tensor& sparse)>;
 at::Tensor prediction_to_rotations(const at::Tensor& prediction, int64_t frames,
                                    const std::string& where);
 
+// A prediction file: (T,132) 6D or (T,66) axis-angle from a .npy, or the `poses` of an
+// AMASS-style .npz (the first 66 values when it carries hand joints). Fails naming the file.
+at::Tensor read_prediction(const std::string& path);
+
 // Metrics of one prepared sequence against predicted local rotations (T,22,3,3): placed by the
 // sequence's head_transform on its own skeleton, compared with joints_world and with the
 // stored axis-angle (root_orient, pose_body).

@@ -12,6 +12,7 @@
 #include "geometry/rotation.h"
 #include "io/body_model.h"
 #include "io/bvh.h"
+#include "io/gltf.h"
 #include "io/npy.h"
 #include "io/recording.h"
 #include "sage/error.h"
@@ -37,7 +38,8 @@ MotionFormat motion_format_for(const std::string& path) {
   if (ext == ".npy") return MotionFormat::Npy;
   if (ext == ".npz") return MotionFormat::Npz;
   if (ext == ".bvh") return MotionFormat::Bvh;
-  fail(path, "unknown output format '" + ext + "', expected .npy, .npz or .bvh");
+  if (ext == ".glb") return MotionFormat::Glb;
+  fail(path, "unknown output format '" + ext + "', expected .npy, .npz, .bvh or .glb");
 }
 
 PlacedMotion place_motion(const at::Tensor& rotation_6d, const at::Tensor& head_positions,
@@ -137,13 +139,16 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d,
                   {{"gender", "neutral"}, {"source", "sage"}});
     return;
   }
-  // BVH: rotate the world so y is up. Only the root's rotation and position see the world; the
-  // offsets live in the rest frame, which is SMPL's y-up T-pose already.
+  // BVH and glTF: rotate the world so y is up. Only the root's rotation and position see the
+  // world; the offsets live in the rest frame, which is SMPL's y-up T-pose already.
   auto to_y_up = z_up_to_y_up();
   auto rotations = motion.local_rotations.clone();
   rotations.select(1, 0).copy_(at::matmul(to_y_up, rotations.select(1, 0)));
   auto root = at::matmul(motion.positions.select(1, 0), to_y_up.t());
-  io::write_bvh(path, skeleton, rotations, root, fps);
+  if (format == MotionFormat::Glb)
+    io::write_glb(path, skeleton, rotations, root, fps);
+  else
+    io::write_bvh(path, skeleton, rotations, root, fps);
 }
 
 std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_json,
@@ -182,7 +187,7 @@ void write_prediction(const std::string& path, const at::Tensor& rotation_6d,
   if (skeleton) {
     write_motion(path, rotation_6d, head_positions, *skeleton, fps);
   } else {
-    fail(path, ".npz and .bvh outputs place the body on a skeleton and the model carries none: "
+    fail(path, ".npz, .bvh and .glb outputs place the body on a skeleton and the model carries none: "
                "give --skeleton (a prepared sequence, an exported motion or an SMPL body model "
                ".npz)");
   }
@@ -236,6 +241,19 @@ SparseInput read_sparse_input(const std::string& path, const std::string& frame,
   input.sparse = value.tensor.to(at::kFloat);
   input.head_positions = head_positions_from_sparse(value.tensor.to(at::kDouble));
   return input;
+}
+
+at::Tensor infer_input(model::SageModelImpl& model, const SparseInput& input,
+                       const model::InferenceOptions& options) {
+  std::vector<at::Tensor> segments;
+  for (size_t i = 0; i < input.segment_starts.size(); ++i) {
+    const auto [begin, end] = io::segment_bounds(input.segment_starts, i, input.sparse.size(0));
+    // Every segment draws its noise from the generator's starting state, as if inferred alone.
+    model::InferenceOptions segment = options;
+    if (options.generator) segment.generator = options.generator->clone();
+    segments.push_back(model.infer_sequence(input.sparse.slice(0, begin, end), segment).to(at::kCPU));
+  }
+  return at::cat(segments);
 }
 
 }  // namespace sage::eval

@@ -5,6 +5,8 @@
 //         gender "neutral", mocap_framerate, plus the skeleton it was placed with
 //   .bvh  the skeleton with the motion, converted to y-up (the BVH convention Blender's importer
 //         expects by default), metres
+//   .glb  binary glTF 2.0: the skeleton skinned with a simple body, the motion as its animation,
+//         y-up, metres (io/gltf.h)
 // Placement everywhere is the evaluation's (SAGE.md section 7): FK with the root at its rest
 // position, then the body translated so its head joint lies on the observed head position.
 #include <ATen/ATen.h>
@@ -15,10 +17,11 @@
 
 #include "geometry/ik.h"
 #include "geometry/skeleton.h"
+#include "model/sage_model.h"
 
 namespace sage::eval {
 
-enum class MotionFormat { Npy, Npz, Bvh };
+enum class MotionFormat { Npy, Npz, Bvh, Glb };
 
 // By extension (case-insensitive); fails naming the path for anything else.
 MotionFormat motion_format_for(const std::string& path);
@@ -88,5 +91,10 @@ struct SparseInput {
   std::vector<std::string> warnings;  // from the recording checks
 };
 SparseInput read_sparse_input(const std::string& path, const std::string& frame, int64_t window);
+
+// The model's prediction (T,132) 6D, CPU float32, of a whole input: each segment on its own, so
+// that after a long gap the motion history restarts, as in streaming (its noise draws too).
+at::Tensor infer_input(model::SageModelImpl& model, const SparseInput& input,
+                       const model::InferenceOptions& options);
 
 }  // namespace sage::eval

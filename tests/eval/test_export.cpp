@@ -13,6 +13,7 @@
 #include "io/npy.h"
 #include "io/recording.h"
 #include "sage/error.h"
+#include "gltf_reader.h"
 #include "test_util.h"
 
 namespace sage::eval {
@@ -86,6 +87,31 @@ TEST(Export, BvhReadsBackWithTheSameJointPositions) {
   }();
   ASSERT_GE(head_index, 0);
   EXPECT_NEAR(read[0][head_index][1].item<double>(), 1.6, 1e-4);
+}
+
+// The .glb of `sage infer`, read back by the test's own GLB reader: y-up, every joint where the
+// prediction is placed, to 1 mm, at 60 fps.
+TEST(Export, GlbReadsBackWithTheSameJointPositions) {
+  TempDir dir;
+  auto m = make_motion();
+  auto path = dir.file("out.glb");
+  write_motion(path, m.rotation_6d, m.head, m.skeleton, 60);
+  auto motion = sage::test::glb_motion(sage::test::parse_glb(sage::test::read_bytes(path)), 22);
+  ASSERT_EQ(motion.positions.size(), 15u);
+  EXPECT_NEAR(motion.times[1] - motion.times[0], 1.0 / 60, 1e-7);
+  auto placed = place_motion(m.rotation_6d, m.head, m.skeleton).positions;
+  auto y_up = at::matmul(placed, z_up_to_y_up().t());  // (x, y, z) -> (x, z, -y)
+  double worst = 0;
+  for (int64_t t = 0; t < 15; ++t)
+    for (int i = 0; i < 22; ++i) {
+      const int j = m.skeleton.index_of(motion.names[size_t(i)]);
+      ASSERT_GE(j, 0) << motion.names[size_t(i)];
+      for (int k = 0; k < 3; ++k)
+        worst = std::max(worst, std::abs(motion.positions[size_t(t)][size_t(i)][size_t(k)] -
+                                         y_up[t][j][k].item<double>()));
+    }
+  EXPECT_LT(worst, 1e-3);
+  EXPECT_NEAR(motion.positions[0][size_t(m.skeleton.index_of("head"))][1], 1.6, 1e-4);  // y is up
 }
 
 TEST(Export, SkeletonReadsBackFromAnExportedMotionAndAPreparedSequence) {

@@ -1,6 +1,6 @@
 // sage infer: full-body rotations (T,132) 6D from a sparse input file (T,54) or a tracker
 // recording (.csv/.json, docs/recording-format.md), by the online protocol (20-frame windows,
-// then the refiner over the sequence); output .npy, AMASS-style .npz or .bvh by extension.
+// then the refiner over the sequence); output .npy, AMASS-style .npz, .bvh or .glb by extension.
 #include <cstdio>
 
 #include "command.h"
@@ -19,7 +19,7 @@ namespace {
 struct InferArgs {
   std::string model, input, output;
   std::string frame;     // recordings: amass, openxr or unity ("" = the file's, else amass)
-  std::string skeleton;  // .npz/.bvh outputs: the body to place the motion on
+  std::string skeleton;  // .npz/.bvh/.glb outputs: the body to place the motion on
   bool no_ik = false;    // the body as predicted, not locked to the tracked points
   sage::cli::InferenceArgs inference;
 };
@@ -41,14 +41,7 @@ void run(const InferArgs& args) {
 
   const auto skeleton = sage::eval::prediction_skeleton(
       args.skeleton, sage::eval::skeleton_from_model_meta(file.meta_json, args.model));
-  // Each segment on its own: after a long gap the motion history restarts, as in streaming.
-  std::vector<at::Tensor> segments;
-  for (size_t i = 0; i < input.segment_starts.size(); ++i) {
-    const auto [begin, end] = sage::io::segment_bounds(input.segment_starts, i, input.sparse.size(0));
-    segments.push_back(model->infer_sequence(input.sparse.slice(0, begin, end), args.inference.options())
-                           .to(torch::kCPU));
-  }
-  at::Tensor rotations = at::cat(segments);
+  at::Tensor rotations = sage::eval::infer_input(*model, input, args.inference.options());
   const bool lock = !args.no_ik && skeleton.has_value();
   if (!args.no_ik && !skeleton)
     std::fprintf(stderr, "sage: warning: no skeleton to lock the hands and head on (the model "
@@ -76,14 +69,15 @@ sage::cli::CommandRegistrar reg(40, [](CLI::App& app) {
       ->required();
   cmd->add_option("--output", args->output,
                   "Output by extension: .npy (T,132) 6D, root then 21 joints; .npz AMASS-style "
-                  "(poses, trans); .bvh (y-up, for Blender)")
+                  "(poses, trans); .bvh (y-up, for Blender); .glb glTF 2.0 (skinned body, 60 fps "
+                  "animation, y-up, for engines and the web)")
       ->required();
   cmd->add_option("--frame", args->frame,
                   "World convention of a recording: amass, openxr or unity (default: the "
                   "file's, else amass)")
       ->check(CLI::IsMember({"amass", "openxr", "unity"}, CLI::ignore_case));
   cmd->add_option("--skeleton", args->skeleton,
-                  "Body for .npz/.bvh outputs: a prepared sequence, an exported motion or an "
+                  "Body for .npz/.bvh/.glb outputs: a prepared sequence, an exported motion or an "
                   "SMPL body model .npz (default: the model file's own, when it has one)")
       ->check(CLI::ExistingFile);
   cmd->add_flag("--no-ik", args->no_ik,

@@ -6,7 +6,6 @@
 #include "core/files.h"
 #include "data/sequence.h"
 #include "eval/evaluate.h"
-#include "io/npy.h"
 #include "sage/error.h"
 
 namespace {
@@ -15,26 +14,10 @@ struct MetricsArgs {
   std::string data, prediction, json;
 };
 
-// (T,132) 6D or (T,66) axis-angle from a .npy, or the `poses` of an AMASS-style .npz.
-at::Tensor read_prediction(const std::string& path) {
-  if (std::filesystem::path(path).extension() == ".npz") {
-    auto npz = sage::io::read_npz(path);
-    const auto& poses = sage::io::npz_get(npz, "poses", path);
-    if (poses.is_string()) sage::fail(path + "[poses]", "expected a numeric array");
-    auto t = poses.tensor;
-    // AMASS files carry hand joints after the 22 body joints; the body is the first 66 values.
-    if (t.dim() == 2 && t.size(1) > 66 && t.size(1) != 132) t = t.narrow(1, 0, 66);
-    return t;
-  }
-  auto value = sage::io::read_npy(path);
-  if (value.is_string()) sage::fail(path, "expected a numeric array, got " + sage::io::npy_describe(value));
-  return value.tensor;
-}
-
 void run(const MetricsArgs& args) {
   sage::require_not_an_input(args.json, {args.data, args.prediction}, "--json");
   auto sequence = sage::data::read_sequence(args.data);
-  auto prediction = read_prediction(args.prediction);
+  auto prediction = sage::eval::read_prediction(args.prediction);
   auto rotations =
       sage::eval::prediction_to_rotations(prediction, sequence.num_frames(), args.prediction);
   sage::eval::EvalReport report;

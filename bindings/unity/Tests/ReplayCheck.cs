@@ -1,0 +1,284 @@
+// ReplayCheck: examples/replay.c through the C# binding, for tests/runtime/test_csharp_binding.cpp.
+//
+//   mono ReplayCheck.exe MODEL.sage RECORDING.csv OUT.csv [amass|openxr|unity]
+//
+// Reads the recording as replay.c does, pushes every row through Sage.Tracker, collects the
+// bodies by replay.c's rule and writes them in replay.c's CSV format, so the two outputs can be
+// compared number by number. It also checks what the replay cannot show: that the push/read
+// loop allocates nothing on the managed heap, the structs' layout, the library's defaults as
+// read through Options, the skeleton, reset and the error paths. Exit status 0 only when every
+// check passed; each failed check is printed as "FAILED: ...".
+#if !UNITY_5_3_OR_NEWER  // a console program: never part of a Unity project's scripts
+using System;
+using System.Collections.Generic;
+using System.Globalization;
+using System.IO;
+using System.Runtime.InteropServices;
+
+namespace Sage.Tests {
+
+static class ReplayCheck {
+  // Pushes before the allocation count starts: the first calls JIT-compile and bind the natives.
+  const int WarmUpPushes = 10;
+
+  static readonly List<string> failures = new List<string>();
+
+  static void Expect(bool condition, string failure) {
+    if (!condition) failures.Add(failure);
+  }
+
+  static int Main(string[] args) {
+    if (args.Length < 3) {
+      Console.Error.WriteLine(
+          "usage: mono ReplayCheck.exe MODEL.sage RECORDING.csv OUT.csv [amass|openxr|unity]");
+      return 2;
+    }
+    int status = Run(args);
+    foreach (string failure in failures) Console.Error.WriteLine("FAILED: " + failure);
+    return failures.Count == 0 ? status : 1;
+  }
+
+  static int Run(string[] args) {
+    string modelPath = args[0], recordingPath = args[1], outPath = args[2];
+    var settings = new TrackerSettings();
+    if (args.Length > 3) {
+      switch (args[3]) {
+        case "amass": settings.World = World.Amass; break;
+        case "openxr": settings.World = World.OpenXR; break;
+        case "unity": settings.World = World.Unity; break;
+        default: Console.Error.WriteLine("unknown world '" + args[3] + "'"); return 2;
+      }
+    }
+    CheckAllocationCounter();
+    CheckLayout();
+    CheckDefaults();
+    CheckErrors(outPath + ".missing.sage");
+
+    Recording recording;
+    try {
+      recording = Recording.Read(recordingPath);
+    } catch (IOException e) {
+      Console.Error.WriteLine(recordingPath + ": " + e.Message);
+      return 1;
+    }
+    Body[] bodies;
+    int frames;
+    long allocated;
+    try {
+      using (var tracker = new Tracker(modelPath, settings)) {
+        var body = new Body();
+        Expect(!tracker.TryGetBody(ref body), "TryGetBody before any push: expected false");
+        bodies = Replay(tracker, recording, recordingPath, out frames, out allocated);
+        CheckSkeleton(tracker);
+        tracker.Reset();
+        Expect(!tracker.TryGetBody(ref body), "TryGetBody after Reset: expected false");
+      }
+    } catch (SageException e) {
+      Console.Error.WriteLine("Tracker: " + e.Status + ": " + e.Message);
+      return 1;
+    }
+    WriteCsv(outPath, bodies, frames);
+    Console.WriteLine(recording.Rows + " pushes, " + frames + " body frames -> " + outPath);
+    Console.WriteLine("allocated on the managed heap by pushes " + (WarmUpPushes + 1) + ".." +
+                      recording.Rows + " and their body reads: " + allocated + " bytes");
+    Expect(recording.Rows > WarmUpPushes,
+           "the recording needs more than " + WarmUpPushes + " rows to measure allocation");
+    Expect(allocated == 0, "the push/read loop allocated " + allocated + " bytes (" +
+                           (double)allocated / Math.Max(1, recording.Rows - WarmUpPushes) +
+                           " per push)");
+    return 0;
+  }
+
+  // Pushes every row; after a push that produced frames, keeps the body if it is a new frame
+  // (replay.c's rule). Counts the managed bytes allocated from push WarmUpPushes + 1 on.
+  static Body[] Replay(Tracker tracker, Recording recording, string path, out int frames,
+                       out long allocated) {
+    var bodies = new Body[recording.Rows];
+    frames = 0;
+    long allocatedBefore = GC.GetAllocatedBytesForCurrentThread();
+    for (int row = 0; row < recording.Rows; ++row) {
+      if (row == WarmUpPushes) allocatedBefore = GC.GetAllocatedBytesForCurrentThread();
+      Status status;
+      try {
+        status = tracker.Push(recording.Timestamps[row], in recording.Poses[3 * row],
+                              in recording.Poses[3 * row + 1], in recording.Poses[3 * row + 2]);
+      } catch (SageException e) {
+        Console.Error.WriteLine(path + ":" + recording.LineNumbers[row] + ": " + e.Message);
+        continue;
+      }
+      if (status == Status.Ok && tracker.TryGetBody(ref bodies[frames]) &&
+          (frames == 0 || bodies[frames].frameIndex != bodies[frames - 1].frameIndex))
+        ++frames;
+    }
+    allocated = GC.GetAllocatedBytesForCurrentThread() - allocatedBefore;
+    return bodies;
+  }
+
+  // A counter that always read 0 would pass the allocation check without measuring anything.
+  static void CheckAllocationCounter() {
+    long before = GC.GetAllocatedBytesForCurrentThread();
+    GC.KeepAlive(new object());
+    Expect(GC.GetAllocatedBytesForCurrentThread() > before,
+           "GC.GetAllocatedBytesForCurrentThread does not count allocations");
+  }
+
+  // sage.h's layout on 64-bit targets (x86-64, arm64), as a C compiler lays it out.
+  static void CheckLayout() {
+    ExpectLayout(Marshal.SizeOf(typeof(TrackedPose)), 32, "sizeof(TrackedPose)");
+    ExpectLayout(Marshal.SizeOf(typeof(Body)), 664, "sizeof(Body)");
+    if (IntPtr.Size != 8) return;
+    ExpectLayout(Marshal.SizeOf(typeof(Options)), 64, "sizeof(Options)");
+    ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "seed"), 32, "offsetof(Options, seed)");
+    ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "skeletonPath"), 48,
+                 "offsetof(Options, skeletonPath)");
+    ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "useIk"), 60, "offsetof(Options, useIk)");
+  }
+
+  static void ExpectLayout(int actual, int inC, string what) {
+    Expect(actual == inC, what + " " + actual + ", in C " + inC);
+  }
+
+  // sage_options_default's values (sage.h), read back through Options: a field at the wrong
+  // offset would read another field's value.
+  static void CheckDefaults() {
+    var d = new TrackerSettings();
+    Expect(d.Device == "cpu", "default Device '" + d.Device + "', expected 'cpu'");
+    Expect(d.Threads == 0 && d.DiffusionSteps == 0 && d.Seed == 0 && d.InitNoiseSigma == 0,
+           "default Threads, DiffusionSteps, Seed, InitNoiseSigma: expected 0");
+    Expect(d.World == World.Amass, "default World " + d.World + ", expected Amass");
+    Expect(d.UseRefiner == null, "default UseRefiner " + d.UseRefiner + ", expected null");
+    Expect(d.MaxGapSeconds == 0.5f, "default MaxGapSeconds " + d.MaxGapSeconds + ", expected 0.5");
+    Expect(d.SkeletonPath == null, "default SkeletonPath '" + d.SkeletonPath + "', expected null");
+    Expect(d.InferencePath == InferencePath.Fast, "default InferencePath " + d.InferencePath);
+    Expect(d.UseIk, "default UseIk false, expected true");
+  }
+
+  static void CheckErrors(string missingModel) {
+    Expect(!File.Exists(missingModel), missingModel + " exists");
+    ExpectCreateFails(missingModel, new TrackerSettings(), Status.File, missingModel);
+    // Checked before the model is read: these reach the library only at the right offsets.
+    ExpectCreateFails(missingModel, new TrackerSettings { World = (World)7 },
+                      Status.InvalidArgument, "options.world");
+    ExpectCreateFails(missingModel, new TrackerSettings { InferencePath = (InferencePath)7 },
+                      Status.InvalidArgument, "options.inference_path");
+    try {
+      Tracker.JointName(Tracker.JointCount);
+      failures.Add("JointName(22): expected ArgumentOutOfRangeException");
+    } catch (ArgumentOutOfRangeException) {
+    }
+    Expect(Tracker.JointName(0) == "pelvis", "JointName(0) '" + Tracker.JointName(0) + "'");
+    Expect(Tracker.JointName(21) == "r_wrist", "JointName(21) '" + Tracker.JointName(21) + "'");
+    Expect(Tracker.StatusString(Status.NotReady) == "no body yet", "StatusString(NotReady)");
+    Expect(!string.IsNullOrEmpty(Tracker.Version), "Version is empty");
+  }
+
+  static void ExpectCreateFails(string model, TrackerSettings settings, Status status,
+                                string messagePart) {
+    try {
+      new Tracker(model, settings).Dispose();
+      failures.Add("Tracker(" + model + "): expected SageException " + status);
+    } catch (SageException e) {
+      Expect(e.Status == status,
+             "Tracker(" + model + "): Status " + e.Status + ", expected " + status);
+      Expect(e.Message.Contains(messagePart),
+             "Tracker(" + model + "): message '" + e.Message + "' does not name " + messagePart);
+    }
+  }
+
+  static void CheckSkeleton(Tracker tracker) {
+    var parents = new int[Tracker.JointCount];
+    var offsets = new float[Tracker.JointCount * 3];
+    tracker.GetSkeleton(parents, offsets);
+    Expect(parents[0] == -1, "skeleton parents[0] " + parents[0] + ", expected -1");
+    for (int j = 1; j < Tracker.JointCount; ++j)
+      Expect(parents[j] >= 0 && parents[j] < j, "skeleton parents[" + j + "] " + parents[j]);
+    try {
+      tracker.GetSkeleton(new int[Tracker.JointCount - 1], offsets);
+      failures.Add("GetSkeleton with 21 parents: expected ArgumentException");
+    } catch (ArgumentException) {
+    }
+  }
+
+  // replay.c's CSV: frame_index, timestamp, joint positions, local rotations, root.
+  static void WriteCsv(string path, Body[] bodies, int frames) {
+    CultureInfo c = CultureInfo.InvariantCulture;
+    using (var output = new StreamWriter(path)) {
+      output.NewLine = "\n";
+      output.Write("frame_index,timestamp");
+      for (int j = 0; j < Tracker.JointCount; ++j) output.Write(",j{0}_px,j{0}_py,j{0}_pz", j);
+      for (int j = 0; j < Tracker.JointCount; ++j)
+        output.Write(",j{0}_qx,j{0}_qy,j{0}_qz,j{0}_qw", j);
+      output.WriteLine(",root_px,root_py,root_pz,root_qx,root_qy,root_qz,root_qw");
+      float x, y, z, w;
+      // G9 and G17 round-trip float and double, as replay.c's %.9g and %.17g do.
+      Action<float> write = v => { output.Write(','); output.Write(v.ToString("G9", c)); };
+      for (int t = 0; t < frames; ++t) {
+        output.Write(bodies[t].frameIndex.ToString(c));
+        output.Write(',');
+        output.Write(bodies[t].timestamp.ToString("G17", c));
+        for (int j = 0; j < Tracker.JointCount; ++j) {
+          bodies[t].JointPosition(j, out x, out y, out z);
+          write(x); write(y); write(z);
+        }
+        for (int j = 0; j < Tracker.JointCount; ++j) {
+          bodies[t].LocalRotation(j, out x, out y, out z, out w);
+          write(x); write(y); write(z); write(w);
+        }
+        bodies[t].RootPosition(out x, out y, out z);
+        write(x); write(y); write(z);
+        bodies[t].RootRotation(out x, out y, out z, out w);
+        write(x); write(y); write(z); write(w);
+        output.WriteLine();
+      }
+    }
+  }
+}
+
+// A recording CSV read as replay.c reads it: lines starting with '#', empty lines and the
+// 'timestamp' header are skipped; a row is 22 numbers (timestamp, then head, left and right
+// wrist as px py pz qx qy qz qw), parsed as double, positions and rotations then cast to float.
+sealed class Recording {
+  public int Rows;
+  public double[] Timestamps;
+  public TrackedPose[] Poses;       // 3 per row: head, left wrist, right wrist
+  public int[] LineNumbers;  // for messages
+
+  public static Recording Read(string path) {
+    var timestamps = new List<double>();
+    var poses = new List<TrackedPose>();
+    var lineNumbers = new List<int>();
+    var v = new double[22];
+    int lineNumber = 0;
+    foreach (string line in File.ReadLines(path)) {
+      ++lineNumber;
+      if (line.Length == 0 || line[0] == '#' ||
+          line.StartsWith("timestamp", StringComparison.Ordinal))
+        continue;
+      string[] fields = line.Split(',');
+      int count = 0;
+      while (count < 22 && count < fields.Length &&
+             double.TryParse(fields[count], NumberStyles.Float, CultureInfo.InvariantCulture,
+                             out v[count]))
+        ++count;
+      if (count != 22) {
+        Console.Error.WriteLine(path + ":" + lineNumber + ": expected 22 numbers");
+        continue;
+      }
+      timestamps.Add(v[0]);
+      for (int d = 1; d < 22; d += 7) {
+        var pose = new TrackedPose();
+        pose.Set((float)v[d], (float)v[d + 1], (float)v[d + 2],
+                 (float)v[d + 3], (float)v[d + 4], (float)v[d + 5], (float)v[d + 6]);
+        poses.Add(pose);
+      }
+      lineNumbers.Add(lineNumber);
+    }
+    return new Recording {
+      Rows = timestamps.Count, Timestamps = timestamps.ToArray(), Poses = poses.ToArray(),
+      LineNumbers = lineNumbers.ToArray(),
+    };
+  }
+}
+
+}  // namespace Sage.Tests
+#endif

@@ -1,0 +1,349 @@
+// The `sage` Python module: whole-sequence inference, the streaming tracker and the evaluation
+// metrics, with numpy arrays in and out and the project's errors as Python exceptions.
+//
+// Conventions as everywhere in the project: metres, SMPL joint order (sage.joint_names),
+// quaternions (x, y, z, w); sequence outputs in the AMASS world (z-up), the tracker's in the
+// world chosen at creation.
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <torch/torch.h>
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "eval/evaluate.h"
+#include "eval/export.h"
+#include "geometry/skeleton.h"
+#include "io/model_file.h"
+#include "model/model_loading.h"
+#include "sage/error.h"
+#include "sage/tracker.h"
+
+namespace py = pybind11;
+
+namespace {
+
+// A copy of a CPU tensor as a numpy array of the same shape (float32 or float64).
+py::array to_numpy(const at::Tensor& tensor) {
+  const at::Tensor t = tensor.detach().to(at::kCPU).contiguous();
+  std::vector<py::ssize_t> shape(t.sizes().begin(), t.sizes().end());
+  if (t.scalar_type() == at::kFloat) {
+    py::array_t<float> out(shape);
+    std::memcpy(out.mutable_data(), t.data_ptr<float>(), sizeof(float) * size_t(t.numel()));
+    return std::move(out);
+  }
+  const at::Tensor d = t.to(at::kDouble);
+  py::array_t<double> out(shape);
+  std::memcpy(out.mutable_data(), d.data_ptr<double>(), sizeof(double) * size_t(d.numel()));
+  return std::move(out);
+}
+
+// A numpy array (any real dtype) as a float32 tensor of its shape, copied.
+at::Tensor float_tensor(const py::array& array, const std::string& what) {
+  const auto values = py::array_t<float, py::array::c_style | py::array::forcecast>::ensure(array);
+  if (!values) sage::fail(what, "expected an array of numbers");
+  std::vector<int64_t> shape(values.shape(), values.shape() + values.ndim());
+  return torch::from_blob(const_cast<float*>(values.data()), shape, torch::kFloat).clone();
+}
+
+// A tracked pose from 7 numbers: px, py, pz, qx, qy, qz, qw.
+using FloatArray = py::array_t<float, py::array::c_style | py::array::forcecast>;
+
+sage::TrackedPose pose_of(const FloatArray& v, bool valid, const char* name) {
+  if (v.size() != 7)
+    sage::fail(name, "expected 7 numbers (px, py, pz, qx, qy, qz, qw)");
+  sage::TrackedPose pose;
+  for (int k = 0; k < 3; ++k) pose.position[size_t(k)] = v.data()[k];
+  for (int k = 0; k < 4; ++k) pose.rotation[size_t(k)] = v.data()[3 + k];
+  pose.valid = valid;
+  return pose;
+}
+
+// A whole-sequence prediction: the model's 6D output, and the body it places on its skeleton.
+struct Prediction {
+  py::array rotation_6d;      // (T,132) float32, as the model gives it (after IK when locked)
+  py::object local_rotations; // (T,22,3,3) float64, or None without a skeleton
+  py::object joint_positions; // (T,22,3) float64, AMASS world (z-up), metres, or None
+  py::object trans;           // (T,3) SMPL root translation, or None
+  double fps = 60;
+  std::vector<int64_t> segment_starts;
+  bool locked = false;        // hands and head locked to the tracked poses (IK)
+  std::vector<std::string> warnings;
+};
+
+class Model {
+ public:
+  Model(const std::string& path, const std::string& device) : path_(path), device_(device) {
+    file_ = sage::io::load_model_file(path);
+    model_ = sage::model::sage_model_from_file(file_, device_, path);
+    skeleton_ = sage::eval::skeleton_from_model_meta(file_.meta_json, path);
+  }
+
+  Prediction infer(const py::object& input, const std::string& frame, bool ik,
+                   std::optional<bool> refiner, std::optional<double> init_noise_sigma,
+                   uint64_t seed, bool fast, bool bf16, const std::string& skeleton_path) {
+    const auto& config = model_->config();
+    sage::eval::SparseInput sparse;
+    std::string where;
+    if (py::isinstance<py::str>(input) || py::hasattr(input, "__fspath__")) {
+      where = py::str(input);
+      sparse = sage::eval::read_sparse_input(where, frame, config.window);
+    } else {
+      where = "sparse";
+      sparse.sparse = float_tensor(py::array::ensure(input), where);
+      if (sparse.sparse.dim() != 2)
+        sage::fail(where, "expected a (T, " + std::to_string(config.sparse_dim()) + ") array, got " +
+                              std::to_string(sparse.sparse.dim()) + " dimensions");
+      if (!torch::isfinite(sparse.sparse).all().item<bool>())
+        sage::fail(where, "holds NaN or Inf");
+      if (sparse.sparse.size(0) < config.window)
+        sage::fail(where, "needs at least " + std::to_string(config.window) + " frames, has " +
+                              std::to_string(sparse.sparse.size(0)));
+    }
+    if (sparse.sparse.size(1) != config.sparse_dim())
+      sage::fail(where, "the model expects " + std::to_string(config.sparse_dim()) +
+                            " sparse features per frame, the input has " +
+                            std::to_string(sparse.sparse.size(1)));
+    if (!sparse.head_positions.defined())
+      sparse.head_positions = sage::eval::head_positions_from_sparse(sparse.sparse);
+
+    sage::model::InferenceOptions options;
+    options.init_noise_sigma = init_noise_sigma;
+    options.generator = sage::model::make_generator(seed);
+    options.refine = refiner;
+    options.fast = fast;
+    options.bf16 = bf16;
+    const auto skeleton = sage::eval::prediction_skeleton(skeleton_path, skeleton_);
+    at::Tensor rotations;
+    Prediction out;
+    {
+      py::gil_scoped_release release;
+      torch::InferenceMode inference;
+      rotations = sage::eval::infer_input(*model_, sparse, options);
+      out.locked = ik && skeleton.has_value();
+      if (out.locked) rotations = sage::eval::lock_to_sparse(*skeleton, rotations, sparse.sparse);
+    }
+    out.rotation_6d = to_numpy(rotations.to(at::kFloat));
+    out.local_rotations = out.joint_positions = out.trans = py::none();
+    if (skeleton) {
+      const auto placed = sage::eval::place_motion(rotations, sparse.head_positions, *skeleton);
+      out.local_rotations = to_numpy(placed.local_rotations);
+      out.joint_positions = to_numpy(placed.positions);
+      out.trans = to_numpy(placed.trans);
+    }
+    out.fps = sparse.fps;
+    out.segment_starts = sparse.segment_starts;
+    out.warnings = sparse.warnings;
+    return out;
+  }
+
+  py::dict config() const { return py::module_::import("json").attr("loads")(file_.config_json); }
+  py::object skeleton_parents() const {
+    return skeleton_ ? py::cast(skeleton_->parents) : py::object(py::none());
+  }
+  py::object skeleton_offsets() const {
+    return skeleton_ ? py::object(to_numpy(skeleton_->offsets)) : py::object(py::none());
+  }
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+  c10::Device device_;
+  sage::io::ModelFile file_;
+  sage::model::SageModel model_{nullptr};
+  std::optional<sage::geo::Skeleton> skeleton_;
+};
+
+sage::WorldConvention world_of(const std::string& name) {
+  if (name == "amass") return sage::WorldConvention::Amass;
+  if (name == "openxr") return sage::WorldConvention::OpenXR;
+  if (name == "unity") return sage::WorldConvention::Unity;
+  sage::fail("world", "expected amass, openxr or unity, got '" + name + "'");
+}
+
+const char* push_result_name(sage::PushResult result) {
+  switch (result) {
+    case sage::PushResult::Accepted: return "accepted";
+    case sage::PushResult::Buffered: return "buffered";
+    case sage::PushResult::IgnoredStale: return "ignored_stale";
+    case sage::PushResult::Restarted: return "restarted";
+  }
+  return "accepted";
+}
+
+template <size_t N, size_t M>
+py::array_t<float> array_of(const std::array<std::array<float, M>, N>& rows) {
+  py::array_t<float> out({py::ssize_t(N), py::ssize_t(M)});
+  for (size_t i = 0; i < N; ++i)
+    for (size_t k = 0; k < M; ++k) out.mutable_at(i, k) = rows[i][k];
+  return out;
+}
+
+template <size_t N>
+py::array_t<float> array_of(const std::array<float, N>& row) {
+  py::array_t<float> out(static_cast<py::ssize_t>(N));
+  for (size_t k = 0; k < N; ++k) out.mutable_at(k) = row[k];
+  return out;
+}
+
+py::dict metrics(const std::string& sequence_path, const py::object& prediction) {
+  const auto sequence = sage::data::read_sequence(sequence_path);
+  std::string where;
+  at::Tensor values;
+  if (py::isinstance<py::str>(prediction) || py::hasattr(prediction, "__fspath__")) {
+    where = py::str(prediction);
+    values = sage::eval::read_prediction(where);
+  } else {
+    where = "prediction";
+    values = float_tensor(py::array::ensure(prediction), where);
+  }
+  const auto rotations = sage::eval::prediction_to_rotations(values, sequence.num_frames(), where);
+  const auto result = sage::eval::evaluate_sequence(sequence, rotations, sequence_path);
+  py::dict out;
+  for (const auto& field : sage::eval::metric_fields()) out[field.key] = result.*field.value;
+  return out;
+}
+
+}  // namespace
+
+PYBIND11_MODULE(sage, m) {
+  m.doc() = "SAGE: full-body motion from a headset and two hand controllers";
+  m.attr("__version__") = SAGE_VERSION;
+  m.attr("joint_names") = py::cast(std::vector<std::string>(
+      sage::Tracker::joint_names().begin(), sage::Tracker::joint_names().end()));
+
+  // sage.Error for bad input; sage.FileError (also an OSError) and sage.ModelVersionError.
+  static py::exception<sage::Error> error(m, "Error", PyExc_RuntimeError);
+  static py::object file_error = py::reinterpret_steal<py::object>(PyErr_NewException(
+      "sage.FileError", py::make_tuple(error, py::handle(PyExc_OSError)).ptr(), nullptr));
+  static py::object version_error = py::reinterpret_steal<py::object>(
+      PyErr_NewException("sage.ModelVersionError", error.ptr(), nullptr));
+  m.attr("FileError") = file_error;
+  m.attr("ModelVersionError") = version_error;
+  py::register_exception_translator([](std::exception_ptr p) {
+    try {
+      if (p) std::rethrow_exception(p);
+    } catch (const sage::Error& e) {
+      PyObject* type = e.kind() == sage::ErrorKind::File           ? file_error.ptr()
+                       : e.kind() == sage::ErrorKind::ModelVersion ? version_error.ptr()
+                                                                   : error.ptr();
+      PyErr_SetString(type, e.what());
+    } catch (const c10::Error& e) {
+      PyErr_SetString(error.ptr(), e.what_without_backtrace());
+    }
+  });
+
+  py::class_<Prediction>(m, "Prediction", "A whole-sequence prediction (Model.infer)")
+      .def_readonly("rotation_6d", &Prediction::rotation_6d,
+                    "(T,132) float32: the model's 6D local rotations, root then 21 joints")
+      .def_readonly("local_rotations", &Prediction::local_rotations,
+                    "(T,22,3,3) float64 local rotation matrices, SMPL order (None without a skeleton)")
+      .def_readonly("joint_positions", &Prediction::joint_positions,
+                    "(T,22,3) float64 world joint positions, AMASS world (z-up), metres")
+      .def_readonly("trans", &Prediction::trans, "(T,3) SMPL root translation (AMASS-style)")
+      .def_readonly("fps", &Prediction::fps)
+      .def_readonly("segment_starts", &Prediction::segment_starts,
+                    "first frame of each segment (a recording's long gaps restart the history)")
+      .def_readonly("locked", &Prediction::locked,
+                    "True when hands and head were locked to the tracked poses (IK)")
+      .def_readonly("warnings", &Prediction::warnings)
+      .def("__repr__", [](const Prediction& p) {
+        return "<sage.Prediction " + std::to_string(p.rotation_6d.shape(0)) + " frames at " +
+               std::to_string(int(p.fps)) + " fps" + (p.locked ? ", IK" : "") + ">";
+      });
+
+  py::class_<Model>(m, "Model", "A model file (.sage) loaded for whole-sequence inference")
+      .def(py::init<const std::string&, const std::string&>(), py::arg("path"),
+           py::arg("device") = "cpu")
+      .def("infer", &Model::infer, py::arg("input"), py::kw_only(), py::arg("frame") = "",
+           py::arg("ik") = true, py::arg("refiner") = py::none(),
+           py::arg("init_noise_sigma") = py::none(), py::arg("seed") = 0, py::arg("fast") = true,
+           py::arg("bf16") = true, py::arg("skeleton") = "",
+           "Full-body motion from a sparse input: a (T,54) array (feature-major, as `sage "
+           "infer`'s .npy), or the path of a .npy, a prepared sequence .npz or a tracker "
+           "recording .csv/.json (`frame`: its world, default the file's). `ik` locks hands "
+           "and head to the tracked poses; `refiner` None is the model's choice; `skeleton` an "
+           "npz body to place the motion on (default the model's).")
+      .def_property_readonly("path", &Model::path)
+      .def_property_readonly("config", &Model::config, "the model file's configuration")
+      .def_property_readonly("skeleton_parents", &Model::skeleton_parents)
+      .def_property_readonly("skeleton_offsets", &Model::skeleton_offsets,
+                             "(22,3) rest offsets the motion is placed on, metres");
+
+  py::class_<sage::Tracker>(m, "Tracker",
+                            "The streaming tracker: push the three tracked poses each frame, read "
+                            "the body (the C++ sage::Tracker)")
+      .def(py::init([](const std::string& path, const std::string& world, int threads, bool ik,
+                       std::optional<bool> refiner, int diffusion_steps, double init_noise_sigma,
+                       uint64_t seed, double max_gap_seconds, const std::string& skeleton,
+                       bool fast, bool bf16, const std::string& device) {
+             sage::TrackerOptions options;
+             options.frame = world_of(world);
+             options.threads = threads;
+             options.ik = ik;
+             options.refiner = refiner;
+             options.diffusion_steps = diffusion_steps;
+             options.init_noise_sigma = init_noise_sigma;
+             options.seed = seed;
+             options.max_gap_seconds = max_gap_seconds;
+             options.skeleton_path = skeleton;
+             options.fast = fast;
+             options.bf16 = bf16;
+             options.device = device;
+             return new sage::Tracker(path, options);
+           }),
+           py::arg("path"), py::kw_only(), py::arg("world") = "amass", py::arg("threads") = 0,
+           py::arg("ik") = true, py::arg("refiner") = py::none(), py::arg("diffusion_steps") = 0,
+           py::arg("init_noise_sigma") = 0.0, py::arg("seed") = 0,
+           py::arg("max_gap_seconds") = 0.5, py::arg("skeleton") = "", py::arg("fast") = true,
+           py::arg("bf16") = true, py::arg("device") = "cpu")
+      .def(
+          "push",
+          [](sage::Tracker& tracker, double timestamp, const FloatArray& head,
+             const FloatArray& left, const FloatArray& right, std::array<bool, 3> valid) {
+            const auto h = pose_of(head, valid[0], "head");
+            const auto l = pose_of(left, valid[1], "left");
+            const auto r = pose_of(right, valid[2], "right");
+            py::gil_scoped_release release;
+            return push_result_name(tracker.push(timestamp, h, l, r));
+          },
+          py::arg("timestamp"), py::arg("head"), py::arg("left"), py::arg("right"),
+          py::arg("valid") = std::array<bool, 3>{true, true, true},
+          "Pushes the head and wrist poses (7 numbers each: px py pz qx qy qz qw) at `timestamp` "
+          "seconds; returns 'accepted', 'buffered', 'ignored_stale' or 'restarted'")
+      .def(
+          "body",
+          [](const sage::Tracker& tracker) -> py::object {
+            sage::BodyPose body;
+            if (!tracker.latest(body)) return py::none();
+            py::dict out;
+            out["timestamp"] = body.timestamp;
+            out["frame_index"] = body.frame_index;
+            out["local_rotations"] = array_of(body.local_rotations);
+            out["joint_positions"] = array_of(body.joint_positions);
+            out["root_position"] = array_of(body.root_position);
+            out["root_rotation"] = array_of(body.root_rotation);
+            return std::move(out);
+          },
+          "The latest body as a dict of numpy arrays (local_rotations (22,4) x y z w, "
+          "joint_positions (22,3), root_position, root_rotation, timestamp, frame_index), or "
+          "None before the first model frame")
+      .def("reset", &sage::Tracker::reset)
+      .def(
+          "skeleton",
+          [](const sage::Tracker& tracker) {
+            const auto offsets = tracker.skeleton_offsets();
+            py::array_t<float> array({py::ssize_t(offsets.size()), py::ssize_t(3)});
+            for (size_t j = 0; j < offsets.size(); ++j)
+              for (size_t k = 0; k < 3; ++k) array.mutable_at(j, k) = offsets[j][k];
+            return py::make_tuple(tracker.skeleton_parents(), array);
+          },
+          "(parents, offsets (22,3)) of the skeleton, in the tracker's world");
+
+  m.def("metrics", &metrics, py::arg("sequence"), py::arg("prediction"),
+        "The evaluation metrics (as `sage metrics`) of a prepared sequence .npz against a "
+        "prediction: a (T,132) 6D or (T,66) axis-angle array, or a prediction file");
+}

@@ -1,0 +1,190 @@
+"""The `sage` Python module against the `sage` command on the same inputs.
+
+Inputs: the shipped model and example recording, and a prepared sequence made by `sage prepare
+bvh` from a small generated BVH (Bandai-Namco naming, centimetres, 30 fps).
+"""
+import json
+import math
+import os
+import subprocess
+
+import numpy as np
+import pytest
+
+import sage
+
+SOURCE = os.environ.get("SAGE_SOURCE_DIR", os.path.join(os.path.dirname(__file__), "..", ".."))
+BINARY = os.environ.get("SAGE_BINARY", os.path.join(SOURCE, "build", "sage"))
+MODEL = os.path.join(SOURCE, "models", "sage-small.sage")
+RECORDING = os.path.join(SOURCE, "examples", "walk-elderly.csv")
+
+
+def run(*args):
+    done = subprocess.run([BINARY, "-q", *args], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    return done
+
+
+def bandai_bvh(frames=90, fps=30):
+    """A walking-like Bandai-Namco BVH: root translation, every joint swinging on a sine."""
+    joints = [("Hips", None, (0, 90, 0)), ("Spine", "Hips", (0, 15, 0)),
+              ("Chest", "Spine", (0, 10, 0)), ("Neck", "Chest", (0, 15, 0)),
+              ("Head", "Neck", (0, 8, 0))]
+    for side, sx in (("L", 1), ("R", -1)):
+        joints += [("Shoulder_" + side, "Chest", (4 * sx, 12, 0)),
+                   ("UpperArm_" + side, "Shoulder_" + side, (12 * sx, 0, 0)),
+                   ("LowerArm_" + side, "UpperArm_" + side, (25 * sx, 0, 0)),
+                   ("Hand_" + side, "LowerArm_" + side, (22 * sx, 0, 0))]
+    for side, sx in (("L", 1), ("R", -1)):
+        joints += [("UpperLeg_" + side, "Hips", (9 * sx, -5, 0)),
+                   ("LowerLeg_" + side, "UpperLeg_" + side, (0, -40, 0)),
+                   ("Foot_" + side, "LowerLeg_" + side, (0, -40, 0)),
+                   ("Toes_" + side, "Foot_" + side, (0, -5, 12))]
+    names = [j[0] for j in joints]
+    children = {n: [j[0] for j in joints if j[1] == n] for n in names}
+    lines, order = ["HIERARCHY"], []
+
+    def emit(name, depth):
+        pad = "\t" * depth
+        parent, offset = next((j[1], j[2]) for j in joints if j[0] == name)
+        lines.append(pad + ("ROOT " if parent is None else "JOINT ") + name)
+        lines.append(pad + "{")
+        lines.append(pad + "\tOFFSET %g %g %g" % offset)
+        channels = "Zrotation Xrotation Yrotation"
+        if parent is None:
+            channels = "Xposition Yposition Zposition " + channels
+        lines.append(pad + "\tCHANNELS %d %s" % (len(channels.split()), channels))
+        order.append(name)
+        if not children[name]:
+            lines.extend([pad + "\tEnd Site", pad + "\t{", pad + "\t\tOFFSET 0 5 0", pad + "\t}"])
+        for child in children[name]:
+            emit(child, depth + 1)
+        lines.append(pad + "}")
+
+    emit("Hips", 0)
+    lines += ["MOTION", "Frames: %d" % frames, "Frame Time: %.7f" % (1.0 / fps)]
+    for t in range(frames):
+        time = t / fps
+        row = [40 * time, 90 + 2 * math.sin(4 * time), 0]
+        for i, _ in enumerate(order):
+            row += [10 * math.sin(2 * time + i), 15 * math.sin(3 * time + 0.5 * i), 5 * math.cos(time + i)]
+        lines.append(" ".join("%.5f" % v for v in row))
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture(scope="module")
+def model():
+    return sage.Model(MODEL)
+
+
+@pytest.fixture(scope="module")
+def sequence(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("prepared")
+    (folder / "walk.bvh").write_text(bandai_bvh())
+    run("prepare", "bvh", "--in", str(folder / "walk.bvh"), "--out", str(folder / "data"))
+    [path] = list((folder / "data").rglob("*.npz"))
+    return str(path)
+
+
+def test_infer_of_a_recording_equals_the_cli(model, tmp_path):
+    out = tmp_path / "cli.npy"
+    run("infer", "--model", MODEL, "--input", RECORDING, "--output", str(out))
+    prediction = model.infer(RECORDING)
+    assert prediction.locked
+    assert prediction.rotation_6d.shape == (np.load(out).shape[0], 132)
+    np.testing.assert_allclose(prediction.rotation_6d, np.load(out), atol=1e-6)
+
+
+def test_infer_without_ik_equals_the_cli(model, tmp_path):
+    out = tmp_path / "cli.npy"
+    run("infer", "--model", MODEL, "--input", RECORDING, "--output", str(out), "--no-ik")
+    prediction = model.infer(RECORDING, ik=False)
+    assert not prediction.locked
+    np.testing.assert_allclose(prediction.rotation_6d, np.load(out), atol=1e-6)
+
+
+def test_an_array_gives_the_same_motion_as_its_npy_file(model, sequence, tmp_path):
+    sparse = np.load(sequence)["sparse"]
+    np.save(tmp_path / "sparse.npy", sparse)
+    from_array = model.infer(sparse)
+    from_file = model.infer(str(tmp_path / "sparse.npy"))
+    np.testing.assert_array_equal(from_array.rotation_6d, from_file.rotation_6d)
+    assert from_array.joint_positions.shape == (sparse.shape[0], 22, 3)
+
+
+def test_the_placed_body_has_its_head_and_wrists_on_the_tracked_points(model, sequence):
+    data = np.load(sequence)
+    prediction = model.infer(data["sparse"])
+    joints = prediction.joint_positions
+    # The sparse input's observed joints: head (15), wrists (20, 21), in the world (z-up).
+    observed = data["joints_world"][:, [15, 20, 21]]
+    head = np.linalg.norm(joints[:, 15] - observed[:, 0], axis=-1)
+    assert head.max() < 1e-4
+    # The lock brings both wrists closer to their tracked points (the generated body's arms
+    # differ from the model's, so not every target is in reach).
+    def wrist_errors(p):
+        return np.linalg.norm(p.joint_positions[:, [20, 21]] - observed[:, 1:], axis=-1).mean(0)
+    locked, free = wrist_errors(prediction), wrist_errors(model.infer(data["sparse"], ik=False))
+    assert (locked < free).all(), (locked, free)
+    # Rotations are proper: orthonormal with determinant 1.
+    R = prediction.local_rotations
+    np.testing.assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-6)
+
+
+def test_metrics_equal_the_cli(model, sequence, tmp_path):
+    prediction = model.infer(sequence, ik=False)
+    np.save(tmp_path / "pred.npy", prediction.rotation_6d)
+    run("metrics", "--data", sequence, "--prediction", str(tmp_path / "pred.npy"),
+        "--json", str(tmp_path / "m.json"))
+    cli = json.loads((tmp_path / "m.json").read_text())["summary"]
+    ours = sage.metrics(sequence, prediction.rotation_6d)
+    assert set(ours) <= set(cli)
+    for key, value in ours.items():
+        assert value == pytest.approx(cli[key], rel=1e-6, abs=1e-9), key
+    assert sage.metrics(sequence, str(tmp_path / "pred.npy")) == ours
+    assert ours["mpjpe"] > 0
+
+
+def test_tracker_streams_bodies_on_the_pushed_head(tmp_path):
+    tracker = sage.Tracker(MODEL)
+    assert tracker.body() is None
+    rows = [r for r in open(RECORDING) if r[0] not in "#t\n"]
+    frames = set()
+    for row in rows[:60]:
+        v = np.array([float(x) for x in row.split(",")])
+        status = tracker.push(v[0], v[1:8], v[8:15], v[15:22])
+        assert status in ("accepted", "buffered")
+        body = tracker.body()
+        if body is None:
+            continue
+        frames.add(body["frame_index"])
+        assert body["joint_positions"].shape == (22, 3)
+        assert body["local_rotations"].shape == (22, 4)
+    assert len(frames) > 40
+    np.testing.assert_allclose(body["joint_positions"][15], v[1:4], atol=1e-4)
+    np.testing.assert_allclose(np.linalg.norm(body["local_rotations"], axis=-1), 1, atol=1e-5)
+    parents, offsets = tracker.skeleton()
+    assert parents[0] == -1 and parents[15] == 12 and offsets.shape == (22, 3)
+    assert sage.joint_names[15] == "head"
+    tracker.reset()
+    assert tracker.body() is None
+
+
+def test_errors_are_python_exceptions_with_the_projects_messages(model, tmp_path):
+    missing = str(tmp_path / "missing.sage")
+    with pytest.raises(sage.FileError, match="missing.sage") as caught:
+        sage.Model(missing)
+    assert isinstance(caught.value, OSError) and isinstance(caught.value, sage.Error)
+    with pytest.raises(sage.Error, match="at least 20 frames"):
+        model.infer(np.zeros((5, 54), np.float32))
+    with pytest.raises(sage.Error, match="54 sparse features"):
+        model.infer(np.zeros((30, 50), np.float32))
+    bad = np.zeros((30, 54), np.float32)
+    bad[3, 4] = np.nan
+    with pytest.raises(sage.Error, match="NaN"):
+        model.infer(bad)
+    tracker = sage.Tracker(MODEL)
+    with pytest.raises(sage.Error, match="head"):
+        tracker.push(0.0, [0, 0, 1.6, 0, 0, 0], [0] * 7, [0] * 7)
+    with pytest.raises(sage.Error, match="world"):
+        sage.Tracker(MODEL, world="zup")
