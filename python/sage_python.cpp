@@ -14,6 +14,7 @@
 #include <string>
 #include <vector>
 
+#include "core/files.h"
 #include "eval/evaluate.h"
 #include "eval/export.h"
 #include "geometry/skeleton.h"
@@ -84,12 +85,15 @@ class Model {
 
   Prediction infer(const py::object& input, const std::string& frame, bool ik,
                    std::optional<bool> refiner, std::optional<double> init_noise_sigma,
-                   uint64_t seed, bool fast, bool bf16, const std::string& skeleton_path) {
+                   uint64_t seed, bool fast, bool bf16, const std::string& skeleton_path,
+                   const std::string& output) {
     const auto& config = model_->config();
+    if (!output.empty()) sage::eval::motion_format_for(output);  // before any work
     sage::eval::SparseInput sparse;
     std::string where;
     if (py::isinstance<py::str>(input) || py::hasattr(input, "__fspath__")) {
       where = py::str(input);
+      if (!output.empty()) sage::require_not_an_input(output, {where, path_, skeleton_path}, "output");
       sparse = sage::eval::read_sparse_input(where, frame, config.window);
     } else {
       where = "sparse";
@@ -134,6 +138,8 @@ class Model {
       out.joint_positions = to_numpy(placed.positions);
       out.trans = to_numpy(placed.trans);
     }
+    if (!output.empty())
+      sage::eval::write_prediction(output, rotations, sparse.head_positions, skeleton, sparse.fps);
     out.fps = sparse.fps;
     out.segment_starts = sparse.segment_starts;
     out.warnings = sparse.warnings;
@@ -261,12 +267,13 @@ PYBIND11_MODULE(sage, m) {
       .def("infer", &Model::infer, py::arg("input"), py::kw_only(), py::arg("frame") = "",
            py::arg("ik") = true, py::arg("refiner") = py::none(),
            py::arg("init_noise_sigma") = py::none(), py::arg("seed") = 0, py::arg("fast") = true,
-           py::arg("bf16") = true, py::arg("skeleton") = "",
+           py::arg("bf16") = true, py::arg("skeleton") = "", py::arg("output") = "",
            "Full-body motion from a sparse input: a (T,54) array (feature-major, as `sage "
            "infer`'s .npy), or the path of a .npy, a prepared sequence .npz or a tracker "
            "recording .csv/.json (`frame`: its world, default the file's). `ik` locks hands "
            "and head to the tracked poses; `refiner` None is the model's choice; `skeleton` an "
-           "npz body to place the motion on (default the model's).")
+           "npz body to place the motion on (default the model's); `output` also writes the motion "
+           "as `sage infer` does, by extension: .npy, .npz, .bvh or .glb.")
       .def_property_readonly("path", &Model::path)
       .def_property_readonly("config", &Model::config, "the model file's configuration")
       .def_property_readonly("skeleton_parents", &Model::skeleton_parents)

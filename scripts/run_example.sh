@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Sets up, builds and runs the shipped model on the example recording: six seconds of headset
-# and wrist poses in, the full body out as a BVH (for Blender) and an animated GIF.
+# and wrist poses in, the full body out as a BVH (for Blender), a glTF (for engines and the web)
+# and an animated GIF.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh
@@ -9,4 +10,6 @@ mkdir -p out
 ./build/sage version
 ./build/sage infer --model models/sage-small.sage --input examples/walk-elderly.csv \
   --output out/example.bvh
+./build/sage -q infer --model models/sage-small.sage --input examples/walk-elderly.csv \
+  --output out/example.glb
 ./build/sage render out/example.bvh --out out/example.gif

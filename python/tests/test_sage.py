@@ -95,6 +95,18 @@ def test_infer_of_a_recording_equals_the_cli(model, tmp_path):
     np.testing.assert_allclose(prediction.rotation_6d, np.load(out), atol=1e-6)
 
 
+def test_infer_writes_the_clis_files(model, tmp_path):
+    for ext in ("npz", "glb"):
+        run("infer", "--model", MODEL, "--input", RECORDING, "--output", str(tmp_path / ("cli." + ext)))
+        model.infer(RECORDING, output=str(tmp_path / ("py." + ext)))
+    cli, ours = np.load(tmp_path / "cli.npz"), np.load(tmp_path / "py.npz")
+    for key in ("poses", "trans", "skeleton_offsets"):
+        np.testing.assert_allclose(ours[key], cli[key], atol=1e-6)
+    assert (tmp_path / "py.glb").read_bytes() == (tmp_path / "cli.glb").read_bytes()
+    with pytest.raises(sage.Error, match="unknown output format"):
+        model.infer(RECORDING, output=str(tmp_path / "x.fbx"))
+
+
 def test_infer_without_ik_equals_the_cli(model, tmp_path):
     out = tmp_path / "cli.npy"
     run("infer", "--model", MODEL, "--input", RECORDING, "--output", str(out), "--no-ik")
