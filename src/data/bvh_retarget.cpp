@@ -42,6 +42,11 @@ const KnownNaming kNamings[] = {
       "RightFoot", "Spine1", "LeftToeBase", "RightToeBase", "Neck", "LeftShoulder",
       "RightShoulder", "Head", "LeftArm", "RightArm", "LeftForeArm", "RightForeArm", "LeftHand",
       "RightHand"}},
+    // The project's own exports (sage infer, sage_replay): SMPL's joint names.
+    {"smpl",
+     {"pelvis", "l_hip", "r_hip", "spine1", "l_knee", "r_knee", "spine2", "l_ankle", "r_ankle",
+      "spine3", "l_foot", "r_foot", "neck", "l_collar", "r_collar", "head", "l_shoulder",
+      "r_shoulder", "l_elbow", "r_elbow", "l_wrist", "r_wrist"}},
     {"mixamo",
      {"Hips", "LeftUpLeg", "RightUpLeg", "Spine", "LeftLeg", "RightLeg", "Spine1", "LeftFoot",
       "RightFoot", "Spine2", "LeftToeBase", "RightToeBase", "Neck", "LeftShoulder",

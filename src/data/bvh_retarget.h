@@ -22,7 +22,7 @@ namespace sage::data {
 
 // source[j] = the source joint name for SMPL joint j, "" for a missing joint.
 struct JointMap {
-  std::string naming;  // "bandai-namco", "cmu", "cmu-motionbuilder", "mixamo" or the map file
+  std::string naming;  // "bandai-namco", "cmu", "cmu-motionbuilder", "smpl", "mixamo" or the map file
   std::array<std::string, geo::smpl::kNumJoints> source;
 };
 

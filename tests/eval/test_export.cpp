@@ -2,6 +2,7 @@
 
 #include <filesystem>
 
+#include "data/bvh_retarget.h"
 #include "data/sequence.h"
 #include "eval/export.h"
 #include "eval/metrics.h"
@@ -112,6 +113,23 @@ TEST(Export, GlbReadsBackWithTheSameJointPositions) {
     }
   EXPECT_LT(worst, 1e-3);
   EXPECT_NEAR(motion.positions[0][size_t(m.skeleton.index_of("head"))][1], 1.6, 1e-4);  // y is up
+}
+
+// `sage prepare bvh` reads the project's own BVH (SMPL names, no map): the prepared sequence's
+// joints are the exported body's.
+TEST(Export, PrepareReadsTheProjectsOwnBvh) {
+  TempDir dir;
+  auto m = make_motion();
+  auto path = dir.file("out.bvh");
+  write_motion(path, m.rotation_6d, m.head, m.skeleton, 60);
+  auto result = data::retarget_bvh(io::read_bvh(path), path);
+  EXPECT_EQ(result.map.naming, "smpl");
+  EXPECT_EQ(result.units.metres_per_unit, 1.0);
+  EXPECT_EQ(result.resampling, "as is");
+  auto placed = place_motion(m.rotation_6d, m.head, m.skeleton).positions;
+  const auto& joints = result.sequence.joints_world;  // 60 fps, first frame dropped
+  ASSERT_EQ(joints.size(0), 14);
+  EXPECT_LT((joints - placed.slice(0, 1)).abs().max().item<double>(), 1e-4);
 }
 
 TEST(Export, SkeletonReadsBackFromAnExportedMotionAndAPreparedSequence) {
