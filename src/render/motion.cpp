@@ -198,7 +198,7 @@ Motion motion_from_bvh(const io::BvhMotion& bvh, const std::string& where,
   m.label = label;
   m.joints = float_joints(positions * metres_per_unit);
   m.fps = bvh.fps() > 0 ? bvh.fps() : 30;
-  int head = -1, wrist[2] = {-1, -1}, hand[2] = {-1, -1};
+  int head = -1;
   for (int64_t source : kept) {
     const auto& joint = bvh.joints[source];
     const int j = new_index[source];
@@ -207,21 +207,11 @@ Motion motion_from_bvh(const io::BvhMotion& bvh, const std::string& where,
     m.parents.push_back(joint.parent >= 0 ? new_index[joint.parent] : -1);
     m.sides.push_back(side);
     auto has = [&](const char* part) { return name.find(part) != std::string::npos; };
-    bool finger = has("thumb") || has("index") || has("middle") || has("ring") || has("pinky") ||
-                  has("finger");
     if (head < 0 && has("head") && !has("end") && !has("top")) head = j;
-    if (side != 0 && !finger) {
-      int s = side > 0 ? 0 : 1;
-      if (wrist[s] < 0 && has("wrist")) wrist[s] = j;
-      if (hand[s] < 0 && has("hand")) hand[s] = j;
-    }
   }
+  // A BVH carries no tracking: its head and wrists are its own joints, not observations, so
+  // none is ringed (a prepared sequence drawn beside it shows its tracked points).
   m.head = head;
-  if (head >= 0) m.tracked.push_back(head);
-  for (int s = 0; s < 2; ++s) {
-    int j = wrist[s] >= 0 ? wrist[s] : hand[s];
-    if (j >= 0) m.tracked.push_back(j);
-  }
   m.validate(where);
   return m;
 }

@@ -21,6 +21,7 @@
 #include "io/recording.h"
 #include "model/config.h"
 #include "model/model_loading.h"
+#include "render/motion.h"
 #include "test_util.h"
 
 namespace {
@@ -362,6 +363,27 @@ TEST_F(EvalCli, InferPlacesBvhOutputsOnTheModelsOwnSkeleton) {
                                     joint->offset[2] * joint->offset[2]);
     EXPECT_NEAR(length, skeleton.offsets[j].norm().item<double>(), 1e-5) << j;
   }
+}
+
+// `sage render`'s loader places a prediction BVH where its sequence is: metres (not scaled to a
+// 1.7 m body), the head on the sequence's observed head; a BVH carries no tracked points.
+TEST_F(EvalCli, RenderPlacesAPredictionBvhWhereItsSequenceIs) {
+  auto seq_path = data_dir + "/A/seq0.npz";
+  auto bvh = dir.file("pred.bvh");
+  auto r = run_command(sage_binary() + " -q infer --model " + model_path + " --input " + seq_path +
+                       " --output " + bvh + " --skeleton " + seq_path);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  auto motions = sage::render::load_motions({bvh}, seq_path);
+  ASSERT_EQ(motions.size(), 2u);
+  const auto& truth = motions[0];
+  const auto& prediction = motions[1];
+  EXPECT_TRUE(prediction.tracked.empty());
+  ASSERT_EQ(prediction.joints.size(0), truth.joints.size(0));
+  auto sequence = sage::data::read_sequence(seq_path);
+  auto head = sequence.head_transform.to(at::kDouble).select(-1, 3).narrow(-1, 0, 3);
+  ASSERT_GE(prediction.head, 0);
+  auto predicted_head = prediction.joints.select(1, prediction.head).to(at::kDouble);
+  EXPECT_LT((predicted_head - head).abs().max().item<double>(), 1e-4);
 }
 
 }  // namespace

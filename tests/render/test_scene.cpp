@@ -211,7 +211,7 @@ Frame Time: 0.0333333
   ASSERT_EQ(m.num_joints(), 7);
   EXPECT_NEAR(m.fps, 30, 1e-3);
   EXPECT_EQ(m.head, 2);
-  EXPECT_EQ(m.tracked, (std::vector<int>{2}));
+  EXPECT_TRUE(m.tracked.empty());  // a BVH carries no tracking to ring
   EXPECT_EQ(m.sides, (std::vector<int>{0, 0, 0, 1, 1, -1, -1}));
   const double scale = 1.7 / 160;  // head joint 70 cm above the hips, feet 90 cm below
   auto j = m.joints;
