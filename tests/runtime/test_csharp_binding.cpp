@@ -65,10 +65,10 @@ std::string why_no_csharp() {
 
 const std::filesystem::path kBuildDir = std::filesystem::path(SAGE_BINARY).parent_path();
 
-// Both programs with the threads of test_main (the products' sums then round alike) and the
-// build folder's libsage.so.
+// Both programs on one thread each (the products' sums then round alike, and a busy CI machine
+// does not stall a multi-threaded team at every barrier) and the build folder's libsage.so.
 std::string environment() {
-  return "OMP_NUM_THREADS=2 LD_LIBRARY_PATH=" + quoted(kBuildDir.string()) + " ";
+  return "OMP_NUM_THREADS=1 LD_LIBRARY_PATH=" + quoted(kBuildDir.string()) + " ";
 }
 
 std::string replay_check(const std::string& arguments) {
