@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "core/files.h"
+#include "data/sequence.h"
 #include "eval/evaluate.h"
 #include "eval/export.h"
 #include "geometry/skeleton.h"
@@ -101,8 +102,9 @@ class Model {
       if (sparse.sparse.dim() != 2)
         sage::fail(where, "expected a (T, " + std::to_string(config.sparse_dim()) + ") array, got " +
                               std::to_string(sparse.sparse.dim()) + " dimensions");
-      if (!torch::isfinite(sparse.sparse).all().item<bool>())
-        sage::fail(where, "holds NaN or Inf");
+      if (const int64_t frame = sage::data::first_bad_frame(sparse.sparse, sage::eval::kMaxSparseFeature);
+          frame >= 0)
+        sage::fail(where, "frame " + std::to_string(frame) + " holds NaN, Inf or a value beyond 1e4");
       if (sparse.sparse.size(0) < config.window)
         sage::fail(where, "needs at least " + std::to_string(config.window) + " frames, has " +
                               std::to_string(sparse.sparse.size(0)));

@@ -235,8 +235,7 @@ SparseInput read_sparse_input(const std::string& path, const std::string& frame,
                     ") (sparse input, feature-major), a prepared sequence .npz or a .csv/.json "
                     "recording, got " + io::npy_describe(value));
   if (value.tensor.size(0) == 0) fail(where, "the sequence has no frames");
-  constexpr double kMaxFeature = 1e4;  // positions in metres, velocities in metres per frame
-  if (const int64_t frame = data::first_bad_frame(value.tensor, kMaxFeature); frame >= 0)
+  if (const int64_t frame = data::first_bad_frame(value.tensor, kMaxSparseFeature); frame >= 0)
     fail(where, "frame " + std::to_string(frame) + " holds NaN, Inf or a value beyond 1e4");
   input.sparse = value.tensor.to(at::kFloat);
   input.head_positions = head_positions_from_sparse(value.tensor.to(at::kDouble));

@@ -90,6 +90,10 @@ struct SparseInput {
   std::vector<int64_t> segment_starts{0};
   std::vector<std::string> warnings;  // from the recording checks
 };
+// The largest magnitude a sparse feature may have (positions in metres, velocities in metres
+// per frame): beyond it, or NaN/Inf, an input is refused.
+constexpr double kMaxSparseFeature = 1e4;
+
 SparseInput read_sparse_input(const std::string& path, const std::string& frame, int64_t window);
 
 // The model's prediction (T,132) 6D, CPU float32, of a whole input: each segment on its own, so
