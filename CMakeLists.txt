@@ -21,43 +21,51 @@ find_package(nlohmann_json 3 REQUIRED)
 find_package(CLI11 QUIET CONFIG)
 find_package(Threads REQUIRED)
 
-# Every library links this interface target: common flags, include paths, and the shared
-# precompiled torch header (torch/torch.h costs ~20 s per file without it).
-add_library(sage_common INTERFACE)
-target_include_directories(sage_common INTERFACE
+# Every library links sage_base: common flags, include paths, zlib and JSON. The libraries that
+# use LibTorch link sage_common instead, which adds it and the shared precompiled torch header
+# (torch/torch.h costs ~20 s per file without it). core, format and engine need no LibTorch.
+add_library(sage_base INTERFACE)
+target_include_directories(sage_base INTERFACE
   ${PROJECT_SOURCE_DIR}/include ${PROJECT_SOURCE_DIR}/src)
-target_link_libraries(sage_common INTERFACE ${TORCH_LIBRARIES} ZLIB::ZLIB nlohmann_json::nlohmann_json
-  Threads::Threads)
-target_compile_definitions(sage_common INTERFACE SAGE_VERSION="${PROJECT_VERSION}")
-target_compile_options(sage_common INTERFACE -fPIC -Wall -Wextra -Wno-unused-parameter)
+target_link_libraries(sage_base INTERFACE ZLIB::ZLIB nlohmann_json::nlohmann_json Threads::Threads)
+target_compile_definitions(sage_base INTERFACE SAGE_VERSION="${PROJECT_VERSION}")
+target_compile_options(sage_base INTERFACE -fPIC -Wall -Wextra -Wno-unused-parameter)
+add_library(sage_common INTERFACE)
+target_link_libraries(sage_common INTERFACE sage_base ${TORCH_LIBRARIES})
 
 add_library(sage_pch OBJECT cmake/pch_anchor.cpp)
 target_link_libraries(sage_pch PUBLIC sage_common)
 target_precompile_headers(sage_pch PUBLIC <torch/torch.h> <string> <vector> <map> <memory>)
 
 # One static library per concern; a file in src/<concern>/ joins its library automatically.
+# NO_TORCH: the library must build without LibTorch (the engine and what it reads files with).
 function(sage_concern_library name)
-  cmake_parse_arguments(ARG "" "" "DEPS" ${ARGN})
+  cmake_parse_arguments(ARG "NO_TORCH" "" "DEPS" ${ARGN})
   file(GLOB_RECURSE srcs CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/src/${name}/*.cpp)
   if(NOT srcs)
     set(srcs ${PROJECT_SOURCE_DIR}/cmake/pch_anchor.cpp)
   endif()
   add_library(sage_${name} STATIC ${srcs})
-  target_link_libraries(sage_${name} PUBLIC sage_common ${ARG_DEPS})
-  target_precompile_headers(sage_${name} REUSE_FROM sage_pch)
+  if(ARG_NO_TORCH)
+    target_link_libraries(sage_${name} PUBLIC sage_base ${ARG_DEPS})
+  else()
+    target_link_libraries(sage_${name} PUBLIC sage_common ${ARG_DEPS})
+    target_precompile_headers(sage_${name} REUSE_FROM sage_pch)
+  endif()
 endfunction()
 
-sage_concern_library(core)
-sage_concern_library(geometry DEPS sage_core)
-sage_concern_library(io       DEPS sage_geometry)
-sage_concern_library(model    DEPS sage_io)
-# The fused DiT kernel is plain C++ with OpenMP barriers inside one parallel team; it needs no
-# torch header (and a PCH built without -fopenmp would not match it).
 find_package(OpenMP REQUIRED COMPONENTS CXX)
-set_source_files_properties(${PROJECT_SOURCE_DIR}/src/model/cpu_kernels.cpp PROPERTIES
-  SKIP_PRECOMPILE_HEADERS ON COMPILE_OPTIONS "${OpenMP_CXX_FLAGS};-O3")
-# The libraries only, not the OpenMP target: its -fopenmp would reach every file.
-target_link_libraries(sage_model PUBLIC ${OpenMP_CXX_LIBRARIES})
+sage_concern_library(core     NO_TORCH)
+sage_concern_library(format   NO_TORCH DEPS sage_core)
+# The inference engine: C++17 and OpenMP only (src/engine/engine.h).
+sage_concern_library(engine   NO_TORCH DEPS sage_format)
+# PRIVATE: -fopenmp stays in the engine's files (a static library still passes libgomp on to
+# whatever links it); elsewhere it would not match the precompiled torch header.
+target_link_libraries(sage_engine PRIVATE OpenMP::OpenMP_CXX)
+target_compile_options(sage_engine PRIVATE -O3)
+sage_concern_library(geometry DEPS sage_core)
+sage_concern_library(io       DEPS sage_geometry sage_format)
+sage_concern_library(model    DEPS sage_io sage_engine)
 sage_concern_library(data     DEPS sage_io)
 sage_concern_library(eval     DEPS sage_data sage_model)
 sage_concern_library(train    DEPS sage_eval sage_render)

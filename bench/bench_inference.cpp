@@ -1,8 +1,9 @@
-// bench_inference: inference speed of the fast path, the plain LibTorch path and PyTorch eager fp32
-// (bench/pytorch_eager.py on the reference module), from one run on identical random weights
-// and inputs, for the released preset and sage-small. Prints a table; see README "Performance".
+// bench_inference: inference speed of the engine on each backend this CPU runs, the LibTorch
+// modules' forward and PyTorch eager fp32 (bench/pytorch_eager.py on the reference module), from
+// one run on identical random weights and inputs, for the released preset and sage-small.
+// Prints a table; see README "Performance".
 //
-//   bench_inference [--quick] [--presets sage,sage-small] [--paths bf16,fp32,plain,eager]
+//   bench_inference [--quick] [--presets sage,sage-small] [--paths avx512-bf16,generic,libtorch,eager]
 //                   [--threads 2] [--no-python]
 #include <ATen/Parallel.h>
 #include <unistd.h>
@@ -16,11 +17,11 @@
 #include <functional>
 #include <sstream>
 
-#include "core/runtime.h"
+#include "model/runtime.h"
 #include "geometry/rotation.h"
 #include "io/npy.h"
-#include "model/config.h"
-#include "model/fast_pipeline.h"
+#include "engine/config.h"
+#include "model/engine_bridge.h"
 #include "model/sage_model.h"
 #include "model/sparse_layout.h"
 #include "model/state_dict.h"
@@ -40,7 +41,7 @@ struct Settings {
   bool quick = false, python = true;
   int threads = 2;
   std::vector<std::string> presets{"sage", "sage-small"};
-  std::vector<std::string> paths{"bf16", "fp32", "plain", "eager"};
+  std::vector<std::string> paths{"avx512-bf16", "avx512", "generic", "libtorch", "eager"};
   std::string python_exe = "/usr/bin/python3";
 };
 
@@ -112,14 +113,13 @@ torch::Tensor windows_of(const sm::ModelConfig& c, const torch::Tensor& sequence
   return sm::sliding_windows(sm::sparse_to_joint_major(sequence), c.window);
 }
 
-PathResult run_libtorch(const std::string& name, sm::SageModel& model, bool fast, bool bf16,
+PathResult run_path(const std::string& name, sm::SageModel& model, const std::string& backend,
                         const torch::Tensor& stream_input, const torch::Tensor& batch_input,
                         const Sizes& sizes, torch::Tensor* batch_output) {
   PathResult r;
   r.name = name;
   sm::InferenceOptions options;
-  options.fast = fast;
-  options.bf16 = bf16;
+  options.backend = backend;
   options.generator = sm::make_generator(1);
   sm::SageStream stream(model, options);
   for (int64_t t = 0; t < stream_input.size(0); ++t) {
@@ -186,24 +186,26 @@ double mean_rotation_difference_deg(const torch::Tensor& a, const torch::Tensor&
   return (at::acos(((trace - 1) / 2).clamp(-1, 1)) * (180.0 / M_PI)).mean().item<double>();
 }
 
-// Where a single-stream frame of the fast bf16 path spends its time, per stage.
-void print_stage_breakdown(sm::SageModel& model, const torch::Tensor& stream_input,
-                           const Sizes& sizes) {
+// Where a single-stream frame of the engine on `backend` spends its time, per stage.
+void print_stage_breakdown(sm::SageModel& model, sage::engine::Backend backend,
+                           const torch::Tensor& stream_input, const Sizes& sizes) {
   c10::InferenceMode guard;
   const auto& c = model->config();
   torch::Tensor windows = windows_of(c, stream_input);
-  sm::FastPipeline& fast = model->fast_pipeline(true);
-  sm::StageSeconds seconds;
+  const sage::engine::Model& engine = model->engine_model(backend);
+  const int threads = at::get_num_threads();
+  sage::engine::StageSeconds seconds;
   double refiner = 0;
   torch::Tensor hidden;
   for (int64_t t = 0; t < windows.size(0); ++t) {
     const bool measured = t >= sizes.warmup;
     torch::Tensor start = model->initial_latent(1, 0.01);
-    sm::StageSeconds frame;
-    sm::WindowPrediction p = fast.predict_windows(windows[t].unsqueeze(0), start, start,
-                                                  c10::nullopt, &frame);
+    sage::engine::StageSeconds frame;
+    sm::WindowPrediction p =
+        sm::engine_predict(engine, windows[t].unsqueeze(0), start, start, nullptr, threads, &frame);
     auto clock = Clock::now();
-    sm::RefinerOutput r = fast.refine(p.motion.select(1, -1).unsqueeze(0), hidden);
+    sm::RefinerOutput r =
+        sm::engine_refine(engine.refiner(), p.motion.select(1, -1).unsqueeze(0), hidden, threads);
     hidden = r.hidden;
     if (!measured) continue;
     refiner += seconds_since(clock);
@@ -212,9 +214,10 @@ void print_stage_breakdown(sm::SageModel& model, const torch::Tensor& stream_inp
     seconds.decoder += frame.decoder;
   }
   const double n = double(sizes.stream_frames) / 1e3;
-  std::printf("  fast bf16 stream frame by stage (mean ms): upper diffusion %.2f, lower diffusion "
+  std::printf("  %s stream frame by stage (mean ms): upper diffusion %.2f, lower diffusion "
               "%.2f, decoder %.2f, refiner %.2f\n",
-              seconds.upper / n, seconds.lower / n, seconds.decoder / n, refiner / n);
+              sage::engine::backend_name(backend), seconds.upper / n, seconds.lower / n,
+              seconds.decoder / n, refiner / n);
 }
 
 void bench_preset(const Settings& settings, const std::string& preset, double bf16_peak) {
@@ -228,21 +231,24 @@ void bench_preset(const Settings& settings, const std::string& preset, double bf
   torch::Tensor stream_input = torch::randn({sizes.warmup + sizes.stream_frames, c.sparse_dim()});
   torch::Tensor batch_input = torch::randn({sizes.batch_frames, c.sparse_dim()});
 
-  const bool bf16 = sm::bf16_matmul_supported(torch::kCPU);
   std::vector<PathResult> results;
-  torch::Tensor out_bf16, out_fp32, out_plain;
-  auto wanted = [&](const char* path) {
+  auto wanted = [&](const std::string& path) {
     return std::find(settings.paths.begin(), settings.paths.end(), path) != settings.paths.end();
   };
-  if (bf16 && wanted("bf16"))
-    results.push_back(run_libtorch("fast (bf16)", model, true, true, stream_input, batch_input,
-                                   sizes, &out_bf16));
-  if (wanted("fp32"))
-    results.push_back(run_libtorch("fast (fp32)", model, true, false, stream_input, batch_input,
-                                   sizes, &out_fp32));
-  if (wanted("plain"))
-    results.push_back(run_libtorch("plain LibTorch fp32", model, false, false, stream_input,
-                                   batch_input, sizes, &out_plain));
+  // Every engine backend this CPU runs, fastest first, then the LibTorch modules' forward.
+  std::vector<std::pair<std::string, torch::Tensor>> outputs;  // backend, batched output
+  std::vector<sage::engine::Backend> backends = sage::engine::available_backends();
+  for (auto b = backends.rbegin(); b != backends.rend(); ++b) {
+    const std::string name = sage::engine::backend_name(*b);
+    if (!wanted(name)) continue;
+    outputs.emplace_back(name, torch::Tensor());
+    results.push_back(run_path("engine " + name, model, name, stream_input, batch_input, sizes,
+                               &outputs.back().second));
+  }
+  torch::Tensor out_plain;
+  if (wanted("libtorch"))
+    results.push_back(run_path("LibTorch modules fp32", model, "libtorch", stream_input,
+                               batch_input, sizes, &out_plain));
   if (settings.python && wanted("eager")) {
     auto dir = std::filesystem::temp_directory_path() / ("fastbench_" + std::to_string(getpid()));
     std::filesystem::create_directories(dir);
@@ -281,16 +287,16 @@ void bench_preset(const Settings& settings, const std::string& preset, double bf
                 100 * stream_gflops / bf16_peak, 100 * batch_gflops / bf16_peak, ratio_s,
                 ratio_b);
   }
-  if (bf16 && wanted("bf16")) print_stage_breakdown(model, stream_input, sizes);
-  auto compare = [&](const char* what, const torch::Tensor& a) {
-    if (!a.defined() || !out_plain.defined()) return;
-    std::printf("  %s vs plain on the batched outputs: max |6D diff| %.2e, mean joint rotation "
-                "difference %.4f deg\n",
-                what, (a - out_plain).abs().max().item<double>(),
-                mean_rotation_difference_deg(a, out_plain));
-  };
-  compare("fast fp32", out_fp32);
-  compare("fast bf16", out_bf16);
+  if (!outputs.empty())
+    print_stage_breakdown(model, sage::engine::resolve_backend(outputs.front().first, "bench"),
+                          stream_input, sizes);
+  for (const auto& [name, out] : outputs) {
+    if (!out.defined() || !out_plain.defined()) continue;
+    std::printf("  engine %s vs LibTorch on the batched outputs: max |6D diff| %.2e, mean joint "
+                "rotation difference %.4f deg\n",
+                name.c_str(), (out - out_plain).abs().max().item<double>(),
+                mean_rotation_difference_deg(out, out_plain));
+  }
 }
 
 Settings parse_args(int argc, char** argv) {
@@ -307,7 +313,8 @@ Settings parse_args(int argc, char** argv) {
           "plain LibTorch path and PyTorch eager fp32, side by side on identical weights.\n"
           "  --quick            fewer frames (a rough look)\n"
           "  --presets a,b      presets to measure (default: sage,sage-small)\n"
-          "  --paths a,b        paths to measure: bf16, fp32, plain, eager (default: all)\n"
+          "  --paths a,b        paths to measure: the engine's backends avx512-bf16, avx512, generic\n"
+          "                     (those this CPU runs), libtorch, eager (default: all)\n"
           "  --threads N        CPU threads (default: 2)\n"
           "  --python PATH      interpreter with torch for the eager reference (/usr/bin/python3)\n"
           "  --no-python        skip PyTorch eager\n");
@@ -342,7 +349,7 @@ int main(int argc, char** argv) {
     sage::configure_threads(settings.threads);
     std::printf("bench_inference: %d threads, %s, bf16 products %s; %s\n", at::get_num_threads(),
                 sage::blas_backend().c_str(),
-                sm::bf16_matmul_supported(torch::kCPU) ? "on (AVX512-BF16, oneDNN)" : "off",
+                sage::engine::backend_available(sage::engine::Backend::Avx512Bf16) ? "on (AVX512-BF16, oneDNN)" : "off",
                 settings.quick ? "quick" : "full");
     const int64_t n = settings.quick ? 1024 : 2048;
     const double peak_bf16 = matmul_gflops(torch::kBFloat16, n, settings.quick ? 3 : 5);

@@ -19,10 +19,10 @@
 #include <map>
 #include <sstream>
 
-#include "core/runtime.h"
+#include "engine/backend.h"
+#include "model/runtime.h"
 #include "io/npy.h"
-#include "model/config.h"
-#include "model/fast_pipeline.h"
+#include "engine/config.h"
 #include "model/model_loading.h"
 #include "model/state_dict.h"
 #include "render/plot.h"
@@ -310,7 +310,7 @@ int main(int argc, char** argv) {
     std::printf("bench_training: %s, %d threads, %s, bf16 products %s; median of %lld steps "
                 "after %lld warm-up\n",
                 settings.preset.c_str(), at::get_num_threads(), sage::blas_backend().c_str(),
-                sage::model::bf16_matmul_supported(torch::kCPU) ? "available (AVX512-BF16)"
+                sage::engine::backend_available(sage::engine::Backend::Avx512Bf16) ? "available (AVX512-BF16)"
                                                                 : "not available (bf16 = fp32)",
                 (long long)settings.steps, (long long)settings.warmup);
     auto started = std::chrono::steady_clock::now();

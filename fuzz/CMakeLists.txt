@@ -24,8 +24,8 @@ set(SANITIZERS -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno
 
 # The parsing concerns only: core, geometry, io and the model configuration.
 file(GLOB parser_srcs CONFIGURE_DEPENDS ${SAGE_ROOT}/src/core/*.cpp ${SAGE_ROOT}/src/geometry/*.cpp
-     ${SAGE_ROOT}/src/io/*.cpp)
-add_library(sage_parsers STATIC ${parser_srcs} ${SAGE_ROOT}/src/model/config.cpp)
+     ${SAGE_ROOT}/src/io/*.cpp ${SAGE_ROOT}/src/format/*.cpp)
+add_library(sage_parsers STATIC ${parser_srcs} ${SAGE_ROOT}/src/engine/config.cpp)
 target_include_directories(sage_parsers PUBLIC ${SAGE_ROOT}/include ${SAGE_ROOT}/src)
 target_link_libraries(sage_parsers PUBLIC ${TORCH_LIBRARIES} ZLIB::ZLIB
                       nlohmann_json::nlohmann_json Threads::Threads)

@@ -86,7 +86,7 @@ class Model {
 
   Prediction infer(const py::object& input, const std::string& frame, bool ik,
                    std::optional<bool> refiner, std::optional<double> init_noise_sigma,
-                   uint64_t seed, bool fast, bool bf16, const std::string& skeleton_path,
+                   uint64_t seed, const std::string& backend, const std::string& skeleton_path,
                    const std::string& output) {
     const auto& config = model_->config();
     if (!output.empty()) sage::eval::motion_format_for(output);  // before any work
@@ -120,8 +120,7 @@ class Model {
     options.init_noise_sigma = init_noise_sigma;
     options.generator = sage::model::make_generator(seed);
     options.refine = refiner;
-    options.fast = fast;
-    options.bf16 = bf16;
+    options.backend = backend;
     const auto skeleton = sage::eval::prediction_skeleton(skeleton_path, skeleton_);
     at::Tensor rotations;
     Prediction out;
@@ -268,11 +267,12 @@ PYBIND11_MODULE(sage, m) {
            py::arg("device") = "cpu")
       .def("infer", &Model::infer, py::arg("input"), py::kw_only(), py::arg("frame") = "",
            py::arg("ik") = true, py::arg("refiner") = py::none(),
-           py::arg("init_noise_sigma") = py::none(), py::arg("seed") = 0, py::arg("fast") = true,
-           py::arg("bf16") = true, py::arg("skeleton") = "", py::arg("output") = "",
+           py::arg("init_noise_sigma") = py::none(), py::arg("seed") = 0,
+           py::arg("backend") = "auto", py::arg("skeleton") = "", py::arg("output") = "",
            "Full-body motion from a sparse input: a (T,54) array (feature-major, as `sage "
            "infer`'s .npy), or the path of a .npy, a prepared sequence .npz or a tracker "
-           "recording .csv/.json (`frame`: its world, default the file's). `ik` locks hands "
+           "recording .csv/.json (`frame`: its world, default the file's). `backend`: the engine's "
+           "(auto, generic, avx512, avx512-bf16) or libtorch (the reference). `ik` locks hands "
            "and head to the tracked poses; `refiner` None is the model's choice; `skeleton` an "
            "npz body to place the motion on (default the model's); `output` also writes the motion "
            "as `sage infer` does, by extension: .npy, .npz, .bvh or .glb.")
@@ -288,7 +288,7 @@ PYBIND11_MODULE(sage, m) {
       .def(py::init([](const std::string& path, const std::string& world, int threads, bool ik,
                        std::optional<bool> refiner, int diffusion_steps, double init_noise_sigma,
                        uint64_t seed, double max_gap_seconds, const std::string& skeleton,
-                       bool fast, bool bf16, const std::string& device) {
+                       const std::string& backend, const std::string& device) {
              sage::TrackerOptions options;
              options.frame = world_of(world);
              options.threads = threads;
@@ -299,16 +299,15 @@ PYBIND11_MODULE(sage, m) {
              options.seed = seed;
              options.max_gap_seconds = max_gap_seconds;
              options.skeleton_path = skeleton;
-             options.fast = fast;
-             options.bf16 = bf16;
+             options.backend = backend;
              options.device = device;
              return new sage::Tracker(path, options);
            }),
            py::arg("path"), py::kw_only(), py::arg("world") = "amass", py::arg("threads") = 0,
            py::arg("ik") = true, py::arg("refiner") = py::none(), py::arg("diffusion_steps") = 0,
            py::arg("init_noise_sigma") = 0.0, py::arg("seed") = 0,
-           py::arg("max_gap_seconds") = 0.5, py::arg("skeleton") = "", py::arg("fast") = true,
-           py::arg("bf16") = true, py::arg("device") = "cpu")
+           py::arg("max_gap_seconds") = 0.5, py::arg("skeleton") = "",
+           py::arg("backend") = "auto", py::arg("device") = "cpu")
       .def(
           "push",
           [](sage::Tracker& tracker, double timestamp, const FloatArray& head,

@@ -14,6 +14,7 @@ PACKAGES=(
   clang libclang-rt-14-dev  # scripts/hardening.sh: ASan, UBSan and libFuzzer
   pybind11-dev python3-dev python3-pytest  # the Python module and its tests
   mono-mcs mono-runtime  # the C# (Unity) binding's test
+  g++-aarch64-linux-gnu qemu-user  # the engine's arm64 build, its tests run under qemu
 )
 
 missing=()

@@ -23,9 +23,16 @@ function(sage_test_suite concern)
   gtest_discover_tests(test_${concern} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
 endfunction()
 
-foreach(concern core geometry io data model eval train runtime render)
+foreach(concern geometry io data model eval train runtime render)
   sage_test_suite(${concern})
 endforeach()
+# Libraries without LibTorch; their tests share the suites' precompiled torch header all the same.
+foreach(concern core format)
+  sage_test_suite(${concern} LIBS sage_${concern} sage_common)
+endforeach()
+# The engine against the LibTorch modules (its reference), on the model tests' tiny model.
+sage_test_suite(engine LIBS sage_engine sage_model)
+target_include_directories(test_engine PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/model)
 
 # The runtime suite also covers the C API.
 if(TARGET test_runtime)

@@ -38,7 +38,13 @@ typedef enum sage_status {
 } sage_status;
 
 typedef enum sage_world { SAGE_WORLD_AMASS = 0, SAGE_WORLD_OPENXR = 1, SAGE_WORLD_UNITY = 2 } sage_world;
-typedef enum sage_path { SAGE_PATH_FAST = 0, SAGE_PATH_FAST_FP32 = 1, SAGE_PATH_PLAIN = 2 } sage_path;
+/* The engine's compute backend. */
+typedef enum sage_backend {
+  SAGE_BACKEND_AUTO = 0,        /* the fastest this CPU runs (default) */
+  SAGE_BACKEND_GENERIC = 1,     /* portable float32, any CPU */
+  SAGE_BACKEND_AVX512 = 2,      /* float32 on AVX-512 kernels */
+  SAGE_BACKEND_AVX512_BF16 = 3  /* bf16 products in the DiT blocks (AVX512-BF16) */
+} sage_backend;
 
 typedef struct sage_pose {
   float position[3];
@@ -56,7 +62,7 @@ typedef struct sage_options {
   uint64_t seed;
   float max_gap_seconds;    /* default 0.5; at most 10 */
   const char* skeleton_path;/* NULL: the model's */
-  int32_t inference_path;   /* sage_path: 0 fast with bf16 products (default), 1 fast float32, 2 plain */
+  int32_t backend;          /* sage_backend; creation fails for one this CPU cannot run */
   int32_t use_ik;           /* 1 (default): hands and head locked to the tracked poses; 0: as predicted */
 } sage_options;
 

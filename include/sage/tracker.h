@@ -37,8 +37,9 @@ struct TrackerOptions {
   double max_gap_seconds = 0.5;     // a longer gap between pushes restarts the motion history;
                                     // at most 10 (gaps are interpolated tick by tick)
   std::string skeleton_path;        // optional npz skeleton overriding the model's
-  bool fast = true;                 // the fast inference path (false: the networks' own forward)
-  bool bf16 = true;                 // fast path: bf16 matrix products where the CPU has them
+  // The engine's backend on the CPU: "auto" (the fastest this CPU runs), "generic", "avx512",
+  // "avx512-bf16"; "libtorch": the networks' LibTorch forward (the reference).
+  std::string backend = "auto";
   // Tracked-point lock (IK): the body's head and wrists put on the pushed poses (arms by
   // two-bone IK in the network's elbow plane, head and wrist rotations as tracked).
   bool ik = true;

@@ -84,9 +84,10 @@ sage_status sage_tracker_create(const char* model_path, const sage_options* opti
     const sage_options& o = options ? *options : defaults;
     if (o.world < SAGE_WORLD_AMASS || o.world > SAGE_WORLD_UNITY)
       return set_error(SAGE_ERROR_INVALID_ARGUMENT, "options.world: expected 0 (AMASS), 1 (OpenXR) or 2 (Unity)");
-    if (o.inference_path < SAGE_PATH_FAST || o.inference_path > SAGE_PATH_PLAIN)
+    static const char* const kBackends[] = {"auto", "generic", "avx512", "avx512-bf16"};
+    if (o.backend < SAGE_BACKEND_AUTO || o.backend > SAGE_BACKEND_AVX512_BF16)
       return set_error(SAGE_ERROR_INVALID_ARGUMENT,
-                       "options.inference_path: expected 0 (fast), 1 (fast float32) or 2 (plain)");
+                       "options.backend: expected 0 (auto), 1 (generic), 2 (avx512) or 3 (avx512-bf16)");
     sage::TrackerOptions to;
     to.device = o.device ? o.device : "cpu";
     to.threads = o.threads;
@@ -98,8 +99,7 @@ sage_status sage_tracker_create(const char* model_path, const sage_options* opti
     to.seed = o.seed;
     to.max_gap_seconds = o.max_gap_seconds > 0 ? o.max_gap_seconds : 0.5;
     if (o.skeleton_path) to.skeleton_path = o.skeleton_path;
-    to.fast = o.inference_path != SAGE_PATH_PLAIN;
-    to.bf16 = o.inference_path == SAGE_PATH_FAST;
+    to.backend = kBackends[o.backend];
     auto handle = std::make_unique<sage_tracker>();
     handle->tracker = std::make_unique<sage::Tracker>(model_path, to);
     *out_tracker = handle.release();

@@ -3,7 +3,7 @@
 #include <cmath>
 
 #include "io/npy.h"
-#include "io/zip.h"
+#include "format/zip.h"
 #include "sage/error.h"
 
 namespace sage::io {
@@ -53,7 +53,7 @@ BodyModel load_body_model(const std::string& path, const at::Tensor& betas) {
   for (const auto& key : required)
     if (!npz_has(npz, key)) {
       std::string keys;  // the file's own entries, not just those read
-      const ZipReader zip(path);
+      const format::ZipReader zip(path);
       for (std::string name : zip.names()) {
         if (name.size() > 4 && name.compare(name.size() - 4, 4, ".npy") == 0) name.resize(name.size() - 4);
         keys += (keys.empty() ? "" : ", ") + name;

@@ -1,21 +1,15 @@
 #pragma once
-// The project's own model file (`.sage`): one npz-format archive holding
-//   `format`   : 0-d string "sage-model"
-//   `format_version` : 0-d int64 (kModelFormatVersion)
-//   `config`   : 0-d string, the model configuration as JSON (the preset, possibly overridden)
-//   `meta`     : 0-d string, JSON with free-form provenance (source, training data, license)
-//   `<module>.<key>` : every tensor of the state dict (float32, or float16 when stored in half
-//                      precision; integer buffers as they are)
-// so numpy can read it too. Written atomically.
+// The project's own model file (`.sage`, laid out in format/model_archive.h) with tensors:
+// written atomically, read back into a state dict.
 #include <ATen/ATen.h>
 
 #include <map>
 #include <string>
 #include <vector>
 
-namespace sage::io {
+#include "format/model_archive.h"
 
-constexpr int64_t kModelFormatVersion = 1;
+namespace sage::io {
 
 struct ModelFile {
   std::string config_json;

@@ -5,6 +5,8 @@
 // Big-endian data is byte-swapped; Fortran order is handled on read.
 #include <ATen/ATen.h>
 
+#include "format/npy_format.h"
+
 #include <map>
 #include <string>
 #include <vector>
@@ -22,6 +24,8 @@ struct NpyValue {
 using NpzArchive = std::map<std::string, NpyValue>;
 
 NpyValue parse_npy(const std::string& bytes, const std::string& where);
+// A parsed numeric array (format/npy_format.h) as a tensor of the matching dtype.
+at::Tensor npy_tensor(format::NpyArray array, const std::string& where);
 NpyValue read_npy(const std::string& path);
 NpzArchive read_npz(const std::string& path);
 // Only the named keys (those present; the others are left out and never parsed), so a file with

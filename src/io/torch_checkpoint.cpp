@@ -5,7 +5,7 @@
 #include <unordered_map>
 
 #include "core/files.h"
-#include "io/zip.h"
+#include "format/zip.h"
 #include "sage/error.h"
 
 namespace sage::io {
@@ -39,7 +39,7 @@ bool storage_dtype(const std::string& name, at::ScalarType& dtype) {
 
 class Unpickler {
  public:
-  Unpickler(const ZipReader& zip, std::string archive, std::string where)
+  Unpickler(const format::ZipReader& zip, std::string archive, std::string where)
       : zip_(zip), archive_(std::move(archive)), where_(std::move(where)) {}
 
   TorchValuePtr run(const std::string& pickle) {
@@ -368,7 +368,7 @@ class Unpickler {
     return s;
   }
 
-  const ZipReader& zip_;
+  const format::ZipReader& zip_;
   std::string archive_, where_;
   const std::string* data_ = nullptr;
   size_t pos_ = 0;
@@ -412,7 +412,7 @@ TorchValuePtr parse_torch_checkpoint(std::string bytes, const std::string& where
     fail(where, "legacy (pre-1.6) torch.save format is not supported; re-save it with a recent PyTorch");
   if (bytes.size() < 4 || bytes.compare(0, 4, "PK\x03\x04") != 0)
     fail(where, "not a PyTorch checkpoint (expected a torch.save zip archive)");
-  ZipReader zip(std::move(bytes), where);
+  format::ZipReader zip(std::move(bytes), where);
   // The archive folder is named after the file it was first saved as; find it via data.pkl.
   std::string archive;
   bool found = false;

@@ -3,7 +3,7 @@
 // post_quant_emb, decoder_stacks.0, reg_body, reg_root, as in the released checkpoint.
 #include <torch/torch.h>
 
-#include "model/config.h"
+#include "engine/config.h"
 #include "model/transformer_stack.h"
 
 namespace sage::model {

@@ -5,7 +5,7 @@
 // (the lower model's denoiser is also called `denoiser_upper` there).
 #include <torch/torch.h>
 
-#include "model/config.h"
+#include "engine/config.h"
 #include "model/ddim_scheduler.h"
 
 namespace sage::model {

@@ -3,7 +3,7 @@
 // plus the predicted residual. The hidden state carries over for streaming.
 #include <torch/torch.h>
 
-#include "model/config.h"
+#include "engine/config.h"
 
 namespace sage::model {
 

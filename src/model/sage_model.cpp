@@ -4,7 +4,7 @@
 
 #include <sstream>
 
-#include "model/fast_pipeline.h"
+#include "model/engine_bridge.h"
 #include "model/sparse_layout.h"
 #include "sage/error.h"
 
@@ -18,6 +18,10 @@ std::string shape_string(const torch::Tensor& t) {
 }
 
 torch::Tensor last_frames(const WindowPrediction& p) { return p.motion.select(1, -1); }
+
+int engine_threads(const InferenceOptions& options) {
+  return options.threads > 0 ? options.threads : at::get_num_threads();
+}
 
 }  // namespace
 
@@ -67,10 +71,20 @@ torch::Tensor SageModelImpl::window_batch(const torch::Tensor& windows) const {
   return sparse;
 }
 
-FastPipeline& SageModelImpl::fast_pipeline(bool bf16) {
-  bf16 = bf16 && bf16_matmul_supported(device());
-  if (!fast_ || !fast_->matches(*this, bf16)) fast_ = std::make_shared<FastPipeline>(*this, bf16);
-  return *fast_;
+const engine::Model& SageModelImpl::engine_model(engine::Backend backend) {
+  std::vector<std::pair<const void*, int64_t>> stamp;
+  for (const auto& p : parameters()) stamp.emplace_back(p.data_ptr(), p._version());
+  if (!engine_ || engine_->backend() != backend || stamp != engine_stamp_) {
+    engine_ = model::engine_model(*this, backend);
+    engine_stamp_ = std::move(stamp);
+  }
+  return *engine_;
+}
+
+bool SageModelImpl::runs_on_engine(const InferenceOptions& options) const {
+  if (options.backend == "libtorch") return false;
+  engine::resolve_backend(options.backend, "backend");  // an unknown name fails on every device
+  return device().is_cpu() && !is_training() && !torch::GradMode::is_enabled();
 }
 
 WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
@@ -85,13 +99,11 @@ WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
   return out;
 }
 
-bool SageModelImpl::runs_fast(const InferenceOptions& options) const {
-  return options.fast && !is_training() && !torch::GradMode::is_enabled();
-}
-
 RefinerOutput SageModelImpl::refine(const torch::Tensor& x, const torch::Tensor& hidden,
                                     const InferenceOptions& options) {
-  return runs_fast(options) ? fast_pipeline(options.bf16).refine(x, hidden) : refiner(x, hidden);
+  if (!runs_on_engine(options)) return refiner(x, hidden);
+  const engine::Model& engine = engine_model(engine::resolve_backend(options.backend, "backend"));
+  return engine_refine(engine.refiner(), x, hidden, engine_threads(options));
 }
 
 WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
@@ -100,10 +112,15 @@ WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
   const int64_t batch = windows.size(0);
   torch::Tensor upper_start = initial_latent(batch, sigma, options.generator);
   torch::Tensor lower_start = initial_latent(batch, sigma, options.generator);
-  if (runs_fast(options))
-    return fast_pipeline(options.bf16)
-        .predict_windows(window_batch(windows), upper_start, lower_start, options.generator);
-  return predict_windows(windows, upper_start, lower_start, options.generator);
+  if (!runs_on_engine(options))
+    return predict_windows(windows, upper_start, lower_start, options.generator);
+  const engine::Model& engine = engine_model(engine::resolve_backend(options.backend, "backend"));
+  std::optional<engine::NormalSource> step_noise;
+  if (config_.diffusion.eta > 0)  // seeded from the generator, for reproducible runs
+    step_noise.emplace(uint64_t(
+        torch::randint(int64_t(1) << 62, {1}, options.generator, torch::kLong).item<int64_t>()));
+  return engine_predict(engine, window_batch(windows), upper_start, lower_start,
+                        step_noise ? &*step_noise : nullptr, engine_threads(options));
 }
 
 torch::Tensor sliding_windows(const torch::Tensor& sequence, int64_t window) {

@@ -6,15 +6,14 @@
 
 #include <optional>
 
-#include "model/config.h"
+#include "engine/config.h"
 #include "model/full_body_decoder.h"
 #include "model/latent_diffusion.h"
 #include "model/refiner.h"
 #include "model/vqvae.h"
+#include "engine/model.h"
 
 namespace sage::model {
-
-class FastPipeline;
 
 struct InferenceOptions {
   std::optional<double> init_noise_sigma;  // unset: the configuration's; 0: deterministic
@@ -25,11 +24,11 @@ struct InferenceOptions {
   // The refiner: on, off (the decoder's frames as they are), or unset: the model's default
   // (model.refiner.on_by_default).
   std::optional<bool> refine;
-  // In inference (eval mode, no grad) the fast path of model/fast_pipeline.h, with bf16 matrix
-  // products in the DiT blocks when `bf16` and the device has them; false: the modules' own
-  // forward (the plain path).
-  bool fast = true;
-  bool bf16 = true;
+  // Inference (eval mode, no grad) of a CPU model runs on the engine (engine/model.h) with
+  // this backend: "auto" (the fastest this CPU runs), "generic", "avx512" or "avx512-bf16"; or
+  // "libtorch": the modules' own forward, the reference. CUDA models run the modules' forward.
+  std::string backend = "auto";
+  int threads = 0;  // the engine's threads; 0: LibTorch's intra-op thread count
 };
 
 // A seeded CPU generator for InferenceOptions::generator.
@@ -68,10 +67,12 @@ class SageModelImpl : public torch::nn::Module {
   // Per-frame decoder outputs (T, 132) before the refiner (the refiner's training input).
   torch::Tensor infer_unrefined(const torch::Tensor& sparse, const InferenceOptions& options = {});
 
-  // The fast path's snapshot of the current weights (rebuilt when they changed); `bf16` is
-  // honoured only where bf16_matmul_supported.
-  FastPipeline& fast_pipeline(bool bf16);
-  // The refiner over x (B, T, 132) from `hidden` (undefined: zeros), on the fast path when
+  // The engine's copy of the current weights on `backend` (rebuilt when they changed).
+  const engine::Model& engine_model(engine::Backend backend);
+  // Whether inference with `options` runs on the engine (else the modules' forward); fails on
+  // an unknown or unavailable backend.
+  bool runs_on_engine(const InferenceOptions& options) const;
+  // The refiner over x (B, T, 132) from `hidden` (undefined: zeros), on the engine when
   // `options` choose it and inference allows it, as predict_windows.
   RefinerOutput refine(const torch::Tensor& x, const torch::Tensor& hidden,
                        const InferenceOptions& options);
@@ -88,9 +89,11 @@ class SageModelImpl : public torch::nn::Module {
  private:
   torch::Tensor joint_major(const torch::Tensor& sparse, int64_t frame_dims) const;
   torch::Tensor window_batch(const torch::Tensor& windows) const;  // checked, joint-major
-  bool runs_fast(const InferenceOptions& options) const;  // fast path chosen and allowed
   ModelConfig config_;
-  std::shared_ptr<FastPipeline> fast_;
+  // The engine's snapshot, the backend it was built for and the parameters' storage and
+  // versions then.
+  std::shared_ptr<const engine::Model> engine_;
+  std::vector<std::pair<const void*, int64_t>> engine_stamp_;
 };
 TORCH_MODULE(SageModel);
 

@@ -4,7 +4,7 @@
 // reg_body, quantizer.{embed_prob, embeddings.N}).
 #include <torch/torch.h>
 
-#include "model/config.h"
+#include "engine/config.h"
 #include "model/transformer_stack.h"
 
 namespace sage::model {

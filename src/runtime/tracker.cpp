@@ -8,7 +8,7 @@
 #include <cmath>
 #include <mutex>
 
-#include "core/runtime.h"
+#include "model/runtime.h"
 #include "data/features.h"
 #include "eval/export.h"
 #include "geometry/fk.h"
@@ -16,7 +16,7 @@
 #include "geometry/rotation.h"
 #include "io/model_file.h"
 #include "io/recording.h"
-#include "model/config.h"
+#include "engine/config.h"
 #include "model/model_loading.h"
 #include "sage/error.h"
 
@@ -184,8 +184,7 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
   model::InferenceOptions inference;
   inference.init_noise_sigma = options.init_noise_sigma;
   inference.refine = options.refiner;
-  inference.fast = options.fast;
-  inference.bf16 = options.bf16;
+  inference.backend = options.backend;
   if (options.init_noise_sigma > 0) inference.generator = model::make_generator(options.seed);
   s.stream = std::make_unique<model::SageStream>(s.model, inference);
 }

@@ -6,7 +6,7 @@
 #include <sstream>
 
 #include "core/files.h"
-#include "io/zip.h"
+#include "format/zip.h"
 #include "model/state_dict.h"
 #include "sage/error.h"
 
@@ -36,7 +36,7 @@ torch::serialize::InputArchive open_archive(const std::string& path, const torch
   // LibTorch's reader ignores the archive's CRCs; every entry is checked here, so a damaged or
   // edited checkpoint is refused on --resume instead of training on from changed weights.
   {
-    io::ZipReader zip(bytes, path);
+    sage::format::ZipReader zip(bytes, path);
     for (const auto& name : zip.names()) zip.read(name);
   }
   torch::serialize::InputArchive archive;

@@ -14,7 +14,7 @@
 #include <vector>
 
 #include "data/sequence.h"
-#include "model/config.h"
+#include "engine/config.h"
 #include "model/sage_model.h"
 #include "train/checkpoint.h"
 #include "train/dataset.h"

@@ -11,7 +11,7 @@
 #include "core/progress.h"
 #include "data/sequence.h"
 #include "eval/evaluate.h"
-#include "model/fast_pipeline.h"
+#include "model/engine_bridge.h"
 #include "model/sage_model.h"
 #include "sage/error.h"
 #include "train/stage_loop.h"
@@ -69,12 +69,17 @@ torch::Tensor trained_forward(const RunContext& run, Fn&& forward) {
   return out.to(torch::kFloat);
 }
 
-// The fast inference path over the networks a stage keeps frozen, for sampling their latents
-// in a bf16 run (null in a float32 run: the modules' own forward then). Built after the
-// stage has loaded them; the networks it trains are in the snapshot too, never used from it.
-std::shared_ptr<model::FastPipeline> frozen_pipeline(RunContext& run) {
-  if (!run.bf16()) return nullptr;
-  return std::make_shared<model::FastPipeline>(*run.model(), /*bf16=*/true);
+// The engine's copy of the networks a stage keeps frozen, for sampling their latents in a bf16
+// run on the CPU (null otherwise: the modules' own forward then). Built after the stage has
+// loaded them; the networks it trains are in the copy too, never used from it.
+std::shared_ptr<const engine::Model> frozen_engine(RunContext& run) {
+  if (!run.bf16() || !run.model()->device().is_cpu()) return nullptr;
+  return model::engine_model(*run.model(), engine::best_backend());
+}
+
+torch::Tensor sample_frozen(const engine::Diffusion& diffusion, const torch::Tensor& sparse,
+                            const torch::Tensor& start, const torch::Tensor& upper = {}) {
+  return model::engine_sample(diffusion, sparse, start, upper, nullptr, at::get_num_threads());
 }
 
 // A training batch of windows (or crops).
@@ -290,14 +295,15 @@ StageSpec diffusion_stage(RunContext& run, bool upper) {
   // The lower model is conditioned on the upper latents the trained upper model predicts
   // (in training on the fast path in a bf16 run, as inference samples them; validation always
   // on the module).
-  std::shared_ptr<model::FastPipeline> frozen = upper ? nullptr : frozen_pipeline(run);
+  std::shared_ptr<const engine::Model> frozen = upper ? nullptr : frozen_engine(run);
   auto upper_condition = [&run, upper, sigma](const Batch& b, c10::optional<at::Generator> generator,
-                                              model::FastPipeline* fast) {
+                                              const engine::Model* fast) {
     if (upper) return torch::Tensor();
     torch::NoGradGuard no_grad;
     auto& m = run.model();
     torch::Tensor start = m->initial_latent(b.sparse.size(0), sigma, generator);
-    return fast ? fast->sample_upper(b.sparse, start) : m->diffusion_upper->sample(b.sparse, start);
+    return fast ? sample_frozen(fast->diffusion_upper(), b.sparse, start)
+                : m->diffusion_upper->sample(b.sparse, start);
   };
   spec.step = [&run, vqvae, diffusion, part, upper_condition, frozen](
                   const std::vector<Crop>& plan, int64_t begin, int64_t count, int64_t) {
@@ -352,11 +358,11 @@ Values metrics_of(RunContext& run, const std::function<torch::Tensor(int64_t)>& 
   return out;
 }
 
-// `frozen`: in decoder-only steps of a bf16 run, the fast path that samples the latents (null:
+// `frozen`: in decoder-only steps of a bf16 run, the engine that samples the latents (null:
 // the modules sample them; validation).
 LossTerms decoder_batch_loss(RunContext& run, const Batch& b, bool joint,
                              c10::optional<at::Generator> generator,
-                             model::FastPipeline* frozen) {
+                             const engine::Model* frozen) {
   auto& m = run.model();
   const auto& cfg = run.config().decoder;
   const double sigma = run.model_config().diffusion.init_noise_sigma;
@@ -371,9 +377,9 @@ LossTerms decoder_batch_loss(RunContext& run, const Batch& b, bool joint,
     torch::Tensor upper, lower;
     {
       torch::NoGradGuard no_grad;
-      upper = frozen ? frozen->sample_upper(b.sparse, upper_start)
+      upper = frozen ? sample_frozen(frozen->diffusion_upper(), b.sparse, upper_start)
                      : m->diffusion_upper->sample(b.sparse, upper_start);
-      lower = frozen ? frozen->sample_lower(b.sparse, lower_start, upper)
+      lower = frozen ? sample_frozen(frozen->diffusion_lower(), b.sparse, lower_start, upper)
                      : m->diffusion_lower->sample(b.sparse, lower_start, upper);
     }
     motion = trained_forward(run, [&] { return m->decoder(upper, lower, b.sparse); });
@@ -418,8 +424,8 @@ StageSpec decoder_stage(RunContext& run) {
   spec.plan = [&run, cfg](std::mt19937_64& rng) {
     return draw_crops(run.train_set(), run.model_config().window, cfg.windows_per_sequence, rng);
   };
-  std::shared_ptr<model::FastPipeline> frozen =
-      cfg.decoder_only_epochs > 0 ? frozen_pipeline(run) : nullptr;
+  std::shared_ptr<const engine::Model> frozen =
+      cfg.decoder_only_epochs > 0 ? frozen_engine(run) : nullptr;
   spec.step = [&run, cfg, frozen](const std::vector<Crop>& plan, int64_t begin, int64_t count,
                                   int64_t epoch) {
     const bool joint = epoch >= cfg.decoder_only_epochs;

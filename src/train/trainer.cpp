@@ -10,12 +10,12 @@
 #include <sstream>
 
 #include "core/files.h"
+#include "engine/backend.h"
 #include "core/progress.h"
-#include "core/runtime.h"
+#include "model/runtime.h"
 #include "eval/metrics.h"
 #include "io/model_file.h"
 #include "render/plot.h"
-#include "model/fast_pipeline.h"
 #include "model/state_dict.h"
 #include "sage/error.h"
 #include "train/stage_loop.h"
@@ -130,7 +130,8 @@ RunContext::RunContext(const RunOptions& options)
   document_["train"] = train_config_to_json(config_);
   model_config_ = model::parse_model_config(document_.dump(), where);
   write_file_atomic(config_path, document_.dump(2) + "\n");
-  bf16_ = config_.precision == "bf16" && device_.is_cpu() && model::bf16_matmul_supported(device_);
+  bf16_ = config_.precision == "bf16" && device_.is_cpu() &&
+          engine::backend_available(engine::Backend::Avx512Bf16);
   if (bf16_)
     precision_note_ = "precision: bf16 products (AVX512-BF16), float32 weights and losses";
   else if (config_.precision == "bf16")

@@ -19,7 +19,7 @@
 #include "io/model_file.h"
 #include "io/npy.h"
 #include "io/recording.h"
-#include "model/config.h"
+#include "engine/config.h"
 #include "model/model_loading.h"
 #include "render/motion.h"
 #include "test_util.h"

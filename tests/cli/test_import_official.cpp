@@ -11,7 +11,7 @@
 
 #include "io/model_file.h"
 #include "io/npy.h"
-#include "model/config.h"
+#include "engine/config.h"
 #include "../model/model_test_util.h"
 #include "test_util.h"
 
@@ -109,9 +109,9 @@ TEST_F(ImportOfficial, ImportedModelReproducesTheReferencePipeline) {
     EXPECT_TRUE(found) << prefix;
   }
 
-  // --fp32: the default bf16 products are not meant to hold 1e-4.
+  // float32: the default bf16 products are not meant to hold 1e-4.
   auto inferred = sage_cli("-q infer --model " + file("tiny.sage") + " --input " + file("sparse.npy") +
-                           " --output " + file("out.npy") + " --init-noise-sigma 0 --fp32");
+                           " --output " + file("out.npy") + " --init-noise-sigma 0 --backend generic");
   ASSERT_EQ(inferred.exit_code, 0) << inferred.out;
   at::Tensor got = sage::io::read_npy(file("out.npy")).tensor;
   at::Tensor want = sage::io::read_npy(file("expected.npy")).tensor;
@@ -127,7 +127,7 @@ TEST_F(ImportOfficial, HalfPrecisionModelStaysClose) {
   ASSERT_EQ(imported.exit_code, 0) << imported.out;
   EXPECT_LT(std::filesystem::file_size(file("half.sage")), std::filesystem::file_size(file("tiny.sage")) * 0.6);
   auto inferred = sage_cli("-q infer --model " + file("half.sage") + " --input " + file("sparse.npy") +
-                           " --output " + file("half_out.npy") + " --init-noise-sigma 0 --fp32");
+                           " --output " + file("half_out.npy") + " --init-noise-sigma 0 --backend generic");
   ASSERT_EQ(inferred.exit_code, 0) << inferred.out;
   at::Tensor got = sage::io::read_npy(file("half_out.npy")).tensor;
   at::Tensor want = sage::io::read_npy(file("expected.npy")).tensor;

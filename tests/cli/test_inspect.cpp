@@ -6,7 +6,7 @@
 #include <torch/torch.h>
 
 #include "io/npy.h"
-#include "io/zip.h"
+#include "format/zip.h"
 #include "test_util.h"
 
 using sage::test::run_command;
@@ -54,7 +54,7 @@ TEST(Inspect, LargeArraysInChunksAndBombsRefused) {
   ASSERT_EQ(r.exit_code, 0) << r.out;
   EXPECT_CONTAINS(r.out, "(array)  <f4  (3000001,)  min 0  max 3e+06  mean 1.5e+06\n");
 
-  sage::io::ZipWriter zip;
+  sage::format::ZipWriter zip;
   zip.add("big.npy", std::string(4096, '\0'), true);
   std::string bytes = zip.finish();
   const size_t central = bytes.find("PK\x01\x02");

@@ -4,7 +4,7 @@
 
 #include "io/model_file.h"
 #include "io/npy.h"
-#include "io/zip.h"
+#include "format/zip.h"
 #include "sage/error.h"
 #include "test_util.h"
 
@@ -81,7 +81,7 @@ TEST(ModelFile, WrongFilesAreRejected) {
   sage::test::TempDir dir;
   auto model = sample_model();
   // A future format version.
-  sage::io::ZipWriter zip;
+  sage::format::ZipWriter zip;
   zip.add("format.npy", sage::io::serialize_npy_string("sage-model"));
   zip.add("format_version.npy", sage::io::serialize_npy(torch::scalar_tensor(2, torch::kLong)));
   zip.add("config.npy", sage::io::serialize_npy_string("{}"));

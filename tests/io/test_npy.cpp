@@ -5,7 +5,7 @@
 #include <torch/torch.h>
 
 #include "io/npy.h"
-#include "io/zip.h"
+#include "format/zip.h"
 #include "sage/error.h"
 #include "test_util.h"
 
@@ -210,7 +210,7 @@ TEST(Npy, ClearErrors) {
   EXPECT_THROW(serialize_npy(torch::zeros({2}, torch::kComplexFloat)), sage::Error);
 
   // Inside an npz the message names file[key].
-  sage::io::ZipWriter w;
+  sage::format::ZipWriter w;
   w.add("poses.npy", good.substr(0, good.size() - 1));
   TempDir dir;
   w.write(dir.file("x.npz"));

@@ -7,7 +7,7 @@
 #include <sstream>
 
 #include "io/torch_checkpoint.h"
-#include "io/zip.h"
+#include "format/zip.h"
 #include "sage/error.h"
 #include "test_util.h"
 
@@ -231,7 +231,7 @@ TEST_F(TorchCheckpoint, BadFilesFailClearly) {
   sage::test::write_bytes(file("truncated.pt"), good.substr(0, good.size() / 2));
   expect_error([&] { sage::io::load_torch_checkpoint(file("truncated.pt")); }, {"truncated.pt"});
 
-  sage::io::ZipWriter no_pickle;
+  sage::format::ZipWriter no_pickle;
   no_pickle.add("archive/version", "3\n");
   expect_error([&] { sage::io::parse_torch_checkpoint(no_pickle.finish(), "nopickle.pt"); },
                {"nopickle.pt", "data.pkl"});
@@ -240,8 +240,8 @@ TEST_F(TorchCheckpoint, BadFilesFailClearly) {
 // Rewrites state.pt with one entry changed (the archive folder renamed too: any name works).
 std::string rewritten(const std::string& path, const std::string& entry_suffix,
                       const std::function<std::string(std::string)>& change) {
-  sage::io::ZipReader zip(path);
-  sage::io::ZipWriter out;
+  sage::format::ZipReader zip(path);
+  sage::format::ZipWriter out;
   for (const auto& name : zip.names()) {
     std::string renamed = "other_name" + name.substr(name.find('/'));
     std::string data = zip.read(name);
@@ -264,8 +264,8 @@ TEST_F(TorchCheckpoint, CorruptArchivesFailClearly) {
   auto short_storage = rewritten(file("state.pt"), "/data/0", [](std::string s) { return s.substr(0, 4); });
   expect_error([&] { sage::io::parse_torch_checkpoint(short_storage, "storage.pt"); },
                {"storage.pt", "data/0", "holds 4 bytes"});
-  sage::io::ZipReader zip(file("state.pt"));
-  sage::io::ZipWriter with_order;
+  sage::format::ZipReader zip(file("state.pt"));
+  sage::format::ZipWriter with_order;
   for (const auto& name : zip.names()) with_order.add(name, zip.read(name));
   with_order.add(zip.names()[0].substr(0, zip.names()[0].find('/')) + "/byteorder", "big");
   expect_error([&] { sage::io::parse_torch_checkpoint(with_order.finish(), "big.pt"); }, {"big.pt", "big"});
@@ -285,7 +285,7 @@ std::string one_tensor_checkpoint(int offset, int size) {
   pkl += "K" + std::string(1, char(offset)) + "K" + std::string(1, char(size)) + "\x85";  // size
   pkl += "K\x01" "\x85" "\x89" ")tR.";  // stride (1,), requires_grad, hooks, TUPLE, REDUCE, STOP
   float values[4] = {1.5f, -2.f, 3.25f, 4.f};
-  sage::io::ZipWriter zip;
+  sage::format::ZipWriter zip;
   zip.add("hand/data.pkl", pkl);
   zip.add("hand/data/0", std::string(reinterpret_cast<const char*>(values), sizeof values));
   zip.add("hand/version", "3\n");

@@ -7,7 +7,7 @@
 #include <map>
 #include <string>
 
-#include "model/config.h"
+#include "engine/config.h"
 #include "model/state_dict.h"
 
 namespace sage::test {

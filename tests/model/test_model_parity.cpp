@@ -2,6 +2,8 @@
 // (tests/model/reference/sage_reference.py): random weights and inputs, CPU fp32, eval mode.
 #include <gtest/gtest.h>
 
+#include "engine/backend.h"
+
 #include <cstdio>
 #include <fstream>
 
@@ -19,11 +21,15 @@ namespace {
 
 constexpr double kTolerance = 1e-4;
 
-// Float32 inference: the modules' own forward (plain) or the rearranged fast path without bf16.
-sm::InferenceOptions float32_options(bool fast) {
+// Float32 inference: the modules' own forward, and the engine on its float32 backends.
+std::vector<std::string> float32_backends() {
+  std::vector<std::string> out{"libtorch", "generic"};
+  if (sage::engine::backend_available(sage::engine::Backend::Avx512)) out.push_back("avx512");
+  return out;
+}
+sm::InferenceOptions float32_options(const std::string& backend) {
   sm::InferenceOptions options;
-  options.fast = fast;
-  options.bf16 = false;
+  options.backend = backend;
   return options;
 }
 const std::vector<int64_t> kTimesteps{999, 800, 500, 1, 0};
@@ -158,11 +164,11 @@ TEST_F(ModelParity, DdimSamplingAndDecoderWithGivenAndZeroNoise) {
   sm::WindowPrediction p = model().predict_windows(sm::sparse_to_feature_major(sparse), up0, low0);
   EXPECT_LT(diff(p.motion, ref("pw.motion")), kTolerance);
   // Options with init_noise_sigma 0 are the zero start, on the plain and the fp32 fast path.
-  for (bool fast : {false, true}) {
-    sm::InferenceOptions options = float32_options(fast);
+  for (const std::string& backend : float32_backends()) {
+    sm::InferenceOptions options = float32_options(backend);
     options.init_noise_sigma = 0.0;
     EXPECT_LT(diff(model().predict_windows(sparse, options).motion, ref("pw0.motion")), kTolerance)
-        << "fast " << fast;
+        << backend;
   }
 }
 
@@ -191,22 +197,22 @@ TEST_F(ModelParity, RefinerWithCarriedStateEqualsOnePass) {
 
 TEST_F(ModelParity, WholeSequenceAndStreamingOnlinePipeline) {
   torch::Tensor sparse = inputs_.at("seq.sparse");
-  for (bool fast : {false, true}) {
-    sm::InferenceOptions options = float32_options(fast);
+  for (const std::string& backend : float32_backends()) {
+    sm::InferenceOptions options = float32_options(backend);
     options.init_noise_sigma = 0.0;
     options.batch_size = 8;  // several batches of windows
     EXPECT_LT(diff(model().infer_sequence(sparse, options), ref("seq.out")), kTolerance)
-        << "fast " << fast;
+        << backend;
     // Joint-major input is accepted as well.
     EXPECT_LT(diff(model().infer_sequence(sm::sparse_to_joint_major(sparse), options),
                    ref("seq.out")),
               kTolerance)
-        << "fast " << fast;
+        << backend;
     sm::SageStream stream(*model_, options);
     std::vector<torch::Tensor> frames;
     for (int64_t t = 0; t < sparse.size(0); ++t) frames.push_back(stream.push(sparse[t]));
     EXPECT_EQ(stream.state().frames, sparse.size(0));
-    EXPECT_LT(diff(torch::stack(frames), ref("seq.out")), kTolerance) << "fast " << fast;
+    EXPECT_LT(diff(torch::stack(frames), ref("seq.out")), kTolerance) << backend;
   }
 }
 

@@ -6,7 +6,7 @@
 #include <sstream>
 
 #include "io/model_file.h"
-#include "model/config.h"
+#include "engine/config.h"
 #include "model/model_loading.h"
 #include "model/sage_model.h"
 #include "sage/error.h"
@@ -135,7 +135,7 @@ TEST(ModelConfig, TheRefinerRunsAsTheModelSaysUnlessTold) {
   const torch::Tensor sparse = torch::randn({12, again.sparse_dim()});
   sm::InferenceOptions options;
   options.init_noise_sigma = 0.0;
-  options.bf16 = false;  // float32: a stream's frames equal the batched ones to rounding
+  options.backend = "generic";  // float32: a stream's frames equal the batched ones to rounding
   EXPECT_FALSE(model->refines(options));
   const torch::Tensor unrefined = model->infer_unrefined(sparse, options);
   EXPECT_TRUE(torch::equal(model->infer_sequence(sparse, options), unrefined));

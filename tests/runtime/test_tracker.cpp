@@ -103,7 +103,7 @@ at::Tensor whole_sequence_positions(const std::string& model_path, const Motion&
   at::Tensor sparse = sage::data::sparse_features(R, P).to(torch::kFloat);
   sage::model::InferenceOptions options;
   options.init_noise_sigma = 0.0;
-  options.bf16 = false;  // float32 throughout: batched and single-window products round alike
+  options.backend = "generic";  // float32 throughout: batched and single-window products round alike
   at::Tensor motion = model->infer_sequence(sparse, options);
   sage::geo::Skeleton skeleton;
   for (const char* name : sage::geo::smpl::kJointNames) skeleton.names.emplace_back(name);
@@ -121,7 +121,7 @@ TEST(Tracker, StreamingEqualsWholeSequenceInference) {
     SCOPED_TRACE(ik ? "with IK" : "without IK");
     at::Tensor expected = whole_sequence_positions(path, m, ik);
     sage::TrackerOptions options;
-    options.bf16 = false;
+    options.backend = "generic";
     options.ik = ik;
     sage::Tracker tracker(path, options);
     for (int64_t i = 0; i < 45; ++i) {
@@ -322,7 +322,7 @@ TEST(Tracker, OpenXRInputGivesTheAmassBodyInOpenXRAxes) {
   TempDir dir;
   std::string path = make_model(dir);
   sage::TrackerOptions amass_options, xr_options;
-  amass_options.bf16 = xr_options.bf16 = false;  // float32: the two runs differ by rounding only
+  amass_options.backend = xr_options.backend = "generic";  // float32: the two runs differ by rounding only
   xr_options.frame = sage::WorldConvention::OpenXR;
   sage::Tracker amass(path, amass_options), xr(path, xr_options);
   Motion m = synthetic_motion(8);
@@ -403,7 +403,7 @@ TEST(CApi, ErrorPathsGiveCodesAndMessages) {
   sage::test::write_bytes(empty, "");
   sage::test::write_bytes(cut, bytes.substr(0, bytes.size() / 2));
   std::string wrong = dir.file("wrong.sage");
-  sage::io::write_npz(wrong, {{"format_version", torch::tensor(sage::io::kModelFormatVersion)}},
+  sage::io::write_npz(wrong, {{"format_version", torch::tensor(sage::format::kModelFormatVersion)}},
                       {{"format", "sage-model"}, {"config", "{\"model\": {\"joints\": -3}}"}, {"meta", "{}"}});
   for (const std::string& damaged : {empty, cut, wrong}) {
     EXPECT_EQ(sage_tracker_create(damaged.c_str(), nullptr, &tracker), SAGE_ERROR_FILE) << damaged;
@@ -422,9 +422,9 @@ TEST(CApi, ErrorPathsGiveCodesAndMessages) {
   options.world = 7;
   EXPECT_EQ(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_ERROR_INVALID_ARGUMENT);
   sage_options_default(&options);
-  options.inference_path = 3;
+  options.backend = 7;
   EXPECT_EQ(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_ERROR_INVALID_ARGUMENT);
-  EXPECT_NE(std::string(sage_last_error()).find("inference_path"), std::string::npos);
+  EXPECT_NE(std::string(sage_last_error()).find("options.backend"), std::string::npos);
   sage_options_default(&options);
   ASSERT_EQ(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_OK) << sage_last_error();
   sage_body body;

@@ -7,10 +7,10 @@
 #include <numeric>
 #include <sstream>
 
+#include "engine/backend.h"
 #include "core/files.h"
 #include "io/model_file.h"
-#include "model/config.h"
-#include "model/fast_pipeline.h"
+#include "engine/config.h"
 #include "model/sage_model.h"
 #include "model/state_dict.h"
 #include "sage/error.h"
@@ -204,7 +204,7 @@ TEST_F(TrainRun, TimedStepsRepeatTheLoopsSteps) {
 }
 
 TEST_F(TrainRun, Bf16StepsFollowTheFloat32Ones) {
-  if (!model::bf16_matmul_supported(torch::kCPU)) GTEST_SKIP() << "no AVX512-BF16 on this CPU";
+  if (!engine::backend_available(engine::Backend::Avx512Bf16)) GTEST_SKIP() << "no AVX512-BF16 on this CPU";
   // From the same start, the first steps' losses of both precisions stay close (the products
   // round to 8 bits of mantissa) but are not the same numbers: bf16 is really on.
   for (Stage stage : {Stage::VqvaeUpper, Stage::DiffusionUpper}) {

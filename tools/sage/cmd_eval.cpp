@@ -7,11 +7,11 @@
 #include "command.h"
 #include "core/files.h"
 #include "inference_args.h"
-#include "core/runtime.h"
+#include "model/runtime.h"
 #include "eval/evaluate.h"
 #include "eval/export.h"
 #include "io/model_file.h"
-#include "model/config.h"
+#include "engine/config.h"
 #include "model/model_loading.h"
 #include "render/render.h"
 #include "sage/error.h"
@@ -124,7 +124,7 @@ void run(const EvalArgs& args) {
                      {"init_noise_sigma",
                       options.init_noise_sigma.value_or(config.diffusion.init_noise_sigma)},
                      {"seed", args.inference.seed},
-                     {"path", args.inference.path_name()},
+                     {"backend", args.inference.backend_name()},
                      {"device", device.str()}};
   for (const auto& note : report.notes) std::fprintf(stderr, "sage: note: %s\n", note.c_str());
   std::printf("%s", sage::eval::format_report_table(report).c_str());

@@ -8,7 +8,7 @@
 #include "command.h"
 #include "io/model_file.h"
 #include "io/torch_checkpoint.h"
-#include "model/config.h"
+#include "engine/config.h"
 #include "model/model_loading.h"
 #include "model/sage_model.h"
 #include "model/state_dict.h"

@@ -6,7 +6,7 @@
 #include "command.h"
 #include "inference_args.h"
 #include "core/files.h"
-#include "core/runtime.h"
+#include "model/runtime.h"
 #include "eval/export.h"
 #include "io/model_file.h"
 #include "io/recording.h"

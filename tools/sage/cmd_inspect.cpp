@@ -112,7 +112,7 @@ void print_model_file(const std::string& path) {
   sage::io::ModelFile file = sage::io::load_model_file(path);
   sage::model::SageModel model = sage::model::sage_model_from_file(file, torch::kCPU, path);
   std::printf("%s: sage model file (format version %lld), %zu tensors\n", path.c_str(),
-              static_cast<long long>(sage::io::kModelFormatVersion), file.tensors.size());
+              static_cast<long long>(sage::format::kModelFormatVersion), file.tensors.size());
   auto config = nlohmann::json::parse(file.config_json);
   std::printf("  config  %s\n", config.value("name", std::string("(unnamed)")).c_str());
   std::printf("          %s\n", config.value("model", nlohmann::json::object()).dump().c_str());

@@ -5,7 +5,7 @@
 
 #include "command.h"
 #include "core/progress.h"
-#include "core/runtime.h"
+#include "model/runtime.h"
 #include "sage/error.h"
 #include "train/trainer.h"
 

@@ -6,7 +6,7 @@
 #include <cstdio>
 
 #include "command.h"
-#include "core/runtime.h"
+#include "model/runtime.h"
 
 namespace {
 sage::cli::CommandRegistrar reg(100, [](CLI::App& app) {

@@ -14,9 +14,11 @@ void InferenceArgs::add_to(CLI::App* cmd) {
   cmd->add_option("--batch-size", batch_size, "Windows per batch")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
-  cmd->add_flag("--plain", plain, "Run the networks' own forward instead of the fast inference path");
-  cmd->add_flag("--fp32", fp32,
-                "Fast path in float32 only (default: bf16 products where the CPU has them)");
+  cmd->add_option("--backend", backend,
+                  "The engine's backend on the CPU: auto (the fastest this CPU runs), generic, "
+                  "avx512 or avx512-bf16; libtorch: the networks' LibTorch forward (the reference)")
+      ->check(CLI::IsMember({"auto", "generic", "avx512", "avx512-bf16", "libtorch"}))
+      ->capture_default_str();
   auto* off = cmd->add_flag("--no-refiner", no_refiner,
                             "Skip the refiner: the decoder's frames as they are (default: the "
                             "model's choice, model.refiner.on_by_default)");
@@ -29,11 +31,15 @@ model::InferenceOptions InferenceArgs::options() const {
   if (init_noise_sigma >= 0) options.init_noise_sigma = init_noise_sigma;
   options.generator = model::make_generator(seed);
   options.batch_size = batch_size;
-  options.fast = !plain;
-  options.bf16 = !fp32;
+  options.backend = backend;
   if (no_refiner) options.refine = false;
   if (refiner) options.refine = true;
   return options;
+}
+
+std::string InferenceArgs::backend_name() const {
+  if (backend == "libtorch") return backend;
+  return engine::backend_name(engine::resolve_backend(backend, "--backend"));
 }
 
 }  // namespace sage::cli

@@ -31,11 +31,12 @@ public enum World {
   Unity = 2,   // y-up, left-handed, forward +z
 }
 
-/// <summary>sage_path: how the network runs.</summary>
-public enum InferencePath {
-  Fast = 0,         // bf16 matrix products where the CPU has them
-  FastFloat32 = 1,
-  Plain = 2,        // the networks' own forward
+/// <summary>sage_backend: the engine's compute backend.</summary>
+public enum Backend {
+  Auto = 0,        // the fastest this CPU runs
+  Generic = 1,     // portable float32, any CPU
+  Avx512 = 2,      // float32 on AVX-512 kernels
+  Avx512Bf16 = 3,  // bf16 products in the DiT blocks (AVX512-BF16)
 }
 
 /// <summary>sage_pose: a tracked joint's global transform (a wrist, not a controller).</summary>
@@ -102,7 +103,7 @@ internal struct Options {
   public ulong seed;           // 8-aligned: 4 bytes of padding before it, as in C
   public float maxGapSeconds;
   public IntPtr skeletonPath;  // const char*, 8-aligned on 64-bit: padding before it, as in C
-  public int inferencePath;
+  public int backend;
   public int useIk;
 }
 
@@ -207,7 +208,7 @@ public sealed class TrackerSettings {
   public ulong Seed { get; set; }                    // for InitNoiseSigma > 0
   public float MaxGapSeconds { get; set; }           // longer gaps restart the history; <= 10
   public string SkeletonPath { get; set; }           // null: the model's skeleton
-  public InferencePath InferencePath { get; set; }
+  public Backend Backend { get; set; }
   public bool UseIk { get; set; }                    // hands and head locked to the tracked poses
 
   public TrackerSettings() {
@@ -221,7 +222,7 @@ public sealed class TrackerSettings {
     Seed = defaults.seed;
     MaxGapSeconds = defaults.maxGapSeconds;
     SkeletonPath = Utf8.Read(defaults.skeletonPath);
-    InferencePath = (InferencePath)defaults.inferencePath;
+    Backend = (Backend)defaults.backend;
     UseIk = defaults.useIk != 0;
   }
 }
@@ -254,7 +255,7 @@ public sealed class Tracker : IDisposable {
         seed = settings.Seed,
         maxGapSeconds = settings.MaxGapSeconds,
         skeletonPath = skeleton,
-        inferencePath = (int)settings.InferencePath,
+        backend = (int)settings.Backend,
         useIk = settings.UseIk ? 1 : 0,
       };
       Status status = Native.sage_tracker_create(model, ref options, out handle);

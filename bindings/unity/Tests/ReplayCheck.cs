@@ -149,7 +149,7 @@ static class ReplayCheck {
     Expect(d.UseRefiner == null, "default UseRefiner " + d.UseRefiner + ", expected null");
     Expect(d.MaxGapSeconds == 0.5f, "default MaxGapSeconds " + d.MaxGapSeconds + ", expected 0.5");
     Expect(d.SkeletonPath == null, "default SkeletonPath '" + d.SkeletonPath + "', expected null");
-    Expect(d.InferencePath == InferencePath.Fast, "default InferencePath " + d.InferencePath);
+    Expect(d.Backend == Backend.Auto, "default Backend " + d.Backend);
     Expect(d.UseIk, "default UseIk false, expected true");
   }
 
@@ -159,8 +159,8 @@ static class ReplayCheck {
     // Checked before the model is read: these reach the library only at the right offsets.
     ExpectCreateFails(missingModel, new TrackerSettings { World = (World)7 },
                       Status.InvalidArgument, "options.world");
-    ExpectCreateFails(missingModel, new TrackerSettings { InferencePath = (InferencePath)7 },
-                      Status.InvalidArgument, "options.inference_path");
+    ExpectCreateFails(missingModel, new TrackerSettings { Backend = (Backend)7 },
+                      Status.InvalidArgument, "options.backend");
     try {
       Tracker.JointName(Tracker.JointCount);
       failures.Add("JointName(22): expected ArgumentOutOfRangeException");

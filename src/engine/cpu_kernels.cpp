@@ -1,4 +1,4 @@
-#include "model/cpu_kernels.h"
+#include "engine/cpu_kernels.h"
 
 #include <algorithm>
 #include <cmath>
@@ -17,7 +17,7 @@
 #define SAGE_BF16 __attribute__((target("avx512f,avx512bw,avx512dq,avx512vl,avx512bf16,fma")))
 #endif
 
-namespace sage::model::cpu_kernels {
+namespace sage::engine::cpu_kernels {
 namespace {
 
 constexpr int64_t kPanel = 32;     // output columns per panel: two zmm accumulators per row
@@ -407,4 +407,4 @@ void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<Bl
 
 #endif
 
-}  // namespace sage::model::cpu_kernels
+}  // namespace sage::engine::cpu_kernels

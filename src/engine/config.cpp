@@ -1,4 +1,4 @@
-#include "model/config.h"
+#include "engine/config.h"
 
 #include <unistd.h>
 

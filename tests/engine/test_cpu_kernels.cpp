@@ -1,12 +1,12 @@
-// The fast path's CPU kernels (model/cpu_kernels.h) against LibTorch on random weights: the
+// The engine's AVX-512 kernels (engine/cpu_kernels.h) against LibTorch on random weights: the
 // float32 linear layer, bf16 packing, and the fused DiT blocks in bf16 and float32 (one window
 // and many at once).
 #include <gtest/gtest.h>
 
-#include "model/cpu_kernels.h"
+#include "engine/cpu_kernels.h"
 #include "model_test_util.h"
 
-namespace ck = sage::model::cpu_kernels;
+namespace ck = sage::engine::cpu_kernels;
 using sage::test::max_abs_diff;
 
 namespace {

@@ -6,7 +6,7 @@
 #include <string>
 #include <vector>
 
-namespace sage::io {
+namespace sage::format {
 
 class ZipReader {
  public:
@@ -50,4 +50,4 @@ class ZipWriter {
   std::vector<Entry> entries_;
 };
 
-}  // namespace sage::io
+}  // namespace sage::format

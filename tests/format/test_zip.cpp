@@ -9,12 +9,12 @@
 
 #include "core/files.h"
 #include "core/limits.h"
-#include "io/zip.h"
+#include "format/zip.h"
 #include "sage/error.h"
 #include "test_util.h"
 
-using sage::io::ZipReader;
-using sage::io::ZipWriter;
+using sage::format::ZipReader;
+using sage::format::ZipWriter;
 using sage::test::TempDir;
 
 namespace {
@@ -27,13 +27,13 @@ std::string pseudo_random_bytes(size_t n, uint32_t seed) {
 }
 
 TEST(Zip, RoundTripStoredAndDeflated) {
-  ZipWriter w;
+  sage::format::ZipWriter w;
   std::string big = pseudo_random_bytes(100000, 1);
   w.add("a.txt", "hello");
   w.add("dir/b.bin", big, /*deflate=*/true);
   w.add("empty", "");
   w.add("empty_deflated", "", true);
-  ZipReader r(w.finish(), "mem.zip");
+  sage::format::ZipReader r(w.finish(), "mem.zip");
   ASSERT_EQ(r.names(), (std::vector<std::string>{"a.txt", "dir/b.bin", "empty", "empty_deflated"}));
   EXPECT_EQ(r.read("a.txt"), "hello");
   EXPECT_EQ(r.read("dir/b.bin"), big);
@@ -44,9 +44,9 @@ TEST(Zip, RoundTripStoredAndDeflated) {
 }
 
 TEST(Zip, MissingEntryNamesArchiveAndEntry) {
-  ZipWriter w;
+  sage::format::ZipWriter w;
   w.add("x", "1");
-  ZipReader r(w.finish(), "arch.zip");
+  sage::format::ZipReader r(w.finish(), "arch.zip");
   try {
     r.read("nope");
     FAIL() << "expected an error";
@@ -58,7 +58,7 @@ TEST(Zip, MissingEntryNamesArchiveAndEntry) {
 TEST(Zip, PythonReadsWhatWeWrite) {
   SKIP_WITHOUT_PYTHON();
   TempDir dir;
-  ZipWriter w;
+  sage::format::ZipWriter w;
   w.add("s.txt", "stored entry");
   w.add("d.txt", std::string(5000, 'z') + "tail", true);
   w.write(dir.file("out.zip"));
@@ -85,7 +85,7 @@ TEST(Zip, ReadsPythonZipWithExtraFieldsAndComment) {
                 "    z.writestr('def.txt', 'q' * 3000, compress_type=zipfile.ZIP_DEFLATED)\n"
                 "    z.comment = b'archive comment'\n"),
             0);
-  ZipReader r(path);
+  sage::format::ZipReader r(path);
   std::string expected;
   for (int k = 0; k < 4; ++k)
     for (int i = 0; i < 256; ++i) expected.push_back(char(i));
@@ -115,7 +115,7 @@ TEST(Zip, ReadsZip64CentralDirectory) {
                 "open(r'" + path + "', 'wb').write(pre + local + central + end64 + loc + end)\n"
                 "assert zipfile.ZipFile(r'" + path + "').read('big.bin') == data\n"),
             0);
-  ZipReader r(path);
+  sage::format::ZipReader r(path);
   ASSERT_EQ(r.names(), std::vector<std::string>{"big.bin"});
   std::string expected;
   for (int i = 0; i < 10; ++i) expected += "zip64 payload ";
@@ -126,7 +126,7 @@ TEST(Zip, LocalExtraFieldMayDifferFromCentral) {
   // torch.save pads the local header's extra field so that the data starts 64-byte aligned;
   // the central directory carries no such field.
   const std::string name = "archive/data/0";
-  ZipWriter w;
+  sage::format::ZipWriter w;
   w.add(name, "0123456789");
   std::string bytes = w.finish();
   const size_t pad = 64 - (30 + name.size() + 4) % 64;
@@ -142,24 +142,24 @@ TEST(Zip, LocalExtraFieldMayDifferFromCentral) {
   dir_offset += uint32_t(extra.size());
   std::memcpy(&bytes[dir_offset_at], &dir_offset, 4);
   ASSERT_EQ((30 + name.size() + extra.size()) % 64, 0u);
-  ZipReader r(bytes, "torch-like.pt");
+  sage::format::ZipReader r(bytes, "torch-like.pt");
   EXPECT_EQ(r.read(name), "0123456789");
 }
 
 TEST(Zip, CrcMismatchIsDetected) {
-  ZipWriter w;
+  sage::format::ZipWriter w;
   w.add("f", "some stored content");
   std::string bytes = w.finish();
   size_t at = bytes.find("some stored");
   bytes[at] = 'S';
-  ZipReader r(bytes, "bad.zip");
+  sage::format::ZipReader r(bytes, "bad.zip");
   EXPECT_THROW(r.read("f"), sage::Error);
 }
 
 // A small archive whose entry claims more than any array holds (the npz bomb: 2 MB holding a
 // 2 GB array) fails before inflating, naming the entry and the limit.
 TEST(Zip, EntriesLargerThanTheLimitFailAtOnce) {
-  ZipWriter w;
+  sage::format::ZipWriter w;
   w.add("big.npy", std::string(4096, '\0'), true);
   std::string bytes = w.finish();
   // The uncompressed size in the central directory entry: 24 bytes after its signature.
@@ -167,7 +167,7 @@ TEST(Zip, EntriesLargerThanTheLimitFailAtOnce) {
   ASSERT_NE(central, std::string::npos);
   const uint32_t claimed = uint32_t(sage::kMaxZipEntryBytes + 1);
   std::memcpy(&bytes[central + 24], &claimed, 4);
-  ZipReader r(bytes, "bomb.npz");
+  sage::format::ZipReader r(bytes, "bomb.npz");
   std::string message;
   try {
     r.read("big.npy");
@@ -186,7 +186,7 @@ TEST(Zip, FilesLargerThanTheLimitAreNotRead) {
   std::filesystem::resize_file(path, sage::kMaxFileBytes + 1);  // sparse: no disk used
   std::string message;
   try {
-    ZipReader r(path);
+    sage::format::ZipReader r(path);
   } catch (const sage::Error& e) {
     message = e.what();
   }
@@ -210,7 +210,7 @@ TEST(Files, StaleTemporariesOfDeadWritersAreRemoved) {
 }
 
 TEST(Zip, CorruptArchivesOnlyThrowSageError) {
-  ZipWriter w;
+  sage::format::ZipWriter w;
   w.add("one", pseudo_random_bytes(3000, 2), true);
   w.add("two", "stored");
   const std::string good = w.finish();
@@ -224,7 +224,7 @@ TEST(Zip, CorruptArchivesOnlyThrowSageError) {
       for (int k = 0, n = 1 + rng() % 4; k < n; ++k) bytes[rng() % bytes.size()] ^= char(1 + rng() % 255);
     }
     try {
-      ZipReader r(bytes, "fuzz.zip");
+      sage::format::ZipReader r(bytes, "fuzz.zip");
       for (const auto& n : r.names()) r.read(n);
     } catch (const sage::Error&) {
       ++errors;

@@ -1,4 +1,4 @@
-#include "io/zip.h"
+#include "format/zip.h"
 
 #include <zlib.h>
 
@@ -8,7 +8,7 @@
 #include "core/limits.h"
 #include "sage/error.h"
 
-namespace sage::io {
+namespace sage::format {
 
 namespace {
 
@@ -333,4 +333,4 @@ void ZipWriter::write(const std::string& path) const {
   write_file_atomic(path, bytes);
 }
 
-}  // namespace sage::io
+}  // namespace sage::format

@@ -1,4 +1,4 @@
-#include "core/runtime.h"
+#include "model/runtime.h"
 
 #include <ATen/Parallel.h>
 #include <ATen/Version.h>

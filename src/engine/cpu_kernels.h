@@ -19,7 +19,7 @@
 #include <cstdint>
 #include <vector>
 
-namespace sage::model::cpu_kernels {
+namespace sage::engine::cpu_kernels {
 
 // True when this build has the kernels and the CPU has AVX512-BF16.
 bool bf16_available();
@@ -69,4 +69,4 @@ void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t 
 void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
                 const std::vector<BlockF32>& blocks, size_t step, int threads);
 
-}  // namespace sage::model::cpu_kernels
+}  // namespace sage::engine::cpu_kernels

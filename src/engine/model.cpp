@@ -1,0 +1,39 @@
+#include "engine/model.h"
+
+#include <chrono>
+
+namespace sage::engine {
+
+Model::Model(const model::ModelConfig& config, const Weights& weights, Backend backend)
+    : config_(config),
+      backend_(backend),
+      upper_(weights, "diffusion_upper.", config, /*lower=*/false, backend),
+      lower_(weights, "diffusion_lower.", config, /*lower=*/true, backend),
+      decoder_(weights, "decoder.", config, backend),
+      refiner_(weights, "refiner.", config, backend) {}
+
+Model Model::load(const std::string& path, const std::string& backend) {
+  ModelWeights file = read_model_weights(path);
+  return Model(model::parse_model_config(file.config_json, path + "[config]"), file.weights,
+               resolve_backend(backend, "backend"));
+}
+
+void Model::predict(const float* windows, int64_t batch, float* upper, float* lower, float* motion,
+                    bool last_only, NormalSource* step_noise, int threads,
+                    StageSeconds* seconds) const {
+  auto clock = std::chrono::steady_clock::now();
+  auto lap = [&](double StageSeconds::*stage) {
+    if (!seconds) return;
+    const auto now = std::chrono::steady_clock::now();
+    seconds->*stage += std::chrono::duration<double>(now - clock).count();
+    clock = now;
+  };
+  upper_.sample(windows, batch, nullptr, upper, step_noise, threads);
+  lap(&StageSeconds::upper);
+  lower_.sample(windows, batch, upper, lower, step_noise, threads);
+  lap(&StageSeconds::lower);
+  decoder_.forward(upper, lower, windows, batch, last_only, motion, threads);
+  lap(&StageSeconds::decoder);
+}
+
+}  // namespace sage::engine
