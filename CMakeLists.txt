@@ -63,13 +63,14 @@ sage_concern_library(engine   NO_TORCH DEPS sage_format)
 # whatever links it); elsewhere it would not match the precompiled torch header.
 target_link_libraries(sage_engine PRIVATE OpenMP::OpenMP_CXX)
 target_compile_options(sage_engine PRIVATE -O3)
-sage_concern_library(geometry DEPS sage_core)
+sage_concern_library(geometry DEPS sage_engine)
 sage_concern_library(io       DEPS sage_geometry sage_format)
 sage_concern_library(model    DEPS sage_io sage_engine)
 sage_concern_library(data     DEPS sage_io)
 sage_concern_library(eval     DEPS sage_data sage_model)
 sage_concern_library(train    DEPS sage_eval sage_render)
-sage_concern_library(runtime  DEPS sage_eval)
+# The streaming tracker (include/sage/tracker.h) on the engine alone.
+sage_concern_library(runtime  NO_TORCH DEPS sage_engine)
 sage_concern_library(render   DEPS sage_data)
 # The viewer's page template and three.js travel inside the binary (no network at build or run).
 include(cmake/embed_assets.cmake)
@@ -85,14 +86,18 @@ if(TARGET CLI11::CLI11)
   target_link_libraries(sage PRIVATE CLI11::CLI11)
 endif()
 
-# libsage.so: the C API (include/sage/sage.h) for engines, and an example that uses only it.
-# The C API objects are shared by the library and the runtime tests.
+# libsage.so: the C API (include/sage/sage.h) for engines, on the tracker and the engine only
+# (no LibTorch): it exports the sage_* functions and nothing else (cmake/libsage.map).
 add_library(sage_capi OBJECT ${PROJECT_SOURCE_DIR}/src/capi/c_api.cpp)
 target_link_libraries(sage_capi PUBLIC sage_runtime)
-target_precompile_headers(sage_capi REUSE_FROM sage_pch)
+target_compile_definitions(sage_capi PRIVATE SAGE_BUILDING_LIBRARY)
 add_library(sage_shared SHARED $<TARGET_OBJECTS:sage_capi>)
-set_target_properties(sage_shared PROPERTIES OUTPUT_NAME sage)
-target_link_libraries(sage_shared PRIVATE sage_runtime)
+set_target_properties(sage_shared PROPERTIES OUTPUT_NAME sage VERSION ${PROJECT_VERSION}
+  SOVERSION ${PROJECT_VERSION_MAJOR}.${PROJECT_VERSION_MINOR})
+target_link_libraries(sage_shared PRIVATE sage_runtime OpenMP::OpenMP_CXX)
+target_link_options(sage_shared PRIVATE -Wl,--version-script=${PROJECT_SOURCE_DIR}/cmake/libsage.map
+  -Wl,--exclude-libs,ALL -Wl,--as-needed -Wl,--gc-sections)
+set_target_properties(sage_shared PROPERTIES LINK_DEPENDS ${PROJECT_SOURCE_DIR}/cmake/libsage.map)
 add_executable(sage_replay ${PROJECT_SOURCE_DIR}/examples/replay.c)
 target_include_directories(sage_replay PRIVATE ${PROJECT_SOURCE_DIR}/include)
 target_link_libraries(sage_replay PRIVATE sage_shared m)

@@ -5,7 +5,7 @@ set_target_properties(sage_python PROPERTIES
   OUTPUT_NAME sage
   LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/python
   CXX_VISIBILITY_PRESET hidden)
-target_link_libraries(sage_python PRIVATE sage_runtime)
+target_link_libraries(sage_python PRIVATE sage_runtime sage_eval)
 
 set(SAGE_PYTHON_INSTALL_DIR lib/python3/dist-packages CACHE STRING
     "Where `cmake --install` puts the Python module, relative to the prefix")

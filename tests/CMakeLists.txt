@@ -23,7 +23,7 @@ function(sage_test_suite concern)
   gtest_discover_tests(test_${concern} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
 endfunction()
 
-foreach(concern geometry io data model eval train runtime render)
+foreach(concern geometry io data model eval train render)
   sage_test_suite(${concern})
 endforeach()
 # Libraries without LibTorch; their tests share the suites' precompiled torch header all the same.
@@ -34,7 +34,9 @@ endforeach()
 sage_test_suite(engine LIBS sage_engine sage_model)
 target_include_directories(test_engine PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/model)
 
-# The runtime suite also covers the C API.
+# The tracker (no LibTorch) against whole-sequence inference through the LibTorch modules; the
+# suite also covers the C API.
+sage_test_suite(runtime LIBS sage_runtime sage_eval)
 if(TARGET test_runtime)
   target_link_libraries(test_runtime PRIVATE sage_capi)
   add_dependencies(test_runtime sage_replay)  # the replay example's output is read back

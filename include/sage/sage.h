@@ -15,8 +15,13 @@
 extern "C" {
 #endif
 
+/* SAGE_BUILDING_LIBRARY is defined while libsage itself is compiled. */
 #if defined(_WIN32)
+#if defined(SAGE_BUILDING_LIBRARY)
 #define SAGE_API __declspec(dllexport)
+#else
+#define SAGE_API __declspec(dllimport)
+#endif
 #else
 #define SAGE_API __attribute__((visibility("default")))
 #endif

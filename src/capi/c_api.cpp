@@ -1,7 +1,5 @@
 // The C ABI over sage::Tracker: every exception stops here and becomes a status code plus a
 // per-thread message.
-#include <c10/util/Exception.h>
-
 #include <cstring>
 #include <exception>
 #include <memory>
@@ -40,8 +38,6 @@ sage_status guarded(F&& body) {
     return body();
   } catch (const sage::Error& e) {
     return set_error(status_of(e.kind()), e.what());
-  } catch (const c10::Error& e) {
-    return set_error(SAGE_ERROR_INTERNAL, e.what_without_backtrace());
   } catch (const std::exception& e) {
     return set_error(SAGE_ERROR_INTERNAL, e.what());
   } catch (...) {

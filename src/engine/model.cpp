@@ -14,8 +14,7 @@ Model::Model(const model::ModelConfig& config, const Weights& weights, Backend b
 
 Model Model::load(const std::string& path, const std::string& backend) {
   ModelWeights file = read_model_weights(path);
-  return Model(model::parse_model_config(file.config_json, path + "[config]"), file.weights,
-               resolve_backend(backend, "backend"));
+  return Model(file.config(), file.weights, resolve_backend(backend, "backend"));
 }
 
 void Model::predict(const float* windows, int64_t batch, float* upper, float* lower, float* motion,

@@ -27,6 +27,14 @@ const Array& Weights::get(const std::string& name, const std::vector<int64_t>& s
   return it->second;
 }
 
+model::ModelConfig ModelWeights::config() const {
+  try {
+    return model::parse_model_config(config_json, weights.where() + "[config]");
+  } catch (const Error& e) {
+    throw Error(e.what(), ErrorKind::File);
+  }
+}
+
 ModelWeights read_model_weights(const std::string& path) {
   format::ModelArchive archive = format::read_model_archive(path);
   ModelWeights out{std::move(archive.config_json), std::move(archive.meta_json), Weights(path)};

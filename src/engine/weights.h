@@ -7,6 +7,8 @@
 #include <string>
 #include <vector>
 
+#include "engine/config.h"
+
 namespace sage::engine {
 
 struct Array {
@@ -37,6 +39,8 @@ class Weights {
 struct ModelWeights {
   std::string config_json, meta_json;
   Weights weights;
+  // The configuration, parsed and validated; a bad one is a damaged file (ErrorKind::File).
+  model::ModelConfig config() const;
 };
 ModelWeights read_model_weights(const std::string& path);
 

@@ -7,6 +7,7 @@
 
 #include "data/features.h"
 #include "data/sequence.h"
+#include "engine/body.h"
 #include "eval/metrics.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
@@ -153,20 +154,13 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d,
 
 std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_json,
                                                       const std::string& where) {
-  auto meta = nlohmann::json::parse(meta_json, nullptr, false);
-  if (meta.is_discarded() || !meta.is_object() || !meta.contains("skeleton_offsets"))
-    return std::nullopt;
-  std::vector<double> flat;
-  for (const auto& row : meta["skeleton_offsets"])
-    for (const auto& v : row) {
-      if (!v.is_number()) fail(where + "[meta.skeleton_offsets]", "expected numbers");
-      flat.push_back(v.get<double>());
-    }
-  if (flat.size() != size_t(geo::smpl::kNumJoints) * 3)
-    fail(where + "[meta.skeleton_offsets]", "expected 22x3 numbers");
+  const std::optional<engine::IkBody> body = engine::body_from_model_meta(meta_json, where);
+  if (!body) return std::nullopt;
   geo::Skeleton skeleton;
   skeleton.names.assign(geo::smpl::kJointNames.begin(), geo::smpl::kJointNames.end());
   skeleton.parents.assign(geo::smpl::kParents.begin(), geo::smpl::kParents.end());
+  std::vector<double> flat;
+  for (const auto& offset : body->offsets) flat.insert(flat.end(), offset.begin(), offset.end());
   skeleton.offsets = at::tensor(flat, at::kDouble).reshape({geo::smpl::kNumJoints, 3});
   return skeleton;
 }

@@ -398,26 +398,48 @@ NpyArray parse_npy_array(const std::string& bytes, const std::string& where) {
   return out;
 }
 
+namespace {
+
+// Element i (C order) of a numeric array as a double.
+double element(const NpyArray& a, uint64_t i) {
+  const int64_t position = a.fortran_order ? fortran_offset(int64_t(i), a.shape) : int64_t(i);
+  unsigned char item[8] = {0};
+  std::memcpy(item, a.data.data() + position * a.itemsize, size_t(a.itemsize));
+  if (a.big_endian) std::reverse(item, item + a.itemsize);
+  auto as = [&](auto value) {
+    std::memcpy(&value, item, sizeof value);
+    return double(value);
+  };
+  switch (a.kind) {
+    case 'f':
+      if (a.itemsize == 2) {
+        uint16_t h;
+        std::memcpy(&h, item, 2);
+        return half_to_float(h);
+      }
+      return a.itemsize == 4 ? as(float()) : as(double());
+    case 'i':
+      return a.itemsize == 1 ? as(int8_t()) : a.itemsize == 2 ? as(int16_t()) : a.itemsize == 4 ? as(int32_t()) : as(int64_t());
+    case 'u':
+      return a.itemsize == 1 ? as(uint8_t()) : a.itemsize == 2 ? as(uint16_t()) : a.itemsize == 4 ? as(uint32_t()) : as(uint64_t());
+    default:  // bool
+      return item[0] != 0 ? 1.0 : 0.0;
+  }
+}
+
+}  // namespace
+
 std::vector<float> npy_float32(const NpyArray& a, const std::string& where) {
   if (a.kind != 'f') fail(where, "expected a float array, got " + npy_dtype_name(a));
   std::vector<float> out(a.count);
-  for (uint64_t i = 0; i < a.count; ++i) {
-    const int64_t position = a.fortran_order ? fortran_offset(int64_t(i), a.shape) : int64_t(i);
-    unsigned char item[8];
-    std::memcpy(item, a.data.data() + position * a.itemsize, size_t(a.itemsize));
-    if (a.big_endian) std::reverse(item, item + a.itemsize);
-    if (a.itemsize == 2) {
-      uint16_t h;
-      std::memcpy(&h, item, 2);
-      out[i] = half_to_float(h);
-    } else if (a.itemsize == 4) {
-      std::memcpy(&out[i], item, 4);
-    } else {
-      double d;
-      std::memcpy(&d, item, 8);
-      out[i] = float(d);
-    }
-  }
+  for (uint64_t i = 0; i < a.count; ++i) out[i] = float(element(a, i));
+  return out;
+}
+
+std::vector<double> npy_float64(const NpyArray& a, const std::string& where) {
+  if (a.is_string()) fail(where, "expected a numeric array, got " + npy_dtype_name(a));
+  std::vector<double> out(a.count);
+  for (uint64_t i = 0; i < a.count; ++i) out[i] = element(a, i);
   return out;
 }
 

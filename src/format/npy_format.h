@@ -27,6 +27,9 @@ NpyArray parse_npy_array(const std::string& bytes, const std::string& where);
 
 // A float array (f2, f4, f8) as float32 values in C order. Fails, naming `where`, for other kinds.
 std::vector<float> npy_float32(const NpyArray& array, const std::string& where);
+// A numeric array (float, integer or bool) as float64 values in C order (integers beyond 2^53
+// rounded). Fails, naming `where`, for strings.
+std::vector<double> npy_float64(const NpyArray& array, const std::string& where);
 
 // The bytes of a C-order little-endian .npy file holding `data` (already in `descr`'s layout).
 std::string npy_bytes(const std::string& descr, const std::vector<int64_t>& shape,

@@ -39,13 +39,6 @@ void Skeleton::validate(const std::string& where) const {
 
 namespace smpl {
 
-const std::array<const char*, 22> kJointNames = {
-    "pelvis",     "l_hip",      "r_hip",    "spine1",   "l_knee",   "r_knee",
-    "spine2",     "l_ankle",    "r_ankle",  "spine3",   "l_foot",   "r_foot",
-    "neck",       "l_collar",   "r_collar", "head",     "l_shoulder", "r_shoulder",
-    "l_elbow",    "r_elbow",    "l_wrist",  "r_wrist"};
-const std::array<int, 22> kParents = {-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7,
-                                      8,  9, 9, 9, 12, 13, 14, 16, 17, 18, 19};
 const std::array<int, 3> kObserved = {kHead, kLeftWrist, kRightWrist};
 const std::vector<int> kUpperPart = {0, 3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21};
 const std::vector<int> kLowerPart = {0, 1, 2, 4, 5, 7, 8, 10, 11};

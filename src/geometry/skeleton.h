@@ -7,6 +7,8 @@
 #include <string>
 #include <vector>
 
+#include "engine/smpl.h"
+
 namespace sage::geo {
 
 struct Skeleton {
@@ -24,10 +26,12 @@ struct Skeleton {
 
 // SMPL body (22 joints), SAGE.md section 1.
 namespace smpl {
-constexpr int kNumJoints = 22;
-extern const std::array<const char*, 22> kJointNames;
-extern const std::array<int, 22> kParents;
-constexpr int kHead = 15, kLeftWrist = 20, kRightWrist = 21;
+using engine::smpl::kHead;
+using engine::smpl::kJointNames;
+using engine::smpl::kLeftWrist;
+using engine::smpl::kNumJoints;
+using engine::smpl::kParents;
+using engine::smpl::kRightWrist;
 extern const std::array<int, 3> kObserved;       // {15, 20, 21}
 extern const std::vector<int> kUpperPart;        // 14 joints, root included (model part)
 extern const std::vector<int> kLowerPart;        // 9 joints, root included (model part)

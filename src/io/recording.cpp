@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "core/files.h"
+#include "engine/world.h"
 #include "geometry/rotation.h"
 #include "sage/error.h"
 
@@ -270,32 +271,17 @@ void resample(const std::vector<Row>& rows, double fps, at::Tensor& positions, a
   quats = geo::quaternion_slerp(q0, q1, weight.view({M, 1}));  // u per leading index
 }
 
-at::Tensor matrix3(std::initializer_list<double> values) {
-  return at::tensor(std::vector<double>(values), at::kDouble).view({3, 3});
-}
-
-// World change of basis into the AMASS frame (v_amass = W v) and the joint-frame change
-// (rest orientation of an SMPL joint expressed in the source convention's axes), so that
-// R_amass = W R B. OpenXR: x right, y up, forward -z. Unity: x right, y up, forward +z,
-// left-handed (a mirror of x makes it right-handed and SMPL-like).
+// engine/world.h's change of basis (R_amass = W R B, v_amass = W v) as tensors.
 struct FrameChange {
   at::Tensor world, joint;
 };
 
 FrameChange frame_change(TrackerFrame frame) {
-  const auto y_up_to_z_up = matrix3({1, 0, 0, 0, 0, -1, 0, 1, 0});  // rotation +90 deg about x
-  switch (frame) {
-    case TrackerFrame::Amass:
-      return {at::eye(3, at::kDouble), at::eye(3, at::kDouble)};
-    case TrackerFrame::OpenXR:
-      // SMPL joint axes (left, up, forward) are (-x, y, -z) in OpenXR: a half turn about y.
-      return {y_up_to_z_up, matrix3({-1, 0, 0, 0, 1, 0, 0, 0, -1})};
-    case TrackerFrame::Unity: {
-      const auto mirror_x = matrix3({-1, 0, 0, 0, 1, 0, 0, 0, 1});
-      return {at::matmul(y_up_to_z_up, mirror_x), mirror_x};
-    }
-  }
-  fail("frame_change", "unknown tracker frame");
+  const engine::WorldChange change = engine::world_change(static_cast<engine::World>(frame));
+  auto matrix = [](const engine::Mat3& m) {
+    return at::tensor(std::vector<double>(m.begin(), m.end()), at::kDouble).view({3, 3});
+  };
+  return {matrix(change.world), matrix(change.joint)};
 }
 
 }  // namespace

@@ -18,6 +18,7 @@
 
 namespace sage::io {
 
+// engine/world.h's conventions, the same three in the same order.
 enum class TrackerFrame { Amass, OpenXR, Unity };
 
 // "amass", "openxr", "unity" (case-insensitive); fails naming `where` otherwise.

@@ -1,51 +1,39 @@
-// sage::Tracker: resamples pushed poses onto the model's 60 fps grid, builds the sparse features
-// incrementally and runs the online pipeline frame by frame with the refiner state carried.
+// sage::Tracker on the engine alone (no LibTorch): resamples pushed poses onto the model's
+// 60 fps grid, builds the sparse features frame by frame, runs the online pipeline
+// (engine/stream.h), locks head and wrists to the tracked points and places the body.
 #include "sage/tracker.h"
-
-#include <torch/torch.h>
 
 #include <algorithm>
 #include <cmath>
 #include <mutex>
+#include <thread>
 
-#include "model/runtime.h"
-#include "data/features.h"
-#include "eval/export.h"
-#include "geometry/fk.h"
-#include "geometry/ik.h"
-#include "geometry/rotation.h"
-#include "io/model_file.h"
-#include "io/recording.h"
+#include "engine/body.h"
 #include "engine/config.h"
-#include "model/model_loading.h"
+#include "engine/ik.h"
+#include "engine/model.h"
+#include "engine/stream.h"
+#include "engine/weights.h"
+#include "engine/world.h"
 #include "sage/error.h"
 
 namespace sage {
 namespace {
+
+namespace en = engine;
 
 // The longest gap interpolated across (TrackerOptions::max_gap_seconds): 600 model frames.
 constexpr double kMaxGapSeconds = 10.0;
 // Tracked positions farther from the origin are input errors (units, uninitialised memory).
 constexpr double kMaxPositionMetres = 1e4;
 
-io::TrackerFrame to_tracker_frame(WorldConvention c) {
+en::World world_of(WorldConvention c) {
   switch (c) {
-    case WorldConvention::Amass: return io::TrackerFrame::Amass;
-    case WorldConvention::OpenXR: return io::TrackerFrame::OpenXR;
-    case WorldConvention::Unity: return io::TrackerFrame::Unity;
+    case WorldConvention::Amass: return en::World::Amass;
+    case WorldConvention::OpenXR: return en::World::OpenXR;
+    case WorldConvention::Unity: return en::World::Unity;
   }
   fail("tracker options", "unknown world convention");
-}
-
-// The model's skeleton: an explicit npz, else the one the model file's meta carries.
-geo::Skeleton model_skeleton(const io::ModelFile& file, const std::string& model_path,
-                             const std::string& skeleton_path) {
-  if (!skeleton_path.empty()) return eval::read_skeleton(skeleton_path);
-  auto skeleton = eval::skeleton_from_model_meta(file.meta_json, model_path);
-  if (!skeleton)
-    fail(model_path, "the model file carries no skeleton (meta.skeleton_offsets); pass a "
-                     "skeleton npz (prepared sequence or body model) in the tracker options");
-  return *skeleton;
 }
 
 void check_pose(const TrackedPose& pose, const char* device) {
@@ -64,93 +52,103 @@ void check_pose(const TrackedPose& pose, const char* device) {
   if (n2 < 1e-12) fail(std::string("push: ") + device + " rotation", "zero quaternion");
 }
 
-std::array<float, 4> xyzw(const at::Tensor& wxyz) {
-  auto q = wxyz.to(at::kDouble).contiguous();
-  const double* d = q.data_ptr<double>();
-  return {float(d[1]), float(d[2]), float(d[3]), float(d[0])};
+std::array<float, 4> xyzw(const en::Quat& q) {
+  return {float(q[1]), float(q[2]), float(q[3]), float(q[0])};
+}
+
+std::array<float, 3> floats(const en::Vec3& v) { return {float(v[0]), float(v[1]), float(v[2])}; }
+
+// The model file's configuration (with `diffusion_steps` DDIM steps when > 0) and weights.
+en::Model load_model(const std::string& path, const TrackerOptions& options, std::string& meta_json) {
+  en::ModelWeights file = en::read_model_weights(path);
+  model::ModelConfig config = file.config();
+  if (options.diffusion_steps > 0) {
+    config.diffusion.inference_steps = options.diffusion_steps;
+    config.validate(path + " with diffusion_steps=" + std::to_string(options.diffusion_steps));
+  }
+  meta_json = std::move(file.meta_json);
+  return en::Model(config, file.weights, en::resolve_backend(options.backend, "tracker options: backend"));
 }
 
 }  // namespace
 
 struct Tracker::Impl {
-  model::SageModel model{nullptr};
-  std::unique_ptr<model::SageStream> stream;
-  geo::Skeleton skeleton;  // AMASS frame
-  geo::IkBody ik_body;     // the same body for the tracked-point lock
-  io::TrackerFrame frame = io::TrackerFrame::Amass;
+  std::optional<en::Model> model;
+  std::optional<en::Stream> stream;
+  en::IkBody body;  // AMASS frame
+  en::WorldChange change;
   TrackerOptions options;
   double frame_time = 1.0 / 60.0;
   mutable std::mutex mutex;
 
-  // The last pushed poses (AMASS frame, wxyz quaternions (3,4) and positions (3,3), float64).
+  // The last pushed poses (AMASS frame): quaternions (w, x, y, z) and positions.
   bool has_last = false;
   double last_time = 0;
-  at::Tensor last_quats, last_positions;
+  std::array<en::Quat, 3> last_quats{};
+  std::array<en::Vec3, 3> last_positions{};
   // 60 fps grid: tick n lies at grid_origin + n * frame_time. The loop works in time relative
   // to the origin, so that timestamps of any magnitude (nanoseconds since the epoch taken as
   // seconds, say) still advance tick by tick.
   double grid_origin = 0;
   int64_t next_tick = 0;
   // The previous model frame's observed joints, for the rotation and position changes.
-  at::Tensor previous_rotations, previous_positions;
+  bool has_previous = false;
+  en::Mat3 previous_rotations[3];
+  en::Vec3 previous_positions[3];
+  // Per-frame buffers.
+  std::vector<float> features, motion;
+  std::array<en::Mat3, 22> local;
+  en::Posed posed;
   bool has_body = false;
-  BodyPose body;
+  BodyPose body_pose;
 
   void restart(double time) {
     stream->reset();
-    previous_rotations = at::Tensor();
-    previous_positions = at::Tensor();
+    has_previous = false;
     grid_origin = time;
     next_tick = 0;
   }
 
-  // The tracked-point lock of one frame's local rotations (1,22,3,3) float64 towards the
-  // observed rotations (3,3,3) and positions (3,3), in place.
-  void lock(at::Tensor& local_rotations, const at::Tensor& rotations,
-            const at::Tensor& positions) const {
-    auto R = rotations.to(torch::kDouble).contiguous();
-    auto P = positions.to(torch::kDouble).contiguous();
-    geo::lock_frame(ik_body, geo::tracked_frame(R.data_ptr<double>(), P.data_ptr<double>()), reinterpret_cast<geo::Mat3*>(local_rotations.data_ptr<double>()));
-  }
-
-  // Runs one model frame on observed joints (3,4) quaternions and (3,3) positions, AMASS frame.
-  void step(double time, const at::Tensor& quats, const at::Tensor& positions) {
-    at::Tensor rotations = geo::quaternion_to_matrix(quats);
-    at::Tensor features =
-        previous_rotations.defined()
-            ? data::sparse_features(rotations.unsqueeze(0), positions.unsqueeze(0),
-                                    previous_rotations, previous_positions)
-            : data::sparse_features(rotations.unsqueeze(0), positions.unsqueeze(0));
-    previous_rotations = rotations;
-    previous_positions = positions;
-    at::Tensor motion = stream->push(features.squeeze(0).to(torch::kFloat)).to(torch::kCPU);
+  // Runs one model frame on the observed joints (AMASS frame).
+  void step(double time, const std::array<en::Quat, 3>& quats, const std::array<en::Vec3, 3>& positions) {
+    en::Mat3 rotations[3];
+    for (int i = 0; i < 3; ++i) rotations[i] = en::quaternion_to_matrix(quats[size_t(i)]);
+    en::sparse_frame(rotations, positions.data(), has_previous ? previous_rotations : nullptr,
+                     has_previous ? previous_positions : nullptr, features.data());
+    std::copy(rotations, rotations + 3, previous_rotations);
+    std::copy(positions.begin(), positions.end(), previous_positions);
+    has_previous = true;
+    stream->push(features.data(), motion.data());
     // A body the model could not compute is never kept, nor is the history that led to it.
-    if (!at::isfinite(motion).all().item<bool>()) {
+    if (!std::all_of(motion.begin(), motion.end(), [](float v) { return std::isfinite(v); })) {
       restart(time);
       fail("push", "the model produced non-finite values for this pose; its motion history was "
                    "restarted and the previous body kept");
     }
-
-    at::Tensor local_rotations =
-        geo::sixd_to_matrix(motion.to(torch::kDouble).view({1, 22, 6})).contiguous();
-    if (options.ik) lock(local_rotations, rotations, positions);
-    eval::PlacedMotion placed = eval::place_rotations(
-        local_rotations, positions.select(0, 0).unsqueeze(0), skeleton);
-    at::Tensor local = io::local_rotation_from_amass(placed.local_rotations.squeeze(0), frame);
-    at::Tensor world = io::position_from_amass(placed.positions.squeeze(0), frame).contiguous();
-    at::Tensor root_global = io::rotation_from_amass(placed.local_rotations.select(1, 0).squeeze(0), frame);
-    at::Tensor local_q = geo::matrix_to_quaternion(local);
-    at::Tensor root_q = geo::matrix_to_quaternion(root_global);
-
-    body.timestamp = time;
-    body.frame_index += 1;
-    const double* p = world.data_ptr<double>();
     for (int j = 0; j < 22; ++j) {
-      body.local_rotations[j] = xyzw(local_q[j]);
-      for (int k = 0; k < 3; ++k) body.joint_positions[j][k] = float(p[j * 3 + k]);
+      double d6[6];
+      std::copy(motion.begin() + j * 6, motion.begin() + j * 6 + 6, d6);
+      local[size_t(j)] = en::sixd_to_matrix(d6);
     }
-    body.root_position = body.joint_positions[0];
-    body.root_rotation = xyzw(root_q);
+    if (options.ik) {
+      const en::TrackedFrame targets{{rotations[0], positions[0]},
+                                     {rotations[1], positions[1]},
+                                     {rotations[2], positions[2]}};
+      en::lock_frame(body, targets, local.data());
+    }
+    en::place_by_head(body, local.data(), positions[0], posed);
+
+    // Out of the AMASS frame: positions W^T p, global rotations W^T R B^T, local B L B^T.
+    body_pose.timestamp = time;
+    body_pose.frame_index += 1;
+    for (int j = 0; j < 22; ++j) {
+      const en::Mat3 l = en::mul(en::mul(change.joint, local[size_t(j)]), en::transpose(change.joint));
+      body_pose.local_rotations[size_t(j)] = xyzw(en::matrix_to_quaternion(l));
+      body_pose.joint_positions[size_t(j)] = floats(en::rotate(en::transpose(change.world), posed.position[size_t(j)]));
+    }
+    body_pose.root_position = body_pose.joint_positions[0];
+    const en::Mat3 root = en::mul(en::transpose_mul(change.world, posed.global[0]), en::transpose(change.joint));
+    body_pose.root_rotation = xyzw(en::matrix_to_quaternion(root));
     has_body = true;
   }
 };
@@ -159,8 +157,10 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
     : impl_(std::make_unique<Impl>()) {
   auto& s = *impl_;
   s.options = options;
-  s.frame = to_tracker_frame(options.frame);
-  if (options.threads > 0) configure_threads(options.threads);
+  s.change = en::world_change(world_of(options.frame));
+  if (options.device != "cpu")
+    fail("tracker options", "device '" + options.device + "': the tracker runs on the CPU (the engine)");
+  if (options.threads < 0) fail("tracker options", "threads must be >= 0, got " + std::to_string(options.threads));
   if (options.diffusion_steps < 0) fail("tracker options", "diffusion_steps must be >= 0");
   if (!(options.init_noise_sigma >= 0 && options.init_noise_sigma <= 10))
     fail("tracker options", "init_noise_sigma must be in [0, 10] (the paper samples with 0.01), got " +
@@ -169,24 +169,26 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
     fail("tracker options", "max_gap_seconds must be in (0, " + std::to_string(int(kMaxGapSeconds)) +
                                 "] (a gap is interpolated tick by tick), got " +
                                 std::to_string(options.max_gap_seconds));
-  c10::Device device = parse_device(options.device);
-  io::ModelFile file = io::load_model_file(model_path);
-  if (options.diffusion_steps > 0) {
-    model::ModelConfig config = model::parse_model_config(file.config_json, model_path);
-    config.diffusion.inference_steps = options.diffusion_steps;
-    config.validate(model_path + " with diffusion_steps=" + std::to_string(options.diffusion_steps));
-    file.config_json = model::model_config_document(config);
+  std::string meta_json;
+  s.model.emplace(load_model(model_path, options, meta_json));
+  if (!options.skeleton_path.empty()) {
+    s.body = en::read_body(options.skeleton_path);
+  } else if (auto body = en::body_from_model_meta(meta_json, model_path)) {
+    s.body = *body;
+  } else {
+    fail(model_path, "the model file carries no skeleton (meta.skeleton_offsets); pass a "
+                     "skeleton npz (prepared sequence or body model) in the tracker options");
   }
-  s.model = model::sage_model_from_file(file, device, model_path);
-  s.skeleton = model_skeleton(file, model_path, options.skeleton_path);
-  s.skeleton.offsets = s.skeleton.offsets.to(torch::kDouble);
-  if (options.ik) s.ik_body = geo::ik_body(s.skeleton, model_path.c_str());
-  model::InferenceOptions inference;
-  inference.init_noise_sigma = options.init_noise_sigma;
-  inference.refine = options.refiner;
-  inference.backend = options.backend;
-  if (options.init_noise_sigma > 0) inference.generator = model::make_generator(options.seed);
-  s.stream = std::make_unique<model::SageStream>(s.model, inference);
+  const auto& config = s.model->config();
+  en::Stream::Options stream;
+  stream.init_noise_sigma = options.init_noise_sigma;
+  stream.seed = options.seed;
+  stream.refine = options.refiner.value_or(config.refiner.on_by_default);
+  stream.threads = options.threads > 0 ? options.threads
+                                       : int(std::max(1u, std::thread::hardware_concurrency()));
+  s.stream.emplace(*s.model, stream);
+  s.features.resize(size_t(config.sparse_dim()));
+  s.motion.resize(size_t(config.motion_dim()));
 }
 
 Tracker::~Tracker() = default;
@@ -201,26 +203,23 @@ PushResult Tracker::push(double timestamp, const TrackedPose& head, const Tracke
 
   auto& s = *impl_;
   std::lock_guard<std::mutex> lock(s.mutex);
-  c10::InferenceMode guard;
   if (s.has_last && timestamp <= s.last_time) return PushResult::IgnoredStale;
 
   // Devices that lost tracking hold their last pose; before any pose is known there is none.
-  at::Tensor quats = torch::empty({3, 4}, torch::kDouble);
-  at::Tensor positions = torch::empty({3, 3}, torch::kDouble);
+  std::array<en::Quat, 3> quats;
+  std::array<en::Vec3, 3> positions;
   for (int i = 0; i < 3; ++i) {
     if (!poses[i]->valid) {
       if (!s.has_last) fail("push", std::string(names[i]) + " has no valid pose yet");
-      quats[i] = s.last_quats[i];
-      positions[i] = s.last_positions[i];
+      quats[size_t(i)] = s.last_quats[size_t(i)];
+      positions[size_t(i)] = s.last_positions[size_t(i)];
       continue;
     }
     const auto& r = poses[i]->rotation;
     const auto& p = poses[i]->position;
-    at::Tensor R = geo::quaternion_to_matrix(
-        torch::tensor({double(r[3]), double(r[0]), double(r[1]), double(r[2])}, torch::kDouble));
-    quats[i] = geo::matrix_to_quaternion(io::rotation_to_amass(R, s.frame));
-    positions[i] = io::position_to_amass(
-        torch::tensor({double(p[0]), double(p[1]), double(p[2])}, torch::kDouble), s.frame);
+    const en::Mat3 R = en::quaternion_to_matrix({double(r[3]), double(r[0]), double(r[1]), double(r[2])});
+    quats[size_t(i)] = en::matrix_to_quaternion(en::mul(en::mul(s.change.world, R), s.change.joint));
+    positions[size_t(i)] = en::rotate(s.change.world, {double(p[0]), double(p[1]), double(p[2])});
   }
 
   PushResult result = PushResult::Buffered;
@@ -243,9 +242,12 @@ PushResult Tracker::push(double timestamp, const TrackedPose& head, const Tracke
       s.step(s.grid_origin + t, quats, positions);
     } else {
       const double u = (t - last) / (now - last);
-      at::Tensor uu = torch::full({3}, u, torch::kDouble);  // one fraction per device
-      at::Tensor q = geo::quaternion_slerp(s.last_quats, quats, uu);
-      at::Tensor pos = s.last_positions + (positions - s.last_positions) * u;
+      std::array<en::Quat, 3> q;
+      std::array<en::Vec3, 3> pos;
+      for (size_t i = 0; i < 3; ++i) {
+        q[i] = en::slerp(s.last_quats[i], quats[i], u);
+        pos[i] = en::add(s.last_positions[i], en::scale(en::sub(positions[i], s.last_positions[i]), u));
+      }
       s.step(s.grid_origin + t, q, pos);
     }
     if (result == PushResult::Buffered) result = PushResult::Accepted;
@@ -260,7 +262,7 @@ PushResult Tracker::push(double timestamp, const TrackedPose& head, const Tracke
 bool Tracker::latest(BodyPose& body) const {
   std::lock_guard<std::mutex> lock(impl_->mutex);
   if (!impl_->has_body) return false;
-  body = impl_->body;
+  body = impl_->body_pose;
   return true;
 }
 
@@ -270,25 +272,24 @@ void Tracker::reset() {
   s.stream->reset();
   s.has_last = false;
   s.has_body = false;
-  s.previous_rotations = at::Tensor();
-  s.previous_positions = at::Tensor();
-  s.body = BodyPose();
+  s.has_previous = false;
+  s.body_pose = BodyPose();
 }
 
-std::vector<int> Tracker::skeleton_parents() const { return impl_->skeleton.parents; }
+std::vector<int> Tracker::skeleton_parents() const {
+  return std::vector<int>(impl_->body.parents.begin(), impl_->body.parents.end());
+}
 
 std::vector<std::array<float, 3>> Tracker::skeleton_offsets() const {
-  // Joint offsets live in their parent's frame; the root's is a rest position in the world.
-  at::Tensor offsets = io::joint_offset_from_amass(impl_->skeleton.offsets, impl_->frame);
-  offsets[0] = io::position_from_amass(impl_->skeleton.offsets[0], impl_->frame);
-  offsets = offsets.contiguous();
+  // Joint offsets live in their parent's frame (B o); the root's is a rest position in the
+  // world (W^T o).
+  const auto& s = *impl_;
   std::vector<std::array<float, 3>> out(22);
-  const double* d = offsets.data_ptr<double>();
-  for (int j = 0; j < 22; ++j)
-    for (int k = 0; k < 3; ++k) out[j][k] = float(d[j * 3 + k]);
+  out[0] = floats(en::rotate(en::transpose(s.change.world), s.body.offsets[0]));
+  for (size_t j = 1; j < 22; ++j) out[j] = floats(en::rotate(s.change.joint, s.body.offsets[j]));
   return out;
 }
 
-const std::array<const char*, 22>& Tracker::joint_names() { return geo::smpl::kJointNames; }
+const std::array<const char*, 22>& Tracker::joint_names() { return en::smpl::kJointNames; }
 
 }  // namespace sage

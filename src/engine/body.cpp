@@ -1,0 +1,107 @@
+#include "engine/body.h"
+
+#include <nlohmann/json.hpp>
+
+#include <cmath>
+#include <map>
+
+#include "format/npy_format.h"
+#include "format/zip.h"
+#include "sage/error.h"
+
+namespace sage::engine {
+namespace {
+
+IkBody body_from_offsets(const std::vector<double>& offsets, const std::string& where) {
+  IkBody body;
+  for (int j = 0; j < smpl::kNumJoints; ++j)
+    for (int k = 0; k < 3; ++k) {
+      const double v = offsets[size_t(j * 3 + k)];
+      if (!std::isfinite(v)) fail(where, "joint " + std::to_string(j) + " offset is not finite");
+      body.offsets[size_t(j)][size_t(k)] = v;
+    }
+  return body;
+}
+
+std::string shape_of(const format::NpyArray& a) {
+  return format::npy_dtype_name(a) + " of shape " + format::npy_shape_text(a.shape);
+}
+
+}  // namespace
+
+std::optional<IkBody> body_from_model_meta(const std::string& meta_json, const std::string& where) {
+  auto meta = nlohmann::json::parse(meta_json, nullptr, false);
+  if (meta.is_discarded() || !meta.is_object() || !meta.contains("skeleton_offsets"))
+    return std::nullopt;
+  const std::string field = where + "[meta.skeleton_offsets]";
+  std::vector<double> flat;
+  for (const auto& row : meta["skeleton_offsets"])
+    for (const auto& v : row) {
+      if (!v.is_number()) fail(field, "expected numbers");
+      flat.push_back(v.get<double>());
+    }
+  if (flat.size() != size_t(smpl::kNumJoints) * 3) fail(field, "expected 22x3 numbers");
+  return body_from_offsets(flat, field);
+}
+
+IkBody read_body(const std::string& path) {
+  format::ZipReader zip(path);
+  std::map<std::string, format::NpyArray> arrays;
+  auto array = [&](const std::string& key) -> const format::NpyArray* {
+    auto it = arrays.find(key);
+    if (it != arrays.end()) return &it->second;
+    if (!zip.contains(key + ".npy")) return nullptr;
+    return &(arrays[key] = format::parse_npy_array(zip.read(key + ".npy"), path + "[" + key + "]"));
+  };
+  auto numbers = [&](const std::string& key, const std::vector<int64_t>& shape) {
+    const format::NpyArray* a = array(key);
+    const std::string where = path + "[" + key + "]";
+    bool ok = a && !a->is_string() && a->shape.size() == shape.size();
+    for (size_t i = 0; ok && i < shape.size(); ++i) ok = shape[i] < 0 || a->shape[i] == shape[i];
+    if (!ok)
+      fail(where, "expected a numeric array of shape " + format::npy_shape_text(shape) + ", got " +
+                      (a ? shape_of(*a) : std::string("nothing")));
+    return std::make_pair(format::npy_float64(*a, where), a->shape);
+  };
+  const int J = smpl::kNumJoints;
+  if (array("skeleton_offsets")) {
+    const auto parents = numbers("skeleton_parents", {J}).first;
+    for (int j = 0; j < J; ++j)
+      if (parents[size_t(j)] != smpl::kParents[size_t(j)])
+        fail(path + "[skeleton_parents]", "joint " + std::to_string(j) + " has parent " +
+                                              std::to_string(int64_t(parents[size_t(j)])) +
+                                              ", SMPL's body has " + std::to_string(smpl::kParents[size_t(j)]));
+    return body_from_offsets(numbers("skeleton_offsets", {J, 3}).first, path + "[skeleton_offsets]");
+  }
+  if (!array("J_regressor") || !array("v_template"))
+    fail(path, "expected skeleton_parents and skeleton_offsets (a prepared sequence or an "
+               "exported motion) or an SMPL body model (J_regressor, v_template)");
+  const auto [vertices, vertex_shape] = numbers("v_template", {-1, 3});
+  const int64_t V = vertex_shape[0];
+  const auto [regressor, regressor_shape] = numbers("J_regressor", {-1, V});
+  if (regressor_shape[0] < J)
+    fail(path + "[J_regressor]", "has " + std::to_string(regressor_shape[0]) + " joints, expected at least 22");
+  if (array("kintree_table")) {  // row 0: the parents (any value for the root)
+    const auto [tree, tree_shape] = numbers("kintree_table", {2, -1});
+    if (tree_shape[1] < J) fail(path + "[kintree_table]", "has fewer than 22 joints");
+    for (int j = 1; j < J; ++j)
+      if (std::lround(tree[size_t(j)]) != smpl::kParents[size_t(j)])
+        fail(path + "[kintree_table]", "joint " + std::to_string(j) + " has parent " +
+                                           std::to_string(std::lround(tree[size_t(j)])) +
+                                           ", SMPL's body has " + std::to_string(smpl::kParents[size_t(j)]));
+  }
+  // Rest joints J_regressor v_template, then each joint's offset from its parent.
+  std::vector<double> joints(size_t(J * 3), 0.0), offsets(size_t(J * 3));
+  for (int j = 0; j < J; ++j)
+    for (int64_t v = 0; v < V; ++v)
+      for (int k = 0; k < 3; ++k)
+        joints[size_t(j * 3 + k)] += regressor[size_t(j * V + v)] * vertices[size_t(v * 3 + k)];
+  for (int j = 0; j < J; ++j)
+    for (int k = 0; k < 3; ++k) {
+      const int p = smpl::kParents[size_t(j)];
+      offsets[size_t(j * 3 + k)] = joints[size_t(j * 3 + k)] - (p < 0 ? 0.0 : joints[size_t(p * 3 + k)]);
+    }
+  return body_from_offsets(offsets, path + "[J_regressor]");
+}
+
+}  // namespace sage::engine

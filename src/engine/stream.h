@@ -1,0 +1,46 @@
+#pragma once
+// The online pipeline of one stream (SAGE.md section 7) on the engine, frame by frame: the
+// sparse features of the tracked poses, the window of the last N frames (the first ones padded
+// with copies of frame 0), both diffusion chains from fresh initial latents, the decoder's last
+// frame and the refiner with its state carried. Equal to whole-sequence inference over the same
+// frames (up to the noise draws).
+#include <cstdint>
+#include <vector>
+
+#include "engine/geometry.h"
+#include "engine/model.h"
+#include "engine/random.h"
+
+namespace sage::engine {
+
+// One frame's sparse features in the networks' joint-major layout (3, 18): per observed joint
+// (head, left wrist, right wrist) [R as 6D, R_prev^T R as 6D, p, p - p_prev]. Without a previous
+// frame the change is the identity and the position change zero (float64 throughout, float32
+// out, as data/features.h).
+void sparse_frame(const Mat3 rotations[3], const Vec3 positions[3], const Mat3* previous_rotations,
+                  const Vec3* previous_positions, float* features);
+
+class Stream {
+ public:
+  struct Options {
+    double init_noise_sigma = 0;  // 0: deterministic (zero initial latents)
+    uint64_t seed = 0;            // of the initial latents and DDIM step noise
+    bool refine = true;
+    int threads = 1;
+  };
+  Stream(const Model& model, const Options& options);
+
+  // frame (S, 18) joint-major -> motion (132): the refined (or decoder) 6D rotations.
+  void push(const float* frame, float* motion);
+  void reset();  // a new motion: empty window, zero refiner state
+  int64_t frames() const { return frames_; }
+
+ private:
+  const Model& model_;
+  Options options_;
+  NormalSource noise_;
+  int64_t frames_ = 0;
+  std::vector<float> window_, upper_, lower_, decoded_, hidden_;
+};
+
+}  // namespace sage::engine
