@@ -3,6 +3,7 @@ project(sage VERSION 0.1.0 LANGUAGES C CXX)
 
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
+include(GNUInstallDirs)
 # -fPIC everywhere (not CMake's PIC property, which adds -fPIE to executables and so
 # invalidates the shared precompiled header): the C API shared library links the static ones.
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
@@ -96,11 +97,30 @@ set_target_properties(sage_shared PROPERTIES OUTPUT_NAME sage VERSION ${PROJECT_
   SOVERSION ${PROJECT_VERSION_MAJOR}.${PROJECT_VERSION_MINOR})
 target_link_libraries(sage_shared PRIVATE sage_runtime OpenMP::OpenMP_CXX)
 target_link_options(sage_shared PRIVATE -Wl,--version-script=${PROJECT_SOURCE_DIR}/cmake/libsage.map
-  -Wl,--exclude-libs,ALL -Wl,--as-needed -Wl,--gc-sections)
+  -Wl,--as-needed -Wl,--gc-sections)
 set_target_properties(sage_shared PROPERTIES LINK_DEPENDS ${PROJECT_SOURCE_DIR}/cmake/libsage.map)
+target_include_directories(sage_shared INTERFACE $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+set_target_properties(sage_shared PROPERTIES EXPORT_NAME sage)
 add_executable(sage_replay ${PROJECT_SOURCE_DIR}/examples/replay.c)
 target_include_directories(sage_replay PRIVATE ${PROJECT_SOURCE_DIR}/include)
 target_link_libraries(sage_replay PRIVATE sage_shared m)
+
+# `cmake --install`: libsage.so with include/sage/, sage.pc and sageConfig.cmake (sage::sage),
+# the `sage` command and its presets (find_preset looks in <prefix>/share/sage/configs).
+include(CMakePackageConfigHelpers)
+install(TARGETS sage_shared EXPORT sageTargets LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
+install(DIRECTORY include/sage DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(EXPORT sageTargets NAMESPACE sage:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/sage)
+configure_package_config_file(cmake/sageConfig.cmake.in ${PROJECT_BINARY_DIR}/sageConfig.cmake
+  INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/sage)
+write_basic_package_version_file(${PROJECT_BINARY_DIR}/sageConfigVersion.cmake
+  COMPATIBILITY SameMinorVersion)
+install(FILES ${PROJECT_BINARY_DIR}/sageConfig.cmake ${PROJECT_BINARY_DIR}/sageConfigVersion.cmake
+  DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/sage)
+configure_file(cmake/sage.pc.in ${PROJECT_BINARY_DIR}/sage.pc @ONLY)
+install(FILES ${PROJECT_BINARY_DIR}/sage.pc DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
+install(TARGETS sage RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+install(DIRECTORY configs/ DESTINATION ${CMAKE_INSTALL_DATADIR}/sage/configs FILES_MATCHING PATTERN "*.json")
 
 # The C# (Unity) binding's Mono check; before tests/, which reads SAGE_CSHARP_REPLAY.
 add_subdirectory(bindings/unity)

@@ -57,3 +57,10 @@ endif()
 add_test(NAME web.gltf COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/web/gltf_test.sh $<TARGET_FILE:sage>
          ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/web)
 set_tests_properties(web.gltf PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 ENVIRONMENT OMP_NUM_THREADS=2)
+
+# The installed package (cmake --install): libsage.so, include/sage/, sage.pc and sageConfig.cmake
+# used by out-of-tree clients of examples/replay.c.
+add_test(NAME install.package
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/install/install_check.sh ${PROJECT_BINARY_DIR}
+                 ${PROJECT_SOURCE_DIR}/models/sage-small.sage ${PROJECT_SOURCE_DIR}/examples/walk-elderly.csv)
+set_tests_properties(install.package PROPERTIES TIMEOUT 600)
