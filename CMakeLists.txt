@@ -13,10 +13,15 @@ endif()
 option(SAGE_BUILD_TESTS "Build the test suite" ON)
 option(SAGE_BUILD_BENCH "Build the benchmarks" ON)
 option(SAGE_BUILD_PYTHON "Build the Python module (needs pybind11)" ON)
+# OFF: only what needs no LibTorch (the engine, the tracker, libsage.so, the replay example and
+# the portable tests), as for arm64 (cmake/aarch64-linux-gnu.cmake).
+option(SAGE_LIBTORCH "Build training, evaluation, the CLI and the tests that need LibTorch" ON)
 
 # LibTorch: Debian's libtorch-dev by default; on a CUDA machine pass
 # -DCMAKE_PREFIX_PATH=$(python3 -c 'import torch; print(torch.utils.cmake_prefix_path)').
-find_package(Torch REQUIRED)
+if(SAGE_LIBTORCH)
+  find_package(Torch REQUIRED)
+endif()
 find_package(ZLIB REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
 find_package(CLI11 QUIET CONFIG)
@@ -31,12 +36,13 @@ target_include_directories(sage_base INTERFACE
 target_link_libraries(sage_base INTERFACE ZLIB::ZLIB nlohmann_json::nlohmann_json Threads::Threads)
 target_compile_definitions(sage_base INTERFACE SAGE_VERSION="${PROJECT_VERSION}")
 target_compile_options(sage_base INTERFACE -fPIC -Wall -Wextra -Wno-unused-parameter)
-add_library(sage_common INTERFACE)
-target_link_libraries(sage_common INTERFACE sage_base ${TORCH_LIBRARIES})
-
-add_library(sage_pch OBJECT cmake/pch_anchor.cpp)
-target_link_libraries(sage_pch PUBLIC sage_common)
-target_precompile_headers(sage_pch PUBLIC <torch/torch.h> <string> <vector> <map> <memory>)
+if(SAGE_LIBTORCH)
+  add_library(sage_common INTERFACE)
+  target_link_libraries(sage_common INTERFACE sage_base ${TORCH_LIBRARIES})
+  add_library(sage_pch OBJECT cmake/pch_anchor.cpp)
+  target_link_libraries(sage_pch PUBLIC sage_common)
+  target_precompile_headers(sage_pch PUBLIC <torch/torch.h> <string> <vector> <map> <memory>)
+endif()
 
 # One static library per concern; a file in src/<concern>/ joins its library automatically.
 # NO_TORCH: the library must build without LibTorch (the engine and what it reads files with).
@@ -64,28 +70,8 @@ sage_concern_library(engine   NO_TORCH DEPS sage_format)
 # whatever links it); elsewhere it would not match the precompiled torch header.
 target_link_libraries(sage_engine PRIVATE OpenMP::OpenMP_CXX)
 target_compile_options(sage_engine PRIVATE -O3)
-sage_concern_library(geometry DEPS sage_engine)
-sage_concern_library(io       DEPS sage_geometry sage_format)
-sage_concern_library(model    DEPS sage_io sage_engine)
-sage_concern_library(data     DEPS sage_io)
-sage_concern_library(eval     DEPS sage_data sage_model)
-sage_concern_library(train    DEPS sage_eval sage_render)
 # The streaming tracker (include/sage/tracker.h) on the engine alone.
 sage_concern_library(runtime  NO_TORCH DEPS sage_engine)
-sage_concern_library(render   DEPS sage_data)
-# The viewer's page template and three.js travel inside the binary (no network at build or run).
-include(cmake/embed_assets.cmake)
-sage_embed_asset(sage_render three_js ${PROJECT_SOURCE_DIR}/third_party/three/three.min.js)
-sage_embed_asset(sage_render viewer_html ${PROJECT_SOURCE_DIR}/web/viewer.html)
-
-# The `sage` command: every tools/sage/*.cpp registers its own subcommand.
-file(GLOB sage_cli_srcs CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/tools/sage/*.cpp)
-add_executable(sage ${sage_cli_srcs})
-target_link_libraries(sage PRIVATE sage_train sage_runtime sage_render)
-target_precompile_headers(sage REUSE_FROM sage_pch)
-if(TARGET CLI11::CLI11)
-  target_link_libraries(sage PRIVATE CLI11::CLI11)
-endif()
 
 # libsage.so: the C API (include/sage/sage.h) for engines, on the tracker and the engine only
 # (no LibTorch): it exports the sage_* functions and nothing else (cmake/libsage.map).
@@ -105,6 +91,29 @@ add_executable(sage_replay ${PROJECT_SOURCE_DIR}/examples/replay.c)
 target_include_directories(sage_replay PRIVATE ${PROJECT_SOURCE_DIR}/include)
 target_link_libraries(sage_replay PRIVATE sage_shared m)
 
+if(SAGE_LIBTORCH)
+  sage_concern_library(geometry DEPS sage_engine)
+  sage_concern_library(io       DEPS sage_geometry sage_format)
+  sage_concern_library(model    DEPS sage_io sage_engine)
+  sage_concern_library(data     DEPS sage_io)
+  sage_concern_library(eval     DEPS sage_data sage_model)
+  sage_concern_library(train    DEPS sage_eval sage_render)
+  sage_concern_library(render   DEPS sage_data)
+  # The viewer's page template and three.js travel inside the binary (no network at build or run).
+  include(cmake/embed_assets.cmake)
+  sage_embed_asset(sage_render three_js ${PROJECT_SOURCE_DIR}/third_party/three/three.min.js)
+  sage_embed_asset(sage_render viewer_html ${PROJECT_SOURCE_DIR}/web/viewer.html)
+
+  # The `sage` command: every tools/sage/*.cpp registers its own subcommand.
+  file(GLOB sage_cli_srcs CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/tools/sage/*.cpp)
+  add_executable(sage ${sage_cli_srcs})
+  target_link_libraries(sage PRIVATE sage_train sage_runtime sage_render)
+  target_precompile_headers(sage REUSE_FROM sage_pch)
+  if(TARGET CLI11::CLI11)
+    target_link_libraries(sage PRIVATE CLI11::CLI11)
+  endif()
+endif()
+
 # `cmake --install`: libsage.so with include/sage/, sage.pc and sageConfig.cmake (sage::sage),
 # the `sage` command and its presets (find_preset looks in <prefix>/share/sage/configs).
 include(CMakePackageConfigHelpers)
@@ -119,8 +128,19 @@ install(FILES ${PROJECT_BINARY_DIR}/sageConfig.cmake ${PROJECT_BINARY_DIR}/sageC
   DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/sage)
 configure_file(cmake/sage.pc.in ${PROJECT_BINARY_DIR}/sage.pc @ONLY)
 install(FILES ${PROJECT_BINARY_DIR}/sage.pc DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
-install(TARGETS sage RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
-install(DIRECTORY configs/ DESTINATION ${CMAKE_INSTALL_DATADIR}/sage/configs FILES_MATCHING PATTERN "*.json")
+if(SAGE_LIBTORCH)
+  install(TARGETS sage RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+  install(DIRECTORY configs/ DESTINATION ${CMAKE_INSTALL_DATADIR}/sage/configs FILES_MATCHING PATTERN "*.json")
+endif()
+
+# The engine's tests that need no LibTorch, on every platform the engine builds for.
+if(SAGE_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests/portable)
+endif()
+if(NOT SAGE_LIBTORCH)
+  return()
+endif()
 
 # The C# (Unity) binding's Mono check; before tests/, which reads SAGE_CSHARP_REPLAY.
 add_subdirectory(bindings/unity)

@@ -22,10 +22,10 @@ find_package(Threads REQUIRED)
 set(SAGE_ROOT ${CMAKE_CURRENT_SOURCE_DIR}/..)
 set(SANITIZERS -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
 
-# The parsing concerns only: core, geometry, io and the model configuration.
-file(GLOB parser_srcs CONFIGURE_DEPENDS ${SAGE_ROOT}/src/core/*.cpp ${SAGE_ROOT}/src/geometry/*.cpp
+# The parsing concerns only: core, format, io, geometry and the engine they stand on.
+file(GLOB parser_srcs CONFIGURE_DEPENDS ${SAGE_ROOT}/src/core/*.cpp ${SAGE_ROOT}/src/engine/*.cpp ${SAGE_ROOT}/src/geometry/*.cpp
      ${SAGE_ROOT}/src/io/*.cpp ${SAGE_ROOT}/src/format/*.cpp)
-add_library(sage_parsers STATIC ${parser_srcs} ${SAGE_ROOT}/src/engine/config.cpp)
+add_library(sage_parsers STATIC ${parser_srcs})
 target_include_directories(sage_parsers PUBLIC ${SAGE_ROOT}/include ${SAGE_ROOT}/src)
 target_link_libraries(sage_parsers PUBLIC ${TORCH_LIBRARIES} ZLIB::ZLIB
                       nlohmann_json::nlohmann_json Threads::Threads)
@@ -39,7 +39,8 @@ foreach(parser bvh npy zip recording checkpoint model_config)
   target_link_options(fuzz_${parser} PRIVATE -fsanitize=fuzzer)
 endforeach()
 
-file(GLOB test_srcs CONFIGURE_DEPENDS ${SAGE_ROOT}/tests/io/*.cpp ${SAGE_ROOT}/tests/geometry/*.cpp)
+file(GLOB test_srcs CONFIGURE_DEPENDS ${SAGE_ROOT}/tests/io/*.cpp ${SAGE_ROOT}/tests/format/*.cpp
+     ${SAGE_ROOT}/tests/geometry/*.cpp)
 add_executable(sanitized_tests ${test_srcs} ${SAGE_ROOT}/tests/eval/test_recording.cpp
                ${SAGE_ROOT}/tests/support/test_main.cpp)
 target_link_libraries(sanitized_tests PRIVATE sage_parsers GTest::gtest)

@@ -14,16 +14,21 @@ PACKAGES=(
   clang libclang-rt-14-dev  # scripts/hardening.sh: ASan, UBSan and libFuzzer
   pybind11-dev python3-dev python3-pytest  # the Python module and its tests
   mono-mcs mono-runtime  # the C# (Unity) binding's test
-  g++-aarch64-linux-gnu qemu-user  # the engine's arm64 build, its tests run under qemu
+  g++-aarch64-linux-gnu qemu-user zlib1g-dev:arm64  # the engine's arm64 build, tested under qemu
 )
+
+# The arm64 build links Debian's arm64 zlib (multiarch).
+SUDO=""
+[ "$(id -u)" -ne 0 ] && SUDO="sudo"
+if ! dpkg --print-foreign-architectures | grep -qx arm64; then
+  $SUDO dpkg --add-architecture arm64
+fi
 
 missing=()
 for p in "${PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
 done
 
-SUDO=""
-[ "$(id -u)" -ne 0 ] && SUDO="sudo"
 if [ ${#missing[@]} -gt 0 ]; then
   echo "setup: installing ${missing[*]}"
   export DEBIAN_FRONTEND=noninteractive
