@@ -1,4 +1,5 @@
-# bench_inference: inference speed of the fast, plain and PyTorch eager paths (README "Performance").
+# bench_inference: inference speed of the engine's backends, the LibTorch modules and PyTorch eager
+# (README "Performance").
 add_executable(bench_inference ${CMAKE_CURRENT_SOURCE_DIR}/bench_inference.cpp)
 target_link_libraries(bench_inference PRIVATE sage_model)
 target_compile_definitions(bench_inference PRIVATE SAGE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
@@ -15,3 +16,8 @@ target_link_libraries(bench_training PRIVATE sage_train sage_render)
 target_include_directories(bench_training PRIVATE ${PROJECT_SOURCE_DIR}/tests)
 target_compile_definitions(bench_training PRIVATE SAGE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 target_precompile_headers(bench_training REUSE_FROM sage_pch)
+
+# bench_contention: the engine's stream latency per thread count, quiet and beside busy threads.
+add_executable(bench_contention ${CMAKE_CURRENT_SOURCE_DIR}/bench_contention.cpp)
+target_link_libraries(bench_contention PRIVATE sage_model Threads::Threads)
+target_precompile_headers(bench_contention REUSE_FROM sage_pch)

@@ -303,7 +303,7 @@ PYBIND11_MODULE(sage, m) {
              options.device = device;
              return new sage::Tracker(path, options);
            }),
-           py::arg("path"), py::kw_only(), py::arg("world") = "amass", py::arg("threads") = 0,
+           py::arg("path"), py::kw_only(), py::arg("world") = "amass", py::arg("threads") = 1,
            py::arg("ik") = true, py::arg("refiner") = py::none(), py::arg("diffusion_steps") = 0,
            py::arg("init_noise_sigma") = 0.0, py::arg("seed") = 0,
            py::arg("max_gap_seconds") = 0.5, py::arg("skeleton") = "",

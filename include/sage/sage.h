@@ -58,8 +58,8 @@ typedef struct sage_pose {
 } sage_pose;
 
 typedef struct sage_options {
-  const char* device;       /* "cpu" (default) or "cuda" */
-  int32_t threads;          /* 0 = all cores */
+  const char* device;       /* "cpu" (default; the engine runs on the CPU) */
+  int32_t threads;          /* 1 (default): all work on the calling thread; N: a team of N; 0: one per core */
   int32_t world;            /* sage_world */
   int32_t diffusion_steps;  /* 0 = the model's */
   int32_t use_refiner;      /* -1 (default): the model's choice; 1 on; 0 off */

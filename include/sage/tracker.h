@@ -27,8 +27,12 @@ struct TrackedPose {
 };
 
 struct TrackerOptions {
-  std::string device = "cpu";       // "cpu" or "cuda[:N]"
-  int threads = 0;                  // CPU threads; 0 = all cores
+  std::string device = "cpu";       // "cpu": the engine runs on the CPU (anything else fails)
+  // Threads of the engine. 1 (default): all work on the thread that calls push, so the caller
+  // decides where it runs (and pins it), and nothing spins between frames; beside a busy game
+  // this keeps its latency (README "Performance"). N > 1: a team of N for dedicated cores;
+  // 0: one per core.
+  int threads = 1;
   WorldConvention frame = WorldConvention::Amass;
   int diffusion_steps = 0;          // DDIM steps; 0 = the model's (5)
   std::optional<bool> refiner;      // unset: the model's default (model.refiner.on_by_default)

@@ -63,6 +63,7 @@ void sage_options_default(sage_options* options) {
   if (!options) return;
   std::memset(options, 0, sizeof *options);
   options->device = "cpu";
+  options->threads = 1;
   options->world = SAGE_WORLD_AMASS;
   options->use_refiner = -1;
   options->use_ik = 1;

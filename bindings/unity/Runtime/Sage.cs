@@ -200,7 +200,7 @@ public sealed class SageException : Exception {
 /// <summary>Tracker options; a new instance holds the library's (sage_options_default).</summary>
 public sealed class TrackerSettings {
   public string Device { get; set; }                 // "cpu" or "cuda"
-  public int Threads { get; set; }                   // CPU threads; 0: all cores
+  public int Threads { get; set; }                   // 1: the calling thread; N: a team; 0: all cores
   public World World { get; set; }
   public int DiffusionSteps { get; set; }            // 0: the model's
   public bool? UseRefiner { get; set; }              // null: the model's choice

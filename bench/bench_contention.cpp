@@ -1,0 +1,163 @@
+// bench_contention: the engine's single-stream latency inside a busy game, for each thread
+// count, quiet and with one competing busy thread per core (the game's render, physics, audio),
+// measured side by side in one run on identical random weights (README "Performance"). Pushes
+// come on a 60 Hz clock (the tracker sleeping between frames, as in a game) and back to back.
+//
+//   bench_contention [--presets sage-small,sage] [--frames 300] [--backend auto]
+//                    [--threads 1,2]
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <sstream>
+#include <thread>
+#include <vector>
+
+#include "engine/backend.h"
+#include "engine/model.h"
+#include "engine/random.h"
+#include "engine/stream.h"
+#include "model/engine_bridge.h"
+#include "model/sage_model.h"
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+struct Settings {
+  int nice = 0;  // of the tracker's thread (the busy threads stay at 0)
+  std::vector<std::string> presets{"sage-small", "sage"};
+  std::vector<int> threads{1, 2};
+  int frames = 300;
+  std::string backend = "auto";
+};
+
+std::vector<std::string> split(const std::string& s) {
+  std::vector<std::string> out;
+  std::stringstream in(s);
+  for (std::string item; std::getline(in, item, ',');) out.push_back(item);
+  return out;
+}
+
+double percentile(std::vector<double> v, double q) {
+  std::sort(v.begin(), v.end());
+  return v[std::min(v.size() - 1, size_t(q * double(v.size() - 1) + 0.5))];
+}
+
+// Busy threads, one per core, spinning as a game's workers do while `running`.
+class Load {
+ public:
+  explicit Load(bool on) {
+    if (!on) return;
+    const unsigned cores = std::max(1u, std::thread::hardware_concurrency());
+    for (unsigned i = 0; i < cores; ++i)
+      workers_.emplace_back([this] {
+        volatile double x = 1.0;
+        while (running_.load(std::memory_order_relaxed)) x = x * 1.0000001 + 1e-9;
+      });
+  }
+  ~Load() {
+    running_ = false;
+    for (auto& w : workers_) w.join();
+  }
+
+ private:
+  std::atomic<bool> running_{true};
+  std::vector<std::thread> workers_;
+};
+
+// Per-frame milliseconds of one stream over `frames` frames after 30 of warm-up: pushed on a
+// 60 Hz clock as a game does (sleeping between frames), or back to back when not `paced`.
+std::vector<double> stream_frames(const sage::engine::Model& model, int threads, int frames, bool load,
+                                  bool paced) {
+  sage::engine::Stream::Options options;
+  options.threads = threads;
+  sage::engine::Stream stream(model, options);
+  const auto& c = model.config();
+  std::vector<float> input(size_t(c.sparse_dim())), motion(size_t(c.motion_dim()));
+  sage::engine::NormalSource noise(5);
+  Load competing(load);
+  std::vector<double> ms;
+  auto tick = Clock::now();
+  for (int t = 0; t < frames + 30; ++t) {
+    noise.fill(input.data(), int64_t(input.size()), 0.5f);
+    if (paced) {
+      tick += std::chrono::microseconds(16667);
+      std::this_thread::sleep_until(tick);
+    }
+    const auto start = Clock::now();
+    stream.push(input.data(), motion.data());
+    if (t >= 30) ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - start).count());
+  }
+  return ms;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  Settings s;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    const std::string value = i + 1 < argc ? argv[i + 1] : "";
+    if (a == "--help" || a == "-h") {
+      std::printf("usage: bench_contention [--presets a,b] [--frames N] [--backend NAME] [--threads 1,2]\n"
+                  "                        [--nice N]   (the tracker thread's niceness; load at 0)\n"
+                  "  Single-stream latency of the engine per thread count, quiet and with one busy\n"
+                  "  thread per core beside it, side by side in one run.\n");
+      return 0;
+    } else if (a == "--presets") {
+      s.presets = split(value), ++i;
+    } else if (a == "--nice") {
+      s.nice = std::stoi(value), ++i;
+    } else if (a == "--frames") {
+      s.frames = std::max(10, std::stoi(value)), ++i;
+    } else if (a == "--backend") {
+      s.backend = value, ++i;
+    } else if (a == "--threads") {
+      s.threads.clear();
+      for (const auto& t : split(value)) s.threads.push_back(std::max(1, std::stoi(t)));
+      ++i;
+    } else {
+      std::fprintf(stderr, "bench_contention: unknown argument '%s' (see --help)\n", a.c_str());
+      return 2;
+    }
+  }
+  // The niceness of this (the tracker's) thread only; the load's threads are created after.
+  if (s.nice != 0 && setpriority(PRIO_PROCESS, pid_t(syscall(SYS_gettid)), s.nice) != 0)
+    std::fprintf(stderr, "bench_contention: cannot set niceness %d (needs privileges below 0)\n", s.nice);
+  try {
+    const sage::engine::Backend backend = sage::engine::resolve_backend(s.backend, "--backend");
+    std::printf("bench_contention: backend %s, %u cores, %d frames per row; load = one busy thread "
+                "per core; tracker thread nice %d\n", sage::engine::backend_name(backend),
+                std::thread::hardware_concurrency(), s.frames, s.nice);
+    for (const auto& preset : s.presets) {
+      torch::manual_seed(0);
+      sage::model::SageModel model(sage::model::load_model_config(preset));
+      model->eval();
+      auto engine = sage::model::engine_model(*model, backend);
+      std::printf("\n%s\n%-14s %-8s %-6s %10s %10s %10s %12s\n", preset.c_str(), "pushes",
+                  "threads", "load", "median ms", "p90 ms", "p99 ms", "p99 / quiet");
+      for (bool paced : {true, false})
+        for (int threads : s.threads) {
+          std::vector<double> quiet = stream_frames(*engine, threads, s.frames, false, paced);
+          std::vector<double> loaded = stream_frames(*engine, threads, s.frames, true, paced);
+          const double quiet_median = percentile(quiet, 0.5);
+          for (bool load : {false, true}) {
+            const auto& v = load ? loaded : quiet;
+            std::printf("%-14s %-8d %-6s %10.2f %10.2f %10.2f %12.2f\n",
+                        paced ? "60 Hz" : "back to back", threads, load ? "busy" : "quiet",
+                        percentile(v, 0.5), percentile(v, 0.9), percentile(v, 0.99),
+                        percentile(v, 0.99) / quiet_median);
+          }
+        }
+    }
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "bench_contention: error: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}
