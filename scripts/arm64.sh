@@ -12,7 +12,7 @@ if [ ! -f "$BUILD/build.ninja" ]; then
     -DCMAKE_TOOLCHAIN_FILE=cmake/aarch64-linux-gnu.cmake >/dev/null
 fi
 cmake --build "$BUILD" -j "$(nproc)" --target test_portable sage_shared sage_replay
-file "$BUILD/libsage.so.0.1.0" | grep -q "ARM aarch64" || { echo "arm64: libsage.so is not an arm64 library"; exit 1; }
+file "$BUILD/libsage.so.0.1.0" | grep "ARM aarch64" >/dev/null || { echo "arm64: libsage.so is not an arm64 library"; exit 1; }
 
 reference=$(mktemp)
 trap 'rm -f "$reference"' EXIT

@@ -7,16 +7,17 @@ build=$1 model=$2 recording=$3
 root="$(cd "$(dirname "$0")/../.." && pwd)"
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
+trap 'echo "install check: failed at line $LINENO: $BASH_COMMAND" >&2; cat "$work/log" >&2 2>/dev/null' ERR
 prefix="$work/prefix"
-cmake --install "$build" --prefix "$prefix" >/dev/null
+cmake --install "$build" --prefix "$prefix" >"$work/log" 2>&1
 
 # pkg-config
 export PKG_CONFIG_PATH="$prefix/lib/pkgconfig"
 cc "$root/examples/replay.c" $(pkg-config --cflags --libs sage) -lm -o "$work/replay_pc"
 # find_package
 cmake -S "$root/tests/install" -B "$work/client" -DCMAKE_PREFIX_PATH="$prefix" \
-  -DSAGE_EXAMPLE="$root/examples/replay.c" >/dev/null
-cmake --build "$work/client" >/dev/null
+  -DSAGE_EXAMPLE="$root/examples/replay.c" >"$work/log" 2>&1
+cmake --build "$work/client" >"$work/log" 2>&1
 
 export LD_LIBRARY_PATH="$prefix/lib"
 OMP_NUM_THREADS=1 "$build/sage_replay" "$model" "$recording" "$work/in_tree.csv" >/dev/null
@@ -24,7 +25,7 @@ for client in "$work/replay_pc" "$work/client/replay"; do
   OMP_NUM_THREADS=1 "$client" "$model" "$recording" "$work/out.csv" >/dev/null
   cmp "$work/in_tree.csv" "$work/out.csv"
   # The installed library, not the build tree's.
-  ldd "$client" | grep -q "$prefix/lib/libsage.so"
+  ldd "$client" | grep "$prefix/lib/libsage.so" >/dev/null  # not -q: ldd must not get SIGPIPE
 done
 # The headers alone, with no include path but the prefix's: the C one as C, the C++ one as C++.
 echo '#include <sage/sage.h>

@@ -4,15 +4,23 @@
 #include <torch/version.h>
 
 #include <cstdio>
+#include <string>
 
 #include "command.h"
+#include "engine/backend.h"
 #include "model/runtime.h"
 
 namespace {
 sage::cli::CommandRegistrar reg(100, [](CLI::App& app) {
-  auto* cmd = app.add_subcommand("version", "Print version, LibTorch, BLAS, threads and CUDA");
+  auto* cmd = app.add_subcommand("version",
+                                 "Print version, engine backends, LibTorch, BLAS, threads and CUDA");
   cmd->callback([] {
     std::printf("sage %s\n", SAGE_VERSION);
+    std::string backends;
+    for (sage::engine::Backend b : sage::engine::available_backends())
+      backends += (backends.empty() ? "" : ", ") + std::string(sage::engine::backend_name(b));
+    std::printf("engine backends %s (auto: %s)\n", backends.c_str(),
+                sage::engine::backend_name(sage::engine::best_backend()));
     std::printf("libtorch %s\n", TORCH_VERSION);
     std::printf("blas %s\n", sage::blas_backend().c_str());
     std::printf("threads %d\n", at::get_num_threads());

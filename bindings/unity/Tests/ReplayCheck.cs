@@ -143,8 +143,9 @@ static class ReplayCheck {
   static void CheckDefaults() {
     var d = new TrackerSettings();
     Expect(d.Device == "cpu", "default Device '" + d.Device + "', expected 'cpu'");
-    Expect(d.Threads == 0 && d.DiffusionSteps == 0 && d.Seed == 0 && d.InitNoiseSigma == 0,
-           "default Threads, DiffusionSteps, Seed, InitNoiseSigma: expected 0");
+    Expect(d.Threads == 1, "default Threads " + d.Threads + ", expected 1 (the caller's thread)");
+    Expect(d.DiffusionSteps == 0 && d.Seed == 0 && d.InitNoiseSigma == 0,
+           "default DiffusionSteps, Seed, InitNoiseSigma: expected 0");
     Expect(d.World == World.Amass, "default World " + d.World + ", expected Amass");
     Expect(d.UseRefiner == null, "default UseRefiner " + d.UseRefiner + ", expected null");
     Expect(d.MaxGapSeconds == 0.5f, "default MaxGapSeconds " + d.MaxGapSeconds + ", expected 0.5");
