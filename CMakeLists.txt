@@ -64,7 +64,7 @@ endfunction()
 find_package(OpenMP REQUIRED COMPONENTS CXX)
 sage_concern_library(core     NO_TORCH)
 sage_concern_library(format   NO_TORCH DEPS sage_core)
-# The inference engine: C++17 and OpenMP only (src/engine/engine.h).
+# The inference engine: C++17 and OpenMP only (src/engine/model.h, stream.h).
 sage_concern_library(engine   NO_TORCH DEPS sage_format)
 # PRIVATE: -fopenmp stays in the engine's files (a static library still passes libgomp on to
 # whatever links it); elsewhere it would not match the precompiled torch header.

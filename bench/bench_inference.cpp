@@ -56,7 +56,7 @@ Sizes sizes_for(const sm::ModelConfig& c, bool quick) {
   return large ? Sizes{3, 20, 128} : Sizes{5, 100, 384};
 }
 
-// Multiply-adds of one frame's useful work (the fast path's: adaLN modulations excluded).
+// Multiply-adds of one frame's useful work (the engine's: adaLN modulations excluded).
 double frame_flops(const sm::ModelConfig& c) {
   const double T = double(c.latent_length()), N = double(c.window), D = double(c.vqvae.latent_dim);
   const double S = double(c.sparse_joints.size());
@@ -309,8 +309,8 @@ Settings parse_args(int argc, char** argv) {
     };
     if (a == "--help" || a == "-h") {
       std::printf(
-          "bench_inference: single-stream latency and batched throughput of the fast path, the\n"
-          "plain LibTorch path and PyTorch eager fp32, side by side on identical weights.\n"
+          "bench_inference: single-stream latency and batched throughput of the engine's backends,\n"
+          "the LibTorch modules and PyTorch eager fp32, side by side on identical weights.\n"
           "  --quick            fewer frames (a rough look)\n"
           "  --presets a,b      presets to measure (default: sage,sage-small)\n"
           "  --paths a,b        paths to measure: the engine's backends avx512-bf16, avx512, generic\n"

@@ -388,7 +388,7 @@ void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t 
   run_stack<float>(x, batch, tokens, width, heads, blocks, step, threads);
 }
 
-#else  // no kernel in this build: the LibTorch path runs instead
+#else  // no kernel in this build: the generic backend runs instead
 
 bool bf16_available() { return false; }
 bool float32_available() { return false; }

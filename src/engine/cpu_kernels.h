@@ -1,20 +1,20 @@
 #pragma once
-// CPU kernels of the fast path for AVX-512 machines, on weights packed once per snapshot.
+// The kernels of the engine's AVX-512 backends (engine/backend.h), on weights packed once.
 //
 // Linear layers in float32 for few rows (linear_f32): library GEMMs repack the weight matrix on
 // every call, which at 10 rows costs more than the product itself.
 //
-// Fused DiT blocks (run_blocks): the fast path's blocks without a LibTorch operator per step.
+// Fused DiT blocks (run_blocks): a stack of DiT blocks without one operator call per step.
 // At 10 latent tokens per window a block's products have 10 rows, where library GEMMs are far
 // from peak and the ~15 operator dispatches of a block cost as much as its arithmetic. Here one
 // OpenMP team runs a whole stack of blocks: LayerNorm + modulate (rows split over threads),
 // each product with its epilogue fused (bias; GELU for fc1; gated residual add for proj and
 // fc2) on packed weights (output columns split over threads), attention over the few tokens.
-// Two variants: bf16 activations and weights with the AVX512-BF16 pair dot product (the
-// default fast path), or float32 throughout with AVX-512 F (--fp32, and CPUs without BF16).
-// Residual stream, LayerNorm statistics, softmax and accumulation are float32 in both; unlike
-// the LibTorch bf16 path, product outputs are not rounded to bf16 before the residual.
-// No LibTorch here: this file builds with OpenMP and without the precompiled torch header.
+// Two variants: bf16 activations and weights with the AVX512-BF16 pair dot product (backend
+// avx512-bf16), or float32 throughout with AVX-512 F (backend avx512). Residual stream,
+// LayerNorm statistics, softmax and accumulation are float32 in both; product outputs are not
+// rounded to bf16 before the residual. Compiled with target attributes and chosen at run time,
+// so the build runs on any CPU (and other architectures get the stubs below).
 #include <cstddef>
 #include <cstdint>
 #include <vector>

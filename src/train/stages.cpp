@@ -293,7 +293,7 @@ StageSpec diffusion_stage(RunContext& run, bool upper) {
     return draw_crops(run.train_set(), run.model_config().window, cfg.windows_per_sequence, rng);
   };
   // The lower model is conditioned on the upper latents the trained upper model predicts
-  // (in training on the fast path in a bf16 run, as inference samples them; validation always
+  // (in training on the engine in a bf16 run, as inference samples them; validation always
   // on the module).
   std::shared_ptr<const engine::Model> frozen = upper ? nullptr : frozen_engine(run);
   auto upper_condition = [&run, upper, sigma](const Batch& b, c10::optional<at::Generator> generator,

@@ -163,7 +163,7 @@ TEST_F(ModelParity, DdimSamplingAndDecoderWithGivenAndZeroNoise) {
   // The feature-major file layout gives the same result.
   sm::WindowPrediction p = model().predict_windows(sm::sparse_to_feature_major(sparse), up0, low0);
   EXPECT_LT(diff(p.motion, ref("pw.motion")), kTolerance);
-  // Options with init_noise_sigma 0 are the zero start, on the plain and the fp32 fast path.
+  // Options with init_noise_sigma 0 are the zero start, on the modules and the float32 engine.
   for (const std::string& backend : float32_backends()) {
     sm::InferenceOptions options = float32_options(backend);
     options.init_noise_sigma = 0.0;

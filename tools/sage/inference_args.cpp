@@ -38,7 +38,7 @@ model::InferenceOptions InferenceArgs::options() const {
 }
 
 std::string InferenceArgs::backend_name() const {
-  if (backend == "libtorch") return backend;
+  if (backend == "libtorch" || device != "cpu") return "libtorch";  // CUDA runs the modules
   return engine::backend_name(engine::resolve_backend(backend, "--backend"));
 }
 

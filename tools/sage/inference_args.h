@@ -22,7 +22,8 @@ struct InferenceArgs {
   // --init-noise-sigma, --device, --seed, --batch-size, --backend, --no-refiner, --refiner.
   void add_to(CLI::App* cmd);
   model::InferenceOptions options() const;
-  // The backend that runs: "libtorch" or the engine backend "auto" resolves to, for reports.
+  // The backend that runs, for reports: "libtorch" (asked for, or a CUDA device) or the engine
+  // backend that `backend` resolves to.
   std::string backend_name() const;
 };
 
