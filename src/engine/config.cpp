@@ -204,6 +204,29 @@ void ModelConfig::validate(const std::string& where) const {
           where, "model.decoder: sizes must be >= 1");
   require(c.max_length >= window, where, "model.decoder.max_length: expected >= window");
   require(refiner.hidden >= 1 && refiner.layers >= 1, where, "model.refiner: sizes must be >= 1");
+
+  // Limits no real model reaches (the released one: widths <= 512, 12 layers, 1000 steps), so
+  // that a hostile configuration fails here, before any buffer is sized by it.
+  auto at_most = [&](int64_t value, int64_t limit, const char* field) {
+    require(value <= limit, where, std::string(field) + ": " + std::to_string(value) +
+                                       " is beyond the limit of " + std::to_string(limit));
+  };
+  at_most(window, 4096, "model.window");
+  at_most(joints, 1024, "model.joints");
+  at_most(int64_t(sparse_joints.size()), 64, "model.sparse_joints");
+  for (int64_t width : {v.width, v.latent_dim, d.width, c.width, c.condition_dim, refiner.hidden})
+    at_most(width, 16384, "model widths (vqvae.width, latent_dim, diffusion.width, decoder.width, "
+                          "condition_dim, refiner.hidden)");
+  for (int64_t layers : {v.encoder_layers, v.decoder_layers, d.upper_layers, d.lower_layers,
+                         c.layers, refiner.layers})
+    at_most(layers, 256, "model layers");
+  for (int64_t ratio : {v.mlp_ratio, d.mlp_ratio, c.mlp_ratio}) at_most(ratio, 64, "model mlp_ratio");
+  at_most(v.codebook_size, 1 << 20, "model.vqvae.codebook_size");
+  at_most(std::max(v.max_length, c.max_length), 1 << 20, "model max_length");
+  at_most(d.timestep_frequencies, 65536, "model.diffusion.timestep_frequencies");
+  at_most(std::max(d.condition_rows, c.condition_rows), 4096, "model condition_rows");
+  at_most(d.train_steps, 100000, "model.diffusion.train_steps");
+  at_most(d.inference_steps, 1000, "model.diffusion.inference_steps");
 }
 
 nlohmann::json model_config_to_json(const ModelConfig& config) {

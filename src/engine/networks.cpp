@@ -45,7 +45,9 @@ DitStack::DitStack(const Weights& w, const std::string& prefix, const model::Dif
     : width_(c.width), heads_(c.heads) {
   const int64_t W = c.width, F = c.timestep_frequencies, half = F / 2, hidden = c.mlp_ratio * W;
   // The timestep embedding of every DDIM step: sinusoids as LibTorch computes them in float32,
-  // then mlp.0, SiLU, mlp.2.
+  // then mlp.0, SiLU, mlp.2 (built first: their shapes check the sizes the buffers take).
+  const Linear mlp0 = linear(w, prefix + "embed_timestep.mlp.0", W, F, Backend::Generic);
+  const Linear mlp2 = linear(w, prefix + "embed_timestep.mlp.2", W, W, Backend::Generic);
   const std::vector<int64_t>& steps = ddim.timesteps();
   const int64_t S = int64_t(steps.size());
   std::vector<float> frequencies(static_cast<size_t>(S * F));
@@ -58,11 +60,9 @@ DitStack::DitStack(const Weights& w, const std::string& prefix, const model::Dif
       frequencies[size_t(s * F + half + i)] = std::sin(arg);
     }
   std::vector<float> embedding(static_cast<size_t>(S * W)), hidden_embedding(embedding.size());
-  linear(w, prefix + "embed_timestep.mlp.0", W, F, Backend::Generic)
-      .apply(frequencies.data(), S, hidden_embedding.data(), false, 1);
+  mlp0.apply(frequencies.data(), S, hidden_embedding.data(), false, 1);
   silu(hidden_embedding.data(), S * W);
-  linear(w, prefix + "embed_timestep.mlp.2", W, W, Backend::Generic)
-      .apply(hidden_embedding.data(), S, embedding.data(), false, 1);
+  mlp2.apply(hidden_embedding.data(), S, embedding.data(), false, 1);
   silu(embedding.data(), S * W);  // adaLN_modulation = Linear(SiLU(c))
 
   const bool bf16 = backend == Backend::Avx512Bf16;

@@ -120,6 +120,11 @@ TEST(ModelConfig, RejectsBadFieldsWithTheirName) {
             std::string::npos);
   EXPECT_NE(message("{oops").find("invalid JSON"), std::string::npos);
   EXPECT_THROW(sm::find_preset("no-such-preset"), sage::Error);
+  // Sizes no real model has fail before anything is sized by them.
+  EXPECT_EQ(message(R"({"model": {"diffusion": {"train_steps": 1000000000000}}})"),
+            "cfg.json: model.diffusion.train_steps: 1000000000000 is beyond the limit of 100000");
+  EXPECT_NE(message(R"({"model": {"decoder": {"width": 1048576, "heads": 4}}})").find("beyond the limit of 16384"),
+            std::string::npos);
 }
 
 TEST(ModelConfig, TheRefinerRunsAsTheModelSaysUnlessTold) {
