@@ -87,25 +87,10 @@ Mat3 partial_rotation(const Mat3& R, double share) {
 // The angle of the twist part of R about the unit `axis` (R = twist * swing, the swing about an
 // axis perpendicular to `axis`), in (-pi, pi].
 double twist_angle(const Mat3& R, const Vec3& axis) {
-  // Quaternion of R (Shepperd's method, w >= 0 branch chosen by the largest diagonal term).
-  const double trace = R[0] + R[4] + R[8];
-  double w, x, y, z;
-  if (trace > 0) {
-    const double s = 2 * std::sqrt(1 + trace);
-    w = s / 4, x = (R[7] - R[5]) / s, y = (R[2] - R[6]) / s, z = (R[3] - R[1]) / s;
-  } else if (R[0] >= R[4] && R[0] >= R[8]) {
-    const double s = 2 * std::sqrt(std::max(kTiny, 1 + R[0] - R[4] - R[8]));
-    w = (R[7] - R[5]) / s, x = s / 4, y = (R[1] + R[3]) / s, z = (R[2] + R[6]) / s;
-  } else if (R[4] >= R[8]) {
-    const double s = 2 * std::sqrt(std::max(kTiny, 1 + R[4] - R[0] - R[8]));
-    w = (R[2] - R[6]) / s, x = (R[1] + R[3]) / s, y = s / 4, z = (R[5] + R[7]) / s;
-  } else {
-    const double s = 2 * std::sqrt(std::max(kTiny, 1 + R[8] - R[0] - R[4]));
-    w = (R[3] - R[1]) / s, x = (R[2] + R[6]) / s, y = (R[5] + R[7]) / s, z = s / 4;
-  }
-  const double along = x * axis[0] + y * axis[1] + z * axis[2];
-  if (std::fabs(along) < kTiny && std::fabs(w) < kTiny) return 0;  // pure half-turn swing
-  return 2 * std::atan2(along, w);
+  const Quat q = matrix_to_quaternion(R);
+  const double along = q[1] * axis[0] + q[2] * axis[1] + q[3] * axis[2];
+  if (std::fabs(along) < kTiny && std::fabs(q[0]) < kTiny) return 0;  // pure half-turn swing
+  return 2 * std::atan2(along, q[0]);
 }
 
 Mat3 quaternion_to_matrix(const Quat& q_in) {

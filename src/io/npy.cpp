@@ -193,8 +193,6 @@ std::string npy_describe(const NpyValue& value) {
   return kind + (value.shape.empty() ? " scalar" : " array of shape " + format::npy_shape_text(value.shape));
 }
 
-std::string npy_shape_text(const std::vector<int64_t>& shape) { return format::npy_shape_text(shape); }
-
 at::Tensor npz_float_array(const NpzArchive& npz, const std::string& key, const std::string& where,
                            const std::vector<int64_t>& shape) {
   const NpyValue& v = npz_get(npz, key, where);

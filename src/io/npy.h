@@ -50,6 +50,5 @@ std::string npz_string(const NpzArchive& npz, const std::string& key, const std:
 
 // For messages and summaries: "float64 array of shape (601, 156)", "string (<U6) scalar".
 std::string npy_describe(const NpyValue& value);
-std::string npy_shape_text(const std::vector<int64_t>& shape);  // numpy style: "(3,)", "(2, 3)"
 
 }  // namespace sage::io

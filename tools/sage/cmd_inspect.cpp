@@ -10,6 +10,7 @@
 #include "core/files.h"
 #include "io/bvh.h"
 #include "io/model_file.h"
+#include "format/npy_format.h"
 #include "io/npy.h"
 #include "model/model_loading.h"
 #include "model/state_dict.h"
@@ -86,11 +87,11 @@ void print_arrays(const std::string& title, const sage::io::NpzArchive& arrays) 
   for (const auto& [name, v] : arrays) {
     name_width = std::max(name_width, name.size());
     dtype_width = std::max(dtype_width, v.dtype.size());
-    shape_width = std::max(shape_width, sage::io::npy_shape_text(v.shape).size());
+    shape_width = std::max(shape_width, sage::format::npy_shape_text(v.shape).size());
   }
   for (const auto& [name, v] : arrays)
     std::printf("  %-*s  %-*s  %-*s  %s\n", int(name_width), name.c_str(), int(dtype_width), v.dtype.c_str(),
-                int(shape_width), sage::io::npy_shape_text(v.shape).c_str(), describe_array(v).c_str());
+                int(shape_width), sage::format::npy_shape_text(v.shape).c_str(), describe_array(v).c_str());
 }
 
 void print_bvh(const std::string& path) {
