@@ -285,7 +285,9 @@ std::vector<Motion> load_motions(const std::vector<std::string>& paths,
   int truths = 0, predictions = 0;
   for (const auto& l : loaded) truths += l.kind == Loaded::kTruth, predictions += l.kind == Loaded::kPrediction;
   std::vector<Motion> out;
-  for (auto& l : loaded) {
+  for (size_t i = 0; i < loaded.size(); ++i) {
+    Loaded& l = loaded[i];
+    l.motion.source = all[i];
     if (l.kind == Loaded::kTruth && truths > 1) l.motion.label = "ground truth: " + l.stem;
     if (l.kind == Loaded::kPrediction && predictions > 1) l.motion.label = l.stem;
     out.push_back(std::move(l.motion));

@@ -15,6 +15,7 @@ namespace sage::render {
 
 struct Motion {
   std::string label;
+  std::string source;         // the file it came from (named in errors), or empty
   at::Tensor joints;          // (T,J,3) float32 contiguous CPU, z-up world, metres
   std::vector<int> parents;   // J entries, -1 for the root(s)
   std::vector<int> sides;     // J entries: +1 left, -1 right, 0 centre; empty = unknown

@@ -144,11 +144,12 @@ class Renderer {
 };
 
 // [begin, end) of the options within the reference's frames.
-std::pair<int, int> frame_range(const RenderOptions& o, int frames) {
+std::pair<int, int> frame_range(const RenderOptions& o, const Motion& reference, int frames) {
   int end = o.end < 0 ? frames : o.end;
   if (o.begin < 0 || o.begin >= frames || end > frames || end <= o.begin)
-    fail("render", "frame range " + std::to_string(o.begin) + ":" + std::to_string(end) +
-                       " is not within the motion's " + std::to_string(frames) + " frames");
+    fail(reference.source.empty() ? reference.label : reference.source, "frame range " + std::to_string(o.begin) + ":" + std::to_string(end) +
+                              " (--frames) is not within the motion's " + std::to_string(frames) +
+                              " frames");
   return {o.begin, end};
 }
 
@@ -173,7 +174,7 @@ void render_to_file(const std::vector<Motion>& motions, const std::string& path,
   if (ext != ".png" && ext != ".gif" && ext != ".mp4")
     fail(path, "unsupported output format '" + ext + "' (expected .png, .gif or .mp4)");
   Renderer renderer(motions, options);
-  auto [begin, end] = frame_range(options, renderer.num_frames());
+  auto [begin, end] = frame_range(options, motions.front(), renderer.num_frames());
   if (ext == ".png") {
     int frame = options.frame >= 0 ? options.frame : (begin + end - 1) / 2;
     if (frame >= renderer.num_frames())

@@ -112,19 +112,22 @@ LossTerms diffusion_loss(const torch::Tensor& predicted, const torch::Tensor& ta
 
 LossTerms decoder_loss(const torch::Tensor& predicted, const torch::Tensor& target,
                        const torch::Tensor& offsets, const std::vector<int>& parents,
-                       int64_t head_joint, const DecoderLossWeights& weights) {
+                       int64_t head_joint, const std::vector<int64_t>& hand_joints,
+                       const DecoderLossWeights& weights) {
   const int64_t B = predicted.size(0), J = int64_t(parents.size());
   torch::Tensor pred = predicted.reshape({B, J, 6}), gt = target.reshape({B, J, 6});
   torch::Tensor root = mean_norm(pred.select(1, 0) - gt.select(1, 0));
   torch::Tensor joints = mean_norm(pred.narrow(1, 1, J - 1) - gt.narrow(1, 1, J - 1));
   torch::Tensor pred_pos = body_positions(pred, offsets, parents);
   torch::Tensor gt_pos = body_positions(gt, offsets, parents);
-  torch::Tensor position =
-      mean_norm(head_relative(pred_pos, head_joint) - head_relative(gt_pos, head_joint));
+  torch::Tensor aligned_error = head_relative(pred_pos, head_joint) - head_relative(gt_pos, head_joint);
+  torch::Tensor position = mean_norm(aligned_error);
+  torch::Tensor hand = mean_norm(aligned_error.index_select(1, index(hand_joints, pred.device())));
   torch::Tensor fk = mean_norm(pred_pos - gt_pos).detach();
-  torch::Tensor total =
-      weights.root * root + weights.joints * joints + weights.position * position;
-  return {{"total", total}, {"root", root}, {"joints", joints}, {"position", position}, {"fk", fk}};
+  torch::Tensor total = weights.root * root + weights.joints * joints +
+                        weights.position * position + weights.hand * hand;
+  return {{"total", total}, {"root", root},   {"joints", joints},
+          {"position", position}, {"hand", hand}, {"fk", fk}};
 }
 
 LossTerms refiner_loss(const torch::Tensor& refined, const torch::Tensor& target,

@@ -53,16 +53,18 @@ LossTerms vqvae_loss(const torch::Tensor& predicted, const torch::Tensor& target
 LossTerms diffusion_loss(const torch::Tensor& predicted, const torch::Tensor& target);
 
 struct DecoderLossWeights {
-  double root = 0.02, joints = 1.0, position = 5.0;
+  double root = 0.02, joints = 1.0, position = 5.0, hand = 0.0;
 };
 
 // Section 5 on the last frame: predicted/target (B, J*6), root first. Terms: total, root
 // (mean ||root 6D error||), joints (mean ||6D error|| of the others), position (mean
-// ||position error|| of all joints with both bodies' heads on the same point) and fk (the same
+// ||position error|| of all joints with both bodies' heads on the same point), hand (the same
+// over `hand_joints` only: Hand PE; weight 0 in the released recipe) and fk (position error
 // without head alignment; logged, not weighted).
 LossTerms decoder_loss(const torch::Tensor& predicted, const torch::Tensor& target,
                        const torch::Tensor& offsets, const std::vector<int>& parents,
-                       int64_t head_joint, const DecoderLossWeights& weights);
+                       int64_t head_joint, const std::vector<int64_t>& hand_joints,
+                       const DecoderLossWeights& weights);
 
 struct RefinerLossWeights {
   double recon = 0.01, velocity = 60.0, stride_velocity = 20.0, fk = 0.01, hand = 0.01,

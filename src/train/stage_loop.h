@@ -46,7 +46,8 @@ class RunContext {
   // Fixed validation windows of the model's length (drawn once from validation.seed).
   const std::vector<Crop>& validation_windows();
   std::string stage_dir(Stage stage) const;
-  // Loads RUN/<stage>/weights.sage into the model; fails naming the stage to train first.
+  // Loads RUN/<stage>/weights.sage into the model. A stage the run has not trained keeps the
+  // weights of the run's init model; without one it fails naming the stage to train first.
   void load_stage_weights(Stage stage);
   bool stage_finished(Stage stage) const;
   ObservedJoints observed() const;
@@ -54,6 +55,8 @@ class RunContext {
   // with AVX512-BF16), and the sentence saying which precision this run trains in and why.
   bool bf16() const { return bf16_; }
   const std::string& precision_note() const { return precision_note_; }
+  // The model file every network started from (absolute path), or empty.
+  const std::string& init_model() const { return init_model_; }
 
  private:
   RunOptions options_;
@@ -63,6 +66,7 @@ class RunContext {
   torch::Device device_;
   bool bf16_ = false;
   std::string precision_note_;
+  std::string init_model_;
   model::SageModel model_{nullptr};
   std::optional<MotionSet> train_, validation_, metric_;
   std::optional<std::vector<data::PreparedSequence>> metric_sequences_;

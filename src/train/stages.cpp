@@ -384,9 +384,9 @@ LossTerms decoder_batch_loss(RunContext& run, const Batch& b, bool joint,
     }
     motion = trained_forward(run, [&] { return m->decoder(upper, lower, b.sparse); });
   }
-  DecoderLossWeights w{cfg.root_weight, cfg.joint_weight, cfg.position_weight};
+  DecoderLossWeights w{cfg.root_weight, cfg.joint_weight, cfg.position_weight, cfg.hand_weight};
   return decoder_loss(motion.select(1, -1), b.rotations.select(1, -1), b.offsets,
-                      run.train_set().parents, run.observed().head, w);
+                      run.train_set().parents, run.observed().head, run.observed().hands, w);
 }
 
 StageSpec decoder_stage(RunContext& run) {
@@ -508,14 +508,15 @@ StageSpec refiner_stage(RunContext& run) {
   };
   RefinerLossWeights w{cfg.recon_weight, cfg.velocity_weight, cfg.stride_velocity_weight,
                        cfg.fk_weight, cfg.hand_weight, cfg.jitter_weight, cfg.velocity_stride};
-  spec.step = [&run, train, inputs, w](const std::vector<Crop>& plan, int64_t begin,
-                                       int64_t count, int64_t) {
+  spec.step = [&run, train, inputs, w, noise = cfg.input_noise](
+                  const std::vector<Crop>& plan, int64_t begin, int64_t count, int64_t) {
     // Crops of one step share the shortest one's length (sequences shorter than a crop).
     std::vector<Crop> crops(plan.begin() + begin, plan.begin() + begin + count);
     int64_t length = crops.front().length;
     for (const auto& c : crops) length = std::min(length, c.length);
     for (auto& c : crops) c.length = length;
     torch::Tensor input = gather(*train, *inputs, crops, 0, count);
+    if (noise > 0) input = input + noise * torch::randn_like(input);
     torch::Tensor target = gather(*train, train->rotations, crops, 0, count);
     torch::Tensor refined =
         trained_forward(run, [&] { return run.model()->refiner->forward(input).refined; });

@@ -60,6 +60,7 @@ void visit_fields(DecoderTrainConfig& c, V& v) {
   v("root_weight", c.root_weight);
   v("joint_weight", c.joint_weight);
   v("position_weight", c.position_weight);
+  v("hand_weight", c.hand_weight);
 }
 
 template <class V>
@@ -77,6 +78,7 @@ void visit_fields(RefinerTrainConfig& c, V& v) {
   v("fk_weight", c.fk_weight);
   v("hand_weight", c.hand_weight);
   v("jitter_weight", c.jitter_weight);
+  v("input_noise", c.input_noise);
 }
 
 template <class V>
@@ -227,6 +229,8 @@ void TrainConfig::validate(const std::string& where) const {
           "train.refiner.crop_frames: expected >= 4 (jitter needs a third difference)");
   require(refiner.sequences >= 0, where, "train.refiner.sequences: expected >= 0 (0: all)");
   require(refiner.velocity_stride >= 1, where, "train.refiner.velocity_stride: expected >= 1");
+  require(refiner.input_noise >= 0, where, "train.refiner.input_noise: expected >= 0");
+  require(decoder.hand_weight >= 0, where, "train.decoder.hand_weight: expected >= 0");
   require(precision == "bf16" || precision == "fp32", where,
           "train.precision: expected \"bf16\" or \"fp32\", got \"" + precision + "\"");
   require(validation.windows >= 1, where, "train.validation.windows: expected >= 1");

@@ -56,6 +56,7 @@ struct DecoderTrainConfig {
   double root_weight = 0.02;      // mean ||root 6D error||
   double joint_weight = 1.0;      // mean ||6D error|| of the other joints
   double position_weight = 5.0;   // mean ||position error|| after head alignment
+  double hand_weight = 0.0;       // the same for the hands alone (not in the released recipe)
 };
 
 // Refiner (section 6): random crops of the frozen pipeline's per-frame outputs.
@@ -74,6 +75,11 @@ struct RefinerTrainConfig {
   double fk_weight = 0.01;
   double hand_weight = 0.01;
   double jitter_weight = 0.03;
+  // Standard deviation of Gaussian noise added to each input value (6D) in training, new every
+  // step; 0 in the released recipe. The pipeline's outputs on its own training sequences are
+  // nearly as smooth as the motion, so without it the refiner never sees the frame-to-frame
+  // noise it must remove on motion the model has not learnt.
+  double input_noise = 0.0;
 };
 
 // Per-epoch validation: the loss on fixed windows of the validation split (drawn once from

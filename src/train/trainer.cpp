@@ -61,6 +61,15 @@ std::string stage_name(Stage stage) {
   return "?";
 }
 
+Stage parse_stage(const std::string& name, const std::string& where) {
+  std::string known;
+  for (Stage stage : all_stages()) {
+    if (stage_name(stage) == name) return stage;
+    known += (known.empty() ? "" : ", ") + stage_name(stage);
+  }
+  fail(where, "unknown stage '" + name + "'; expected one of " + known);
+}
+
 namespace detail {
 
 namespace {
@@ -121,6 +130,16 @@ RunContext::RunContext(const RunOptions& options)
     fail(options.run_dir, "nothing to resume: the folder holds no run (no config.json); start "
                           "without --resume");
   document_ = load_run_document(options, config_path);
+  const std::string recorded_init = document_.value("init_model", "");
+  if (!options.init_model.empty()) {
+    init_model_ = fs::absolute(options.init_model).lexically_normal().string();
+    if (!recorded_init.empty() && recorded_init != init_model_)
+      fail("--init", "this run started from " + recorded_init + ", not " + init_model_ +
+                         "; use a new --run folder");
+    document_["init_model"] = init_model_;
+  } else {
+    init_model_ = recorded_init;
+  }
   const std::string where = config_path;
   json train = train_config_to_json(
       train_config_from_json(document_.value("train", json::object()), where));
@@ -141,6 +160,12 @@ RunContext::RunContext(const RunOptions& options)
     precision_note_ = "precision: float32 (train.precision fp32)";
   torch::manual_seed(config_.seed);  // the initial weights
   model_ = model::SageModel(model_config_);
+  if (!init_model_.empty()) {
+    NamedModules modules;
+    for (const auto& child : model_->named_children())
+      modules.emplace_back(child.key(), child.value().get());
+    load_module_weights(init_model_, modules);
+  }
   model_->to(device_);
 }
 
@@ -201,6 +226,7 @@ bool RunContext::stage_finished(Stage stage) const {
 
 void RunContext::load_stage_weights(Stage stage) {
   const std::string path = (fs::path(stage_dir(stage)) / kWeights).string();
+  if (!stage_finished(stage) && !init_model_.empty()) return;  // loaded at the start
   if (!stage_finished(stage))
     fail(path, "missing: train the " + stage_name(stage) + " stage first (" +
                    stage_command(stage) + " --run " + options_.run_dir + ")");
@@ -579,8 +605,20 @@ StepTimes time_training_steps(Stage stage, const RunOptions& options, int64_t ep
 std::vector<StageResult> train_all(const RunOptions& options) {
   detail::RunContext run(options);
   std::vector<StageResult> results;
-  for (Stage stage : all_stages()) detail::check_can_start(run, stage);
+  // A stage left out of options.stages and not trained by this run keeps the init model's
+  // weights; a finished one still reports itself.
+  auto trains = [&](Stage stage) {
+    return options.stages.empty() || run.stage_finished(stage) ||
+           std::find(options.stages.begin(), options.stages.end(), stage) != options.stages.end();
+  };
   for (Stage stage : all_stages()) {
+    if (!trains(stage) && run.init_model().empty())
+      fail("--stages", stage_name(stage) + " is left out and this run has not trained it: its "
+                       "weights must come from a model (--init MODEL.sage)");
+    if (trains(stage)) detail::check_can_start(run, stage);
+  }
+  for (Stage stage : all_stages()) {
+    if (!trains(stage)) continue;
     detail::StageSpec spec = detail::make_stage(run, stage);
     results.push_back(detail::run_stage(run, spec));
     if (results.back().interrupted) return results;
@@ -589,6 +627,13 @@ std::vector<StageResult> train_all(const RunOptions& options) {
   for (Stage stage : all_stages()) run.load_stage_weights(stage);
   io::ModelFile file;
   json document = run.document();
+  document.erase("init_model");  // provenance, in meta below
+  if (!trains(Stage::Refiner)) {
+    // The init model's refiner ships, as that model ran it.
+    const std::string init = io::load_model_file(run.init_model()).config_json;
+    document["model"]["refiner"]["on_by_default"] =
+        model::parse_model_config(init, run.init_model()).refiner.on_by_default;
+  }
   for (const auto& r : results)
     if (r.stage == Stage::Refiner && r.last_epoch.value("epoch", -1) == 0) {
       // No epoch made the motion smoother at the allowed cost: the identity ships, off.
@@ -609,20 +654,20 @@ std::vector<StageResult> train_all(const RunOptions& options) {
   for (int64_t j = 0; j < mean_offsets.size(0); ++j)
     offsets.push_back({mean_offsets[j][0].item<double>(), mean_offsets[j][1].item<double>(),
                        mean_offsets[j][2].item<double>()});
-  file.meta_json = json{{"source", "sage train all"},
-                        {"skeleton_parents", train.parents},
-                        {"skeleton_offsets", offsets},
-                        {"training_data",
-                         {{"dir", options.data_dir}, {"sequences", train.size()}, {"frames", frames}}},
-                        {"license", options.data_note},
-                        {"stages", stages}}
-                       .dump();
+  json meta = {{"source", "sage train all"},
+               {"skeleton_parents", train.parents},
+               {"skeleton_offsets", offsets},
+               {"training_data",
+                {{"dir", options.data_dir}, {"sequences", train.size()}, {"frames", frames}}},
+               {"license", options.data_note},
+               {"stages", stages}};
+  if (!run.init_model().empty()) meta["initialised_from"] = run.init_model();
+  file.meta_json = meta.dump();
   for (const auto& [key, tensor] : model::named_state(*run.model()))
     file.tensors.emplace_back(key, tensor.detach().cpu());
   const json references = detail::reference_metrics(run);
   write_file_atomic((fs::path(options.run_dir) / "metrics.json").string(), references.dump(2) + "\n");
   if (references.contains("model")) {
-    json meta = json::parse(file.meta_json);
     meta["validation_metrics"] = references["model"];
     file.meta_json = meta.dump();
   }

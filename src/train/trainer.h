@@ -6,6 +6,8 @@
 //   RUN/<stage>/weights.sage   the stage's modules when it is done; later stages load these
 //   RUN/<stage>/log.csv, log.jsonl, curves.png   per-epoch training and validation losses/metrics
 //   RUN/model.sage           after `train all`: the whole model, config and provenance
+// A run may start from a trained model (`init_model`): fine-tuning some stages of it, the others
+// kept as they are.
 // Stages: vqvae-upper, vqvae-lower, diffusion-upper, diffusion-lower, decoder, refiner.
 #include <atomic>
 #include <cstdint>
@@ -22,6 +24,7 @@ enum class Stage { VqvaeUpper, VqvaeLower, DiffusionUpper, DiffusionLower, Decod
 const std::vector<Stage>& all_stages();  // in training order
 std::string stage_name(Stage stage);     // "vqvae-upper", ...
 std::string stage_command(Stage stage);  // "sage train vqvae --part upper", ...
+Stage parse_stage(const std::string& name, const std::string& where);  // inverse of stage_name
 
 struct RunOptions {
   std::string run_dir;
@@ -34,6 +37,13 @@ struct RunOptions {
   bool quiet = false;
   bool half_precision = true;          // model.sage storage (train all)
   std::string data_note;               // provenance/licence of the training data, for model.sage
+  // A model file (.sage) of the run's architecture: every network starts from its weights instead
+  // of a fresh initialisation, and a stage the run has not trained takes its weights from it.
+  // Kept in RUN/config.json, so a resumed run needs it only once.
+  std::string init_model;
+  // train all: the stages to train (empty: every one). A stage left out keeps the weights the run
+  // already has for it, else init_model's.
+  std::vector<Stage> stages;
   // Tests: behave as if interrupted once this many optimizer steps ran in this call.
   int64_t stop_after_steps = -1;
 };

@@ -58,8 +58,20 @@ TEST_F(RenderCli, BadInputsGiveOneLineErrors) {
   EXPECT_NE(r.out.find("WIDTHxHEIGHT"), std::string::npos) << r.out;
   r = sage("render " + seq_ + " -o " + dir_.file("x.gif") + " --frames 30:90");
   EXPECT_EQ(r.exit_code, 1);
-  EXPECT_NE(r.out.find("40 frames"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find(seq_ + ": frame range 30:90 (--frames) is not within the motion's 40 frames"),
+            std::string::npos)
+      << r.out;
   EXPECT_FALSE(std::filesystem::exists(dir_.file("x.gif")));
+  r = sage("render " + seq_ + " -o " + dir_.file("x.png") + " --size 8x8");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.out.find("--size: image size 8x8 outside 16..8192"), std::string::npos) << r.out;
+  // The page is HTML whatever the name says: another extension is refused, nothing written.
+  r = sage("view " + seq_ + " -o " + dir_.file("page.png"));
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.out.find(dir_.file("page.png") + ": unsupported output format '.png' (expected .html"),
+            std::string::npos)
+      << r.out;
+  EXPECT_FALSE(std::filesystem::exists(dir_.file("page.png")));
 }
 
 TEST_F(RenderCli, ViewWritesOneSelfContainedPage) {

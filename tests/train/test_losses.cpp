@@ -97,7 +97,8 @@ TEST(TrainLosses, DecoderTermsMatchHandValues) {
   torch::Tensor predicted = body(scaled_identity_6d(), true);
   torch::Tensor target = body(identity_6d(), false);
   DecoderLossWeights w;
-  LossTerms t = decoder_loss(predicted, target, offsets(1), kParents, /*head_joint=*/2, w);
+  LossTerms t = decoder_loss(predicted, target, offsets(1), kParents, /*head_joint=*/2,
+                             /*hand_joints=*/{3}, w);
   const double root = std::sqrt(2.0);
   const double joints = 2.0 / 3;  // j1's 6D error has norm 2; mean over 3 joints
   // Head-aligned errors: j0 (1,-1,0), j1 (1,-1,0), j2 0, j3 (0,-2,0).
@@ -107,7 +108,13 @@ TEST(TrainLosses, DecoderTermsMatchHandValues) {
   EXPECT_NEAR(term(t, "joints").item<double>(), joints, 1e-6);
   EXPECT_NEAR(term(t, "position").item<double>(), position, 1e-6);
   EXPECT_NEAR(term(t, "fk").item<double>(), fk, 1e-6);
+  EXPECT_NEAR(term(t, "hand").item<double>(), 2.0, 1e-6);  // j3's head-aligned error
   EXPECT_NEAR(term(t, "total").item<double>(), 0.02 * root + joints + 5 * position, 1e-5);
+  // The hand term weighs in only when asked (the released recipe has none).
+  w.hand = 3;
+  LossTerms with_hand = decoder_loss(predicted, target, offsets(1), kParents, 2, {3}, w);
+  EXPECT_NEAR(term(with_hand, "total").item<double>(), 0.02 * root + joints + 5 * position + 6,
+              1e-5);
 }
 
 TEST(TrainLosses, RefinerTermsMatchHandValues) {

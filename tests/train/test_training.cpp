@@ -333,6 +333,79 @@ TEST_F(TrainRun, ResumeSkipsAFinishedStage) {
   EXPECT_TRUE(r.step_losses.empty());
 }
 
+TEST_F(TrainRun, AnInitModelStartsTheStagesAndStandsInForTheUntrained) {
+  const std::string init = dir_->file("run/model.sage");
+  // Left out without a model to take them from, stages cannot be skipped.
+  RunOptions bare = options("no_init");
+  bare.stages = {Stage::Refiner};
+  try {
+    train_all(bare);
+    FAIL() << "trained a refiner on untrained stages";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("--stages: vqvae-upper is left out"), std::string::npos)
+        << e.what();
+  }
+  // Only the refiner, from the shipped model: the other networks ship as they were.
+  RunOptions o = options("fine_tuned");
+  o.init_model = init;
+  o.stages = {Stage::Refiner};
+  o.overrides = {"refiner.epochs=1"};
+  std::vector<StageResult> results = train_all(o);
+  ASSERT_EQ(results.size(), 1u);
+  EXPECT_EQ(results[0].stage, Stage::Refiner);
+  EXPECT_FALSE(fs::exists(o.run_dir + "/decoder"));
+  io::ModelFile before = io::load_model_file(init);
+  io::ModelFile after = io::load_model_file(o.run_dir + "/model.sage");
+  ASSERT_EQ(before.tensors.size(), after.tensors.size());
+  size_t kept = 0;
+  for (size_t i = 0; i < after.tensors.size(); ++i) {
+    ASSERT_EQ(before.tensors[i].first, after.tensors[i].first);
+    if (after.tensors[i].first.rfind("refiner.", 0) == 0) continue;
+    EXPECT_TRUE(at::equal(before.tensors[i].second, after.tensors[i].second)) << after.tensors[i].first;
+    ++kept;
+  }
+  EXPECT_GT(kept, 100u);
+  auto meta = nlohmann::json::parse(after.meta_json);
+  EXPECT_EQ(meta["initialised_from"], fs::absolute(init).lexically_normal().string());
+  EXPECT_FALSE(nlohmann::json::parse(after.config_json).contains("init_model"));
+  // The run remembers its model: a later stage command needs no --init, a different one fails.
+  auto config = nlohmann::json::parse(read_file(o.run_dir + "/config.json"));
+  EXPECT_EQ(config["init_model"], meta["initialised_from"]);
+  RunOptions other = options("fine_tuned");
+  other.init_model = dir_->file("run/decoder/weights.sage");
+  other.resume = true;
+  try {
+    train_stage(Stage::Decoder, other);
+    FAIL() << "a second init model was accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("this run started from"), std::string::npos) << e.what();
+  }
+  // A single stage trains from the model's weights: its first loss is lower than the fresh
+  // network's of the shared run (same seed, batches and initialisation otherwise).
+  RunOptions decoder = options("decoder_from_init");
+  decoder.init_model = init;
+  decoder.overrides = {"decoder.epochs=1"};
+  StageResult tuned = train_stage(Stage::Decoder, decoder);
+  ASSERT_FALSE(tuned.step_losses.empty());
+  EXPECT_LT(tuned.step_losses.front(), (*results_)[4].step_losses.front());
+}
+
+TEST_F(TrainRun, RefinerInputNoiseIsDrawnEveryStep) {
+  const std::vector<Stage> before{Stage::VqvaeUpper, Stage::VqvaeLower, Stage::Decoder};
+  RunOptions quiet = copy_run("refiner_plain", before);
+  quiet.overrides = {"refiner.epochs=1"};
+  RunOptions noisy = copy_run("refiner_noisy", before);
+  noisy.overrides = {"refiner.epochs=1", "refiner.input_noise=0.05"};
+  StageResult plain = train_stage(Stage::Refiner, quiet);
+  StageResult noised = train_stage(Stage::Refiner, noisy);
+  ASSERT_EQ(plain.step_losses.size(), noised.step_losses.size());
+  ASSERT_FALSE(plain.step_losses.empty());
+  // Same crops and start: only the noise differs, and it raises the first loss (the identity
+  // refiner passes the noise through to the output).
+  EXPECT_GT(noised.step_losses.front(), plain.step_losses.front());
+  for (double l : noised.step_losses) EXPECT_TRUE(std::isfinite(l));
+}
+
 TEST(TrainConfig, ReleasedPresetHoldsTheDefaults) {
   auto doc = model::load_preset_document(std::string(SAGE_SOURCE_DIR) + "/configs/sage.json");
   ASSERT_TRUE(doc.contains("train"));
@@ -372,6 +445,8 @@ TEST(TrainConfig, OverridesChangeOneKeyAndRejectMistakes) {
   fails_with("vqvae.batch_size=0", "train.vqvae.batch_size");
   fails_with("precision=fp16", "train.precision: expected \"bf16\" or \"fp32\", got \"fp16\"");
   fails_with("precision=16", "expected a string");
+  fails_with("refiner.input_noise=-0.1", "train.refiner.input_noise: expected >= 0");
+  fails_with("decoder.hand_weight=-1", "train.decoder.hand_weight: expected >= 0");
   EXPECT_EQ(train_config_from_json(apply_overrides(base, {"precision=fp32"}), "--set").precision, "fp32");
   EXPECT_EQ(TrainConfig().precision, "bf16");
   try {

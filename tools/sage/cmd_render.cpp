@@ -22,6 +22,8 @@ void parse_size(const std::string& text, sage::render::RenderOptions& o) {
     sage::fail("--size", "expected WIDTHxHEIGHT such as 640x360, got '" + text + "'");
   o.width = std::stoi(m[1]);
   o.height = std::stoi(m[2]);
+  if (o.width < 16 || o.height < 16 || o.width > 8192 || o.height > 8192)
+    sage::fail("--size", "image size " + text + " outside 16..8192 pixels per side");
 }
 
 // "A:B" (B exclusive), "A:" or ":B".

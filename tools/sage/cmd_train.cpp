@@ -26,6 +26,7 @@ struct TrainArgs {
   int64_t val_sequences = -1;
   int64_t seed = -1;
   bool full_precision = false;
+  std::vector<std::string> stages;
 };
 
 void add_common(CLI::App* cmd, TrainArgs& a) {
@@ -45,6 +46,11 @@ void add_common(CLI::App* cmd, TrainArgs& a) {
       ->check(CLI::NonNegativeNumber);
   cmd->add_option("--device", a.run.device, "cpu or cuda[:N]")->capture_default_str();
   cmd->add_flag("--resume", a.run.resume, "Continue from the stage's checkpoint");
+  cmd->add_option("--init", a.run.init_model,
+                  "Start every network from this model's weights (a .sage of the run's preset) "
+                  "instead of a fresh initialisation: fine-tuning; stages the run has not trained "
+                  "keep its weights")
+      ->check(CLI::ExistingFile);
   cmd->add_option("--val-sequences", a.val_sequences,
                   "Validation sequences for the per-epoch metrics (0: all; same as --set "
                   "validation.sequences=N)")
@@ -57,6 +63,8 @@ void finish_options(TrainArgs& a) {
     a.run.overrides.push_back("validation.sequences=" + std::to_string(a.val_sequences));
   a.run.half_precision = !a.full_precision;
   if (a.seed >= 0) a.run.seed = uint64_t(a.seed);
+  a.run.stages.clear();
+  for (const auto& name : a.stages) a.run.stages.push_back(sage::train::parse_stage(name, "--stages"));
   sage::keep_freed_memory();
   std::signal(SIGINT, on_interrupt);
 }
@@ -116,6 +124,10 @@ sage::cli::CommandRegistrar reg(40, [](CLI::App& app) {
                   "Provenance and licence of the training data, stored in model.sage");
   all->add_flag("--full-precision", args->full_precision,
                 "Store model.sage in float32 (default: float16)");
+  all->add_option("--stages", args->stages,
+                  "Train only these stages (e.g. decoder,refiner); the others keep the run's or "
+                  "--init's weights")
+      ->delimiter(',');
   all->callback([args] {
     finish_options(*args);
     auto results = sage::train::train_all(args->run);
