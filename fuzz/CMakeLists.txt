@@ -1,7 +1,9 @@
 # Hardening builds of the parsers, with clang, apart from the main build (another compiler and
 # other flags). Everything here is under AddressSanitizer and UndefinedBehaviorSanitizer:
 #   fuzz_<parser>     libFuzzer targets: BVH, npy, zip/npz, tracker CSV/JSON, torch checkpoints,
-#                     model configurations (the model file is zip + npy + configuration)
+#                     model configurations, whole model files as the engine loads them, and
+#                     training configurations
+#   make_fuzz_seeds   writes the seeds no editor makes (a complete tiny model file)
 #   sanitized_tests   the io, geometry and recording unit tests
 # scripts/hardening.sh builds and runs both (.ci/run calls it):
 #   cmake -S fuzz -B build-fuzz -G Ninja -DCMAKE_CXX_COMPILER=clang++
@@ -33,11 +35,15 @@ target_compile_options(sage_parsers PUBLIC ${SANITIZERS} -O1 -g -fsanitize=fuzze
 target_link_options(sage_parsers PUBLIC ${SANITIZERS})
 target_precompile_headers(sage_parsers PRIVATE <ATen/ATen.h> <string> <vector> <map>)
 
-foreach(parser bvh npy zip recording checkpoint model_config)
+foreach(parser bvh npy zip recording checkpoint model_config model_file train_config)
   add_executable(fuzz_${parser} fuzz_${parser}.cpp)
   target_link_libraries(fuzz_${parser} PRIVATE sage_parsers)
   target_link_options(fuzz_${parser} PRIVATE -fsanitize=fuzzer)
 endforeach()
+# The training configuration's reader stands alone (JSON and errors only).
+target_sources(fuzz_train_config PRIVATE ${SAGE_ROOT}/src/train/train_config.cpp)
+add_executable(make_fuzz_seeds make_fuzz_seeds.cpp)
+target_link_libraries(make_fuzz_seeds PRIVATE sage_parsers)
 
 file(GLOB test_srcs CONFIGURE_DEPENDS ${SAGE_ROOT}/tests/io/*.cpp ${SAGE_ROOT}/tests/format/*.cpp
      ${SAGE_ROOT}/tests/geometry/*.cpp)

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The parsers under AddressSanitizer + UndefinedBehaviorSanitizer (clang, build-fuzz/): their
 # unit tests, then each libFuzzer target for a fixed time from seeds made of the project's own
-# files. Fails on any test failure, crash, leak, timeout (5 s per input) or allocation over
-# 256 MB.
+# files (and a tiny model file fuzz/make_fuzz_seeds.cpp writes). Fails on any test failure,
+# crash, leak, timeout (5 s per input) or allocation over 256 MB.
 #   scripts/hardening.sh [SECONDS_PER_TARGET]   (default 20; findings land in build-fuzz/findings/)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -21,8 +21,11 @@ export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
 "$BUILD/sanitized_tests" --gtest_brief=1
 
 seeds="$BUILD/seeds"
-rm -rf "$seeds" && mkdir -p "$seeds"/{bvh,npy,zip,recording,checkpoint,model_config}
+rm -rf "$seeds" && mkdir -p "$seeds"/{bvh,npy,zip,recording,checkpoint,model_config,model_file,train_config}
 cp configs/*.json "$seeds/model_config/"
+cp configs/*.json "$seeds/train_config/"
+printf '{"train": {"decoder": {"epochs": 4}}, "set": ["vqvae.lr=2e-4", "refiner.milestones=[4,8]", "precision=fp32"]}' > "$seeds/train_config/overrides.json"
+"$BUILD/make_fuzz_seeds" "$seeds/model_file" >/dev/null
 head -c 3000 examples/walk-elderly.csv > "$seeds/recording/csv"
 printf '\x01{"frame": "openxr", "frames": [{"t": 0, "head": {"position": [0, 1.6, 0], "orientation": [0, 0, 0, 1]}, "left": {"position": [-0.3, 1.1, 0], "orientation": [0, 0, 0, 1]}, "right": {"position": [0.3, 1.1, 0], "orientation": [0, 0, 0, 1]}}, {"t": 0.0166, "head": {"position": [0, 1.6, 0], "orientation": [0, 0, 0, 1]}, "left": {"position": [-0.3, 1.1, 0], "orientation": [0, 0, 0, 1]}, "right": {"position": [0.3, 1.1, 0], "orientation": [0, 0, 0, 1]}}]}' > "$seeds/recording/json"
 cat > "$seeds/bvh/small.bvh" <<'BVH'
@@ -63,10 +66,11 @@ PY
 
 mkdir -p "$BUILD/findings"
 run_target() {  # name
-  local name=$1 corpus="$BUILD/corpus/$1"
+  local name=$1 corpus="$BUILD/corpus/$1" max_len=65536
+  [ "$name" = model_file ] && max_len=$((4 * $(stat -c %s "$seeds/model_file/tiny.sage")))
   mkdir -p "$corpus"
   if ! "$BUILD/fuzz_$name" "$corpus" "$seeds/$name" -max_total_time="$SECONDS_PER_TARGET" \
-      -timeout=5 -rss_limit_mb=2048 -malloc_limit_mb=256 -max_len=65536 -print_final_stats=1 \
+      -timeout=5 -rss_limit_mb=2048 -malloc_limit_mb=256 -max_len=$max_len -print_final_stats=1 \
       -artifact_prefix="$BUILD/findings/$name-" > "$BUILD/fuzz_$name.log" 2>&1; then
     echo "hardening: fuzz_$name found a problem:"; tail -40 "$BUILD/fuzz_$name.log"; return 1
   fi
@@ -74,7 +78,7 @@ run_target() {  # name
 }
 # Two at a time (one per core), nothing else running beside them.
 status=0
-targets=(bvh npy zip recording checkpoint model_config)
+targets=(bvh npy zip recording checkpoint model_config model_file train_config)
 for ((i = 0; i < ${#targets[@]}; i += 2)); do
   run_target "${targets[i]}" & a=$!
   run_target "${targets[i + 1]}" & b=$!

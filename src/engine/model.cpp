@@ -12,6 +12,14 @@ Model::Model(const model::ModelConfig& config, const Weights& weights, Backend b
       decoder_(weights, "decoder.", config, backend),
       refiner_(weights, "refiner.", config, backend) {}
 
+std::map<std::string, std::vector<int64_t>> expected_weights(const model::ModelConfig& config) {
+  Weights stand_in = Weights::stand_in();
+  Model(config, stand_in, Backend::Generic);
+  std::map<std::string, std::vector<int64_t>> out;
+  for (const auto& [name, array] : stand_in.arrays()) out.emplace(name, array.shape);
+  return out;
+}
+
 Model Model::load(const std::string& path, const std::string& backend) {
   ModelWeights file = read_model_weights(path);
   return Model(file.config(), file.weights, resolve_backend(backend, "backend"));

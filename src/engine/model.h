@@ -5,7 +5,9 @@
 //   sage::engine::Model model = sage::engine::Model::load("models/sage-small.sage", "auto");
 //   model.predict(windows, B, upper, lower, motion, true, nullptr, threads);
 #include <cstdint>
+#include <map>
 #include <string>
+#include <vector>
 
 #include "engine/backend.h"
 #include "engine/config.h"
@@ -18,6 +20,11 @@ namespace sage::engine {
 struct StageSeconds {
   double upper = 0, lower = 0, decoder = 0;
 };
+
+// The float weights the engine reads for `config` (state-dict names, shapes), as its networks
+// ask for them: a subset of the LibTorch modules' state dict (inference needs no VQ-VAE
+// encoder). Builds the networks once on stand-in zeros, so it allocates the model's size.
+std::map<std::string, std::vector<int64_t>> expected_weights(const model::ModelConfig& config);
 
 class Model {
  public:

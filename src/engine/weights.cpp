@@ -15,8 +15,19 @@ void Weights::add(const std::string& name, Array array) {
   arrays_[name] = std::move(array);
 }
 
+Weights Weights::stand_in() {
+  Weights weights("stand-in weights");
+  weights.stand_in_ = true;
+  return weights;
+}
+
 const Array& Weights::get(const std::string& name, const std::vector<int64_t>& shape) const {
   auto it = arrays_.find(name);
+  if (it == arrays_.end() && stand_in_) {
+    int64_t count = 1;
+    for (int64_t d : shape) count *= d;
+    it = arrays_.emplace(name, Array{shape, std::vector<float>(static_cast<size_t>(count), 0.0f)}).first;
+  }
   if (it == arrays_.end())
     fail(where_ + "[" + name + "]", "missing weight (expected shape " + format::npy_shape_text(shape) + ")",
          ErrorKind::File);

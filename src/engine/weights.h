@@ -20,6 +20,9 @@ class Weights {
  public:
   // `where` names the source in errors (a path, or "model").
   explicit Weights(std::string where = "model") : where_(std::move(where)) {}
+  // Weights that hand out zeros of the asked shape for every name they lack, and keep them:
+  // after the networks are built from it, arrays() lists what they need (expected_weights).
+  static Weights stand_in();
   void add(const std::string& name, Array array);
   bool contains(const std::string& name) const { return arrays_.count(name) > 0; }
   // The array `name`, checked to have `shape`; fails naming the source, the name and both shapes.
@@ -28,10 +31,12 @@ class Weights {
     return get(name, shape).values.data();
   }
   const std::string& where() const { return where_; }
+  const std::map<std::string, Array>& arrays() const { return arrays_; }
 
  private:
   std::string where_;
-  std::map<std::string, Array> arrays_;
+  bool stand_in_ = false;
+  mutable std::map<std::string, Array> arrays_;  // a stand-in adds what it is asked for
 };
 
 // The float arrays of a model file (integer buffers, which inference does not use, left out),

@@ -9,6 +9,7 @@
 #include "model/engine_bridge.h"
 #include "model/model_loading.h"
 #include "model/sage_model.h"
+#include "model/state_dict.h"
 #include "model_test_util.h"
 #include "sage/error.h"
 #include "test_util.h"
@@ -234,6 +235,22 @@ TEST_F(Engine, AWeightOfTheWrongShapeOrMissingIsAFileError) {
     EXPECT_EQ(e.kind(), sage::ErrorKind::File);
     EXPECT_NE(std::string(e.what()).find("expected shape ("), std::string::npos) << e.what();
   }
+}
+
+TEST_F(Engine, ExpectedWeightsAreTheModulesInferenceTensors) {
+  // What the engine reads, by name and shape, is exactly the modules' float tensors of the four
+  // inference networks (the VQ-VAEs only train).
+  std::map<std::string, std::vector<int64_t>> modules;
+  for (const auto& [name, tensor] : sm::named_state(*model_)) {
+    if (!tensor.is_floating_point() || name.rfind("vqvae", 0) == 0) continue;
+    modules.emplace(name, tensor.sizes().vec());
+  }
+  const auto expected = se::expected_weights(model_->config());
+  EXPECT_EQ(expected, modules);
+  // Stand-in zeros build a model that runs (and so can seed the model-file fuzzer).
+  se::Weights zeros = se::Weights::stand_in();
+  se::Model model(model_->config(), zeros, se::Backend::Generic);
+  EXPECT_EQ(zeros.arrays().size(), expected.size());
 }
 
 TEST(EngineDdim, EqualsTheTensorScheduler) {
