@@ -85,6 +85,13 @@ class Tracker {
   std::vector<std::array<float, 3>> skeleton_offsets() const;
   static const std::array<const char*, 22>& joint_names();
 
+  // Writes `bodies` (as latest() returned them from this tracker, one per model frame, 60 fps)
+  // as binary glTF 2.0 (.glb) for Unity, Unreal, Godot, Blender and the web: the skeleton named
+  // and parented, a simple skinned body mesh, the motion. Metres, y-up: the model's world turned
+  // y-up, the file `sage infer --output x.glb` writes for the same motion, whatever the
+  // tracker's convention. Atomic; throws sage::Error naming `path` (no bodies, a bad value).
+  void write_glb(const std::string& path, const std::vector<BodyPose>& bodies) const;
+
  private:
   struct Impl;
   std::unique_ptr<Impl> impl_;

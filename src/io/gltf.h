@@ -1,10 +1,6 @@
 #pragma once
-// Binary glTF 2.0 (.glb) of a skeletal motion, the path to Unity, Unreal, Godot, Blender and the
-// web: one node per joint (named, parented, rest translations = the skeleton's offsets), a skin
-// over them with a simple body mesh (a box around every bone, rigidly bound to the bone's
-// parent joint, flat normals), and one animation: every joint's local rotation and the root's
-// translation per frame, linear interpolation. Units metres; the world as given (the caller
-// turns it y-up, glTF's convention).
+// The glTF writer (format/gltf.h) for tensors: a skeleton and its motion as the evaluation holds
+// them.
 #include <ATen/ATen.h>
 
 #include <string>

@@ -15,6 +15,7 @@
 #include "engine/stream.h"
 #include "engine/weights.h"
 #include "engine/world.h"
+#include "format/gltf.h"
 #include "sage/error.h"
 
 namespace sage {
@@ -291,5 +292,34 @@ std::vector<std::array<float, 3>> Tracker::skeleton_offsets() const {
 }
 
 const std::array<const char*, 22>& Tracker::joint_names() { return en::smpl::kJointNames; }
+
+void Tracker::write_glb(const std::string& path, const std::vector<BodyPose>& bodies) const {
+  const auto& s = *impl_;
+  if (bodies.empty()) fail(path, "glTF export: no bodies to write");
+  // Back into the model's (AMASS) frame: local B^T L B, positions W p; then y-up, as `sage
+  // infer` writes: only the root's rotation and position see the world.
+  const en::Mat3 y_up{1, 0, 0, 0, 0, 1, 0, -1, 0};  // (x, y, z) -> (x, z, -y)
+  auto quaternion = [](const std::array<float, 4>& q) { return en::Quat{q[3], q[0], q[1], q[2]}; };
+  format::GltfMotion motion;
+  for (size_t j = 0; j < 22; ++j) {
+    motion.names.emplace_back(en::smpl::kJointNames[j]);
+    motion.parents.push_back(s.body.parents[j]);
+    motion.offsets.push_back(s.body.offsets[j]);
+  }
+  motion.fps = 1.0 / s.frame_time;
+  for (const BodyPose& body : bodies) {
+    for (size_t j = 0; j < 22; ++j) {
+      en::Mat3 local = en::mul(en::transpose_mul(s.change.joint,
+                                                 en::quaternion_to_matrix(quaternion(body.local_rotations[j]))),
+                               s.change.joint);
+      if (j == 0) local = en::mul(y_up, local);
+      const en::Quat q = en::matrix_to_quaternion(local);
+      motion.rotations.push_back({q[1], q[2], q[3], q[0]});
+    }
+    const en::Vec3 root{body.root_position[0], body.root_position[1], body.root_position[2]};
+    motion.root_positions.push_back(en::rotate(y_up, en::rotate(s.change.world, root)));
+  }
+  format::write_glb(path, motion);
+}
 
 }  // namespace sage

@@ -26,6 +26,7 @@
 #include "sage/tracker.h"
 #include "test_util.h"
 #include "../eval/eval_fixtures.h"
+#include "gltf_reader.h"
 
 namespace {
 
@@ -342,6 +343,61 @@ TEST(Tracker, OpenXRInputGivesTheAmassBodyInOpenXRAxes) {
     EXPECT_NEAR(x.joint_positions[j][1], a.joint_positions[j][2], 1e-4);
     EXPECT_NEAR(x.joint_positions[j][2], -a.joint_positions[j][1], 1e-4);
   }
+}
+
+TEST(Tracker, GlbOfItsBodiesReadsBackWhereTheyWere) {
+  // In each convention, the file's joints (by the reader's own FK) are the bodies' joints in the
+  // model's world turned y-up: OpenXR's own axes, AMASS (x, y, z) as (x, z, -y).
+  TempDir dir;
+  std::string path = make_model(dir);
+  Motion m = synthetic_motion(10);
+  for (sage::WorldConvention frame : {sage::WorldConvention::Amass, sage::WorldConvention::OpenXR,
+                                      sage::WorldConvention::Unity}) {
+    sage::TrackerOptions options;
+    options.frame = frame;
+    sage::Tracker tracker(path, options);
+    const auto io_frame = frame == sage::WorldConvention::Amass    ? sage::io::TrackerFrame::Amass
+                          : frame == sage::WorldConvention::OpenXR ? sage::io::TrackerFrame::OpenXR
+                                                                   : sage::io::TrackerFrame::Unity;
+    at::Tensor rot = sage::io::rotation_from_amass(m.rotations, io_frame);
+    at::Tensor pos = sage::io::position_from_amass(m.positions, io_frame);
+    std::vector<sage::BodyPose> bodies;
+    for (int64_t i = 0; i < 10; ++i) {
+      tracker.push(i / 60.0, pose_of(rot[i][0], pos[i][0]), pose_of(rot[i][1], pos[i][1]),
+                   pose_of(rot[i][2], pos[i][2]));
+      sage::BodyPose body;
+      ASSERT_TRUE(tracker.latest(body));
+      bodies.push_back(body);
+    }
+    const std::string glb = dir.file("bodies.glb");
+    tracker.write_glb(glb, bodies);
+    auto file = sage::test::parse_glb(sage::test::read_bytes(glb));
+    auto motion = sage::test::glb_motion(file, 22);
+    ASSERT_EQ(motion.positions.size(), bodies.size());
+    EXPECT_EQ(motion.names[20], "l_wrist");
+    EXPECT_NEAR(motion.times[1], 1 / 60.0, 1e-6);
+    double worst = 0;
+    for (size_t t = 0; t < bodies.size(); ++t)
+      for (size_t j = 0; j < 22; ++j) {
+        // The body in the model's (AMASS) world, from the caller's.
+        const auto& p = bodies[t].joint_positions[j];
+        at::Tensor amass = sage::io::position_to_amass(
+            torch::tensor({double(p[0]), double(p[1]), double(p[2])}, torch::kDouble).view({1, 3}),
+            io_frame)[0];
+        const double want[3] = {amass[0].item<double>(), amass[2].item<double>(), -amass[1].item<double>()};
+        for (size_t k = 0; k < 3; ++k)
+          worst = std::max(worst, std::abs(motion.positions[t][j][k] - want[k]));
+      }
+    EXPECT_LT(worst, 1e-3) << "convention " << int(frame);
+  }
+  sage::Tracker tracker(path);
+  try {
+    tracker.write_glb(dir.file("none.glb"), {});
+    FAIL() << "wrote a motion of no frames";
+  } catch (const sage::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("none.glb: glTF export: no bodies"), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(std::filesystem::exists(dir.file("none.glb")));
 }
 
 TEST(Tracker, NonFiniteInputIsRejectedWithItsName) {
