@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Reproduces models/sage-small.sage: prepares the Bandai-Namco BVH files (and the CMU take) with
-# whole motion kinds and whole styles held out, then trains every stage of the sage-small preset.
+# The base run of models/sage-small.sage: prepares the Bandai-Namco BVH files (and the CMU take)
+# with whole motion kinds and whole styles held out, then trains every stage of the sage-small
+# preset; scripts/finetune_small.sh then fine-tunes its model into the shipped one.
 #   scripts/train_small.sh [DATA_DIR] [WORK_DIR]   (defaults: ../shared/data, work/)
 # Splits (first matching rule wins):
 #   content     every wave-* take, all styles: motion kinds never seen in training

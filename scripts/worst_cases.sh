@@ -66,15 +66,18 @@ PY
 printf '%-34s %8s %10s  %s\n' case seconds "peak MB" "exit and last line"
 measure() {  # label, command...
   local label=$1; shift
-  local out rc
+  local rc
   set +e
-  out=$( { /usr/bin/time -f '%e %M' "$@" >"$WORK/out.log" 2>&1; } 2>&1 )
+  /usr/bin/time -o "$WORK/time.txt" -f '%e %M' "$@" >"$WORK/out.log" 2>&1
   rc=$?
   set -e
-  local seconds=${out%% *} kb=${out##* }
+  local out seconds kb
+  out=$(tail -1 "$WORK/time.txt")
+  seconds=${out%% *} kb=${out##* }
   printf '%-34s %8s %10d  exit %d: %s\n' "$label" "$seconds" $((kb / 1024)) "$rc" \
     "$(grep -v '^\s*$' "$WORK/out.log" | tail -1 | cut -c1-110)"
 }
+measure "sage version (the binary alone)" "$SAGE" version
 measure "inspect bomb.npz (600 MB entry)" "$SAGE" inspect "$WORK/bomb.npz"
 measure "inspect bomb.bvh.gz (200 MB)" "$SAGE" inspect "$WORK/bomb.bvh.gz"
 mkdir -p "$WORK/bvh_in" && cp "$WORK/bomb.bvh.gz" "$WORK/bvh_in/"

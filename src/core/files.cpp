@@ -43,11 +43,22 @@ bool is_gzip(const std::string& data) {
 }
 
 std::string gunzip(const std::string& data, const std::string& where) {
+  const std::string too_large = "gzip data inflates to more than " + format_bytes(kMaxInflatedBytes) +
+                                " (the most any input of this project holds)";
+  std::string out;
+  // The trailer's ISIZE (the size inflated, mod 2^32): an honest bomb is refused before anything
+  // is inflated, and the output is sized once. A trailer that lies still meets the limit below.
+  if (data.size() >= 18) {
+    uint32_t isize = 0;
+    for (int i = 0; i < 4; ++i)
+      isize |= uint32_t(static_cast<unsigned char>(data[data.size() - 4 + size_t(i)])) << (8 * i);
+    if (isize > kMaxInflatedBytes) fail(where, too_large);
+    out.reserve(isize);
+  }
   z_stream zs{};
   if (inflateInit2(&zs, 16 + MAX_WBITS) != Z_OK) fail(where, "zlib initialisation failed");
   zs.next_in = reinterpret_cast<Bytef*>(const_cast<char*>(data.data()));
   zs.avail_in = static_cast<uInt>(data.size());
-  std::string out;
   char buf[1 << 16];
   int ret = Z_OK;
   while (ret != Z_STREAM_END) {
@@ -61,8 +72,7 @@ std::string gunzip(const std::string& data, const std::string& where) {
     const size_t produced = sizeof(buf) - zs.avail_out;
     if (out.size() + produced > kMaxInflatedBytes) {
       inflateEnd(&zs);
-      fail(where, "gzip data inflates to more than " + format_bytes(kMaxInflatedBytes) +
-                      " (the most any input of this project holds)");
+      fail(where, too_large);
     }
     out.append(buf, produced);
     if (ret == Z_OK && zs.avail_in == 0 && zs.avail_out != 0) {

@@ -206,6 +206,20 @@ TEST(Bvh, BombsStopAtTheLimits) {
   }
   EXPECT_EQ(message, path + ": gzip data inflates to more than 128 MiB (the most any input of this "
                             "project holds)");
+  // A trailer that understates the size (ISIZE, refused up front when honest) changes nothing:
+  // inflation still stops at the limit.
+  std::string bytes = test::read_bytes(path);
+  std::fill(bytes.end() - 4, bytes.end(), '\0');
+  const auto lying = dir.file("lying.bvh.gz");
+  test::write_bytes(lying, bytes);
+  message.clear();
+  try {
+    io::read_bvh(lying);
+  } catch (const Error& e) {
+    message = e.what();
+  }
+  EXPECT_EQ(message, lying + ": gzip data inflates to more than 128 MiB (the most any input of this "
+                             "project holds)");
 
   const std::string many = replace_once(kMixedBvh, "Frames: 2", "Frames: 2000000000");
   EXPECT_EQ(parse_error(many), "test.bvh:27: Frames: 2000000000 x 16 channels is more than the 16777216 "

@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# The second step of models/sage-small.sage: from the model scripts/train_small.sh writes (the
+# base run), fine-tunes both diffusion models for more epochs (a warm restart of their learning
+# rate), then the decoder (decoder-only, then jointly with both diffusion models) and the
+# refiner on them, keeping the VQ-VAEs. About 53 minutes on 2 cores.
+#   scripts/finetune_small.sh [BASE_MODEL] [DATA_DIR] [WORK_DIR]
+#   (defaults: work/run-small/model.sage, work/bandai, work/)
+# Resumable: run it again after an interruption and it continues where it stopped.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BASE=${1:-work/run-small/model.sage}
+DATA=${2:-work/bandai}
+WORK=${3:-work}
+SAGE=./build/sage
+
+./scripts/build.sh --target sage >/dev/null
+resume=()
+[ -f "$WORK/finetune-small/config.json" ] && resume=(--resume)
+"$SAGE" train all --config sage-small --init "$BASE" --data "$DATA" --run "$WORK/finetune-small" "${resume[@]}" \
+  --stages diffusion-upper,diffusion-lower,decoder,refiner \
+  --set diffusion_upper.epochs=36 --set diffusion_upper.lr=2e-4 --set 'diffusion_upper.milestones=[24,31]' \
+  --set diffusion_lower.epochs=24 --set diffusion_lower.lr=2e-4 --set 'diffusion_lower.milestones=[16,21]' \
+  --set decoder.epochs=12 --set decoder.decoder_only_epochs=6 --set decoder.lr=1e-4 --set decoder.finetune_lr=5e-5 \
+  --set refiner.epochs=6 --set refiner.sequences=400 --set refiner.crops_per_sequence=4 --set refiner.input_noise=0.002 \
+  --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
+echo "model: $WORK/finetune-small/model.sage"
