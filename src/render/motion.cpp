@@ -42,6 +42,12 @@ void Motion::validate(const std::string& where) const {
   if (!(fps > 0) || !std::isfinite(fps)) fail(where, "frame rate must be positive");
 }
 
+std::string extension_of(const std::string& path) {
+  std::string ext = std::filesystem::path(path).extension().string();
+  std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return std::tolower(c); });
+  return ext;
+}
+
 namespace {
 
 std::string lower(std::string s) {

@@ -30,6 +30,9 @@ struct Motion {
   void validate(const std::string& where) const;
 };
 
+// A path's extension in lower case (".png"), as the writers choose their format by it.
+std::string extension_of(const std::string& path);
+
 // The sequence's ground truth (joints_world).
 Motion motion_from_sequence(const data::PreparedSequence& sequence,
                             const std::string& label = "ground truth");

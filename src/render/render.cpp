@@ -18,12 +18,6 @@ namespace {
 const Rgb kTextColour{40, 40, 40};
 const Rgb kPanelRule{175, 175, 175};
 
-std::string extension_of(const std::string& path) {
-  std::string ext = std::filesystem::path(path).extension().string();
-  std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return std::tolower(c); });
-  return ext;
-}
-
 // The frame range and panels of one render, and the camera that serves every panel.
 class Renderer {
  public:

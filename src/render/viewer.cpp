@@ -142,8 +142,7 @@ std::string viewer_html(const std::vector<Motion>& motions, const ViewerOptions&
 
 void write_viewer(const std::string& path, const std::vector<Motion>& motions,
                   const ViewerOptions& options) {
-  std::string ext = std::filesystem::path(path).extension().string();
-  std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return std::tolower(c); });
+  const std::string ext = extension_of(path);
   if (ext != ".html" && ext != ".htm")
     fail(path, "unsupported output format '" + ext + "' (expected .html: the page plays in a browser)");
   write_file_atomic(path, viewer_html(motions, options));
