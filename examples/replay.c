@@ -82,8 +82,12 @@ static void write_joint(FILE* f, int j, int depth, const int32_t* parents, const
     fprintf(f, "End Site\n");
     for (int i = 0; i <= depth; ++i) fputc('\t', f);
     fprintf(f, "{\n");
+    /* The bone continued: half its length, at least 5 cm (as sage infer writes it). */
+    const float* o = offsets + j * 3;
+    const double length = sqrt((double)o[0] * o[0] + (double)o[1] * o[1] + (double)o[2] * o[2]);
+    const double s = length > 1e-9 ? fmax(0.5 * length, 0.05) / length : 0.0;
     for (int i = 0; i <= depth + 1; ++i) fputc('\t', f);
-    fprintf(f, "OFFSET 0 0 0\n");
+    fprintf(f, "OFFSET %.6f %.6f %.6f\n", s * o[0], s * o[1], s * o[2]);
     for (int i = 0; i <= depth; ++i) fputc('\t', f);
     fprintf(f, "}\n");
   }

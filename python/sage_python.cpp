@@ -19,6 +19,7 @@
 #include "eval/evaluate.h"
 #include "eval/export.h"
 #include "geometry/skeleton.h"
+#include "geometry/t_pose.h"
 #include "io/model_file.h"
 #include "model/model_loading.h"
 #include "sage/error.h"
@@ -135,7 +136,8 @@ class Model {
     out.local_rotations = out.joint_positions = out.trans = py::none();
     if (skeleton) {
       const auto placed = sage::eval::place_motion(rotations, sparse.head_positions, *skeleton);
-      out.local_rotations = to_numpy(placed.local_rotations);
+      // Relative to the T-pose of skeleton_offsets(), as every file written holds them.
+      out.local_rotations = to_numpy(sage::geo::to_t_pose(*skeleton, placed.local_rotations).local_rotations);
       out.joint_positions = to_numpy(placed.positions);
       out.trans = to_numpy(placed.trans);
     }
@@ -152,7 +154,9 @@ class Model {
     return skeleton_ ? py::cast(skeleton_->parents) : py::object(py::none());
   }
   py::object skeleton_offsets() const {
-    return skeleton_ ? py::object(to_numpy(skeleton_->offsets)) : py::object(py::none());
+    if (!skeleton_) return py::none();
+    const auto rest = at::eye(3, at::kDouble).expand({1, sage::geo::smpl::kNumJoints, 3, 3});
+    return to_numpy(sage::geo::to_t_pose(*skeleton_, rest).skeleton.offsets);
   }
   const std::string& path() const { return path_; }
 

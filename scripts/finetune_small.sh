@@ -2,7 +2,8 @@
 # The second step of models/sage-small.sage: from the model scripts/train_small.sh writes (the
 # base run), fine-tunes both diffusion models for more epochs (a warm restart of their learning
 # rate), then the decoder (decoder-only, then jointly with both diffusion models) and the
-# refiner on them, keeping the VQ-VAEs. About 53 minutes on 2 cores.
+# refiner on them, keeping the VQ-VAEs (about 53 minutes on 2 cores); then a second round of
+# the same from that model at half the learning rate, without the refiner (about 30 minutes).
 #   scripts/finetune_small.sh [BASE_MODEL] [DATA_DIR] [WORK_DIR]
 #   (defaults: work/run-small/model.sage, work/bandai, work/)
 # Resumable: run it again after an interruption and it continues where it stopped.
@@ -23,4 +24,12 @@ resume=()
   --set decoder.epochs=12 --set decoder.decoder_only_epochs=6 --set decoder.lr=1e-4 --set decoder.finetune_lr=5e-5 \
   --set refiner.epochs=6 --set refiner.sequences=400 --set refiner.crops_per_sequence=4 --set refiner.input_noise=0.002 \
   --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
-echo "model: $WORK/finetune-small/model.sage"
+resume=()
+[ -f "$WORK/finetune-small-2/config.json" ] && resume=(--resume)
+"$SAGE" train all --config sage-small --init "$WORK/finetune-small/model.sage" --data "$DATA" --run "$WORK/finetune-small-2" "${resume[@]}" \
+  --stages diffusion-upper,diffusion-lower,decoder \
+  --set diffusion_upper.epochs=30 --set diffusion_upper.lr=1e-4 --set 'diffusion_upper.milestones=[20,26]' \
+  --set diffusion_lower.epochs=20 --set diffusion_lower.lr=1e-4 --set 'diffusion_lower.milestones=[14,18]' \
+  --set decoder.epochs=8 --set decoder.decoder_only_epochs=6 --set decoder.lr=1e-4 --set decoder.finetune_lr=5e-5 \
+  --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
+echo "model: $WORK/finetune-small-2/model.sage"

@@ -90,7 +90,8 @@ SAGE_API sage_status sage_tracker_push(sage_tracker* tracker, double timestamp,
                                        const sage_pose* right_wrist);
 SAGE_API sage_status sage_tracker_get_body(sage_tracker* tracker, sage_body* out_body);
 SAGE_API sage_status sage_tracker_reset(sage_tracker* tracker);
-/* parents[22] (-1 for the root) and offsets[22][3] of the model's skeleton. */
+/* parents[22] (-1 for the root) and offsets[22][3] of the skeleton: its T-pose, the rest the
+   bodies' local rotations are relative to (upright, arms horizontal, facing the world's forward). */
 SAGE_API sage_status sage_tracker_get_skeleton(sage_tracker* tracker, int32_t* parents,
                                                float* offsets);
 SAGE_API const char* sage_joint_name(int32_t joint);

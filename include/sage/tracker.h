@@ -5,7 +5,9 @@
 // Conventions: positions in metres, quaternions (x, y, z, w), both in the caller's world
 // convention (TrackerOptions::frame). A controller pose stands for the wrist joint's global
 // transform (apply your controller-to-wrist offset first; see docs/recording-format.md).
-// Local joint rotations are relative to the model's skeleton rest pose (Tracker::skeleton()).
+// Local joint rotations are relative to the skeleton's rest pose (skeleton_offsets()): a T-pose,
+// standing upright, arms horizontal, facing the convention's forward axis, every joint's rest
+// frame the convention's axes, bone lengths the model's body (or skeleton_path's).
 //
 // Thread safety: all methods of one Tracker may be called from any thread; calls on the same
 // tracker are serialised by an internal mutex. Separate trackers are independent.
@@ -80,7 +82,7 @@ class Tracker {
   bool latest(BodyPose& body) const;
   void reset();
 
-  // The model's skeleton in the caller's convention: parents and rest offsets (metres).
+  // The skeleton in the caller's convention: parents and T-pose rest offsets (metres).
   std::vector<int> skeleton_parents() const;
   std::vector<std::array<float, 3>> skeleton_offsets() const;
   static const std::array<const char*, 22>& joint_names();

@@ -2,10 +2,12 @@
 
 #include <nlohmann/json.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <map>
 
 #include "format/npy_format.h"
+#include "engine/t_pose.h"
 #include "format/zip.h"
 #include "sage/error.h"
 
@@ -71,7 +73,15 @@ IkBody read_body(const std::string& path) {
         fail(path + "[skeleton_parents]", "joint " + std::to_string(j) + " has parent " +
                                               std::to_string(int64_t(parents[size_t(j)])) +
                                               ", SMPL's body has " + std::to_string(smpl::kParents[size_t(j)]));
-    return body_from_offsets(numbers("skeleton_offsets", {J, 3}).first, path + "[skeleton_offsets]");
+    IkBody body = body_from_offsets(numbers("skeleton_offsets", {J, 3}).first, path + "[skeleton_offsets]");
+    if (!array(kModelFramesKey)) return body;
+    // A motion the project wrote: its offsets are the T-pose's; the model's body is had back.
+    const auto values = numbers(kModelFramesKey, {J, 3, 3}).first;
+    if (!std::all_of(values.begin(), values.end(), [](double v) { return std::isfinite(v) && std::fabs(v) <= 1 + 1e-6; }))
+      fail(path + "[" + kModelFramesKey + "]", "expected rotation matrices (finite, entries in [-1, 1])");
+    std::array<Mat3, 22> frames;
+    for (int j = 0; j < J; ++j) std::copy_n(values.begin() + j * 9, 9, frames[size_t(j)].begin());
+    return body_from_t_pose(frames, body);
   }
   if (!array("J_regressor") || !array("v_template"))
     fail(path, "expected skeleton_parents and skeleton_offsets (a prepared sequence or an "

@@ -12,6 +12,7 @@
 #include "core/progress.h"
 #include "eval/export.h"
 #include "geometry/rotation.h"
+#include "io/motion_npz.h"
 #include "io/npy.h"
 #include "sage/error.h"
 
@@ -61,7 +62,8 @@ at::Tensor read_prediction(const std::string& path) {
     auto t = poses.tensor;
     // AMASS files carry hand joints after the 22 body joints; the body is the first 66 values.
     if (t.dim() == 2 && t.size(1) > 66 && t.size(1) != 132) t = t.narrow(1, 0, 66);
-    return t;
+    // A motion `sage infer` wrote: rotations relative to its T-pose, back to the model's rest.
+    return io::poses_in_model_frames(npz, t, path);
   }
   auto value = io::read_npy(path);
   if (value.is_string()) fail(path, "expected a numeric array, got " + io::npy_describe(value));

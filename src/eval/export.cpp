@@ -11,9 +11,11 @@
 #include "eval/metrics.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
+#include "geometry/t_pose.h"
 #include "io/body_model.h"
 #include "io/bvh.h"
 #include "io/gltf.h"
+#include "io/motion_npz.h"
 #include "io/npy.h"
 #include "io/recording.h"
 #include "sage/error.h"
@@ -106,7 +108,9 @@ geo::Skeleton read_skeleton(const std::string& path) {
   skeleton.offsets = offsets.tensor.to(at::kDouble);
   skeleton.names.assign(geo::smpl::kJointNames.begin(), geo::smpl::kJointNames.end());
   skeleton.validate(path);
-  return skeleton;
+  if (!io::npz_has(npz, engine::kModelFramesKey)) return skeleton;
+  // A motion this module wrote: its skeleton is the T-pose; the model's body is had back.
+  return geo::skeleton_from_t_pose(io::read_model_frames(npz, path), skeleton);
 }
 
 at::Tensor head_positions_from_sparse(const at::Tensor& sparse) {
@@ -127,8 +131,10 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d,
   }
   auto motion = place_motion(rotation_6d, head_positions, skeleton);
   const int64_t T = motion.local_rotations.size(0);
+  // Every skeleton written stands in the T-pose (engine/t_pose.h); the world motion is the same.
+  const geo::TPoseMotion t_pose = geo::to_t_pose(skeleton, motion.local_rotations, path.c_str());
   if (format == MotionFormat::Npz) {
-    auto poses = geo::matrix_to_axis_angle(motion.local_rotations).reshape({T, -1});
+    auto poses = geo::matrix_to_axis_angle(t_pose.local_rotations).reshape({T, -1});
     io::write_npz(path,
                   {{"poses", poses.contiguous()},
                    {"trans", motion.trans.contiguous()},
@@ -136,20 +142,21 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d,
                    {"mocap_framerate", at::scalar_tensor(fps, at::kDouble)},
                    {"skeleton_parents", at::tensor(std::vector<int64_t>(skeleton.parents.begin(),
                                                                         skeleton.parents.end()))},
-                   {"skeleton_offsets", skeleton.offsets.to(at::kDouble).contiguous()}},
+                   {"skeleton_offsets", t_pose.skeleton.offsets.contiguous()},
+                   {engine::kModelFramesKey, t_pose.frames.contiguous()}},
                   {{"gender", "neutral"}, {"source", "sage"}});
     return;
   }
   // BVH and glTF: rotate the world so y is up. Only the root's rotation and position see the
-  // world; the offsets live in the rest frame, which is SMPL's y-up T-pose already.
+  // world; the offsets live in the rest frame, SMPL's y-up T-pose.
   auto to_y_up = z_up_to_y_up();
-  auto rotations = motion.local_rotations.clone();
+  auto rotations = t_pose.local_rotations.clone();
   rotations.select(1, 0).copy_(at::matmul(to_y_up, rotations.select(1, 0)));
   auto root = at::matmul(motion.positions.select(1, 0), to_y_up.t());
   if (format == MotionFormat::Glb)
-    io::write_glb(path, skeleton, rotations, root, fps);
+    io::write_glb(path, t_pose.skeleton, rotations, root, fps);
   else
-    io::write_bvh(path, skeleton, rotations, root, fps);
+    io::write_bvh(path, t_pose.skeleton, rotations, root, fps);
 }
 
 std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_json,

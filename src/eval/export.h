@@ -2,7 +2,9 @@
 // Writing predicted motion, the format chosen by the output's extension:
 //   .npy  (T,132) float32, the model's 6D local rotations as they come out
 //   .npz  AMASS-style: poses (T,66) axis-angle (root first), trans (T,3), betas (16) zeros,
-//         gender "neutral", mocap_framerate, plus the skeleton it was placed with
+//         gender "neutral", mocap_framerate, plus the skeleton it was placed with, in its T-pose,
+//         and that T-pose's frames (engine::kModelFramesKey) so readers can go back
+// .npz, .bvh and .glb hold the T-pose skeleton (engine/t_pose.h) and rotations relative to it.
 //   .bvh  the skeleton with the motion, converted to y-up (the BVH convention Blender's importer
 //         expects by default), metres
 //   .glb  binary glTF 2.0: the skeleton skinned with a simple body, the motion as its animation,

@@ -10,6 +10,7 @@
 
 #include "core/files.h"
 #include "core/limits.h"
+#include "engine/t_pose.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
 #include "sage/error.h"
@@ -406,7 +407,11 @@ void write_bvh(const std::string& path, const geo::Skeleton& skeleton, const at:
     out += pad + "\tCHANNELS " + (j == 0 ? "6 Xposition Yposition Zposition" : "3") + rotation_channels + "\n";
     file_order.push_back(j);
     for (int c : children[j]) write_joint(c, depth + 1);
-    if (children[j].empty()) out += pad + "\tEnd Site\n" + pad + "\t{\n" + pad + "\t\tOFFSET 0 0 0\n" + pad + "\t}\n";
+    if (children[j].empty()) {
+      const engine::Vec3 end = engine::end_site_offset({off[3 * j], off[3 * j + 1], off[3 * j + 2]});
+      out += pad + "\tEnd Site\n" + pad + "\t{\n" + pad + "\t\tOFFSET " + format_number(end[0]) + " " +
+             format_number(end[1]) + " " + format_number(end[2]) + "\n" + pad + "\t}\n";
+    }
     out += pad + "}\n";
   };
   write_joint(0, 0);

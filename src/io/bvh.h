@@ -43,8 +43,8 @@ BvhMotion parse_bvh(const std::string& text, const std::string& where);
 // Writes a BVH whose joints are the skeleton's, rotation channels in `order` ("ZXY"...), the
 // root with position channels. local_rotations (T,J,3,3), root_positions (T,3) = world position
 // of the root joint. Joints appear depth-first (BVH nesting), which may differ from the
-// skeleton's order (SMPL's is not depth-first): match joints read back by name. Leaves get a
-// zero End Site. Atomic.
+// skeleton's order (SMPL's is not depth-first): match joints read back by name. Leaves end in an
+// End Site along their bone (engine::end_site_offset). Atomic.
 void write_bvh(const std::string& path, const geo::Skeleton& skeleton,
                const at::Tensor& local_rotations, const at::Tensor& root_positions, double fps,
                const std::string& order = "ZXY");

@@ -8,6 +8,7 @@
 #include "data/bvh_retarget.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
+#include "io/motion_npz.h"
 #include "io/npy.h"
 #include "sage/error.h"
 
@@ -239,7 +240,8 @@ at::Tensor read_prediction(const std::string& path) {
       const auto& value = io::npz_get(npz, key, path);
       if (value.is_string())
         fail(path + "[" + key + "]", "expected a numeric array, got " + io::npy_describe(value));
-      return value.tensor;
+      // A motion `sage infer` wrote: rotations relative to its T-pose, back to the model's rest.
+      return std::string(key) == "poses" ? io::poses_in_model_frames(npz, value.tensor, path) : value.tensor;
     }
   std::vector<std::string> numeric;
   for (const auto& [key, value] : npz)

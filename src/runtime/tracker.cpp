@@ -13,6 +13,7 @@
 #include "engine/ik.h"
 #include "engine/model.h"
 #include "engine/stream.h"
+#include "engine/t_pose.h"
 #include "engine/weights.h"
 #include "engine/world.h"
 #include "format/gltf.h"
@@ -76,7 +77,8 @@ en::Model load_model(const std::string& path, const TrackerOptions& options, std
 struct Tracker::Impl {
   std::optional<en::Model> model;
   std::optional<en::Stream> stream;
-  en::IkBody body;  // AMASS frame
+  en::IkBody body;  // AMASS frame, the model's rest frames
+  en::TPose t_pose;  // the body as the caller sees it (engine/t_pose.h)
   en::WorldChange change;
   TrackerOptions options;
   double frame_time = 1.0 / 60.0;
@@ -98,7 +100,7 @@ struct Tracker::Impl {
   en::Vec3 previous_positions[3];
   // Per-frame buffers.
   std::vector<float> features, motion;
-  std::array<en::Mat3, 22> local;
+  std::array<en::Mat3, 22> local, local_t_pose;
   en::Posed posed;
   bool has_body = false;
   BodyPose body_pose;
@@ -139,16 +141,19 @@ struct Tracker::Impl {
     }
     en::place_by_head(body, local.data(), positions[0], posed);
 
-    // Out of the AMASS frame: positions W^T p, global rotations W^T R B^T, local B L B^T.
+    // Relative to the T-pose, then out of the AMASS frame: positions W^T p, global rotations
+    // W^T R B^T, local B L B^T.
+    en::to_t_pose(t_pose, local.data(), local_t_pose.data());
     body_pose.timestamp = time;
     body_pose.frame_index += 1;
     for (int j = 0; j < 22; ++j) {
-      const en::Mat3 l = en::mul(en::mul(change.joint, local[size_t(j)]), en::transpose(change.joint));
+      const en::Mat3 l = en::mul(en::mul(change.joint, local_t_pose[size_t(j)]), en::transpose(change.joint));
       body_pose.local_rotations[size_t(j)] = xyzw(en::matrix_to_quaternion(l));
       body_pose.joint_positions[size_t(j)] = floats(en::rotate(en::transpose(change.world), posed.position[size_t(j)]));
     }
     body_pose.root_position = body_pose.joint_positions[0];
-    const en::Mat3 root = en::mul(en::transpose_mul(change.world, posed.global[0]), en::transpose(change.joint));
+    const en::Mat3 root_global = en::mul(posed.global[0], en::transpose(t_pose.frames[0]));
+    const en::Mat3 root = en::mul(en::transpose_mul(change.world, root_global), en::transpose(change.joint));
     body_pose.root_rotation = xyzw(en::matrix_to_quaternion(root));
     has_body = true;
   }
@@ -180,6 +185,7 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
     fail(model_path, "the model file carries no skeleton (meta.skeleton_offsets); pass a "
                      "skeleton npz (prepared sequence or body model) in the tracker options");
   }
+  s.t_pose = en::t_pose(s.body);
   const auto& config = s.model->config();
   en::Stream::Options stream;
   stream.init_noise_sigma = options.init_noise_sigma;
@@ -286,8 +292,9 @@ std::vector<std::array<float, 3>> Tracker::skeleton_offsets() const {
   // world (W^T o).
   const auto& s = *impl_;
   std::vector<std::array<float, 3>> out(22);
-  out[0] = floats(en::rotate(en::transpose(s.change.world), s.body.offsets[0]));
-  for (size_t j = 1; j < 22; ++j) out[j] = floats(en::rotate(s.change.joint, s.body.offsets[j]));
+  const auto& offsets = s.t_pose.body.offsets;
+  out[0] = floats(en::rotate(en::transpose(s.change.world), offsets[0]));
+  for (size_t j = 1; j < 22; ++j) out[j] = floats(en::rotate(s.change.joint, offsets[j]));
   return out;
 }
 
@@ -304,7 +311,7 @@ void Tracker::write_glb(const std::string& path, const std::vector<BodyPose>& bo
   for (size_t j = 0; j < 22; ++j) {
     motion.names.emplace_back(en::smpl::kJointNames[j]);
     motion.parents.push_back(s.body.parents[j]);
-    motion.offsets.push_back(s.body.offsets[j]);
+    motion.offsets.push_back(s.t_pose.body.offsets[j]);
   }
   motion.fps = 1.0 / s.frame_time;
   for (const BodyPose& body : bodies) {

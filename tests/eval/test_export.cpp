@@ -1,9 +1,11 @@
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <filesystem>
 
 #include "data/bvh_retarget.h"
 #include "data/sequence.h"
+#include "eval/evaluate.h"
 #include "eval/export.h"
 #include "eval/metrics.h"
 #include "eval_fixtures.h"
@@ -15,6 +17,7 @@
 #include "io/recording.h"
 #include "sage/error.h"
 #include "gltf_reader.h"
+#include "lying_body.h"
 #include "test_util.h"
 
 namespace sage::eval {
@@ -48,17 +51,70 @@ TEST(Export, NpzPosesAndTransRoundTripToTheSameBody) {
   EXPECT_EQ(amass.gender, "neutral");
   EXPECT_DOUBLE_EQ(amass.fps, 60);
   ASSERT_EQ(amass.poses.sizes(), at::IntArrayRef({15, 66}));
-  auto expected = geo::sixd_to_matrix(m.rotation_6d.view({15, 22, 6}));
-  auto back = geo::axis_angle_to_matrix(amass.poses.view({15, 22, 3}));
-  EXPECT_TRUE(at::allclose(back, expected, 1e-9, 1e-9));
-  // SMPL convention: FK with trans puts the head on the observation
-  auto fk = geo::forward_kinematics(m.skeleton, back, amass.trans);
-  EXPECT_TRUE(at::allclose(fk.positions.select(1, 15), m.head, 1e-9, 1e-9));
-
+  // SMPL convention on the file's own (T-pose) skeleton: FK with trans gives the placed body.
   auto npz = io::read_npz(path);
-  EXPECT_TRUE(io::npz_has(npz, "skeleton_offsets"));
-  EXPECT_TRUE(at::allclose(io::npz_get(npz, "skeleton_offsets", path).tensor,
-                           m.skeleton.offsets.to(at::kDouble)));
+  geo::Skeleton file_skeleton = m.skeleton;
+  file_skeleton.offsets = io::npz_get(npz, "skeleton_offsets", path).tensor.to(at::kDouble);
+  auto rotations = geo::axis_angle_to_matrix(amass.poses.view({15, 22, 3}));
+  auto fk = geo::forward_kinematics(file_skeleton, rotations, amass.trans);
+  auto placed = place_motion(m.rotation_6d, m.head, m.skeleton).positions;
+  EXPECT_LT((fk.positions - placed).abs().max().item<double>(), 1e-9);
+  EXPECT_TRUE(at::allclose(fk.positions.select(1, 15), m.head, 1e-9, 1e-9));
+  // The rest is the T-pose: left wrist straight out along +x from the left shoulder.
+  auto rest = file_skeleton.rest_positions();
+  auto arm = rest[20] - rest[16];
+  EXPECT_GT(arm[0].item<double>(), 0.4);
+  EXPECT_LT(arm.narrow(0, 1, 2).abs().max().item<double>(), 1e-9);
+  // Read back into the model's frames: the network's rotations, and its body.
+  auto expected = geo::sixd_to_matrix(m.rotation_6d.view({15, 22, 6}));
+  auto back = geo::axis_angle_to_matrix(read_prediction(path).view({15, 22, 3}));
+  EXPECT_LT((back - expected).abs().max().item<double>(), 1e-9);
+  EXPECT_LT((read_skeleton(path).offsets - m.skeleton.offsets.to(at::kDouble)).abs().max().item<double>(), 1e-12);
+}
+
+// A body whose rest lies flat (bones along local x, as Bandai-Namco's) is written standing in
+// the T-pose, y-up, with End Sites along the leaves' bones, and its motion where it was.
+TEST(Export, BvhOfALyingBodyStandsInTheTPose) {
+  TempDir dir;
+  auto m = make_motion();
+  std::vector<double> flat;
+  for (const auto& o : sage::test::kLyingBodyOffsets) flat.insert(flat.end(), o.begin(), o.end());
+  m.skeleton.offsets = at::tensor(flat, at::kDouble).view({22, 3});
+  auto path = dir.file("lying.bvh");
+  write_motion(path, m.rotation_6d, m.head, m.skeleton, 60);
+  auto bvh = io::read_bvh(path);
+  auto index = [&](const std::string& name) {
+    for (size_t i = 0; i < bvh.joints.size(); ++i)
+      if (bvh.joints[i].name == name) return i;
+    ADD_FAILURE() << name;
+    return size_t(0);
+  };
+  auto offset = [&](const std::string& name) { return bvh.joints[index(name)].offset; };
+  for (const char* bone : {"l_knee", "l_ankle", "r_knee", "r_ankle"}) {  // legs down (y-up)
+    EXPECT_LT(offset(bone)[1], -0.3) << bone;
+    EXPECT_NEAR(offset(bone)[0], 0, 1e-9) << bone;
+    EXPECT_NEAR(offset(bone)[2], 0, 1e-9) << bone;
+  }
+  for (const char* bone : {"l_elbow", "l_wrist"}) {  // arms out, horizontal
+    EXPECT_GT(offset(bone)[0], 0.2) << bone;
+    EXPECT_NEAR(offset(bone)[1], 0, 1e-9) << bone;
+  }
+  EXPECT_GT(offset("l_foot")[2], 0.1);  // feet forward
+  EXPECT_GT(offset("neck")[1], 0.1);    // spine up
+  for (const char* leaf : {"head", "l_wrist", "r_wrist", "l_foot", "r_foot"}) {
+    const auto& joint = bvh.joints[index(leaf)];
+    ASSERT_TRUE(joint.has_end_site) << leaf;
+    double length = 0;
+    for (double v : joint.end_site) length += v * v;
+    EXPECT_GE(std::sqrt(length), 0.05 - 1e-9) << leaf;
+  }
+  auto placed = place_motion(m.rotation_6d, m.head, m.skeleton).positions;
+  auto z_up = at::matmul(bvh.joint_positions(), z_up_to_y_up());
+  for (size_t i = 0; i < bvh.joints.size(); ++i) {
+    const int j = m.skeleton.index_of(bvh.joints[i].name);
+    EXPECT_LT((z_up.select(1, int64_t(i)) - placed.select(1, j)).abs().max().item<double>(), 1e-4)
+        << bvh.joints[i].name;
+  }
 }
 
 TEST(Export, BvhReadsBackWithTheSameJointPositions) {

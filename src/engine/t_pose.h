@@ -1,0 +1,49 @@
+#pragma once
+// The T-pose every skeleton the project writes is given (BVH, npz, glTF, the tracker's
+// skeleton): standing upright, arms horizontal, facing forward, in SMPL's body axes (x left,
+// y up, z forward), with the body's own bone lengths and joint rotations relative to that rest.
+//
+// The networks speak the rest frames of the data they were trained on (for Bandai-Namco motion:
+// every bone along its joint's local x, the body lying flat). Re-expressing a motion in the
+// T-pose changes nothing in the world: with C_j the global rotation of joint j when the body's
+// own skeleton is posed in the T-pose,
+//   offsets   o'_j = C_parent o_j        (the root's rest position stays)
+//   rotations L'_j = C_parent L_j C_j^T  (the root: L'_0 = L_0 C_0^T)
+// so global rotations become G_j C_j^T and every joint's world position is the same.
+//
+// C_j: pelvis and spine3 (the joints with several children) are turned so that the spine
+// points up and the hips / collars lie level left to right; every other joint with a child
+// takes the smallest turn from its parent's that points its bone along the T-pose direction
+// (spine and head up, legs down, feet forward, arms out to the side); joints without a child
+// (head, feet, wrists) and zero-length bones keep their parent's. A body already in SMPL's
+// T-pose keeps (nearly) the identity.
+#include <array>
+
+#include "engine/ik.h"
+
+namespace sage::engine {
+
+struct TPose {
+  std::array<Mat3, 22> frames;  // C_j
+  IkBody body;                  // the same body with T-pose offsets C_parent o_j
+};
+
+TPose t_pose(const IkBody& body);
+
+// Local rotations (22, SMPL order) relative to the body's own rest, re-expressed relative to
+// the T-pose, and back. `in` and `out` may be the same buffer.
+void to_t_pose(const TPose& pose, const Mat3* in, Mat3* out);
+void from_t_pose(const TPose& pose, const Mat3* in, Mat3* out);
+
+// A motion file the project writes (the .npz of `sage infer`) keeps the T-pose offsets as
+// skeleton_offsets and the frames C_j (22,3,3) under this key, so that the model's own body can
+// be had back from it (o_j = C_parent^T o'_j): readers of skeletons do that.
+constexpr const char* kModelFramesKey = "skeleton_model_frames";
+IkBody body_from_t_pose(const std::array<Mat3, 22>& frames, const IkBody& t_pose_body);
+
+// The offset of a joint without a child to the End Site a BVH or a mesh ends it with: along
+// the joint's own bone (`offset`, from its parent, in the T-pose), half its length and at
+// least 5 cm; zero for a zero-length bone.
+Vec3 end_site_offset(const Vec3& offset);
+
+}  // namespace sage::engine

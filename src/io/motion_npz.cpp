@@ -1,0 +1,31 @@
+#include "io/motion_npz.h"
+
+#include "geometry/rotation.h"
+#include "geometry/t_pose.h"
+#include "sage/error.h"
+
+namespace sage::io {
+
+at::Tensor read_model_frames(const NpzArchive& npz, const std::string& path) {
+  const std::string where = path + "[" + engine::kModelFramesKey + "]";
+  const auto& value = npz_get(npz, engine::kModelFramesKey, path);
+  if (value.is_string() || value.tensor.sizes() != at::IntArrayRef({geo::smpl::kNumJoints, 3, 3}))
+    fail(where, "expected the T-pose frames (22,3,3), got " + npy_describe(value));
+  const at::Tensor frames = value.tensor.to(at::kDouble);
+  if (!at::isfinite(frames).all().item<bool>() || frames.abs().max().item<double>() > 1 + 1e-6)
+    fail(where, "expected rotation matrices (finite, entries in [-1, 1])");
+  return frames;
+}
+
+at::Tensor poses_in_model_frames(const NpzArchive& npz, const at::Tensor& poses, const std::string& path) {
+  if (!npz_has(npz, engine::kModelFramesKey)) return poses;
+  const int64_t J = geo::smpl::kNumJoints;
+  if (poses.dim() != 2 || poses.size(1) != J * 3)
+    fail(path + "[poses]", "expected (T," + std::to_string(J * 3) + ") axis-angle beside " +
+                               engine::kModelFramesKey + ", got " + c10::str(poses.sizes()));
+  const int64_t T = poses.size(0);
+  const at::Tensor local = geo::axis_angle_to_matrix(poses.to(at::kDouble).view({T, J, 3}));
+  return geo::matrix_to_axis_angle(geo::from_t_pose(read_model_frames(npz, path), local)).reshape({T, J * 3});
+}
+
+}  // namespace sage::io
