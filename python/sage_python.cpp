@@ -88,14 +88,15 @@ class Model {
   Prediction infer(const py::object& input, const std::string& frame, bool ik,
                    std::optional<bool> refiner, std::optional<double> init_noise_sigma,
                    uint64_t seed, const std::string& backend, const std::string& skeleton_path,
-                   const std::string& output) {
+                   const std::string& body_path, const std::string& output) {
     const auto& config = model_->config();
     if (!output.empty()) sage::eval::motion_format_for(output);  // before any work
     sage::eval::SparseInput sparse;
     std::string where;
     if (py::isinstance<py::str>(input) || py::hasattr(input, "__fspath__")) {
       where = py::str(input);
-      if (!output.empty()) sage::require_not_an_input(output, {where, path_, skeleton_path}, "output");
+      if (!output.empty())
+        sage::require_not_an_input(output, {where, path_, skeleton_path, body_path}, "output");
       sparse = sage::eval::read_sparse_input(where, frame, config.window);
     } else {
       where = "sparse";
@@ -122,7 +123,11 @@ class Model {
     options.generator = sage::model::make_generator(seed);
     options.refine = refiner;
     options.backend = backend;
-    const auto skeleton = sage::eval::prediction_skeleton(skeleton_path, skeleton_);
+    auto skeleton = sage::eval::prediction_skeleton(skeleton_path, skeleton_);
+    if (!body_path.empty()) {
+      if (!skeleton) sage::fail(body_path, "body= scales a body, and the model carries none: give skeleton=");
+      skeleton = sage::eval::scaled_skeleton(*skeleton, body_path);
+    }
     at::Tensor rotations;
     Prediction out;
     {
@@ -272,7 +277,8 @@ PYBIND11_MODULE(sage, m) {
       .def("infer", &Model::infer, py::arg("input"), py::kw_only(), py::arg("frame") = "",
            py::arg("ik") = true, py::arg("refiner") = py::none(),
            py::arg("init_noise_sigma") = py::none(), py::arg("seed") = 0,
-           py::arg("backend") = "auto", py::arg("skeleton") = "", py::arg("output") = "",
+           py::arg("backend") = "auto", py::arg("skeleton") = "", py::arg("body") = "",
+           py::arg("output") = "",
            "Full-body motion from a sparse input: a (T,54) array (feature-major, as `sage "
            "infer`'s .npy), or the path of a .npy, a prepared sequence .npz or a tracker "
            "recording .csv/.json (`frame`: its world, default the file's). `backend`: the engine's "
@@ -292,7 +298,7 @@ PYBIND11_MODULE(sage, m) {
       .def(py::init([](const std::string& path, const std::string& world, int threads, bool ik,
                        std::optional<bool> refiner, int diffusion_steps, double init_noise_sigma,
                        uint64_t seed, double max_gap_seconds, const std::string& skeleton,
-                       const std::string& backend, const std::string& device) {
+                       const std::string& body, const std::string& backend, const std::string& device) {
              sage::TrackerOptions options;
              options.frame = world_of(world);
              options.threads = threads;
@@ -303,6 +309,7 @@ PYBIND11_MODULE(sage, m) {
              options.seed = seed;
              options.max_gap_seconds = max_gap_seconds;
              options.skeleton_path = skeleton;
+             options.body_path = body;
              options.backend = backend;
              options.device = device;
              return new sage::Tracker(path, options);
@@ -310,7 +317,7 @@ PYBIND11_MODULE(sage, m) {
            py::arg("path"), py::kw_only(), py::arg("world") = "amass", py::arg("threads") = 1,
            py::arg("ik") = true, py::arg("refiner") = py::none(), py::arg("diffusion_steps") = 0,
            py::arg("init_noise_sigma") = 0.0, py::arg("seed") = 0,
-           py::arg("max_gap_seconds") = 0.5, py::arg("skeleton") = "",
+           py::arg("max_gap_seconds") = 0.5, py::arg("skeleton") = "", py::arg("body") = "",
            py::arg("backend") = "auto", py::arg("device") = "cpu")
       .def(
           "push",

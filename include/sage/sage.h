@@ -69,6 +69,7 @@ typedef struct sage_options {
   const char* skeleton_path;/* NULL: the model's */
   int32_t backend;          /* sage_backend; creation fails for one this CPU cannot run */
   int32_t use_ik;           /* 1 (default): hands and head locked to the tracked poses; 0: as predicted */
+  const char* body_path;    /* NULL: the model's body; a body file (sage_calibrate) scales it to the user */
 } sage_options;
 
 typedef struct sage_body {
@@ -94,6 +95,13 @@ SAGE_API sage_status sage_tracker_reset(sage_tracker* tracker);
    bodies' local rotations are relative to (upright, arms horizontal, facing the world's forward). */
 SAGE_API sage_status sage_tracker_get_skeleton(sage_tracker* tracker, int32_t* parents,
                                                float* offsets);
+/* Measures the user from `count` frames of poses standing upright (better: in a T-pose, arms
+   out, which measures the arms too): poses[3 * i + 0, 1, 2] = head, left wrist, right wrist of
+   frame i, in `world`'s convention (sage_world) with the floor at height 0. Writes the body file
+   `body_path` (JSON) that sage_options.body_path takes; `model_path`'s body is the one scaled.
+   No network runs. */
+SAGE_API sage_status sage_calibrate(const char* model_path, int32_t world, const sage_pose* poses,
+                                    int32_t count, const char* body_path);
 SAGE_API const char* sage_joint_name(int32_t joint);
 SAGE_API const char* sage_status_string(sage_status status);
 SAGE_API const char* sage_last_error(void);

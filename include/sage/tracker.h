@@ -43,6 +43,9 @@ struct TrackerOptions {
   double max_gap_seconds = 0.5;     // a longer gap between pushes restarts the motion history;
                                     // at most 10 (gaps are interpolated tick by tick)
   std::string skeleton_path;        // optional npz skeleton overriding the model's
+  // Optional body file (calibrate_body, `sage calibrate`): the skeleton scaled to the user, so
+  // that with the head on the headset the feet reach the floor.
+  std::string body_path;
   // The engine's backend on the CPU: "auto" (the fastest this CPU runs), "generic", "avx512",
   // "avx512-bf16"; "libtorch": the networks' LibTorch forward (the reference).
   std::string backend = "auto";
@@ -66,6 +69,28 @@ enum class PushResult {
   IgnoredStale,  // timestamp not after the previous push (out of order or duplicated)
   Restarted,     // accepted after a gap longer than max_gap_seconds: history restarted
 };
+
+// The user's body as calibrate_body measured it.
+struct BodyMeasurement {
+  int64_t samples = 0;
+  double head_height = 0;     // median height of the tracked head above the floor (m)
+  double height = 0;          // estimated standing height (m)
+  double wrist_span = 0;      // largest wrist-to-wrist distance (m, 95th percentile)
+  bool arms_measured = false; // the poses held a T-pose (arms out): the arms have their own scale
+  double scale = 1;           // of the model's body
+  double arm_scale = 1;       // of its upper arms and forearms
+};
+
+// Measures the user from a few seconds of poses standing upright (better: in a T-pose, arms
+// out to the side, which measures the arms too), in `frame`'s convention with the floor at
+// height 0, against the body of `model_path` (or of `skeleton_path`), and writes the body file
+// `body_path` (JSON, atomic) that TrackerOptions::body_path and `sage infer --body` take. Only
+// geometry: no network runs. Throws sage::Error (no poses, non-finite values, a head at floor
+// level, an unwritable path).
+BodyMeasurement calibrate_body(const std::string& model_path,
+                               const std::vector<std::array<TrackedPose, 3>>& poses,
+                               WorldConvention frame, const std::string& body_path,
+                               const std::string& skeleton_path = "");
 
 class Tracker {
  public:

@@ -4,6 +4,7 @@
 #include <exception>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "sage/error.h"
 #include "sage/sage.h"
@@ -96,6 +97,7 @@ sage_status sage_tracker_create(const char* model_path, const sage_options* opti
     to.seed = o.seed;
     to.max_gap_seconds = o.max_gap_seconds > 0 ? o.max_gap_seconds : 0.5;
     if (o.skeleton_path) to.skeleton_path = o.skeleton_path;
+    if (o.body_path) to.body_path = o.body_path;
     to.backend = kBackends[o.backend];
     auto handle = std::make_unique<sage_tracker>();
     handle->tracker = std::make_unique<sage::Tracker>(model_path, to);
@@ -159,6 +161,22 @@ sage_status sage_tracker_get_skeleton(sage_tracker* tracker, int32_t* parents, f
       parents[j] = p[j];
       for (int k = 0; k < 3; ++k) offsets[j * 3 + k] = o[j][k];
     }
+    return SAGE_OK;
+  });
+}
+
+sage_status sage_calibrate(const char* model_path, int32_t world, const sage_pose* poses,
+                           int32_t count, const char* body_path) {
+  if (!model_path || !body_path) return set_error(SAGE_ERROR_INVALID_ARGUMENT, "NULL path");
+  if (world < SAGE_WORLD_AMASS || world > SAGE_WORLD_UNITY)
+    return set_error(SAGE_ERROR_INVALID_ARGUMENT, "world: expected 0 (AMASS), 1 (OpenXR) or 2 (Unity)");
+  if (count <= 0 || !poses)
+    return set_error(SAGE_ERROR_INVALID_ARGUMENT, "poses: expected count > 0 frames of 3 poses");
+  return guarded([&] {
+    std::vector<std::array<sage::TrackedPose, 3>> frames(static_cast<size_t>(count));
+    for (size_t i = 0; i < frames.size(); ++i)
+      for (size_t d = 0; d < 3; ++d) frames[i][d] = to_pose(poses[3 * i + d]);
+    sage::calibrate_body(model_path, frames, static_cast<sage::WorldConvention>(world), body_path);
     return SAGE_OK;
   });
 }

@@ -8,6 +8,7 @@
 #include "data/features.h"
 #include "data/sequence.h"
 #include "engine/body.h"
+#include "engine/calibration.h"
 #include "eval/metrics.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
@@ -113,9 +114,28 @@ geo::Skeleton read_skeleton(const std::string& path) {
   return geo::skeleton_from_t_pose(io::read_model_frames(npz, path), skeleton);
 }
 
+at::Tensor tracked_positions_from_sparse(const at::Tensor& sparse) {
+  // joint-major per joint: [rot 6, drot 6, position 3, position change 3]
+  return data::sparse_to_joint_major(sparse).narrow(-1, 12, 3);
+}
+
 at::Tensor head_positions_from_sparse(const at::Tensor& sparse) {
-  // joint-major per joint: [rot 6, drot 6, position 3, position change 3]; the head is first
-  return data::sparse_to_joint_major(sparse).select(-2, 0).narrow(-1, 12, 3);
+  return tracked_positions_from_sparse(sparse).select(-2, 0);
+}
+
+geo::Skeleton scaled_skeleton(const geo::Skeleton& skeleton, const std::string& body_path) {
+  const engine::IkBody body = engine::scaled_body(geo::ik_body(skeleton, body_path.c_str()),
+                                                  engine::read_body_file(body_path));
+  geo::Skeleton out = skeleton;
+  std::vector<double> flat;
+  for (const auto& o : body.offsets) flat.insert(flat.end(), o.begin(), o.end());
+  out.offsets = at::tensor(flat, at::kDouble).view({geo::smpl::kNumJoints, 3});
+  return out;
+}
+
+double median_foot_height(const at::Tensor& positions) {
+  const at::Tensor z = positions.to(at::kDouble).select(-1, 2);
+  return at::minimum(z.select(1, 10), z.select(1, 11)).median().item<double>();
 }
 
 at::Tensor z_up_to_y_up() {

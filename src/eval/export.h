@@ -58,8 +58,18 @@ geo::Skeleton read_skeleton(const std::string& path);
 std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_json,
                                                       const std::string& where);
 
-// The observed head positions (T,3) inside a feature-major sparse input (T,54).
+// The observed head positions (T,3) inside a feature-major sparse input (T,54), and all three
+// tracked positions (T,3,3): head, left wrist, right wrist.
 at::Tensor head_positions_from_sparse(const at::Tensor& sparse);
+at::Tensor tracked_positions_from_sparse(const at::Tensor& sparse);
+
+// `skeleton` (the 22-joint SMPL body) scaled to the user of a body file (`sage calibrate`,
+// engine/calibration.h); fails naming the file.
+geo::Skeleton scaled_skeleton(const geo::Skeleton& skeleton, const std::string& body_path);
+
+// How high the feet are: the median over frames of the lower foot joint's height (z, AMASS
+// frame, metres) in placed world joints (T,22,3).
+double median_foot_height(const at::Tensor& positions);
 
 // The rotation taking AMASS's z-up world to BVH's y-up world: (x, y, z) -> (x, z, -y).
 at::Tensor z_up_to_y_up();

@@ -9,6 +9,7 @@
 #include <thread>
 
 #include "engine/body.h"
+#include "engine/calibration.h"
 #include "engine/config.h"
 #include "engine/ik.h"
 #include "engine/model.h"
@@ -16,6 +17,7 @@
 #include "engine/t_pose.h"
 #include "engine/weights.h"
 #include "engine/world.h"
+#include "core/files.h"
 #include "format/gltf.h"
 #include "sage/error.h"
 
@@ -72,7 +74,45 @@ en::Model load_model(const std::string& path, const TrackerOptions& options, std
   return en::Model(config, file.weights, en::resolve_backend(options.backend, "tracker options: backend"));
 }
 
+// The body motion is placed on: `skeleton_path`'s when given, else the model file's meta.
+en::IkBody model_body(const std::string& model_path, const std::string& meta_json,
+                      const std::string& skeleton_path) {
+  if (!skeleton_path.empty()) return en::read_body(skeleton_path);
+  if (auto body = en::body_from_model_meta(meta_json, model_path)) return *body;
+  fail(model_path, "the model file carries no skeleton (meta.skeleton_offsets); pass a "
+                   "skeleton npz (prepared sequence or body model) in the tracker options");
+}
+
 }  // namespace
+
+BodyMeasurement calibrate_body(const std::string& model_path,
+                               const std::vector<std::array<TrackedPose, 3>>& poses,
+                               WorldConvention frame, const std::string& body_path,
+                               const std::string& skeleton_path) {
+  const en::IkBody body = model_body(model_path, en::read_model_weights(model_path).meta_json, skeleton_path);
+  const en::WorldChange change = en::world_change(world_of(frame));
+  std::array<std::vector<en::Vec3>, 3> positions;  // AMASS frame
+  for (const auto& sample : poses) {
+    if (!sample[0].valid || !sample[1].valid || !sample[2].valid) continue;  // tracking lost
+    for (size_t d = 0; d < 3; ++d) {
+      const auto& p = sample[d].position;
+      positions[d].push_back(en::rotate(change.world, {p[0], p[1], p[2]}));
+    }
+  }
+  const en::BodyCalibration c = en::calibrate_body(body, positions[0].data(), positions[1].data(),
+                                                   positions[2].data(), int64_t(positions[0].size()),
+                                                   "calibrate_body");
+  write_file_atomic(body_path, en::body_file_json(c, model_path, "calibrate_body"));
+  BodyMeasurement m;
+  m.samples = c.samples;
+  m.head_height = c.head_height;
+  m.height = c.height;
+  m.wrist_span = c.wrist_span;
+  m.arms_measured = c.arms_measured;
+  m.scale = c.scale;
+  m.arm_scale = c.arm_scale;
+  return m;
+}
 
 struct Tracker::Impl {
   std::optional<en::Model> model;
@@ -177,14 +217,8 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
                                 std::to_string(options.max_gap_seconds));
   std::string meta_json;
   s.model.emplace(load_model(model_path, options, meta_json));
-  if (!options.skeleton_path.empty()) {
-    s.body = en::read_body(options.skeleton_path);
-  } else if (auto body = en::body_from_model_meta(meta_json, model_path)) {
-    s.body = *body;
-  } else {
-    fail(model_path, "the model file carries no skeleton (meta.skeleton_offsets); pass a "
-                     "skeleton npz (prepared sequence or body model) in the tracker options");
-  }
+  s.body = model_body(model_path, meta_json, options.skeleton_path);
+  if (!options.body_path.empty()) s.body = en::scaled_body(s.body, en::read_body_file(options.body_path));
   s.t_pose = en::t_pose(s.body);
   const auto& config = s.model->config();
   en::Stream::Options stream;

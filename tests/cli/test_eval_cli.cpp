@@ -11,7 +11,11 @@
 
 #include <nlohmann/json.hpp>
 
+#include "core/files.h"
 #include "data/sequence.h"
+#include "engine/calibration.h"
+#include "eval/export.h"
+#include "geometry/ik.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
 #include "geometry/skeleton.h"
@@ -251,6 +255,56 @@ TEST_F(EvalCli, InferFromARecordingToBvhAndNpz) {
                              " --output " + dir.file("x.bvh"));
   EXPECT_EQ(missing.exit_code, 1);
   EXPECT_NE(missing.out.find("give --skeleton"), std::string::npos) << missing.out;
+}
+
+// `sage calibrate` measures a standing user; `sage infer --body` places the motion on the body
+// scaled by what it measured.
+TEST_F(EvalCli, CalibrateFitsTheBodyToTheUser) {
+  auto seq_path = data_dir + "/B/seq2.npz";
+  auto rec = dir.file("standing.csv");
+  const int64_t T = 30;
+  auto rotations = at::eye(3, at::kDouble).expand({T, 3, 3, 3}).contiguous();
+  auto positions = at::tensor({0.0, 0.0, 1.40, 0.2, 0.0, 0.9, -0.2, 0.0, 0.9}, at::kDouble)
+                       .view({1, 3, 3}).expand({T, 3, 3}).contiguous();
+  sage::io::write_recording_csv(rec, rotations, positions, 60);
+  auto body = dir.file("body.json");
+  auto r = run_command(sage_binary() + " calibrate " + rec + " -o " + body + " --model " +
+                       model_path + " --skeleton " + seq_path);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("arms: not measured"), std::string::npos) << r.out;
+  std::ifstream in(body);
+  const auto doc = nlohmann::json::parse(in);
+  auto skeleton = sage::eval::read_skeleton(seq_path);
+  const double model_head = sage::engine::standing_head_height(sage::geo::ik_body(skeleton));
+  const double scale = doc["scale"].get<double>();
+  EXPECT_NEAR(doc["head_height_m"].get<double>(), 1.40, 1e-6);
+  EXPECT_NEAR(scale, doc["head_height_m"].get<double>() / model_head, 1e-9);
+  EXPECT_EQ(doc["arm_scale"].get<double>(), scale);
+  EXPECT_EQ(doc["source"], rec);
+
+  auto plain = dir.file("plain.npz"), fitted = dir.file("fitted.npz");
+  r = run_command(sage_binary() + " infer --model " + model_path + " --input " + rec +
+                  " --output " + plain + " --skeleton " + seq_path);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("sage calibrate and --body fit the body"), std::string::npos) << r.out;
+  r = run_command(sage_binary() + " infer --model " + model_path + " --input " + rec +
+                  " --output " + fitted + " --skeleton " + seq_path + " --body " + body);
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("tracked points: head 0.0 mm"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("feet: the lower foot joint"), std::string::npos) << r.out;
+  auto offsets = [](const std::string& path) {
+    return sage::io::npz_get(sage::io::read_npz(path), "skeleton_offsets", path).tensor.to(at::kDouble);
+  };
+  EXPECT_LT((offsets(fitted) - scale * offsets(plain)).abs().max().item<double>(), 1e-9);
+
+  sage::write_file_atomic(body, "{\"scale\": -1, \"arm_scale\": 1}");
+  r = run_command(sage_binary() + " infer --model " + model_path + " --input " + rec +
+                  " --output " + fitted + " --skeleton " + seq_path + " --body " + body);
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_NE(r.out.find(body + "[scale]"), std::string::npos) << r.out;
+  r = run_command(sage_binary() + " calibrate " + rec + " -o " + rec + " --model " + model_path +
+                  " --skeleton " + seq_path);
+  EXPECT_EQ(r.exit_code, 1);  // never overwrites its input
 }
 
 // A recording with an hour-long gap: two segments, each inferred with its motion history

@@ -6,8 +6,10 @@
 #include "command.h"
 #include "inference_args.h"
 #include "core/files.h"
+#include "engine/calibration.h"
 #include "model/runtime.h"
 #include "eval/export.h"
+#include "geometry/ik.h"
 #include "io/model_file.h"
 #include "io/recording.h"
 #include "io/npy.h"
@@ -20,6 +22,7 @@ struct InferArgs {
   std::string model, input, output;
   std::string frame;     // recordings: amass, openxr or unity ("" = the file's, else amass)
   std::string skeleton;  // .npz/.bvh/.glb outputs: the body to place the motion on
+  std::string body;      // a body file (sage calibrate): that body scaled to the user
   bool no_ik = false;    // the body as predicted, not locked to the tracked points
   sage::cli::InferenceArgs inference;
 };
@@ -31,7 +34,7 @@ void run(const InferArgs& args) {
   const auto& config = model->config();
 
   sage::eval::motion_format_for(args.output);  // an unknown extension fails before inference
-  sage::require_not_an_input(args.output, {args.input, args.model, args.skeleton}, "--output");
+  sage::require_not_an_input(args.output, {args.input, args.model, args.skeleton, args.body}, "--output");
   auto input = sage::eval::read_sparse_input(args.input, args.frame, config.window);
   for (const auto& w : input.warnings) std::fprintf(stderr, "sage: warning: %s\n", w.c_str());
   if (input.sparse.size(1) != config.sparse_dim())
@@ -39,8 +42,12 @@ void run(const InferArgs& args) {
                                " sparse features per frame, the input has " +
                                std::to_string(input.sparse.size(1)));
 
-  const auto skeleton = sage::eval::prediction_skeleton(
+  auto skeleton = sage::eval::prediction_skeleton(
       args.skeleton, sage::eval::skeleton_from_model_meta(file.meta_json, args.model));
+  if (!args.body.empty()) {
+    if (!skeleton) sage::fail(args.body, "--body scales a body, and the model carries none: give --skeleton");
+    skeleton = sage::eval::scaled_skeleton(*skeleton, args.body);
+  }
   at::Tensor rotations = sage::eval::infer_input(*model, input, args.inference.options());
   const bool lock = !args.no_ik && skeleton.has_value();
   if (!args.no_ik && !skeleton)
@@ -49,8 +56,23 @@ void run(const InferArgs& args) {
                          "predicted\n");
   if (lock) rotations = sage::eval::lock_to_sparse(*skeleton, rotations, input.sparse);
   sage::eval::write_prediction(args.output, rotations, input.head_positions, skeleton, input.fps);
-  if (!sage::cli::global_options().quiet)
-    std::printf("wrote %s (%lld frames%s, %s)\n", args.output.c_str(),
+  if (sage::cli::global_options().quiet) return;
+  if (skeleton) {
+    // How well the body fits: the tracked points it reaches, and where its feet end up with the
+    // head on the headset.
+    const auto placed = sage::eval::place_motion(rotations, input.head_positions, *skeleton).positions;
+    const auto tracked = sage::eval::tracked_positions_from_sparse(input.sparse.to(at::kDouble));
+    const auto distance = (placed.index_select(1, at::tensor({15, 20, 21}, at::kLong)) - tracked)
+                              .norm(2, -1).mean(0);
+    std::printf("tracked points: head %.1f mm, left wrist %.1f mm, right wrist %.1f mm away (mean)\n",
+                1000 * distance[0].item<double>(), 1000 * distance[1].item<double>(),
+                1000 * distance[2].item<double>());
+    std::printf("feet: the lower foot joint %.1f cm above the floor (median; standing: about %.1f cm%s)\n",
+                100 * sage::eval::median_foot_height(placed),
+                100 * sage::engine::standing_foot_height(sage::geo::ik_body(*skeleton)),
+                args.body.empty() ? "; sage calibrate and --body fit the body to the user" : "");
+  }
+  std::printf("wrote %s (%lld frames%s, %s)\n", args.output.c_str(),
                 static_cast<long long>(rotations.size(0)),
                 input.segment_starts.size() > 1
                     ? (" in " + std::to_string(input.segment_starts.size()) + " segments").c_str()
@@ -79,6 +101,10 @@ sage::cli::CommandRegistrar reg(40, [](CLI::App& app) {
   cmd->add_option("--skeleton", args->skeleton,
                   "Body for .npz/.bvh/.glb outputs: a prepared sequence, an exported motion or an "
                   "SMPL body model .npz (default: the model file's own, when it has one)")
+      ->check(CLI::ExistingFile);
+  cmd->add_option("--body", args->body,
+                  "Body file from sage calibrate: the body (the model's or --skeleton's) scaled to "
+                  "the user, so that with the head on the headset the feet reach the floor")
       ->check(CLI::ExistingFile);
   cmd->add_flag("--no-ik", args->no_ik,
                 "Write the body as the network predicts it, without the tracked-point lock (by "

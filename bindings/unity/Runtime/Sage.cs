@@ -105,6 +105,7 @@ internal struct Options {
   public IntPtr skeletonPath;  // const char*, 8-aligned on 64-bit: padding before it, as in C
   public int backend;
   public int useIk;
+  public IntPtr bodyPath;      // const char*
 }
 
 /// <summary>sage_tracker*: destroyed exactly once, even if Dispose is forgotten.</summary>
@@ -151,6 +152,10 @@ internal static class Native {
   [DllImport(Library, CallingConvention = CallingConvention.Cdecl)]
   public static extern Status sage_tracker_get_skeleton(TrackerHandle tracker, [Out] int[] parents,
                                                         [Out] float[] offsets);
+
+  [DllImport(Library, CallingConvention = CallingConvention.Cdecl)]
+  public static extern Status sage_calibrate(IntPtr modelPath, int world, [In] TrackedPose[] poses,
+                                             int count, IntPtr bodyPath);
 
   [DllImport(Library, CallingConvention = CallingConvention.Cdecl)]
   public static extern IntPtr sage_joint_name(int joint);
@@ -210,6 +215,7 @@ public sealed class TrackerSettings {
   public string SkeletonPath { get; set; }           // null: the model's skeleton
   public Backend Backend { get; set; }
   public bool UseIk { get; set; }                    // hands and head locked to the tracked poses
+  public string BodyPath { get; set; }               // null: the model's body; else Tracker.Calibrate's file
 
   public TrackerSettings() {
     Native.sage_options_default(out Options defaults);
@@ -224,6 +230,7 @@ public sealed class TrackerSettings {
     SkeletonPath = Utf8.Read(defaults.skeletonPath);
     Backend = (Backend)defaults.backend;
     UseIk = defaults.useIk != 0;
+    BodyPath = Utf8.Read(defaults.bodyPath);
   }
 }
 
@@ -243,7 +250,7 @@ public sealed class Tracker : IDisposable {
     settings = settings ?? new TrackerSettings();
     // The library copies every string during create, so these copies live only for the call.
     IntPtr model = Utf8.Copy(modelPath), device = Utf8.Copy(settings.Device),
-           skeleton = Utf8.Copy(settings.SkeletonPath);
+           skeleton = Utf8.Copy(settings.SkeletonPath), body = Utf8.Copy(settings.BodyPath);
     try {
       var options = new Options {
         device = device,
@@ -257,6 +264,7 @@ public sealed class Tracker : IDisposable {
         skeletonPath = skeleton,
         backend = (int)settings.Backend,
         useIk = settings.UseIk ? 1 : 0,
+        bodyPath = body,
       };
       Status status = Native.sage_tracker_create(model, ref options, out handle);
       if (status != Status.Ok) {
@@ -268,6 +276,27 @@ public sealed class Tracker : IDisposable {
       Marshal.FreeHGlobal(model);
       Marshal.FreeHGlobal(device);
       Marshal.FreeHGlobal(skeleton);
+      Marshal.FreeHGlobal(body);
+    }
+  }
+
+  /// <summary>
+  /// Measures the user from frames of poses standing upright (better: in a T-pose, arms out):
+  /// poses[3 * i + 0, 1, 2] = head, left wrist, right wrist of frame i, in `world` with the floor
+  /// at height 0. Writes the body file `bodyPath` for TrackerSettings.BodyPath (sage_calibrate).
+  /// </summary>
+  public static void Calibrate(string modelPath, World world, TrackedPose[] poses, string bodyPath) {
+    if (modelPath == null) throw new ArgumentNullException(nameof(modelPath));
+    if (bodyPath == null) throw new ArgumentNullException(nameof(bodyPath));
+    if (poses == null || poses.Length == 0 || poses.Length % 3 != 0)
+      throw new ArgumentException("needs 3 poses (head, left, right) per frame", nameof(poses));
+    IntPtr model = Utf8.Copy(modelPath), body = Utf8.Copy(bodyPath);
+    try {
+      Status status = Native.sage_calibrate(model, (int)world, poses, poses.Length / 3, body);
+      if (status != Status.Ok) throw SageException.FromLastError(status);
+    } finally {
+      Marshal.FreeHGlobal(model);
+      Marshal.FreeHGlobal(body);
     }
   }
 

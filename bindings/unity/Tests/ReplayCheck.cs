@@ -127,11 +127,12 @@ static class ReplayCheck {
     ExpectLayout(Marshal.SizeOf(typeof(TrackedPose)), 32, "sizeof(TrackedPose)");
     ExpectLayout(Marshal.SizeOf(typeof(Body)), 664, "sizeof(Body)");
     if (IntPtr.Size != 8) return;
-    ExpectLayout(Marshal.SizeOf(typeof(Options)), 64, "sizeof(Options)");
+    ExpectLayout(Marshal.SizeOf(typeof(Options)), 72, "sizeof(Options)");
     ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "seed"), 32, "offsetof(Options, seed)");
     ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "skeletonPath"), 48,
                  "offsetof(Options, skeletonPath)");
     ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "useIk"), 60, "offsetof(Options, useIk)");
+    ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "bodyPath"), 64, "offsetof(Options, bodyPath)");
   }
 
   static void ExpectLayout(int actual, int inC, string what) {
@@ -152,6 +153,7 @@ static class ReplayCheck {
     Expect(d.SkeletonPath == null, "default SkeletonPath '" + d.SkeletonPath + "', expected null");
     Expect(d.Backend == Backend.Auto, "default Backend " + d.Backend);
     Expect(d.UseIk, "default UseIk false, expected true");
+    Expect(d.BodyPath == null, "default BodyPath '" + d.BodyPath + "', expected null");
   }
 
   static void CheckErrors(string missingModel) {
@@ -162,6 +164,17 @@ static class ReplayCheck {
                       Status.InvalidArgument, "options.world");
     ExpectCreateFails(missingModel, new TrackerSettings { Backend = (Backend)7 },
                       Status.InvalidArgument, "options.backend");
+    var standing = new TrackedPose[3];
+    standing[0].Set(0, 0, 1.6f, 0, 0, 0, 1);
+    standing[1].Set(0.2f, 0, 1.0f, 0, 0, 0, 1);
+    standing[2].Set(-0.2f, 0, 1.0f, 0, 0, 0, 1);
+    try {
+      Tracker.Calibrate(missingModel, World.Amass, standing, missingModel + ".body.json");
+      failures.Add("Calibrate(" + missingModel + "): expected SageException File");
+    } catch (SageException e) {
+      Expect(e.Status == Status.File && e.Message.Contains(missingModel),
+             "Calibrate(" + missingModel + "): " + e.Status + " '" + e.Message + "'");
+    }
     try {
       Tracker.JointName(Tracker.JointCount);
       failures.Add("JointName(22): expected ArgumentOutOfRangeException");
