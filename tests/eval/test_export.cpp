@@ -1,6 +1,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 
 #include "data/bvh_retarget.h"
@@ -130,12 +131,15 @@ TEST(Export, BvhReadsBackWithTheSameJointPositions) {
   // back to AMASS z-up: (x, y, z)_yup -> (x, -z, y)
   auto z_up = at::matmul(read, z_up_to_y_up());
   ASSERT_EQ(int(bvh.joints.size()), 22);
+  double worst = 0;
   for (size_t i = 0; i < bvh.joints.size(); ++i) {
     int j = m.skeleton.index_of(bvh.joints[i].name);
     ASSERT_GE(j, 0) << bvh.joints[i].name;
-    EXPECT_TRUE(at::allclose(z_up.select(1, int64_t(i)), placed.select(1, j), 1e-4, 1e-4))
-        << bvh.joints[i].name;
+    const double error = (z_up.select(1, int64_t(i)) - placed.select(1, j)).abs().max().item<double>();
+    EXPECT_LT(error, 1e-4) << bvh.joints[i].name;
+    worst = std::max(worst, error);
   }
+  std::printf("bvh read back: worst joint position error %.3g m\n", worst);
   // y is up in the file: the head is ~0.6 m above the pelvis along +y
   auto head_index = [&] {
     for (size_t i = 0; i < bvh.joints.size(); ++i)
@@ -167,6 +171,7 @@ TEST(Export, GlbReadsBackWithTheSameJointPositions) {
         worst = std::max(worst, std::abs(motion.positions[size_t(t)][size_t(i)][size_t(k)] -
                                          y_up[t][j][k].item<double>()));
     }
+  std::printf("glb read back: worst joint position error %.3g m\n", worst);
   EXPECT_LT(worst, 1e-3);
   EXPECT_NEAR(motion.positions[0][size_t(m.skeleton.index_of("head"))][1], 1.6, 1e-4);  // y is up
 }

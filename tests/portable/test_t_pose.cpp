@@ -45,8 +45,10 @@ double max_difference(const en::Mat3& a, const en::Mat3& b) {
 void expect_t_pose(const std::array<en::Vec3, 22>& p, double tolerance) {
   auto expect_along = [&](int from, int to, int axis, double sign) {
     const en::Vec3 d = en::sub(p[size_t(to)], p[size_t(from)]);
-    for (int k = 0; k < 3; ++k)
-      if (k != axis) EXPECT_NEAR(d[size_t(k)], 0, tolerance) << from << "->" << to << " axis " << k;
+    for (int k = 0; k < 3; ++k) {
+      if (k == axis) continue;
+      EXPECT_NEAR(d[size_t(k)], 0, tolerance) << from << "->" << to << " axis " << k;
+    }
     EXPECT_GT(sign * d[size_t(axis)], 0) << from << "->" << to;
   };
   constexpr int x = 0, y = 1, z = 2;

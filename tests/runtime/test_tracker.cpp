@@ -587,6 +587,7 @@ TEST(Replay, BvhReadsBackAsTheTrackersBodies) {
         worst = std::max(worst, std::abs(positions[t][int64_t(file_joint)][k].item<double>() - expected[k]));
     }
   }
+  std::printf("replay bvh read back: worst joint position error %.3g m\n", worst);
   EXPECT_LT(worst, 1e-3);
 }
 
