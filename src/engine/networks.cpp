@@ -118,8 +118,10 @@ void DitStack::run(float* x, int64_t batch, int64_t tokens, size_t step, int thr
     cpu_kernels::run_blocks(x, batch, tokens, width_, heads_, fused_f32_, step, threads);
   if (blocks_.empty()) return;
   const int64_t W = width_, rows = batch * tokens, hidden = blocks_.front().fc1.out();
-  std::vector<float> h(size_t(rows * W)), qkv(size_t(rows * 3 * W)), y(size_t(rows * W)),
-      t(size_t(rows * W)), f(size_t(rows * hidden));
+  ScratchScope scratch;
+  std::vector<float>&h = scratch.zeros(size_t(rows * W)), &qkv = scratch.zeros(size_t(rows * 3 * W)),
+                    &y = scratch.zeros(size_t(rows * W)), &t = scratch.zeros(size_t(rows * W)),
+                    &f = scratch.zeros(size_t(rows * hidden));
   auto modulate = [&](const float* shift, const float* scale) {
     layer_norm(x, rows, W, nullptr, nullptr, 1e-6f, h.data());
     for (int64_t r = 0; r < rows; ++r)
@@ -177,35 +179,35 @@ Diffusion::Diffusion(const Weights& w, const std::string& prefix, const model::M
 }
 
 Diffusion::WindowTerms Diffusion::window_terms(const float* sparse, int64_t batch, const float* upper,
-                                               int threads) const {
+                                               int threads, ScratchScope& owner) const {
   const int64_t N = window_, half = N / 2;
-  std::vector<float> encoded(size_t(batch * N * rows_ * 18)), condition(size_t(batch * N * width_)),
-      mixed(size_t(batch * half * width_));
+  WindowTerms terms{&owner.zeros(size_t(batch * half * width_)), nullptr};
+  if (lower_) terms.upper = &owner.zeros(size_t(batch * half * latent_));
+  ScratchScope scratch;
+  std::vector<float>&encoded = scratch.zeros(size_t(batch * N * rows_ * 18)),
+                    &condition = scratch.zeros(size_t(batch * N * width_)),
+                    &mixed = scratch.zeros(size_t(batch * half * width_));
   mix_tokens(cond_w_.data(), cond_b_.data(), rows_, joints_, sparse, batch * N, 18, encoded.data());
   cond2_.apply(encoded.data(), batch * N, condition.data(), false, threads);
   mix_tokens(up_w_.data(), up_b_.data(), half, N, condition.data(), batch, width_, mixed.data());
-  WindowTerms terms;
-  terms.condition.resize(size_t(batch * half * width_));
-  down_cond_.apply(mixed.data(), batch * half, terms.condition.data(), false, threads);
-  if (lower_) {
-    terms.upper.resize(size_t(batch * half * latent_));
-    init_upper_.apply(upper, batch * half, terms.upper.data(), false, threads);
-  }
+  down_cond_.apply(mixed.data(), batch * half, terms.condition->data(), false, threads);
+  if (lower_) init_upper_.apply(upper, batch * half, terms.upper->data(), false, threads);
   return terms;
 }
 
 void Diffusion::predict(const WindowTerms& terms, int64_t batch, const float* noisy, size_t step,
                         float* z0, int threads) const {
   const int64_t half = window_ / 2, rows = batch * half;
-  std::vector<float> latent(size_t(rows * latent_));
+  ScratchScope scratch;
+  std::vector<float>& latent = scratch.zeros(size_t(rows * latent_));
   if (lower_) {
-    std::vector<float> joined = terms.upper;
+    std::vector<float>& joined = scratch.copy(terms.upper->data(), terms.upper->data() + terms.upper->size());
     init_noisy_.apply(noisy, rows, joined.data(), true, threads);
     mix_tokens(align_w_.data(), align_b_.data(), half, half, joined.data(), batch, latent_, latent.data());
   } else {
     mix_tokens(align_w_.data(), align_b_.data(), half, half, noisy, batch, latent_, latent.data());
   }
-  std::vector<float> x = terms.condition;
+  std::vector<float>& x = scratch.copy(terms.condition->data(), terms.condition->data() + terms.condition->size());
   down_latent_.apply(latent.data(), rows, x.data(), true, threads);
   stack_.run(x.data(), batch, half, step, threads);
   last_.apply(x.data(), rows, z0, false, threads);
@@ -213,20 +215,22 @@ void Diffusion::predict(const WindowTerms& terms, int64_t batch, const float* no
 
 void Diffusion::denoise(const float* sparse, int64_t batch, const float* upper, const float* noisy,
                         size_t step, float* z0, int threads) const {
-  predict(window_terms(sparse, batch, upper, threads), batch, noisy, step, z0, threads);
+  ScratchScope scratch;
+  predict(window_terms(sparse, batch, upper, threads, scratch), batch, noisy, step, z0, threads);
 }
 
 void Diffusion::sample(const float* sparse, int64_t batch, const float* upper, float* x,
                        NormalSource* step_noise, int threads) const {
-  const WindowTerms terms = window_terms(sparse, batch, upper, threads);
+  ScratchScope scratch;
+  const WindowTerms terms = window_terms(sparse, batch, upper, threads, scratch);
   const int64_t n = batch * (window_ / 2) * latent_;
-  std::vector<float> z0(static_cast<size_t>(n)), noise;
+  std::vector<float>&z0 = scratch.zeros(static_cast<size_t>(n)),
+                    &noise = scratch.zeros(ddim_.eta() > 0 ? static_cast<size_t>(n) : 0);
   const std::vector<int64_t>& steps = ddim_.timesteps();
   for (size_t s = 0; s < steps.size(); ++s) {
     predict(terms, batch, x, s, z0.data(), threads);
     if (ddim_.eta() > 0) {
       if (!step_noise) throw std::logic_error("Diffusion::sample: eta > 0 needs a noise source");
-      noise.resize(size_t(n));
       step_noise->fill(noise.data(), n, 1.0f);
     }
     ddim_.step(z0.data(), steps[s], x, noise.data(), n);
@@ -301,24 +305,25 @@ void Decoder::forward(const float* upper, const float* lower, const float* spars
                       bool last_only, float* motion, int threads) const {
   const int64_t N = window_, T = N / 2, W = width_, C = cond2_.out(), D = latent_;
   const int64_t rows = batch * T, hidden = blocks_.empty() ? 0 : blocks_.front().fc1.out();
-  std::vector<float> encoded(size_t(batch * N * rows_ * 18)), condition(size_t(batch * N * C)),
-      mixed(size_t(rows * C));
+  ScratchScope scratch;
+  std::vector<float>&encoded = scratch.zeros(size_t(batch * N * rows_ * 18)),
+                    &condition = scratch.zeros(size_t(batch * N * C)), &mixed = scratch.zeros(size_t(rows * C));
   mix_tokens(cond_w_.data(), cond_b_.data(), rows_, joints_, sparse, batch * N, 18, encoded.data());
   cond2_.apply(encoded.data(), batch * N, condition.data(), false, threads);
   mix_tokens(up_w_.data(), up_b_.data(), T, N, condition.data(), batch, C, mixed.data());
-  std::vector<float> joined(size_t(rows * (C + 2 * D)));
+  std::vector<float>& joined = scratch.zeros(size_t(rows * (C + 2 * D)));
   for (int64_t r = 0; r < rows; ++r) {
     float* out = joined.data() + r * (C + 2 * D);
     std::copy(mixed.begin() + r * C, mixed.begin() + (r + 1) * C, out);
     std::copy(upper + r * D, upper + (r + 1) * D, out + C);
     std::copy(lower + r * D, lower + (r + 1) * D, out + C + D);
   }
-  std::vector<float> x(size_t(rows * W));
+  std::vector<float>& x = scratch.zeros(size_t(rows * W));
   post_quant_.apply(joined.data(), rows, x.data(), false, threads);
   for (int64_t r = 0; r < rows; ++r)
     for (int64_t c = 0; c < W; ++c) x[size_t(r * W + c)] += pe_[size_t((r % T) * W + c)];
-  std::vector<float> h(size_t(rows * W)), qkv(size_t(rows * 3 * W)), y(size_t(rows * W)),
-      f(size_t(rows * hidden));
+  std::vector<float>&h = scratch.zeros(size_t(rows * W)), &qkv = scratch.zeros(size_t(rows * 3 * W)),
+                    &y = scratch.zeros(size_t(rows * W)), &f = scratch.zeros(size_t(rows * hidden));
   for (const Block& b : blocks_) {
     layer_norm(x.data(), rows, W, b.ln1_w.data(), b.ln1_b.data(), 1e-5f, h.data());
     b.qkv.apply(h.data(), rows, qkv.data(), false, threads);
@@ -330,10 +335,10 @@ void Decoder::forward(const float* upper, const float* lower, const float* spars
     b.fc2.apply(f.data(), rows, x.data(), true, threads);
   }
   // up_conv: out[2t] = Y_1[t] + b, out[2t + 1] = Y_2[t] + Y_0[t + 1] + b (Y_0[T] = 0).
-  std::vector<float> ys(size_t(rows * 3 * W));
+  std::vector<float>& ys = scratch.zeros(size_t(rows * 3 * W));
   up_conv_.apply(x.data(), rows, ys.data(), false, threads);
   const int64_t frames = last_only ? 1 : N;
-  std::vector<float> up(size_t(batch * frames * W));
+  std::vector<float>& up = scratch.zeros(size_t(batch * frames * W));
   for (int64_t item = 0; item < batch; ++item)
     for (int64_t p = last_only ? N - 1 : 0; p < N; ++p) {
       const int64_t t = p / 2;
@@ -347,8 +352,9 @@ void Decoder::forward(const float* upper, const float* lower, const float* spars
     }
   const int64_t out_rows = batch * frames;
   layer_norm(up.data(), out_rows, W, ln_f_w_.data(), ln_f_b_.data(), 1e-5f, up.data());
-  std::vector<float> features(size_t(out_rows * W)), mid(size_t(out_rows * W)),
-      root(size_t(out_rows * 6)), body(size_t(out_rows * (motion_ - 6)));
+  std::vector<float>&features = scratch.zeros(size_t(out_rows * W)), &mid = scratch.zeros(size_t(out_rows * W)),
+                    &root = scratch.zeros(size_t(out_rows * 6)),
+                    &body = scratch.zeros(size_t(out_rows * (motion_ - 6)));
   head_.apply(up.data(), out_rows, features.data(), false, threads);
   root1_.apply(features.data(), out_rows, mid.data(), false, threads);
   relu(mid.data(), out_rows * W);
@@ -382,10 +388,11 @@ Refiner::Refiner(const Weights& w, const std::string& prefix, const model::Model
 
 void Refiner::forward(const float* x, int64_t frames, float* hidden, float* refined, int threads) const {
   const int64_t H = hidden_;
-  std::vector<float> features(x, x + frames * motion_), projected, outputs(size_t(frames * H)),
-      gates(size_t(3 * H));
+  ScratchScope scratch;
+  std::vector<float>&features = scratch.copy(x, x + frames * motion_),
+                    &projected = scratch.zeros(size_t(frames * 3 * H)),
+                    &outputs = scratch.zeros(size_t(frames * H)), &gates = scratch.zeros(size_t(3 * H));
   for (size_t l = 0; l < layers_.size(); ++l) {
-    projected.resize(size_t(frames * 3 * H));
     layers_[l].input.apply(features.data(), frames, projected.data(), false, threads);
     float* h = hidden + l * H;
     for (int64_t t = 0; t < frames; ++t) {
@@ -399,7 +406,7 @@ void Refiner::forward(const float* x, int64_t frames, float* hidden, float* refi
       }
       std::copy(h, h + H, outputs.begin() + t * H);
     }
-    features = outputs;
+    features.assign(outputs.begin(), outputs.end());
   }
   std::copy(x, x + frames * motion_, refined);
   linear_.apply(features.data(), frames, refined, true, threads);

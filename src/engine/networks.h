@@ -63,11 +63,13 @@ class Diffusion {
   const Ddim& ddim() const { return ddim_; }
 
  private:
+  // Buffers of the caller's scratch scope (`owner`).
   struct WindowTerms {
-    std::vector<float> condition;  // (B, N/2, W): down_dim's condition columns and bias
-    std::vector<float> upper;      // lower model: (B, N/2, D) down_dim_init's upper columns and bias
+    std::vector<float>* condition;  // (B, N/2, W): down_dim's condition columns and bias
+    std::vector<float>* upper;      // lower model: (B, N/2, D) down_dim_init's upper columns and bias
   };
-  WindowTerms window_terms(const float* sparse, int64_t batch, const float* upper, int threads) const;
+  WindowTerms window_terms(const float* sparse, int64_t batch, const float* upper, int threads,
+                           ScratchScope& owner) const;
   void predict(const WindowTerms& terms, int64_t batch, const float* noisy, size_t step, float* z0,
                int threads) const;
 

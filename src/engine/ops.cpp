@@ -2,8 +2,39 @@
 
 #include <algorithm>
 #include <cmath>
+#include <memory>
 
 namespace sage::engine {
+
+namespace {
+struct ScratchPool {
+  std::vector<std::unique_ptr<std::vector<float>>> buffers;  // stable addresses
+  size_t used = 0;
+};
+thread_local ScratchPool scratch_pool;
+}  // namespace
+
+ScratchScope::ScratchScope() : start_(scratch_pool.used) {}
+ScratchScope::~ScratchScope() { scratch_pool.used = start_; }
+
+std::vector<float>& ScratchScope::next() {
+  ScratchPool& pool = scratch_pool;
+  if (pool.used == pool.buffers.size()) pool.buffers.push_back(std::make_unique<std::vector<float>>());
+  return *pool.buffers[pool.used++];
+}
+
+std::vector<float>& ScratchScope::zeros(size_t n) {
+  std::vector<float>& v = next();
+  v.assign(n, 0.0f);
+  return v;
+}
+
+std::vector<float>& ScratchScope::copy(const float* first, const float* last) {
+  std::vector<float>& v = next();
+  v.assign(first, last);
+  return v;
+}
+
 namespace {
 
 constexpr int64_t kColumns = 64;  // output columns per tile: a few vector registers wide
@@ -119,7 +150,8 @@ void mix_tokens(const float* w, const float* b, int64_t out_tokens, int64_t in_t
 void attention(const float* qkv, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
                float* y) {
   const int64_t hd = width / heads, stride = 3 * width;
-  std::vector<float> scores(static_cast<size_t>(tokens));
+  ScratchScope scratch;
+  std::vector<float>& scores = scratch.zeros(static_cast<size_t>(tokens));
   for (int64_t item = 0; item < batch; ++item) {
     const float* base = qkv + item * tokens * stride;
     for (int64_t h = 0; h < heads; ++h) {

@@ -9,6 +9,24 @@
 
 namespace sage::engine {
 
+// Working buffers of the calling thread, reused from call to call: a network's forward takes
+// them while its scope lives and gives them back when it ends (scopes nest as calls do), so once
+// every shape has been seen a stream's push allocates nothing and a game's frame never waits on
+// the heap. Buffers stay valid until their scope ends.
+class ScratchScope {
+ public:
+  ScratchScope();
+  ~ScratchScope();
+  ScratchScope(const ScratchScope&) = delete;
+  ScratchScope& operator=(const ScratchScope&) = delete;
+  std::vector<float>& zeros(size_t n);                          // n floats, zero
+  std::vector<float>& copy(const float* first, const float* last);  // a copy of [first, last)
+
+ private:
+  std::vector<float>& next();
+  size_t start_;
+};
+
 // A linear layer y = x W^T + b packed once in its backend's layout: W^T (in, out) for generic,
 // panels for the AVX-512 float32 kernel.
 class Linear {

@@ -83,9 +83,10 @@ class TrainRun : public ::testing::Test {
           << stage_name(stage) << " step " << stop_after + int64_t(i);
     // The same weights ship (the refiner ships its best epoch, which may be its start).
     EXPECT_EQ(straight.last_epoch["epoch"], rest.last_epoch["epoch"]);
-    if (straight.last_epoch.contains("train_total"))
+    if (straight.last_epoch.contains("train_total")) {
       EXPECT_NEAR(straight.last_epoch["train_total"].get<double>(),
                   rest.last_epoch["train_total"].get<double>(), 1e-6);
+    }
   }
 
   static TempDir* dir_;
@@ -166,14 +167,17 @@ TEST_F(TrainRun, TheRefinerShipsItsBestEpochOrNone) {
   // Shipped: the lowest score; a record over the MPJPE budget is never chosen.
   const nlohmann::json* best = &records[0];
   for (const auto& r : records) {
-    if (r["mpjpe"].get<double>() > records[0]["mpjpe"].get<double>() + 0.1)
+    if (r["mpjpe"].get<double>() > records[0]["mpjpe"].get<double>() + 0.1) {
       EXPECT_GT(r["score"].get<double>(), 1e300) << r.dump();
+    }
     if (r["score"].get<double>() < (*best)["score"].get<double>()) best = &r;
   }
   // Nor one smoothing less than the start: its jitter no higher.
-  for (const auto& r : records)
-    if (r["pred_jitter"].get<double>() > records[0]["pred_jitter"].get<double>())
+  for (const auto& r : records) {
+    if (r["pred_jitter"].get<double>() > records[0]["pred_jitter"].get<double>()) {
       EXPECT_GT(r["score"].get<double>(), 1e300) << r.dump();
+    }
+  }
   const auto& shipped = (*results_)[5].last_epoch;
   EXPECT_EQ(shipped["epoch"], (*best)["epoch"]);
   // The model runs the refiner by default only where an epoch of it was chosen.
