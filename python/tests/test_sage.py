@@ -182,6 +182,22 @@ def test_tracker_streams_bodies_on_the_pushed_head(tmp_path):
     assert tracker.body() is None
 
 
+def test_a_body_file_scales_the_body_as_the_cli_does(model, tmp_path):
+    body = tmp_path / "body.json"
+    run("calibrate", RECORDING, "-o", str(body), "--model", MODEL, "--seconds", "2")
+    scale = json.loads(body.read_text())["scale"]
+    run("infer", "--model", MODEL, "--input", RECORDING, "--output", str(tmp_path / "cli.npz"),
+        "--body", str(body))
+    model.infer(RECORDING, body=str(body), output=str(tmp_path / "py.npz"))
+    cli, ours = np.load(tmp_path / "cli.npz"), np.load(tmp_path / "py.npz")
+    for key in ("poses", "trans", "skeleton_offsets"):
+        np.testing.assert_allclose(ours[key], cli[key], atol=1e-6)
+    np.testing.assert_allclose(ours["skeleton_offsets"], scale * model.skeleton_offsets, atol=1e-6)
+    _, plain = sage.Tracker(MODEL).skeleton()
+    _, fitted = sage.Tracker(MODEL, body=str(body)).skeleton()
+    np.testing.assert_allclose(fitted, scale * plain, atol=1e-5)
+
+
 def test_errors_are_python_exceptions_with_the_projects_messages(model, tmp_path):
     missing = str(tmp_path / "missing.sage")
     with pytest.raises(sage.FileError, match="missing.sage") as caught:
