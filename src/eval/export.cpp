@@ -127,9 +127,7 @@ geo::Skeleton scaled_skeleton(const geo::Skeleton& skeleton, const std::string& 
   const engine::IkBody body = engine::scaled_body(geo::ik_body(skeleton, body_path.c_str()),
                                                   engine::read_body_file(body_path));
   geo::Skeleton out = skeleton;
-  std::vector<double> flat;
-  for (const auto& o : body.offsets) flat.insert(flat.end(), o.begin(), o.end());
-  out.offsets = at::tensor(flat, at::kDouble).view({geo::smpl::kNumJoints, 3});
+  out.offsets = geo::offsets_tensor(body);
   return out;
 }
 

@@ -34,7 +34,7 @@ int64_t integer_scalar(const NpyArray& v, const std::string& where) {
   return int64_t(u);
 }
 
-ModelArchive read(const std::string& path) {
+ModelArchive read(const std::string& path, bool arrays) {
   require_regular_file(path);
   ZipReader zip(path);
   if (!zip.contains("format.npy") || string_entry(zip, "format", path) != kModelFormat)
@@ -51,6 +51,7 @@ ModelArchive read(const std::string& path) {
   if (!zip.contains("config.npy")) fail(path, "model file without a 'config' entry");
   model.config_json = string_entry(zip, "config", path);
   if (zip.contains("meta.npy")) model.meta_json = string_entry(zip, "meta", path);
+  if (!arrays) return model;
   for (const auto& name : zip.names()) {
     if (!has_npy_suffix(name)) fail(path + "[" + name + "]", "unexpected entry (expected <name>.npy)");
     std::string key = name.substr(0, name.size() - 4);
@@ -63,21 +64,24 @@ ModelArchive read(const std::string& path) {
   return model;
 }
 
-}  // namespace
-
-bool is_model_file_entry(const std::string& key) {
-  return key == "format" || key == "format_version" || key == "config" || key == "meta";
-}
-
-ModelArchive read_model_archive(const std::string& path) {
+ModelArchive read_as_file_error(const std::string& path, bool arrays) {
   try {
-    return read(path);
+    return read(path, arrays);
   } catch (const Error& e) {
     // A damaged model file is a file problem, whatever part of it is damaged.
     if (e.kind() == ErrorKind::BadInput) throw Error(e.what(), ErrorKind::File);
     throw;
   }
 }
+
+}  // namespace
+
+bool is_model_file_entry(const std::string& key) {
+  return key == "format" || key == "format_version" || key == "config" || key == "meta";
+}
+
+ModelArchive read_model_archive(const std::string& path) { return read_as_file_error(path, true); }
+ModelArchive read_model_header(const std::string& path) { return read_as_file_error(path, false); }
 
 bool is_model_archive(const std::string& path) {
   try {

@@ -31,6 +31,9 @@ struct ModelArchive {
 // Fails (sage::Error of kind File, or ModelVersion for another format version) on a missing
 // file, a non-model archive, or a damaged entry; messages name the file and the entry.
 ModelArchive read_model_archive(const std::string& path);
+// The same checks and errors, but only the configuration and meta: no array is read (for
+// callers that need the model's body or provenance, not its weights).
+ModelArchive read_model_header(const std::string& path);
 // True when the file looks like a model file (for `sage inspect`).
 bool is_model_archive(const std::string& path);
 

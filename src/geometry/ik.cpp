@@ -23,6 +23,12 @@ IkBody ik_body(const Skeleton& skeleton, const char* where) {
   return body;
 }
 
+at::Tensor offsets_tensor(const IkBody& body) {
+  std::vector<double> flat;
+  for (const Vec3& o : body.offsets) flat.insert(flat.end(), o.begin(), o.end());
+  return at::tensor(flat, at::kDouble).view({smpl::kNumJoints, 3});
+}
+
 at::Tensor lock_to_tracked_points(const Skeleton& skeleton, const at::Tensor& local_rotations,
                                   const at::Tensor& tracked_rotations,
                                   const at::Tensor& tracked_positions, const IkOptions& options) {

@@ -19,6 +19,8 @@ using engine::Vec3;
 
 // Fails naming `where` unless `skeleton` is the 22-joint SMPL tree.
 IkBody ik_body(const Skeleton& skeleton, const char* where = "ik");
+// The other way: a body's offsets as a (22,3) float64 tensor.
+at::Tensor offsets_tensor(const IkBody& body);
 
 // Batched over frames: local rotations (T,22,3,3), tracked rotations (T,3,3,3) and positions
 // (T,3,3) in the order head, left wrist, right wrist. Returns corrected local rotations

@@ -18,12 +18,6 @@ std::array<Mat3, 22> frames_array(const at::Tensor& frames) {
   return out;
 }
 
-at::Tensor offsets_tensor(const IkBody& body) {
-  std::vector<double> flat;
-  for (const Vec3& o : body.offsets) flat.insert(flat.end(), o.begin(), o.end());
-  return at::tensor(flat, at::kDouble).view({smpl::kNumJoints, 3});
-}
-
 // Applies `convert` (engine::to_t_pose or from_t_pose) to every frame of (..,22,3,3).
 template <typename Convert>
 at::Tensor convert_frames(const engine::TPose& pose, const at::Tensor& local_rotations, Convert convert) {

@@ -19,6 +19,7 @@
 #include "engine/world.h"
 #include "core/files.h"
 #include "format/gltf.h"
+#include "format/model_archive.h"
 #include "sage/error.h"
 
 namespace sage {
@@ -89,7 +90,7 @@ BodyMeasurement calibrate_body(const std::string& model_path,
                                const std::vector<std::array<TrackedPose, 3>>& poses,
                                WorldConvention frame, const std::string& body_path,
                                const std::string& skeleton_path) {
-  const en::IkBody body = model_body(model_path, en::read_model_weights(model_path).meta_json, skeleton_path);
+  const en::IkBody body = model_body(model_path, format::read_model_header(model_path).meta_json, skeleton_path);
   const en::WorldChange change = en::world_change(world_of(frame));
   std::array<std::vector<en::Vec3>, 3> positions;  // AMASS frame
   for (const auto& sample : poses) {

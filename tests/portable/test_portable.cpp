@@ -13,6 +13,7 @@
 
 #include "engine/backend.h"
 #include "engine/geometry.h"
+#include "format/model_archive.h"
 #include "format/npy_format.h"
 #include "sage/error.h"
 #include "sage/sage.h"
@@ -94,6 +95,25 @@ TEST(Portable, QuaternionsAndSixDRoundTrip) {
   const en::Quat half = en::slerp({1, 0, 0, 0}, {0, 0, 0, 1}, 0.5);  // halfway to a half turn about z
   EXPECT_NEAR(half[0], std::sqrt(0.5), 1e-12);
   EXPECT_NEAR(half[3], std::sqrt(0.5), 1e-12);
+}
+
+// The model file's header alone: the configuration and meta the whole read gives, no arrays,
+// and the same error for a file that is not there.
+TEST(Portable, ModelHeaderIsTheWholeReadsWithoutArrays) {
+  const auto whole = sage::format::read_model_archive(kModel);
+  const auto header = sage::format::read_model_header(kModel);
+  EXPECT_EQ(header.config_json, whole.config_json);
+  EXPECT_EQ(header.meta_json, whole.meta_json);
+  EXPECT_NE(header.meta_json.find("skeleton_offsets"), std::string::npos);
+  EXPECT_TRUE(header.arrays.empty());
+  EXPECT_FALSE(whole.arrays.empty());
+  try {
+    sage::format::read_model_header(kModel + ".missing");
+    FAIL() << "a missing file was read";
+  } catch (const sage::Error& e) {
+    EXPECT_EQ(e.kind(), sage::ErrorKind::File);
+    EXPECT_NE(std::string(e.what()).find(kModel + ".missing"), std::string::npos) << e.what();
+  }
 }
 
 TEST(Portable, NpyFloatsReadBackExactly) {

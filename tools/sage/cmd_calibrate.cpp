@@ -8,7 +8,7 @@
 #include "engine/calibration.h"
 #include "eval/export.h"
 #include "geometry/ik.h"
-#include "io/model_file.h"
+#include "format/model_archive.h"
 #include "sage/error.h"
 
 namespace {
@@ -20,9 +20,9 @@ struct CalibrateArgs {
 
 void run(const CalibrateArgs& args) {
   sage::require_not_an_input(args.output, {args.input, args.model, args.skeleton}, "--output");
-  const sage::io::ModelFile file = sage::io::load_model_file(args.model);
   const auto skeleton = sage::eval::prediction_skeleton(
-      args.skeleton, sage::eval::skeleton_from_model_meta(file.meta_json, args.model));
+      args.skeleton, sage::eval::skeleton_from_model_meta(
+                         sage::format::read_model_header(args.model).meta_json, args.model));
   if (!skeleton)
     sage::fail(args.model, "the model file carries no body (meta.skeleton_offsets): give --skeleton");
   const auto input = sage::eval::read_sparse_input(args.input, args.frame, 1);
