@@ -142,8 +142,9 @@ class Model {
     if (skeleton) {
       const auto placed = sage::eval::place_motion(rotations, sparse.head_positions, *skeleton);
       // Relative to the T-pose of skeleton_offsets(), as every file written holds them.
-      out.local_rotations = to_numpy(sage::geo::to_t_pose(*skeleton, placed.local_rotations).local_rotations);
-      out.joint_positions = to_numpy(placed.positions);
+      const auto t_pose = sage::geo::to_t_pose(*skeleton, placed.local_rotations);
+      out.local_rotations = to_numpy(t_pose.local_rotations);
+      out.joint_positions = to_numpy(sage::geo::place_folded_joints(t_pose.pose, placed.positions));
       out.trans = to_numpy(placed.trans);
     }
     if (!output.empty())

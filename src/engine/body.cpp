@@ -79,9 +79,16 @@ IkBody read_body(const std::string& path) {
     const auto values = numbers(kModelFramesKey, {J, 3, 3}).first;
     if (!std::all_of(values.begin(), values.end(), [](double v) { return std::isfinite(v) && std::fabs(v) <= 1 + 1e-6; }))
       fail(path + "[" + kModelFramesKey + "]", "expected rotation matrices (finite, entries in [-1, 1])");
-    std::array<Mat3, 22> frames;
-    for (int j = 0; j < J; ++j) std::copy_n(values.begin() + j * 9, 9, frames[size_t(j)].begin());
-    return body_from_t_pose(frames, body);
+    TPose pose;
+    pose.body = body;
+    for (int j = 0; j < J; ++j) std::copy_n(values.begin() + j * 9, 9, pose.frames[size_t(j)].begin());
+    if (array(kFoldedJointsKey))
+      for (const double j : numbers(kFoldedJointsKey, {-1}).first) {
+        if (!(j >= 1 && j < J) || j != std::floor(j))
+          fail(path + "[" + kFoldedJointsKey + "]", "expected joint indices in [1, 21], got " + std::to_string(j));
+        pose.folded[size_t(j)] = true;
+      }
+    return body_from_t_pose(pose);
   }
   if (!array("J_regressor") || !array("v_template"))
     fail(path, "expected skeleton_parents and skeleton_offsets (a prepared sequence or an "

@@ -67,6 +67,16 @@ TPose t_pose(const IkBody& body) {
     }
     if (p >= 0) pose.body.offsets[size_t(j)] = rotate(parent, o[size_t(j)]);
   }
+  auto& t = pose.body.offsets;
+  for (int j = 1; j < 22; ++j) {
+    const int p = body.parents[size_t(j)], c = only_child[size_t(j)];
+    const bool in_a_chain = children[size_t(j)] == 1 && p > 0 && children[size_t(p)] == 1;
+    if (!in_a_chain || pose.folded[size_t(p)] || norm(o[size_t(j)]) >= kFoldLength ||
+        norm(o[size_t(c)]) < kFoldLength)
+      continue;
+    pose.folded[size_t(j)] = true;
+    t[size_t(j)] = t[size_t(c)] = scale(t[size_t(c)], 0.5);
+  }
   return pose;
 }
 
@@ -76,21 +86,60 @@ void to_t_pose(const TPose& pose, const Mat3* in, Mat3* out) {
     const Mat3 l = mul(in[j], transpose(pose.frames[size_t(j)]));
     out[j] = p < 0 ? l : mul(pose.frames[size_t(p)], l);
   }
+  // C_pp L_p C_p^T C_p L_j C_j^T: the parent's and the folded joint's rotations in one.
+  for (int j = 1; j < 22; ++j) {
+    if (!pose.folded[size_t(j)]) continue;
+    Mat3& parent = out[pose.body.parents[size_t(j)]];
+    parent = mul(parent, out[j]);
+    out[j] = kIdentity;
+  }
 }
 
 void from_t_pose(const TPose& pose, const Mat3* in, Mat3* out) {
-  for (int j = 0; j < 22; ++j) {
+  // A folded pair's rotations go back as one, on the parent (L_p = C_pp^T L'_p L'_j C_j), and
+  // the folded joint's as the identity: the product, all its zero-length bone can show.
+  std::array<Mat3, 22> local;
+  std::array<int, 22> frame_of;
+  for (int j = 0; j < 22; ++j) local[size_t(j)] = in[j], frame_of[size_t(j)] = j;
+  for (int j = 1; j < 22; ++j) {
+    if (!pose.folded[size_t(j)]) continue;
     const int p = pose.body.parents[size_t(j)];
-    const Mat3 l = mul(in[j], pose.frames[size_t(j)]);
+    local[size_t(p)] = mul(local[size_t(p)], local[size_t(j)]);
+    frame_of[size_t(p)] = j;
+  }
+  for (int j = 0; j < 22; ++j) {
+    if (pose.folded[size_t(j)]) {
+      out[j] = kIdentity;
+      continue;
+    }
+    const int p = pose.body.parents[size_t(j)];
+    const Mat3 l = mul(local[size_t(j)], pose.frames[size_t(frame_of[size_t(j)])]);
     out[j] = p < 0 ? l : transpose_mul(pose.frames[size_t(p)], l);
   }
 }
 
-IkBody body_from_t_pose(const std::array<Mat3, 22>& frames, const IkBody& t_pose_body) {
-  IkBody body = t_pose_body;
-  for (int j = 1; j < 22; ++j)
-    body.offsets[size_t(j)] = rotate(transpose(frames[size_t(body.parents[size_t(j)])]),
-                                     t_pose_body.offsets[size_t(j)]);
+void place_folded_joints(const TPose& pose, Vec3* positions) {
+  for (int j = 1; j < 22; ++j) {
+    if (!pose.folded[size_t(j)]) continue;
+    int child = -1;
+    for (int c = j + 1; c < 22 && child < 0; ++c)
+      if (pose.body.parents[size_t(c)] == j) child = c;
+    if (child > 0) positions[j] = scale(add(positions[pose.body.parents[size_t(j)]], positions[child]), 0.5);
+  }
+}
+
+IkBody body_from_t_pose(const TPose& pose) {
+  IkBody body = pose.body;
+  const auto& t = pose.body.offsets;
+  for (int j = 1; j < 22; ++j) {
+    const int p = body.parents[size_t(j)];
+    if (pose.folded[size_t(j)])
+      body.offsets[size_t(j)] = {0, 0, 0};
+    else if (p > 0 && pose.folded[size_t(p)])
+      body.offsets[size_t(j)] = rotate(transpose(pose.frames[size_t(p)]), add(t[size_t(p)], t[size_t(j)]));
+    else
+      body.offsets[size_t(j)] = rotate(transpose(pose.frames[size_t(p)]), t[size_t(j)]);
+  }
   return body;
 }
 

@@ -17,6 +17,13 @@
 // (spine and head up, legs down, feet forward, arms out to the side); joints without a child
 // (head, feet, wrists) and zero-length bones keep their parent's. A body already in SMPL's
 // T-pose keeps (nearly) the identity.
+//
+// A zero-length bone inside a chain (Bandai-Namco's spine2 on spine1: its data has two spine
+// joints against SMPL's three) is folded, so that no bone of the T-pose has zero length: with p
+// the joint's parent and c its only child, L'_p = C_pp L_p L_j C_j^T (the two rotations in one),
+// L'_j = I, and the joint moves to the middle of its child's bone (o'_j = o'_c = C_j o_c / 2).
+// Every other joint stays where it was (to within twice the folded bone's length); the folded
+// one lies midway between its parent and its child.
 #include <array>
 
 #include "engine/ik.h"
@@ -24,9 +31,13 @@
 namespace sage::engine {
 
 struct TPose {
-  std::array<Mat3, 22> frames;  // C_j
-  IkBody body;                  // the same body with T-pose offsets C_parent o_j
+  std::array<Mat3, 22> frames;    // C_j
+  IkBody body;                    // the same body with T-pose offsets C_parent o_j
+  std::array<bool, 22> folded{};  // joints whose zero-length bone is folded into their parent
 };
+
+// A bone shorter than this (metres) is a zero-length one.
+constexpr double kFoldLength = 1e-4;
 
 TPose t_pose(const IkBody& body);
 
@@ -35,11 +46,19 @@ TPose t_pose(const IkBody& body);
 void to_t_pose(const TPose& pose, const Mat3* in, Mat3* out);
 void from_t_pose(const TPose& pose, const Mat3* in, Mat3* out);
 
+// World positions of the model's body (22, any frame of reference) made those of the T-pose
+// skeleton: each folded joint moved to the middle of its parent and child.
+void place_folded_joints(const TPose& pose, Vec3* positions);
+
 // A motion file the project writes (the .npz of `sage infer`) keeps the T-pose offsets as
-// skeleton_offsets and the frames C_j (22,3,3) under this key, so that the model's own body can
-// be had back from it (o_j = C_parent^T o'_j): readers of skeletons do that.
+// skeleton_offsets, the frames C_j (22,3,3) and the folded joints (their indices, when there are
+// any) under these keys, so that the model's own body can be had back from it
+// (o_j = C_parent^T o'_j; a folded joint's offset 0, its child's C_j^T (o'_j + o'_c)): readers
+// of skeletons do that.
 constexpr const char* kModelFramesKey = "skeleton_model_frames";
-IkBody body_from_t_pose(const std::array<Mat3, 22>& frames, const IkBody& t_pose_body);
+constexpr const char* kFoldedJointsKey = "skeleton_folded_joints";
+// The model's body from `pose.frames`, `pose.folded` and the T-pose `pose.body`.
+IkBody body_from_t_pose(const TPose& pose);
 
 // The offset of a joint without a child to the End Site a BVH or a mesh ends it with: along
 // the joint's own bone (`offset`, from its parent, in the T-pose), half its length and at

@@ -111,7 +111,7 @@ geo::Skeleton read_skeleton(const std::string& path) {
   skeleton.validate(path);
   if (!io::npz_has(npz, engine::kModelFramesKey)) return skeleton;
   // A motion this module wrote: its skeleton is the T-pose; the model's body is had back.
-  return geo::skeleton_from_t_pose(io::read_model_frames(npz, path), skeleton);
+  return geo::skeleton_from_t_pose(io::read_t_pose(npz, path), skeleton);
 }
 
 at::Tensor tracked_positions_from_sparse(const at::Tensor& sparse) {
@@ -161,7 +161,8 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d,
                    {"skeleton_parents", at::tensor(std::vector<int64_t>(skeleton.parents.begin(),
                                                                         skeleton.parents.end()))},
                    {"skeleton_offsets", t_pose.skeleton.offsets.contiguous()},
-                   {engine::kModelFramesKey, t_pose.frames.contiguous()}},
+                   {engine::kModelFramesKey, geo::frames_tensor(t_pose.pose)},
+                   {engine::kFoldedJointsKey, geo::folded_joints_tensor(t_pose.pose)}},
                   {{"gender", "neutral"}, {"source", "sage"}});
     return;
   }

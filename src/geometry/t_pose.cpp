@@ -43,28 +43,69 @@ void check_rotations(const at::Tensor& r, const char* where) {
 
 TPoseMotion to_t_pose(const Skeleton& skeleton, const at::Tensor& local_rotations, const char* where) {
   check_rotations(local_rotations, where);
-  const engine::TPose pose = engine::t_pose(ik_body(skeleton, where));
   TPoseMotion out;
+  out.pose = engine::t_pose(ik_body(skeleton, where));
   out.skeleton = skeleton;
-  out.skeleton.offsets = offsets_tensor(pose.body);
-  out.local_rotations = convert_frames(pose, local_rotations, engine::to_t_pose);
-  std::vector<double> flat;
-  for (const Mat3& m : pose.frames) flat.insert(flat.end(), m.begin(), m.end());
-  out.frames = at::tensor(flat, at::kDouble).view({smpl::kNumJoints, 3, 3});
+  out.skeleton.offsets = offsets_tensor(out.pose.body);
+  out.local_rotations = convert_frames(out.pose, local_rotations, engine::to_t_pose);
   return out;
 }
 
-at::Tensor from_t_pose(const at::Tensor& frames, const at::Tensor& local_rotations) {
-  check_rotations(local_rotations, "T-pose rotations");
+at::Tensor frames_tensor(const engine::TPose& pose) {
+  std::vector<double> flat;
+  for (const Mat3& m : pose.frames) flat.insert(flat.end(), m.begin(), m.end());
+  return at::tensor(flat, at::kDouble).view({smpl::kNumJoints, 3, 3});
+}
+
+at::Tensor folded_joints_tensor(const engine::TPose& pose) {
+  std::vector<int64_t> joints;
+  for (int64_t j = 0; j < smpl::kNumJoints; ++j)
+    if (pose.folded[size_t(j)]) joints.push_back(j);
+  return at::tensor(joints, at::kLong);
+}
+
+engine::TPose t_pose_from(const at::Tensor& frames, const at::Tensor& folded_joints, const std::string& where) {
   engine::TPose pose;
   pose.frames = frames_array(frames);
+  if (!folded_joints.defined()) return pose;
+  if (folded_joints.dim() != 1 || folded_joints.is_floating_point() || folded_joints.is_complex())
+    fail(where + "[" + engine::kFoldedJointsKey + "]",
+         "expected joint indices (n,) of an integer type, got " + c10::str(folded_joints.sizes()));
+  const at::Tensor joints = folded_joints.to(at::kLong).contiguous();
+  for (int64_t i = 0; i < joints.numel(); ++i) {
+    const int64_t j = joints.data_ptr<int64_t>()[i];
+    if (j < 1 || j >= smpl::kNumJoints)
+      fail(where + "[" + engine::kFoldedJointsKey + "]", "expected joint indices in [1, 21], got " + std::to_string(j));
+    pose.folded[size_t(j)] = true;
+  }
+  return pose;
+}
+
+at::Tensor from_t_pose(const engine::TPose& pose, const at::Tensor& local_rotations) {
+  check_rotations(local_rotations, "T-pose rotations");
   return convert_frames(pose, local_rotations, engine::from_t_pose);
 }
 
-Skeleton skeleton_from_t_pose(const at::Tensor& frames, const Skeleton& t_pose) {
+Skeleton skeleton_from_t_pose(engine::TPose pose, const Skeleton& t_pose) {
+  pose.body = ik_body(t_pose, "T-pose skeleton");
   Skeleton out = t_pose;
-  out.offsets = offsets_tensor(engine::body_from_t_pose(frames_array(frames), ik_body(t_pose, "T-pose skeleton")));
+  out.offsets = offsets_tensor(engine::body_from_t_pose(pose));
   return out;
+}
+
+at::Tensor place_folded_joints(const engine::TPose& pose, const at::Tensor& positions) {
+  if (std::none_of(pose.folded.begin(), pose.folded.end(), [](bool f) { return f; })) return positions;
+  if (positions.dim() < 2 || positions.size(-2) != smpl::kNumJoints || positions.size(-1) != 3)
+    fail("T-pose positions", "expected (..,22,3), got " + c10::str(positions.sizes()));
+  at::Tensor out = positions.to(at::kCPU, at::kDouble).contiguous().clone();
+  double* data = out.data_ptr<double>();
+  std::array<Vec3, 22> frame;
+  for (int64_t t = 0; t < out.numel() / (smpl::kNumJoints * 3); ++t, data += smpl::kNumJoints * 3) {
+    for (size_t j = 0; j < frame.size(); ++j) std::copy_n(data + 3 * j, 3, frame[j].begin());
+    engine::place_folded_joints(pose, frame.data());
+    for (size_t j = 0; j < frame.size(); ++j) std::copy_n(frame[j].begin(), 3, data + 3 * j);
+  }
+  return out.to(positions.dtype());
 }
 
 }  // namespace sage::geo

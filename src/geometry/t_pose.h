@@ -10,7 +10,7 @@ namespace sage::geo {
 struct TPoseMotion {
   Skeleton skeleton;           // the T-pose: offsets C_parent o_j, float64
   at::Tensor local_rotations;  // (T,22,3,3) float64, relative to the T-pose
-  at::Tensor frames;           // (22,3,3) float64: C_j
+  engine::TPose pose;          // its frames C_j and folded joints
 };
 
 // `local_rotations` (T,22,3,3) relative to the rest of `skeleton` (the 22-joint SMPL body),
@@ -18,11 +18,22 @@ struct TPoseMotion {
 TPoseMotion to_t_pose(const Skeleton& skeleton, const at::Tensor& local_rotations,
                       const char* where = "T-pose");
 
-// Rotations (..,22,3,3) relative to a T-pose back to its model's rest, given the frames C_j
-// (22,3,3) the T-pose was made with.
-at::Tensor from_t_pose(const at::Tensor& frames, const at::Tensor& local_rotations);
+// What a motion file keeps of a T-pose beside its skeleton: the frames C_j (22,3,3) float64 and
+// the folded joints' indices (n,) int64 (engine::kModelFramesKey, engine::kFoldedJointsKey).
+at::Tensor frames_tensor(const engine::TPose& pose);
+at::Tensor folded_joints_tensor(const engine::TPose& pose);
+// The T-pose back from those (its body left SMPL's parents and zero offsets); fails naming
+// `where` for other shapes or values.
+engine::TPose t_pose_from(const at::Tensor& frames, const at::Tensor& folded_joints, const std::string& where);
 
-// The model's body back from a T-pose skeleton and its frames (o_j = C_parent^T o'_j).
-Skeleton skeleton_from_t_pose(const at::Tensor& frames, const Skeleton& t_pose);
+// Rotations (..,22,3,3) relative to a T-pose back to its model's rest.
+at::Tensor from_t_pose(const engine::TPose& pose, const at::Tensor& local_rotations);
+
+// The model's body back from a T-pose skeleton and its frames and folds.
+Skeleton skeleton_from_t_pose(engine::TPose pose, const Skeleton& t_pose);
+
+// World positions (..,22,3) of the model's body made the T-pose skeleton's (folded joints midway
+// between parent and child).
+at::Tensor place_folded_joints(const engine::TPose& pose, const at::Tensor& positions);
 
 }  // namespace sage::geo

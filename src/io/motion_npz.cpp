@@ -6,7 +6,7 @@
 
 namespace sage::io {
 
-at::Tensor read_model_frames(const NpzArchive& npz, const std::string& path) {
+engine::TPose read_t_pose(const NpzArchive& npz, const std::string& path) {
   const std::string where = path + "[" + engine::kModelFramesKey + "]";
   const auto& value = npz_get(npz, engine::kModelFramesKey, path);
   if (value.is_string() || value.tensor.sizes() != at::IntArrayRef({geo::smpl::kNumJoints, 3, 3}))
@@ -14,7 +14,14 @@ at::Tensor read_model_frames(const NpzArchive& npz, const std::string& path) {
   const at::Tensor frames = value.tensor.to(at::kDouble);
   if (!at::isfinite(frames).all().item<bool>() || frames.abs().max().item<double>() > 1 + 1e-6)
     fail(where, "expected rotation matrices (finite, entries in [-1, 1])");
-  return frames;
+  at::Tensor folded;
+  if (npz_has(npz, engine::kFoldedJointsKey)) {
+    const auto& joints = npz_get(npz, engine::kFoldedJointsKey, path);
+    if (joints.is_string())
+      fail(path + "[" + engine::kFoldedJointsKey + "]", "expected joint indices, got " + npy_describe(joints));
+    folded = joints.tensor;
+  }
+  return geo::t_pose_from(frames, folded, path);
 }
 
 at::Tensor poses_in_model_frames(const NpzArchive& npz, const at::Tensor& poses, const std::string& path) {
@@ -25,7 +32,7 @@ at::Tensor poses_in_model_frames(const NpzArchive& npz, const at::Tensor& poses,
                                engine::kModelFramesKey + ", got " + c10::str(poses.sizes()));
   const int64_t T = poses.size(0);
   const at::Tensor local = geo::axis_angle_to_matrix(poses.to(at::kDouble).view({T, J, 3}));
-  return geo::matrix_to_axis_angle(geo::from_t_pose(read_model_frames(npz, path), local)).reshape({T, J * 3});
+  return geo::matrix_to_axis_angle(geo::from_t_pose(read_t_pose(npz, path), local)).reshape({T, J * 3});
 }
 
 }  // namespace sage::io

@@ -181,6 +181,7 @@ struct Tracker::Impl {
       en::lock_frame(body, targets, local.data());
     }
     en::place_by_head(body, local.data(), positions[0], posed);
+    en::place_folded_joints(t_pose, posed.position.data());  // where get_skeleton's FK puts them
 
     // Relative to the T-pose, then out of the AMASS frame: positions W^T p, global rotations
     // W^T R B^T, local B L B^T.

@@ -6,6 +6,7 @@
 
 #include "data/bvh_retarget.h"
 #include "data/sequence.h"
+#include "engine/body.h"
 #include "eval/evaluate.h"
 #include "eval/export.h"
 #include "eval/metrics.h"
@@ -109,13 +110,47 @@ TEST(Export, BvhOfALyingBodyStandsInTheTPose) {
     for (double v : joint.end_site) length += v * v;
     EXPECT_GE(std::sqrt(length), 0.05 - 1e-9) << leaf;
   }
-  auto placed = place_motion(m.rotation_6d, m.head, m.skeleton).positions;
+  for (size_t i = 1; i < bvh.joints.size(); ++i) {  // no zero-length bone: spine2 is folded
+    double length = 0;
+    for (double v : bvh.joints[i].offset) length += v * v;
+    EXPECT_GT(std::sqrt(length), 0.04) << bvh.joints[i].name;
+  }
+  // Every joint where the model put it, but spine2 (on spine1 in the model's body): midway
+  // between spine1 and spine3.
+  auto placed = place_motion(m.rotation_6d, m.head, m.skeleton).positions.clone();
+  placed.select(1, 6).copy_((placed.select(1, 3) + placed.select(1, 9)) / 2);
   auto z_up = at::matmul(bvh.joint_positions(), z_up_to_y_up());
   for (size_t i = 0; i < bvh.joints.size(); ++i) {
     const int j = m.skeleton.index_of(bvh.joints[i].name);
     EXPECT_LT((z_up.select(1, int64_t(i)) - placed.select(1, j)).abs().max().item<double>(), 1e-4)
         << bvh.joints[i].name;
   }
+}
+
+// Its .npz keeps the fold: read back, the model's body (spine2 on spine1) and its motion.
+TEST(Export, NpzOfALyingBodyReadsBackTheModelsBody) {
+  TempDir dir;
+  auto m = make_motion();
+  std::vector<double> flat;
+  for (const auto& o : sage::test::kLyingBodyOffsets) flat.insert(flat.end(), o.begin(), o.end());
+  m.skeleton.offsets = at::tensor(flat, at::kDouble).view({22, 3});
+  auto path = dir.file("lying.npz");
+  write_motion(path, m.rotation_6d, m.head, m.skeleton, 60);
+  auto npz = io::read_npz(path);
+  auto folded = io::npz_get(npz, "skeleton_folded_joints", path).tensor;
+  ASSERT_EQ(folded.numel(), 1);
+  EXPECT_EQ(folded.item<int64_t>(), 6);
+  const geo::Skeleton body = read_skeleton(path);
+  EXPECT_LT((body.offsets - m.skeleton.offsets).abs().max().item<double>(), 1e-12);
+  const engine::IkBody engine_body = engine::read_body(path);  // the tracker's reader
+  for (size_t j = 0; j < 22; ++j)
+    for (size_t k = 0; k < 3; ++k)
+      EXPECT_NEAR(engine_body.offsets[j][k], sage::test::kLyingBodyOffsets[j][k], 1e-12) << j;
+  auto rotations = geo::axis_angle_to_matrix(read_prediction(path).view({15, 22, 3}));
+  auto amass = io::load_amass(path);
+  auto fk = geo::forward_kinematics(body, rotations, amass.trans);
+  auto placed = place_motion(m.rotation_6d, m.head, m.skeleton).positions;
+  EXPECT_LT((fk.positions - placed).abs().max().item<double>(), 1e-9);
 }
 
 TEST(Export, BvhReadsBackWithTheSameJointPositions) {

@@ -79,8 +79,14 @@ TEST(TPose, TurnsALyingBodyUprightWithItsBoneLengths) {
   const en::IkBody body = lying_body();
   const en::TPose pose = en::t_pose(body);
   expect_t_pose(rest_positions(pose.body), 1e-9);
-  for (size_t j = 1; j < 22; ++j)
-    EXPECT_NEAR(en::norm(pose.body.offsets[j]), en::norm(body.offsets[j]), 1e-12) << j;
+  // spine2 sits on spine1 (a zero-length bone): folded, it takes half of spine3's bone.
+  for (size_t j = 0; j < 22; ++j) EXPECT_EQ(pose.folded[j], j == 6) << j;
+  const double spine3 = en::norm(body.offsets[9]);
+  for (size_t j = 1; j < 22; ++j) {
+    const double want = j == 6 || j == 9 ? spine3 / 2 : en::norm(body.offsets[j]);
+    EXPECT_NEAR(en::norm(pose.body.offsets[j]), want, 1e-12) << j;
+    EXPECT_GT(en::norm(pose.body.offsets[j]), 0.04) << "no zero-length bone: " << j;
+  }
   EXPECT_EQ(pose.body.offsets[0], body.offsets[0]);  // the root's rest position stays
   for (const en::Mat3& c : pose.frames) {  // proper rotations
     const en::Mat3 ctc = en::transpose_mul(c, c);
@@ -100,11 +106,28 @@ TEST(TPose, KeepsEveryJointWhereItWasForAnyPose) {
     en::Posed a, b;
     en::forward(body, local.data(), a);
     en::forward(pose.body, t_local.data(), b);
+    // The folded spine2 lies midway between spine1 and spine3; every other joint stays.
+    const en::Vec3 middle = en::scale(en::add(a.position[3], a.position[9]), 0.5);
+    EXPECT_LT(en::norm(en::sub(b.position[6], middle)), 1e-12);
+    en::Posed placed = a;
+    en::place_folded_joints(pose, placed.position.data());
     for (size_t j = 0; j < 22; ++j) {
-      EXPECT_LT(en::norm(en::sub(a.position[j], b.position[j])), 1e-12) << j;
-      EXPECT_LT(max_difference(back[j], local[j]), 1e-12) << j;
-      // global rotations become G_j C_j^T
-      EXPECT_LT(max_difference(b.global[j], en::mul(a.global[j], en::transpose(pose.frames[j]))), 1e-12);
+      if (j != 6) {
+        EXPECT_LT(en::norm(en::sub(a.position[j], b.position[j])), 1e-12) << j;
+      }
+      EXPECT_LT(en::norm(en::sub(placed.position[j], b.position[j])), 1e-12) << j;
+      // global rotations become G_j C_j^T (spine1 takes spine2's, folded into it)
+      const size_t g = j == 3 ? 6 : j;
+      EXPECT_LT(max_difference(b.global[j], en::mul(a.global[g], en::transpose(pose.frames[g]))), 1e-12) << j;
+    }
+    // Back in the model's rest, spine1 carries both rotations and spine2 none.
+    EXPECT_LT(max_difference(back[3], en::mul(local[3], local[6])), 1e-12);
+    EXPECT_LT(max_difference(back[6], en::kIdentity), 1e-12);
+    EXPECT_LT(max_difference(t_local[6], en::kIdentity), 1e-12);
+    for (size_t j = 0; j < 22; ++j) {
+      if (j != 3 && j != 6) {
+        EXPECT_LT(max_difference(back[j], local[j]), 1e-12) << j;
+      }
     }
   }
 }
@@ -113,11 +136,12 @@ TEST(TPose, ABodyInTheTPoseStaysAsItIs) {
   const en::TPose first = en::t_pose(lying_body());
   const en::TPose again = en::t_pose(first.body);
   for (size_t j = 0; j < 22; ++j) {
+    EXPECT_FALSE(again.folded[j]) << j;
     EXPECT_LT(max_difference(again.frames[j], en::kIdentity), 1e-12) << j;
     EXPECT_LT(en::norm(en::sub(again.body.offsets[j], first.body.offsets[j])), 1e-12) << j;
   }
-  // The model's body comes back from the T-pose and its frames.
-  const en::IkBody back = en::body_from_t_pose(first.frames, first.body);
+  // The model's body comes back from the T-pose, its frames and its folds.
+  const en::IkBody back = en::body_from_t_pose(first);
   for (size_t j = 0; j < 22; ++j)
     EXPECT_LT(en::norm(en::sub(back.offsets[j], sage::test::kLyingBodyOffsets[j])), 1e-12) << j;
 }
