@@ -15,14 +15,13 @@ class FullBodyDecoderImpl : public torch::nn::Module {
   torch::Tensor forward(const torch::Tensor& upper, const torch::Tensor& lower,
                         const torch::Tensor& sparse);
 
+ private:
   torch::nn::Conv1d cond_encoder{nullptr};
   torch::nn::Linear cond_encoder2{nullptr};
   torch::nn::Conv1d sparse_up_conv{nullptr};
   torch::nn::Linear post_quant_emb{nullptr};
   torch::nn::ModuleList decoder_stacks{nullptr};
   torch::nn::Sequential reg_body{nullptr}, reg_root{nullptr};
-
- private:
   int64_t sparse_joints_, condition_rows_;
   TransformerStack decoder_{nullptr};
 };

@@ -89,8 +89,12 @@ DenoiserImpl::DenoiserImpl(const DiffusionConfig& c, int64_t layers, int64_t win
   blocks = register_module("blocks", nn::ModuleList());
   for (int64_t i = 0; i < layers; ++i) blocks->push_back(DitBlock(c.width, c.heads, c.mlp_ratio));
   last = register_module("last", nn::Linear(c.width, latent_dim));
+  embed_timestep->init_weights();
+}
+
+void TimestepEmbedderImpl::init_weights() {
   torch::NoGradGuard no_grad;
-  for (int idx : {0, 2}) embed_timestep->mlp[idx]->as<nn::Linear>()->weight.normal_(0.0, 0.02);
+  for (int idx : {0, 2}) mlp[idx]->as<nn::Linear>()->weight.normal_(0.0, 0.02);
 }
 
 torch::Tensor DenoiserImpl::forward(const torch::Tensor& noisy, const torch::Tensor& timesteps,
@@ -150,7 +154,12 @@ torch::Tensor LatentDiffusionImpl::forward(const torch::Tensor& clean, const tor
                                     .to(clean.device())
                               : torch::randint(config_.train_steps, {B}, long_options);
   torch::Tensor noisy = scheduler_.add_noise(clean, noise, t);
-  return denoiser_upper(noisy, t, cond, upper);
+  return denoise(noisy, t, cond, upper);
+}
+
+torch::Tensor LatentDiffusionImpl::denoise(const torch::Tensor& noisy, const torch::Tensor& timesteps,
+                                          const torch::Tensor& condition, const torch::Tensor& upper) {
+  return denoiser_upper(noisy, timesteps, condition, upper);
 }
 
 torch::Tensor LatentDiffusionImpl::sample(const torch::Tensor& sparse, const torch::Tensor& start,
@@ -160,7 +169,7 @@ torch::Tensor LatentDiffusionImpl::sample(const torch::Tensor& sparse, const tor
   torch::Tensor x = start;
   for (int64_t t : scheduler_.timesteps()) {
     torch::Tensor ts = torch::full({x.size(0)}, t, x.options().dtype(torch::kLong));
-    torch::Tensor z0 = denoiser_upper(x, ts, cond, upper);
+    torch::Tensor z0 = denoise(x, ts, cond, upper);
     torch::Tensor noise;
     if (scheduler_.eta() > 0) noise = draw_normal(x.sizes(), step_noise, x.options());
     x = scheduler_.step(z0, t, x, noise);

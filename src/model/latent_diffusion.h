@@ -21,10 +21,12 @@ class TimestepEmbedderImpl : public torch::nn::Module {
   TimestepEmbedderImpl(int64_t width, int64_t frequencies);
   torch::Tensor forward(const torch::Tensor& timesteps);  // (B,) -> (B, width)
   static torch::Tensor frequency_embedding(const torch::Tensor& timesteps, int64_t dim);
-
-  torch::nn::Sequential mlp{nullptr};
+  // The released initialisation of its two Linear weights, N(0, 0.02) (the denoiser calls it
+  // once its other layers exist, keeping the order of the random draws).
+  void init_weights();
 
  private:
+  torch::nn::Sequential mlp{nullptr};
   int64_t frequencies_;
 };
 TORCH_MODULE(TimestepEmbedder);
@@ -35,9 +37,8 @@ class DitAttentionImpl : public torch::nn::Module {
   DitAttentionImpl(int64_t width, int64_t heads);
   torch::Tensor forward(const torch::Tensor& x);
 
-  torch::nn::Linear qkv{nullptr}, proj{nullptr};
-
  private:
+  torch::nn::Linear qkv{nullptr}, proj{nullptr};
   int64_t heads_;
 };
 TORCH_MODULE(DitAttention);
@@ -47,6 +48,7 @@ class DitMlpImpl : public torch::nn::Module {
   DitMlpImpl(int64_t width, int64_t hidden);
   torch::Tensor forward(const torch::Tensor& x);  // fc2(gelu_tanh(fc1(x)))
 
+ private:
   torch::nn::Linear fc1{nullptr}, fc2{nullptr};
 };
 TORCH_MODULE(DitMlp);
@@ -57,11 +59,10 @@ class DitBlockImpl : public torch::nn::Module {
   DitBlockImpl(int64_t width, int64_t heads, int64_t mlp_ratio);
   torch::Tensor forward(const torch::Tensor& x, const torch::Tensor& c);  // (B,T,W), (B,W)
 
+ private:
   DitAttention attn{nullptr};
   DitMlp mlp{nullptr};
   torch::nn::Sequential adaLN_modulation{nullptr};
-
- private:
   int64_t width_;
 };
 TORCH_MODULE(DitBlock);
@@ -76,6 +77,9 @@ class DenoiserImpl : public torch::nn::Module {
   torch::Tensor forward(const torch::Tensor& noisy, const torch::Tensor& timesteps,
                         const torch::Tensor& condition, const torch::Tensor& upper = {});
 
+  bool is_lower() const { return lower_; }
+
+ private:
   TimestepEmbedder embed_timestep{nullptr};
   torch::nn::Conv1d sparse_up_conv{nullptr};
   torch::nn::Conv1d align_net{nullptr};        // upper model
@@ -84,10 +88,6 @@ class DenoiserImpl : public torch::nn::Module {
   torch::nn::Linear down_dim{nullptr};
   torch::nn::ModuleList blocks{nullptr};
   torch::nn::Linear last{nullptr};
-
-  bool is_lower() const { return lower_; }
-
- private:
   bool lower_;
 };
 TORCH_MODULE(Denoiser);
@@ -111,14 +111,18 @@ class LatentDiffusionImpl : public torch::nn::Module {
                        const torch::Tensor& upper = {},
                        c10::optional<at::Generator> step_noise = c10::nullopt);
 
+  // One denoiser evaluation: the clean latent (B, N/2, D) predicted from `noisy` at `timesteps`
+  // (B,) int64 given `condition` (B, N, W) and, for the lower model, the upper latent.
+  torch::Tensor denoise(const torch::Tensor& noisy, const torch::Tensor& timesteps,
+                        const torch::Tensor& condition, const torch::Tensor& upper = {});
+
   const DdimScheduler& scheduler() const { return scheduler_; }
   int64_t latent_dim() const { return latent_dim_; }
 
+ private:
   torch::nn::Conv1d cond_encoder{nullptr};
   torch::nn::Linear cond_encoder2{nullptr};
   Denoiser denoiser_upper{nullptr};
-
- private:
   DiffusionConfig config_;
   DdimScheduler scheduler_;
   int64_t latent_dim_, sparse_joints_;

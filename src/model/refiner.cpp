@@ -22,4 +22,10 @@ RefinerOutput RefinerImpl::forward(const torch::Tensor& x, const torch::Tensor& 
   return {x + linear(features), next};
 }
 
+void RefinerImpl::start_as_identity() {
+  torch::NoGradGuard no_grad;
+  linear->weight.zero_();
+  linear->bias.zero_();
+}
+
 }  // namespace sage::model

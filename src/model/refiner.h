@@ -17,7 +17,10 @@ class RefinerImpl : public torch::nn::Module {
   RefinerImpl(int64_t motion_dim, const RefinerConfig& config);
   // x (B, T, 132); `hidden` undefined starts from zeros.
   RefinerOutput forward(const torch::Tensor& x, const torch::Tensor& hidden = {});
+  // Its residual layer set to zero: the refiner then passes its input through unchanged.
+  void start_as_identity();
 
+ private:
   torch::nn::GRU refine_net{nullptr};
   torch::nn::Linear linear{nullptr};
 };

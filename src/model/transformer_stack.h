@@ -24,9 +24,8 @@ class SelfAttentionImpl : public torch::nn::Module {
   SelfAttentionImpl(int64_t width, int64_t heads, double dropout);
   torch::Tensor forward(const torch::Tensor& x);  // (B, T, C)
 
-  torch::nn::Linear key{nullptr}, query{nullptr}, value{nullptr}, proj{nullptr};
-
  private:
+  torch::nn::Linear key{nullptr}, query{nullptr}, value{nullptr}, proj{nullptr};
   int64_t heads_;
   torch::nn::Dropout attn_drop_{nullptr}, resid_drop_{nullptr};
 };
@@ -38,6 +37,7 @@ class TransformerBlockImpl : public torch::nn::Module {
   TransformerBlockImpl(int64_t width, int64_t heads, int64_t mlp_ratio, double dropout);
   torch::Tensor forward(const torch::Tensor& x);
 
+ private:
   torch::nn::LayerNorm ln1{nullptr}, ln2{nullptr};
   SelfAttention attn{nullptr};
   torch::nn::Sequential mlp{nullptr};
@@ -52,6 +52,7 @@ class PositionalEncodingImpl : public torch::nn::Module {
   PositionalEncodingImpl(int64_t max_length, int64_t width);
   torch::Tensor forward(const torch::Tensor& x);  // x + pe[:, :T]
 
+ private:
   torch::Tensor pe;
 };
 TORCH_MODULE(PositionalEncoding);
@@ -62,6 +63,7 @@ class DownConvImpl : public torch::nn::Module {
   explicit DownConvImpl(int64_t width);
   torch::Tensor forward(const torch::Tensor& x);
 
+ private:
   torch::nn::Conv1d conv{nullptr};
 };
 TORCH_MODULE(DownConv);
@@ -72,6 +74,7 @@ class UpConvImpl : public torch::nn::Module {
   explicit UpConvImpl(int64_t width);
   torch::Tensor forward(const torch::Tensor& x);
 
+ private:
   torch::nn::ConvTranspose1d conv{nullptr};
 };
 TORCH_MODULE(UpConv);
@@ -83,14 +86,13 @@ class TransformerStackImpl : public torch::nn::Module {
   explicit TransformerStackImpl(const StackOptions& options);
   torch::Tensor forward(const torch::Tensor& x);  // (B, T, C)
 
+ private:
   torch::nn::ModuleList blocks{nullptr};
   torch::nn::ModuleList pos{nullptr};
   torch::nn::LayerNorm ln_f{nullptr};
   torch::nn::Linear head{nullptr};
   DownConv down_conv{nullptr};
   UpConv up_conv{nullptr};
-
- private:
   torch::nn::Dropout drop_{nullptr};
 };
 TORCH_MODULE(TransformerStack);

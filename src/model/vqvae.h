@@ -25,9 +25,8 @@ class VectorQuantizerImpl : public torch::nn::Module {
   QuantizerOutput forward(const torch::Tensor& z);
   // Entries for given indices (B, T, codebooks) -> (B, T, D).
   torch::Tensor lookup(const torch::Tensor& indices);
-
-  torch::Tensor embed_prob;  // (codebook_size, codebooks) usage EMA
-  torch::nn::ModuleList embeddings{nullptr};
+  // The usage EMA `embed_prob` (codebook_size, codebooks).
+  const torch::Tensor& usage() const { return embed_prob; }
 
   torch::nn::Embedding codebook(int64_t i) {
     return torch::nn::Embedding(embeddings->ptr<torch::nn::EmbeddingImpl>(i));
@@ -39,6 +38,8 @@ class VectorQuantizerImpl : public torch::nn::Module {
   torch::Tensor contrastive_logits(const torch::Tensor& similarities) const;
 
  private:
+  torch::Tensor embed_prob;  // (codebook_size, codebooks) usage EMA
+  torch::nn::ModuleList embeddings{nullptr};
   void update_codebooks(const std::vector<torch::Tensor>& features,
                         const std::vector<torch::Tensor>& similarities,
                         const std::vector<torch::Tensor>& assignments);
@@ -67,6 +68,7 @@ class VqvaeImpl : public torch::nn::Module {
 
   int64_t part_joints() const { return part_joints_; }
 
+ private:
   torch::nn::Linear emb{nullptr};
   torch::nn::Conv1d up_sparse{nullptr};
   torch::nn::ModuleList encoder_stacks{nullptr};
@@ -74,8 +76,6 @@ class VqvaeImpl : public torch::nn::Module {
   torch::nn::ModuleList decoder_stacks{nullptr};
   torch::nn::Sequential reg_body{nullptr};
   VectorQuantizer quantizer{nullptr};
-
- private:
   int64_t part_joints_, sparse_joints_;
   TransformerStack encoder_{nullptr}, decoder_{nullptr};
 };

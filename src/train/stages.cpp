@@ -469,11 +469,7 @@ StageSpec refiner_stage(RunContext& run) {
   // adds corrections to the pipeline's output instead of first undoing a random residual (with
   // the default initialisation, 3 epochs on the sage-small run left MPJPE 1.5 cm worse than no
   // refiner). A resumed stage loads its checkpoint over this.
-  {
-    torch::NoGradGuard no_grad;
-    model->refiner->linear->weight.zero_();
-    model->refiner->linear->bias.zero_();
-  }
+  model->refiner->start_as_identity();
   const auto cfg = run.config().refiner;
   const std::string dir = run.stage_dir(Stage::Refiner);
   fs::create_directories(dir);

@@ -88,7 +88,7 @@ TEST_F(Engine, DenoisersEqualTheModulesAtEveryStep) {
       for (size_t s = 0; s < steps.size(); ++s) {
         torch::Tensor noisy = torch::randn_like(upper_start_);
         torch::Tensor t = torch::full({noisy.size(0)}, steps[s], torch::kLong);
-        torch::Tensor want = module.denoiser_upper(noisy, t, condition, lower ? upper : torch::Tensor());
+        torch::Tensor want = module.denoise(noisy, t, condition, lower ? upper : torch::Tensor());
         torch::Tensor got = torch::empty_like(want);
         diffusion.denoise(sparse_.contiguous().data_ptr<float>(), sparse_.size(0),
                           lower ? upper.data_ptr<float>() : nullptr, noisy.data_ptr<float>(), s,
@@ -181,7 +181,7 @@ TEST_F(Engine, ChangedWeightsRebuildTheEnginesCopy) {
   torch::Tensor before = sm::engine_predict(*first, sparse_, upper_start_, lower_start_, nullptr, 1).motion;
   {
     torch::NoGradGuard no_grad;
-    model_->decoder->post_quant_emb->bias.add_(0.5);
+    model_->decoder->named_parameters()["post_quant_emb.bias"].add_(0.5);
   }
   const se::Model& second = model_->engine_model(se::Backend::Generic);
   torch::Tensor after = sm::engine_predict(second, sparse_, upper_start_, lower_start_, nullptr, 1).motion;

@@ -140,9 +140,9 @@ TEST_F(ModelParity, DenoisersAtSeveralTimesteps) {
   torch::Tensor cond_l = model().diffusion_lower->condition(sparse);
   for (int64_t t : kTimesteps) {
     torch::Tensor ts = torch::full({noisy.size(0)}, t, torch::kLong);
-    torch::Tensor up = model().diffusion_upper->denoiser_upper(noisy, ts, cond_u);
+    torch::Tensor up = model().diffusion_upper->denoise(noisy, ts, cond_u);
     torch::Tensor low =
-        model().diffusion_lower->denoiser_upper(noisy, ts, cond_l, inputs_.at("den.upper"));
+        model().diffusion_lower->denoise(noisy, ts, cond_l, inputs_.at("den.upper"));
     EXPECT_LT(diff(up, ref("den_upper.t" + std::to_string(t))), kTolerance) << t;
     EXPECT_LT(diff(low, ref("den_lower.t" + std::to_string(t))), kTolerance) << t;
   }

@@ -60,7 +60,7 @@ TEST(QuantizerTraining, UsageEmaReinitAndContrastiveOnHandMadeCase) {
             1e-6);
 
   // Usage EMA from zero: 0.01 * batch usage.
-  EXPECT_LT(max_abs_diff(q->embed_prob, torch::tensor({{0.01f, 0.f}, {0.f, 0.01f}})), 1e-8);
+  EXPECT_LT(max_abs_diff(q->usage(), torch::tensor({{0.01f, 0.f}, {0.f, 0.01f}})), 1e-8);
 
   // Re-initialisation: d = exp(-(usage * 4 * 10) / 0.01 - 1e-3); used entries (usage 0.01,
   // d = e^-40) stay, unused ones (d = e^-0.001) move onto their closest feature.
@@ -82,10 +82,10 @@ TEST(QuantizerTraining, UsageEmaReinitAndContrastiveOnHandMadeCase) {
   EXPECT_TRUE(torch::allclose(z.grad(), torch::ones_like(z)));
 
   // Eval mode changes nothing and has no contrastive term.
-  torch::Tensor prob = q->embed_prob.clone(), w0 = q->codebook(0)->weight.clone();
+  torch::Tensor prob = q->usage().clone(), w0 = q->codebook(0)->weight.clone();
   q->eval();
   sm::QuantizerOutput again = q->forward(z.detach());
-  EXPECT_TRUE(torch::equal(q->embed_prob, prob));
+  EXPECT_TRUE(torch::equal(q->usage(), prob));
   EXPECT_TRUE(torch::equal(q->codebook(0)->weight, w0));
   EXPECT_EQ(again.contrastive.item<float>(), 0.0f);
 }
@@ -138,8 +138,9 @@ TEST(DiffusionTraining, ConditionMaskingSetsTwoRowsPerSampleInTrainingOnly) {
   sm::LatentDiffusion diffusion(config, /*lower=*/false);
   {
     torch::NoGradGuard no_grad;
-    diffusion->cond_encoder2->weight.copy_(torch::eye(396));
-    diffusion->cond_encoder2->bias.zero_();
+    auto parameters = diffusion->named_parameters();
+    parameters["cond_encoder2.weight"].copy_(torch::eye(396));
+    parameters["cond_encoder2.bias"].zero_();
   }
   torch::manual_seed(3);
   torch::Tensor sparse = torch::randn({16, 20, 3, 18});
