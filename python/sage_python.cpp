@@ -123,11 +123,7 @@ class Model {
     options.generator = sage::model::make_generator(seed);
     options.refine = refiner;
     options.backend = backend;
-    auto skeleton = sage::eval::prediction_skeleton(skeleton_path, skeleton_);
-    if (!body_path.empty()) {
-      if (!skeleton) sage::fail(body_path, "body= scales a body, and the model carries none: give skeleton=");
-      skeleton = sage::eval::scaled_skeleton(*skeleton, body_path);
-    }
+    const auto skeleton = sage::eval::prediction_skeleton(skeleton_path, skeleton_, body_path);
     at::Tensor rotations;
     Prediction out;
     {

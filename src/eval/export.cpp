@@ -123,6 +123,10 @@ at::Tensor head_positions_from_sparse(const at::Tensor& sparse) {
   return tracked_positions_from_sparse(sparse).select(-2, 0);
 }
 
+namespace {
+
+// `skeleton` (the 22-joint SMPL body) scaled to the user of a body file (`sage calibrate`,
+// engine/calibration.h); fails naming the file.
 geo::Skeleton scaled_skeleton(const geo::Skeleton& skeleton, const std::string& body_path) {
   const engine::IkBody body = engine::scaled_body(geo::ik_body(skeleton, body_path.c_str()),
                                                   engine::read_body_file(body_path));
@@ -130,6 +134,8 @@ geo::Skeleton scaled_skeleton(const geo::Skeleton& skeleton, const std::string& 
   out.offsets = geo::offsets_tensor(body);
   return out;
 }
+
+}  // namespace
 
 double median_foot_height(const at::Tensor& positions) {
   const at::Tensor z = positions.to(at::kDouble).select(-1, 2);
@@ -191,10 +197,14 @@ std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_js
   return skeleton;
 }
 
-std::optional<geo::Skeleton> prediction_skeleton(
-    const std::string& skeleton_path, const std::optional<geo::Skeleton>& model_skeleton) {
-  if (!skeleton_path.empty()) return read_skeleton(skeleton_path);
-  return model_skeleton;
+std::optional<geo::Skeleton> prediction_skeleton(const std::string& skeleton_path,
+                                                  const std::optional<geo::Skeleton>& model_skeleton,
+                                                  const std::string& body_path) {
+  std::optional<geo::Skeleton> skeleton = skeleton_path.empty() ? model_skeleton : read_skeleton(skeleton_path);
+  if (body_path.empty()) return skeleton;
+  if (!skeleton)
+    fail(body_path, "a body file scales a body, and the model carries none: give a skeleton");
+  return scaled_skeleton(*skeleton, body_path);
 }
 
 void write_prediction(const std::string& path, const at::Tensor& rotation_6d,

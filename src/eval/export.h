@@ -63,10 +63,6 @@ std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_js
 at::Tensor head_positions_from_sparse(const at::Tensor& sparse);
 at::Tensor tracked_positions_from_sparse(const at::Tensor& sparse);
 
-// `skeleton` (the 22-joint SMPL body) scaled to the user of a body file (`sage calibrate`,
-// engine/calibration.h); fails naming the file.
-geo::Skeleton scaled_skeleton(const geo::Skeleton& skeleton, const std::string& body_path);
-
 // How high the feet are: the median over frames of the lower foot joint's height (z, AMASS
 // frame, metres) in placed world joints (T,22,3).
 double median_foot_height(const at::Tensor& positions);
@@ -80,9 +76,11 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d,
                   const at::Tensor& head_positions, const geo::Skeleton& skeleton, double fps);
 
 // The body `sage infer` places a prediction on: `skeleton_path` (read_skeleton) when given,
-// else `model_skeleton`; unset when neither.
-std::optional<geo::Skeleton> prediction_skeleton(
-    const std::string& skeleton_path, const std::optional<geo::Skeleton>& model_skeleton);
+// else `model_skeleton`, scaled to the user of `body_path` when given; unset when neither
+// (fails naming the body file if it has nothing to scale).
+std::optional<geo::Skeleton> prediction_skeleton(const std::string& skeleton_path,
+                                                  const std::optional<geo::Skeleton>& model_skeleton,
+                                                  const std::string& body_path = "");
 
 // The same as write_motion for `sage infer`: .npy needs no skeleton; .npz and .bvh fail clearly
 // without one.

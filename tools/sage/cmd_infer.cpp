@@ -42,12 +42,8 @@ void run(const InferArgs& args) {
                                " sparse features per frame, the input has " +
                                std::to_string(input.sparse.size(1)));
 
-  auto skeleton = sage::eval::prediction_skeleton(
-      args.skeleton, sage::eval::skeleton_from_model_meta(file.meta_json, args.model));
-  if (!args.body.empty()) {
-    if (!skeleton) sage::fail(args.body, "--body scales a body, and the model carries none: give --skeleton");
-    skeleton = sage::eval::scaled_skeleton(*skeleton, args.body);
-  }
+  const auto skeleton = sage::eval::prediction_skeleton(
+      args.skeleton, sage::eval::skeleton_from_model_meta(file.meta_json, args.model), args.body);
   at::Tensor rotations = sage::eval::infer_input(*model, input, args.inference.options());
   const bool lock = !args.no_ik && skeleton.has_value();
   if (!args.no_ik && !skeleton)
