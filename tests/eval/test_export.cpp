@@ -43,6 +43,15 @@ Motion make_motion(int64_t T = 15) {
   return m;
 }
 
+// The same motion on a body whose rest lies flat (bones along local x, as Bandai-Namco's).
+Motion make_lying_motion() {
+  Motion m = make_motion();
+  std::vector<double> flat;
+  for (const auto& o : sage::test::kLyingBodyOffsets) flat.insert(flat.end(), o.begin(), o.end());
+  m.skeleton.offsets = at::tensor(flat, at::kDouble).view({22, 3});
+  return m;
+}
+
 TEST(Export, NpzPosesAndTransRoundTripToTheSameBody) {
   TempDir dir;
   auto m = make_motion();
@@ -78,10 +87,7 @@ TEST(Export, NpzPosesAndTransRoundTripToTheSameBody) {
 // the T-pose, y-up, with End Sites along the leaves' bones, and its motion where it was.
 TEST(Export, BvhOfALyingBodyStandsInTheTPose) {
   TempDir dir;
-  auto m = make_motion();
-  std::vector<double> flat;
-  for (const auto& o : sage::test::kLyingBodyOffsets) flat.insert(flat.end(), o.begin(), o.end());
-  m.skeleton.offsets = at::tensor(flat, at::kDouble).view({22, 3});
+  auto m = make_lying_motion();
   auto path = dir.file("lying.bvh");
   write_motion(path, m.rotation_6d, m.head, m.skeleton, 60);
   auto bvh = io::read_bvh(path);
@@ -130,10 +136,7 @@ TEST(Export, BvhOfALyingBodyStandsInTheTPose) {
 // Its .npz keeps the fold: read back, the model's body (spine2 on spine1) and its motion.
 TEST(Export, NpzOfALyingBodyReadsBackTheModelsBody) {
   TempDir dir;
-  auto m = make_motion();
-  std::vector<double> flat;
-  for (const auto& o : sage::test::kLyingBodyOffsets) flat.insert(flat.end(), o.begin(), o.end());
-  m.skeleton.offsets = at::tensor(flat, at::kDouble).view({22, 3});
+  auto m = make_lying_motion();
   auto path = dir.file("lying.npz");
   write_motion(path, m.rotation_6d, m.head, m.skeleton, 60);
   auto npz = io::read_npz(path);
