@@ -57,6 +57,10 @@ void place_folded_joints(const TPose& pose, Vec3* positions);
 // of skeletons do that.
 constexpr const char* kModelFramesKey = "skeleton_model_frames";
 constexpr const char* kFoldedJointsKey = "skeleton_folded_joints";
+// And the folded joints' own local rotations (T, n*3) axis-angle, in the model's rest, which
+// the T-pose rotations hold only as a product with their parents': readers of the motion
+// split that product back with them, so that the model's rotations return exactly.
+constexpr const char* kFoldedPosesKey = "folded_joint_poses";
 // The model's body from `pose.frames`, `pose.folded` and the T-pose `pose.body`.
 IkBody body_from_t_pose(const TPose& pose);
 

@@ -159,6 +159,7 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d,
   const geo::TPoseMotion t_pose = geo::to_t_pose(skeleton, motion.local_rotations, path.c_str());
   if (format == MotionFormat::Npz) {
     auto poses = geo::matrix_to_axis_angle(t_pose.local_rotations).reshape({T, -1});
+    const at::Tensor folded = geo::folded_joints_tensor(t_pose.pose);
     io::write_npz(path,
                   {{"poses", poses.contiguous()},
                    {"trans", motion.trans.contiguous()},
@@ -168,7 +169,11 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d,
                                                                         skeleton.parents.end()))},
                    {"skeleton_offsets", t_pose.skeleton.offsets.contiguous()},
                    {engine::kModelFramesKey, geo::frames_tensor(t_pose.pose)},
-                   {engine::kFoldedJointsKey, geo::folded_joints_tensor(t_pose.pose)}},
+                   {engine::kFoldedJointsKey, geo::folded_joints_tensor(t_pose.pose)},
+                   {engine::kFoldedPosesKey,
+                    geo::matrix_to_axis_angle(motion.local_rotations.index_select(1, folded))
+                        .reshape({T, folded.numel() * 3})
+                        .contiguous()}},
                   {{"gender", "neutral"}, {"source", "sage"}});
     return;
   }

@@ -149,7 +149,10 @@ TEST(Export, NpzOfALyingBodyReadsBackTheModelsBody) {
   for (size_t j = 0; j < 22; ++j)
     for (size_t k = 0; k < 3; ++k)
       EXPECT_NEAR(engine_body.offsets[j][k], sage::test::kLyingBodyOffsets[j][k], 1e-12) << j;
+  // The network's rotations come back exactly, spine1's and spine2's apart again.
   auto rotations = geo::axis_angle_to_matrix(read_prediction(path).view({15, 22, 3}));
+  auto expected = geo::sixd_to_matrix(m.rotation_6d.view({15, 22, 6})).to(at::kDouble);
+  EXPECT_LT((rotations - expected).abs().max().item<double>(), 1e-9);
   auto amass = io::load_amass(path);
   auto fk = geo::forward_kinematics(body, rotations, amass.trans);
   auto placed = place_motion(m.rotation_6d, m.head, m.skeleton).positions;
