@@ -4,7 +4,7 @@
 // come on a 60 Hz clock (the tracker sleeping between frames, as in a game) and back to back.
 //
 //   bench_contention [--presets sage-small,sage] [--frames 300] [--backend auto]
-//                    [--threads 1,2]
+//                    [--threads 1,2] [--nice N] [--realtime P]
 #include <sys/resource.h>
 #include <sys/syscall.h>
 #include <unistd.h>
@@ -30,6 +30,7 @@ using Clock = std::chrono::steady_clock;
 
 struct Settings {
   int nice = 0;  // of the tracker's thread (the busy threads stay at 0)
+  int realtime = 0;  // SCHED_FIFO priority of the tracker's thread (0: the default policy)
   std::vector<std::string> presets{"sage-small", "sage"};
   std::vector<int> threads{1, 2};
   int frames = 300;
@@ -73,7 +74,7 @@ class Load {
 // Per-frame milliseconds of one stream over `frames` frames after 30 of warm-up: pushed on a
 // 60 Hz clock as a game does (sleeping between frames), or back to back when not `paced`.
 std::vector<double> stream_frames(const sage::engine::Model& model, int threads, int frames, bool load,
-                                  bool paced) {
+                                  bool paced, int realtime) {
   sage::engine::Stream::Options options;
   options.threads = threads;
   sage::engine::Stream stream(model, options);
@@ -81,6 +82,13 @@ std::vector<double> stream_frames(const sage::engine::Model& model, int threads,
   std::vector<float> input(size_t(c.sparse_dim())), motion(size_t(c.motion_dim()));
   sage::engine::NormalSource noise(5);
   Load competing(load);
+  // After the load's threads exist, so that they keep the default policy.
+  if (realtime > 0) {
+    sched_param param{};
+    param.sched_priority = realtime;
+    if (pthread_setschedparam(pthread_self(), SCHED_FIFO, &param) != 0)
+      std::fprintf(stderr, "bench_contention: cannot set SCHED_FIFO %d (needs privileges or rtkit)\n", realtime);
+  }
   std::vector<double> ms;
   auto tick = Clock::now();
   for (int t = 0; t < frames + 30; ++t) {
@@ -92,6 +100,10 @@ std::vector<double> stream_frames(const sage::engine::Model& model, int threads,
     const auto start = Clock::now();
     stream.push(input.data(), motion.data());
     if (t >= 30) ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - start).count());
+  }
+  if (realtime > 0) {  // back to the default, so that the next load's threads are created there
+    sched_param param{};
+    pthread_setschedparam(pthread_self(), SCHED_OTHER, &param);
   }
   return ms;
 }
@@ -106,11 +118,14 @@ int main(int argc, char** argv) {
     if (a == "--help" || a == "-h") {
       std::printf("usage: bench_contention [--presets a,b] [--frames N] [--backend NAME] [--threads 1,2]\n"
                   "                        [--nice N]   (the tracker thread's niceness; load at 0)\n"
+                  "                        [--realtime P] (the tracker thread SCHED_FIFO at priority P)\n"
                   "  Single-stream latency of the engine per thread count, quiet and with one busy\n"
                   "  thread per core beside it, side by side in one run.\n");
       return 0;
     } else if (a == "--presets") {
       s.presets = split(value), ++i;
+    } else if (a == "--realtime") {
+      s.realtime = std::stoi(value), ++i;
     } else if (a == "--nice") {
       s.nice = std::stoi(value), ++i;
     } else if (a == "--frames") {
@@ -143,8 +158,8 @@ int main(int argc, char** argv) {
                   "threads", "load", "median ms", "p90 ms", "p99 ms", "p99 / quiet");
       for (bool paced : {true, false})
         for (int threads : s.threads) {
-          std::vector<double> quiet = stream_frames(*engine, threads, s.frames, false, paced);
-          std::vector<double> loaded = stream_frames(*engine, threads, s.frames, true, paced);
+          std::vector<double> quiet = stream_frames(*engine, threads, s.frames, false, paced, s.realtime);
+          std::vector<double> loaded = stream_frames(*engine, threads, s.frames, true, paced, s.realtime);
           const double quiet_median = percentile(quiet, 0.5);
           for (bool load : {false, true}) {
             const auto& v = load ? loaded : quiet;
