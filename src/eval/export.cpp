@@ -169,7 +169,7 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d,
                                                                         skeleton.parents.end()))},
                    {"skeleton_offsets", t_pose.skeleton.offsets.contiguous()},
                    {engine::kModelFramesKey, geo::frames_tensor(t_pose.pose)},
-                   {engine::kFoldedJointsKey, geo::folded_joints_tensor(t_pose.pose)},
+                   {engine::kFoldedJointsKey, folded},
                    {engine::kFoldedPosesKey,
                     geo::matrix_to_axis_angle(motion.local_rotations.index_select(1, folded))
                         .reshape({T, folded.numel() * 3})
