@@ -1,10 +1,12 @@
 // bench_contention: the engine's single-stream latency inside a busy game, for each thread
 // count, quiet and with one competing busy thread per core (the game's render, physics, audio),
 // measured side by side in one run on identical random weights (README "Performance"). Pushes
-// come on a 60 Hz clock (the tracker sleeping between frames, as in a game) and back to back.
+// come on a 60 Hz clock (the tracker sleeping between frames, as in a game) and back to back, at
+// the tracker's default push priority (SCHED_FIFO 1 with one thread, TrackerOptions::
+// realtime_priority) and with it off (0: the pushing thread's own policy).
 //
 //   bench_contention [--presets sage-small,sage] [--frames 300] [--backend auto]
-//                    [--threads 1,2] [--nice N] [--realtime P]
+//                    [--threads 1,2] [--nice N] [--realtime-priority 1,0]
 #include <sys/resource.h>
 #include <sys/syscall.h>
 #include <unistd.h>
@@ -21,8 +23,10 @@
 #include "engine/model.h"
 #include "engine/random.h"
 #include "engine/stream.h"
+#include "engine/thread_priority.h"
 #include "model/engine_bridge.h"
 #include "model/sage_model.h"
+#include "sage/tracker.h"
 
 namespace {
 
@@ -30,7 +34,8 @@ using Clock = std::chrono::steady_clock;
 
 struct Settings {
   int nice = 0;  // of the tracker's thread (the busy threads stay at 0)
-  int realtime = 0;  // SCHED_FIFO priority of the tracker's thread (0: the default policy)
+  // SCHED_FIFO priorities of the pushes (Stream::Options::realtime_priority), one row each.
+  std::vector<int> priorities{sage::TrackerOptions{}.realtime_priority, 0};
   std::vector<std::string> presets{"sage-small", "sage"};
   std::vector<int> threads{1, 2};
   int frames = 300;
@@ -74,21 +79,15 @@ class Load {
 // Per-frame milliseconds of one stream over `frames` frames after 30 of warm-up: pushed on a
 // 60 Hz clock as a game does (sleeping between frames), or back to back when not `paced`.
 std::vector<double> stream_frames(const sage::engine::Model& model, int threads, int frames, bool load,
-                                  bool paced, int realtime) {
+                                  bool paced, int priority) {
   sage::engine::Stream::Options options;
   options.threads = threads;
+  options.realtime_priority = priority;
   sage::engine::Stream stream(model, options);
   const auto& c = model.config();
   std::vector<float> input(size_t(c.sparse_dim())), motion(size_t(c.motion_dim()));
   sage::engine::NormalSource noise(5);
   Load competing(load);
-  // After the load's threads exist, so that they keep the default policy.
-  if (realtime > 0) {
-    sched_param param{};
-    param.sched_priority = realtime;
-    if (pthread_setschedparam(pthread_self(), SCHED_FIFO, &param) != 0)
-      std::fprintf(stderr, "bench_contention: cannot set SCHED_FIFO %d (needs privileges or rtkit)\n", realtime);
-  }
   std::vector<double> ms;
   auto tick = Clock::now();
   for (int t = 0; t < frames + 30; ++t) {
@@ -100,10 +99,6 @@ std::vector<double> stream_frames(const sage::engine::Model& model, int threads,
     const auto start = Clock::now();
     stream.push(input.data(), motion.data());
     if (t >= 30) ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - start).count());
-  }
-  if (realtime > 0) {  // back to the default, so that the next load's threads are created there
-    sched_param param{};
-    pthread_setschedparam(pthread_self(), SCHED_OTHER, &param);
   }
   return ms;
 }
@@ -118,14 +113,18 @@ int main(int argc, char** argv) {
     if (a == "--help" || a == "-h") {
       std::printf("usage: bench_contention [--presets a,b] [--frames N] [--backend NAME] [--threads 1,2]\n"
                   "                        [--nice N]   (the tracker thread's niceness; load at 0)\n"
-                  "                        [--realtime P] (the tracker thread SCHED_FIFO at priority P)\n"
-                  "  Single-stream latency of the engine per thread count, quiet and with one busy\n"
-                  "  thread per core beside it, side by side in one run.\n");
+                  "                        [--realtime-priority 1,0] (SCHED_FIFO priority of the pushes,\n"
+                  "                        one row each; 0: the thread's own policy; default: the\n"
+                  "                        tracker's, then 0)\n"
+                  "  Single-stream latency of the engine per thread count and push priority, quiet\n"
+                  "  and with one busy thread per core beside it, side by side in one run.\n");
       return 0;
     } else if (a == "--presets") {
       s.presets = split(value), ++i;
-    } else if (a == "--realtime") {
-      s.realtime = std::stoi(value), ++i;
+    } else if (a == "--realtime-priority") {
+      s.priorities.clear();
+      for (const auto& p : split(value)) s.priorities.push_back(std::clamp(std::stoi(p), 0, 99));
+      ++i;
     } else if (a == "--nice") {
       s.nice = std::stoi(value), ++i;
     } else if (a == "--frames") {
@@ -149,24 +148,36 @@ int main(int argc, char** argv) {
     std::printf("bench_contention: backend %s, %u cores, %d frames per row; load = one busy thread "
                 "per core; tracker thread nice %d\n", sage::engine::backend_name(backend),
                 std::thread::hardware_concurrency(), s.frames, s.nice);
+    for (int priority : s.priorities)
+      if (priority > 0)
+        std::printf("push priority %d: SCHED_FIFO %s\n", priority,
+                    sage::engine::ScopedRealtimePriority(priority).raised()
+                        ? "granted"
+                        : "refused or not available: those rows run at the thread's own policy");
     for (const auto& preset : s.presets) {
       torch::manual_seed(0);
       sage::model::SageModel model(sage::model::load_model_config(preset));
       model->eval();
       auto engine = sage::model::engine_model(*model, backend);
-      std::printf("\n%s\n%-14s %-8s %-6s %10s %10s %10s %12s\n", preset.c_str(), "pushes",
-                  "threads", "load", "median ms", "p90 ms", "p99 ms", "p99 / quiet");
+      std::printf("\n%s\n%-14s %-8s %-9s %-6s %10s %10s %10s %12s\n", preset.c_str(), "pushes",
+                  "threads", "priority", "load", "median ms", "p90 ms", "p99 ms", "p99 / quiet");
       for (bool paced : {true, false})
         for (int threads : s.threads) {
-          std::vector<double> quiet = stream_frames(*engine, threads, s.frames, false, paced, s.realtime);
-          std::vector<double> loaded = stream_frames(*engine, threads, s.frames, true, paced, s.realtime);
+          // One quiet reference per row group: the priority cannot matter on idle cores.
+          std::vector<double> quiet = stream_frames(*engine, threads, s.frames, false, paced, 0);
           const double quiet_median = percentile(quiet, 0.5);
-          for (bool load : {false, true}) {
-            const auto& v = load ? loaded : quiet;
-            std::printf("%-14s %-8d %-6s %10.2f %10.2f %10.2f %12.2f\n",
-                        paced ? "60 Hz" : "back to back", threads, load ? "busy" : "quiet",
+          auto row = [&](const char* priority, bool load, const std::vector<double>& v) {
+            std::printf("%-14s %-8d %-9s %-6s %10.2f %10.2f %10.2f %12.2f\n",
+                        paced ? "60 Hz" : "back to back", threads, priority, load ? "busy" : "quiet",
                         percentile(v, 0.5), percentile(v, 0.9), percentile(v, 0.99),
                         percentile(v, 0.99) / quiet_median);
+          };
+          row("-", false, quiet);
+          // A stream raises its pushes with one thread only (a team would inherit the priority).
+          for (int priority : threads == 1 ? s.priorities : std::vector<int>{0}) {
+            std::vector<double> loaded = stream_frames(*engine, threads, s.frames, true, paced, priority);
+            const std::string name = priority > 0 ? "fifo " + std::to_string(priority) : "own";
+            row(name.c_str(), true, loaded);
           }
         }
     }

@@ -295,7 +295,8 @@ PYBIND11_MODULE(sage, m) {
       .def(py::init([](const std::string& path, const std::string& world, int threads, bool ik,
                        std::optional<bool> refiner, int diffusion_steps, double init_noise_sigma,
                        uint64_t seed, double max_gap_seconds, const std::string& skeleton,
-                       const std::string& body, const std::string& backend, const std::string& device) {
+                       const std::string& body, const std::string& backend, const std::string& device,
+                       int realtime_priority) {
              sage::TrackerOptions options;
              options.frame = world_of(world);
              options.threads = threads;
@@ -309,13 +310,15 @@ PYBIND11_MODULE(sage, m) {
              options.body_path = body;
              options.backend = backend;
              options.device = device;
+             options.realtime_priority = realtime_priority;
              return new sage::Tracker(path, options);
            }),
            py::arg("path"), py::kw_only(), py::arg("world") = "amass", py::arg("threads") = 1,
            py::arg("ik") = true, py::arg("refiner") = py::none(), py::arg("diffusion_steps") = 0,
            py::arg("init_noise_sigma") = 0.0, py::arg("seed") = 0,
            py::arg("max_gap_seconds") = 0.5, py::arg("skeleton") = "", py::arg("body") = "",
-           py::arg("backend") = "auto", py::arg("device") = "cpu")
+           py::arg("backend") = "auto", py::arg("device") = "cpu",
+           py::arg("realtime_priority") = sage::TrackerOptions{}.realtime_priority)
       .def(
           "push",
           [](sage::Tracker& tracker, double timestamp, const FloatArray& head,

@@ -70,6 +70,8 @@ typedef struct sage_options {
   int32_t backend;          /* sage_backend; creation fails for one this CPU cannot run */
   int32_t use_ik;           /* 1 (default): hands and head locked to the tracked poses; 0: as predicted */
   const char* body_path;    /* NULL: the model's body; a body file (sage_calibrate) scales it to the user */
+  int32_t realtime_priority;/* 1 (default): with threads == 1 each push runs at SCHED_FIFO 1 (where the
+                               process may), the thread's policy restored after; 0: off; up to 99 */
 } sage_options;
 
 typedef struct sage_body {

@@ -49,6 +49,13 @@ struct TrackerOptions {
   // The engine's backend on the CPU: "auto" (the fastest this CPU runs), "generic", "avx512",
   // "avx512-bf16"; "libtorch": the networks' LibTorch forward (the reference).
   std::string backend = "auto";
+  // With threads == 1: each push runs at SCHED_FIFO at this priority (1-99; 0: off) and the
+  // pushing thread's own policy comes back after it, so that a busy game's threads cannot
+  // preempt a push halfway (sage-small on a loaded 2-core machine: p99 1.2-1.7x the quiet
+  // median, against 2.1-3.9x without; README "Performance"). Where the process may not
+  // (no root, CAP_SYS_NICE or `ulimit -r` >= this), pushes run at the caller's policy. A thread
+  // the caller already made real-time at this priority or above is left as it is.
+  int realtime_priority = 1;
   // Tracked-point lock (IK): the body's head and wrists put on the pushed poses (arms by
   // two-bone IK in the network's elbow plane, head and wrist rotations as tracked).
   bool ik = true;

@@ -180,6 +180,13 @@ def test_tracker_streams_bodies_on_the_pushed_head(tmp_path):
     assert sage.joint_names[15] == "head"
     tracker.reset()
     assert tracker.body() is None
+    # Pushes at the thread's own policy (realtime_priority=0) give the same bodies.
+    plain = sage.Tracker(MODEL, realtime_priority=0)
+    for t in (tracker, plain):
+        for row in rows[:30]:
+            v = np.array([float(x) for x in row.split(",")])
+            t.push(v[0], v[1:8], v[8:15], v[15:22])
+    np.testing.assert_array_equal(tracker.body()["joint_positions"], plain.body()["joint_positions"])
 
 
 def test_a_body_file_scales_the_body_as_the_cli_does(model, tmp_path):
@@ -216,3 +223,5 @@ def test_errors_are_python_exceptions_with_the_projects_messages(model, tmp_path
         tracker.push(0.0, [0, 0, 1.6, 0, 0, 0], [0] * 7, [0] * 7)
     with pytest.raises(sage.Error, match="world"):
         sage.Tracker(MODEL, world="zup")
+    with pytest.raises(sage.Error, match="realtime_priority"):
+        sage.Tracker(MODEL, realtime_priority=100)

@@ -68,6 +68,7 @@ void sage_options_default(sage_options* options) {
   options->world = SAGE_WORLD_AMASS;
   options->use_refiner = -1;
   options->use_ik = 1;
+  options->realtime_priority = 1;
   options->max_gap_seconds = 0.5f;
 }
 
@@ -99,6 +100,7 @@ sage_status sage_tracker_create(const char* model_path, const sage_options* opti
     if (o.skeleton_path) to.skeleton_path = o.skeleton_path;
     if (o.body_path) to.body_path = o.body_path;
     to.backend = kBackends[o.backend];
+    to.realtime_priority = o.realtime_priority;
     auto handle = std::make_unique<sage_tracker>();
     handle->tracker = std::make_unique<sage::Tracker>(model_path, to);
     *out_tracker = handle.release();

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 
+#include "engine/thread_priority.h"
+
 namespace sage::engine {
 
 void sparse_frame(const Mat3 rotations[3], const Vec3 positions[3], const Mat3* previous_rotations,
@@ -35,6 +37,7 @@ void Stream::reset() {
 }
 
 void Stream::push(const float* frame, float* motion) {
+  const ScopedRealtimePriority priority(options_.threads == 1 ? options_.realtime_priority : 0);
   const auto& c = model_.config();
   const int64_t width = c.sparse_dim(), N = c.window;
   if (frames_ == 0) {

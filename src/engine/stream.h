@@ -27,6 +27,9 @@ class Stream {
     uint64_t seed = 0;            // of the initial latents and DDIM step noise
     bool refine = true;
     int threads = 1;
+    // SCHED_FIFO priority of each push (ScopedRealtimePriority), with threads == 1 only: a team's
+    // threads would inherit it and spin at it. 0: the caller's policy.
+    int realtime_priority = 0;
   };
   Stream(const Model& model, const Options& options);
 

@@ -210,6 +210,9 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
     fail("tracker options", "device '" + options.device + "': the tracker runs on the CPU (the engine)");
   if (options.threads < 0) fail("tracker options", "threads must be >= 0, got " + std::to_string(options.threads));
   if (options.diffusion_steps < 0) fail("tracker options", "diffusion_steps must be >= 0");
+  if (options.realtime_priority < 0 || options.realtime_priority > 99)
+    fail("tracker options", "realtime_priority must be in [0, 99] (0: off), got " +
+                                std::to_string(options.realtime_priority));
   if (!(options.init_noise_sigma >= 0 && options.init_noise_sigma <= 10))
     fail("tracker options", "init_noise_sigma must be in [0, 10] (the paper samples with 0.01), got " +
                                 std::to_string(options.init_noise_sigma));
@@ -229,6 +232,7 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
   stream.refine = options.refiner.value_or(config.refiner.on_by_default);
   stream.threads = options.threads > 0 ? options.threads
                                        : int(std::max(1u, std::thread::hardware_concurrency()));
+  stream.realtime_priority = options.realtime_priority;
   s.stream.emplace(*s.model, stream);
   s.features.resize(size_t(config.sparse_dim()));
   s.motion.resize(size_t(config.motion_dim()));

@@ -106,6 +106,7 @@ internal struct Options {
   public int backend;
   public int useIk;
   public IntPtr bodyPath;      // const char*
+  public int realtimePriority; // 4 bytes of padding after it, as in C
 }
 
 /// <summary>sage_tracker*: destroyed exactly once, even if Dispose is forgotten.</summary>
@@ -216,6 +217,7 @@ public sealed class TrackerSettings {
   public Backend Backend { get; set; }
   public bool UseIk { get; set; }                    // hands and head locked to the tracked poses
   public string BodyPath { get; set; }               // null: the model's body; else Tracker.Calibrate's file
+  public int RealtimePriority { get; set; }          // SCHED_FIFO priority of each push (Threads 1); 0: off
 
   public TrackerSettings() {
     Native.sage_options_default(out Options defaults);
@@ -231,6 +233,7 @@ public sealed class TrackerSettings {
     Backend = (Backend)defaults.backend;
     UseIk = defaults.useIk != 0;
     BodyPath = Utf8.Read(defaults.bodyPath);
+    RealtimePriority = defaults.realtimePriority;
   }
 }
 
@@ -265,6 +268,7 @@ public sealed class Tracker : IDisposable {
         backend = (int)settings.Backend,
         useIk = settings.UseIk ? 1 : 0,
         bodyPath = body,
+        realtimePriority = settings.RealtimePriority,
       };
       Status status = Native.sage_tracker_create(model, ref options, out handle);
       if (status != Status.Ok) {

@@ -127,12 +127,14 @@ static class ReplayCheck {
     ExpectLayout(Marshal.SizeOf(typeof(TrackedPose)), 32, "sizeof(TrackedPose)");
     ExpectLayout(Marshal.SizeOf(typeof(Body)), 664, "sizeof(Body)");
     if (IntPtr.Size != 8) return;
-    ExpectLayout(Marshal.SizeOf(typeof(Options)), 72, "sizeof(Options)");
+    ExpectLayout(Marshal.SizeOf(typeof(Options)), 80, "sizeof(Options)");
     ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "seed"), 32, "offsetof(Options, seed)");
     ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "skeletonPath"), 48,
                  "offsetof(Options, skeletonPath)");
     ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "useIk"), 60, "offsetof(Options, useIk)");
     ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "bodyPath"), 64, "offsetof(Options, bodyPath)");
+    ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "realtimePriority"), 72,
+                 "offsetof(Options, realtimePriority)");
   }
 
   static void ExpectLayout(int actual, int inC, string what) {
@@ -154,6 +156,7 @@ static class ReplayCheck {
     Expect(d.Backend == Backend.Auto, "default Backend " + d.Backend);
     Expect(d.UseIk, "default UseIk false, expected true");
     Expect(d.BodyPath == null, "default BodyPath '" + d.BodyPath + "', expected null");
+    Expect(d.RealtimePriority == 1, "default RealtimePriority " + d.RealtimePriority + ", expected 1");
   }
 
   static void CheckErrors(string missingModel) {

@@ -1,0 +1,28 @@
+#pragma once
+// A push at real-time priority. On a busy machine a push the scheduler preempts waits for a
+// whole time slice (4 ms at a 250 Hz tick), longer than the push itself; a thread at SCHED_FIFO
+// runs until it is done (README "Performance", docs/streaming.md "Threads").
+
+namespace sage::engine {
+
+// While it lives, the calling thread runs at SCHED_FIFO `priority` (1-99), where the process
+// may (root, CAP_SYS_NICE, or RLIMIT_RTPRIO >= priority: `ulimit -r`); its own policy and
+// priority come back when it ends. A thread already real-time at `priority` or above is left as
+// it is; priority 0, a refusal by the system, or a platform without POSIX real-time scheduling
+// change nothing. Two system calls when it raises, none once the process has been refused.
+class ScopedRealtimePriority {
+ public:
+  explicit ScopedRealtimePriority(int priority);
+  ~ScopedRealtimePriority();
+  ScopedRealtimePriority(const ScopedRealtimePriority&) = delete;
+  ScopedRealtimePriority& operator=(const ScopedRealtimePriority&) = delete;
+
+  bool raised() const { return raised_; }
+
+ private:
+  bool raised_ = false;
+  int policy_ = 0;    // the thread's own, restored at the end
+  int priority_ = 0;
+};
+
+}  // namespace sage::engine
