@@ -148,12 +148,20 @@ at::Tensor z_up_to_y_up() {
 
 void write_motion(const std::string& path, const at::Tensor& rotation_6d,
                   const at::Tensor& head_positions, const geo::Skeleton& skeleton, double fps) {
+  if (motion_format_for(path) == MotionFormat::Npy) {
+    io::write_npy(path, rotation_6d.to(at::kCPU, at::kFloat).contiguous());
+    return;
+  }
+  write_motion(path, rotation_6d, place_motion(rotation_6d, head_positions, skeleton), skeleton, fps);
+}
+
+void write_motion(const std::string& path, const at::Tensor& rotation_6d, const PlacedMotion& motion,
+                  const geo::Skeleton& skeleton, double fps) {
   const MotionFormat format = motion_format_for(path);
   if (format == MotionFormat::Npy) {
     io::write_npy(path, rotation_6d.to(at::kCPU, at::kFloat).contiguous());
     return;
   }
-  auto motion = place_motion(rotation_6d, head_positions, skeleton);
   const int64_t T = motion.local_rotations.size(0);
   // Every skeleton written stands in the T-pose (engine/t_pose.h); the world motion is the same.
   const geo::TPoseMotion t_pose = geo::to_t_pose(skeleton, motion.local_rotations, path.c_str());
@@ -212,20 +220,20 @@ std::optional<geo::Skeleton> prediction_skeleton(const std::string& skeleton_pat
   return scaled_skeleton(*skeleton, body_path);
 }
 
-void write_prediction(const std::string& path, const at::Tensor& rotation_6d,
-                      const at::Tensor& head_positions,
-                      const std::optional<geo::Skeleton>& skeleton, double fps) {
-  if (motion_format_for(path) == MotionFormat::Npy) {
+std::optional<PlacedMotion> write_prediction(const std::string& path, const at::Tensor& rotation_6d,
+                                             const at::Tensor& head_positions,
+                                             const std::optional<geo::Skeleton>& skeleton, double fps) {
+  if (!skeleton) {
+    if (motion_format_for(path) != MotionFormat::Npy)
+      fail(path, ".npz, .bvh and .glb outputs place the body on a skeleton and the model carries "
+                 "none: give --skeleton (a prepared sequence, an exported motion or an SMPL body "
+                 "model .npz)");
     write_motion(path, rotation_6d, head_positions, geo::Skeleton(), fps);
-    return;
+    return std::nullopt;
   }
-  if (skeleton) {
-    write_motion(path, rotation_6d, head_positions, *skeleton, fps);
-  } else {
-    fail(path, ".npz, .bvh and .glb outputs place the body on a skeleton and the model carries none: "
-               "give --skeleton (a prepared sequence, an exported motion or an SMPL body model "
-               ".npz)");
-  }
+  PlacedMotion placed = place_motion(rotation_6d, head_positions, *skeleton);
+  write_motion(path, rotation_6d, placed, *skeleton, fps);
+  return placed;
 }
 
 SparseInput read_sparse_input(const std::string& path, const std::string& frame, int64_t window) {

@@ -74,6 +74,9 @@ at::Tensor z_up_to_y_up();
 // the extension. Atomic.
 void write_motion(const std::string& path, const at::Tensor& rotation_6d,
                   const at::Tensor& head_positions, const geo::Skeleton& skeleton, double fps);
+// The same for a motion already placed: `placed` = place_motion(rotation_6d, ..., skeleton).
+void write_motion(const std::string& path, const at::Tensor& rotation_6d, const PlacedMotion& placed,
+                  const geo::Skeleton& skeleton, double fps);
 
 // The body `sage infer` places a prediction on: `skeleton_path` (read_skeleton) when given,
 // else `model_skeleton`, scaled to the user of `body_path` when given; unset when neither
@@ -82,11 +85,12 @@ std::optional<geo::Skeleton> prediction_skeleton(const std::string& skeleton_pat
                                                   const std::optional<geo::Skeleton>& model_skeleton,
                                                   const std::string& body_path = "");
 
-// The same as write_motion for `sage infer`: .npy needs no skeleton; .npz and .bvh fail clearly
-// without one.
-void write_prediction(const std::string& path, const at::Tensor& rotation_6d,
-                      const at::Tensor& head_positions,
-                      const std::optional<geo::Skeleton>& skeleton, double fps);
+// The same as write_motion for `sage infer`: .npy needs no skeleton; .npz, .bvh and .glb fail
+// clearly without one. Returns the motion placed on the skeleton when there is one (whatever the
+// format), for the caller's summary.
+std::optional<PlacedMotion> write_prediction(const std::string& path, const at::Tensor& rotation_6d,
+                                             const at::Tensor& head_positions,
+                                             const std::optional<geo::Skeleton>& skeleton, double fps);
 
 // The input of `sage infer`: a sparse .npy (T,54) feature-major as is, or a tracker recording
 // (.csv/.json, docs/recording-format.md) read in `frame` ("" = the file's, else amass),

@@ -51,12 +51,13 @@ void run(const InferArgs& args) {
                          "carries none and no --skeleton was given): writing the motion as "
                          "predicted\n");
   if (lock) rotations = sage::eval::lock_to_sparse(*skeleton, rotations, input.sparse);
-  sage::eval::write_prediction(args.output, rotations, input.head_positions, skeleton, input.fps);
+  const auto placement =
+      sage::eval::write_prediction(args.output, rotations, input.head_positions, skeleton, input.fps);
   if (sage::cli::global_options().quiet) return;
-  if (skeleton) {
+  if (placement) {
     // How well the body fits: the tracked points it reaches, and where its feet end up with the
     // head on the headset.
-    const auto placed = sage::eval::place_motion(rotations, input.head_positions, *skeleton).positions;
+    const at::Tensor& placed = placement->positions;
     const auto tracked = sage::eval::tracked_positions_from_sparse(input.sparse.to(at::kDouble));
     const auto distance = (placed.index_select(1, at::tensor({15, 20, 21}, at::kLong)) - tracked)
                               .norm(2, -1).mean(0);
