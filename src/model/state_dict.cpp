@@ -34,6 +34,18 @@ NamedTensors named_state(const torch::nn::Module& module) {
   return out;
 }
 
+bool state_dict_matches(const torch::nn::Module& module, const NamedTensors& values) {
+  const NamedTensors targets = named_state(module);
+  if (targets.size() != values.size()) return false;
+  std::unordered_map<std::string, const torch::Tensor*> given;
+  for (const auto& [name, tensor] : values) given.emplace(name, &tensor);
+  for (const auto& [name, target] : targets) {
+    auto it = given.find(name);
+    if (it == given.end() || it->second->sizes() != target.sizes()) return false;
+  }
+  return true;
+}
+
 void load_state_dict(torch::nn::Module& module, const NamedTensors& values, const std::string& where) {
   NamedTensors targets = named_state(module);
   std::unordered_map<std::string, const torch::Tensor*> given;

@@ -21,5 +21,7 @@ NamedTensors named_state(const torch::nn::Module& module);
 // sage::Error "<where>: state dict does not match the model: ..." naming the first few of each
 // and their counts, before anything is copied.
 void load_state_dict(torch::nn::Module& module, const NamedTensors& values, const std::string& where);
+// True when `values` holds exactly the module's keys, each of its shape (load_state_dict would take it).
+bool state_dict_matches(const torch::nn::Module& module, const NamedTensors& values);
 
 }  // namespace sage::model

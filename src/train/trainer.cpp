@@ -7,6 +7,7 @@
 #include <filesystem>
 #include <limits>
 #include <map>
+#include <set>
 #include <sstream>
 
 #include "core/files.h"
@@ -78,9 +79,24 @@ constexpr const char* kCheckpoint = "checkpoint.pt";
 constexpr const char* kWeights = "weights.sage";
 constexpr const char* kBestWeights = "best.sage";
 
+// The network a stage creates (the others it reads or fine-tunes).
+std::string stage_module(Stage stage) {
+  switch (stage) {
+    case Stage::VqvaeUpper: return "vqvae_upper";
+    case Stage::VqvaeLower: return "vqvae_lower";
+    case Stage::DiffusionUpper: return "diffusion_upper";
+    case Stage::DiffusionLower: return "diffusion_lower";
+    case Stage::Decoder: return "decoder";
+    case Stage::Refiner: return "refiner";
+  }
+  return "?";
+}
+
 // Loads the tensors "<module>.<key>" of a weights file into `modules` (those the file holds);
-// fails on a tensor of no module among them.
-void load_module_weights(const std::string& path, const NamedModules& modules) {
+// fails on a tensor of no module among them. A module in `may_start_fresh` whose keys or shapes
+// differ from the file's keeps its fresh initialisation (reported) instead of failing.
+void load_module_weights(const std::string& path, const NamedModules& modules,
+                         const std::set<std::string>& may_start_fresh = {}) {
   io::ModelFile file = io::load_model_file(path);
   std::map<std::string, model::NamedTensors> by_module;
   for (auto& [name, tensor] : file.tensors) {
@@ -91,6 +107,12 @@ void load_module_weights(const std::string& path, const NamedModules& modules) {
   for (const auto& [name, module] : modules) {
     auto it = by_module.find(name);
     if (it == by_module.end()) continue;
+    if (may_start_fresh.count(name) && !model::state_dict_matches(*module, it->second)) {
+      std::fprintf(stderr, "%s: its %s has other sizes than this run's configuration: the %s "
+                   "starts from a fresh initialisation\n", path.c_str(), name.c_str(), name.c_str());
+      by_module.erase(it);
+      continue;
+    }
     model::load_state_dict(*module, it->second, path + " (" + name + ")");
     by_module.erase(it);
   }
@@ -164,7 +186,10 @@ RunContext::RunContext(const RunOptions& options)
     NamedModules modules;
     for (const auto& child : model_->named_children())
       modules.emplace_back(child.key(), child.value().get());
-    load_module_weights(init_model_, modules);
+    std::set<std::string> trained;
+    for (Stage stage : options.stages.empty() ? all_stages() : options.stages)
+      trained.insert(stage_module(stage));
+    load_module_weights(init_model_, modules, trained);
   }
   model_->to(device_);
 }

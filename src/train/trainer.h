@@ -41,8 +41,9 @@ struct RunOptions {
   // of a fresh initialisation, and a stage the run has not trained takes its weights from it.
   // Kept in RUN/config.json, so a resumed run needs it only once.
   std::string init_model;
-  // train all: the stages to train (empty: every one). A stage left out keeps the weights the run
-  // already has for it, else init_model's.
+  // The stages this call trains (empty: every one). A stage left out keeps the weights the run
+  // already has for it, else init_model's. The network a stage trains whose sizes differ from
+  // init_model's (the run's config changed them, e.g. a wider decoder) starts fresh instead.
   std::vector<Stage> stages;
   // Tests: behave as if interrupted once this many optimizer steps ran in this call.
   int64_t stop_after_steps = -1;

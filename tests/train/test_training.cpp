@@ -4,6 +4,8 @@
 #include <gtest/gtest.h>
 
 #include <filesystem>
+#include <fstream>
+#include <map>
 #include <numeric>
 #include <sstream>
 
@@ -392,6 +394,55 @@ TEST_F(TrainRun, AnInitModelStartsTheStagesAndStandsInForTheUntrained) {
   StageResult tuned = train_stage(Stage::Decoder, decoder);
   ASSERT_FALSE(tuned.step_losses.empty());
   EXPECT_LT(tuned.step_losses.front(), (*results_)[4].step_losses.front());
+}
+
+// A run whose preset widens the network of the stage it trains (here the decoder) starts that
+// network fresh and takes every other one from the init model; widening one it does not train
+// is refused, naming the module.
+TEST_F(TrainRun, AResizedNetworkOfATrainedStageStartsFreshFromTheInitModel) {
+  const std::string init = dir_->file("run/model.sage");
+  auto write_preset = [&](const std::string& name, const char* part) {
+    nlohmann::json preset = test::tiny_preset();
+    preset["model"][part]["width"] = 2 * preset["model"][part]["width"].get<int>();
+    const std::string path = dir_->file(name);
+    std::ofstream(path) << preset.dump(1);
+    return path;
+  };
+  RunOptions o = options("wide_decoder");
+  o.config = write_preset("wide_decoder.json", "decoder");
+  o.init_model = init;
+  o.stages = {Stage::Decoder};
+  o.overrides = {"decoder.epochs=1", "decoder.decoder_only_epochs=1"};
+  train_all(o);
+  io::ModelFile before = io::load_model_file(init);
+  io::ModelFile after = io::load_model_file(o.run_dir + "/model.sage");
+  std::map<std::string, at::Tensor> old;
+  for (const auto& [name, tensor] : before.tensors) old.emplace(name, tensor);
+  size_t kept = 0, resized = 0;
+  for (const auto& [name, tensor] : after.tensors) {
+    ASSERT_TRUE(old.count(name)) << name;
+    if (name.rfind("decoder.", 0) == 0) {
+      resized += tensor.sizes() != old.at(name).sizes();
+      continue;
+    }
+    EXPECT_TRUE(at::equal(old.at(name), tensor)) << name;
+    ++kept;
+  }
+  EXPECT_GT(kept, 100u);
+  EXPECT_GT(resized, 5u);
+  EXPECT_EQ(model::parse_model_config(after.config_json, "model.sage").decoder.width, 32);
+
+  RunOptions wrong = options("wide_vqvae");
+  wrong.config = write_preset("wide_vqvae.json", "vqvae");
+  wrong.init_model = init;
+  wrong.stages = {Stage::Decoder};
+  try {
+    train_all(wrong);
+    FAIL() << "a VQ-VAE of other sizes was taken from the init model";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("(vqvae_upper)"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("mis-shaped"), std::string::npos) << e.what();
+  }
 }
 
 TEST_F(TrainRun, RefinerInputNoiseIsDrawnEveryStep) {

@@ -49,7 +49,8 @@ void add_common(CLI::App* cmd, TrainArgs& a) {
   cmd->add_option("--init", a.run.init_model,
                   "Start every network from this model's weights (a .sage of the run's preset) "
                   "instead of a fresh initialisation: fine-tuning; stages the run has not trained "
-                  "keep its weights")
+                  "keep its weights; a network this call trains whose sizes the run's --config "
+                  "changed (e.g. a wider decoder) starts fresh")
       ->check(CLI::ExistingFile);
   cmd->add_option("--val-sequences", a.val_sequences,
                   "Validation sequences for the per-epoch metrics (0: all; same as --set "
@@ -96,6 +97,7 @@ sage::cli::CommandRegistrar reg(40, [](CLI::App& app) {
     cmd->callback([args, upper, lower] {
       finish_options(*args);
       Stage stage = args->part == "upper" ? upper : lower;
+      args->run.stages = {stage};
       report({sage::train::train_stage(stage, args->run)}, args->run);
     });
   };
@@ -109,6 +111,7 @@ sage::cli::CommandRegistrar reg(40, [](CLI::App& app) {
     add_common(cmd, *args);
     cmd->callback([args, stage] {
       finish_options(*args);
+      args->run.stages = {stage};
       report({sage::train::train_stage(stage, args->run)}, args->run);
     });
   };
