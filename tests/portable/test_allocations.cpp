@@ -9,6 +9,7 @@
 #include <string>
 
 #include "sage/tracker.h"
+#include "standing_poses.h"
 
 namespace {
 
@@ -32,14 +33,7 @@ namespace {
 
 const std::string kModel = std::string(SAGE_SOURCE_DIR) + "/models/sage-small.sage";
 
-std::array<sage::TrackedPose, 3> standing(int frame) {
-  std::array<sage::TrackedPose, 3> p;
-  const float swing = float(0.05 * std::sin(frame / 10.0));
-  p[0].position = {0.0f, 0.0f, 1.62f};
-  p[1].position = {0.2f, 0.25f + swing, 1.1f};
-  p[2].position = {-0.2f, 0.25f - swing, 1.1f};
-  return p;
-}
+using sage::test::standing_poses;
 
 TEST(Allocations, AWarmPushAllocatesNothing) {
   for (bool ik : {true, false}) {
@@ -50,7 +44,7 @@ TEST(Allocations, AWarmPushAllocatesNothing) {
     sage::BodyPose body;
     long during_warm = 0;
     for (int i = 0; i < 23; ++i) {
-      const auto p = standing(i);
+      const auto p = standing_poses(i);
       allocations = 0;
       counting = i >= 21;  // past the 20-frame window and its first full push
       ASSERT_EQ(tracker.push(i / 60.0, p[0], p[1], p[2]), sage::PushResult::Accepted);

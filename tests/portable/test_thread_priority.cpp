@@ -14,6 +14,7 @@
 #include "engine/thread_priority.h"
 #include "sage/sage.h"
 #include "sage/tracker.h"
+#include "standing_poses.h"
 
 namespace {
 
@@ -46,14 +47,7 @@ bool may_raise() {
   if (!may_raise())                                                                           \
   GTEST_SKIP() << "this process may not use SCHED_FIFO (needs root, CAP_SYS_NICE or ulimit -r)"
 
-std::array<sage::TrackedPose, 3> poses(int frame) {
-  std::array<sage::TrackedPose, 3> p;
-  const float swing = float(0.05 * std::sin(frame / 10.0));
-  p[0].position = {0.0f, 0.0f, 1.62f};
-  p[1].position = {0.2f, 0.25f + swing, 1.1f};
-  p[2].position = {-0.2f, 0.25f - swing, 1.1f};
-  return p;
-}
+using sage::test::standing_poses;
 
 TEST(ThreadPriority, RaisesForItsLifetimeAndRestoresTheThreadsPolicy) {
   SKIP_WITHOUT_PRIVILEGES();
@@ -116,14 +110,14 @@ TEST(ThreadPriority, TrackerPushesRunAtFifoAndGiveTheSameBodies) {
   std::thread pusher([&] {
     sage::Tracker tracker(kModel);
     for (int i = 0; i < 400 && (i < 21 || fifo_seen.load() == 0); ++i) {
-      const auto p = poses(i);
+      const auto p = standing_poses(i);
       tracker.push(i / 60.0, p[0], p[1], p[2]);
     }
     pushing = false;
     EXPECT_EQ(policy_of(pthread_self()).policy, SCHED_OTHER);
     tracker.reset();
     for (int i = 0; i < 22; ++i) {
-      const auto p = poses(i);
+      const auto p = standing_poses(i);
       tracker.push(i / 60.0, p[0], p[1], p[2]);
     }
     tracker.latest(raised_body);
@@ -141,7 +135,7 @@ TEST(ThreadPriority, TrackerPushesRunAtFifoAndGiveTheSameBodies) {
   options.realtime_priority = 0;
   sage::Tracker plain(kModel, options);
   for (int i = 0; i < 22; ++i) {
-    const auto p = poses(i);
+    const auto p = standing_poses(i);
     plain.push(i / 60.0, p[0], p[1], p[2]);
   }
   ASSERT_TRUE(plain.latest(plain_body));
