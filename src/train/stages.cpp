@@ -149,12 +149,14 @@ std::string pipeline_fingerprint(model::SageModelImpl& model) {
 // The pipeline's per-frame outputs before the refiner (infer_unrefined) for every sequence of
 // `set`, aligned with its rows. Written to `cache` (with the pipeline's fingerprint beside it),
 // and read back from there when `reuse` and the fingerprint matches (a resumed stage trains on
-// the very same inputs; retrained networks make new ones).
+// the very same inputs; retrained networks make new ones). With `decoder_dropout` the decoder
+// runs with its dropout on (train.refiner.input_dropout).
 torch::Tensor pipeline_outputs(RunContext& run, const MotionSet& set, const std::string& cache,
-                               bool reuse, const std::string& label) {
+                               bool reuse, const std::string& label, bool decoder_dropout = false) {
   std::error_code ec;
   const std::string key_path = cache + ".key";
-  const std::string key = pipeline_fingerprint(*run.model());
+  const std::string key =
+      pipeline_fingerprint(*run.model()) + (decoder_dropout ? " decoder dropout" : "");
   if (reuse && fs::is_regular_file(cache, ec) && fs::is_regular_file(key_path, ec) &&
       read_file(key_path) == key) {
     torch::Tensor cached;
@@ -166,6 +168,10 @@ torch::Tensor pipeline_outputs(RunContext& run, const MotionSet& set, const std:
   model->eval();
   model::InferenceOptions options;
   options.batch_size = run.config().validation.batch_size;
+  if (decoder_dropout) {
+    model->decoder->train();
+    options.backend = "libtorch";  // the engine has no dropout
+  }
   std::vector<torch::Tensor> outputs;
   std::optional<Progress> progress;
   if (!run.options().quiet) progress.emplace(label, set.size(), "seq");
@@ -175,6 +181,7 @@ torch::Tensor pipeline_outputs(RunContext& run, const MotionSet& set, const std:
     if (progress) progress->update(i + 1);
   }
   if (progress) progress->finish();
+  model->eval();
   torch::Tensor all = torch::cat(outputs, 0).detach();
   std::ostringstream out;
   torch::save(all.cpu(), out);
@@ -482,7 +489,7 @@ StageSpec refiner_stage(RunContext& run) {
           : std::make_shared<const MotionSet>(select_sequences(all, chosen));
   auto inputs = std::make_shared<torch::Tensor>(
       pipeline_outputs(run, *train, (fs::path(dir) / "train_inputs.pt").string(),
-                       run.options().resume, "refiner inputs (train)"));
+                       run.options().resume, "refiner inputs (train)", cfg.input_dropout));
   auto val_inputs = std::make_shared<torch::Tensor>();
   if (run.metric_set().size() > 0)
     *val_inputs = pipeline_outputs(run, run.metric_set(),

@@ -79,6 +79,7 @@ void visit_fields(RefinerTrainConfig& c, V& v) {
   v("hand_weight", c.hand_weight);
   v("jitter_weight", c.jitter_weight);
   v("input_noise", c.input_noise);
+  v("input_dropout", c.input_dropout);
 }
 
 template <class V>
@@ -143,6 +144,10 @@ struct Reader {
     if (!j.is_number_integer() || j.get<int64_t>() < 0)
       fail(where, "train." + key + ": expected a non-negative integer");
     value = j.get<uint64_t>();
+  }
+  void get(const std::string& key, const json& j, bool& value) {
+    if (!j.is_boolean()) fail(where, "train." + key + ": expected true or false, got " + type_word(j));
+    value = j.get<bool>();
   }
   void get(const std::string& key, const json& j, std::string& value) {
     if (!j.is_string()) fail(where, "train." + key + ": expected a string, got " + type_word(j));
@@ -287,7 +292,8 @@ json apply_overrides(const json& train, const std::vector<std::string>& sets) {
     }
     const bool same_kind = (node->is_number() && value.is_number()) ||
                            (node->is_array() && value.is_array()) ||
-                           (node->is_string() && value.is_string());
+                           (node->is_string() && value.is_string()) ||
+                           (node->is_boolean() && value.is_boolean());
     if (!same_kind || (node->is_number_integer() && !value.is_number_integer()))
       fail(where, "expected " + type_word(*node) + ", got " + type_word(value));
     *node = value;

@@ -80,6 +80,10 @@ struct RefinerTrainConfig {
   // nearly as smooth as the motion, so without it the refiner never sees the frame-to-frame
   // noise it must remove on motion the model has not learnt.
   double input_noise = 0.0;
+  // The frozen pipeline makes the refiner's training inputs with the decoder's dropout on (its
+  // validation inputs never): frame-to-frame errors of the network's own kind, where the
+  // pipeline on its own training sequences makes almost none. False in the released recipe.
+  bool input_dropout = false;
 };
 
 // Per-epoch validation: the loss on fixed windows of the validation split (drawn once from

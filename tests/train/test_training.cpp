@@ -445,7 +445,7 @@ TEST_F(TrainRun, AResizedNetworkOfATrainedStageStartsFreshFromTheInitModel) {
   }
 }
 
-TEST_F(TrainRun, RefinerInputNoiseIsDrawnEveryStep) {
+TEST_F(TrainRun, RefinerInputNoiseAndDropoutRoughenItsInputs) {
   const std::vector<Stage> before{Stage::VqvaeUpper, Stage::VqvaeLower, Stage::Decoder};
   RunOptions quiet = copy_run("refiner_plain", before);
   quiet.overrides = {"refiner.epochs=1"};
@@ -459,6 +459,13 @@ TEST_F(TrainRun, RefinerInputNoiseIsDrawnEveryStep) {
   // refiner passes the noise through to the output).
   EXPECT_GT(noised.step_losses.front(), plain.step_losses.front());
   for (double l : noised.step_losses) EXPECT_TRUE(std::isfinite(l));
+  // Inputs made with the decoder's dropout on are further from the motion than the pipeline's
+  // own: the identity start passes their errors through.
+  RunOptions dropped = copy_run("refiner_dropout", before);
+  dropped.overrides = {"refiner.epochs=1", "refiner.input_dropout=true"};
+  StageResult with_dropout = train_stage(Stage::Refiner, dropped);
+  ASSERT_EQ(with_dropout.step_losses.size(), plain.step_losses.size());
+  EXPECT_GT(with_dropout.step_losses.front(), plain.step_losses.front());
 }
 
 TEST(TrainConfig, ReleasedPresetHoldsTheDefaults) {
@@ -479,8 +486,10 @@ TEST(TrainConfig, ReleasedPresetHoldsTheDefaults) {
 TEST(TrainConfig, OverridesChangeOneKeyAndRejectMistakes) {
   nlohmann::json base = train_config_to_json(TrainConfig());
   TrainConfig c = train_config_from_json(
-      apply_overrides(base, {"vqvae.lr=2e-4", "decoder.epochs=3", "refiner.milestones=[4,8]"}),
+      apply_overrides(base, {"vqvae.lr=2e-4", "decoder.epochs=3", "refiner.milestones=[4,8]",
+                             "refiner.input_dropout=true"}),
       "--set");
+  EXPECT_TRUE(c.refiner.input_dropout);
   EXPECT_DOUBLE_EQ(c.vqvae.optimizer.lr, 2e-4);
   EXPECT_EQ(c.decoder.epochs, 3);
   EXPECT_EQ(c.refiner.optimizer.milestones, (std::vector<int64_t>{4, 8}));
@@ -501,6 +510,7 @@ TEST(TrainConfig, OverridesChangeOneKeyAndRejectMistakes) {
   fails_with("precision=fp16", "train.precision: expected \"bf16\" or \"fp32\", got \"fp16\"");
   fails_with("precision=16", "expected a string");
   fails_with("refiner.input_noise=-0.1", "train.refiner.input_noise: expected >= 0");
+  fails_with("refiner.input_dropout=1", "expected a boolean, got an integer");
   fails_with("decoder.hand_weight=-1", "train.decoder.hand_weight: expected >= 0");
   EXPECT_EQ(train_config_from_json(apply_overrides(base, {"precision=fp32"}), "--set").precision, "fp32");
   EXPECT_EQ(TrainConfig().precision, "bf16");
