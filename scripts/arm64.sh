@@ -18,6 +18,9 @@ reference=$(mktemp)
 trap 'rm -f "$reference"' EXIT
 SAGE_PORTABLE_WRITE="$reference" build/tests/portable/test_portable \
   --gtest_filter=Portable.BodiesMatchAnotherPlatformsRun >/dev/null
+# One thread: qemu-user cannot start threads on this host (pthread_create spins), so the one
+# test that watches a pushing thread from a second one runs on x86 only.
 SAGE_PORTABLE_COMPARE="$reference" OMP_NUM_THREADS=1 \
-  qemu-aarch64 -L /usr/aarch64-linux-gnu "$BUILD/tests/portable/test_portable"
+  qemu-aarch64 -L /usr/aarch64-linux-gnu "$BUILD/tests/portable/test_portable" \
+  --gtest_filter=-ThreadPriority.TrackerPushesRunAtFifoAndGiveTheSameBodies
 echo "arm64: libsage.so $(stat -c %s "$BUILD/libsage.so.0.1.0") bytes; needs: $(aarch64-linux-gnu-readelf -d "$BUILD/libsage.so.0.1.0" | grep -o 'Shared library: \[[^]]*\]' | sed 's/Shared library: //' | tr '\n' ' ')"

@@ -1,7 +1,8 @@
 // A push at real-time priority (TrackerOptions::realtime_priority, engine/thread_priority.h): the
 // pushing thread is SCHED_FIFO while the network runs and has its own policy back after it;
 // threads the caller made real-time keep theirs. Raising needs privileges (root, CAP_SYS_NICE or
-// RLIMIT_RTPRIO); without them these tests skip, saying so.
+// RLIMIT_RTPRIO); without them these tests skip, saying so. All but the tracker's run on the
+// test's own thread.
 #include <gtest/gtest.h>
 #include <pthread.h>
 #include <sched.h>
@@ -32,15 +33,17 @@ Policy policy_of(pthread_t thread) {
   return p;
 }
 
-// Whether this process may run a thread at SCHED_FIFO 1 (probed on a thread of its own).
+// Whether this process may run a thread at SCHED_FIFO 1 (probed on the calling thread, which
+// gets its own policy back at once). On the calling thread because qemu-user, which runs these
+// tests for arm64, cannot start threads here.
 bool may_raise() {
-  bool granted = false;
-  std::thread([&] {
-    sched_param param{};
-    param.sched_priority = 1;
-    granted = pthread_setschedparam(pthread_self(), SCHED_FIFO, &param) == 0;
-  }).join();
-  return granted;
+  const Policy own = policy_of(pthread_self());
+  sched_param param{};
+  param.sched_priority = 1;
+  if (pthread_setschedparam(pthread_self(), SCHED_FIFO, &param) != 0) return false;
+  param.sched_priority = own.priority;
+  pthread_setschedparam(pthread_self(), own.policy, &param);
+  return true;
 }
 
 #define SKIP_WITHOUT_PRIVILEGES()                                                             \
@@ -51,56 +54,52 @@ using sage::test::standing_poses;
 
 TEST(ThreadPriority, RaisesForItsLifetimeAndRestoresTheThreadsPolicy) {
   SKIP_WITHOUT_PRIVILEGES();
-  std::thread([] {
-    const Policy before = policy_of(pthread_self());
-    ASSERT_EQ(before.policy, SCHED_OTHER);
-    {
-      sage::engine::ScopedRealtimePriority raised(7);
-      EXPECT_TRUE(raised.raised());
-      const Policy during = policy_of(pthread_self());
-      EXPECT_EQ(during.policy, SCHED_FIFO);
-      EXPECT_EQ(during.priority, 7);
-    }
-    const Policy after = policy_of(pthread_self());
-    EXPECT_EQ(after.policy, before.policy);
-    EXPECT_EQ(after.priority, before.priority);
-  }).join();
+  const Policy before = policy_of(pthread_self());
+  ASSERT_EQ(before.policy, SCHED_OTHER);
+  {
+    sage::engine::ScopedRealtimePriority raised(7);
+    EXPECT_TRUE(raised.raised());
+    const Policy during = policy_of(pthread_self());
+    EXPECT_EQ(during.policy, SCHED_FIFO);
+    EXPECT_EQ(during.priority, 7);
+  }
+  const Policy after = policy_of(pthread_self());
+  EXPECT_EQ(after.policy, before.policy);
+  EXPECT_EQ(after.priority, before.priority);
 }
 
 TEST(ThreadPriority, ZeroAndHigherRealtimeThreadsChangeNothing) {
-  std::thread([] {
-    {
-      sage::engine::ScopedRealtimePriority off(0);
-      EXPECT_FALSE(off.raised());
-      EXPECT_EQ(policy_of(pthread_self()).policy, SCHED_OTHER);
-    }
-  }).join();
+  {
+    sage::engine::ScopedRealtimePriority off(0);
+    EXPECT_FALSE(off.raised());
+    EXPECT_EQ(policy_of(pthread_self()).policy, SCHED_OTHER);
+  }
   SKIP_WITHOUT_PRIVILEGES();
-  std::thread([] {
-    sched_param param{};
-    param.sched_priority = 20;  // the caller's real-time thread, above the tracker's default
-    ASSERT_EQ(pthread_setschedparam(pthread_self(), SCHED_RR, &param), 0);
-    {
-      sage::engine::ScopedRealtimePriority lower(1);
-      EXPECT_FALSE(lower.raised());
-      const Policy during = policy_of(pthread_self());
-      EXPECT_EQ(during.policy, SCHED_RR);
-      EXPECT_EQ(during.priority, 20);
-    }
-    {
-      sage::engine::ScopedRealtimePriority higher(30);  // raised, then back to RR 20
-      EXPECT_TRUE(higher.raised());
-      EXPECT_EQ(policy_of(pthread_self()).priority, 30);
-    }
-    const Policy after = policy_of(pthread_self());
-    EXPECT_EQ(after.policy, SCHED_RR);
-    EXPECT_EQ(after.priority, 20);
-  }).join();
+  sched_param param{};
+  param.sched_priority = 20;  // the caller's real-time thread, above the tracker's default
+  ASSERT_EQ(pthread_setschedparam(pthread_self(), SCHED_RR, &param), 0);
+  {
+    sage::engine::ScopedRealtimePriority lower(1);
+    EXPECT_FALSE(lower.raised());
+    const Policy during = policy_of(pthread_self());
+    EXPECT_EQ(during.policy, SCHED_RR);
+    EXPECT_EQ(during.priority, 20);
+  }
+  {
+    sage::engine::ScopedRealtimePriority higher(30);  // raised, then back to RR 20
+    EXPECT_TRUE(higher.raised());
+    EXPECT_EQ(policy_of(pthread_self()).priority, 30);
+  }
+  const Policy after = policy_of(pthread_self());
+  EXPECT_EQ(after.policy, SCHED_RR);
+  EXPECT_EQ(after.priority, 20);
+  param.sched_priority = 0;  // the tests after this one run at the default policy
+  pthread_setschedparam(pthread_self(), SCHED_OTHER, &param);
 }
 
 // The tracker's default raises its pushes: a second thread watching the pushing thread sees it
 // at SCHED_FIFO 1 during pushes, and at its own policy once pushing ends; the bodies equal those
-// of a tracker with realtime_priority 0.
+// of a tracker with realtime_priority 0. (Not run under qemu-user: scripts/arm64.sh.)
 TEST(ThreadPriority, TrackerPushesRunAtFifoAndGiveTheSameBodies) {
   SKIP_WITHOUT_PRIVILEGES();
   ASSERT_EQ(sage::TrackerOptions{}.realtime_priority, 1);
