@@ -34,46 +34,54 @@ NamedTensors named_state(const torch::nn::Module& module) {
   return out;
 }
 
-bool state_dict_matches(const torch::nn::Module& module, const NamedTensors& values) {
-  const NamedTensors targets = named_state(module);
-  if (targets.size() != values.size()) return false;
-  std::unordered_map<std::string, const torch::Tensor*> given;
-  for (const auto& [name, tensor] : values) given.emplace(name, &tensor);
-  for (const auto& [name, target] : targets) {
-    auto it = given.find(name);
-    if (it == given.end() || it->second->sizes() != target.sizes()) return false;
-  }
-  return true;
-}
+namespace {
 
-void load_state_dict(torch::nn::Module& module, const NamedTensors& values, const std::string& where) {
-  NamedTensors targets = named_state(module);
-  std::unordered_map<std::string, const torch::Tensor*> given;
-  for (const auto& [name, tensor] : values) given.emplace(name, &tensor);
-
+// How `values` differs from the module's state: keys it lacks, keys it has in excess, and keys of
+// another shape ("name: file [..], model [..]").
+struct Mismatches {
   std::vector<std::string> missing, unexpected, misshaped;
+  bool none() const { return missing.empty() && unexpected.empty() && misshaped.empty(); }
+};
+
+Mismatches compare(const NamedTensors& targets, const NamedTensors& values) {
+  std::unordered_map<std::string, const torch::Tensor*> given;
+  for (const auto& [name, tensor] : values) given.emplace(name, &tensor);
+  Mismatches m;
   std::unordered_set<std::string> known;
   for (const auto& [name, target] : targets) {
     known.insert(name);
     auto it = given.find(name);
-    if (it == given.end()) missing.push_back(name);
+    if (it == given.end()) m.missing.push_back(name);
     else if (it->second->sizes() != target.sizes())
-      misshaped.push_back(name + ": file " + c10::str(it->second->sizes()) + ", model " +
-                          c10::str(target.sizes()));
+      m.misshaped.push_back(name + ": file " + c10::str(it->second->sizes()) + ", model " +
+                            c10::str(target.sizes()));
   }
   for (const auto& [name, tensor] : values)
-    if (!known.count(name)) unexpected.push_back(name);
+    if (!known.count(name)) m.unexpected.push_back(name);
+  return m;
+}
 
-  if (!missing.empty() || !unexpected.empty() || !misshaped.empty()) {
+}  // namespace
+
+bool state_dict_matches(const torch::nn::Module& module, const NamedTensors& values) {
+  return compare(named_state(module), values).none();
+}
+
+void load_state_dict(torch::nn::Module& module, const NamedTensors& values, const std::string& where) {
+  NamedTensors targets = named_state(module);
+  const Mismatches m = compare(targets, values);
+  if (!m.none()) {
     std::vector<std::string> parts;
-    if (!missing.empty()) parts.push_back(listing(missing, "missing key"));
-    if (!unexpected.empty()) parts.push_back(listing(unexpected, "unexpected key"));
-    if (!misshaped.empty()) parts.push_back(listing(misshaped, "mis-shaped key"));
+    if (!m.missing.empty()) parts.push_back(listing(m.missing, "missing key"));
+    if (!m.unexpected.empty()) parts.push_back(listing(m.unexpected, "unexpected key"));
+    if (!m.misshaped.empty()) parts.push_back(listing(m.misshaped, "mis-shaped key"));
     std::string what = "state dict does not match the model:";
     for (size_t i = 0; i < parts.size(); ++i) what += (i ? "; " : " ") + parts[i];
     fail(where, what);
   }
 
+  std::unordered_map<std::string, const torch::Tensor*> given;
+  for (const auto& [name, tensor] : values) given.emplace(name, &tensor);
   torch::NoGradGuard no_grad;
   for (auto& [name, target] : targets) target.copy_(*given.at(name));
 }
