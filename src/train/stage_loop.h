@@ -102,7 +102,9 @@ struct StageSpec {
 StageSpec make_stage(RunContext& run, Stage stage);
 
 // Metrics on the validation metric sequences of the finished model, of the model without its
-// refiner and of the mean training pose placed at the tracked head (the same evaluation).
+// refiner, of the mean training pose placed at the tracked head (the same evaluation), and, to
+// show each stage's share of the error, of the VQ-VAEs' latents of the true motion decoded by
+// the full-body decoder (exact diffusion models) and by the VQ-VAEs' own decoders.
 nlohmann::json reference_metrics(RunContext& run);
 
 // AdamW over `params` with the settings of `optimizer`.

@@ -365,25 +365,35 @@ Values metrics_of(RunContext& run, const std::function<torch::Tensor(int64_t)>& 
   return out;
 }
 
-// `frozen`: in decoder-only steps of a bf16 run, the engine that samples the latents (null:
-// the modules sample them; validation).
-LossTerms decoder_batch_loss(RunContext& run, const Batch& b, bool joint,
+// Where the decoder's latents come from: the diffusion models' reverse processes (trained
+// with the decoder in `Joint` steps, frozen otherwise) or the VQ-VAEs' encodings of the truth.
+enum class DecoderLatents { Sampled, Joint, Encoded };
+
+// `frozen`: in Sampled steps of a bf16 run, the engine that samples the latents (null: the
+// modules sample them; validation).
+LossTerms decoder_batch_loss(RunContext& run, const Batch& b, DecoderLatents latents,
                              c10::optional<at::Generator> generator,
                              const engine::Model* frozen) {
   auto& m = run.model();
   const auto& cfg = run.config().decoder;
-  const double sigma = run.model_config().diffusion.init_noise_sigma;
+  const auto& mc = run.model_config();
+  const double sigma = mc.diffusion.init_noise_sigma;
   const int64_t B = b.sparse.size(0);
-  torch::Tensor upper_start = m->initial_latent(B, sigma, generator);
-  torch::Tensor lower_start = m->initial_latent(B, sigma, generator);
   torch::Tensor motion;
-  if (joint) {
+  if (latents == DecoderLatents::Joint) {
+    torch::Tensor upper_start = m->initial_latent(B, sigma, generator);
+    torch::Tensor lower_start = m->initial_latent(B, sigma, generator);
     motion = trained_forward(
         run, [&] { return m->predict_windows(b.sparse, upper_start, lower_start).motion; });
   } else {
     torch::Tensor upper, lower;
-    {
+    if (latents == DecoderLatents::Encoded) {
+      upper = target_latent(run, *m->vqvae_upper, mc.upper_joints, b);
+      lower = target_latent(run, *m->vqvae_lower, mc.lower_joints, b);
+    } else {
       torch::NoGradGuard no_grad;
+      torch::Tensor upper_start = m->initial_latent(B, sigma, generator);
+      torch::Tensor lower_start = m->initial_latent(B, sigma, generator);
       upper = frozen ? sample_frozen(frozen->diffusion_upper(), b.sparse, upper_start)
                      : m->diffusion_upper->sample(b.sparse, upper_start);
       lower = frozen ? sample_frozen(frozen->diffusion_lower(), b.sparse, lower_start, upper)
@@ -432,12 +442,14 @@ StageSpec decoder_stage(RunContext& run) {
     return draw_crops(run.train_set(), run.model_config().window, cfg.windows_per_sequence, rng);
   };
   std::shared_ptr<const engine::Model> frozen =
-      cfg.decoder_only_epochs > 0 ? frozen_engine(run) : nullptr;
+      cfg.decoder_only_epochs > cfg.encoded_latent_epochs ? frozen_engine(run) : nullptr;
   spec.step = [&run, cfg, frozen](const std::vector<Crop>& plan, int64_t begin, int64_t count,
                                   int64_t epoch) {
-    const bool joint = epoch >= cfg.decoder_only_epochs;
-    return decoder_batch_loss(run, gather_batch(run.train_set(), plan, begin, count), joint,
-                              c10::nullopt, joint ? nullptr : frozen.get());
+    const DecoderLatents latents = epoch < cfg.encoded_latent_epochs ? DecoderLatents::Encoded
+                                   : epoch < cfg.decoder_only_epochs ? DecoderLatents::Sampled
+                                                                     : DecoderLatents::Joint;
+    return decoder_batch_loss(run, gather_batch(run.train_set(), plan, begin, count), latents,
+                              c10::nullopt, frozen.get());
   };
   spec.validate = [&run](int64_t) {
     Values out;
@@ -448,7 +460,7 @@ StageSpec decoder_stage(RunContext& run) {
     TermMeans means;
     over_validation_windows(run, [&](int64_t begin, int64_t count) {
       Batch b = gather_batch(run.validation_set(), run.validation_windows(), begin, count);
-      means.add(decoder_batch_loss(run, b, false, generator, nullptr), count);
+      means.add(decoder_batch_loss(run, b, DecoderLatents::Sampled, generator, nullptr), count);
     });
     means.add_to(out, "val_");
     const MotionSet& set = run.metric_set();
@@ -570,6 +582,40 @@ nlohmann::json values_json(const Values& values) {
   return out;
 }
 
+// What the pipeline's stages could give at best, per frame (T, J*6) of metric sequence i by the
+// online protocol, from the VQ-VAEs' latents of the true motion (zq) instead of the diffusion
+// models': decoded by the full-body decoder, or by the VQ-VAEs' own decoders (the upper part,
+// root included, from the upper one; the other joints from the lower one). The first is the
+// pipeline with exact diffusion models; the second bounds what the latents carry.
+enum class TrueLatentDecoding { FullBodyDecoder, VqvaeDecoders };
+
+torch::Tensor decoded_true_latents(RunContext& run, int64_t i, TrueLatentDecoding decoding) {
+  const MotionSet& set = run.metric_set();
+  auto& m = run.model();
+  const auto& mc = run.model_config();
+  torch::Tensor sparse = model::sliding_windows(set.rows_of(set.sparse, i), mc.window);
+  torch::Tensor rotations = model::sliding_windows(set.rows_of(set.rotations, i), mc.window);
+  const int64_t T = sparse.size(0), step = run.config().validation.batch_size;
+  std::vector<torch::Tensor> frames;
+  for (int64_t begin = 0; begin < T; begin += step) {
+    const int64_t count = std::min(step, T - begin);
+    Batch b{rotations.narrow(0, begin, count), sparse.narrow(0, begin, count), {}};
+    torch::Tensor upper = target_latent(run, *m->vqvae_upper, mc.upper_joints, b);
+    torch::Tensor lower = target_latent(run, *m->vqvae_lower, mc.lower_joints, b);
+    if (decoding == TrueLatentDecoding::FullBodyDecoder) {
+      frames.push_back(m->decoder(upper, lower, b.sparse).select(1, -1));
+      continue;
+    }
+    torch::Tensor body = torch::empty({count, mc.joints, 6}, rotations.options());
+    const torch::Tensor lower_rotations = m->vqvae_lower->decode(lower).select(1, -1).view({count, -1, 6});
+    const torch::Tensor upper_rotations = m->vqvae_upper->decode(upper).select(1, -1).view({count, -1, 6});
+    body.index_copy_(1, long_tensor(mc.lower_joints, body.device()), lower_rotations);
+    body.index_copy_(1, long_tensor(mc.upper_joints, body.device()), upper_rotations);
+    frames.push_back(body.view({count, -1}));
+  }
+  return torch::cat(frames, 0);
+}
+
 }  // namespace
 
 nlohmann::json reference_metrics(RunContext& run) {
@@ -591,6 +637,12 @@ nlohmann::json reference_metrics(RunContext& run) {
       {"without_refiner", values_json(metrics_of(run, [&](int64_t i) { return set.rows_of(unrefined, i); }))},
       {"mean_training_pose", values_json(metrics_of(run, [&](int64_t i) {
          return mean_pose.expand({set.frames[size_t(i)], mean_pose.size(0)});
+       }))},
+      {"decoder_on_true_latents", values_json(metrics_of(run, [&](int64_t i) {
+         return decoded_true_latents(run, i, TrueLatentDecoding::FullBodyDecoder);
+       }))},
+      {"vqvae_reconstruction", values_json(metrics_of(run, [&](int64_t i) {
+         return decoded_true_latents(run, i, TrueLatentDecoding::VqvaeDecoders);
        }))}};
   return out;
 }

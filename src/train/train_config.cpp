@@ -53,6 +53,7 @@ template <class V>
 void visit_fields(DecoderTrainConfig& c, V& v) {
   v("epochs", c.epochs);
   v("decoder_only_epochs", c.decoder_only_epochs);
+  v("encoded_latent_epochs", c.encoded_latent_epochs);
   v("batch_size", c.batch_size);
   v("windows_per_sequence", c.windows_per_sequence);
   visit_fields(c.optimizer, v);
@@ -226,6 +227,10 @@ void TrainConfig::validate(const std::string& where) const {
                "windows_per_sequence");
   check_optimizer(decoder.optimizer, where, "decoder");
   require(decoder.decoder_only_epochs >= 0, where, "train.decoder.decoder_only_epochs: expected >= 0");
+  require(decoder.encoded_latent_epochs >= 0 &&
+              decoder.encoded_latent_epochs <= decoder.decoder_only_epochs,
+          where, "train.decoder.encoded_latent_epochs: expected 0 to decoder_only_epochs (" +
+                     std::to_string(decoder.decoder_only_epochs) + ")");
   require(decoder.finetune_lr > 0, where, "train.decoder.finetune_lr: expected > 0");
   check_common(refiner.epochs, refiner.batch_size, refiner.crops_per_sequence, where, "refiner",
                "crops_per_sequence");

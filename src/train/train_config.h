@@ -49,6 +49,11 @@ struct DiffusionTrainConfig {
 struct DecoderTrainConfig {
   int64_t epochs = 12;
   int64_t decoder_only_epochs = 6;
+  // The first this many decoder-only epochs read the frozen VQ-VAEs' latents of the true motion
+  // (zq, the diffusion models' targets) instead of sampling the reverse processes: no sampling,
+  // so a step costs a fraction, and the decoder learns the latent space before it meets the
+  // diffusion models' errors in the epochs after. 0 in the released recipe.
+  int64_t encoded_latent_epochs = 0;
   int64_t batch_size = 300;
   int64_t windows_per_sequence = 500;
   OptimizerConfig optimizer{1e-4, {0.9, 0.999}, 1e-4, {}, 1.0};

@@ -134,8 +134,14 @@ TEST_F(TrainRun, WritesLogsCurvesWeightsAndTheModelFile) {
   }
   // The finished model against its two references, by the same evaluation.
   auto references = nlohmann::json::parse(read_file(dir_->file("run/metrics.json")));
-  for (const char* kind : {"model", "without_refiner", "mean_training_pose"})
+  for (const char* kind : {"model", "without_refiner", "mean_training_pose",
+                           "decoder_on_true_latents", "vqvae_reconstruction"})
     EXPECT_GT(references[kind]["mpjpe"].get<double>(), 0.0) << kind;
+  // Three different predictions of the same sequences.
+  EXPECT_NE(references["decoder_on_true_latents"]["mpjpe"].get<double>(),
+            references["without_refiner"]["mpjpe"].get<double>());
+  EXPECT_NE(references["decoder_on_true_latents"]["mpjpe"].get<double>(),
+            references["vqvae_reconstruction"]["mpjpe"].get<double>());
   EXPECT_EQ(references["sequences"].size(), 2u);
   EXPECT_DOUBLE_EQ(references["without_refiner"]["mpjpe"].get<double>(),
                    (*results_)[4].last_epoch["mpjpe"].get<double>());
@@ -442,6 +448,57 @@ TEST_F(TrainRun, AResizedNetworkOfATrainedStageStartsFreshFromTheInitModel) {
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("(vqvae_upper)"), std::string::npos) << e.what();
     EXPECT_NE(std::string(e.what()).find("mis-shaped"), std::string::npos) << e.what();
+  }
+}
+
+TEST_F(TrainRun, EncodedLatentEpochsTrainTheDecoderWithoutTheDiffusionModels) {
+  // A second init model whose diffusion models are zeroed: a decoder trained on encoded
+  // latents cannot tell the two apart, one trained on sampled latents can.
+  const std::string init = dir_->file("run/model.sage");
+  io::ModelFile zeroed = io::load_model_file(init);
+  size_t changed = 0;
+  for (auto& [name, tensor] : zeroed.tensors)
+    if (name.rfind("diffusion_", 0) == 0) {
+      tensor = at::zeros_like(tensor);
+      ++changed;
+    }
+  ASSERT_GT(changed, 10u);
+  const std::string zeroed_init = dir_->file("zeroed_diffusion.sage");
+  io::save_model_file(zeroed_init, zeroed);
+  auto decoder_after = [&](const std::string& run, const std::string& from, int encoded_epochs) {
+    RunOptions o = options(run);
+    o.init_model = from;
+    o.stages = {Stage::Decoder};
+    o.overrides = {"decoder.epochs=1", "decoder.decoder_only_epochs=1",
+                   "decoder.encoded_latent_epochs=" + std::to_string(encoded_epochs)};
+    train_all(o);
+    std::map<std::string, at::Tensor> decoder;
+    for (const auto& [name, tensor] : io::load_model_file(o.run_dir + "/model.sage").tensors)
+      if (name.rfind("decoder.", 0) == 0) decoder.emplace(name, tensor);
+    return decoder;
+  };
+  auto same = [](const std::map<std::string, at::Tensor>& a, const std::map<std::string, at::Tensor>& b) {
+    for (const auto& [name, tensor] : a)
+      if (!at::equal(tensor, b.at(name))) return false;
+    return true;
+  };
+  const auto encoded = decoder_after("encoded", init, 1);
+  EXPECT_TRUE(same(encoded, decoder_after("encoded_zeroed", zeroed_init, 1)));
+  const auto sampled = decoder_after("sampled", init, 0);
+  EXPECT_FALSE(same(sampled, decoder_after("sampled_zeroed", zeroed_init, 0)));
+  EXPECT_FALSE(same(encoded, sampled));
+
+  RunOptions wrong = options("too_many_encoded");
+  wrong.init_model = init;
+  wrong.stages = {Stage::Decoder};
+  wrong.overrides = {"decoder.epochs=2", "decoder.decoder_only_epochs=1",
+                     "decoder.encoded_latent_epochs=2"};
+  try {
+    train_all(wrong);
+    FAIL() << "more encoded-latent epochs than decoder-only ones were accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("train.decoder.encoded_latent_epochs"), std::string::npos)
+        << e.what();
   }
 }
 
