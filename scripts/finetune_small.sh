@@ -3,7 +3,11 @@
 # base run), fine-tunes both diffusion models for more epochs (a warm restart of their learning
 # rate), then the decoder (decoder-only, then jointly with both diffusion models) and the
 # refiner on them, keeping the VQ-VAEs (about 53 minutes on 2 cores); then a second round of
-# the same from that model at half the learning rate, without the refiner (about 30 minutes).
+# the same from that model at half the learning rate, without the refiner (about 36 minutes);
+# then the decoder alone, first 60 epochs on the VQ-VAEs' latents of the true motion
+# (decoder.encoded_latent_epochs: no sampling, so four times the windows per epoch at a fraction
+# of the cost), then 6 epochs on the diffusion models' samples, then 2 epochs jointly with both
+# diffusion models (about 43 minutes).
 #   scripts/finetune_small.sh [BASE_MODEL] [DATA_DIR] [WORK_DIR]
 #   (defaults: work/run-small/model.sage, work/bandai, work/)
 # Resumable: run it again after an interruption and it continues where it stopped.
@@ -32,4 +36,24 @@ resume=()
   --set diffusion_lower.epochs=20 --set diffusion_lower.lr=1e-4 --set 'diffusion_lower.milestones=[14,18]' \
   --set decoder.epochs=8 --set decoder.decoder_only_epochs=6 --set decoder.lr=1e-4 --set decoder.finetune_lr=5e-5 \
   --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
-echo "model: $WORK/finetune-small-2/model.sage"
+resume=()
+[ -f "$WORK/finetune-small-3/config.json" ] && resume=(--resume)
+"$SAGE" train all --config sage-small --init "$WORK/finetune-small-2/model.sage" --data "$DATA" --run "$WORK/finetune-small-3" "${resume[@]}" \
+  --stages decoder \
+  --set decoder.epochs=60 --set decoder.decoder_only_epochs=60 --set decoder.encoded_latent_epochs=60 \
+  --set decoder.windows_per_sequence=20 --set 'decoder.milestones=[45]' --set decoder.gamma=0.3 \
+  --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
+resume=()
+[ -f "$WORK/finetune-small-4/config.json" ] && resume=(--resume)
+"$SAGE" train all --config sage-small --init "$WORK/finetune-small-3/model.sage" --data "$DATA" --run "$WORK/finetune-small-4" "${resume[@]}" \
+  --stages decoder \
+  --set decoder.epochs=6 --set decoder.decoder_only_epochs=6 --set decoder.lr=1e-4 \
+  --set 'decoder.milestones=[4]' --set decoder.gamma=0.3 \
+  --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
+resume=()
+[ -f "$WORK/finetune-small-5/config.json" ] && resume=(--resume)
+"$SAGE" train all --config sage-small --init "$WORK/finetune-small-4/model.sage" --data "$DATA" --run "$WORK/finetune-small-5" "${resume[@]}" \
+  --stages decoder \
+  --set decoder.epochs=2 --set decoder.decoder_only_epochs=0 --set decoder.finetune_lr=5e-5 \
+  --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
+echo "model: $WORK/finetune-small-5/model.sage"
