@@ -19,41 +19,35 @@ WORK=${3:-work}
 SAGE=./build/sage
 
 ./scripts/build.sh --target sage >/dev/null
-resume=()
-[ -f "$WORK/finetune-small/config.json" ] && resume=(--resume)
-"$SAGE" train all --config sage-small --init "$BASE" --data "$DATA" --run "$WORK/finetune-small" "${resume[@]}" \
-  --stages diffusion-upper,diffusion-lower,decoder,refiner \
+NOTE="Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
+
+# round RUN INIT STAGES [--set KEY=VALUE ...]: one `sage train all` from INIT into $WORK/RUN,
+# resumed where an earlier call stopped.
+round() {
+  local run=$1 init=$2 stages=$3
+  shift 3
+  local resume=()
+  [ -f "$WORK/$run/config.json" ] && resume=(--resume)
+  "$SAGE" train all --config sage-small --init "$init" --data "$DATA" --run "$WORK/$run" "${resume[@]}" \
+    --stages "$stages" "$@" --data-note "$NOTE"
+}
+
+round finetune-small "$BASE" diffusion-upper,diffusion-lower,decoder,refiner \
   --set diffusion_upper.epochs=36 --set diffusion_upper.lr=2e-4 --set 'diffusion_upper.milestones=[24,31]' \
   --set diffusion_lower.epochs=24 --set diffusion_lower.lr=2e-4 --set 'diffusion_lower.milestones=[16,21]' \
   --set decoder.epochs=12 --set decoder.decoder_only_epochs=6 --set decoder.lr=1e-4 --set decoder.finetune_lr=5e-5 \
-  --set refiner.epochs=6 --set refiner.sequences=400 --set refiner.crops_per_sequence=4 --set refiner.input_noise=0.002 \
-  --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
-resume=()
-[ -f "$WORK/finetune-small-2/config.json" ] && resume=(--resume)
-"$SAGE" train all --config sage-small --init "$WORK/finetune-small/model.sage" --data "$DATA" --run "$WORK/finetune-small-2" "${resume[@]}" \
-  --stages diffusion-upper,diffusion-lower,decoder \
+  --set refiner.epochs=6 --set refiner.sequences=400 --set refiner.crops_per_sequence=4 --set refiner.input_noise=0.002
+round finetune-small-2 "$WORK/finetune-small/model.sage" diffusion-upper,diffusion-lower,decoder \
   --set diffusion_upper.epochs=30 --set diffusion_upper.lr=1e-4 --set 'diffusion_upper.milestones=[20,26]' \
   --set diffusion_lower.epochs=20 --set diffusion_lower.lr=1e-4 --set 'diffusion_lower.milestones=[14,18]' \
-  --set decoder.epochs=8 --set decoder.decoder_only_epochs=6 --set decoder.lr=1e-4 --set decoder.finetune_lr=5e-5 \
-  --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
-resume=()
-[ -f "$WORK/finetune-small-3/config.json" ] && resume=(--resume)
-"$SAGE" train all --config sage-small --init "$WORK/finetune-small-2/model.sage" --data "$DATA" --run "$WORK/finetune-small-3" "${resume[@]}" \
-  --stages decoder \
+  --set decoder.epochs=8 --set decoder.decoder_only_epochs=6 --set decoder.lr=1e-4 --set decoder.finetune_lr=5e-5
+# The third round: the decoder alone, on encoded latents, then sampled ones, then jointly.
+round finetune-small-3 "$WORK/finetune-small-2/model.sage" decoder \
   --set decoder.epochs=60 --set decoder.decoder_only_epochs=60 --set decoder.encoded_latent_epochs=60 \
-  --set decoder.windows_per_sequence=20 --set 'decoder.milestones=[45]' --set decoder.gamma=0.3 \
-  --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
-resume=()
-[ -f "$WORK/finetune-small-4/config.json" ] && resume=(--resume)
-"$SAGE" train all --config sage-small --init "$WORK/finetune-small-3/model.sage" --data "$DATA" --run "$WORK/finetune-small-4" "${resume[@]}" \
-  --stages decoder \
+  --set decoder.windows_per_sequence=20 --set 'decoder.milestones=[45]' --set decoder.gamma=0.3
+round finetune-small-4 "$WORK/finetune-small-3/model.sage" decoder \
   --set decoder.epochs=6 --set decoder.decoder_only_epochs=6 --set decoder.lr=1e-4 \
-  --set 'decoder.milestones=[4]' --set decoder.gamma=0.3 \
-  --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
-resume=()
-[ -f "$WORK/finetune-small-5/config.json" ] && resume=(--resume)
-"$SAGE" train all --config sage-small --init "$WORK/finetune-small-4/model.sage" --data "$DATA" --run "$WORK/finetune-small-5" "${resume[@]}" \
-  --stages decoder \
-  --set decoder.epochs=2 --set decoder.decoder_only_epochs=0 --set decoder.finetune_lr=5e-5 \
-  --data-note "Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
+  --set 'decoder.milestones=[4]' --set decoder.gamma=0.3
+round finetune-small-5 "$WORK/finetune-small-4/model.sage" decoder \
+  --set decoder.epochs=2 --set decoder.decoder_only_epochs=0 --set decoder.finetune_lr=5e-5
 echo "model: $WORK/finetune-small-5/model.sage"
