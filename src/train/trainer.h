@@ -6,6 +6,9 @@
 //   RUN/<stage>/weights.sage   the stage's modules when it is done; later stages load these
 //   RUN/<stage>/log.csv, log.jsonl, curves.png   per-epoch training and validation losses/metrics
 //   RUN/model.sage           after `train all`: the whole model, config and provenance
+//   RUN/metrics.json         after `train all`: the validation metrics of the model, without its
+//                            refiner, of the mean pose, and of the true motion's latents through
+//                            the decoder and through the VQ-VAEs (each stage's share of the error)
 // A run may start from a trained model (`init_model`): fine-tuning some stages of it, the others
 // kept as they are.
 // Stages: vqvae-upper, vqvae-lower, diffusion-upper, diffusion-lower, decoder, refiner.
