@@ -86,7 +86,7 @@ class Model {
   }
 
   Prediction infer(const py::object& input, const std::string& frame, bool ik,
-                   std::optional<bool> refiner, std::optional<double> init_noise_sigma,
+                   std::optional<bool> refiner, bool smoothing, std::optional<double> init_noise_sigma,
                    uint64_t seed, const std::string& backend, const std::string& skeleton_path,
                    const std::string& body_path, const std::string& output) {
     const auto& config = model_->config();
@@ -122,6 +122,7 @@ class Model {
     options.init_noise_sigma = init_noise_sigma;
     options.generator = sage::model::make_generator(seed);
     options.refine = refiner;
+    options.smooth = smoothing;
     options.backend = backend;
     const auto skeleton = sage::eval::prediction_skeleton(skeleton_path, skeleton_, body_path);
     at::Tensor rotations;
@@ -272,7 +273,7 @@ PYBIND11_MODULE(sage, m) {
       .def(py::init<const std::string&, const std::string&>(), py::arg("path"),
            py::arg("device") = "cpu")
       .def("infer", &Model::infer, py::arg("input"), py::kw_only(), py::arg("frame") = "",
-           py::arg("ik") = true, py::arg("refiner") = py::none(),
+           py::arg("ik") = true, py::arg("refiner") = py::none(), py::arg("smoothing") = true,
            py::arg("init_noise_sigma") = py::none(), py::arg("seed") = 0,
            py::arg("backend") = "auto", py::arg("skeleton") = "", py::arg("body") = "",
            py::arg("output") = "",
@@ -280,7 +281,8 @@ PYBIND11_MODULE(sage, m) {
            "infer`'s .npy), or the path of a .npy, a prepared sequence .npz or a tracker "
            "recording .csv/.json (`frame`: its world, default the file's). `backend`: the engine's "
            "(auto, generic, avx512, avx512-bf16) or libtorch (the reference). `ik` locks hands "
-           "and head to the tracked poses; `refiner` None is the model's choice; `skeleton` an "
+           "and head to the tracked poses; `refiner` None is the model's choice; `smoothing` the "
+           "model's output smoothing (pelvis, spine and legs), where it has one; `skeleton` an "
            "npz body to place the motion on (default the model's); `output` also writes the motion "
            "as `sage infer` does, by extension: .npy, .npz, .bvh or .glb.")
       .def_property_readonly("path", &Model::path)
@@ -293,7 +295,7 @@ PYBIND11_MODULE(sage, m) {
                             "The streaming tracker: push the three tracked poses each frame, read "
                             "the body (the C++ sage::Tracker)")
       .def(py::init([](const std::string& path, const std::string& world, int threads, bool ik,
-                       std::optional<bool> refiner, int diffusion_steps, double init_noise_sigma,
+                       std::optional<bool> refiner, bool smoothing, int diffusion_steps, double init_noise_sigma,
                        uint64_t seed, double max_gap_seconds, const std::string& skeleton,
                        const std::string& body, const std::string& backend, const std::string& device,
                        int realtime_priority) {
@@ -302,6 +304,7 @@ PYBIND11_MODULE(sage, m) {
              options.threads = threads;
              options.ik = ik;
              options.refiner = refiner;
+             options.smoothing = smoothing;
              options.diffusion_steps = diffusion_steps;
              options.init_noise_sigma = init_noise_sigma;
              options.seed = seed;
@@ -314,7 +317,8 @@ PYBIND11_MODULE(sage, m) {
              return new sage::Tracker(path, options);
            }),
            py::arg("path"), py::kw_only(), py::arg("world") = "amass", py::arg("threads") = 1,
-           py::arg("ik") = true, py::arg("refiner") = py::none(), py::arg("diffusion_steps") = 0,
+           py::arg("ik") = true, py::arg("refiner") = py::none(), py::arg("smoothing") = true,
+           py::arg("diffusion_steps") = 0,
            py::arg("init_noise_sigma") = 0.0, py::arg("seed") = 0,
            py::arg("max_gap_seconds") = 0.5, py::arg("skeleton") = "", py::arg("body") = "",
            py::arg("backend") = "auto", py::arg("device") = "cpu",

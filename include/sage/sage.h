@@ -72,6 +72,8 @@ typedef struct sage_options {
   const char* body_path;    /* NULL: the model's body; a body file (sage_calibrate) scales it to the user */
   int32_t realtime_priority;/* 1 (default): with threads == 1 each push runs at SCHED_FIFO 1 (where the
                                process may), the thread's policy restored after; 0: off; up to 99 */
+  int32_t use_smoothing;    /* 1 (default): the model's output smoothing (pelvis, spine and legs), where
+                               it has one; 0: the network's frames as they are */
 } sage_options;
 
 typedef struct sage_body {

@@ -38,6 +38,9 @@ struct TrackerOptions {
   WorldConvention frame = WorldConvention::Amass;
   int diffusion_steps = 0;          // DDIM steps; 0 = the model's (5)
   std::optional<bool> refiner;      // unset: the model's default (model.refiner.on_by_default)
+  // The model's output smoothing (model.smoothing: a causal low-pass of the pelvis, spine and
+  // leg rotations), where the model has one; false: the network's frames as they are.
+  bool smoothing = true;
   double init_noise_sigma = 0.0;    // 0: deterministic; the paper's sampling uses 0.01
   uint64_t seed = 0;                // for init_noise_sigma > 0
   double max_gap_seconds = 0.5;     // a longer gap between pushes restarts the motion history;

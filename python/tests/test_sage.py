@@ -115,6 +115,19 @@ def test_infer_without_ik_equals_the_cli(model, tmp_path):
     np.testing.assert_allclose(prediction.rotation_6d, np.load(out), atol=1e-6)
 
 
+def test_smoothing_off_equals_the_clis_no_smoothing(model, tmp_path):
+    out = tmp_path / "cli.npy"
+    run("infer", "--model", MODEL, "--input", RECORDING, "--output", str(out), "--no-ik",
+        "--no-smoothing")
+    raw = model.infer(RECORDING, ik=False, smoothing=False)
+    np.testing.assert_allclose(raw.rotation_6d, np.load(out), atol=1e-6)
+    # The shipped model smooths the pelvis (joint 0) and leaves the wrists (20, 21) as predicted.
+    smoothed = model.infer(RECORDING, ik=False).rotation_6d.reshape(-1, 22, 6)
+    raw = raw.rotation_6d.reshape(-1, 22, 6)
+    assert np.abs(smoothed[:, 0] - raw[:, 0]).max() > 1e-3
+    np.testing.assert_array_equal(smoothed[:, 20:], raw[:, 20:])
+
+
 def test_an_array_gives_the_same_motion_as_its_npy_file(model, sequence, tmp_path):
     sparse = np.load(sequence)["sparse"]
     np.save(tmp_path / "sparse.npy", sparse)

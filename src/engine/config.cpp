@@ -77,6 +77,11 @@ void visit_fields(RefinerConfig& c, Visit&& v) {
 }
 
 template <class Visit>
+void visit_fields(SmoothingConfig& c, Visit&& v) {
+  v("joint_weights", c.joint_weights);
+}
+
+template <class Visit>
 void visit_fields(ModelConfig& c, Visit&& v) {
   v("window", c.window);
   v("joints", c.joints);
@@ -88,11 +93,13 @@ void visit_fields(ModelConfig& c, Visit&& v) {
   v("diffusion", c.diffusion);
   v("decoder", c.decoder);
   v("refiner", c.refiner);
+  v("smoothing", c.smoothing);
 }
 
 template <class T>
 constexpr bool is_section = std::is_same_v<T, VqvaeConfig> || std::is_same_v<T, DiffusionConfig> ||
-                            std::is_same_v<T, DecoderConfig> || std::is_same_v<T, RefinerConfig>;
+                            std::is_same_v<T, DecoderConfig> || std::is_same_v<T, RefinerConfig> ||
+                            std::is_same_v<T, SmoothingConfig>;
 
 template <class Config>
 json section_to_json(Config& config) {
@@ -130,6 +137,13 @@ void section_from_json(const json& in, Config& config, const std::string& where,
       for (const auto& item : *it) {
         if (!item.is_number_integer()) fail(where, "\"" + field + "\": expected integers");
         value.push_back(item.template get<int64_t>());
+      }
+    } else if constexpr (std::is_same_v<T, std::vector<double>>) {
+      if (!it->is_array()) fail(where, "\"" + field + "\": expected an array of numbers");
+      value.clear();
+      for (const auto& item : *it) {
+        if (!item.is_number()) fail(where, "\"" + field + "\": expected numbers");
+        value.push_back(item.template get<double>());
       }
     } else if constexpr (std::is_same_v<T, bool>) {
       if (!it->is_boolean()) fail(where, "\"" + field + "\": expected true or false");
@@ -204,6 +218,14 @@ void ModelConfig::validate(const std::string& where) const {
           where, "model.decoder: sizes must be >= 1");
   require(c.max_length >= window, where, "model.decoder.max_length: expected >= window");
   require(refiner.hidden >= 1 && refiner.layers >= 1, where, "model.refiner: sizes must be >= 1");
+  const auto& weights = smoothing.joint_weights;
+  require(weights.empty() || int64_t(weights.size()) == joints, where,
+          "model.smoothing.joint_weights: expected " + std::to_string(joints) +
+              " weights (one per joint) or none, got " + std::to_string(weights.size()));
+  for (size_t j = 0; j < weights.size(); ++j)
+    require(weights[j] > 0 && weights[j] <= 1, where,
+            "model.smoothing.joint_weights[" + std::to_string(j) + "]: expected a weight in (0, 1], got " +
+                std::to_string(weights[j]));
 
   // Limits no real model reaches (the released one: widths <= 512, 12 layers, 1000 steps), so
   // that a hostile configuration fails here, before any buffer is sized by it.

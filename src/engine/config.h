@@ -73,6 +73,13 @@ struct RefinerConfig {
   bool on_by_default = true;
 };
 
+// Output smoothing (engine/smoothing.h), after the refiner and before IK.
+struct SmoothingConfig {
+  // New-frame weight per joint in (0, 1] (1: as predicted), `joints` of them; empty: off (the
+  // released pipeline). Per 60 fps frame.
+  std::vector<double> joint_weights;
+};
+
 struct ModelConfig {
   std::string name = "sage";
   std::string description;
@@ -86,6 +93,7 @@ struct ModelConfig {
   DiffusionConfig diffusion;
   DecoderConfig decoder;
   RefinerConfig refiner;
+  SmoothingConfig smoothing;
 
   int64_t motion_dim() const { return joints * 6; }             // 132
   int64_t latent_length() const { return window / 2; }          // 10

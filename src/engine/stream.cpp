@@ -22,7 +22,11 @@ void sparse_frame(const Mat3 rotations[3], const Vec3 positions[3], const Mat3* 
 }
 
 Stream::Stream(const Model& model, const Options& options)
-    : model_(model), options_(options), noise_(options.seed) {
+    : model_(model),
+      options_(options),
+      noise_(options.seed),
+      smoother_(options.smooth ? MotionSmoother(model.config().smoothing.joint_weights)
+                               : MotionSmoother()) {
   const auto& c = model.config();
   window_.resize(size_t(c.window * c.sparse_dim()));
   upper_.resize(size_t(c.latent_length() * c.vqvae.latent_dim));
@@ -34,6 +38,7 @@ Stream::Stream(const Model& model, const Options& options)
 void Stream::reset() {
   frames_ = 0;
   std::fill(hidden_.begin(), hidden_.end(), 0.0f);
+  smoother_.reset();
 }
 
 void Stream::push(const float* frame, float* motion) {
@@ -56,6 +61,7 @@ void Stream::push(const float* frame, float* motion) {
   model_.predict(window_.data(), 1, upper_.data(), lower_.data(), decoded, /*last_only=*/true,
                  &noise_, options_.threads);
   if (options_.refine) model_.refiner().forward(decoded, 1, hidden_.data(), motion, options_.threads);
+  smoother_.push(motion);
 }
 
 }  // namespace sage::engine

@@ -2,14 +2,15 @@
 // The online pipeline of one stream (SAGE.md section 7) on the engine, frame by frame: the
 // sparse features of the tracked poses, the window of the last N frames (the first ones padded
 // with copies of frame 0), both diffusion chains from fresh initial latents, the decoder's last
-// frame and the refiner with its state carried. Equal to whole-sequence inference over the same
-// frames (up to the noise draws).
+// frame, the refiner with its state carried and the output smoothing (engine/smoothing.h).
+// Equal to whole-sequence inference over the same frames (up to the noise draws).
 #include <cstdint>
 #include <vector>
 
 #include "engine/geometry.h"
 #include "engine/model.h"
 #include "engine/random.h"
+#include "engine/smoothing.h"
 
 namespace sage::engine {
 
@@ -26,6 +27,7 @@ class Stream {
     double init_noise_sigma = 0;  // 0: deterministic (zero initial latents)
     uint64_t seed = 0;            // of the initial latents and DDIM step noise
     bool refine = true;
+    bool smooth = true;  // the model's output smoothing (model.smoothing), where it has one
     int threads = 1;
     // SCHED_FIFO priority of each push (ScopedRealtimePriority), with threads == 1 only: a team's
     // threads would inherit it and spin at it. 0: the caller's policy.
@@ -33,15 +35,16 @@ class Stream {
   };
   Stream(const Model& model, const Options& options);
 
-  // frame (S, 18) joint-major -> motion (132): the refined (or decoder) 6D rotations.
+  // frame (S, 18) joint-major -> motion (132): the refined (or decoder) 6D rotations, smoothed.
   void push(const float* frame, float* motion);
-  void reset();  // a new motion: empty window, zero refiner state
+  void reset();  // a new motion: empty window, zero refiner state, no smoothing history
   int64_t frames() const { return frames_; }
 
  private:
   const Model& model_;
   Options options_;
   NormalSource noise_;
+  MotionSmoother smoother_;
   int64_t frames_ = 0;
   std::vector<float> window_, upper_, lower_, decoded_, hidden_;
 };

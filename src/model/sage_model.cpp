@@ -157,15 +157,21 @@ torch::Tensor SageModelImpl::infer_unrefined(const torch::Tensor& sparse,
 torch::Tensor SageModelImpl::infer_sequence(const torch::Tensor& sparse,
                                             const InferenceOptions& options) {
   torch::Tensor frames = infer_unrefined(sparse, options);
-  if (!refines(options)) return frames;
-  c10::InferenceMode guard;
-  return refine(frames.to(device()).unsqueeze(0), {}, options)
-      .refined.squeeze(0)
-      .to(sparse.device());
+  if (refines(options)) {
+    c10::InferenceMode guard;
+    frames = refine(frames.to(device()).unsqueeze(0), {}, options)
+                 .refined.squeeze(0)
+                 .to(sparse.device());
+  }
+  engine::MotionSmoother smoothing = smoother(options);
+  if (!smoothing.active()) return frames;
+  torch::Tensor smoothed = frames.to(torch::kCPU, torch::kFloat).contiguous().clone();
+  smoothing.smooth_sequence(smoothed.data_ptr<float>(), smoothed.size(0));
+  return smoothed.to(frames.options());
 }
 
 SageStream::SageStream(SageModel model, InferenceOptions options)
-    : model_(std::move(model)), options_(std::move(options)) {}
+    : model_(std::move(model)), options_(std::move(options)), smoother_(model_->smoother(options_)) {}
 
 torch::Tensor SageStream::push(const torch::Tensor& frame) {
   if (model_->is_training()) fail("inference", "the model is in training mode; call eval() first");
@@ -185,11 +191,19 @@ torch::Tensor SageStream::push(const torch::Tensor& frame) {
     state_.window = torch::cat({state_.window.narrow(0, 1, config.window - 1), x.unsqueeze(0)}, 0);
   }
   ++state_.frames;
-  torch::Tensor last = last_frames(model_->predict_windows(state_.window.unsqueeze(0), options_));
-  if (!model_->refines(options_)) return last.reshape({config.motion_dim()}).to(frame.device());
-  RefinerOutput refined = model_->refine(last.unsqueeze(0), state_.refiner_hidden, options_);
-  state_.refiner_hidden = refined.hidden;
-  return refined.refined.reshape({config.motion_dim()}).to(frame.device());
+  torch::Tensor motion = last_frames(model_->predict_windows(state_.window.unsqueeze(0), options_));
+  if (model_->refines(options_)) {
+    RefinerOutput refined = model_->refine(motion.unsqueeze(0), state_.refiner_hidden, options_);
+    state_.refiner_hidden = refined.hidden;
+    motion = refined.refined;
+  }
+  motion = motion.reshape({config.motion_dim()});
+  if (smoother_.active()) {
+    torch::Tensor smoothed = motion.to(torch::kCPU, torch::kFloat).contiguous().clone();
+    smoother_.push(smoothed.data_ptr<float>());
+    motion = smoothed.to(motion.options());
+  }
+  return motion.to(frame.device());
 }
 
 }  // namespace sage::model

@@ -12,6 +12,7 @@
 #include "model/refiner.h"
 #include "model/vqvae.h"
 #include "engine/model.h"
+#include "engine/smoothing.h"
 
 namespace sage::model {
 
@@ -24,6 +25,9 @@ struct InferenceOptions {
   // The refiner: on, off (the decoder's frames as they are), or unset: the model's default
   // (model.refiner.on_by_default).
   std::optional<bool> refine;
+  // The output smoothing (model.smoothing, engine/smoothing.h) after the refiner: on (where the
+  // model has one; the default) or off.
+  bool smooth = true;
   // Inference (eval mode, no grad) of a CPU model runs on the engine (engine/model.h) with
   // this backend: "auto" (the fastest this CPU runs), "generic", "avx512" or "avx512-bf16"; or
   // "libtorch": the modules' own forward, the reference. CUDA models run the modules' forward.
@@ -61,10 +65,12 @@ class SageModelImpl : public torch::nn::Module {
 
   // A whole sequence (T, S*18) feature-major or (T, S, 18) -> (T, 132) refined, by the online
   // protocol: frame t sees the last N frames (left-padded with copies of frame 0), windows are
-  // batched, the last decoder frame of each goes through the refiner over the sequence.
+  // batched, the last decoder frame of each goes through the refiner over the sequence, then
+  // the output smoothing.
   // Inference mode; the model must be in eval mode. The result is on the input's device.
   torch::Tensor infer_sequence(const torch::Tensor& sparse, const InferenceOptions& options = {});
-  // Per-frame decoder outputs (T, 132) before the refiner (the refiner's training input).
+  // Per-frame decoder outputs (T, 132) before the refiner and the smoothing (the refiner's
+  // training input).
   torch::Tensor infer_unrefined(const torch::Tensor& sparse, const InferenceOptions& options = {});
 
   // The engine's copy of the current weights on `backend` (rebuilt when they changed).
@@ -76,6 +82,11 @@ class SageModelImpl : public torch::nn::Module {
   // `options` choose it and inference allows it, as predict_windows.
   RefinerOutput refine(const torch::Tensor& x, const torch::Tensor& hidden,
                        const InferenceOptions& options);
+  // The smoother `options` ask for (pass-through where the model has none or they turn it off).
+  engine::MotionSmoother smoother(const InferenceOptions& options) const {
+    return options.smooth ? engine::MotionSmoother(config_.smoothing.joint_weights)
+                          : engine::MotionSmoother();
+  }
   // Whether inference with `options` runs the refiner (InferenceOptions::refine).
   bool refines(const InferenceOptions& options) const {
     return options.refine.value_or(config_.refiner.on_by_default);
@@ -101,8 +112,8 @@ TORCH_MODULE(SageModel);
 // the first ones left-padded with copies of frame 0.
 torch::Tensor sliding_windows(const torch::Tensor& sequence, int64_t window);
 
-// Streaming: one frame in, one refined frame out, with the window and the refiner's GRU state
-// carried across calls. Equal to infer_sequence over the same frames (up to the noise draws).
+// Streaming: one frame in, one refined (and smoothed) frame out, with the window, the refiner's
+// GRU state and the smoothing's last frame carried across calls. Equal to infer_sequence over the same frames (up to the noise draws).
 struct StreamState {
   torch::Tensor window;          // (N, S, 18) last N frames, undefined before the first frame
   torch::Tensor refiner_hidden;  // (layers, 1, hidden), undefined before the first frame
@@ -114,13 +125,17 @@ class SageStream {
   explicit SageStream(SageModel model, InferenceOptions options = {});
   // frame (S*18) feature-major or (S, 18) -> (132) refined, on the frame's device.
   torch::Tensor push(const torch::Tensor& frame);
-  void reset() { state_ = StreamState(); }
+  void reset() {
+    state_ = StreamState();
+    smoother_.reset();
+  }
   const StreamState& state() const { return state_; }
 
  private:
   SageModel model_;
   InferenceOptions options_;
   StreamState state_;
+  engine::MotionSmoother smoother_;
 };
 
 }  // namespace sage::model

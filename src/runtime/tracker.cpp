@@ -230,6 +230,7 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
   stream.init_noise_sigma = options.init_noise_sigma;
   stream.seed = options.seed;
   stream.refine = options.refiner.value_or(config.refiner.on_by_default);
+  stream.smooth = options.smoothing;
   stream.threads = options.threads > 0 ? options.threads
                                        : int(std::max(1u, std::thread::hardware_concurrency()));
   stream.realtime_priority = options.realtime_priority;

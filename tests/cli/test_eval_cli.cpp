@@ -441,3 +441,51 @@ TEST_F(EvalCli, RenderPlacesAPredictionBvhWhereItsSequenceIs) {
 }
 
 }  // namespace
+
+// A model with output smoothing: sage infer and sage eval run it unless --no-smoothing, and the
+// eval's settings say which.
+TEST_F(EvalCli, SmoothingRunsAsTheModelSaysUnlessTurnedOff) {
+  auto config = sage::model::parse_model_config(kTinyModel, "tiny");
+  config.smoothing.joint_weights.assign(22, 0.3);
+  config.smoothing.joint_weights[20] = config.smoothing.joint_weights[21] = 1.0;
+  torch::manual_seed(3);
+  sage::model::SageModel model(config);
+  const std::string smooth_model = dir.file("smooth.sage");
+  sage::io::save_model_file(smooth_model, sage::model::model_file_of(*model));
+
+  const std::string common = " --model " + smooth_model + " --init-noise-sigma 0";
+  auto infer = [&](const std::string& flags, const std::string& out) {
+    auto r = run_command(sage_binary() + " -q infer" + common + " --input " + data_dir +
+                         "/A/seq0.npz --output " + out + " --no-ik" + flags);
+    EXPECT_EQ(r.exit_code, 0) << r.out;
+    return sage::io::read_npy(out).tensor.view({-1, 22, 6});
+  };
+  const at::Tensor smoothed = infer("", dir.file("on.npy")), raw = infer(" --no-smoothing", dir.file("off.npy"));
+  EXPECT_TRUE(at::equal(smoothed.narrow(1, 20, 2), raw.narrow(1, 20, 2)));  // weight 1: as predicted
+  EXPECT_GT((smoothed.select(1, 0) - raw.select(1, 0)).abs().max().item<double>(), 1e-3);
+  EXPECT_TRUE(at::equal(smoothed[0], raw[0]));  // the first frame starts the low-pass
+
+  auto report = [&](const std::string& flags, const std::string& name) {
+    auto r = run_command(sage_binary() + " -q eval" + common + " --data " + data_dir + " --json " +
+                         dir.file(name) + flags);
+    EXPECT_EQ(r.exit_code, 0) << r.out;
+    return nlohmann::json::parse(sage::test::read_bytes(dir.file(name)));
+  };
+  const auto on = report("", "on.json"), off = report(" --no-smoothing", "off.json");
+  EXPECT_EQ(on["settings"]["smoothing"], true);
+  EXPECT_EQ(off["settings"]["smoothing"], false);
+  // Each report's seq0 is the motion infer wrote with the same setting (sage metrics on it).
+  for (const auto& [eval, npy] : {std::pair{&on, "on.npy"}, std::pair{&off, "off.npy"}}) {
+    auto r = run_command(sage_binary() + " -q metrics --data " + data_dir + "/A/seq0.npz --prediction " +
+                         dir.file(npy) + " --json " + dir.file("m.json"));
+    ASSERT_EQ(r.exit_code, 0) << r.out;
+    const auto metrics = nlohmann::json::parse(sage::test::read_bytes(dir.file("m.json")))["summary"];
+    const auto& sequences = (*eval)["sequences"];
+    auto seq0 = std::find_if(sequences.begin(), sequences.end(),
+                             [](const nlohmann::json& s) { return s["path"] == "A/seq0.npz"; });
+    ASSERT_NE(seq0, sequences.end());
+    for (const char* key : {"mpjpe", "mpjre", "pred_jitter"})
+      EXPECT_NEAR((*seq0)[key].get<double>(), metrics[key].get<double>(), 1e-3) << npy << " " << key;
+  }
+  EXPECT_NE(on["summary"]["mpjre"].get<double>(), off["summary"]["mpjre"].get<double>());
+}

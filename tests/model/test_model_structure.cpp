@@ -119,6 +119,15 @@ TEST(ModelConfig, RejectsBadFieldsWithTheirName) {
                 .find("model.refiner.on_by_default\": expected true or false"),
             std::string::npos);
   EXPECT_NE(message("{oops").find("invalid JSON"), std::string::npos);
+  EXPECT_EQ(message(R"({"model": {"smoothing": {"joint_weights": [0.5, 1]}}})"),
+            "cfg.json: model.smoothing.joint_weights: expected 22 weights (one per joint) or none, got 2");
+  EXPECT_NE(message(R"({"model": {"smoothing": {"joint_weights": [0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, )"
+                    R"(1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]}}})")
+                .find("model.smoothing.joint_weights[0]: expected a weight in (0, 1]"),
+            std::string::npos);
+  EXPECT_NE(message(R"({"model": {"smoothing": {"joint_weights": ["a"]}}})")
+                .find("model.smoothing.joint_weights\": expected numbers"),
+            std::string::npos);
   EXPECT_THROW(sm::find_preset("no-such-preset"), sage::Error);
   // Sizes no real model has fail before anything is sized by them.
   EXPECT_EQ(message(R"({"model": {"diffusion": {"train_steps": 1000000000000}}})"),
@@ -153,6 +162,46 @@ TEST(ModelConfig, TheRefinerRunsAsTheModelSaysUnlessTold) {
   torch::Tensor last;
   for (int64_t t = 0; t < sparse.size(0); ++t) last = stream.push(sparse[t]);
   EXPECT_LT((last - unrefined[-1]).abs().max().item<double>(), 1e-4);
+}
+
+// The output smoothing runs after the refiner in whole sequences and streams alike, on the
+// joints the configuration names; InferenceOptions::smooth = false gives the network's frames.
+TEST(ModelConfig, TheOutputSmoothingFollowsTheConfiguration) {
+  sm::ModelConfig config = sage::test::tiny_model_config();
+  EXPECT_TRUE(config.smoothing.joint_weights.empty());  // the released pipeline: none
+  config.smoothing.joint_weights.assign(size_t(config.joints), 1.0);
+  config.smoothing.joint_weights[0] = 0.5;
+  config.smoothing.joint_weights[4] = 0.25;
+  const sm::ModelConfig again = sm::parse_model_config(sm::model_config_document(config), "doc");
+  EXPECT_EQ(again.smoothing.joint_weights, config.smoothing.joint_weights);
+  sm::SageModel model(again);
+  sage::test::randomize_weights(*model, 4);
+  model->eval();
+  torch::manual_seed(3);
+  const torch::Tensor sparse = torch::randn({12, again.sparse_dim()});
+  sm::InferenceOptions options;
+  options.init_noise_sigma = 0.0;
+  options.backend = "generic";
+  options.refine = true;
+  sm::InferenceOptions raw = options;
+  raw.smooth = false;
+  const torch::Tensor unsmoothed = model->infer_sequence(sparse, raw);
+  const torch::Tensor smoothed = model->infer_sequence(sparse, options);
+  // The recursion by hand: y_0 = x_0, y_t = w x_t + (1 - w) y_{t-1}, per joint.
+  torch::Tensor expected = unsmoothed.clone();
+  for (int64_t t = 1; t < expected.size(0); ++t)
+    for (auto [joint, w] : {std::pair<int64_t, double>{0, 0.5}, {4, 0.25}}) {
+      auto value = expected[t].narrow(0, joint * 6, 6);
+      value.copy_(w * unsmoothed[t].narrow(0, joint * 6, 6) +
+                  (1 - w) * expected[t - 1].narrow(0, joint * 6, 6));
+    }
+  EXPECT_LT((smoothed - expected).abs().max().item<double>(), 1e-6);
+  EXPECT_GT((smoothed - unsmoothed).abs().max().item<double>(), 1e-3);
+  sm::SageStream stream(model, options);
+  for (int64_t t = 0; t < sparse.size(0); ++t)
+    ASSERT_LT((stream.push(sparse[t]) - smoothed[t]).abs().max().item<double>(), 1e-4) << "frame " << t;
+  stream.reset();
+  EXPECT_LT((stream.push(sparse[0]) - smoothed[0]).abs().max().item<double>(), 1e-4);
 }
 
 TEST(ModelLoading, ModelFileRoundTripGivesTheSameModel) {

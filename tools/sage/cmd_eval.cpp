@@ -118,6 +118,7 @@ void run(const EvalArgs& args) {
   auto report = sage::eval::evaluate_dataset(args.data, predictor, eval_options);
   report.settings = {{"model", args.model},
                      {"refiner", model->refines(options)},
+                     {"smoothing", model->smoother(options).active()},
                      {"ik", args.ik},
                      {"window", config.window},
                      {"steps", config.diffusion.inference_steps},

@@ -24,6 +24,9 @@ void InferenceArgs::add_to(CLI::App* cmd) {
                             "model's choice, model.refiner.on_by_default)");
   cmd->add_flag("--refiner", refiner, "Run the refiner even where the model ships it off")
       ->excludes(off);
+  cmd->add_flag("--no-smoothing", no_smoothing,
+                "Skip the model's output smoothing (model.smoothing: a causal low-pass of the "
+                "pelvis, spine and leg rotations, where the model has one)");
 }
 
 model::InferenceOptions InferenceArgs::options() const {
@@ -34,6 +37,7 @@ model::InferenceOptions InferenceArgs::options() const {
   options.backend = backend;
   if (no_refiner) options.refine = false;
   if (refiner) options.refine = true;
+  options.smooth = !no_smoothing;
   return options;
 }
 

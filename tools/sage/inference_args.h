@@ -18,8 +18,10 @@ struct InferenceArgs {
   std::string backend = "auto";  // the engine's, or "libtorch" (the networks' own forward)
   bool no_refiner = false;  // the decoder's frames as they are
   bool refiner = false;     // the refiner even where the model ships it off
+  bool no_smoothing = false;  // without the model's output smoothing
 
-  // --init-noise-sigma, --device, --seed, --batch-size, --backend, --no-refiner, --refiner.
+  // --init-noise-sigma, --device, --seed, --batch-size, --backend, --no-refiner, --refiner,
+  // --no-smoothing.
   void add_to(CLI::App* cmd);
   model::InferenceOptions options() const;
   // The backend that runs, for reports: "libtorch" (asked for, or a CUDA device) or the engine

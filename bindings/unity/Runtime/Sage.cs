@@ -106,7 +106,8 @@ internal struct Options {
   public int backend;
   public int useIk;
   public IntPtr bodyPath;      // const char*
-  public int realtimePriority; // 4 bytes of padding after it, as in C
+  public int realtimePriority;
+  public int useSmoothing;
 }
 
 /// <summary>sage_tracker*: destroyed exactly once, even if Dispose is forgotten.</summary>
@@ -218,6 +219,7 @@ public sealed class TrackerSettings {
   public bool UseIk { get; set; }                    // hands and head locked to the tracked poses
   public string BodyPath { get; set; }               // null: the model's body; else Tracker.Calibrate's file
   public int RealtimePriority { get; set; }          // SCHED_FIFO priority of each push (Threads 1); 0: off
+  public bool UseSmoothing { get; set; }             // the model's smoothing of pelvis, spine and legs
 
   public TrackerSettings() {
     Native.sage_options_default(out Options defaults);
@@ -234,6 +236,7 @@ public sealed class TrackerSettings {
     UseIk = defaults.useIk != 0;
     BodyPath = Utf8.Read(defaults.bodyPath);
     RealtimePriority = defaults.realtimePriority;
+    UseSmoothing = defaults.useSmoothing != 0;
   }
 }
 
@@ -269,6 +272,7 @@ public sealed class Tracker : IDisposable {
         useIk = settings.UseIk ? 1 : 0,
         bodyPath = body,
         realtimePriority = settings.RealtimePriority,
+        useSmoothing = settings.UseSmoothing ? 1 : 0,
       };
       Status status = Native.sage_tracker_create(model, ref options, out handle);
       if (status != Status.Ok) {
