@@ -4,6 +4,7 @@
 #include <array>
 #include <cmath>
 
+#include "sage/sage.h"
 #include "sage/tracker.h"
 
 namespace sage::test {
@@ -15,6 +16,17 @@ inline std::array<TrackedPose, 3> standing_poses(int frame) {
   p[1].position = {0.2f, 0.25f + swing, 1.1f};
   p[2].position = {-0.2f, 0.25f - swing, 1.1f};
   return p;
+}
+
+// The same poses as the C API takes them.
+inline std::array<sage_pose, 3> c_poses(const std::array<TrackedPose, 3>& poses) {
+  std::array<sage_pose, 3> c{};
+  for (size_t d = 0; d < 3; ++d) {
+    for (size_t k = 0; k < 3; ++k) c[d].position[k] = poses[d].position[k];
+    for (size_t k = 0; k < 4; ++k) c[d].rotation[k] = poses[d].rotation[k];
+    c[d].valid = poses[d].valid ? 1 : 0;
+  }
+  return c;
 }
 
 }  // namespace sage::test

@@ -18,6 +18,7 @@
 #include "sage/error.h"
 #include "sage/sage.h"
 #include "sage/tracker.h"
+#include "standing_poses.h"
 
 namespace en = sage::engine;
 
@@ -177,13 +178,7 @@ TEST(Portable, CApiGivesTheCppTrackersBodies) {
   // Another tracker, through the C API: the same bodies, bit for bit.
   const std::vector<sage::BodyPose>& cpp = run_tracker("generic", /*ik=*/true);
   for (int i = 0; i < kFrames; ++i) {
-    const auto p = poses_at(i);
-    sage_pose c[3];
-    for (int d = 0; d < 3; ++d) {
-      for (int k = 0; k < 3; ++k) c[d].position[k] = p[size_t(d)].position[size_t(k)];
-      for (int k = 0; k < 4; ++k) c[d].rotation[k] = p[size_t(d)].rotation[size_t(k)];
-      c[d].valid = 1;
-    }
+    const auto c = sage::test::c_poses(poses_at(i));
     ASSERT_EQ(sage_tracker_push(tracker, i / 60.0, &c[0], &c[1], &c[2]), SAGE_OK);
     sage_body body;
     ASSERT_EQ(sage_tracker_get_body(tracker, &body), SAGE_OK);

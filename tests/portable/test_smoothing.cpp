@@ -14,6 +14,7 @@
 #include "engine/weights.h"
 #include "sage/sage.h"
 #include "sage/tracker.h"
+#include "standing_poses.h"
 
 namespace en = sage::engine;
 
@@ -163,13 +164,7 @@ TEST(Smoothing, TheTrackerAndTheCApiSmoothAsTheModelSays) {
     ASSERT_EQ(sage_tracker_create(kModel.c_str(), &options, &tracker), SAGE_OK) << sage_last_error();
     const std::vector<sage::BodyPose>& expected = use_smoothing ? on : off;
     for (int i = 0; i < kTrackerFrames; ++i) {
-      const auto p = swaying_poses(i);
-      sage_pose c[3];
-      for (int d = 0; d < 3; ++d) {
-        for (int k = 0; k < 3; ++k) c[d].position[k] = p[size_t(d)].position[size_t(k)];
-        for (int k = 0; k < 4; ++k) c[d].rotation[k] = p[size_t(d)].rotation[size_t(k)];
-        c[d].valid = 1;
-      }
+      const auto c = sage::test::c_poses(swaying_poses(i));
       ASSERT_EQ(sage_tracker_push(tracker, i / 60.0, &c[0], &c[1], &c[2]), SAGE_OK);
       sage_body body;
       ASSERT_EQ(sage_tracker_get_body(tracker, &body), SAGE_OK);
