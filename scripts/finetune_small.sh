@@ -7,7 +7,8 @@
 # then the decoder alone, first 60 epochs on the VQ-VAEs' latents of the true motion
 # (decoder.encoded_latent_epochs: no sampling, so four times the windows per epoch at a fraction
 # of the cost), then 6 epochs on the diffusion models' samples, then 2 epochs jointly with both
-# diffusion models (about 43 minutes).
+# diffusion models (about 43 minutes); then a fourth round, 50 more encoded epochs and 6
+# sampled ones (about 40 minutes on an idle machine).
 #   scripts/finetune_small.sh [BASE_MODEL] [DATA_DIR] [WORK_DIR]
 #   (defaults: work/run-small/model.sage, work/bandai, work/)
 # Resumable: run it again after an interruption and it continues where it stopped.
@@ -50,4 +51,12 @@ round finetune-small-4 "$WORK/finetune-small-3/model.sage" decoder \
   --set 'decoder.milestones=[4]' --set decoder.gamma=0.3
 round finetune-small-5 "$WORK/finetune-small-4/model.sage" decoder \
   --set decoder.epochs=2 --set decoder.decoder_only_epochs=0 --set decoder.finetune_lr=5e-5
-echo "model: $WORK/finetune-small-5/model.sage"
+# The fourth round: 50 more encoded-latent epochs (a warm restart), then 6 sampled ones (2 joint
+# epochs after them raised Lower PE, models/README.md, so the round stops there).
+round finetune-small-6 "$WORK/finetune-small-5/model.sage" decoder \
+  --set decoder.epochs=50 --set decoder.decoder_only_epochs=50 --set decoder.encoded_latent_epochs=50 \
+  --set decoder.windows_per_sequence=20 --set decoder.lr=2e-4 --set 'decoder.milestones=[35]' --set decoder.gamma=0.3
+round finetune-small-7 "$WORK/finetune-small-6/model.sage" decoder \
+  --set decoder.epochs=6 --set decoder.decoder_only_epochs=6 --set decoder.lr=1e-4 \
+  --set 'decoder.milestones=[4]' --set decoder.gamma=0.3
+echo "model: $WORK/finetune-small-7/model.sage"
