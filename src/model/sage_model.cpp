@@ -154,6 +154,20 @@ torch::Tensor SageModelImpl::infer_unrefined(const torch::Tensor& sparse,
   return torch::cat(frames, 0).to(sparse.device());
 }
 
+namespace {
+
+// frames (..., 132) through `smoother` in order, one 132-value frame after another, on a float
+// CPU copy; the result has the input's dtype and device.
+torch::Tensor smoothed(engine::MotionSmoother& smoother, const torch::Tensor& frames) {
+  if (!smoother.active()) return frames;
+  torch::Tensor values = frames.to(torch::kCPU, torch::kFloat).contiguous().clone();
+  const int64_t dim = values.size(-1);
+  for (int64_t i = 0; i < values.numel() / dim; ++i) smoother.push(values.data_ptr<float>() + i * dim);
+  return values.to(frames.options());
+}
+
+}  // namespace
+
 torch::Tensor SageModelImpl::infer_sequence(const torch::Tensor& sparse,
                                             const InferenceOptions& options) {
   torch::Tensor frames = infer_unrefined(sparse, options);
@@ -164,10 +178,7 @@ torch::Tensor SageModelImpl::infer_sequence(const torch::Tensor& sparse,
                  .to(sparse.device());
   }
   engine::MotionSmoother smoothing = smoother(options);
-  if (!smoothing.active()) return frames;
-  torch::Tensor smoothed = frames.to(torch::kCPU, torch::kFloat).contiguous().clone();
-  smoothing.smooth_sequence(smoothed.data_ptr<float>(), smoothed.size(0));
-  return smoothed.to(frames.options());
+  return smoothed(smoothing, frames);
 }
 
 SageStream::SageStream(SageModel model, InferenceOptions options)
@@ -197,13 +208,7 @@ torch::Tensor SageStream::push(const torch::Tensor& frame) {
     state_.refiner_hidden = refined.hidden;
     motion = refined.refined;
   }
-  motion = motion.reshape({config.motion_dim()});
-  if (smoother_.active()) {
-    torch::Tensor smoothed = motion.to(torch::kCPU, torch::kFloat).contiguous().clone();
-    smoother_.push(smoothed.data_ptr<float>());
-    motion = smoothed.to(motion.options());
-  }
-  return motion.to(frame.device());
+  return smoothed(smoother_, motion.reshape({config.motion_dim()})).to(frame.device());
 }
 
 }  // namespace sage::model
