@@ -6,6 +6,7 @@
 #include <filesystem>
 
 #include "core/files.h"
+#include "data/augment.h"
 #include "data/features.h"
 #include "data/sequence.h"
 #include "sage/error.h"
@@ -44,10 +45,21 @@ std::vector<ManifestEntry> read_manifest(const std::string& data_dir) {
 }
 
 MotionSet load_motion_set(const std::string& data_dir, const std::string& split,
-                          int64_t min_frames, int64_t max_sequences, const torch::Device& device) {
+                          int64_t min_frames, int64_t max_sequences, const torch::Device& device,
+                          const BentCopies& bent) {
   MotionSet set;
   std::vector<torch::Tensor> rotations, sparse, offsets;
   int64_t rows = 0;
+  auto add = [&](const std::string& name, const data::PreparedSequence& seq) {
+    set.paths.push_back(name);
+    set.first_row.push_back(rows);
+    set.frames.push_back(seq.num_frames());
+    rows += seq.num_frames();
+    rotations.push_back(seq.rotation_local.to(torch::kFloat));
+    sparse.push_back(data::sparse_to_joint_major(seq.sparse.to(torch::kFloat)));
+    offsets.push_back(seq.skeleton.offsets.to(torch::kFloat));
+  };
+  std::vector<data::PreparedSequence> recorded;
   for (const auto& entry : read_manifest(data_dir)) {
     if (entry.split != split) continue;
     if (max_sequences > 0 && set.size() >= max_sequences) break;
@@ -61,13 +73,24 @@ MotionSet load_motion_set(const std::string& data_dir, const std::string& split,
     if (seq.skeleton.parents != set.parents)
       fail(path, "skeleton_parents differ from those of " + set.paths.front() +
                      " (training expects one kinematic tree)");
-    set.paths.push_back(entry.path);
-    set.first_row.push_back(rows);
-    set.frames.push_back(seq.num_frames());
-    rows += seq.num_frames();
-    rotations.push_back(seq.rotation_local.to(torch::kFloat));
-    sparse.push_back(data::sparse_to_joint_major(seq.sparse.to(torch::kFloat)));
-    offsets.push_back(seq.skeleton.offsets.to(torch::kFloat));
+    add(entry.path, seq);
+    if (bent.copies > 0) recorded.push_back(std::move(seq));
+  }
+  const size_t count = recorded.size();
+  for (size_t i = 0; i < count; ++i) {
+    for (int64_t k = 0; k < bent.copies; ++k) {
+      std::mt19937_64 rng(bent.seed * 1000003ULL + i * 131ULL + uint64_t(k));
+      std::uniform_real_distribution<double> unit(0.0, 1.0);
+      auto draw = [&](const std::pair<double, double>& range) {
+        return range.first + (range.second - range.first) * unit(rng);
+      };
+      data::SpineBend bend;
+      bend.spine_degrees = draw(bent.spine_degrees);
+      bend.neck_degrees = draw(bent.neck_degrees);
+      bend.head_share = draw(bent.head_share);
+      add(set.paths[i] + "#bent" + std::to_string(k), data::bend_spine(recorded[i], bend));
+      ++set.bent_copies;
+    }
   }
   if (set.size() == 0) return set;
   set.rotations = torch::cat(rotations, 0).to(device);

@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <random>
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace sage::train {
@@ -29,6 +30,7 @@ struct MotionSet {
   torch::Tensor offsets;              // (sequences, J, 3) each sequence's body
   std::vector<int> parents;           // the kinematic tree (the same for every sequence)
   int64_t skipped_short = 0;          // sequences left out for having fewer frames than asked
+  int64_t bent_copies = 0;            // how many of the sequences (the last ones) are bent copies
 
   int64_t size() const { return int64_t(paths.size()); }
   int64_t rows() const { return rotations.defined() ? rotations.size(0) : 0; }
@@ -38,10 +40,21 @@ struct MotionSet {
   }
 };
 
+// Bent copies of every sequence read (data/augment.h), after the recorded ones, each named
+// "<path>#bent<k>". Copy k of sequence i draws each bend uniformly from its [min, max] range
+// with a generator seeded by (seed, i, k), so a set is the same whatever else is read.
+struct BentCopies {
+  int64_t copies = 0;
+  std::pair<double, double> spine_degrees, neck_degrees, head_share;
+  uint64_t seed = 0;
+};
+
 // Reads the sequences of `split` with at least `min_frames` frames (at most `max_sequences`
-// of them, in manifest order, when > 0) onto `device`; empty when there are none.
+// of them, in manifest order, when > 0) onto `device`, with `bent` copies of each; empty when
+// there are none.
 MotionSet load_motion_set(const std::string& data_dir, const std::string& split,
-                          int64_t min_frames, int64_t max_sequences, const torch::Device& device);
+                          int64_t min_frames, int64_t max_sequences, const torch::Device& device,
+                          const BentCopies& bent = {});
 
 // The sequences `indices` of a set (a copy).
 MotionSet select_sequences(const MotionSet& set, const std::vector<int64_t>& indices);

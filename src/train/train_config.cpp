@@ -92,6 +92,14 @@ void visit_fields(ValidationConfig& c, V& v) {
 }
 
 template <class V>
+void visit_fields(AugmentConfig& c, V& v) {
+  v("bent_copies", c.bent_copies);
+  v("spine_degrees", c.spine_degrees);
+  v("neck_degrees", c.neck_degrees);
+  v("head_share", c.head_share);
+}
+
+template <class V>
 void visit_sections(TrainConfig& c, V& v) {
   v.section("vqvae", c.vqvae);
   v.section("diffusion_upper", c.diffusion_upper);
@@ -99,6 +107,7 @@ void visit_sections(TrainConfig& c, V& v) {
   v.section("decoder", c.decoder);
   v.section("refiner", c.refiner);
   v.section("validation", c.validation);
+  v.section("augment", c.augment);
 }
 
 struct Writer {
@@ -246,6 +255,16 @@ void TrainConfig::validate(const std::string& where) const {
   require(validation.windows >= 1, where, "train.validation.windows: expected >= 1");
   require(validation.sequences >= 0, where, "train.validation.sequences: expected >= 0 (0: all)");
   require(validation.batch_size >= 1, where, "train.validation.batch_size: expected >= 1");
+  require(augment.bent_copies >= 0, where, "train.augment.bent_copies: expected >= 0");
+  auto range = [](const std::vector<double>& r, double lo, double hi) {
+    return r.size() == 2 && r[0] >= lo && r[0] <= r[1] && r[1] <= hi;
+  };
+  require(range(augment.spine_degrees, -90, 90), where,
+          "train.augment.spine_degrees: expected [min, max] within [-90, 90] degrees");
+  require(range(augment.neck_degrees, -90, 90), where,
+          "train.augment.neck_degrees: expected [min, max] within [-90, 90] degrees");
+  require(range(augment.head_share, 0, 1), where,
+          "train.augment.head_share: expected [min, max] within [0, 1]");
 }
 
 json train_config_to_json(const TrainConfig& config) {

@@ -101,6 +101,16 @@ struct ValidationConfig {
   uint64_t seed = 20240617;
 };
 
+// Bent copies of the training sequences (data/augment.h), appended to the training split for
+// every stage; none in the released recipe. Each copy draws its bends and head share uniformly
+// from the [min, max] ranges, from the run's seed and the sequence's index.
+struct AugmentConfig {
+  int64_t bent_copies = 0;                    // per training sequence
+  std::vector<double> spine_degrees{-5, 15};  // forward bend of spine1-3 together
+  std::vector<double> neck_degrees{0, 30};    // forward bend of the neck
+  std::vector<double> head_share{0, 1};       // share of the whole bend the head turns back
+};
+
 struct TrainConfig {
   uint64_t seed = 0;
   // "bf16": the networks being trained run their forward passes under CPU autocast to
@@ -114,6 +124,7 @@ struct TrainConfig {
   DecoderTrainConfig decoder;
   RefinerTrainConfig refiner;
   ValidationConfig validation;
+  AugmentConfig augment;
 
   // Fails (naming `where` and the key) on values no training can use.
   void validate(const std::string& where) const;

@@ -196,10 +196,22 @@ RunContext::RunContext(const RunOptions& options)
 
 const MotionSet& RunContext::train_set() {
   if (!train_) {
-    train_ = load_motion_set(options_.data_dir, "train", model_config_.window, 0, device_);
+    const AugmentConfig& augment = config_.augment;
+    BentCopies bent;
+    bent.copies = augment.bent_copies;
+    auto range = [](const std::vector<double>& r) { return std::make_pair(r[0], r[1]); };
+    bent.spine_degrees = range(augment.spine_degrees);
+    bent.neck_degrees = range(augment.neck_degrees);
+    bent.head_share = range(augment.head_share);
+    bent.seed = config_.seed;
+    train_ = load_motion_set(options_.data_dir, "train", model_config_.window, 0, device_, bent);
     if (train_->size() == 0)
       fail(options_.data_dir, "no \"train\" sequences of at least " +
                                   std::to_string(model_config_.window) + " frames in manifest.json");
+    if (train_->bent_copies > 0 && !options_.quiet)
+      std::fprintf(stderr, "train: %lld sequences and %lld bent copies of them (train.augment)\n",
+                   static_cast<long long>(train_->size() - train_->bent_copies),
+                   static_cast<long long>(train_->bent_copies));
   }
   return *train_;
 }
@@ -683,7 +695,10 @@ std::vector<StageResult> train_all(const RunOptions& options) {
                {"skeleton_parents", train.parents},
                {"skeleton_offsets", offsets},
                {"training_data",
-                {{"dir", options.data_dir}, {"sequences", train.size()}, {"frames", frames}}},
+                {{"dir", options.data_dir},
+                 {"sequences", train.size() - train.bent_copies},
+                 {"bent_copies", train.bent_copies},
+                 {"frames", frames}}},
                {"license", options.data_note},
                {"stages", stages}};
   if (!run.init_model().empty()) meta["initialised_from"] = run.init_model();
