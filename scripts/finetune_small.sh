@@ -8,7 +8,9 @@
 # (decoder.encoded_latent_epochs: no sampling, so four times the windows per epoch at a fraction
 # of the cost), then 6 epochs on the diffusion models' samples, then 2 epochs jointly with both
 # diffusion models (about 43 minutes); then a fourth round, 50 more encoded epochs and 6
-# sampled ones (about 40 minutes on an idle machine).
+# sampled ones (about 40 minutes on an idle machine); then a fifth, the decoder on bent copies of
+# the training sequences (train.augment: stooped postures the training styles never show), 30
+# encoded epochs and 6 sampled ones (about 45 minutes).
 #   scripts/finetune_small.sh [BASE_MODEL] [DATA_DIR] [WORK_DIR]
 #   (defaults: work/run-small/model.sage, work/bandai, work/)
 # Resumable: run it again after an interruption and it continues where it stopped.
@@ -59,4 +61,14 @@ round finetune-small-6 "$WORK/finetune-small-5/model.sage" decoder \
 round finetune-small-7 "$WORK/finetune-small-6/model.sage" decoder \
   --set decoder.epochs=6 --set decoder.decoder_only_epochs=6 --set decoder.lr=1e-4 \
   --set 'decoder.milestones=[4]' --set decoder.gamma=0.3
-echo "model: $WORK/finetune-small-7/model.sage"
+# The fifth round: the decoder on the training sequences and one bent copy of each (spine -5 to
+# 15 degrees, neck 0 to 30 forward, the head turning 0-100% of it back), encoded then sampled.
+round finetune-small-8 "$WORK/finetune-small-7/model.sage" decoder \
+  --set augment.bent_copies=1 \
+  --set decoder.epochs=30 --set decoder.decoder_only_epochs=30 --set decoder.encoded_latent_epochs=30 \
+  --set decoder.windows_per_sequence=10 --set decoder.lr=1e-4 --set 'decoder.milestones=[20]' --set decoder.gamma=0.3
+round finetune-small-9 "$WORK/finetune-small-8/model.sage" decoder \
+  --set augment.bent_copies=1 \
+  --set decoder.epochs=6 --set decoder.decoder_only_epochs=6 --set decoder.lr=1e-4 \
+  --set 'decoder.milestones=[4]' --set decoder.gamma=0.3
+echo "model: $WORK/finetune-small-9/model.sage"

@@ -17,6 +17,10 @@
 #include "model/state_dict.h"
 #include "sage/error.h"
 #include "test_util.h"
+#include "data/augment.h"
+#include "data/features.h"
+#include "data/sequence.h"
+#include "train/dataset.h"
 #include "train/train_config.h"
 #include "train/trainer.h"
 #include "train_fixtures.h"
@@ -525,6 +529,60 @@ TEST_F(TrainRun, RefinerInputNoiseAndDropoutRoughenItsInputs) {
   EXPECT_GT(with_dropout.step_losses.front(), plain.step_losses.front());
 }
 
+TEST_F(TrainRun, BentCopiesJoinTheTrainingSplitAsTheAugmentationMakesThem) {
+  // Fixed bends (min == max), so each copy can be made again here from its file.
+  BentCopies bent;
+  bent.copies = 2;
+  bent.spine_degrees = {12, 12};
+  bent.neck_degrees = {20, 20};
+  bent.head_share = {0.5, 0.5};
+  const MotionSet plain = load_motion_set(dir_->file("data"), "train", 8, 0, torch::kCPU);
+  const MotionSet set = load_motion_set(dir_->file("data"), "train", 8, 0, torch::kCPU, bent);
+  ASSERT_EQ(plain.size(), 4);
+  ASSERT_EQ(set.size(), 12);
+  EXPECT_EQ(set.bent_copies, 8);
+  EXPECT_EQ(set.paths[4], plain.paths[0] + "#bent0");
+  EXPECT_EQ(set.paths[5], plain.paths[0] + "#bent1");
+  for (int64_t i = 0; i < plain.size(); ++i) {
+    EXPECT_TRUE(at::equal(set.rows_of(set.rotations, i), plain.rows_of(plain.rotations, i)));
+    const auto seq = data::read_sequence(dir_->file("data/" + plain.paths[size_t(i)]));
+    const auto again = data::bend_spine(seq, data::SpineBend{12, 20, 0.5});
+    const int64_t copy = 4 + 2 * i;
+    EXPECT_TRUE(at::allclose(set.rows_of(set.rotations, copy), again.rotation_local, 1e-6, 1e-6));
+    EXPECT_TRUE(at::allclose(set.rows_of(set.sparse, copy),
+                             data::sparse_to_joint_major(again.sparse), 1e-6, 1e-6));
+    EXPECT_TRUE(at::equal(set.offsets[copy], plain.offsets[i]));
+    // A bent copy differs from its recording in the spine and the sparse input, not the legs.
+    auto recorded = plain.rows_of(plain.rotations, i).reshape({-1, 22, 6});
+    auto bent_rows = set.rows_of(set.rotations, copy).reshape({-1, 22, 6});
+    EXPECT_GT((bent_rows.select(1, 3) - recorded.select(1, 3)).abs().max().item<double>(), 1e-2);
+    EXPECT_TRUE(at::allclose(bent_rows.select(1, 4), recorded.select(1, 4), 1e-6, 1e-6));  // a knee
+    EXPECT_GT((set.rows_of(set.sparse, copy) - plain.rows_of(plain.sparse, i)).abs().max().item<double>(),
+              1e-2);
+  }
+  // Random bends: the same set each time it is read, a different bend for each copy.
+  bent.spine_degrees = {-5, 15};
+  bent.neck_degrees = {0, 30};
+  bent.head_share = {0, 1};
+  const MotionSet a = load_motion_set(dir_->file("data"), "train", 8, 0, torch::kCPU, bent);
+  const MotionSet b = load_motion_set(dir_->file("data"), "train", 8, 0, torch::kCPU, bent);
+  EXPECT_TRUE(at::equal(a.sparse, b.sparse));
+  EXPECT_FALSE(at::allclose(a.rows_of(a.sparse, 4), a.rows_of(a.sparse, 5)));
+
+  // A run with bent copies trains on them and says so in its model file.
+  RunOptions o = options("bent_copies");
+  o.init_model = dir_->file("run/model.sage");
+  o.stages = {Stage::Decoder};
+  o.overrides = {"decoder.epochs=1", "decoder.decoder_only_epochs=1",
+                 "decoder.encoded_latent_epochs=1", "augment.bent_copies=1"};
+  const auto results = train_all(o);
+  ASSERT_EQ(results.size(), 1u);
+  EXPECT_EQ(results[0].step_losses.size(), 8u);  // twice the sequences: twice the windows
+  const auto meta = nlohmann::json::parse(io::load_model_file(o.run_dir + "/model.sage").meta_json);
+  EXPECT_EQ(meta["training_data"]["sequences"], 4);
+  EXPECT_EQ(meta["training_data"]["bent_copies"], 4);
+}
+
 TEST(TrainConfig, ReleasedPresetHoldsTheDefaults) {
   auto doc = model::load_preset_document(std::string(SAGE_SOURCE_DIR) + "/configs/sage.json");
   ASSERT_TRUE(doc.contains("train"));
@@ -569,6 +627,14 @@ TEST(TrainConfig, OverridesChangeOneKeyAndRejectMistakes) {
   fails_with("refiner.input_noise=-0.1", "train.refiner.input_noise: expected >= 0");
   fails_with("refiner.input_dropout=1", "expected a boolean, got an integer");
   fails_with("decoder.hand_weight=-1", "train.decoder.hand_weight: expected >= 0");
+  fails_with("augment.bent_copies=-1", "train.augment.bent_copies: expected >= 0");
+  fails_with("augment.neck_degrees=[30,10]", "train.augment.neck_degrees: expected [min, max]");
+  fails_with("augment.spine_degrees=[0]", "train.augment.spine_degrees: expected [min, max]");
+  fails_with("augment.head_share=[0,2]", "train.augment.head_share: expected [min, max] within [0, 1]");
+  EXPECT_EQ(train_config_from_json(apply_overrides(base, {"augment.bent_copies=2"}), "--set")
+                .augment.bent_copies,
+            2);
+  EXPECT_EQ(TrainConfig().augment.bent_copies, 0);  // the released recipe has none
   EXPECT_EQ(train_config_from_json(apply_overrides(base, {"precision=fp32"}), "--set").precision, "fp32");
   EXPECT_EQ(TrainConfig().precision, "bf16");
   try {
