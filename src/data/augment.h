@@ -20,9 +20,8 @@ struct SpineBend {
 // horizontal direction from the right hip to the left hip, per frame; since every bend turns
 // about that one world axis, each joint's bend is a rotation about it in its parent's frame.
 // The pelvis, legs, root translation and every other local rotation (the arms' included) are
-// unchanged. The result
-// keeps the frame count; its first frame has no predecessor (identity rotation change, zero
-// position change), as in build_sequence without dropping the first frame.
+// unchanged. The result keeps the frame count; its first frame has no predecessor (identity
+// rotation change, zero position change), as in build_sequence without dropping the first frame.
 PreparedSequence bend_spine(const PreparedSequence& sequence, const SpineBend& bend);
 
 }  // namespace sage::data
