@@ -46,7 +46,7 @@ std::vector<ManifestEntry> read_manifest(const std::string& data_dir) {
 
 MotionSet load_motion_set(const std::string& data_dir, const std::string& split,
                           int64_t min_frames, int64_t max_sequences, const torch::Device& device,
-                          const BentCopies& bent) {
+                          const AugmentConfig& augment, uint64_t seed) {
   MotionSet set;
   std::vector<torch::Tensor> rotations, sparse, offsets;
   int64_t rows = 0;
@@ -74,20 +74,20 @@ MotionSet load_motion_set(const std::string& data_dir, const std::string& split,
       fail(path, "skeleton_parents differ from those of " + set.paths.front() +
                      " (training expects one kinematic tree)");
     add(entry.path, seq);
-    if (bent.copies > 0) recorded.push_back(std::move(seq));
+    if (augment.bent_copies > 0) recorded.push_back(std::move(seq));
   }
   const size_t count = recorded.size();
   for (size_t i = 0; i < count; ++i) {
-    for (int64_t k = 0; k < bent.copies; ++k) {
-      std::mt19937_64 rng(bent.seed * 1000003ULL + i * 131ULL + uint64_t(k));
+    for (int64_t k = 0; k < augment.bent_copies; ++k) {
+      std::mt19937_64 rng(seed * 1000003ULL + i * 131ULL + uint64_t(k));
       std::uniform_real_distribution<double> unit(0.0, 1.0);
-      auto draw = [&](const std::pair<double, double>& range) {
-        return range.first + (range.second - range.first) * unit(rng);
+      auto draw = [&](const std::vector<double>& range) {  // [min, max], validated by the config
+        return range[0] + (range[1] - range[0]) * unit(rng);
       };
       data::SpineBend bend;
-      bend.spine_degrees = draw(bent.spine_degrees);
-      bend.neck_degrees = draw(bent.neck_degrees);
-      bend.head_share = draw(bent.head_share);
+      bend.spine_degrees = draw(augment.spine_degrees);
+      bend.neck_degrees = draw(augment.neck_degrees);
+      bend.head_share = draw(augment.head_share);
       add(set.paths[i] + "#bent" + std::to_string(k), data::bend_spine(recorded[i], bend));
       ++set.bent_copies;
     }

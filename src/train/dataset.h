@@ -7,8 +7,9 @@
 #include <cstdint>
 #include <random>
 #include <string>
-#include <utility>
 #include <vector>
+
+#include "train/train_config.h"
 
 namespace sage::train {
 
@@ -40,21 +41,15 @@ struct MotionSet {
   }
 };
 
-// Bent copies of every sequence read (data/augment.h), after the recorded ones, each named
-// "<path>#bent<k>". Copy k of sequence i draws each bend uniformly from its [min, max] range
-// with a generator seeded by (seed, i, k), so a set is the same whatever else is read.
-struct BentCopies {
-  int64_t copies = 0;
-  std::pair<double, double> spine_degrees, neck_degrees, head_share;
-  uint64_t seed = 0;
-};
-
 // Reads the sequences of `split` with at least `min_frames` frames (at most `max_sequences`
-// of them, in manifest order, when > 0) onto `device`, with `bent` copies of each; empty when
-// there are none.
+// of them, in manifest order, when > 0) onto `device`; empty when there are none. With
+// augment.bent_copies > 0, bent copies of every sequence read (data/augment.h) follow the
+// recorded ones, each named "<path>#bent<k>": copy k of sequence i draws each bend uniformly
+// from its augment range with a generator seeded by (seed, i, k), so a set is the same
+// whatever else is read.
 MotionSet load_motion_set(const std::string& data_dir, const std::string& split,
                           int64_t min_frames, int64_t max_sequences, const torch::Device& device,
-                          const BentCopies& bent = {});
+                          const AugmentConfig& augment = {}, uint64_t seed = 0);
 
 // The sequences `indices` of a set (a copy).
 MotionSet select_sequences(const MotionSet& set, const std::vector<int64_t>& indices);

@@ -196,15 +196,8 @@ RunContext::RunContext(const RunOptions& options)
 
 const MotionSet& RunContext::train_set() {
   if (!train_) {
-    const AugmentConfig& augment = config_.augment;
-    BentCopies bent;
-    bent.copies = augment.bent_copies;
-    auto range = [](const std::vector<double>& r) { return std::make_pair(r[0], r[1]); };
-    bent.spine_degrees = range(augment.spine_degrees);
-    bent.neck_degrees = range(augment.neck_degrees);
-    bent.head_share = range(augment.head_share);
-    bent.seed = config_.seed;
-    train_ = load_motion_set(options_.data_dir, "train", model_config_.window, 0, device_, bent);
+    train_ = load_motion_set(options_.data_dir, "train", model_config_.window, 0, device_,
+                             config_.augment, config_.seed);
     if (train_->size() == 0)
       fail(options_.data_dir, "no \"train\" sequences of at least " +
                                   std::to_string(model_config_.window) + " frames in manifest.json");

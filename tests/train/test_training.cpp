@@ -531,8 +531,8 @@ TEST_F(TrainRun, RefinerInputNoiseAndDropoutRoughenItsInputs) {
 
 TEST_F(TrainRun, BentCopiesJoinTheTrainingSplitAsTheAugmentationMakesThem) {
   // Fixed bends (min == max), so each copy can be made again here from its file.
-  BentCopies bent;
-  bent.copies = 2;
+  AugmentConfig bent;
+  bent.bent_copies = 2;
   bent.spine_degrees = {12, 12};
   bent.neck_degrees = {20, 20};
   bent.head_share = {0.5, 0.5};
