@@ -10,7 +10,8 @@
 # diffusion models (about 43 minutes); then a fourth round, 50 more encoded epochs and 6
 # sampled ones (about 40 minutes on an idle machine); then a fifth, the decoder on bent copies of
 # the training sequences (train.augment: stooped postures the training styles never show), 30
-# encoded epochs and 6 sampled ones (about 45 minutes).
+# encoded epochs and 6 sampled ones (about 45 minutes); then a sixth, both diffusion models on the
+# bent copies too and 4 more sampled decoder epochs (about 23 minutes).
 #   scripts/finetune_small.sh [BASE_MODEL] [DATA_DIR] [WORK_DIR]
 #   (defaults: work/run-small/model.sage, work/bandai, work/)
 # Resumable: run it again after an interruption and it continues where it stopped.
@@ -71,4 +72,12 @@ round finetune-small-9 "$WORK/finetune-small-8/model.sage" decoder \
   --set augment.bent_copies=1 \
   --set decoder.epochs=6 --set decoder.decoder_only_epochs=6 --set decoder.lr=1e-4 \
   --set 'decoder.milestones=[4]' --set decoder.gamma=0.3
-echo "model: $WORK/finetune-small-9/model.sage"
+# The sixth round: both diffusion models on the bent copies too (8 epochs each, lr 1e-4, x0.3
+# at 6), then 4 sampled decoder epochs on their latents (lr 5e-5, x0.3 at 3).
+round finetune-small-10 "$WORK/finetune-small-9/model.sage" diffusion-upper,diffusion-lower,decoder \
+  --set augment.bent_copies=1 \
+  --set diffusion_upper.epochs=8 --set diffusion_upper.lr=1e-4 --set 'diffusion_upper.milestones=[6]' --set diffusion_upper.gamma=0.3 \
+  --set diffusion_lower.epochs=8 --set diffusion_lower.lr=1e-4 --set 'diffusion_lower.milestones=[6]' --set diffusion_lower.gamma=0.3 \
+  --set decoder.epochs=4 --set decoder.decoder_only_epochs=4 --set decoder.encoded_latent_epochs=0 --set decoder.lr=5e-5 \
+  --set 'decoder.milestones=[3]' --set decoder.gamma=0.3
+echo "model: $WORK/finetune-small-10/model.sage"
