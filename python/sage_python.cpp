@@ -280,7 +280,7 @@ PYBIND11_MODULE(sage, m) {
            "Full-body motion from a sparse input: a (T,54) array (feature-major, as `sage "
            "infer`'s .npy), or the path of a .npy, a prepared sequence .npz or a tracker "
            "recording .csv/.json (`frame`: its world, default the file's). `backend`: the engine's "
-           "(auto, generic, avx512, avx512-bf16) or libtorch (the reference). `ik` locks hands "
+           "(auto, generic, avx2, avx512, avx512-bf16) or libtorch (the reference). `ik` locks hands "
            "and head to the tracked poses; `refiner` None is the model's choice; `smoothing` the "
            "model's output smoothing (pelvis, spine and legs), where it has one; `skeleton` an "
            "npz body to place the motion on (default the model's); `output` also writes the motion "

@@ -48,7 +48,8 @@ typedef enum sage_backend {
   SAGE_BACKEND_AUTO = 0,        /* the fastest this CPU runs (default) */
   SAGE_BACKEND_GENERIC = 1,     /* portable float32, any CPU */
   SAGE_BACKEND_AVX512 = 2,      /* float32 on AVX-512 kernels */
-  SAGE_BACKEND_AVX512_BF16 = 3  /* bf16 products in the DiT blocks (AVX512-BF16) */
+  SAGE_BACKEND_AVX512_BF16 = 3, /* bf16 products in the DiT blocks (AVX512-BF16) */
+  SAGE_BACKEND_AVX2 = 4         /* float32 on AVX2 + FMA kernels (CPUs without AVX-512) */
 } sage_backend;
 
 typedef struct sage_pose {

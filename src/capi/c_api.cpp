@@ -84,10 +84,11 @@ sage_status sage_tracker_create(const char* model_path, const sage_options* opti
     const sage_options& o = options ? *options : defaults;
     if (o.world < SAGE_WORLD_AMASS || o.world > SAGE_WORLD_UNITY)
       return set_error(SAGE_ERROR_INVALID_ARGUMENT, "options.world: expected 0 (AMASS), 1 (OpenXR) or 2 (Unity)");
-    static const char* const kBackends[] = {"auto", "generic", "avx512", "avx512-bf16"};
-    if (o.backend < SAGE_BACKEND_AUTO || o.backend > SAGE_BACKEND_AVX512_BF16)
+    static const char* const kBackends[] = {"auto", "generic", "avx512", "avx512-bf16", "avx2"};
+    if (o.backend < SAGE_BACKEND_AUTO || o.backend > SAGE_BACKEND_AVX2)
       return set_error(SAGE_ERROR_INVALID_ARGUMENT,
-                       "options.backend: expected 0 (auto), 1 (generic), 2 (avx512) or 3 (avx512-bf16)");
+                       "options.backend: expected 0 (auto), 1 (generic), 2 (avx512), 3 (avx512-bf16) "
+                       "or 4 (avx2)");
     sage::TrackerOptions to;
     to.device = o.device ? o.device : "cpu";
     to.threads = o.threads;

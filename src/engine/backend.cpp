@@ -5,9 +5,25 @@
 
 namespace sage::engine {
 
+namespace {
+constexpr Backend kAllBackends[] = {Backend::Generic, Backend::Avx2, Backend::Avx512,
+                                    Backend::Avx512Bf16};
+
+const char* instructions_of(Backend b) {
+  switch (b) {
+    case Backend::Generic: return "nothing";
+    case Backend::Avx2: return "AVX2 and FMA";
+    case Backend::Avx512: return "AVX-512";
+    case Backend::Avx512Bf16: return "AVX512-BF16";
+  }
+  return "?";
+}
+}  // namespace
+
 const char* backend_name(Backend backend) {
   switch (backend) {
     case Backend::Generic: return "generic";
+    case Backend::Avx2: return "avx2";
     case Backend::Avx512: return "avx512";
     case Backend::Avx512Bf16: return "avx512-bf16";
   }
@@ -17,6 +33,7 @@ const char* backend_name(Backend backend) {
 bool backend_available(Backend backend) {
   switch (backend) {
     case Backend::Generic: return true;
+    case Backend::Avx2: return cpu_kernels::avx2::available();
     case Backend::Avx512: return cpu_kernels::float32_available();
     case Backend::Avx512Bf16: return cpu_kernels::bf16_available();
   }
@@ -25,7 +42,7 @@ bool backend_available(Backend backend) {
 
 std::vector<Backend> available_backends() {
   std::vector<Backend> out;
-  for (Backend b : {Backend::Generic, Backend::Avx512, Backend::Avx512Bf16})
+  for (Backend b : kAllBackends)
     if (backend_available(b)) out.push_back(b);
   return out;
 }
@@ -34,11 +51,11 @@ Backend best_backend() { return available_backends().back(); }
 
 Backend resolve_backend(const std::string& name, const std::string& where) {
   if (name == "auto") return best_backend();
-  for (Backend b : {Backend::Generic, Backend::Avx512, Backend::Avx512Bf16}) {
+  for (Backend b : kAllBackends) {
     if (name != backend_name(b)) continue;
     if (!backend_available(b))
       fail(where, std::string("backend '") + name + "' needs a CPU with " +
-                      (b == Backend::Avx512 ? "AVX-512" : "AVX512-BF16") +
+                      instructions_of(b) +
                       "; this one runs: " + [] {
                         std::string list;
                         for (Backend a : available_backends())
@@ -47,7 +64,7 @@ Backend resolve_backend(const std::string& name, const std::string& where) {
                       }());
     return b;
   }
-  fail(where, "unknown backend '" + name + "' (expected auto, generic, avx512 or avx512-bf16)");
+  fail(where, "unknown backend '" + name + "' (expected auto, generic, avx2, avx512 or avx512-bf16)");
 }
 
 }  // namespace sage::engine

@@ -69,4 +69,15 @@ void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t 
 void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
                 const std::vector<BlockF32>& blocks, size_t step, int threads);
 
+// The same float32 products and blocks with AVX2 and FMA (engine/cpu_kernels_avx2.cpp, backend
+// avx2): for the many CPUs without AVX-512. Same packed weights, same results up to rounding.
+namespace avx2 {
+bool available();  // this build has the kernels and the CPU AVX2 and FMA
+bool supports(int64_t width, int64_t heads, int64_t hidden);
+void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y, bool accumulate,
+                int threads);
+void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
+                const std::vector<BlockF32>& blocks, size_t step, int threads);
+}  // namespace avx2
+
 }  // namespace sage::engine::cpu_kernels

@@ -66,7 +66,9 @@ DitStack::DitStack(const Weights& w, const std::string& prefix, const model::Dif
   silu(embedding.data(), S * W);  // adaLN_modulation = Linear(SiLU(c))
 
   const bool bf16 = backend == Backend::Avx512Bf16;
-  const bool fused = backend != Backend::Generic && cpu_kernels::supports(W, c.heads, hidden, bf16);
+  fused_avx2_ = backend == Backend::Avx2;
+  const bool fused = fused_avx2_ ? cpu_kernels::avx2::supports(W, c.heads, hidden)
+                                 : backend != Backend::Generic && cpu_kernels::supports(W, c.heads, hidden, bf16);
   const float scale = float(std::pow(double(W / c.heads), -0.5));
   for (int64_t b = 0; b < layers; ++b) {
     const std::string p = prefix + "blocks." + std::to_string(b) + ".";
@@ -114,8 +116,13 @@ DitStack::DitStack(const Weights& w, const std::string& prefix, const model::Dif
 void DitStack::run(float* x, int64_t batch, int64_t tokens, size_t step, int threads) const {
   if (!fused_bf16_.empty())
     cpu_kernels::run_blocks(x, batch, tokens, width_, heads_, fused_bf16_, step, threads);
-  if (!fused_f32_.empty())
-    cpu_kernels::run_blocks(x, batch, tokens, width_, heads_, fused_f32_, step, threads);
+  if (!fused_f32_.empty()) {
+    if (fused_avx2_) {
+      cpu_kernels::avx2::run_blocks(x, batch, tokens, width_, heads_, fused_f32_, step, threads);
+    } else {
+      cpu_kernels::run_blocks(x, batch, tokens, width_, heads_, fused_f32_, step, threads);
+    }
+  }
   if (blocks_.empty()) return;
   const int64_t W = width_, rows = batch * tokens, hidden = blocks_.front().fc1.out();
   ScratchScope scratch;

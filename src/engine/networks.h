@@ -40,6 +40,7 @@ class DitStack {
   std::vector<Block> blocks_;  // when the fused kernels do not run the stack
   std::vector<cpu_kernels::Block> fused_bf16_;
   std::vector<cpu_kernels::BlockF32> fused_f32_;
+  bool fused_avx2_ = false;  // fused_f32_ on the AVX2 kernels (else AVX-512)
 };
 
 // One latent diffusion model: its condition encoder (cond_encoder, cond_encoder2) and denoiser,

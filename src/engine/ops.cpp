@@ -61,10 +61,11 @@ void generic_tile(const float* x, int64_t in, const float* wt, int64_t out, cons
 }  // namespace
 
 Linear::Linear(const float* weight, const float* bias, int64_t out, int64_t in, Backend backend)
-    : in_(in), out_(out), kernel_(backend != Backend::Generic) {
+    // The DiT's bf16 products live in its fused blocks; its other layers run in float32.
+    : in_(in), out_(out), backend_(backend == Backend::Avx512Bf16 ? Backend::Avx512 : backend) {
   bias_.assign(size_t(out), 0.0f);
   if (bias) bias_.assign(bias, bias + out);
-  if (kernel_) {
+  if (backend_ != Backend::Generic) {
     packed_ = cpu_kernels::pack_linear_f32(weight, bias, out, in);
     return;
   }
@@ -74,10 +75,8 @@ Linear::Linear(const float* weight, const float* bias, int64_t out, int64_t in, 
 }
 
 void Linear::apply(const float* x, int64_t rows, float* y, bool accumulate, int threads) const {
-  if (kernel_) {
-    cpu_kernels::linear_f32(x, rows, packed_, y, accumulate, threads);
-    return;
-  }
+  if (backend_ == Backend::Avx2) return cpu_kernels::avx2::linear_f32(x, rows, packed_, y, accumulate, threads);
+  if (backend_ == Backend::Avx512) return cpu_kernels::linear_f32(x, rows, packed_, y, accumulate, threads);
   const int64_t row_tiles = (rows + kRows - 1) / kRows, column_tiles = (out_ + kColumns - 1) / kColumns;
   const int64_t tiles = row_tiles * column_tiles;
   // Threads only where the product is worth waking them for.

@@ -41,7 +41,7 @@ class Linear {
 
  private:
   int64_t in_ = 0, out_ = 0;
-  bool kernel_ = false;            // on cpu_kernels::linear_f32
+  Backend backend_ = Backend::Generic;  // avx2, avx512: packed_ on cpu_kernels' linear_f32
   std::vector<float> transposed_;  // generic: W^T (in, out)
   std::vector<float> bias_;        // (out), zeros without a bias
   cpu_kernels::PackedLinearF32 packed_;

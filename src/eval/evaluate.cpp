@@ -175,6 +175,12 @@ EvalReport evaluate_dataset(const std::string& data_dir, const Predictor& predic
       prediction = prediction.to(at::kCPU);  // waits for the device, so the timing is honest
     }
     result.predict_seconds = seconds_since(start);
+    if (!options.predictions_dir.empty()) {
+      fs::path out = fs::path(options.predictions_dir) / relative;
+      out.replace_extension(".npy");
+      fs::create_directories(out.parent_path());
+      io::write_npy(out.string(), prediction.to(at::kFloat).contiguous());
+    }
     at::Tensor rotations = prediction_to_rotations(prediction, T, path);
     if (options.ik) rotations = lock_to_sparse(sequence.skeleton, rotations, sequence.sparse);
     result.metrics = evaluate_sequence(sequence, rotations, path);

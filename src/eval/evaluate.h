@@ -66,6 +66,10 @@ struct EvalOptions {
   // The tracked-point lock (geometry/ik.h) on each prediction before the metrics, towards the
   // sequence's own sparse input on its own skeleton. Off: the published protocol.
   bool ik = false;
+  // Where not empty, each sequence's prediction (T,132) 6D float32, as the predictor gives it
+  // (before the lock), is written to this folder as <relative path without .npz>.npy: the
+  // frames `sage metrics` and other tools can score again without a second inference.
+  std::string predictions_dir;
 };
 
 // Sequences of DIR: from DIR/manifest.json (entries with "path" and "split"), else every .npz

@@ -124,6 +124,32 @@ TEST_F(EvalCli, EvalWritesEveryMetricPerSequenceAndSource) {
   EXPECT_NE(bad.out.find("trained with a window of 20 frames"), std::string::npos) << bad.out;
 }
 
+TEST_F(EvalCli, PredictionsWrittenByEvalScoreTheSameUnderSageMetrics) {
+  const std::string report_path = dir.file("report.json"), frames = dir.file("frames");
+  auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir +
+                       " --json " + report_path + " --predictions " + frames +
+                       " --init-noise-sigma 0 --steps 2");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  auto report = nlohmann::json::parse(sage::test::read_bytes(report_path));
+  ASSERT_EQ(report["sequences"].size(), 2u);
+  for (const auto& sequence : report["sequences"]) {
+    const std::string relative = sequence["path"];  // e.g. A/seq0.npz
+    const std::string npy = frames + "/" + relative.substr(0, relative.size() - 4) + ".npy";
+    auto written = sage::io::read_npy(npy);
+    EXPECT_EQ(written.dtype, "<f4") << npy;
+    EXPECT_EQ(written.shape, (std::vector<int64_t>{sequence["frames"].get<int64_t>(), 132})) << npy;
+    const std::string scored = dir.file("scored.json");
+    auto m = run_command(sage_binary() + " -q metrics --data " + data_dir + "/" + relative +
+                         " --prediction " + npy + " --json " + scored);
+    ASSERT_EQ(m.exit_code, 0) << m.out;
+    auto again = nlohmann::json::parse(sage::test::read_bytes(scored))["summary"];
+    for (const char* key : {"mpjpe", "mpjre", "lowerpe", "pred_jitter"})
+      EXPECT_NEAR(again[key].get<double>(), sequence[key].get<double>(),
+                  1e-4 * (1 + sequence[key].get<double>()))
+          << relative << " " << key;
+  }
+}
+
 TEST_F(EvalCli, MetricsOfTheTruthAreZeroAndMismatchesFailClearly) {
   auto seq_path = data_dir + "/A/seq0.npz";
   auto seq = sage::data::read_sequence(seq_path);

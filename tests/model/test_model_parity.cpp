@@ -24,7 +24,8 @@ constexpr double kTolerance = 1e-4;
 // Float32 inference: the modules' own forward, and the engine on its float32 backends.
 std::vector<std::string> float32_backends() {
   std::vector<std::string> out{"libtorch", "generic"};
-  if (sage::engine::backend_available(sage::engine::Backend::Avx512)) out.push_back("avx512");
+  for (auto b : {sage::engine::Backend::Avx2, sage::engine::Backend::Avx512})
+    if (sage::engine::backend_available(b)) out.push_back(sage::engine::backend_name(b));
   return out;
 }
 sm::InferenceOptions float32_options(const std::string& backend) {

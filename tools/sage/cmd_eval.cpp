@@ -21,6 +21,7 @@ namespace {
 struct EvalArgs {
   std::string model, data, split = "test", json;
   std::string json_ik;  // the same predictions locked by IK, a second report
+  std::string predictions;  // folder for each sequence's predicted frames (.npy)
   int64_t steps = 0;   // 0: the model's
   int64_t window = 0;  // 0: the model's
   int64_t max_sequences = 0;
@@ -115,6 +116,7 @@ void run(const EvalArgs& args) {
   eval_options.progress = !quiet;
   eval_options.max_sequences = args.max_sequences;
   eval_options.ik = args.ik;
+  eval_options.predictions_dir = args.predictions;
   auto report = sage::eval::evaluate_dataset(args.data, predictor, eval_options);
   report.settings = {{"model", args.model},
                      {"refiner", model->refines(options)},
@@ -136,6 +138,7 @@ void run(const EvalArgs& args) {
   if (!args.json_ik.empty()) {
     replay = true;
     eval_options.ik = true;
+    eval_options.predictions_dir.clear();  // the same frames, written once
     auto locked = sage::eval::evaluate_dataset(args.data, predictor, eval_options);
     for (size_t i = 0; i < locked.sequences.size(); ++i)  // the inference ran once, for both
       locked.sequences[i].predict_seconds = report.sequences[i].predict_seconds;
@@ -163,6 +166,9 @@ sage::cli::CommandRegistrar reg(50, [](CLI::App& app) {
   cmd->add_option("--json-ik", args->json_ik,
                   "Also evaluate the same predictions with the tracked-point lock (as --ik) and "
                   "write that report here: both reports for one inference");
+  cmd->add_option("--predictions", args->predictions,
+                  "Write each sequence's predicted frames ((T,132) 6D, before IK) as DIR/<name>.npy, "
+                  "for sage metrics or your own analysis");
   cmd->add_option("--steps", args->steps, "DDIM inference steps (default: the model's, 5)")
       ->check(CLI::PositiveNumber);
   cmd->add_option("--window", args->window,

@@ -16,8 +16,8 @@ void InferenceArgs::add_to(CLI::App* cmd) {
       ->capture_default_str();
   cmd->add_option("--backend", backend,
                   "The engine's backend on the CPU: auto (the fastest this CPU runs), generic, "
-                  "avx512 or avx512-bf16; libtorch: the networks' LibTorch forward (the reference)")
-      ->check(CLI::IsMember({"auto", "generic", "avx512", "avx512-bf16", "libtorch"}))
+                  "avx2, avx512 or avx512-bf16; libtorch: the networks' LibTorch forward (the reference)")
+      ->check(CLI::IsMember({"auto", "generic", "avx2", "avx512", "avx512-bf16", "libtorch"}))
       ->capture_default_str();
   auto* off = cmd->add_flag("--no-refiner", no_refiner,
                             "Skip the refiner: the decoder's frames as they are (default: the "

@@ -37,6 +37,7 @@ public enum Backend {
   Generic = 1,     // portable float32, any CPU
   Avx512 = 2,      // float32 on AVX-512 kernels
   Avx512Bf16 = 3,  // bf16 products in the DiT blocks (AVX512-BF16)
+  Avx2 = 4,        // float32 on AVX2 + FMA kernels (CPUs without AVX-512)
 }
 
 /// <summary>sage_pose: a tracked joint's global transform (a wrist, not a controller).</summary>
