@@ -1,6 +1,6 @@
-// The engine's AVX-512 kernels (engine/cpu_kernels.h) against LibTorch on random weights: the
-// float32 linear layer, bf16 packing, and the fused DiT blocks in bf16 and float32 (one window
-// and many at once).
+// The engine's AVX2 and AVX-512 kernels (engine/cpu_kernels.h) against LibTorch on random
+// weights: the float32 linear layer, bf16 packing, and the fused DiT blocks in float32 (AVX2,
+// AVX-512) and bf16 (one window and many at once); each variant this CPU runs.
 #include <gtest/gtest.h>
 
 #include "engine/cpu_kernels.h"
@@ -16,24 +16,39 @@ ck::PackedLinearF32 pack_f32(const torch::Tensor& w, const torch::Tensor& b) {
                              w.size(0), w.size(1));
 }
 
+using LinearF32 = void (*)(const float*, int64_t, const ck::PackedLinearF32&, float*, bool, int);
+
+// The float32 linear kernels this CPU runs, by name.
+std::vector<std::pair<const char*, LinearF32>> linear_kernels() {
+  std::vector<std::pair<const char*, LinearF32>> out;
+  if (ck::avx2::available()) out.emplace_back("avx2", ck::avx2::linear_f32);
+  if (ck::float32_available()) out.emplace_back("avx512", ck::linear_f32);
+  return out;
+}
+
 TEST(CpuKernels, LinearF32EqualsLibTorchForAnyRowsAndWidths) {
-  if (!ck::float32_available()) GTEST_SKIP() << "CPU without AVX-512";
-  torch::manual_seed(5);
-  // 40 outputs: one full panel of 32 and a partial one; 300 rows: two row blocks and tiles of
-  // every size on the way.
-  for (int64_t out : {32, 40, 7}) {
-    torch::Tensor w = torch::randn({out, 37}), b = torch::randn({out});
-    const ck::PackedLinearF32 packed = pack_f32(w, b);
-    const ck::PackedLinearF32 no_bias = pack_f32(w, {});
-    for (int64_t rows : {1, 10, 13, 300}) {
-      SCOPED_TRACE("out " + std::to_string(out) + ", rows " + std::to_string(rows));
-      torch::Tensor x = torch::randn({rows, 37});
-      torch::Tensor y = torch::full({rows, out}, 123.0f);
-      ck::linear_f32(x.data_ptr<float>(), rows, packed, y.data_ptr<float>(), false, 2);
-      EXPECT_LT(max_abs_diff(y, at::linear(x, w, b)), 1e-4);
-      torch::Tensor base = torch::randn({rows, out}), acc = base.clone();
-      ck::linear_f32(x.data_ptr<float>(), rows, no_bias, acc.data_ptr<float>(), true, 2);
-      EXPECT_LT(max_abs_diff(acc, base + at::linear(x, w)), 1e-4);
+  if (linear_kernels().empty()) GTEST_SKIP() << "CPU without AVX2 or AVX-512";
+  for (const auto& [name, linear_f32] : linear_kernels()) {
+    torch::manual_seed(5);
+    // 40 outputs: one full panel of 32 and a partial one; 300 rows: two row blocks and tiles
+    // of every size on the way.
+    for (int64_t out : {32, 40, 7}) {
+      torch::Tensor w = torch::randn({out, 37}), b = torch::randn({out});
+      const ck::PackedLinearF32 packed = pack_f32(w, b);
+      const ck::PackedLinearF32 no_bias = pack_f32(w, {});
+      for (int64_t rows : {1, 10, 13, 300}) {
+        SCOPED_TRACE(std::string(name) + ": out " + std::to_string(out) + ", rows " + std::to_string(rows));
+        torch::Tensor x = torch::randn({rows, 37});
+        // One row more than the product's: the columns past `out` of a partial panel must not
+        // be written, so that row stays as it was.
+        torch::Tensor y = torch::full({rows + 1, out}, 123.0f);
+        linear_f32(x.data_ptr<float>(), rows, packed, y.data_ptr<float>(), false, 2);
+        EXPECT_LT(max_abs_diff(y.narrow(0, 0, rows), at::linear(x, w, b)), 1e-4);
+        EXPECT_TRUE(torch::equal(y[rows], torch::full({out}, 123.0f)));
+        torch::Tensor base = torch::randn({rows, out}), acc = base.clone();
+        linear_f32(x.data_ptr<float>(), rows, no_bias, acc.data_ptr<float>(), true, 2);
+        EXPECT_LT(max_abs_diff(acc, base + at::linear(x, w)), 1e-4);
+      }
     }
   }
 }
@@ -81,7 +96,7 @@ class FusedBlocks : public ::testing::Test {
   static constexpr int64_t kWidth = 64, kHeads = 4, kHidden = 128, kTokens = 10;
 
   void SetUp() override {
-    if (!ck::supports(kWidth, kHeads, kHidden, false)) GTEST_SKIP() << "CPU without AVX-512";
+    if (variants().empty()) GTEST_SKIP() << "CPU without AVX2 or AVX-512";
     torch::manual_seed(7);
     auto weight = [](int64_t out, int64_t in) { return torch::randn({out, in}) / std::sqrt(in); };
     for (int i = 0; i < 2; ++i) {
@@ -110,18 +125,24 @@ class FusedBlocks : public ::testing::Test {
     }
   }
 
-  // The variants this CPU runs: float32 always (AVX-512 F), bf16 with AVX512-BF16.
-  std::vector<bool> variants() const {
-    if (ck::supports(kWidth, kHeads, kHidden, true)) return {false, true};
-    return {false};
+  // The variants this CPU runs: float32 on AVX2 and on AVX-512 F, bf16 on AVX512-BF16.
+  static std::vector<std::string> variants() {
+    std::vector<std::string> out;
+    if (ck::avx2::supports(kWidth, kHeads, kHidden)) out.push_back("avx2");
+    if (ck::supports(kWidth, kHeads, kHidden, false)) out.push_back("avx512");
+    if (ck::supports(kWidth, kHeads, kHidden, true)) out.push_back("bf16");
+    return out;
   }
 
-  torch::Tensor run(torch::Tensor x, bool bf16) const {  // (B, T, W)
+  torch::Tensor run(torch::Tensor x, const std::string& variant) const {  // (B, T, W)
     torch::Tensor y = x.clone();
-    if (bf16) {
-      ck::run_blocks(y.data_ptr<float>(), y.size(0), y.size(1), kWidth, kHeads, blocks_, 0, 2);
+    float* p = y.data_ptr<float>();
+    if (variant == "bf16") {
+      ck::run_blocks(p, y.size(0), y.size(1), kWidth, kHeads, blocks_, 0, 2);
+    } else if (variant == "avx512") {
+      ck::run_blocks(p, y.size(0), y.size(1), kWidth, kHeads, blocks_f32_, 0, 2);
     } else {
-      ck::run_blocks(y.data_ptr<float>(), y.size(0), y.size(1), kWidth, kHeads, blocks_f32_, 0, 2);
+      ck::avx2::run_blocks(p, y.size(0), y.size(1), kWidth, kHeads, blocks_f32_, 0, 2);
     }
     return y;
   }
@@ -136,9 +157,10 @@ TEST_F(FusedBlocks, EqualFloat32LibTorchBlocks) {
   torch::Tensor expected = x;
   for (const auto& r : reference_) expected = r.forward(expected, kHeads);
   const double scale = expected.abs().max().item<double>();
-  for (bool bf16 : variants()) {
-    SCOPED_TRACE(bf16 ? "bf16" : "float32");
-    torch::Tensor got = run(x, bf16);
+  for (const std::string& variant : variants()) {
+    SCOPED_TRACE(variant);
+    const bool bf16 = variant == "bf16";
+    torch::Tensor got = run(x, variant);
     // bf16 operands (8-bit mantissa) through two blocks: ~1% of the largest value, far below
     // what a wrong head, gate or shift gives (tens of percent). float32: summation order only.
     EXPECT_LT(max_abs_diff(got, expected) / scale, bf16 ? 2e-2 : 1e-5);
@@ -149,11 +171,11 @@ TEST_F(FusedBlocks, EqualFloat32LibTorchBlocks) {
 TEST_F(FusedBlocks, ManyWindowsAtOnceEqualOneAtATimeExactly) {
   // 31 windows of 10 tokens: 310 rows, more than one row block, a partial last tile.
   torch::Tensor x = torch::randn({31, kTokens, kWidth});
-  for (bool bf16 : variants()) {
-    torch::Tensor together = run(x, bf16);
+  for (const std::string& variant : variants()) {
+    torch::Tensor together = run(x, variant);
     for (int64_t b = 0; b < x.size(0); ++b)
-      ASSERT_TRUE(torch::equal(together[b], run(x.narrow(0, b, 1), bf16)[0]))
-          << (bf16 ? "bf16" : "float32") << ", window " << b;
+      ASSERT_TRUE(torch::equal(together[b], run(x.narrow(0, b, 1), variant)[0]))
+          << variant << ", window " << b;
   }
 }
 
