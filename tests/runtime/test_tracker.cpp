@@ -13,6 +13,7 @@
 
 #include "../model/model_test_util.h"
 #include "data/features.h"
+#include "engine/backend.h"
 #include "eval/export.h"
 #include "geometry/rotation.h"
 #include "geometry/skeleton.h"
@@ -481,6 +482,19 @@ TEST(CApi, ErrorPathsGiveCodesAndMessages) {
   options.backend = 7;
   EXPECT_EQ(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_ERROR_INVALID_ARGUMENT);
   EXPECT_NE(std::string(sage_last_error()).find("options.backend"), std::string::npos);
+  // SAGE_BACKEND_AVX2 is the engine's avx2: it runs where the CPU has AVX2 and FMA, and
+  // elsewhere creation fails naming what the CPU lacks.
+  sage_options_default(&options);
+  options.backend = SAGE_BACKEND_AVX2;
+  if (sage::engine::backend_available(sage::engine::Backend::Avx2)) {
+    ASSERT_EQ(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_OK) << sage_last_error();
+    sage_tracker_destroy(tracker);
+  } else {
+    EXPECT_NE(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_OK);
+    EXPECT_NE(std::string(sage_last_error()).find("backend 'avx2' needs a CPU with AVX2 and FMA"),
+              std::string::npos)
+        << sage_last_error();
+  }
   sage_options_default(&options);
   ASSERT_EQ(sage_tracker_create(path.c_str(), &options, &tracker), SAGE_OK) << sage_last_error();
   sage_body body;
