@@ -3,7 +3,7 @@
 // one run on identical random weights and inputs, for the released preset and sage-small.
 // Prints a table; see README "Performance".
 //
-//   bench_inference [--quick] [--presets sage,sage-small] [--paths avx512-bf16,generic,libtorch,eager]
+//   bench_inference [--quick] [--presets sage,sage-small] [--paths avx512-bf16,avx2,generic,libtorch,eager]
 //                   [--threads 2] [--no-python]
 #include <ATen/Parallel.h>
 #include <unistd.h>
@@ -41,7 +41,7 @@ struct Settings {
   bool quick = false, python = true;
   int threads = 2;
   std::vector<std::string> presets{"sage", "sage-small"};
-  std::vector<std::string> paths{"avx512-bf16", "avx512", "generic", "libtorch", "eager"};
+  std::vector<std::string> paths{"avx512-bf16", "avx512", "avx2", "generic", "libtorch", "eager"};
   std::string python_exe = "/usr/bin/python3";
 };
 
@@ -313,7 +313,7 @@ Settings parse_args(int argc, char** argv) {
           "the LibTorch modules and PyTorch eager fp32, side by side on identical weights.\n"
           "  --quick            fewer frames (a rough look)\n"
           "  --presets a,b      presets to measure (default: sage,sage-small)\n"
-          "  --paths a,b        paths to measure: the engine's backends avx512-bf16, avx512, generic\n"
+          "  --paths a,b        paths to measure: the engine's backends avx512-bf16, avx512, avx2, generic\n"
           "                     (those this CPU runs), libtorch, eager (default: all)\n"
           "  --threads N        CPU threads (default: 2)\n"
           "  --python PATH      interpreter with torch for the eager reference (/usr/bin/python3)\n"
