@@ -39,5 +39,5 @@ function(sage_embed_asset target name input)
     VERBATIM)
   target_sources(${target} PRIVATE ${output})
   # Plain C++ with no torch: the shared precompiled header would only slow it down.
-  set_source_files_properties(${output} PROPERTIES SKIP_PRECOMPILE_HEADERS ON)
+  set_source_files_properties(${output} PROPERTIES SKIP_PRECOMPILE_HEADERS ON SKIP_UNITY_BUILD_INCLUSION ON)
 endfunction()

@@ -19,8 +19,15 @@ trap 'rm -f "$reference"' EXIT
 SAGE_PORTABLE_WRITE="$reference" build/tests/portable/test_portable \
   --gtest_filter=Portable.BodiesMatchAnotherPlatformsRun >/dev/null
 # One thread: qemu-user cannot start threads on this host (pthread_create spins), so the one
-# test that watches a pushing thread from a second one runs on x86 only.
+# test that watches a pushing thread from a second one runs on x86 only. Under qemu a push of
+# the shipped model takes about 8 s, so the tests that push it hundreds of times more (their
+# code is the same portable code) run on x86 only too: what arm64 must show is that its bodies,
+# through the C++ tracker and the C API, are x86's, and that the rest of the suite holds.
+on_x86_only=ThreadPriority.TrackerPushesRunAtFifoAndGiveTheSameBodies:Allocations.*
+on_x86_only+=:Smoothing.TheTrackerAndTheCApiSmoothAsTheModelSays:Smoothing.TheStreamSmoothsItsFramesWhereTheModelSaysSo
+on_x86_only+=:Calibration.TrackerAndCApiTakeTheBodyFile:Portable.TrackerPutsHeadAndHandsOnTheTrackedPoints
+on_x86_only+=:Portable.EveryBackendGivesTheGenericBodies
 SAGE_PORTABLE_COMPARE="$reference" OMP_NUM_THREADS=1 \
   qemu-aarch64 -L /usr/aarch64-linux-gnu "$BUILD/tests/portable/test_portable" \
-  --gtest_filter=-ThreadPriority.TrackerPushesRunAtFifoAndGiveTheSameBodies
+  --gtest_filter="-$on_x86_only"
 echo "arm64: libsage.so $(stat -c %s "$BUILD/libsage.so.0.1.0") bytes; needs: $(aarch64-linux-gnu-readelf -d "$BUILD/libsage.so.0.1.0" | grep -o 'Shared library: \[[^]]*\]' | sed 's/Shared library: //' | tr '\n' ' ')"

@@ -20,7 +20,11 @@ function(sage_test_suite concern)
     SAGE_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared"
     SAGE_BINARY="$<TARGET_FILE:sage>")
   target_precompile_headers(test_${concern} REUSE_FROM sage_pch)
-  gtest_discover_tests(test_${concern} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+  # Unity batches include the files, so GCC takes their fixtures in anonymous namespaces for
+  # types of a header.
+  target_compile_options(test_${concern} PRIVATE -Wno-subobject-linkage)
+  gtest_discover_tests(test_${concern} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600
+    ENVIRONMENT ${SAGE_TEST_ENVIRONMENT})
 endfunction()
 
 foreach(concern geometry io data model eval train render)
@@ -56,11 +60,12 @@ endif()
 # headless Chromium (tests/web; skipped without node, its npm packages or Chromium).
 add_test(NAME web.gltf COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/web/gltf_test.sh $<TARGET_FILE:sage>
          ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/web)
-set_tests_properties(web.gltf PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 ENVIRONMENT OMP_NUM_THREADS=2)
+set_tests_properties(web.gltf PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 ENVIRONMENT
+  "OMP_NUM_THREADS=2;${SAGE_TEST_ENVIRONMENT}")
 
 # The installed package (cmake --install): libsage.so, include/sage/, sage.pc and sageConfig.cmake
 # used by out-of-tree clients of examples/replay.c.
 add_test(NAME install.package
          COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/install/install_check.sh ${PROJECT_BINARY_DIR}
                  ${PROJECT_SOURCE_DIR}/models/sage-small.sage ${PROJECT_SOURCE_DIR}/examples/walk-elderly.csv)
-set_tests_properties(install.package PROPERTIES TIMEOUT 600)
+set_tests_properties(install.package PROPERTIES TIMEOUT 600 ENVIRONMENT ${SAGE_TEST_ENVIRONMENT})

@@ -14,9 +14,9 @@ namespace sage::data {
 
 namespace {
 
-constexpr int J = geo::smpl::kNumJoints;
+using geo::smpl::kNumJoints;
 constexpr int kLeftAnkle = 7;
-using Names = std::array<const char*, J>;
+using Names = std::array<const char*, kNumJoints>;
 
 // Per SMPL joint (pelvis, l_hip, r_hip, spine1, l_knee, r_knee, spine2, l_ankle, r_ankle,
 // spine3, l_foot, r_foot, neck, l_collar, r_collar, head, l_shoulder, r_shoulder, l_elbow,
@@ -74,11 +74,11 @@ int find_source_joint(const io::BvhMotion& motion, const std::string& name) {
 // Source joint index per SMPL joint (-1 missing), after checking the map fits the file: names
 // exist, required joints are mapped, no joint is used twice, and each mapped joint descends in
 // the source tree from the joint its nearest mapped SMPL ancestor took.
-std::array<int, J> resolve_map(const io::BvhMotion& motion, const JointMap& map,
+std::array<int, kNumJoints> resolve_map(const io::BvhMotion& motion, const JointMap& map,
                                const std::string& where) {
-  std::array<int, J> index;
+  std::array<int, kNumJoints> index;
   std::set<int> used;
-  for (int j = 0; j < J; ++j) {
+  for (int j = 0; j < kNumJoints; ++j) {
     index[j] = -1;
     if (map.source[j].empty()) continue;
     index[j] = find_source_joint(motion, map.source[j]);
@@ -97,7 +97,7 @@ std::array<int, J> resolve_map(const io::BvhMotion& motion, const JointMap& map,
       if (k == a) return true;
     return false;
   };
-  for (int j = 1; j < J; ++j) {
+  for (int j = 1; j < kNumJoints; ++j) {
     if (index[j] < 0) continue;
     int a = geo::smpl::kParents[j];
     while (index[a] < 0) a = geo::smpl::kParents[a];
@@ -138,7 +138,7 @@ JointMap detect_joint_map(const io::BvhMotion& motion, const std::string& where)
     if (missing.empty()) {
       JointMap map;
       map.naming = naming.name;
-      for (int j = 0; j < J; ++j) map.source[j] = naming.joints[j];
+      for (int j = 0; j < kNumJoints; ++j) map.source[j] = naming.joints[j];
       return map;
     }
     if (!closest || missing.size() < closest_missing.size()) {
@@ -168,7 +168,7 @@ JointMap load_joint_map(const std::string& path) {
   for (auto it = json.begin(); it != json.end(); ++it)
     if (!known.count(it.key()))
       fail(path + "[" + it.key() + "]", "not an SMPL joint name (pelvis, l_hip, ..., r_wrist)");
-  for (int j = 0; j < J; ++j) {
+  for (int j = 0; j < kNumJoints; ++j) {
     const char* name = geo::smpl::kJointNames[j];
     if (!json.contains(name))
       fail(path, std::string("missing key '") + name + "' (use null for a missing joint)");
@@ -265,8 +265,8 @@ BvhRetargetResult retarget_bvh(const io::BvhMotion& motion, const std::string& w
   auto source_rest = source_skeleton.rest_positions().to(at::kDouble) * s;
 
   // Global rotation and rest position per SMPL joint; a missing joint copies its parent's.
-  std::vector<at::Tensor> global(J), rest(J), local(J), offsets(J);
-  for (int j = 0; j < J; ++j) {
+  std::vector<at::Tensor> global(kNumJoints), rest(kNumJoints), local(kNumJoints), offsets(kNumJoints);
+  for (int j = 0; j < kNumJoints; ++j) {
     const int p = geo::smpl::kParents[j];
     if (index[j] >= 0) {
       global[j] = at::matmul(A, source_global.select(1, index[j]));
@@ -286,7 +286,7 @@ BvhRetargetResult retarget_bvh(const io::BvhMotion& motion, const std::string& w
   auto trans = source_positions.select(1, index[0]).clone();  // root offset is zero
 
   std::vector<int64_t> mapped, mapped_source;
-  for (int j = 0; j < J; ++j)
+  for (int j = 0; j < kNumJoints; ++j)
     if (index[j] >= 0) {
       mapped.push_back(j);
       mapped_source.push_back(index[j]);

@@ -13,14 +13,14 @@ namespace sage::data {
 
 namespace {
 
-constexpr int J = geo::smpl::kNumJoints;
+using geo::smpl::kNumJoints;
 
 void require_smpl_skeleton(const geo::Skeleton& skeleton, const std::string& where) {
   skeleton.validate(where);
-  if (skeleton.num_joints() != J)
+  if (skeleton.num_joints() != kNumJoints)
     fail(where, "expected a 22-joint SMPL skeleton, got " +
                     std::to_string(skeleton.num_joints()) + " joints");
-  for (int j = 0; j < J; ++j)
+  for (int j = 0; j < kNumJoints; ++j)
     if (skeleton.parents[j] != geo::smpl::kParents[j])
       fail(where, "joint " + std::to_string(j) + " has parent " +
                       std::to_string(skeleton.parents[j]) + ", SMPL order expects " +
@@ -44,7 +44,7 @@ PreparedSequence build_sequence(const at::Tensor& local_rotations, const at::Ten
                                 const geo::Skeleton& skeleton, double fps, bool drop_first_frame) {
   const std::string where = "build_sequence";
   require_smpl_skeleton(skeleton, where);
-  if (!local_rotations.defined() || local_rotations.dim() != 4 || local_rotations.size(1) != J ||
+  if (!local_rotations.defined() || local_rotations.dim() != 4 || local_rotations.size(1) != kNumJoints ||
       local_rotations.size(2) != 3 || local_rotations.size(3) != 3)
     fail(where, "expected local rotations of shape (T,22,3,3)");
   const int64_t T = local_rotations.size(0);
@@ -67,7 +67,7 @@ PreparedSequence build_sequence(const at::Tensor& local_rotations, const at::Ten
   auto axis_angle = geo::matrix_to_axis_angle(local);
 
   PreparedSequence seq;
-  seq.rotation_local = geo::matrix_to_6d(local).reshape({n, J * 6}).to(at::kFloat).contiguous();
+  seq.rotation_local = geo::matrix_to_6d(local).reshape({n, kNumJoints * 6}).to(at::kFloat).contiguous();
   seq.sparse = keep(sparse).to(at::kFloat).contiguous();
   seq.joints_world = positions.to(at::kFloat).contiguous();
   seq.head_transform =
@@ -75,7 +75,7 @@ PreparedSequence build_sequence(const at::Tensor& local_rotations, const at::Ten
           .to(at::kFloat)
           .contiguous();
   seq.root_orient = axis_angle.select(1, 0).to(at::kFloat).contiguous();
-  seq.pose_body = axis_angle.narrow(1, 1, J - 1).reshape({n, (J - 1) * 3}).to(at::kFloat).contiguous();
+  seq.pose_body = axis_angle.narrow(1, 1, kNumJoints - 1).reshape({n, (kNumJoints - 1) * 3}).to(at::kFloat).contiguous();
   seq.trans = keep(root).to(at::kFloat).contiguous();
   seq.fps = fps;
   seq.skeleton = skeleton;
@@ -144,19 +144,19 @@ PreparedSequence read_sequence(const std::string& path) {
     return io::npz_float_array(npz, key, path, shape);
   };
   PreparedSequence s;
-  s.rotation_local = array("rotation_local", {-1, J * 6}).to(at::kFloat);
+  s.rotation_local = array("rotation_local", {-1, kNumJoints * 6}).to(at::kFloat);
   const int64_t T = s.rotation_local.size(0);
   s.sparse = array("sparse", {T, kSparseFeatures}).to(at::kFloat);
-  s.joints_world = array("joints_world", {T, J, 3}).to(at::kFloat);
+  s.joints_world = array("joints_world", {T, kNumJoints, 3}).to(at::kFloat);
   s.head_transform = array("head_transform", {T, 4, 4}).to(at::kFloat);
   s.root_orient = array("root_orient", {T, 3}).to(at::kFloat);
-  s.pose_body = array("pose_body", {T, (J - 1) * 3}).to(at::kFloat);
+  s.pose_body = array("pose_body", {T, (kNumJoints - 1) * 3}).to(at::kFloat);
   s.trans = array("trans", {T, 3}).to(at::kFloat);
   s.fps = array("fps", {}).item<double>();
-  auto parents = array("skeleton_parents", {J});
+  auto parents = array("skeleton_parents", {kNumJoints});
   s.skeleton.names.assign(geo::smpl::kJointNames.begin(), geo::smpl::kJointNames.end());
-  for (int j = 0; j < J; ++j) s.skeleton.parents.push_back(int(parents[j].item<double>()));
-  s.skeleton.offsets = array("skeleton_offsets", {J, 3}).to(at::kFloat);
+  for (int j = 0; j < kNumJoints; ++j) s.skeleton.parents.push_back(int(parents[j].item<double>()));
+  s.skeleton.offsets = array("skeleton_offsets", {kNumJoints, 3}).to(at::kFloat);
   require_smpl_skeleton(s.skeleton, path + "[skeleton_parents]");
   s.source = io::npz_string(npz, "source", path);
   if (io::npz_has(npz, "prepare_options"))

@@ -51,7 +51,7 @@ std::vector<std::string> split_commas(const std::string& line) {
   return out;
 }
 
-std::string format_number(double v) {
+std::string format_field_value(double v) {
   char buf[64];
   std::snprintf(buf, sizeof buf, "%.6g", v);
   return buf;
@@ -179,7 +179,7 @@ void check_quaternions(std::vector<Row>& rows, std::vector<std::string>& warning
       if (norm < 1e-6) fail(row.where, std::string(kTrackers[t]) + " quaternion is zero");
       if (std::abs(norm - 1) > kUnitTolerance) {
         if (count++ == 0)
-          first = row.where + ": " + kTrackers[t] + " quaternion has norm " + format_number(norm);
+          first = row.where + ": " + kTrackers[t] + " quaternion has norm " + format_field_value(norm);
         for (int k = 0; k < 4; ++k) q[k] /= norm;
       }
     }
@@ -199,25 +199,25 @@ double check_timestamps(const std::vector<Row>& rows, const std::string& path,
   for (size_t i = 1; i < rows.size(); ++i) {
     double dt = rows[i].time - rows[i - 1].time;
     if (dt < 0)
-      fail(rows[i].where, "timestamp " + format_number(rows[i].time) + " goes backwards (" +
-                              format_number(rows[i - 1].time) + " at " + rows[i - 1].where + ")");
+      fail(rows[i].where, "timestamp " + format_field_value(rows[i].time) + " goes backwards (" +
+                              format_field_value(rows[i - 1].time) + " at " + rows[i - 1].where + ")");
     if (dt == 0)
-      fail(rows[i].where, "timestamp " + format_number(rows[i].time) + " repeats the previous one");
+      fail(rows[i].where, "timestamp " + format_field_value(rows[i].time) + " repeats the previous one");
     intervals.push_back(dt);
   }
   auto sorted = intervals;
   std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
   const double median = sorted[sorted.size() / 2];
   if (median > 0.5)
-    fail(path, "median frame interval " + format_number(median) +
+    fail(path, "median frame interval " + format_field_value(median) +
                    " s: timestamps must be in seconds (milliseconds or nanoseconds?)");
   int gaps = 0;
   for (size_t i = 0; i < intervals.size(); ++i) {
     if (intervals[i] <= options.gap_factor * median || intervals[i] > options.max_gap_seconds)
       continue;
     if (gaps++ < kMaxListedGaps)
-      warnings.push_back(rows[i + 1].where + ": gap of " + format_number(intervals[i]) +
-                         " s before this frame (median interval " + format_number(median) +
+      warnings.push_back(rows[i + 1].where + ": gap of " + format_field_value(intervals[i]) +
+                         " s before this frame (median interval " + format_field_value(median) +
                          " s), filled by interpolation");
   }
   if (gaps > kMaxListedGaps)
@@ -393,8 +393,8 @@ TrackerRecording parse_recording(const std::string& text, const std::string& pat
     frames += positions.size(0);
     if (end < rows.size() && rec.segment_starts.size() <= size_t(kMaxListedGaps))
       rec.warnings.push_back(rows[end].where + ": gap of " +
-                             format_number(rows[end].time - rows[end - 1].time) + " s, longer than " +
-                             format_number(options.max_gap_seconds) +
+                             format_field_value(rows[end].time - rows[end - 1].time) + " s, longer than " +
+                             format_field_value(options.max_gap_seconds) +
                              " s: the motion restarts here (a new segment from output frame " +
                              std::to_string(frames) + ")");
     segment_positions.push_back(positions);
@@ -403,11 +403,11 @@ TrackerRecording parse_recording(const std::string& text, const std::string& pat
   }
   if (rec.segment_starts.size() > size_t(kMaxListedGaps) + 1)
     rec.warnings.push_back(path + ": " + std::to_string(rec.segment_starts.size() - 1 - kMaxListedGaps) +
-                           " more gaps longer than " + format_number(options.max_gap_seconds) + " s");
+                           " more gaps longer than " + format_field_value(options.max_gap_seconds) + " s");
   at::Tensor positions = at::cat(segment_positions), quats = at::cat(segment_quats);
   if (rec.resampled)
-    rec.warnings.push_back(path + ": resampled from " + format_number(rec.source_fps) +
-                           " fps to " + format_number(rec.fps) + " fps (" +
+    rec.warnings.push_back(path + ": resampled from " + format_field_value(rec.source_fps) +
+                           " fps to " + format_field_value(rec.fps) + " fps (" +
                            std::to_string(rows.size()) + " -> " +
                            std::to_string(positions.size(0)) + " frames)");
   rec.rotations = rotation_to_amass(geo::quaternion_to_matrix(quats), rec.frame);

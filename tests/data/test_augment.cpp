@@ -9,6 +9,7 @@
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
 #include "sage/error.h"
+#include "tensor_test_util.h"
 
 namespace {
 
@@ -31,10 +32,7 @@ geo::Skeleton upright_body() {
   return geo::smpl::skeleton_from_rest_joints(rest);
 }
 
-at::Tensor rot_z(double angle) {
-  const double c = std::cos(angle), s = std::sin(angle);
-  return at::tensor({c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0}, at::kDouble).reshape({3, 3});
-}
+using sage::test::rot_z;
 
 // T frames standing still, the whole body turned by `yaw` about z, at `offset`.
 data::PreparedSequence standing(int T, double yaw) {

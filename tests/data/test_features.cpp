@@ -12,15 +12,13 @@
 #include "geometry/rotation.h"
 #include "io/npy.h"
 #include "sage/error.h"
+#include "tensor_test_util.h"
 
 namespace {
 
 using namespace sage;
 
-at::Tensor rot_z(double angle) {
-  const double c = std::cos(angle), s = std::sin(angle);
-  return at::tensor({c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0}, at::kDouble).reshape({3, 3});
-}
+using sage::test::rot_z;
 
 // Head turns about z at `rate` rad per frame, wrists stay still; every joint moves by `v`.
 struct HandBuilt {

@@ -8,12 +8,13 @@
 #include "geometry/rotation.h"
 #include "geometry/skeleton.h"
 #include "sage/error.h"
+#include "tensor_test_util.h"
 
 using namespace sage::geo;
 
 namespace {
 
-const auto kF64 = torch::TensorOptions().dtype(torch::kDouble);
+using sage::test::kF64;
 
 torch::Tensor rz90() {
   return torch::tensor({0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0}, kF64).view({3, 3});
@@ -31,15 +32,12 @@ Skeleton chain3() {
   return s;
 }
 
-double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
-  return (a - b).abs().max().item<double>();
-}
 
 }  // namespace
 
 TEST(Skeleton, RestPositionsAndLookup) {
   auto s = chain3();
-  EXPECT_LT(max_abs(s.rest_positions(),
+  EXPECT_LT(sage::test::max_abs_diff(s.rest_positions(),
                     torch::tensor({0.0, 0.0, 1.0, 1.0, 0.0, 1.0, 2.0, 0.0, 1.0}, kF64).view({3, 3})),
             1e-15);
   EXPECT_EQ(s.index_of("tip"), 2);
@@ -56,16 +54,16 @@ TEST(Fk, NinetyDegreeTurns) {
   auto local = torch::stack({rz90(), rz90(), torch::eye(3, kF64)});
   auto fk = forward_kinematics(s, local);
   auto expected = torch::tensor({0.0, 0.0, 1.0, 0.0, 1.0, 1.0, -1.0, 1.0, 1.0}, kF64).view({3, 3});
-  EXPECT_LT(max_abs(fk.positions, expected), 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(fk.positions, expected), 1e-15);
   auto rz180 = torch::matmul(rz90(), rz90());
-  EXPECT_LT(max_abs(fk.global_rotations, torch::stack({rz90(), rz180, rz180})), 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(fk.global_rotations, torch::stack({rz90(), rz180, rz180})), 1e-15);
   // Mid turning about X instead leaves the tip on the Y axis (bone along its own X axis, which is
   // world Y after the root turn); the tip's global rotation is Rz90 * Rx90.
   local = torch::stack({rz90(), rx90(), torch::eye(3, kF64)});
   fk = forward_kinematics(s, local, torch::tensor({10.0, 20.0, 30.0}, kF64));
   expected = torch::tensor({10.0, 20.0, 31.0, 10.0, 21.0, 31.0, 10.0, 22.0, 31.0}, kF64).view({3, 3});
-  EXPECT_LT(max_abs(fk.positions, expected), 1e-14);
-  EXPECT_LT(max_abs(fk.global_rotations[2], torch::matmul(rz90(), rx90())), 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(fk.positions, expected), 1e-14);
+  EXPECT_LT(sage::test::max_abs_diff(fk.global_rotations[2], torch::matmul(rz90(), rx90())), 1e-15);
 }
 
 TEST(Fk, BranchingBatchedAndDifferentiable) {
@@ -80,12 +78,12 @@ TEST(Fk, BranchingBatchedAndDifferentiable) {
   auto fk = forward_kinematics(s, axis_angle_to_matrix(aa), trans);
   ASSERT_EQ(fk.positions.sizes(), torch::IntArrayRef({2, 5, 4, 3}));
   auto G = fk.global_rotations, p = fk.positions;
-  EXPECT_LT(max_abs(p.select(-2, 0), trans + s.offsets[0]), 1e-14);
+  EXPECT_LT(sage::test::max_abs_diff(p.select(-2, 0), trans + s.offsets[0]), 1e-14);
   for (int j = 1; j < 4; ++j) {
     int parent = s.parents[j];
     auto expected = p.select(-2, parent) +
                     torch::matmul(G.select(-3, parent), s.offsets[j].view({3, 1})).squeeze(-1);
-    EXPECT_LT(max_abs(p.select(-2, j), expected), 1e-12) << "joint " << j;
+    EXPECT_LT(sage::test::max_abs_diff(p.select(-2, j), expected), 1e-12) << "joint " << j;
   }
   auto grad = torch::autograd::grad({p.sum()}, {aa})[0];
   EXPECT_TRUE(torch::isfinite(grad).all().item<bool>());
@@ -125,8 +123,8 @@ TEST(Smpl, ConstantsFollowSage) {
   auto joints = torch::randn({22, 3}, kF64);
   auto s = skeleton_from_rest_joints(joints);
   s.validate("smpl");
-  EXPECT_LT(max_abs(s.rest_positions(), joints), 1e-14);
+  EXPECT_LT(sage::test::max_abs_diff(s.rest_positions(), joints), 1e-14);
   auto fk = forward_kinematics(s, torch::eye(3, kF64).expand({22, 3, 3}));
-  EXPECT_LT(max_abs(fk.positions, joints), 1e-14);
+  EXPECT_LT(sage::test::max_abs_diff(fk.positions, joints), 1e-14);
   EXPECT_THROW(skeleton_from_rest_joints(torch::zeros({21, 3})), sage::Error);
 }

@@ -7,16 +7,14 @@
 
 #include "geometry/rotation.h"
 #include "sage/error.h"
+#include "tensor_test_util.h"
 
 using namespace sage::geo;
 
 namespace {
 
-const auto kF64 = torch::TensorOptions().dtype(torch::kDouble);
+using sage::test::kF64;
 
-double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
-  return (a - b).abs().max().item<double>();
-}
 
 // Random unit axes times angles: uniform in [0, pi), plus near 0 (1e-8..1e-4) and near pi
 // (pi - 1e-6 .. pi - 1e-3).
@@ -73,10 +71,10 @@ TEST(Rotation, AxisAngleMatrixRoundTrip) {
   auto R = axis_angle_to_matrix(aa);
   // Orthonormal with det +1.
   auto eye = torch::eye(3, kF64).expand_as(R);
-  EXPECT_LT(max_abs(torch::matmul(R.transpose(-1, -2), R), eye), 1e-12);
-  EXPECT_LT(max_abs(torch::linalg::det(R), torch::ones({R.size(0)}, kF64)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(torch::matmul(R.transpose(-1, -2), R), eye), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(torch::linalg::det(R), torch::ones({R.size(0)}, kF64)), 1e-12);
   auto back = matrix_to_axis_angle(R);
-  EXPECT_LT(max_abs(back, aa), 1e-6);
+  EXPECT_LT(sage::test::max_abs_diff(back, aa), 1e-6);
   // Angle stays in [0, pi].
   EXPECT_LE(back.norm(2, -1).max().item<double>(), M_PI + 1e-12);
 }
@@ -87,23 +85,23 @@ TEST(Rotation, NearIdentityIsAccurate) {
   // R = I + skew(aa) + skew(aa)^2 / 2 to float64 precision; the second-order term is ~1e-17.
   EXPECT_NEAR(R[0][2][1].item<double>(), 1e-8 + -2e-8 * 3e-9 / 2, 1e-22);
   EXPECT_NEAR(R[0][0][2].item<double>(), -2e-8 + 1e-8 * 3e-9 / 2, 1e-22);
-  EXPECT_LT(max_abs(matrix_to_axis_angle(R), aa), 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(matrix_to_axis_angle(R), aa), 1e-15);
   EXPECT_TRUE(torch::allclose(R[2], torch::eye(3, kF64)));
 }
 
 TEST(Rotation, QuaternionAgreesWithMatrixAndAxisAngle) {
   auto aa = test_axis_angles(4000);
   auto q = axis_angle_to_quaternion(aa);
-  EXPECT_LT(max_abs(q.norm(2, -1), torch::ones({q.size(0)}, kF64)), 1e-12);
-  EXPECT_LT(max_abs(quaternion_to_matrix(q), axis_angle_to_matrix(aa)), 1e-12);
-  EXPECT_LT(max_abs(quaternion_to_axis_angle(q), aa), 1e-6);
+  EXPECT_LT(sage::test::max_abs_diff(q.norm(2, -1), torch::ones({q.size(0)}, kF64)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(quaternion_to_matrix(q), axis_angle_to_matrix(aa)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(quaternion_to_axis_angle(q), aa), 1e-6);
   auto q_back = matrix_to_quaternion(axis_angle_to_matrix(aa));
   EXPECT_GE(q_back.select(-1, 0).min().item<double>(), 0.0);
-  EXPECT_LT(max_abs(q_back, q), 1e-6);  // q has w = cos(angle/2) >= 0 too
+  EXPECT_LT(sage::test::max_abs_diff(q_back, q), 1e-6);  // q has w = cos(angle/2) >= 0 too
   // -q is the same rotation.
-  EXPECT_LT(max_abs(quaternion_to_axis_angle(-q), aa), 1e-6);
+  EXPECT_LT(sage::test::max_abs_diff(quaternion_to_axis_angle(-q), aa), 1e-6);
   // Non-unit quaternions are normalised first.
-  EXPECT_LT(max_abs(quaternion_to_matrix(q * 3.5), quaternion_to_matrix(q)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(quaternion_to_matrix(q * 3.5), quaternion_to_matrix(q)), 1e-12);
 }
 
 TEST(Rotation, SixDConventionOnHandMadeMatrix) {
@@ -111,22 +109,22 @@ TEST(Rotation, SixDConventionOnHandMadeMatrix) {
   auto R = torch::tensor({0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0}, kF64).view({3, 3});
   auto d6 = matrix_to_6d(R);
   EXPECT_TRUE(torch::equal(d6, torch::tensor({0.0, 1.0, 0.0, -1.0, 0.0, 0.0}, kF64)));
-  EXPECT_LT(max_abs(axis_angle_to_6d(torch::tensor({0.0, 0.0, M_PI / 2}, kF64)), d6), 1e-15);
-  EXPECT_LT(max_abs(sixd_to_matrix(d6), R), 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(axis_angle_to_6d(torch::tensor({0.0, 0.0, M_PI / 2}, kF64)), d6), 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(sixd_to_matrix(d6), R), 1e-15);
   // Gram-Schmidt: a scaled first column and a second column leaning on the first.
   auto skewed = torch::tensor({0.0, 2.0, 0.0, -3.0, 5.0, 0.0}, kF64);
-  EXPECT_LT(max_abs(sixd_to_matrix(skewed), R), 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(sixd_to_matrix(skewed), R), 1e-15);
 }
 
 TEST(Rotation, SixDRoundTripAndOrthonormalisation) {
   auto aa = test_axis_angles(2000);
   auto R = axis_angle_to_matrix(aa);
-  EXPECT_LT(max_abs(sixd_to_matrix(matrix_to_6d(R)), R), 1e-12);
-  EXPECT_LT(max_abs(sixd_to_axis_angle(axis_angle_to_6d(aa)), aa), 1e-6);
+  EXPECT_LT(sage::test::max_abs_diff(sixd_to_matrix(matrix_to_6d(R)), R), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(sixd_to_axis_angle(axis_angle_to_6d(aa)), aa), 1e-6);
   auto noisy = sixd_to_matrix(matrix_to_6d(R) + 0.1 * torch::randn({R.size(0), 6}, kF64));
   auto eye = torch::eye(3, kF64).expand_as(noisy);
-  EXPECT_LT(max_abs(torch::matmul(noisy.transpose(-1, -2), noisy), eye), 1e-12);
-  EXPECT_LT(max_abs(torch::linalg::det(noisy), torch::ones({noisy.size(0)}, kF64)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(torch::matmul(noisy.transpose(-1, -2), noisy), eye), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(torch::linalg::det(noisy), torch::ones({noisy.size(0)}, kF64)), 1e-12);
 }
 
 TEST(Rotation, BatchedOverLeadingDimensions) {
@@ -135,9 +133,9 @@ TEST(Rotation, BatchedOverLeadingDimensions) {
   EXPECT_EQ(R.sizes(), torch::IntArrayRef({150, 4, 3, 3}));
   EXPECT_EQ(matrix_to_6d(R).sizes(), torch::IntArrayRef({150, 4, 6}));
   EXPECT_EQ(matrix_to_quaternion(R).sizes(), torch::IntArrayRef({150, 4, 4}));
-  EXPECT_LT(max_abs(axis_angle_to_matrix(aa.reshape({-1, 3})).view(R.sizes()), R), 0.0 + 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(axis_angle_to_matrix(aa.reshape({-1, 3})).view(R.sizes()), R), 0.0 + 1e-15);
   // Float32 works the same way, to float32 precision.
-  EXPECT_LT(max_abs(matrix_to_axis_angle(R.to(torch::kFloat)).to(torch::kDouble), aa), 2e-3);
+  EXPECT_LT(sage::test::max_abs_diff(matrix_to_axis_angle(R.to(torch::kFloat)).to(torch::kDouble), aa), 2e-3);
 }
 
 TEST(Rotation, EulerAllOrdersAgainstElementaryProducts) {
@@ -150,10 +148,10 @@ TEST(Rotation, EulerAllOrdersAgainstElementaryProducts) {
       auto expected = torch::matmul(torch::matmul(elementary(order[0], angles[n][0].item<double>()),
                                                   elementary(order[1], angles[n][1].item<double>())),
                                     elementary(order[2], angles[n][2].item<double>()));
-      ASSERT_LT(max_abs(R[n], expected), 1e-12) << order << " sample " << n;
+      ASSERT_LT(sage::test::max_abs_diff(R[n], expected), 1e-12) << order << " sample " << n;
     }
     // Away from gimbal lock (|middle angle| < 90) the angles come back exactly.
-    EXPECT_LT(max_abs(matrix_to_euler(R, order), angles), 1e-9) << order;
+    EXPECT_LT(sage::test::max_abs_diff(matrix_to_euler(R, order), angles), 1e-9) << order;
   }
 }
 
@@ -163,7 +161,7 @@ TEST(Rotation, EulerGimbalLockStillReproducesMatrix) {
     auto R = euler_to_matrix(angles, order);
     auto back = matrix_to_euler(R, order);
     EXPECT_TRUE(torch::isfinite(back).all().item<bool>());
-    EXPECT_LT(max_abs(euler_to_matrix(back, order), R), 1e-9) << order;
+    EXPECT_LT(sage::test::max_abs_diff(euler_to_matrix(back, order), R), 1e-9) << order;
   }
 }
 
@@ -174,7 +172,7 @@ TEST(Rotation, EulerRejectsBadOrders) {
   EXPECT_THROW(matrix_to_euler(torch::eye(3, kF64), "XXZ"), sage::Error);
   EXPECT_THROW(axis_angle_to_matrix(torch::zeros({2, 4}, kF64)), sage::Error);
   // Lower-case axes and fewer channels are fine (BVH joints with one or two rotation channels).
-  EXPECT_LT(max_abs(euler_to_matrix(torch::tensor({90.0}, kF64), "z"), rz(M_PI / 2)), 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(euler_to_matrix(torch::tensor({90.0}, kF64), "z"), rz(M_PI / 2)), 1e-15);
 }
 
 TEST(Rotation, SlerpEndpointsMidpointShortestPath) {
@@ -182,20 +180,20 @@ TEST(Rotation, SlerpEndpointsMidpointShortestPath) {
   auto q1 = axis_angle_to_quaternion(torch::tensor({0.0, 0.0, 1.4}, kF64));
   auto u = torch::tensor({0.0, 0.5, 1.0}, kF64);
   auto q = quaternion_slerp(q0.expand({3, 4}), q1.expand({3, 4}), u);
-  EXPECT_LT(max_abs(q[0], q0), 1e-12);
-  EXPECT_LT(max_abs(q[1], axis_angle_to_quaternion(torch::tensor({0.0, 0.0, 0.8}, kF64))), 1e-12);
-  EXPECT_LT(max_abs(q[2], q1), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(q[0], q0), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(q[1], axis_angle_to_quaternion(torch::tensor({0.0, 0.0, 0.8}, kF64))), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(q[2], q1), 1e-12);
   // -q1 is the same rotation: the midpoint must not take the long way round.
   auto mid = quaternion_slerp(q0, -q1, torch::tensor(0.5, kF64));
-  EXPECT_LT(max_abs(quaternion_to_axis_angle(mid), torch::tensor({0.0, 0.0, 0.8}, kF64)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(quaternion_to_axis_angle(mid), torch::tensor({0.0, 0.0, 0.8}, kF64)), 1e-12);
   // Equal inputs stay put (no 0/0).
   auto same = quaternion_slerp(q0, q0, torch::tensor(0.3, kF64));
-  EXPECT_LT(max_abs(same, q0), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(same, q0), 1e-12);
   // A quarter of the way between +170 and -170 degrees about X crosses 180, not 0.
   auto a = axis_angle_to_quaternion(torch::tensor({170.0 * M_PI / 180, 0.0, 0.0}, kF64));
   auto b = axis_angle_to_quaternion(torch::tensor({-170.0 * M_PI / 180, 0.0, 0.0}, kF64));
   auto r = quaternion_to_matrix(quaternion_slerp(a, b, torch::tensor(0.25, kF64)));
-  EXPECT_LT(max_abs(r, rx(175.0 * M_PI / 180)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(r, rx(175.0 * M_PI / 180)), 1e-12);
 }
 
 TEST(Rotation, RotationChange) {
@@ -203,13 +201,13 @@ TEST(Rotation, RotationChange) {
   auto R = axis_angle_to_matrix(aa);
   auto d = rotation_change(R);
   EXPECT_EQ(d.sizes(), R.sizes());
-  EXPECT_LT(max_abs(d[0], torch::eye(3, kF64).expand({2, 3, 3})), 0.0 + 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(d[0], torch::eye(3, kF64).expand({2, 3, 3})), 0.0 + 1e-15);
   // R_{t-1} * change_t = R_t.
-  EXPECT_LT(max_abs(torch::matmul(R.narrow(0, 0, R.size(0) - 1), d.narrow(0, 1, R.size(0) - 1)),
+  EXPECT_LT(sage::test::max_abs_diff(torch::matmul(R.narrow(0, 0, R.size(0) - 1), d.narrow(0, 1, R.size(0) - 1)),
                     R.narrow(0, 1, R.size(0) - 1)),
             1e-12);
   auto two = torch::stack({rz(0.3), rz(1.0)});
-  EXPECT_LT(max_abs(rotation_change(two)[1], rz(0.7)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(rotation_change(two)[1], rz(0.7)), 1e-12);
 }
 
 TEST(Rotation, GradientsAreFiniteAndMatchFiniteDifferences) {
@@ -242,7 +240,7 @@ TEST(Rotation, GradientsAreFiniteAndMatchFiniteDifferences) {
   auto zero = torch::zeros({3}, kF64).requires_grad_(true);
   auto R = axis_angle_to_matrix(zero);
   auto g = torch::autograd::grad({R[2][1] - R[1][2]}, {zero})[0];
-  EXPECT_LT(max_abs(g, torch::tensor({2.0, 0.0, 0.0}, kF64)), 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(g, torch::tensor({2.0, 0.0, 0.0}, kF64)), 1e-15);
   // And matrix_to_axis_angle at exactly the identity has a finite gradient too.
   auto eye = torch::eye(3, kF64).requires_grad_(true);
   auto ge = torch::autograd::grad({matrix_to_axis_angle(eye).sum()}, {eye})[0];
@@ -257,9 +255,9 @@ TEST(Rotation, RunsOnCudaWhenAvailable) {
   if (!torch::cuda::is_available()) GTEST_SKIP() << "no CUDA device";
   auto aa = test_axis_angles(100);
   auto cuda = aa.to(torch::kCUDA);
-  EXPECT_LT(max_abs(matrix_to_axis_angle(axis_angle_to_matrix(cuda)).cpu(), aa), 1e-6);
-  EXPECT_LT(max_abs(sixd_to_matrix(axis_angle_to_6d(cuda)).cpu(), axis_angle_to_matrix(aa)), 1e-12);
-  EXPECT_LT(max_abs(matrix_to_euler(euler_to_matrix(cuda * 20, "ZXY"), "ZXY").cpu(),
+  EXPECT_LT(sage::test::max_abs_diff(matrix_to_axis_angle(axis_angle_to_matrix(cuda)).cpu(), aa), 1e-6);
+  EXPECT_LT(sage::test::max_abs_diff(sixd_to_matrix(axis_angle_to_6d(cuda)).cpu(), axis_angle_to_matrix(aa)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(matrix_to_euler(euler_to_matrix(cuda * 20, "ZXY"), "ZXY").cpu(),
                     matrix_to_euler(euler_to_matrix(aa * 20, "ZXY"), "ZXY")),
             1e-9);
   auto q = axis_angle_to_quaternion(cuda);

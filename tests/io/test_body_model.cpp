@@ -14,7 +14,7 @@ using sage::test::TempDir;
 
 namespace {
 
-std::string error_of(const std::function<void()>& fn) { return sage::test::message_of<sage::Error>(fn); }
+using sage::test::error_of;
 
 // A random SMPL-H-shaped model (50 vertices, 52 joints, 16 betas) and the rest joints numpy
 // computes for zero and for given betas. Extra keys as in real model files, one of them a

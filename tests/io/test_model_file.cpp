@@ -22,7 +22,7 @@ sage::io::ModelFile sample_model() {
   return m;
 }
 
-std::string error_of(const std::function<void()>& fn) { return sage::test::message_of<sage::Error>(fn); }
+using sage::test::error_of;
 
 TEST(ModelFile, Float32RoundTripIsExactAndKeepsOrder) {
   sage::test::TempDir dir;

@@ -15,7 +15,7 @@ using sage::test::TempDir;
 
 namespace {
 
-std::string error_of(const std::function<void()>& fn) { return sage::test::message_of<sage::Error>(fn); }
+using sage::test::error_of;
 
 const std::vector<at::ScalarType> kTypes = {at::kHalf, at::kFloat, at::kDouble, at::kChar, at::kShort,
                                             at::kInt,  at::kLong,  at::kByte,   at::kBool};

@@ -9,6 +9,7 @@
 
 #include "engine/config.h"
 #include "model/state_dict.h"
+#include "tensor_test_util.h"
 
 namespace sage::test {
 
@@ -54,10 +55,5 @@ inline std::map<std::string, torch::Tensor> state_map(const torch::nn::Module& m
   return out;
 }
 
-// Largest absolute difference, or +inf when the shapes differ.
-inline double max_abs_diff(const torch::Tensor& a, const torch::Tensor& b) {
-  if (a.sizes() != b.sizes()) return INFINITY;
-  return (a.to(torch::kDouble) - b.to(torch::kDouble)).abs().max().item<double>();
-}
 
 }  // namespace sage::test

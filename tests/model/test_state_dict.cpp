@@ -34,7 +34,7 @@ std::vector<std::string> names(const sage::model::NamedTensors& tensors) {
   return out;
 }
 
-std::string error_of(const std::function<void()>& fn) { return sage::test::message_of<sage::Error>(fn); }
+using sage::test::error_of;
 
 TEST(StateDict, NamesAndOrderFollowPyTorch) {
   Tiny tiny;

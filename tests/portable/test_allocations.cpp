@@ -8,6 +8,7 @@
 #include <new>
 #include <string>
 
+#include "portable_fixtures.h"
 #include "sage/tracker.h"
 #include "standing_poses.h"
 
@@ -31,7 +32,7 @@ void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
 
 namespace {
 
-const std::string kModel = std::string(SAGE_SOURCE_DIR) + "/models/sage-small.sage";
+using sage::test::kShippedModel;
 
 using sage::test::standing_poses;
 
@@ -40,7 +41,7 @@ TEST(Allocations, AWarmPushAllocatesNothing) {
     sage::TrackerOptions options;
     options.threads = 1;
     options.ik = ik;
-    sage::Tracker tracker(kModel, options);
+    sage::Tracker tracker(kShippedModel, options);
     sage::BodyPose body;
     long during_warm = 0;
     for (int i = 0; i < 23; ++i) {

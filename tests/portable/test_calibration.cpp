@@ -8,6 +8,7 @@
 #include <fstream>
 #include <vector>
 
+#include "portable_fixtures.h"
 #include "core/files.h"
 #include "engine/calibration.h"
 #include "engine/t_pose.h"
@@ -20,17 +21,13 @@ namespace en = sage::engine;
 
 namespace {
 
-const std::string kModel = std::string(SAGE_SOURCE_DIR) + "/models/sage-small.sage";
+using sage::test::kShippedModel;
 
 std::string temp_path(const std::string& name) {
   return testing::TempDir() + "/sage_calibration_" + name;
 }
 
-en::IkBody lying_body() {
-  en::IkBody body;
-  for (size_t j = 0; j < 22; ++j) body.offsets[j] = sage::test::kLyingBodyOffsets[j];
-  return body;
-}
+using sage::test::lying_ik_body;
 
 // A user `body` standing upright (AMASS: z up, floor at 0): head at its standing head height,
 // wrists by the hips (arms down), or in its T-pose (arms out at shoulder height).
@@ -69,7 +66,7 @@ en::BodyCalibration calibrate(const en::IkBody& model, const Samples& s) {
 }  // namespace
 
 TEST(Calibration, StandingMeasuresTheHeightAndScalesTheArmsWithIt) {
-  const en::IkBody model = lying_body();
+  const en::IkBody model = lying_ik_body();
   for (double scale : {0.9, 1.1}) {
     en::BodyCalibration user;
     user.scale = user.arm_scale = scale;
@@ -83,7 +80,7 @@ TEST(Calibration, StandingMeasuresTheHeightAndScalesTheArmsWithIt) {
 }
 
 TEST(Calibration, ATPoseMeasuresTheArms) {
-  const en::IkBody model = lying_body();
+  const en::IkBody model = lying_ik_body();
   en::BodyCalibration user;
   user.scale = 0.95;
   user.arm_scale = 1.1;  // long arms for the height
@@ -95,7 +92,7 @@ TEST(Calibration, ATPoseMeasuresTheArms) {
 }
 
 TEST(Calibration, ScaledBodyScalesTheArmBonesOnTheirOwn) {
-  const en::IkBody model = lying_body();
+  const en::IkBody model = lying_ik_body();
   en::BodyCalibration c;
   c.scale = 0.9;
   c.arm_scale = 1.2;
@@ -110,7 +107,7 @@ TEST(Calibration, ScaledBodyScalesTheArmBonesOnTheirOwn) {
 }
 
 TEST(Calibration, BodyFileReadsBackAndBadOnesNameTheField) {
-  const en::IkBody model = lying_body();
+  const en::IkBody model = lying_ik_body();
   en::BodyCalibration user;
   user.scale = user.arm_scale = 0.9;
   const auto c = calibrate(model, standing(en::scaled_body(model, user), false));
@@ -146,7 +143,7 @@ TEST(Calibration, BodyFileReadsBackAndBadOnesNameTheField) {
 }
 
 TEST(Calibration, RefusesSamplesItCannotUse) {
-  const en::IkBody model = lying_body();
+  const en::IkBody model = lying_ik_body();
   EXPECT_THROW(en::calibrate_body(model, nullptr, nullptr, nullptr, 0, "test"), sage::Error);
   Samples s = standing(model, false, 3);
   s.left[1][0] = std::nan("");
@@ -164,7 +161,7 @@ TEST(Calibration, RefusesSamplesItCannotUse) {
 // The C++ call and the C API write the same body file from the same poses, and a tracker given
 // it has the model's skeleton scaled by the measured factor, its head still on the headset.
 TEST(Calibration, TrackerAndCApiTakeTheBodyFile) {
-  sage::Tracker plain(kModel);
+  sage::Tracker plain(kShippedModel);
   // A user 0.9 times the model's body, standing (AMASS frame, as pushed).
   const auto model_offsets = plain.skeleton_offsets();
   std::vector<std::array<sage::TrackedPose, 3>> poses(20);
@@ -182,8 +179,8 @@ TEST(Calibration, TrackerAndCApiTakeTheBodyFile) {
     }
   }
   const std::string cpp_path = temp_path("cpp.json"), c_path = temp_path("c.json");
-  const auto m = sage::calibrate_body(kModel, poses, sage::WorldConvention::Amass, cpp_path);
-  ASSERT_EQ(sage_calibrate(kModel.c_str(), SAGE_WORLD_AMASS, c_poses.data(), int32_t(poses.size()),
+  const auto m = sage::calibrate_body(kShippedModel, poses, sage::WorldConvention::Amass, cpp_path);
+  ASSERT_EQ(sage_calibrate(kShippedModel.c_str(), SAGE_WORLD_AMASS, c_poses.data(), int32_t(poses.size()),
                            c_path.c_str()),
             SAGE_OK)
       << sage_last_error();
@@ -195,7 +192,7 @@ TEST(Calibration, TrackerAndCApiTakeTheBodyFile) {
 
   sage::TrackerOptions options;
   options.body_path = cpp_path;
-  sage::Tracker scaled(kModel, options);
+  sage::Tracker scaled(kShippedModel, options);
   const auto offsets = scaled.skeleton_offsets();
   for (size_t j = 1; j < 22; ++j)
     for (size_t k = 0; k < 3; ++k) EXPECT_NEAR(offsets[j][k], m.scale * model_offsets[j][k], 1e-6) << j;
@@ -210,17 +207,17 @@ TEST(Calibration, TrackerAndCApiTakeTheBodyFile) {
   EXPECT_EQ(c_options.body_path, nullptr);
   c_options.body_path = c_path.c_str();
   sage_tracker* tracker = nullptr;
-  ASSERT_EQ(sage_tracker_create(kModel.c_str(), &c_options, &tracker), SAGE_OK) << sage_last_error();
+  ASSERT_EQ(sage_tracker_create(kShippedModel.c_str(), &c_options, &tracker), SAGE_OK) << sage_last_error();
   int32_t parents[22];
   float c_offsets[66];
   ASSERT_EQ(sage_tracker_get_skeleton(tracker, parents, c_offsets), SAGE_OK);
   for (size_t j = 1; j < 22; ++j)
     for (size_t k = 0; k < 3; ++k) EXPECT_NEAR(c_offsets[j * 3 + k], offsets[j][k], 1e-6) << j;
   sage_tracker_destroy(tracker);
-  EXPECT_EQ(sage_calibrate(kModel.c_str(), SAGE_WORLD_AMASS, c_poses.data(), 0, c_path.c_str()),
+  EXPECT_EQ(sage_calibrate(kShippedModel.c_str(), SAGE_WORLD_AMASS, c_poses.data(), 0, c_path.c_str()),
             SAGE_ERROR_INVALID_ARGUMENT);
   c_options.body_path = "/nonexistent/body.json";
-  EXPECT_EQ(sage_tracker_create(kModel.c_str(), &c_options, &tracker), SAGE_ERROR_FILE);
+  EXPECT_EQ(sage_tracker_create(kShippedModel.c_str(), &c_options, &tracker), SAGE_ERROR_FILE);
   EXPECT_NE(std::string(sage_last_error()).find("/nonexistent/body.json"), std::string::npos);
   std::remove(cpp_path.c_str());
   std::remove(c_path.c_str());

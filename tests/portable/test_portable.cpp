@@ -11,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include "portable_fixtures.h"
 #include "engine/backend.h"
 #include "engine/geometry.h"
 #include "format/model_archive.h"
@@ -24,7 +25,7 @@ namespace en = sage::engine;
 
 namespace {
 
-const std::string kModel = std::string(SAGE_SOURCE_DIR) + "/models/sage-small.sage";
+using sage::test::kShippedModel;
 constexpr int kFrames = 24;  // past the 20-frame window; short for qemu
 
 double distance(const std::array<float, 3>& a, const sage::TrackedPose& b) {
@@ -54,7 +55,7 @@ const std::vector<sage::BodyPose>& run_tracker(const std::string& backend, bool 
   options.backend = backend;
   options.ik = ik;
   options.threads = 1;
-  sage::Tracker tracker(kModel, options);
+  sage::Tracker tracker(kShippedModel, options);
   std::vector<sage::BodyPose> bodies;
   for (int i = 0; i < kFrames; ++i) {
     auto p = poses_at(i);
@@ -101,19 +102,19 @@ TEST(Portable, QuaternionsAndSixDRoundTrip) {
 // The model file's header alone: the configuration and meta the whole read gives, no arrays,
 // and the same error for a file that is not there.
 TEST(Portable, ModelHeaderIsTheWholeReadsWithoutArrays) {
-  const auto whole = sage::format::read_model_archive(kModel);
-  const auto header = sage::format::read_model_header(kModel);
+  const auto whole = sage::format::read_model_archive(kShippedModel);
+  const auto header = sage::format::read_model_header(kShippedModel);
   EXPECT_EQ(header.config_json, whole.config_json);
   EXPECT_EQ(header.meta_json, whole.meta_json);
   EXPECT_NE(header.meta_json.find("skeleton_offsets"), std::string::npos);
   EXPECT_TRUE(header.arrays.empty());
   EXPECT_FALSE(whole.arrays.empty());
   try {
-    sage::format::read_model_header(kModel + ".missing");
+    sage::format::read_model_header(kShippedModel + ".missing");
     FAIL() << "a missing file was read";
   } catch (const sage::Error& e) {
     EXPECT_EQ(e.kind(), sage::ErrorKind::File);
-    EXPECT_NE(std::string(e.what()).find(kModel + ".missing"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find(kShippedModel + ".missing"), std::string::npos) << e.what();
   }
 }
 
@@ -174,7 +175,7 @@ TEST(Portable, CApiGivesTheCppTrackersBodies) {
   options.backend = SAGE_BACKEND_GENERIC;
   options.threads = 1;
   sage_tracker* tracker = nullptr;
-  ASSERT_EQ(sage_tracker_create(kModel.c_str(), &options, &tracker), SAGE_OK) << sage_last_error();
+  ASSERT_EQ(sage_tracker_create(kShippedModel.c_str(), &options, &tracker), SAGE_OK) << sage_last_error();
   // Another tracker, through the C API: the same bodies, bit for bit.
   const std::vector<sage::BodyPose>& cpp = run_tracker("generic", /*ik=*/true);
   for (int i = 0; i < kFrames; ++i) {
@@ -188,7 +189,7 @@ TEST(Portable, CApiGivesTheCppTrackersBodies) {
   sage_tracker_destroy(tracker);
   // A backend this CPU cannot run, or none at all, is the caller's error.
   options.backend = 9;
-  EXPECT_EQ(sage_tracker_create(kModel.c_str(), &options, &tracker), SAGE_ERROR_INVALID_ARGUMENT);
+  EXPECT_EQ(sage_tracker_create(kShippedModel.c_str(), &options, &tracker), SAGE_ERROR_INVALID_ARGUMENT);
 }
 
 // Across platforms: SAGE_PORTABLE_WRITE writes this platform's bodies, SAGE_PORTABLE_COMPARE

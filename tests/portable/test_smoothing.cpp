@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "portable_fixtures.h"
 #include "engine/model.h"
 #include "engine/smoothing.h"
 #include "engine/stream.h"
@@ -20,7 +21,7 @@ namespace en = sage::engine;
 
 namespace {
 
-const std::string kModel = std::string(SAGE_SOURCE_DIR) + "/models/sage-small.sage";
+using sage::test::kShippedModel;
 
 // Two joints: joint 0 smoothed with weight w, joint 1 passed through.
 std::vector<float> step_frames(int frames) {
@@ -75,7 +76,7 @@ TEST(Smoothing, WeightsOfOneOrNoneChangeNothing) {
 // The stream smooths its output frame by frame, after the refiner: the same frames as the
 // unsmoothed stream passed through the smoother; Options::smooth = false turns it off.
 TEST(Smoothing, TheStreamSmoothsItsFramesWhereTheModelSaysSo) {
-  en::ModelWeights file = en::read_model_weights(kModel);
+  en::ModelWeights file = en::read_model_weights(kShippedModel);
   sage::model::ModelConfig config = file.config();
   config.smoothing.joint_weights.assign(size_t(config.joints), 1.0);
   for (int j : {0, 3, 6, 9}) config.smoothing.joint_weights[size_t(j)] = 0.5;
@@ -126,7 +127,7 @@ std::vector<sage::BodyPose> tracker_bodies(bool smoothing) {
   options.backend = "generic";
   options.ik = false;
   options.smoothing = smoothing;
-  sage::Tracker tracker(kModel, options);
+  sage::Tracker tracker(kShippedModel, options);
   std::vector<sage::BodyPose> bodies;
   for (int i = 0; i < kTrackerFrames; ++i) {
     const auto p = swaying_poses(i);
@@ -143,7 +144,7 @@ std::vector<sage::BodyPose> tracker_bodies(bool smoothing) {
 // The shipped model smooths; TrackerOptions::smoothing and sage_options.use_smoothing turn it
 // off, and then the tracker gives the network's frames.
 TEST(Smoothing, TheTrackerAndTheCApiSmoothAsTheModelSays) {
-  const auto weights = en::read_model_weights(kModel).config().smoothing.joint_weights;
+  const auto weights = en::read_model_weights(kShippedModel).config().smoothing.joint_weights;
   ASSERT_EQ(weights.size(), 22u) << "the shipped model carries model.smoothing";
   const std::vector<sage::BodyPose> on = tracker_bodies(true), off = tracker_bodies(false);
   double pelvis = 0;
@@ -161,7 +162,7 @@ TEST(Smoothing, TheTrackerAndTheCApiSmoothAsTheModelSays) {
     options.use_ik = 0;
     options.use_smoothing = use_smoothing;
     sage_tracker* tracker = nullptr;
-    ASSERT_EQ(sage_tracker_create(kModel.c_str(), &options, &tracker), SAGE_OK) << sage_last_error();
+    ASSERT_EQ(sage_tracker_create(kShippedModel.c_str(), &options, &tracker), SAGE_OK) << sage_last_error();
     const std::vector<sage::BodyPose>& expected = use_smoothing ? on : off;
     for (int i = 0; i < kTrackerFrames; ++i) {
       const auto c = sage::test::c_poses(swaying_poses(i));

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <random>
 
+#include "portable_fixtures.h"
 #include "engine/t_pose.h"
 #include "lying_body.h"
 #include "sage/tracker.h"
@@ -13,13 +14,9 @@ namespace en = sage::engine;
 
 namespace {
 
-const std::string kModel = std::string(SAGE_SOURCE_DIR) + "/models/sage-small.sage";
+using sage::test::kShippedModel;
 
-en::IkBody lying_body() {
-  en::IkBody body;
-  for (size_t j = 0; j < 22; ++j) body.offsets[j] = sage::test::kLyingBodyOffsets[j];
-  return body;
-}
+using sage::test::lying_ik_body;
 
 // Rest positions (offsets summed along the chain).
 std::array<en::Vec3, 22> rest_positions(const en::IkBody& body) {
@@ -76,7 +73,7 @@ void expect_t_pose(const std::array<en::Vec3, 22>& p, double tolerance) {
 }  // namespace
 
 TEST(TPose, TurnsALyingBodyUprightWithItsBoneLengths) {
-  const en::IkBody body = lying_body();
+  const en::IkBody body = lying_ik_body();
   const en::TPose pose = en::t_pose(body);
   expect_t_pose(rest_positions(pose.body), 1e-9);
   // spine2 sits on spine1 (a zero-length bone): folded, it takes half of spine3's bone.
@@ -95,7 +92,7 @@ TEST(TPose, TurnsALyingBodyUprightWithItsBoneLengths) {
 }
 
 TEST(TPose, KeepsEveryJointWhereItWasForAnyPose) {
-  const en::IkBody body = lying_body();
+  const en::IkBody body = lying_ik_body();
   const en::TPose pose = en::t_pose(body);
   std::mt19937 rng(7);
   for (int trial = 0; trial < 20; ++trial) {
@@ -133,7 +130,7 @@ TEST(TPose, KeepsEveryJointWhereItWasForAnyPose) {
 }
 
 TEST(TPose, ABodyInTheTPoseStaysAsItIs) {
-  const en::TPose first = en::t_pose(lying_body());
+  const en::TPose first = en::t_pose(lying_ik_body());
   const en::TPose again = en::t_pose(first.body);
   for (size_t j = 0; j < 22; ++j) {
     EXPECT_FALSE(again.folded[j]) << j;
@@ -160,7 +157,7 @@ TEST(TPose, EndSitesContinueTheBone) {
 TEST(TPose, TrackerSkeletonIsATPoseItsBodiesAreRelativeTo) {
   sage::TrackerOptions options;
   options.frame = sage::WorldConvention::Unity;
-  sage::Tracker tracker(kModel, options);
+  sage::Tracker tracker(kShippedModel, options);
   const auto offsets = tracker.skeleton_offsets();
   const auto parents = tracker.skeleton_parents();
   std::array<en::Vec3, 22> rest;

@@ -12,6 +12,7 @@
 #include <string>
 #include <thread>
 
+#include "portable_fixtures.h"
 #include "engine/thread_priority.h"
 #include "sage/sage.h"
 #include "sage/tracker.h"
@@ -19,7 +20,7 @@
 
 namespace {
 
-const std::string kModel = std::string(SAGE_SOURCE_DIR) + "/models/sage-small.sage";
+using sage::test::kShippedModel;
 
 struct Policy {
   int policy = -1;
@@ -107,7 +108,7 @@ TEST(ThreadPriority, TrackerPushesRunAtFifoAndGiveTheSameBodies) {
   std::atomic<bool> pushing{true};
   std::atomic<int> fifo_seen{0};
   std::thread pusher([&] {
-    sage::Tracker tracker(kModel);
+    sage::Tracker tracker(kShippedModel);
     for (int i = 0; i < 400 && (i < 21 || fifo_seen.load() == 0); ++i) {
       const auto p = standing_poses(i);
       tracker.push(i / 60.0, p[0], p[1], p[2]);
@@ -132,7 +133,7 @@ TEST(ThreadPriority, TrackerPushesRunAtFifoAndGiveTheSameBodies) {
 
   sage::TrackerOptions options;
   options.realtime_priority = 0;
-  sage::Tracker plain(kModel, options);
+  sage::Tracker plain(kShippedModel, options);
   for (int i = 0; i < 22; ++i) {
     const auto p = standing_poses(i);
     plain.push(i / 60.0, p[0], p[1], p[2]);
@@ -149,7 +150,7 @@ TEST(ThreadPriority, OptionsOutOfRangeAreRefusedByName) {
     sage::TrackerOptions options;
     options.realtime_priority = bad;
     try {
-      sage::Tracker tracker(kModel, options);
+      sage::Tracker tracker(kShippedModel, options);
       ADD_FAILURE() << "realtime_priority " << bad << " accepted";
     } catch (const std::exception& e) {
       EXPECT_NE(std::string(e.what()).find("realtime_priority"), std::string::npos) << e.what();
@@ -160,7 +161,7 @@ TEST(ThreadPriority, OptionsOutOfRangeAreRefusedByName) {
   EXPECT_EQ(options.realtime_priority, 1);
   options.realtime_priority = 100;
   sage_tracker* tracker = nullptr;
-  EXPECT_EQ(sage_tracker_create(kModel.c_str(), &options, &tracker), SAGE_ERROR_INVALID_ARGUMENT);
+  EXPECT_EQ(sage_tracker_create(kShippedModel.c_str(), &options, &tracker), SAGE_ERROR_INVALID_ARGUMENT);
   EXPECT_EQ(tracker, nullptr);
   EXPECT_NE(std::string(sage_last_error()).find("realtime_priority"), std::string::npos);
 }

@@ -12,6 +12,8 @@
 #include <string>
 #include <sys/wait.h>
 
+#include "sage/error.h"
+
 namespace sage::test {
 
 class TempDir {
@@ -83,6 +85,9 @@ std::string message_of(const std::function<void()>& fn) {
   }
   return "(no error)";
 }
+
+// The message of the sage::Error `fn` throws (the suites' usual case).
+inline std::string error_of(const std::function<void()>& fn) { return message_of<Error>(fn); }
 
 }  // namespace sage::test
 

@@ -53,7 +53,7 @@ void run(const CalibrateArgs& args) {
   std::printf("wrote %s\n", args.output.c_str());
 }
 
-sage::cli::CommandRegistrar reg(38, [](CLI::App& app) {
+sage::cli::CommandRegistrar register_calibrate(38, [](CLI::App& app) {
   auto args = std::make_shared<CalibrateArgs>();
   auto* cmd = app.add_subcommand(
       "calibrate", "The user's body (height, arm span, eye height) from a few seconds of tracked "

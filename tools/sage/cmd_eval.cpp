@@ -152,7 +152,7 @@ void run(const EvalArgs& args) {
   if (render > 0) render_worst(report, predictor, args.data, render, args.render[1], args.ik, quiet);
 }
 
-sage::cli::CommandRegistrar reg(50, [](CLI::App& app) {
+sage::cli::CommandRegistrar register_eval(50, [](CLI::App& app) {
   auto args = std::make_shared<EvalArgs>();
   auto* cmd = app.add_subcommand(
       "eval", "Evaluate a model on prepared sequences (MPJRE, MPJPE, MPJVE, jitter, ...)");

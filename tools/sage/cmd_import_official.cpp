@@ -83,7 +83,7 @@ void run(const ImportArgs& args) {
                 static_cast<long long>(count_elements(model->parameters())), args.half ? " (float16)" : "");
 }
 
-sage::cli::CommandRegistrar reg(50, [](CLI::App& app) {
+sage::cli::CommandRegistrar register_import_official(50, [](CLI::App& app) {
   auto args = std::make_shared<ImportArgs>();
   auto* cmd = app.add_subcommand(
       "import-official",

@@ -77,7 +77,7 @@ void run(const InferArgs& args) {
                 lock ? "hands and head locked to the tracked poses" : "as predicted");
 }
 
-sage::cli::CommandRegistrar reg(40, [](CLI::App& app) {
+sage::cli::CommandRegistrar register_infer(40, [](CLI::App& app) {
   auto args = std::make_shared<InferArgs>();
   auto* cmd = app.add_subcommand(
       "infer", "Full-body motion from a sparse input (T,54) or a tracker recording with a model file");

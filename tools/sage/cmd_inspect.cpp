@@ -187,7 +187,7 @@ void inspect(const std::string& path) {
   sage::fail(path, "unrecognised file format (expected one of: " + known + ")");
 }
 
-sage::cli::CommandRegistrar reg(80, [](CLI::App& app) {
+sage::cli::CommandRegistrar register_inspect(80, [](CLI::App& app) {
   auto* cmd = app.add_subcommand("inspect", "Summarise a BVH, npz or npy file");
   auto path = std::make_shared<std::string>();
   cmd->add_option("file", *path, "The file to summarise")->required();

@@ -39,7 +39,7 @@ void run(const MetricsArgs& args) {
   }
 }
 
-sage::cli::CommandRegistrar reg(60, [](CLI::App& app) {
+sage::cli::CommandRegistrar register_metrics(60, [](CLI::App& app) {
   auto args = std::make_shared<MetricsArgs>();
   auto* cmd = app.add_subcommand(
       "metrics", "Evaluation metrics (MPJRE, MPJPE, MPJVE, jitter...) of one prepared sequence "

@@ -52,7 +52,7 @@ void run(const std::function<sage::data::PrepareReport()>& prepare,
   std::fputs(report.summary().c_str(), stdout);
 }
 
-sage::cli::CommandRegistrar reg(20, [](CLI::App& app) {
+sage::cli::CommandRegistrar register_prepare(20, [](CLI::App& app) {
   auto* prepare = app.add_subcommand(
       "prepare", "Motion capture (AMASS npz, BVH) to SAGE-ready 60 fps sequences");
   prepare->require_subcommand(1);

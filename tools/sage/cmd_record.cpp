@@ -18,7 +18,7 @@ struct RecordArgs {
   double start = 0, seconds = 0;
 };
 
-sage::cli::CommandRegistrar reg(35, [](CLI::App& app) {
+sage::cli::CommandRegistrar register_record(35, [](CLI::App& app) {
   auto args = std::make_shared<RecordArgs>();
   auto* cmd = app.add_subcommand(
       "record", "Write the head and wrist poses of a prepared sequence as a tracker recording (CSV)");

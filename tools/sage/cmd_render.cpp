@@ -53,7 +53,7 @@ void run(const RenderArgs& args) {
   if (!sage::cli::global_options().quiet) std::printf("wrote %s\n", args.out.c_str());
 }
 
-sage::cli::CommandRegistrar reg(70, [](CLI::App& app) {
+sage::cli::CommandRegistrar register_render(70, [](CLI::App& app) {
   auto args = std::make_shared<RenderArgs>();
   auto* cmd = app.add_subcommand(
       "render",

@@ -82,7 +82,7 @@ void report(const std::vector<sage::train::StageResult>& results, const RunOptio
   }
 }
 
-sage::cli::CommandRegistrar reg(40, [](CLI::App& app) {
+sage::cli::CommandRegistrar register_train(40, [](CLI::App& app) {
   auto* train = app.add_subcommand(
       "train", "Train SAGE stages from prepared sequences (vqvae, diffusion, decoder, refiner, all)");
   train->require_subcommand(1);

@@ -11,7 +11,7 @@
 #include "model/runtime.h"
 
 namespace {
-sage::cli::CommandRegistrar reg(100, [](CLI::App& app) {
+sage::cli::CommandRegistrar register_version(100, [](CLI::App& app) {
   auto* cmd = app.add_subcommand("version",
                                  "Print version, engine backends, LibTorch, BLAS, threads and CUDA");
   cmd->callback([] {

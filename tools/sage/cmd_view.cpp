@@ -32,7 +32,7 @@ void run(const ViewArgs& args) {
   if (!sage::cli::global_options().quiet) std::printf("wrote %s\n", args.out.c_str());
 }
 
-sage::cli::CommandRegistrar reg(71, [](CLI::App& app) {
+sage::cli::CommandRegistrar register_view(71, [](CLI::App& app) {
   auto args = std::make_shared<ViewArgs>();
   auto* cmd = app.add_subcommand(
       "view",

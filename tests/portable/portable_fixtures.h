@@ -1,0 +1,20 @@
+#pragma once
+// What the portable tests share: the shipped model they run, and the body of its training data
+// as the engine holds it.
+#include <string>
+
+#include "engine/ik.h"
+#include "lying_body.h"
+
+namespace sage::test {
+
+inline const std::string kShippedModel = std::string(SAGE_SOURCE_DIR) + "/models/sage-small.sage";
+
+// models/sage-small.sage's body, every bone along its joint's local x (see lying_body.h).
+inline engine::IkBody lying_ik_body() {
+  engine::IkBody body;
+  for (size_t j = 0; j < 22; ++j) body.offsets[j] = kLyingBodyOffsets[j];
+  return body;
+}
+
+}  // namespace sage::test
