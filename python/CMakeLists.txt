@@ -14,6 +14,7 @@ install(TARGETS sage_python LIBRARY DESTINATION ${SAGE_PYTHON_INSTALL_DIR})
 if(SAGE_BUILD_TESTS)
   add_test(NAME python.pytest
            COMMAND ${PYTHON_EXECUTABLE} -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/tests)
-  set_tests_properties(python.pytest PROPERTIES TIMEOUT 600 ENVIRONMENT
+  # COST: ctest starts it first, beside the short tests, instead of last on its own.
+  set_tests_properties(python.pytest PROPERTIES TIMEOUT 600 COST 1000 ENVIRONMENT
     "PYTHONPATH=${CMAKE_BINARY_DIR}/python;SAGE_BINARY=$<TARGET_FILE:sage>;SAGE_SOURCE_DIR=${PROJECT_SOURCE_DIR};OMP_NUM_THREADS=2;${SAGE_TEST_ENVIRONMENT}")
 endif()

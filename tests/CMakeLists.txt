@@ -68,4 +68,4 @@ set_tests_properties(web.gltf PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 ENVIRON
 add_test(NAME install.package
          COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/install/install_check.sh ${PROJECT_BINARY_DIR}
                  ${PROJECT_SOURCE_DIR}/models/sage-small.sage ${PROJECT_SOURCE_DIR}/examples/walk-elderly.csv)
-set_tests_properties(install.package PROPERTIES TIMEOUT 600 ENVIRONMENT ${SAGE_TEST_ENVIRONMENT})
+set_tests_properties(install.package PROPERTIES TIMEOUT 600 COST 500 ENVIRONMENT ${SAGE_TEST_ENVIRONMENT})

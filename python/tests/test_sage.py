@@ -1,7 +1,7 @@
 """The `sage` Python module against the `sage` command on the same inputs.
 
-Inputs: the shipped model and example recording, and a prepared sequence made by `sage prepare
-bvh` from a small generated BVH (Bandai-Namco naming, centimetres, 30 fps).
+Inputs: the shipped model, the first seconds of the example recording, and a prepared sequence
+made by `sage prepare bvh` from a small generated BVH (Bandai-Namco naming, centimetres, 30 fps).
 """
 import json
 import math
@@ -78,51 +78,62 @@ def model():
 
 
 @pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """The first 2.5 s of the example recording: enough for every comparison, quick to infer."""
+    lines = open(RECORDING).read().splitlines(keepends=True)
+    header = [line for line in lines if line[0] in "#t"]
+    rows = [line for line in lines if line[0] not in "#t\n"]
+    path = tmp_path_factory.mktemp("recording") / "walk.csv"
+    path.write_text("".join(header + rows[:150]))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
 def sequence(tmp_path_factory):
     folder = tmp_path_factory.mktemp("prepared")
-    (folder / "walk.bvh").write_text(bandai_bvh())
+    (folder / "walk.bvh").write_text(bandai_bvh(frames=48))
     run("prepare", "bvh", "--in", str(folder / "walk.bvh"), "--out", str(folder / "data"))
     [path] = list((folder / "data").rglob("*.npz"))
     return str(path)
 
 
-def test_infer_of_a_recording_equals_the_cli(model, tmp_path):
+def test_infer_of_a_recording_equals_the_cli(model, recording, tmp_path):
     out = tmp_path / "cli.npy"
-    run("infer", "--model", MODEL, "--input", RECORDING, "--output", str(out))
-    prediction = model.infer(RECORDING)
+    run("infer", "--model", MODEL, "--input", recording, "--output", str(out))
+    prediction = model.infer(recording)
     assert prediction.locked
     assert prediction.rotation_6d.shape == (np.load(out).shape[0], 132)
     np.testing.assert_allclose(prediction.rotation_6d, np.load(out), atol=1e-6)
 
 
-def test_infer_writes_the_clis_files(model, tmp_path):
+def test_infer_writes_the_clis_files(model, recording, tmp_path):
     for ext in ("npz", "glb"):
-        run("infer", "--model", MODEL, "--input", RECORDING, "--output", str(tmp_path / ("cli." + ext)))
-        model.infer(RECORDING, output=str(tmp_path / ("py." + ext)))
+        run("infer", "--model", MODEL, "--input", recording, "--output", str(tmp_path / ("cli." + ext)))
+        model.infer(recording, output=str(tmp_path / ("py." + ext)))
     cli, ours = np.load(tmp_path / "cli.npz"), np.load(tmp_path / "py.npz")
     for key in ("poses", "trans", "skeleton_offsets"):
         np.testing.assert_allclose(ours[key], cli[key], atol=1e-6)
     assert (tmp_path / "py.glb").read_bytes() == (tmp_path / "cli.glb").read_bytes()
     with pytest.raises(sage.Error, match="unknown output format"):
-        model.infer(RECORDING, output=str(tmp_path / "x.fbx"))
+        model.infer(recording, output=str(tmp_path / "x.fbx"))
 
 
-def test_infer_without_ik_equals_the_cli(model, tmp_path):
+def test_infer_without_ik_equals_the_cli(model, recording, tmp_path):
     out = tmp_path / "cli.npy"
-    run("infer", "--model", MODEL, "--input", RECORDING, "--output", str(out), "--no-ik")
-    prediction = model.infer(RECORDING, ik=False)
+    run("infer", "--model", MODEL, "--input", recording, "--output", str(out), "--no-ik")
+    prediction = model.infer(recording, ik=False)
     assert not prediction.locked
     np.testing.assert_allclose(prediction.rotation_6d, np.load(out), atol=1e-6)
 
 
-def test_smoothing_off_equals_the_clis_no_smoothing(model, tmp_path):
+def test_smoothing_off_equals_the_clis_no_smoothing(model, recording, tmp_path):
     out = tmp_path / "cli.npy"
-    run("infer", "--model", MODEL, "--input", RECORDING, "--output", str(out), "--no-ik",
+    run("infer", "--model", MODEL, "--input", recording, "--output", str(out), "--no-ik",
         "--no-smoothing")
-    raw = model.infer(RECORDING, ik=False, smoothing=False)
+    raw = model.infer(recording, ik=False, smoothing=False)
     np.testing.assert_allclose(raw.rotation_6d, np.load(out), atol=1e-6)
     # The shipped model smooths the pelvis (joint 0) and leaves the wrists (20, 21) as predicted.
-    smoothed = model.infer(RECORDING, ik=False).rotation_6d.reshape(-1, 22, 6)
+    smoothed = model.infer(recording, ik=False).rotation_6d.reshape(-1, 22, 6)
     raw = raw.rotation_6d.reshape(-1, 22, 6)
     assert np.abs(smoothed[:, 0] - raw[:, 0]).max() > 1e-3
     np.testing.assert_array_equal(smoothed[:, 20:], raw[:, 20:])
@@ -170,10 +181,10 @@ def test_metrics_equal_the_cli(model, sequence, tmp_path):
     assert ours["mpjpe"] > 0
 
 
-def test_tracker_streams_bodies_on_the_pushed_head(tmp_path):
+def test_tracker_streams_bodies_on_the_pushed_head(recording, tmp_path):
     tracker = sage.Tracker(MODEL)
     assert tracker.body() is None
-    rows = [r for r in open(RECORDING) if r[0] not in "#t\n"]
+    rows = [r for r in open(recording) if r[0] not in "#t\n"]
     frames = set()
     for row in rows[:60]:
         v = np.array([float(x) for x in row.split(",")])
@@ -202,13 +213,13 @@ def test_tracker_streams_bodies_on_the_pushed_head(tmp_path):
     np.testing.assert_array_equal(tracker.body()["joint_positions"], plain.body()["joint_positions"])
 
 
-def test_a_body_file_scales_the_body_as_the_cli_does(model, tmp_path):
+def test_a_body_file_scales_the_body_as_the_cli_does(model, recording, tmp_path):
     body = tmp_path / "body.json"
-    run("calibrate", RECORDING, "-o", str(body), "--model", MODEL, "--seconds", "2")
+    run("calibrate", recording, "-o", str(body), "--model", MODEL, "--seconds", "2")
     scale = json.loads(body.read_text())["scale"]
-    run("infer", "--model", MODEL, "--input", RECORDING, "--output", str(tmp_path / "cli.npz"),
+    run("infer", "--model", MODEL, "--input", recording, "--output", str(tmp_path / "cli.npz"),
         "--body", str(body))
-    model.infer(RECORDING, body=str(body), output=str(tmp_path / "py.npz"))
+    model.infer(recording, body=str(body), output=str(tmp_path / "py.npz"))
     cli, ours = np.load(tmp_path / "cli.npz"), np.load(tmp_path / "py.npz")
     for key in ("poses", "trans", "skeleton_offsets"):
         np.testing.assert_allclose(ours[key], cli[key], atol=1e-6)

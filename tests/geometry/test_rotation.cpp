@@ -35,13 +35,8 @@ torch::Tensor rx(double a) {
 torch::Tensor ry(double a) {
   return torch::tensor({std::cos(a), 0.0, std::sin(a), 0.0, 1.0, 0.0, -std::sin(a), 0.0, std::cos(a)}, kF64).view({3, 3});
 }
-torch::Tensor rz(double a) {
-  return torch::tensor({std::cos(a), -std::sin(a), 0.0, std::sin(a), std::cos(a), 0.0, 0.0, 0.0, 1.0}, kF64).view({3, 3});
-}
-torch::Tensor elementary(char axis, double deg) {
-  double a = deg * M_PI / 180.0;
-  return axis == 'X' ? rx(a) : axis == 'Y' ? ry(a) : rz(a);
-}
+using sage::test::rot_z;
+using sage::test::elementary;
 
 // Central finite differences of sum(f(x) * weights) against autograd.
 void expect_gradient_matches(const std::function<torch::Tensor(const torch::Tensor&)>& f,
@@ -172,7 +167,7 @@ TEST(Rotation, EulerRejectsBadOrders) {
   EXPECT_THROW(matrix_to_euler(torch::eye(3, kF64), "XXZ"), sage::Error);
   EXPECT_THROW(axis_angle_to_matrix(torch::zeros({2, 4}, kF64)), sage::Error);
   // Lower-case axes and fewer channels are fine (BVH joints with one or two rotation channels).
-  EXPECT_LT(sage::test::max_abs_diff(euler_to_matrix(torch::tensor({90.0}, kF64), "z"), rz(M_PI / 2)), 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(euler_to_matrix(torch::tensor({90.0}, kF64), "z"), rot_z(M_PI / 2)), 1e-15);
 }
 
 TEST(Rotation, SlerpEndpointsMidpointShortestPath) {
@@ -206,8 +201,8 @@ TEST(Rotation, RotationChange) {
   EXPECT_LT(sage::test::max_abs_diff(torch::matmul(R.narrow(0, 0, R.size(0) - 1), d.narrow(0, 1, R.size(0) - 1)),
                     R.narrow(0, 1, R.size(0) - 1)),
             1e-12);
-  auto two = torch::stack({rz(0.3), rz(1.0)});
-  EXPECT_LT(sage::test::max_abs_diff(rotation_change(two)[1], rz(0.7)), 1e-12);
+  auto two = torch::stack({rot_z(0.3), rot_z(1.0)});
+  EXPECT_LT(sage::test::max_abs_diff(rotation_change(two)[1], rot_z(0.7)), 1e-12);
 }
 
 TEST(Rotation, GradientsAreFiniteAndMatchFiniteDifferences) {

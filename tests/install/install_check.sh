@@ -20,6 +20,8 @@ cmake -S "$root/tests/install" -B "$work/client" -DCMAKE_PREFIX_PATH="$prefix" \
 cmake --build "$work/client" >"$work/log" 2>&1
 
 export LD_LIBRARY_PATH="$prefix/lib"
+head -n 122 "$recording" > "$work/recording.csv"  # two header lines and two seconds: quick to replay
+recording="$work/recording.csv"
 OMP_NUM_THREADS=1 "$build/sage_replay" "$model" "$recording" "$work/in_tree.csv" >/dev/null
 for client in "$work/replay_pc" "$work/client/replay"; do
   OMP_NUM_THREADS=1 "$client" "$model" "$recording" "$work/out.csv" >/dev/null

@@ -13,24 +13,15 @@
 #include "geometry/rotation.h"
 #include "io/bvh.h"
 #include "sage/error.h"
+#include "tensor_test_util.h"
 #include "test_util.h"
 
 using namespace sage;
 
 namespace {
 
-const auto kF64 = torch::TensorOptions().dtype(torch::kDouble);
-
-double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
-  return (a - b).abs().max().item<double>();
-}
-
-torch::Tensor elementary(char axis, double deg) {
-  const double a = deg * M_PI / 180, c = std::cos(a), s = std::sin(a);
-  if (axis == 'X') return torch::tensor({1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c}, kF64).view({3, 3});
-  if (axis == 'Y') return torch::tensor({c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c}, kF64).view({3, 3});
-  return torch::tensor({c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0}, kF64).view({3, 3});
-}
+using sage::test::elementary;
+using sage::test::kF64;
 
 // Four joints: a 6-channel root (ZYX), a 3-channel XYZ chest, a one-channel head with its brace
 // on the name line, and a 6-channel leg whose position channels come first in XZY order.
@@ -114,8 +105,8 @@ TEST(Bvh, WriteReadReproducesJointPositions) {
     for (int j = 0; j < 22; ++j) {
       const int k = motion.skeleton().index_of(skeleton.names[j]);
       ASSERT_GE(k, 0) << skeleton.names[j];
-      EXPECT_LT(max_abs(positions.select(1, k), fk.positions.select(1, j)), 1e-5) << order << " " << j;
-      EXPECT_LT(max_abs(rotations.select(1, k), R.select(1, j)), 1e-7) << order << " " << j;
+      EXPECT_LT(sage::test::max_abs_diff(positions.select(1, k), fk.positions.select(1, j)), 1e-5) << order << " " << j;
+      EXPECT_LT(sage::test::max_abs_diff(rotations.select(1, k), R.select(1, j)), 1e-7) << order << " " << j;
     }
     // Leaves got End Sites.
     EXPECT_TRUE(motion.joints[motion.skeleton().index_of("head")].has_end_site);
@@ -145,20 +136,20 @@ TEST(Bvh, ParsesMixedChannelCountsAndOrders) {
   auto positions = motion.joint_positions();
   // Frame 0: no rotation; the leg's position channels (3,0,0) replace its offset.
   auto expected0 = torch::tensor({10.0, 20.0, 30.0, 10.0, 30.0, 30.0, 10.0, 35.0, 30.0, 13.0, 20.0, 30.0}, kF64);
-  EXPECT_LT(max_abs(positions[0].reshape(-1), expected0), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(positions[0].reshape(-1), expected0), 1e-12);
   // Frame 1: root Z 90 maps the chest offset (0,10,0) to (-10,0,0); the chest's X 90 then
   // Z 90 carry the head offset (0,5,0) to (0,0,5); the leg's position (0,0,7) stays on Z.
   auto expected1 = torch::tensor({0.0, 0.0, 0.0, -10.0, 0.0, 0.0, -10.0, 0.0, 5.0, 0.0, 0.0, 7.0}, kF64);
-  EXPECT_LT(max_abs(positions[1].reshape(-1), expected1), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(positions[1].reshape(-1), expected1), 1e-12);
   // The leg's rotation is R_X(90) R_Z(90) R_Y(0), in its channel order.
   auto local = motion.local_rotations();
-  EXPECT_LT(max_abs(local[1][3], torch::matmul(elementary('X', 90), elementary('Z', 90))), 1e-12);
-  EXPECT_LT(max_abs(local[1][0], elementary('Z', 90)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(local[1][3], torch::matmul(elementary('X', 90), elementary('Z', 90))), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(local[1][0], elementary('Z', 90)), 1e-12);
   auto translations = motion.local_translations();
-  EXPECT_LT(max_abs(translations[1][1], torch::tensor({0.0, 10.0, 0.0}, kF64)), 0.0 + 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(translations[1][1], torch::tensor({0.0, 10.0, 0.0}, kF64)), 0.0 + 1e-15);
   auto skeleton = motion.skeleton();
   skeleton.validate("mixed");
-  EXPECT_LT(max_abs(skeleton.offsets[3], torch::tensor({3.0, 0.0, 0.0}, kF64)), 0.0 + 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(skeleton.offsets[3], torch::tensor({3.0, 0.0, 0.0}, kF64)), 0.0 + 1e-15);
 
   // Windows line endings and the "Frames :" spelling parse the same.
   std::string crlf;
@@ -324,7 +315,7 @@ TEST(Bvh, RealCmuFile) {
   auto positions = motion.joint_positions();
   EXPECT_TRUE(torch::isfinite(positions).all().item<bool>());
   // The root's world position is its position channels.
-  EXPECT_LT(max_abs(positions.select(1, 0), motion.channels.narrow(1, 0, 3)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(positions.select(1, 0), motion.channels.narrow(1, 0, 3)), 1e-12);
 }
 
 TEST(Bvh, RealBandaiNamcoFile) {

@@ -80,9 +80,17 @@ TEST(CSharpBinding, GivesTheReplayExamplesBodies) {
   if (!skip.empty()) GTEST_SKIP() << skip;
   const std::string source = SAGE_SOURCE_DIR;
   const std::string model = source + "/models/sage-small.sage";
-  const std::string recording = source + "/examples/walk-elderly.csv";
   ASSERT_TRUE(std::filesystem::exists(model)) << model;
   TempDir dir;
+  // The example recording's two header lines and first 150 frames: quick to replay twice.
+  const std::string recording = dir.file("recording.csv");
+  {
+    std::ifstream in(source + "/examples/walk-elderly.csv");
+    std::ofstream out(recording);
+    std::string line;
+    for (int i = 0; i < 152 && std::getline(in, line); ++i) out << line << "\n";
+    ASSERT_TRUE(out.good()) << recording;
+  }
   const std::string from_c = dir.file("replay_c.csv"), from_csharp = dir.file("replay_csharp.csv");
   const std::string arguments = quoted(model) + " " + quoted(recording) + " ";
 
