@@ -32,9 +32,6 @@ torch::Tensor test_axis_angles(int64_t n_random) {
 torch::Tensor rx(double a) {
   return torch::tensor({1.0, 0.0, 0.0, 0.0, std::cos(a), -std::sin(a), 0.0, std::sin(a), std::cos(a)}, kF64).view({3, 3});
 }
-torch::Tensor ry(double a) {
-  return torch::tensor({std::cos(a), 0.0, std::sin(a), 0.0, 1.0, 0.0, -std::sin(a), 0.0, std::cos(a)}, kF64).view({3, 3});
-}
 using sage::test::rot_z;
 using sage::test::elementary;
 
