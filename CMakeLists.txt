@@ -10,13 +10,7 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
 endif()
 
-# Unity builds: a folder's files compile as one (batches of 8), so LibTorch's and GoogleTest's
-# templates are instantiated once per batch instead of once per file (halves a cold build).
-# -DCMAKE_UNITY_BUILD=OFF compiles file by file.
-if(NOT DEFINED CMAKE_UNITY_BUILD)
-  set(CMAKE_UNITY_BUILD ON)
-endif()
-set(CMAKE_UNITY_BUILD_BATCH_SIZE 8)
+include(cmake/unity_build.cmake)
 
 option(SAGE_BUILD_TESTS "Build the test suite" ON)
 option(SAGE_BUILD_BENCH "Build the benchmarks" ON)
@@ -78,9 +72,6 @@ sage_concern_library(engine   NO_TORCH DEPS sage_format)
 # whatever links it); elsewhere it would not match the precompiled torch header.
 target_link_libraries(sage_engine PRIVATE OpenMP::OpenMP_CXX)
 target_compile_options(sage_engine PRIVATE -O3)
-# The kernels compile alone: each defines its own instruction-set attributes and helpers.
-set_source_files_properties(${PROJECT_SOURCE_DIR}/src/engine/cpu_kernels.cpp
-  ${PROJECT_SOURCE_DIR}/src/engine/cpu_kernels_avx2.cpp PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)
 # The streaming tracker (include/sage/tracker.h) on the engine alone.
 sage_concern_library(runtime  NO_TORCH DEPS sage_engine)
 

@@ -22,11 +22,7 @@ find_package(GTest REQUIRED)
 find_package(Threads REQUIRED)
 
 set(SAGE_ROOT ${CMAKE_CURRENT_SOURCE_DIR}/..)
-# Unity builds as in the main build (the kernels compile alone there too).
-set(CMAKE_UNITY_BUILD ON)
-set(CMAKE_UNITY_BUILD_BATCH_SIZE 8)
-set_source_files_properties(${SAGE_ROOT}/src/engine/cpu_kernels.cpp ${SAGE_ROOT}/src/engine/cpu_kernels_avx2.cpp
-                            PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)
+include(${SAGE_ROOT}/cmake/unity_build.cmake)
 set(SANITIZERS -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer)
 
 # The parsing concerns only: core, format, io, geometry and the engine they stand on.

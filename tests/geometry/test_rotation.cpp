@@ -29,9 +29,6 @@ torch::Tensor test_axis_angles(int64_t n_random) {
   return axes * angles.unsqueeze(-1);
 }
 
-torch::Tensor rx(double a) {
-  return torch::tensor({1.0, 0.0, 0.0, 0.0, std::cos(a), -std::sin(a), 0.0, std::sin(a), std::cos(a)}, kF64).view({3, 3});
-}
 using sage::test::rot_z;
 using sage::test::elementary;
 
@@ -185,7 +182,7 @@ TEST(Rotation, SlerpEndpointsMidpointShortestPath) {
   auto a = axis_angle_to_quaternion(torch::tensor({170.0 * M_PI / 180, 0.0, 0.0}, kF64));
   auto b = axis_angle_to_quaternion(torch::tensor({-170.0 * M_PI / 180, 0.0, 0.0}, kF64));
   auto r = quaternion_to_matrix(quaternion_slerp(a, b, torch::tensor(0.25, kF64)));
-  EXPECT_LT(sage::test::max_abs_diff(r, rx(175.0 * M_PI / 180)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(r, elementary('X', 175.0)), 1e-12);
 }
 
 TEST(Rotation, RotationChange) {

@@ -55,5 +55,4 @@ inline std::map<std::string, torch::Tensor> state_map(const torch::nn::Module& m
   return out;
 }
 
-
 }  // namespace sage::test
