@@ -111,13 +111,14 @@ int main(int argc, char** argv) {
     const std::string a = argv[i];
     const std::string value = i + 1 < argc ? argv[i + 1] : "";
     if (a == "--help" || a == "-h") {
-      std::printf("usage: bench_contention [--presets a,b] [--frames N] [--backend NAME] [--threads 1,2]\n"
-                  "                        [--nice N]   (the tracker thread's niceness; load at 0)\n"
-                  "                        [--realtime-priority 1,0] (SCHED_FIFO priority of the pushes,\n"
-                  "                        one row each; 0: the thread's own policy; default: the\n"
-                  "                        tracker's, then 0)\n"
-                  "  Single-stream latency of the engine per thread count and push priority, quiet\n"
-                  "  and with one busy thread per core beside it, side by side in one run.\n");
+      std::printf(
+          "usage: bench_contention [--presets a,b] [--frames N] [--backend NAME] [--threads 1,2]\n"
+          "                        [--nice N]   (the tracker thread's niceness; load at 0)\n"
+          "                        [--realtime-priority 1,0] (SCHED_FIFO priority of the pushes,\n"
+          "                        one row each; 0: the thread's own policy; default: the\n"
+          "                        tracker's, then 0)\n"
+          "  Single-stream latency of the engine per thread count and push priority, quiet\n"
+          "  and with one busy thread per core beside it, side by side in one run.\n");
       return 0;
     } else if (a == "--presets") {
       s.presets = split(value), ++i;
@@ -145,9 +146,10 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "bench_contention: cannot set niceness %d (needs privileges below 0)\n", s.nice);
   try {
     const sage::engine::Backend backend = sage::engine::resolve_backend(s.backend, "--backend");
-    std::printf("bench_contention: backend %s, %u cores, %d frames per row; load = one busy thread "
-                "per core; tracker thread nice %d\n", sage::engine::backend_name(backend),
-                std::thread::hardware_concurrency(), s.frames, s.nice);
+    std::printf(
+        "bench_contention: backend %s, %u cores, %d frames per row; load = one busy thread "
+        "per core; tracker thread nice %d\n",
+        sage::engine::backend_name(backend), std::thread::hardware_concurrency(), s.frames, s.nice);
     for (int priority : s.priorities)
       if (priority > 0)
         std::printf("push priority %d: SCHED_FIFO %s\n", priority,
@@ -159,8 +161,8 @@ int main(int argc, char** argv) {
       sage::model::SageModel model(sage::model::load_model_config(preset));
       model->eval();
       auto engine = sage::model::engine_model(*model, backend);
-      std::printf("\n%s\n%-14s %-8s %-9s %-6s %10s %10s %10s %12s\n", preset.c_str(), "pushes",
-                  "threads", "priority", "load", "median ms", "p90 ms", "p99 ms", "p99 / quiet");
+      std::printf("\n%s\n%-14s %-8s %-9s %-6s %10s %10s %10s %12s\n", preset.c_str(), "pushes", "threads",
+                  "priority", "load", "median ms", "p90 ms", "p99 ms", "p99 / quiet");
       for (bool paced : {true, false})
         for (int threads : s.threads) {
           // One quiet reference per row group: the priority cannot matter on idle cores.

@@ -33,14 +33,14 @@ int main(int argc, char** argv) {
   torch::manual_seed(0);
   at::set_num_threads(1);
   // A human-sized SMPL body and random poses, the targets of other random poses.
-  std::vector<double> joints = {0, 0.93, 0,  0.06, 0.84, 0,  -0.06, 0.84, 0,  0, 1.04, 0,
-                                0.10, 0.46, 0,  -0.10, 0.46, 0,  0, 1.17, 0,  0.09, 0.06, -0.02,
-                                -0.09, 0.06, -0.02,  0, 1.22, 0,  0.11, 0.0, 0.10,  -0.11, 0.0, 0.10,
-                                0, 1.44, 0,  0.08, 1.35, 0,  -0.08, 1.35, 0,  0, 1.53, 0.03,
-                                0.18, 1.38, 0,  -0.18, 1.38, 0,  0.44, 1.37, 0,  -0.44, 1.37, 0,
-                                0.69, 1.37, 0,  -0.69, 1.37, 0};
-  auto skeleton = sage::geo::smpl::skeleton_from_rest_joints(
-      torch::tensor(joints, torch::kDouble).view({22, 3}));
+  std::vector<double> joints = {0,     0.93,  0,     0.06, 0.84,  0,    -0.06, 0.84,  0,     0,     1.04,
+                                0,     0.10,  0.46,  0,    -0.10, 0.46, 0,     0,     1.17,  0,     0.09,
+                                0.06,  -0.02, -0.09, 0.06, -0.02, 0,    1.22,  0,     0.11,  0.0,   0.10,
+                                -0.11, 0.0,   0.10,  0,    1.44,  0,    0.08,  1.35,  0,     -0.08, 1.35,
+                                0,     0,     1.53,  0.03, 0.18,  1.38, 0,     -0.18, 1.38,  0,     0.44,
+                                1.37,  0,     -0.44, 1.37, 0,     0.69, 1.37,  0,     -0.69, 1.37,  0};
+  auto skeleton =
+      sage::geo::smpl::skeleton_from_rest_joints(torch::tensor(joints, torch::kDouble).view({22, 3}));
   auto local = sage::geo::axis_angle_to_matrix(torch::randn({frames, 22, 3}, torch::kDouble) * 0.3);
   auto truth = sage::geo::forward_kinematics(
       skeleton, sage::geo::axis_angle_to_matrix(torch::randn({frames, 22, 3}, torch::kDouble) * 0.3));
@@ -71,7 +71,7 @@ int main(int argc, char** argv) {
   std::printf("tracked-point lock, %lld frames, 1 thread\n", static_cast<long long>(frames));
   std::printf("  per frame (tracker, no allocation): %8.2f us\n", core * 1e6);
   std::printf("  whole sequence (tensors in and out): %8.2f us/frame\n", batched * 1e6);
-  std::printf("  batched LibTorch FK, for scale:      %8.2f us/frame (lock / FK = %.2f)\n",
-              fk * 1e6, core / fk);
+  std::printf("  batched LibTorch FK, for scale:      %8.2f us/frame (lock / FK = %.2f)\n", fk * 1e6,
+              core / fk);
   return 0;
 }

@@ -114,8 +114,8 @@ torch::Tensor windows_of(const sm::ModelConfig& c, const torch::Tensor& sequence
 }
 
 PathResult run_path(const std::string& name, sm::SageModel& model, const std::string& backend,
-                        const torch::Tensor& stream_input, const torch::Tensor& batch_input,
-                        const Sizes& sizes, torch::Tensor* batch_output) {
+                    const torch::Tensor& stream_input, const torch::Tensor& batch_input, const Sizes& sizes,
+                    torch::Tensor* batch_output) {
   PathResult r;
   r.name = name;
   sm::InferenceOptions options;
@@ -139,9 +139,8 @@ PathResult run_path(const std::string& name, sm::SageModel& model, const std::st
 
 std::string shell_quote(const std::string& s) { return "'" + s + "'"; }
 
-PathResult run_eager(const Settings& settings, sm::SageModel& model,
-                     const torch::Tensor& stream_input, const torch::Tensor& batch_input,
-                     const Sizes& sizes, const std::filesystem::path& dir) {
+PathResult run_eager(const Settings& settings, sm::SageModel& model, const torch::Tensor& stream_input,
+                     const torch::Tensor& batch_input, const Sizes& sizes, const std::filesystem::path& dir) {
   PathResult r;
   r.name = "PyTorch eager fp32";
   const auto& c = model->config();
@@ -149,17 +148,15 @@ PathResult run_eager(const Settings& settings, sm::SageModel& model,
   std::map<std::string, torch::Tensor> weights;
   for (const auto& [key, t] : sm::named_state(*model)) weights[key] = t.detach().contiguous();
   sage::io::write_npz((dir / "weights.npz").string(), weights);
-  sage::io::write_npz((dir / "inputs.npz").string(),
-                      {{"stream", windows_of(c, stream_input)},
-                       {"batch", windows_of(c, batch_input)},
-                       {"batch_size", torch::tensor(sizes.batch_size)},
-                       {"warmup", torch::tensor(sizes.warmup)}});
+  sage::io::write_npz((dir / "inputs.npz").string(), {{"stream", windows_of(c, stream_input)},
+                                                      {"batch", windows_of(c, batch_input)},
+                                                      {"batch_size", torch::tensor(sizes.batch_size)},
+                                                      {"warmup", torch::tensor(sizes.warmup)}});
   const std::string script = std::string(SAGE_SOURCE_DIR) + "/bench/pytorch_eager.py";
-  std::string command = settings.python_exe + " " + shell_quote(script) + " " +
-                        shell_quote((dir / "config.json").string()) + " " +
-                        shell_quote((dir / "weights.npz").string()) + " " +
-                        shell_quote((dir / "inputs.npz").string()) + " " +
-                        std::to_string(settings.threads) + " 2>&1";
+  std::string command =
+      settings.python_exe + " " + shell_quote(script) + " " + shell_quote((dir / "config.json").string()) +
+      " " + shell_quote((dir / "weights.npz").string()) + " " + shell_quote((dir / "inputs.npz").string()) +
+      " " + std::to_string(settings.threads) + " 2>&1";
   FILE* pipe = popen(command.c_str(), "r");
   if (!pipe) return r;
   std::string text;
@@ -214,10 +211,11 @@ void print_stage_breakdown(sm::SageModel& model, sage::engine::Backend backend,
     seconds.decoder += frame.decoder;
   }
   const double n = double(sizes.stream_frames) / 1e3;
-  std::printf("  %s stream frame by stage (mean ms): upper diffusion %.2f, lower diffusion "
-              "%.2f, decoder %.2f, refiner %.2f\n",
-              sage::engine::backend_name(backend), seconds.upper / n, seconds.lower / n,
-              seconds.decoder / n, refiner / n);
+  std::printf(
+      "  %s stream frame by stage (mean ms): upper diffusion %.2f, lower diffusion "
+      "%.2f, decoder %.2f, refiner %.2f\n",
+      sage::engine::backend_name(backend), seconds.upper / n, seconds.lower / n, seconds.decoder / n,
+      refiner / n);
 }
 
 void bench_preset(const Settings& settings, const std::string& preset, double bf16_peak) {
@@ -242,13 +240,13 @@ void bench_preset(const Settings& settings, const std::string& preset, double bf
     const std::string name = sage::engine::backend_name(*b);
     if (!wanted(name)) continue;
     outputs.emplace_back(name, torch::Tensor());
-    results.push_back(run_path("engine " + name, model, name, stream_input, batch_input, sizes,
-                               &outputs.back().second));
+    results.push_back(
+        run_path("engine " + name, model, name, stream_input, batch_input, sizes, &outputs.back().second));
   }
   torch::Tensor out_plain;
   if (wanted("libtorch"))
-    results.push_back(run_path("LibTorch modules fp32", model, "libtorch", stream_input,
-                               batch_input, sizes, &out_plain));
+    results.push_back(
+        run_path("LibTorch modules fp32", model, "libtorch", stream_input, batch_input, sizes, &out_plain));
   if (settings.python && wanted("eager")) {
     auto dir = std::filesystem::temp_directory_path() / ("fastbench_" + std::to_string(getpid()));
     std::filesystem::create_directories(dir);
@@ -260,13 +258,13 @@ void bench_preset(const Settings& settings, const std::string& preset, double bf
   const PathResult* eager = nullptr;
   for (const auto& r : results)
     if (r.name.rfind("PyTorch", 0) == 0 && r.measured) eager = &r;
-  std::printf("\n%s: %.1f M parameters, %.2f GFLOP per frame; stream: %lld frames after %lld "
-              "warm-up, batched: %lld frames in batches of %lld windows\n",
-              preset.c_str(), double(params) / 1e6, flops / 1e9,
-              (long long)sizes.stream_frames, (long long)sizes.warmup,
-              (long long)sizes.batch_frames, (long long)sizes.batch_size);
-  std::printf("%-20s %9s %9s %9s %10s %11s %9s %9s %10s\n", "path", "median ms", "p90 ms",
-              "stream/s", "batched/s", "GFLOP/s s|b", "% bf16pk", "x eager s", "x eager b");
+  std::printf(
+      "\n%s: %.1f M parameters, %.2f GFLOP per frame; stream: %lld frames after %lld "
+      "warm-up, batched: %lld frames in batches of %lld windows\n",
+      preset.c_str(), double(params) / 1e6, flops / 1e9, (long long)sizes.stream_frames,
+      (long long)sizes.warmup, (long long)sizes.batch_frames, (long long)sizes.batch_size);
+  std::printf("%-20s %9s %9s %9s %10s %11s %9s %9s %10s\n", "path", "median ms", "p90 ms", "stream/s",
+              "batched/s", "GFLOP/s s|b", "% bf16pk", "x eager s", "x eager b");
   for (const auto& r : results) {
     if (!r.measured) {
       std::printf("%-20s (not measured)\n", r.name.c_str());
@@ -276,26 +274,25 @@ void bench_preset(const Settings& settings, const std::string& preset, double bf
     const double stream_gflops = flops / median / 1e9, batch_gflops = flops * r.batch_fps / 1e9;
     char ratio_s[32] = "-", ratio_b[32] = "-";
     if (eager) {
-      std::snprintf(ratio_s, sizeof ratio_s, "%.1f",
-                    percentile(eager->frame_seconds, 0.5) / median);
+      std::snprintf(ratio_s, sizeof ratio_s, "%.1f", percentile(eager->frame_seconds, 0.5) / median);
       std::snprintf(ratio_b, sizeof ratio_b, "%.1f", r.batch_fps / eager->batch_fps);
     }
     char gflops[32];
     std::snprintf(gflops, sizeof gflops, "%.0f|%.0f", stream_gflops, batch_gflops);
-    std::printf("%-20s %9.1f %9.1f %9.1f %10.1f %11s %4.0f|%-4.0f %9s %10s\n", r.name.c_str(),
-                median * 1e3, p90 * 1e3, 1.0 / median, r.batch_fps, gflops,
-                100 * stream_gflops / bf16_peak, 100 * batch_gflops / bf16_peak, ratio_s,
-                ratio_b);
+    std::printf("%-20s %9.1f %9.1f %9.1f %10.1f %11s %4.0f|%-4.0f %9s %10s\n", r.name.c_str(), median * 1e3,
+                p90 * 1e3, 1.0 / median, r.batch_fps, gflops, 100 * stream_gflops / bf16_peak,
+                100 * batch_gflops / bf16_peak, ratio_s, ratio_b);
   }
   if (!outputs.empty())
-    print_stage_breakdown(model, sage::engine::resolve_backend(outputs.front().first, "bench"),
-                          stream_input, sizes);
+    print_stage_breakdown(model, sage::engine::resolve_backend(outputs.front().first, "bench"), stream_input,
+                          sizes);
   for (const auto& [name, out] : outputs) {
     if (!out.defined() || !out_plain.defined()) continue;
-    std::printf("  engine %s vs LibTorch on the batched outputs: max |6D diff| %.2e, mean joint "
-                "rotation difference %.4f deg\n",
-                name.c_str(), (out - out_plain).abs().max().item<double>(),
-                mean_rotation_difference_deg(out, out_plain));
+    std::printf(
+        "  engine %s vs LibTorch on the batched outputs: max |6D diff| %.2e, mean joint "
+        "rotation difference %.4f deg\n",
+        name.c_str(), (out - out_plain).abs().max().item<double>(),
+        mean_rotation_difference_deg(out, out_plain));
   }
 }
 
@@ -334,8 +331,8 @@ Settings parse_args(int argc, char** argv) {
       for (std::string p; std::getline(items, p, ',');) list.push_back(p);
     } else {
       sage::fail("bench_inference", "unknown argument '" + a +
-                                   "' (expected --quick, --presets a,b, --paths a,b, --threads N, "
-                                   "--python PATH, --no-python)");
+                                        "' (expected --quick, --presets a,b, --paths a,b, --threads N, "
+                                        "--python PATH, --no-python)");
     }
   }
   return s;
@@ -349,14 +346,17 @@ int main(int argc, char** argv) {
     sage::configure_threads(settings.threads);
     std::printf("bench_inference: %d threads, %s, bf16 products %s; %s\n", at::get_num_threads(),
                 sage::blas_backend().c_str(),
-                sage::engine::backend_available(sage::engine::Backend::Avx512Bf16) ? "on (AVX512-BF16, oneDNN)" : "off",
+                sage::engine::backend_available(sage::engine::Backend::Avx512Bf16)
+                    ? "on (AVX512-BF16, oneDNN)"
+                    : "off",
                 settings.quick ? "quick" : "full");
     const int64_t n = settings.quick ? 1024 : 2048;
     const double peak_bf16 = matmul_gflops(torch::kBFloat16, n, settings.quick ? 3 : 5);
     const double peak_fp32 = matmul_gflops(torch::kFloat, n, settings.quick ? 3 : 5);
-    std::printf("matrix product %lldx%lld: bf16 %.0f GFLOP/s, fp32 %.0f GFLOP/s (the %% column "
-                "is against this bf16 figure)\n",
-                (long long)n, (long long)n, peak_bf16, peak_fp32);
+    std::printf(
+        "matrix product %lldx%lld: bf16 %.0f GFLOP/s, fp32 %.0f GFLOP/s (the %% column "
+        "is against this bf16 figure)\n",
+        (long long)n, (long long)n, peak_bf16, peak_fp32);
     for (const auto& preset : settings.presets) bench_preset(settings, preset, peak_bf16);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "bench_inference: error: %s\n", e.what());

@@ -37,8 +37,8 @@ namespace {
 
 struct Settings {
   std::string preset = "sage-small";
-  std::vector<std::string> stages{"vqvae-upper",  "vqvae-lower", "diffusion-upper",
-                                  "diffusion-lower", "decoder",  "decoder-joint", "refiner"};
+  std::vector<std::string> stages{"vqvae-upper", "vqvae-lower",   "diffusion-upper", "diffusion-lower",
+                                  "decoder",     "decoder-joint", "refiner"};
   int64_t steps = 12, warmup = 2, curves = 0;
   int threads = 2;
   bool python = true;
@@ -121,8 +121,7 @@ st::StepTimes time_stage(const st::RunOptions& base, const Row& row, const std::
                          int64_t warmup, int64_t steps) {
   st::RunOptions options = base;
   options.overrides = {"precision=" + precision};
-  return st::time_training_steps(row.stage, options, row.joint ? joint_epoch(base) : 0, warmup,
-                                 steps);
+  return st::time_training_steps(row.stage, options, row.joint ? joint_epoch(base) : 0, warmup, steps);
 }
 
 std::string rows_argument(const std::vector<Row>& rows) {
@@ -147,22 +146,20 @@ std::map<std::string, double> row_seconds_from(const std::string& command, const
   }
   const nlohmann::json times = nlohmann::json::parse(text.substr(brace));
   for (auto it = times.begin(); it != times.end(); ++it)
-    out[it.key()] = it.value().is_array() ? median(it.value().get<std::vector<double>>())
-                                          : it.value().get<double>();
+    out[it.key()] =
+        it.value().is_array() ? median(it.value().get<std::vector<double>>()) : it.value().get<double>();
   return out;
 }
 
 // Float32 with the C library's default allocator settings (as `sage train` ran before
 // keep_freed_memory): this program again, in a process of its own, on the same run.
-std::map<std::string, double> run_default_allocator(const Settings& settings,
-                                                    const std::vector<Row>& rows,
+std::map<std::string, double> run_default_allocator(const Settings& settings, const std::vector<Row>& rows,
                                                     const fs::path& dir) {
   // Resolved here: inside popen's shell /proc/self/exe would be the shell.
   const std::string self = fs::read_symlink("/proc/self/exe").string();
-  const std::string command = shell_quote(self) + " --child " + shell_quote(dir.string()) +
-                              " --stages " + rows_argument(rows) + " --steps " +
-                              std::to_string(settings.steps) + " --warmup " +
-                              std::to_string(settings.warmup) + " --threads " +
+  const std::string command = shell_quote(self) + " --child " + shell_quote(dir.string()) + " --stages " +
+                              rows_argument(rows) + " --steps " + std::to_string(settings.steps) +
+                              " --warmup " + std::to_string(settings.warmup) + " --threads " +
                               std::to_string(settings.threads) + " 2>&1";
   return row_seconds_from(command, "the default-allocator run");
 }
@@ -171,19 +168,17 @@ std::map<std::string, double> run_default_allocator(const Settings& settings,
 // initial weights; empty when it could not run.
 std::map<std::string, double> run_eager(const Settings& settings, const st::RunOptions& options,
                                         const std::vector<Row>& rows, const fs::path& dir) {
-  auto model = sage::model::load_sage_model((fs::path(options.run_dir) / "model.sage").string(),
-                                            torch::kCPU);
+  auto model = sage::model::load_sage_model((fs::path(options.run_dir) / "model.sage").string(), torch::kCPU);
   std::map<std::string, torch::Tensor> weights;
   for (const auto& [key, t] : sage::model::named_state(*model)) weights[key] = t.detach().contiguous();
   sage::io::write_npz((dir / "weights.npz").string(), weights);
   const std::string names = rows_argument(rows);
   const std::string script = std::string(SAGE_SOURCE_DIR) + "/bench/pytorch_training.py";
-  const std::string command =
-      settings.python_exe + " " + shell_quote(script) + " " +
-      shell_quote((fs::path(options.run_dir) / "config.json").string()) + " " +
-      shell_quote((dir / "weights.npz").string()) + " " + names + " " +
-      std::to_string(settings.warmup) + " " + std::to_string(settings.steps) + " " +
-      std::to_string(settings.threads) + " 2>&1";
+  const std::string command = settings.python_exe + " " + shell_quote(script) + " " +
+                              shell_quote((fs::path(options.run_dir) / "config.json").string()) + " " +
+                              shell_quote((dir / "weights.npz").string()) + " " + names + " " +
+                              std::to_string(settings.warmup) + " " + std::to_string(settings.steps) + " " +
+                              std::to_string(settings.threads) + " 2>&1";
   return row_seconds_from(command, "the PyTorch eager run");
 }
 
@@ -296,9 +291,9 @@ int main(int argc, char** argv) {
     if (!settings.child_dir.empty()) {
       nlohmann::json out = nlohmann::json::object();
       for (const auto& row : rows)
-        out[row.name] = median(
-            time_stage(run_options(settings.child_dir), row, "fp32", settings.warmup, settings.steps)
-                .seconds);
+        out[row.name] =
+            median(time_stage(run_options(settings.child_dir), row, "fp32", settings.warmup, settings.steps)
+                       .seconds);
       std::printf("%s\n", out.dump().c_str());
       return 0;
     }
@@ -307,12 +302,13 @@ int main(int argc, char** argv) {
                              : fs::path(settings.work_dir);
     const bool reuse = !settings.work_dir.empty() && fs::is_regular_file(dir / "run" / "model.sage");
     fs::create_directories(dir);
-    std::printf("bench_training: %s, %d threads, %s, bf16 products %s; median of %lld steps "
-                "after %lld warm-up\n",
-                settings.preset.c_str(), at::get_num_threads(), sage::blas_backend().c_str(),
-                sage::engine::backend_available(sage::engine::Backend::Avx512Bf16) ? "available (AVX512-BF16)"
-                                                                : "not available (bf16 = fp32)",
-                (long long)settings.steps, (long long)settings.warmup);
+    std::printf(
+        "bench_training: %s, %d threads, %s, bf16 products %s; median of %lld steps "
+        "after %lld warm-up\n",
+        settings.preset.c_str(), at::get_num_threads(), sage::blas_backend().c_str(),
+        sage::engine::backend_available(sage::engine::Backend::Avx512Bf16) ? "available (AVX512-BF16)"
+                                                                           : "not available (bf16 = fp32)",
+        (long long)settings.steps, (long long)settings.warmup);
     auto started = std::chrono::steady_clock::now();
     const st::RunOptions options = reuse ? run_options(dir) : prepare_run(settings, dir);
     std::printf("run prepared in %.0f s (synthetic data, initial weights, refiner inputs)\n",
@@ -322,8 +318,9 @@ int main(int argc, char** argv) {
     std::map<std::string, double> eager;
     if (settings.python) eager = run_eager(settings, options, rows, dir);
     if (!sage::keep_freed_memory()) std::printf("(keep_freed_memory: not available here)\n");
-    std::printf("seconds per step (median); fp32 libc: float32 with the C library's default "
-                "allocator settings (no keep_freed_memory)\n");
+    std::printf(
+        "seconds per step (median); fp32 libc: float32 with the C library's default "
+        "allocator settings (no keep_freed_memory)\n");
     std::printf("%-16s %9s %9s %9s %9s %8s %8s %9s %8s\n", "stage", "fp32 libc", "fp32 s", "bf16 s",
                 "bf16 st/s", "x libc", "x fp32", "eager s", "x eager");
     auto cell = [](const std::map<std::string, double>& m, const std::string& key, double scale,

@@ -54,8 +54,8 @@ static void quaternion_multiply(const float a[4], const float b[4], float q[4]) 
 
 /* Writes joint j and its subtree; appends the joints in file (depth-first) order to `order`,
  * the order the MOTION lines must list their channels in. */
-static void write_joint(FILE* f, int j, int depth, const int32_t* parents, const float* offsets,
-                        int* order, int* written) {
+static void write_joint(FILE* f, int j, int depth, const int32_t* parents, const float* offsets, int* order,
+                        int* written) {
   order[(*written)++] = j;
   for (int i = 0; i < depth; ++i) fputc('\t', f);
   fprintf(f, "%s %s\n", j == 0 ? "ROOT" : "JOINT", sage_joint_name(j));
@@ -113,8 +113,7 @@ static void write_csv(FILE* f, const sage_body* bodies, size_t frames) {
   }
 }
 
-static void write_bvh(FILE* out, sage_tracker* tracker, int world, const sage_body* bodies,
-                      size_t frames) {
+static void write_bvh(FILE* out, sage_tracker* tracker, int world, const sage_body* bodies, size_t frames) {
   int32_t parents[SAGE_NUM_JOINTS];
   float offsets[SAGE_NUM_JOINTS * 3];
   sage_tracker_get_skeleton(tracker, parents, offsets);
@@ -128,13 +127,17 @@ static void write_bvh(FILE* out, sage_tracker* tracker, int world, const sage_bo
   const float to_y_up[4] = {-0.70710678f, 0.0f, 0.0f, 0.70710678f};
   for (size_t t = 0; t < frames; ++t) {
     const float* p = bodies[t].root_position;
-    if (z_up) fprintf(out, "%.6f %.6f %.6f", p[0], p[2], -p[1]);
-    else fprintf(out, "%.6f %.6f %.6f", p[0], p[1], p[2]);
+    if (z_up)
+      fprintf(out, "%.6f %.6f %.6f", p[0], p[2], -p[1]);
+    else
+      fprintf(out, "%.6f %.6f %.6f", p[0], p[1], p[2]);
     for (int i = 0; i < SAGE_NUM_JOINTS; ++i) {
       const int j = order[i];
       float q[4];
-      if (j == 0 && z_up) quaternion_multiply(to_y_up, bodies[t].local_rotations[0], q);
-      else memcpy(q, bodies[t].local_rotations[j], sizeof q);
+      if (j == 0 && z_up)
+        quaternion_multiply(to_y_up, bodies[t].local_rotations[0], q);
+      else
+        memcpy(q, bodies[t].local_rotations[j], sizeof q);
       double e[3];
       quaternion_to_zxy(q, e);
       fprintf(out, " %.6f %.6f %.6f", e[0], e[1], e[2]);
@@ -145,16 +148,20 @@ static void write_bvh(FILE* out, sage_tracker* tracker, int world, const sage_bo
 
 int main(int argc, char** argv) {
   if (argc < 4 || !strcmp(argv[1], "--help")) {
-    fprintf(stderr, "usage: %s MODEL.sage RECORDING.csv OUT.bvh|OUT.csv [amass|openxr|unity]\n",
-            argv[0]);
+    fprintf(stderr, "usage: %s MODEL.sage RECORDING.csv OUT.bvh|OUT.csv [amass|openxr|unity]\n", argv[0]);
     return argc < 4 ? 2 : 0;
   }
   sage_options options;
   sage_options_default(&options);
   if (argc > 4) {
-    if (!strcmp(argv[4], "openxr")) options.world = SAGE_WORLD_OPENXR;
-    else if (!strcmp(argv[4], "unity")) options.world = SAGE_WORLD_UNITY;
-    else if (strcmp(argv[4], "amass")) { fprintf(stderr, "unknown world '%s'\n", argv[4]); return 2; }
+    if (!strcmp(argv[4], "openxr"))
+      options.world = SAGE_WORLD_OPENXR;
+    else if (!strcmp(argv[4], "unity"))
+      options.world = SAGE_WORLD_UNITY;
+    else if (strcmp(argv[4], "amass")) {
+      fprintf(stderr, "unknown world '%s'\n", argv[4]);
+      return 2;
+    }
   }
   sage_tracker* tracker = NULL;
   sage_status status = sage_tracker_create(argv[1], &options, &tracker);
@@ -163,7 +170,11 @@ int main(int argc, char** argv) {
     return 1;
   }
   FILE* in = fopen(argv[2], "r");
-  if (!in) { fprintf(stderr, "%s: cannot open\n", argv[2]); sage_tracker_destroy(tracker); return 1; }
+  if (!in) {
+    fprintf(stderr, "%s: cannot open\n", argv[2]);
+    sage_tracker_destroy(tracker);
+    return 1;
+  }
 
   size_t capacity = 1024, frames = 0, pushes = 0;
   sage_body* bodies = malloc(capacity * sizeof *bodies);
@@ -182,7 +193,10 @@ int main(int argc, char** argv) {
       if (end == p) break;
       p = (*end == ',') ? end + 1 : end;
     }
-    if (n != 22) { fprintf(stderr, "%s:%d: expected 22 numbers\n", argv[2], line_number); continue; }
+    if (n != 22) {
+      fprintf(stderr, "%s:%d: expected 22 numbers\n", argv[2], line_number);
+      continue;
+    }
     sage_pose poses[3];
     for (int d = 0; d < 3; ++d) {
       for (int k = 0; k < 3; ++k) poses[d].position[k] = (float)v[1 + d * 7 + k];
@@ -210,10 +224,15 @@ int main(int argc, char** argv) {
   fclose(in);
 
   FILE* out = fopen(argv[3], "w");
-  if (!out) { fprintf(stderr, "%s: cannot open for writing\n", argv[3]); return 1; }
+  if (!out) {
+    fprintf(stderr, "%s: cannot open for writing\n", argv[3]);
+    return 1;
+  }
   const size_t out_length = strlen(argv[3]);
-  if (out_length >= 4 && !strcmp(argv[3] + out_length - 4, ".csv")) write_csv(out, bodies, frames);
-  else write_bvh(out, tracker, options.world, bodies, frames);
+  if (out_length >= 4 && !strcmp(argv[3] + out_length - 4, ".csv"))
+    write_csv(out, bodies, frames);
+  else
+    write_bvh(out, tracker, options.world, bodies, frames);
   fclose(out);
 
   qsort(latencies, pushes, sizeof *latencies, compare_doubles);

@@ -3,7 +3,6 @@
 #include "io/torch_checkpoint.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
-  return sage::fuzz::refuse_only_with_sage_errors([&] {
-    sage::io::parse_torch_checkpoint(sage::fuzz::bytes_of(data, size), "fuzz.pt");
-  });
+  return sage::fuzz::refuse_only_with_sage_errors(
+      [&] { sage::io::parse_torch_checkpoint(sage::fuzz::bytes_of(data, size), "fuzz.pt"); });
 }

@@ -11,8 +11,8 @@
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   // The readers take paths: each input goes through one file of this process.
   static const std::string path = "/tmp/fuzz_model_file." + std::to_string(getpid()) + ".sage";
-  std::ofstream(path, std::ios::binary | std::ios::trunc).write(reinterpret_cast<const char*>(data),
-                                                                 std::streamsize(size));
+  std::ofstream(path, std::ios::binary | std::ios::trunc)
+      .write(reinterpret_cast<const char*>(data), std::streamsize(size));
   return sage::fuzz::refuse_only_with_sage_errors([&] {
     sage::engine::ModelWeights file = sage::engine::read_model_weights(path);
     sage::engine::Model model(file.config(), file.weights, sage::engine::Backend::Generic);

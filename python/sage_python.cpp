@@ -56,8 +56,7 @@ at::Tensor float_tensor(const py::array& array, const std::string& what) {
 using FloatArray = py::array_t<float, py::array::c_style | py::array::forcecast>;
 
 sage::TrackedPose pose_of(const FloatArray& v, bool valid, const char* name) {
-  if (v.size() != 7)
-    sage::fail(name, "expected 7 numbers (px, py, pz, qx, qy, qz, qw)");
+  if (v.size() != 7) sage::fail(name, "expected 7 numbers (px, py, pz, qx, qy, qz, qw)");
   sage::TrackedPose pose;
   for (int k = 0; k < 3; ++k) pose.position[size_t(k)] = v.data()[k];
   for (int k = 0; k < 4; ++k) pose.rotation[size_t(k)] = v.data()[3 + k];
@@ -67,13 +66,13 @@ sage::TrackedPose pose_of(const FloatArray& v, bool valid, const char* name) {
 
 // A whole-sequence prediction: the model's 6D output, and the body it places on its skeleton.
 struct Prediction {
-  py::array rotation_6d;      // (T,132) float32, as the model gives it (after IK when locked)
-  py::object local_rotations; // (T,22,3,3) float64, or None without a skeleton
-  py::object joint_positions; // (T,22,3) float64, AMASS world (z-up), metres, or None
-  py::object trans;           // (T,3) SMPL root translation, or None
+  py::array rotation_6d;       // (T,132) float32, as the model gives it (after IK when locked)
+  py::object local_rotations;  // (T,22,3,3) float64, or None without a skeleton
+  py::object joint_positions;  // (T,22,3) float64, AMASS world (z-up), metres, or None
+  py::object trans;            // (T,3) SMPL root translation, or None
   double fps = 60;
   std::vector<int64_t> segment_starts;
-  bool locked = false;        // hands and head locked to the tracked poses (IK)
+  bool locked = false;  // hands and head locked to the tracked poses (IK)
   std::vector<std::string> warnings;
 };
 
@@ -85,10 +84,10 @@ class Model {
     skeleton_ = sage::eval::skeleton_from_model_meta(file_.meta_json, path);
   }
 
-  Prediction infer(const py::object& input, const std::string& frame, bool ik,
-                   std::optional<bool> refiner, bool smoothing, std::optional<double> init_noise_sigma,
-                   uint64_t seed, const std::string& backend, const std::string& skeleton_path,
-                   const std::string& body_path, const std::string& output) {
+  Prediction infer(const py::object& input, const std::string& frame, bool ik, std::optional<bool> refiner,
+                   bool smoothing, std::optional<double> init_noise_sigma, uint64_t seed,
+                   const std::string& backend, const std::string& skeleton_path, const std::string& body_path,
+                   const std::string& output) {
     const auto& config = model_->config();
     if (!output.empty()) sage::eval::motion_format_for(output);  // before any work
     sage::eval::SparseInput sparse;
@@ -226,15 +225,15 @@ py::dict metrics(const std::string& sequence_path, const py::object& prediction)
 PYBIND11_MODULE(sage, m) {
   m.doc() = "SAGE: full-body motion from a headset and two hand controllers";
   m.attr("__version__") = SAGE_VERSION;
-  m.attr("joint_names") = py::cast(std::vector<std::string>(
-      sage::Tracker::joint_names().begin(), sage::Tracker::joint_names().end()));
+  m.attr("joint_names") = py::cast(
+      std::vector<std::string>(sage::Tracker::joint_names().begin(), sage::Tracker::joint_names().end()));
 
   // sage.Error for bad input; sage.FileError (also an OSError) and sage.ModelVersionError.
   static py::exception<sage::Error> error(m, "Error", PyExc_RuntimeError);
-  static py::object file_error = py::reinterpret_steal<py::object>(PyErr_NewException(
-      "sage.FileError", py::make_tuple(error, py::handle(PyExc_OSError)).ptr(), nullptr));
-  static py::object version_error = py::reinterpret_steal<py::object>(
-      PyErr_NewException("sage.ModelVersionError", error.ptr(), nullptr));
+  static py::object file_error = py::reinterpret_steal<py::object>(
+      PyErr_NewException("sage.FileError", py::make_tuple(error, py::handle(PyExc_OSError)).ptr(), nullptr));
+  static py::object version_error =
+      py::reinterpret_steal<py::object>(PyErr_NewException("sage.ModelVersionError", error.ptr(), nullptr));
   m.attr("FileError") = file_error;
   m.attr("ModelVersionError") = version_error;
   py::register_exception_translator([](std::exception_ptr p) {
@@ -270,13 +269,11 @@ PYBIND11_MODULE(sage, m) {
       });
 
   py::class_<Model>(m, "Model", "A model file (.sage) loaded for whole-sequence inference")
-      .def(py::init<const std::string&, const std::string&>(), py::arg("path"),
-           py::arg("device") = "cpu")
+      .def(py::init<const std::string&, const std::string&>(), py::arg("path"), py::arg("device") = "cpu")
       .def("infer", &Model::infer, py::arg("input"), py::kw_only(), py::arg("frame") = "",
            py::arg("ik") = true, py::arg("refiner") = py::none(), py::arg("smoothing") = true,
-           py::arg("init_noise_sigma") = py::none(), py::arg("seed") = 0,
-           py::arg("backend") = "auto", py::arg("skeleton") = "", py::arg("body") = "",
-           py::arg("output") = "",
+           py::arg("init_noise_sigma") = py::none(), py::arg("seed") = 0, py::arg("backend") = "auto",
+           py::arg("skeleton") = "", py::arg("body") = "", py::arg("output") = "",
            "Full-body motion from a sparse input: a (T,54) array (feature-major, as `sage "
            "infer`'s .npy), or the path of a .npy, a prepared sequence .npz or a tracker "
            "recording .csv/.json (`frame`: its world, default the file's). `backend`: the engine's "
@@ -295,10 +292,10 @@ PYBIND11_MODULE(sage, m) {
                             "The streaming tracker: push the three tracked poses each frame, read "
                             "the body (the C++ sage::Tracker)")
       .def(py::init([](const std::string& path, const std::string& world, int threads, bool ik,
-                       std::optional<bool> refiner, bool smoothing, int diffusion_steps, double init_noise_sigma,
-                       uint64_t seed, double max_gap_seconds, const std::string& skeleton,
-                       const std::string& body, const std::string& backend, const std::string& device,
-                       int realtime_priority) {
+                       std::optional<bool> refiner, bool smoothing, int diffusion_steps,
+                       double init_noise_sigma, uint64_t seed, double max_gap_seconds,
+                       const std::string& skeleton, const std::string& body, const std::string& backend,
+                       const std::string& device, int realtime_priority) {
              sage::TrackerOptions options;
              options.frame = world_of(world);
              options.threads = threads;
@@ -318,15 +315,14 @@ PYBIND11_MODULE(sage, m) {
            }),
            py::arg("path"), py::kw_only(), py::arg("world") = "amass", py::arg("threads") = 1,
            py::arg("ik") = true, py::arg("refiner") = py::none(), py::arg("smoothing") = true,
-           py::arg("diffusion_steps") = 0,
-           py::arg("init_noise_sigma") = 0.0, py::arg("seed") = 0,
+           py::arg("diffusion_steps") = 0, py::arg("init_noise_sigma") = 0.0, py::arg("seed") = 0,
            py::arg("max_gap_seconds") = 0.5, py::arg("skeleton") = "", py::arg("body") = "",
            py::arg("backend") = "auto", py::arg("device") = "cpu",
            py::arg("realtime_priority") = sage::TrackerOptions{}.realtime_priority)
       .def(
           "push",
-          [](sage::Tracker& tracker, double timestamp, const FloatArray& head,
-             const FloatArray& left, const FloatArray& right, std::array<bool, 3> valid) {
+          [](sage::Tracker& tracker, double timestamp, const FloatArray& head, const FloatArray& left,
+             const FloatArray& right, std::array<bool, 3> valid) {
             const auto h = pose_of(head, valid[0], "head");
             const auto l = pose_of(left, valid[1], "left");
             const auto r = pose_of(right, valid[2], "right");

@@ -12,6 +12,7 @@ PACKAGES=(
   chromium  # the viewer and glTF tests open pages headless
   nodejs  # tests/web: the glTF validator and three.js (npm packages, below)
   clang libclang-rt-14-dev  # scripts/hardening.sh: ASan, UBSan and libFuzzer
+  clang-format  # scripts/format.sh and the format.check test
   pybind11-dev python3-dev python3-pytest  # the Python module and its tests
   mono-mcs mono-runtime  # the C# (Unity) binding's test
   g++-aarch64-linux-gnu qemu-user zlib1g-dev:arm64  # the engine's arm64 build, tested under qemu

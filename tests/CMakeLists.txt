@@ -69,3 +69,10 @@ add_test(NAME install.package
          COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/install/install_check.sh ${PROJECT_BINARY_DIR}
                  ${PROJECT_SOURCE_DIR}/models/sage-small.sage ${PROJECT_SOURCE_DIR}/examples/walk-elderly.csv)
 set_tests_properties(install.package PROPERTIES TIMEOUT 600 COST 500 ENVIRONMENT ${SAGE_TEST_ENVIRONMENT})
+
+# Every C and C++ file in the style of the root .clang-format (scripts/format.sh fixes them).
+find_program(SAGE_CLANG_FORMAT NAMES clang-format clang-format-14)
+if(SAGE_CLANG_FORMAT AND EXISTS ${PROJECT_SOURCE_DIR}/.git)
+  add_test(NAME format.check COMMAND ${PROJECT_SOURCE_DIR}/scripts/format.sh --check)
+  set_tests_properties(format.check PROPERTIES TIMEOUT 120 ENVIRONMENT CLANG_FORMAT=${SAGE_CLANG_FORMAT})
+endif()

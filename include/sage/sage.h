@@ -32,13 +32,13 @@ typedef struct sage_tracker sage_tracker;
 
 typedef enum sage_status {
   SAGE_OK = 0,
-  SAGE_BUFFERED = 1,          /* push accepted, no model frame produced yet */
-  SAGE_IGNORED_STALE = 2,     /* push ignored: timestamp not after the previous one */
-  SAGE_RESTARTED = 3,         /* push accepted after a long gap: motion history restarted */
+  SAGE_BUFFERED = 1,      /* push accepted, no model frame produced yet */
+  SAGE_IGNORED_STALE = 2, /* push ignored: timestamp not after the previous one */
+  SAGE_RESTARTED = 3,     /* push accepted after a long gap: motion history restarted */
   SAGE_ERROR_INVALID_ARGUMENT = -1,
-  SAGE_ERROR_FILE = -2,       /* a file (model, skeleton) missing, unreadable or damaged */
+  SAGE_ERROR_FILE = -2, /* a file (model, skeleton) missing, unreadable or damaged */
   SAGE_ERROR_MODEL_VERSION = -3,
-  SAGE_ERROR_NOT_READY = -4,  /* no body yet */
+  SAGE_ERROR_NOT_READY = -4, /* no body yet */
   SAGE_ERROR_INTERNAL = -5
 } sage_status;
 
@@ -59,21 +59,21 @@ typedef struct sage_pose {
 } sage_pose;
 
 typedef struct sage_options {
-  const char* device;       /* "cpu" (default; the engine runs on the CPU) */
-  int32_t threads;          /* 1 (default): all work on the calling thread; N: a team of N; 0: one per core */
-  int32_t world;            /* sage_world */
-  int32_t diffusion_steps;  /* 0 = the model's */
-  int32_t use_refiner;      /* -1 (default): the model's choice; 1 on; 0 off */
-  float init_noise_sigma;   /* 0 (default): deterministic */
+  const char* device;      /* "cpu" (default; the engine runs on the CPU) */
+  int32_t threads;         /* 1 (default): all work on the calling thread; N: a team of N; 0: one per core */
+  int32_t world;           /* sage_world */
+  int32_t diffusion_steps; /* 0 = the model's */
+  int32_t use_refiner;     /* -1 (default): the model's choice; 1 on; 0 off */
+  float init_noise_sigma;  /* 0 (default): deterministic */
   uint64_t seed;
-  float max_gap_seconds;    /* default 0.5; at most 10 */
-  const char* skeleton_path;/* NULL: the model's */
-  int32_t backend;          /* sage_backend; creation fails for one this CPU cannot run */
-  int32_t use_ik;           /* 1 (default): hands and head locked to the tracked poses; 0: as predicted */
-  const char* body_path;    /* NULL: the model's body; a body file (sage_calibrate) scales it to the user */
-  int32_t realtime_priority;/* 1 (default): with threads == 1 each push runs at SCHED_FIFO 1 (where the
+  float max_gap_seconds;     /* default 0.5; at most 10 */
+  const char* skeleton_path; /* NULL: the model's */
+  int32_t backend;           /* sage_backend; creation fails for one this CPU cannot run */
+  int32_t use_ik;            /* 1 (default): hands and head locked to the tracked poses; 0: as predicted */
+  const char* body_path;     /* NULL: the model's body; a body file (sage_calibrate) scales it to the user */
+  int32_t realtime_priority; /* 1 (default): with threads == 1 each push runs at SCHED_FIFO 1 (where the
                                process may), the thread's policy restored after; 0: off; up to 99 */
-  int32_t use_smoothing;    /* 1 (default): the model's output smoothing (pelvis, spine and legs), where
+  int32_t use_smoothing;     /* 1 (default): the model's output smoothing (pelvis, spine and legs), where
                                it has one; 0: the network's frames as they are */
 } sage_options;
 
@@ -91,15 +91,13 @@ SAGE_API void sage_options_default(sage_options* options);
 SAGE_API sage_status sage_tracker_create(const char* model_path, const sage_options* options,
                                          sage_tracker** out_tracker);
 SAGE_API void sage_tracker_destroy(sage_tracker* tracker);
-SAGE_API sage_status sage_tracker_push(sage_tracker* tracker, double timestamp,
-                                       const sage_pose* head, const sage_pose* left_wrist,
-                                       const sage_pose* right_wrist);
+SAGE_API sage_status sage_tracker_push(sage_tracker* tracker, double timestamp, const sage_pose* head,
+                                       const sage_pose* left_wrist, const sage_pose* right_wrist);
 SAGE_API sage_status sage_tracker_get_body(sage_tracker* tracker, sage_body* out_body);
 SAGE_API sage_status sage_tracker_reset(sage_tracker* tracker);
 /* parents[22] (-1 for the root) and offsets[22][3] of the skeleton: its T-pose, the rest the
    bodies' local rotations are relative to (upright, arms horizontal, facing the world's forward). */
-SAGE_API sage_status sage_tracker_get_skeleton(sage_tracker* tracker, int32_t* parents,
-                                               float* offsets);
+SAGE_API sage_status sage_tracker_get_skeleton(sage_tracker* tracker, int32_t* parents, float* offsets);
 /* Measures the user from `count` frames of poses standing upright (better: in a T-pose, arms
    out, which measures the arms too): poses[3 * i + 0, 1, 2] = head, left wrist, right wrist of
    frame i, in `world`'s convention (sage_world) with the floor at height 0. Writes the body file

@@ -25,27 +25,27 @@ enum class WorldConvention { Amass, OpenXR, Unity };
 struct TrackedPose {
   std::array<float, 3> position{0, 0, 0};
   std::array<float, 4> rotation{0, 0, 0, 1};  // x, y, z, w
-  bool valid = true;  // false: tracking lost for this device (its last pose is held)
+  bool valid = true;                          // false: tracking lost for this device (its last pose is held)
 };
 
 struct TrackerOptions {
-  std::string device = "cpu";       // "cpu": the engine runs on the CPU (anything else fails)
+  std::string device = "cpu";  // "cpu": the engine runs on the CPU (anything else fails)
   // Threads of the engine. 1 (default): all work on the thread that calls push, so the caller
   // decides where it runs (and pins it), and nothing spins between frames; beside a busy game
   // this keeps its latency (README "Performance"). N > 1: a team of N for dedicated cores;
   // 0: one per core.
   int threads = 1;
   WorldConvention frame = WorldConvention::Amass;
-  int diffusion_steps = 0;          // DDIM steps; 0 = the model's (5)
-  std::optional<bool> refiner;      // unset: the model's default (model.refiner.on_by_default)
+  int diffusion_steps = 0;      // DDIM steps; 0 = the model's (5)
+  std::optional<bool> refiner;  // unset: the model's default (model.refiner.on_by_default)
   // The model's output smoothing (model.smoothing: a causal low-pass of the pelvis, spine and
   // leg rotations), where the model has one; false: the network's frames as they are.
   bool smoothing = true;
-  double init_noise_sigma = 0.0;    // 0: deterministic; the paper's sampling uses 0.01
-  uint64_t seed = 0;                // for init_noise_sigma > 0
-  double max_gap_seconds = 0.5;     // a longer gap between pushes restarts the motion history;
-                                    // at most 10 (gaps are interpolated tick by tick)
-  std::string skeleton_path;        // optional npz skeleton overriding the model's
+  double init_noise_sigma = 0.0;  // 0: deterministic; the paper's sampling uses 0.01
+  uint64_t seed = 0;              // for init_noise_sigma > 0
+  double max_gap_seconds = 0.5;   // a longer gap between pushes restarts the motion history;
+                                  // at most 10 (gaps are interpolated tick by tick)
+  std::string skeleton_path;      // optional npz skeleton overriding the model's
   // Optional body file (calibrate_body, `sage calibrate`): the skeleton scaled to the user, so
   // that with the head on the headset the feet reach the floor.
   std::string body_path;
@@ -65,12 +65,12 @@ struct TrackerOptions {
 };
 
 struct BodyPose {
-  double timestamp = 0;             // of the 60 fps model frame this body belongs to
-  int64_t frame_index = -1;         // model frames produced since creation or reset
+  double timestamp = 0;                                    // of the 60 fps model frame this body belongs to
+  int64_t frame_index = -1;                                // model frames produced since creation or reset
   std::array<std::array<float, 4>, 22> local_rotations{};  // SMPL joint order, x y z w
   std::array<std::array<float, 3>, 22> joint_positions{};  // world, metres
   std::array<float, 3> root_position{0, 0, 0};
-  std::array<float, 4> root_rotation{0, 0, 0, 1};           // global rotation of the pelvis
+  std::array<float, 4> root_rotation{0, 0, 0, 1};  // global rotation of the pelvis
 };
 
 enum class PushResult {
@@ -83,12 +83,12 @@ enum class PushResult {
 // The user's body as calibrate_body measured it.
 struct BodyMeasurement {
   int64_t samples = 0;
-  double head_height = 0;     // median height of the tracked head above the floor (m)
-  double height = 0;          // estimated standing height (m)
-  double wrist_span = 0;      // largest wrist-to-wrist distance (m, 95th percentile)
-  bool arms_measured = false; // the poses held a T-pose (arms out): the arms have their own scale
-  double scale = 1;           // of the model's body
-  double arm_scale = 1;       // of its upper arms and forearms
+  double head_height = 0;      // median height of the tracked head above the floor (m)
+  double height = 0;           // estimated standing height (m)
+  double wrist_span = 0;       // largest wrist-to-wrist distance (m, 95th percentile)
+  bool arms_measured = false;  // the poses held a T-pose (arms out): the arms have their own scale
+  double scale = 1;            // of the model's body
+  double arm_scale = 1;        // of its upper arms and forearms
 };
 
 // Measures the user from a few seconds of poses standing upright (better: in a T-pose, arms
@@ -98,9 +98,8 @@ struct BodyMeasurement {
 // geometry: no network runs. Throws sage::Error (no poses, non-finite values, a head at floor
 // level, an unwritable path).
 BodyMeasurement calibrate_body(const std::string& model_path,
-                               const std::vector<std::array<TrackedPose, 3>>& poses,
-                               WorldConvention frame, const std::string& body_path,
-                               const std::string& skeleton_path = "");
+                               const std::vector<std::array<TrackedPose, 3>>& poses, WorldConvention frame,
+                               const std::string& body_path, const std::string& skeleton_path = "");
 
 class Tracker {
  public:

@@ -83,7 +83,8 @@ sage_status sage_tracker_create(const char* model_path, const sage_options* opti
     sage_options_default(&defaults);
     const sage_options& o = options ? *options : defaults;
     if (o.world < SAGE_WORLD_AMASS || o.world > SAGE_WORLD_UNITY)
-      return set_error(SAGE_ERROR_INVALID_ARGUMENT, "options.world: expected 0 (AMASS), 1 (OpenXR) or 2 (Unity)");
+      return set_error(SAGE_ERROR_INVALID_ARGUMENT,
+                       "options.world: expected 0 (AMASS), 1 (OpenXR) or 2 (Unity)");
     static const char* const kBackends[] = {"auto", "generic", "avx512", "avx512-bf16", "avx2"};
     if (o.backend < SAGE_BACKEND_AUTO || o.backend > SAGE_BACKEND_AVX2)
       return set_error(SAGE_ERROR_INVALID_ARGUMENT,
@@ -119,8 +120,7 @@ sage_status sage_tracker_push(sage_tracker* tracker, double timestamp, const sag
   if (!head || !left_wrist || !right_wrist)
     return set_error(SAGE_ERROR_INVALID_ARGUMENT, "a pose pointer is NULL");
   return guarded([&] {
-    switch (tracker->tracker->push(timestamp, to_pose(*head), to_pose(*left_wrist),
-                                   to_pose(*right_wrist))) {
+    switch (tracker->tracker->push(timestamp, to_pose(*head), to_pose(*left_wrist), to_pose(*right_wrist))) {
       case sage::PushResult::Accepted: return SAGE_OK;
       case sage::PushResult::Buffered: return SAGE_BUFFERED;
       case sage::PushResult::IgnoredStale: return SAGE_IGNORED_STALE;
@@ -157,8 +157,7 @@ sage_status sage_tracker_reset(sage_tracker* tracker) {
 }
 
 sage_status sage_tracker_get_skeleton(sage_tracker* tracker, int32_t* parents, float* offsets) {
-  if (!tracker || !parents || !offsets)
-    return set_error(SAGE_ERROR_INVALID_ARGUMENT, "NULL argument");
+  if (!tracker || !parents || !offsets) return set_error(SAGE_ERROR_INVALID_ARGUMENT, "NULL argument");
   return guarded([&] {
     auto p = tracker->tracker->skeleton_parents();
     auto o = tracker->tracker->skeleton_offsets();
@@ -170,8 +169,8 @@ sage_status sage_tracker_get_skeleton(sage_tracker* tracker, int32_t* parents, f
   });
 }
 
-sage_status sage_calibrate(const char* model_path, int32_t world, const sage_pose* poses,
-                           int32_t count, const char* body_path) {
+sage_status sage_calibrate(const char* model_path, int32_t world, const sage_pose* poses, int32_t count,
+                           const char* body_path) {
   if (!model_path || !body_path) return set_error(SAGE_ERROR_INVALID_ARGUMENT, "NULL path");
   if (world < SAGE_WORLD_AMASS || world > SAGE_WORLD_UNITY)
     return set_error(SAGE_ERROR_INVALID_ARGUMENT, "world: expected 0 (AMASS), 1 (OpenXR) or 2 (Unity)");

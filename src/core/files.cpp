@@ -33,8 +33,7 @@ void require_not_an_input(const std::string& output, const std::vector<std::stri
   if (output.empty() || !fs::exists(output, ec)) return;
   for (const auto& input : inputs)
     if (!input.empty() && fs::equivalent(output, input, ec))
-      fail(option + " " + output, "is an input of this command (" + input +
-                                      "); choose another output path");
+      fail(option + " " + output, "is an input of this command (" + input + "); choose another output path");
 }
 
 bool is_gzip(const std::string& data) {

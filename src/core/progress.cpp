@@ -19,8 +19,12 @@ std::string format_duration(double s) {
 }
 
 Progress::Progress(std::string label, int64_t total, std::string unit)
-    : label_(std::move(label)), unit_(std::move(unit)), total_(total), tty_(isatty(2)),
-      start_(std::chrono::steady_clock::now()), last_draw_(start_) {}
+    : label_(std::move(label)),
+      unit_(std::move(unit)),
+      total_(total),
+      tty_(isatty(2)),
+      start_(std::chrono::steady_clock::now()),
+      last_draw_(start_) {}
 
 Progress::~Progress() {
   if (!finished_) finish();
@@ -57,10 +61,9 @@ void Progress::draw(bool final_line) {
   std::string bar(filled, '#');
   bar += std::string(width - filled, '.');
   char line[512];
-  std::snprintf(line, sizeof line, "%s [%s] %lld/%lld %s  %.1f %s/s  %s %s  %s", label_.c_str(),
-                bar.c_str(), (long long)done_, (long long)total_, unit_.c_str(), rate,
-                unit_.c_str(), final_line ? "took" : "eta",
-                format_duration(final_line ? t : eta).c_str(), extra_.c_str());
+  std::snprintf(line, sizeof line, "%s [%s] %lld/%lld %s  %.1f %s/s  %s %s  %s", label_.c_str(), bar.c_str(),
+                (long long)done_, (long long)total_, unit_.c_str(), rate, unit_.c_str(),
+                final_line ? "took" : "eta", format_duration(final_line ? t : eta).c_str(), extra_.c_str());
   if (tty_) {
     std::fprintf(stderr, "\r\033[K%s%s", line, final_line ? "\n" : "");
   } else {

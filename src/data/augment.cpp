@@ -43,11 +43,9 @@ PreparedSequence bend_spine(const PreparedSequence& sequence, const SpineBend& b
   auto bent = local.clone();
   auto turn = [&](int joint, double radians) {
     const int parent = sequence.skeleton.parents[size_t(joint)];
-    auto parent_axes = at::matmul(fk.global_rotations.select(1, parent).transpose(1, 2),
-                                  across.unsqueeze(-1))
-                           .squeeze(-1);
-    bent.select(1, joint).copy_(at::matmul(rotations_about(parent_axes, radians),
-                                           local.select(1, joint)));
+    auto parent_axes =
+        at::matmul(fk.global_rotations.select(1, parent).transpose(1, 2), across.unsqueeze(-1)).squeeze(-1);
+    bent.select(1, joint).copy_(at::matmul(rotations_about(parent_axes, radians), local.select(1, joint)));
   };
   const double spine = bend.spine_degrees * M_PI / 180.0, neck = bend.neck_degrees * M_PI / 180.0;
   for (int joint : kSpine) turn(joint, spine / 3.0);

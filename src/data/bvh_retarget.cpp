@@ -28,30 +28,27 @@ struct KnownNaming {
   Names joints;
 };
 const KnownNaming kNamings[] = {
-    {"bandai-namco",
-     {"Hips", "UpperLeg_L", "UpperLeg_R", "Spine", "LowerLeg_L", "LowerLeg_R", "", "Foot_L",
-      "Foot_R", "Chest", "Toes_L", "Toes_R", "Neck", "Shoulder_L", "Shoulder_R", "Head",
-      "UpperArm_L", "UpperArm_R", "LowerArm_L", "LowerArm_R", "Hand_L", "Hand_R"}},
-    {"cmu",
-     {"Hips", "LeftHip", "RightHip", "lowerback", "LeftKnee", "RightKnee", "Chest", "LeftAnkle",
-      "RightAnkle", "Chest2", "LeftToe", "RightToe", "lowerneck", "LeftCollar", "RightCollar",
-      "Head", "LeftShoulder", "RightShoulder", "LeftElbow", "RightElbow", "LeftWrist",
-      "RightWrist"}},
+    {"bandai-namco", {"Hips",       "UpperLeg_L", "UpperLeg_R", "Spine", "LowerLeg_L", "LowerLeg_R",
+                      "",           "Foot_L",     "Foot_R",     "Chest", "Toes_L",     "Toes_R",
+                      "Neck",       "Shoulder_L", "Shoulder_R", "Head",  "UpperArm_L", "UpperArm_R",
+                      "LowerArm_L", "LowerArm_R", "Hand_L",     "Hand_R"}},
+    {"cmu", {"Hips",      "LeftHip",    "RightHip",    "lowerback", "LeftKnee",     "RightKnee",
+             "Chest",     "LeftAnkle",  "RightAnkle",  "Chest2",    "LeftToe",      "RightToe",
+             "lowerneck", "LeftCollar", "RightCollar", "Head",      "LeftShoulder", "RightShoulder",
+             "LeftElbow", "RightElbow", "LeftWrist",   "RightWrist"}},
     {"cmu-motionbuilder",
-     {"Hips", "LeftUpLeg", "RightUpLeg", "LowerBack", "LeftLeg", "RightLeg", "Spine", "LeftFoot",
-      "RightFoot", "Spine1", "LeftToeBase", "RightToeBase", "Neck", "LeftShoulder",
-      "RightShoulder", "Head", "LeftArm", "RightArm", "LeftForeArm", "RightForeArm", "LeftHand",
-      "RightHand"}},
+     {"Hips",        "LeftUpLeg",    "RightUpLeg",    "LowerBack", "LeftLeg",     "RightLeg",
+      "Spine",       "LeftFoot",     "RightFoot",     "Spine1",    "LeftToeBase", "RightToeBase",
+      "Neck",        "LeftShoulder", "RightShoulder", "Head",      "LeftArm",     "RightArm",
+      "LeftForeArm", "RightForeArm", "LeftHand",      "RightHand"}},
     // The project's own exports (sage infer, sage_replay): SMPL's joint names.
-    {"smpl",
-     {"pelvis", "l_hip", "r_hip", "spine1", "l_knee", "r_knee", "spine2", "l_ankle", "r_ankle",
-      "spine3", "l_foot", "r_foot", "neck", "l_collar", "r_collar", "head", "l_shoulder",
-      "r_shoulder", "l_elbow", "r_elbow", "l_wrist", "r_wrist"}},
-    {"mixamo",
-     {"Hips", "LeftUpLeg", "RightUpLeg", "Spine", "LeftLeg", "RightLeg", "Spine1", "LeftFoot",
-      "RightFoot", "Spine2", "LeftToeBase", "RightToeBase", "Neck", "LeftShoulder",
-      "RightShoulder", "Head", "LeftArm", "RightArm", "LeftForeArm", "RightForeArm", "LeftHand",
-      "RightHand"}},
+    {"smpl", {"pelvis",     "l_hip",      "r_hip",   "spine1",  "l_knee",  "r_knee",   "spine2",   "l_ankle",
+              "r_ankle",    "spine3",     "l_foot",  "r_foot",  "neck",    "l_collar", "r_collar", "head",
+              "l_shoulder", "r_shoulder", "l_elbow", "r_elbow", "l_wrist", "r_wrist"}},
+    {"mixamo", {"Hips",        "LeftUpLeg",    "RightUpLeg",    "Spine",    "LeftLeg",     "RightLeg",
+                "Spine1",      "LeftFoot",     "RightFoot",     "Spine2",   "LeftToeBase", "RightToeBase",
+                "Neck",        "LeftShoulder", "RightShoulder", "Head",     "LeftArm",     "RightArm",
+                "LeftForeArm", "RightForeArm", "LeftHand",      "RightHand"}},
 };
 
 // Joints a sequence cannot do without: the root and the three observed joints.
@@ -75,7 +72,7 @@ int find_source_joint(const io::BvhMotion& motion, const std::string& name) {
 // exist, required joints are mapped, no joint is used twice, and each mapped joint descends in
 // the source tree from the joint its nearest mapped SMPL ancestor took.
 std::array<int, kNumJoints> resolve_map(const io::BvhMotion& motion, const JointMap& map,
-                               const std::string& where) {
+                                        const std::string& where) {
   std::array<int, kNumJoints> index;
   std::set<int> used;
   for (int j = 0; j < kNumJoints; ++j) {
@@ -102,9 +99,9 @@ std::array<int, kNumJoints> resolve_map(const io::BvhMotion& motion, const Joint
     int a = geo::smpl::kParents[j];
     while (index[a] < 0) a = geo::smpl::kParents[a];
     if (!is_ancestor(index[a], index[j]))
-      fail(where, std::string("joint map '") + map.naming + "': " + geo::smpl::kJointNames[j] +
-                      " = '" + map.source[j] + "' does not descend from " +
-                      geo::smpl::kJointNames[a] + " = '" + map.source[a] + "' in the file");
+      fail(where, std::string("joint map '") + map.naming + "': " + geo::smpl::kJointNames[j] + " = '" +
+                      map.source[j] + "' does not descend from " + geo::smpl::kJointNames[a] + " = '" +
+                      map.source[a] + "' in the file");
   }
   return index;
 }
@@ -147,11 +144,10 @@ JointMap detect_joint_map(const io::BvhMotion& motion, const std::string& where)
     }
   }
   std::string list;
-  for (size_t i = 0; i < closest_missing.size() && i < 6; ++i)
-    list += (i ? ", " : "") + closest_missing[i];
+  for (size_t i = 0; i < closest_missing.size() && i < 6; ++i) list += (i ? ", " : "") + closest_missing[i];
   if (closest_missing.size() > 6) list += ", ...";
-  fail(where, "unknown skeleton naming (closest: " + std::string(closest->name) + ", which lacks " +
-                  list + "); pass a joint map with --map");
+  fail(where, "unknown skeleton naming (closest: " + std::string(closest->name) + ", which lacks " + list +
+                  "); pass a joint map with --map");
 }
 
 JointMap load_joint_map(const std::string& path) {
@@ -174,15 +170,13 @@ JointMap load_joint_map(const std::string& path) {
       fail(path, std::string("missing key '") + name + "' (use null for a missing joint)");
     const auto& value = json[name];
     if (value.is_null()) continue;
-    if (!value.is_string())
-      fail(path + "[" + name + "]", "expected a source joint name or null");
+    if (!value.is_string()) fail(path + "[" + name + "]", "expected a source joint name or null");
     map.source[j] = value.get<std::string>();
   }
   return map;
 }
 
-UnitChoice detect_units(const io::BvhMotion& motion, const JointMap& map,
-                        const std::string& where) {
+UnitChoice detect_units(const io::BvhMotion& motion, const JointMap& map, const std::string& where) {
   auto index = resolve_map(motion, map, where);
   if (index[kLeftAnkle] < 0)
     fail(where, "cannot measure the skeleton height without a left ankle; pass --scale");
@@ -200,14 +194,13 @@ UnitChoice detect_units(const io::BvhMotion& motion, const JointMap& map,
   std::snprintf(buf, sizeof buf, "%.4g", height);
   for (const auto& unit : units)
     if (height >= unit.lo && height < unit.hi)
-      return {unit.metres, unit.name,
-              std::string(unit.name) + " (auto: skeleton height " + buf + " units)"};
+      return {unit.metres, unit.name, std::string(unit.name) + " (auto: skeleton height " + buf + " units)"};
   fail(where, std::string("cannot tell the units from a skeleton height of ") + buf +
                   " (ankle to head along the bones); pass --scale");
 }
 
-ResampledMotion resample(const at::Tensor& local_rotations, const at::Tensor& trans,
-                         double fps_in, double fps_out) {
+ResampledMotion resample(const at::Tensor& local_rotations, const at::Tensor& trans, double fps_in,
+                         double fps_out) {
   if (!(fps_in > 0)) fail("resample", "source frame rate must be positive");
   if (std::abs(fps_in - std::round(fps_in)) <= 1e-3 * fps_in) fps_in = std::round(fps_in);
   const int64_t T = local_rotations.size(0);
@@ -229,8 +222,8 @@ ResampledMotion resample(const at::Tensor& local_rotations, const at::Tensor& tr
   auto i1 = i0 + 1;
   auto q = geo::matrix_to_quaternion(local_rotations.to(at::kDouble));
   auto joints = local_rotations.size(1);
-  auto q_out = geo::quaternion_slerp(q.index_select(0, i0), q.index_select(0, i1),
-                                     a.unsqueeze(1).expand({n, joints}));
+  auto q_out =
+      geo::quaternion_slerp(q.index_select(0, i0), q.index_select(0, i1), a.unsqueeze(1).expand({n, joints}));
   auto t = trans.to(at::kDouble);
   auto w = a.unsqueeze(1);
   auto t_out = t.index_select(0, i0) * (1 - w) + t.index_select(0, i1) * w;
@@ -251,8 +244,8 @@ BvhRetargetResult retarget_bvh(const io::BvhMotion& motion, const std::string& w
   }
   result.source_fps = motion.fps();
   result.source_frames = motion.num_frames();
-  if (result.source_frames < 2) fail(where, "needs at least 2 frames, has " +
-                                                std::to_string(result.source_frames));
+  if (result.source_frames < 2)
+    fail(where, "needs at least 2 frames, has " + std::to_string(result.source_frames));
   if (!(result.source_fps > 0)) fail(where, "frame time must be positive");
 
   const double s = result.units.metres_per_unit;
@@ -301,8 +294,7 @@ BvhRetargetResult retarget_bvh(const io::BvhMotion& motion, const std::string& w
   result.resampling = resampled.method;
   if (resampled.local_rotations.size(0) < 2)
     fail(where, "too short: " + std::to_string(T) + " frames give fewer than 2 at 60 fps");
-  result.sequence =
-      build_sequence(resampled.local_rotations, resampled.trans, skeleton, kTargetFps, true);
+  result.sequence = build_sequence(resampled.local_rotations, resampled.trans, skeleton, kTargetFps, true);
   result.sequence.fk_error = result.fk_error;
   return result;
 }

@@ -54,8 +54,8 @@ struct ResampledMotion {
 // where fps_in is an exact multiple of fps_out, otherwise slerp of rotations and lerp of
 // translations between the neighbouring source frames. Rates within 0.1% of an integer (BVH
 // frame times such as 0.0333333) are taken as that integer.
-ResampledMotion resample(const at::Tensor& local_rotations, const at::Tensor& trans,
-                         double fps_in, double fps_out = kTargetFps);
+ResampledMotion resample(const at::Tensor& local_rotations, const at::Tensor& trans, double fps_in,
+                         double fps_out = kTargetFps);
 
 struct BvhRetargetOptions {
   const JointMap* map = nullptr;  // null: detect_joint_map

@@ -8,9 +8,7 @@ namespace sage::data {
 namespace {
 
 void check_shapes(const at::Tensor& rotations, const at::Tensor& positions) {
-  auto shape = [](const at::Tensor& t) {
-    return t.defined() ? c10::str(t.sizes()) : std::string("none");
-  };
+  auto shape = [](const at::Tensor& t) { return t.defined() ? c10::str(t.sizes()) : std::string("none"); };
   if (!rotations.defined() || rotations.dim() != 4 || rotations.size(1) != kSparseJoints ||
       rotations.size(2) != 3 || rotations.size(3) != 3)
     fail("sparse_features", "expected rotations of shape (T,3,3,3), got " + shape(rotations));
@@ -34,15 +32,14 @@ at::Tensor sparse_features(const at::Tensor& rotations, const at::Tensor& positi
 }
 
 at::Tensor sparse_features(const at::Tensor& rotations, const at::Tensor& positions,
-                           const at::Tensor& previous_rotations,
-                           const at::Tensor& previous_positions) {
+                           const at::Tensor& previous_rotations, const at::Tensor& previous_positions) {
   check_shapes(rotations, positions);
   if (!previous_rotations.defined() || previous_rotations.sizes() != at::IntArrayRef({3, 3, 3}) ||
       !previous_positions.defined() || previous_positions.sizes() != at::IntArrayRef({3, 3}))
     fail("sparse_features", "expected the previous frame as rotations (3,3,3) and positions (3,3)");
   auto all_rotations = at::cat({previous_rotations.to(rotations.dtype()).unsqueeze(0), rotations});
-  auto all_positions = at::cat({previous_positions.to(rotations.dtype()).unsqueeze(0),
-                                positions.to(rotations.dtype())});
+  auto all_positions =
+      at::cat({previous_positions.to(rotations.dtype()).unsqueeze(0), positions.to(rotations.dtype())});
   return sparse_features(all_rotations, all_positions).narrow(0, 1, rotations.size(0));
 }
 
@@ -72,9 +69,9 @@ at::Tensor sparse_to_feature_major(const at::Tensor& joint_major) {
 }
 
 at::Tensor rigid_transforms(const at::Tensor& rotations, const at::Tensor& positions) {
-  if (!rotations.defined() || rotations.dim() != 3 || rotations.size(1) != 3 ||
-      rotations.size(2) != 3 || !positions.defined() || positions.dim() != 2 ||
-      positions.size(0) != rotations.size(0) || positions.size(1) != 3)
+  if (!rotations.defined() || rotations.dim() != 3 || rotations.size(1) != 3 || rotations.size(2) != 3 ||
+      !positions.defined() || positions.dim() != 2 || positions.size(0) != rotations.size(0) ||
+      positions.size(1) != 3)
     fail("rigid_transforms", "expected rotations (T,3,3) and positions (T,3)");
   const int64_t T = rotations.size(0);
   auto M = at::zeros({T, 4, 4}, rotations.options());

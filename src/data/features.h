@@ -23,8 +23,7 @@ at::Tensor sparse_features(const at::Tensor& rotations, const at::Tensor& positi
 // The same with the frame before the first given explicitly, (3,3,3) and (3,3): for streaming,
 // where frame t's features need frame t-1 which belonged to an earlier call.
 at::Tensor sparse_features(const at::Tensor& rotations, const at::Tensor& positions,
-                           const at::Tensor& previous_rotations,
-                           const at::Tensor& previous_positions);
+                           const at::Tensor& previous_rotations, const at::Tensor& previous_positions);
 
 // Feature-major (...,54) <-> joint-major (...,3,18) = per joint [rot, drot, p, dp], the layout
 // inside the networks.

@@ -81,10 +81,10 @@ std::string file_stamp(const std::string& path) {
 }
 
 struct Job {
-  std::string source;   // input path
-  std::string output;   // relative output path
-  std::string split;    // preset by a protocol ("train"/"test"), else empty
-  std::string skip;     // reason to skip without converting
+  std::string source;  // input path
+  std::string output;  // relative output path
+  std::string split;   // preset by a protocol ("train"/"test"), else empty
+  std::string skip;    // reason to skip without converting
 };
 
 struct Converted {
@@ -167,8 +167,8 @@ FileOutcome process(const Job& job, const Converter& convert, const std::string&
   return outcome;
 }
 
-void write_manifest(const PrepareReport& report, const std::string& kind,
-                    const std::string& fingerprint, const PrepareCommon& common) {
+void write_manifest(const PrepareReport& report, const std::string& kind, const std::string& fingerprint,
+                    const PrepareCommon& common) {
   nlohmann::ordered_json sequences = nlohmann::ordered_json::array();
   nlohmann::ordered_json skipped = nlohmann::ordered_json::array();
   std::map<std::string, std::pair<int64_t, int64_t>> per_split;
@@ -177,8 +177,8 @@ void write_manifest(const PrepareReport& report, const std::string& kind,
       skipped.push_back({{"source", f.source}, {"reason", f.reason}});
       continue;
     }
-    nlohmann::ordered_json entry = {{"path", f.output}, {"source", f.source}, {"kind", kind},
-                                    {"split", f.split}, {"frames", f.frames}, {"fps", f.fps},
+    nlohmann::ordered_json entry = {{"path", f.output},        {"source", f.source}, {"kind", kind},
+                                    {"split", f.split},        {"frames", f.frames}, {"fps", f.fps},
                                     {"fk_error_m", f.fk_error}};
     if (!f.units.empty()) entry["units"] = f.units;
     if (!f.resampling.empty()) entry["resampling"] = f.resampling;
@@ -190,18 +190,23 @@ void write_manifest(const PrepareReport& report, const std::string& kind,
   for (const auto& [name, counts] : per_split)
     splits[name] = {{"sequences", counts.first}, {"frames", counts.second}};
   const auto& s = common.split;
-  nlohmann::ordered_json manifest = {
-      {"format", kFormat},
-      {"kind", kind},
-      {"options", fingerprint},
-      {"split_options",
-       {{"val_fraction", s.val_fraction}, {"test_fraction", s.test_fraction}, {"seed", s.seed},
-        {"group_regex", s.group_regex}, {"rules", s.rules}}},
-      {"totals",
-       {{"sequences", report.sequences}, {"frames", report.frames}, {"skipped", report.skipped},
-        {"splits", splits}, {"max_fk_error_m", report.max_fk_error}}},
-      {"sequences", sequences},
-      {"skipped", skipped}};
+  nlohmann::ordered_json manifest = {{"format", kFormat},
+                                     {"kind", kind},
+                                     {"options", fingerprint},
+                                     {"split_options",
+                                      {{"val_fraction", s.val_fraction},
+                                       {"test_fraction", s.test_fraction},
+                                       {"seed", s.seed},
+                                       {"group_regex", s.group_regex},
+                                       {"rules", s.rules}}},
+                                     {"totals",
+                                      {{"sequences", report.sequences},
+                                       {"frames", report.frames},
+                                       {"skipped", report.skipped},
+                                       {"splits", splits},
+                                       {"max_fk_error_m", report.max_fk_error}}},
+                                     {"sequences", sequences},
+                                     {"skipped", skipped}};
   write_file_atomic(report.manifest_path, manifest.dump(1) + "\n");
 }
 
@@ -238,15 +243,12 @@ PrepareReport run_jobs(std::vector<Job> jobs, const Converter& convert, const st
   assign_job_splits(jobs, common.split);
 
   std::set<std::string> folders = {common.out_dir};
-  for (const auto& job : jobs)
-    folders.insert((fs::path(common.out_dir) / job.output).parent_path().string());
+  for (const auto& job : jobs) folders.insert((fs::path(common.out_dir) / job.output).parent_path().string());
   for (const auto& folder : folders) remove_stale_temporaries(folder);  // from a killed run
 
   std::vector<FileOutcome> outcomes(jobs.size());
-  const auto earlier =
-      earlier_conversion_notes((fs::path(common.out_dir) / common.manifest_name).string());
-  int workers = common.threads > 0 ? common.threads
-                                   : int(std::max(1u, std::thread::hardware_concurrency()));
+  const auto earlier = earlier_conversion_notes((fs::path(common.out_dir) / common.manifest_name).string());
+  int workers = common.threads > 0 ? common.threads : int(std::max(1u, std::thread::hardware_concurrency()));
   workers = std::max(1, std::min<int>(workers, int(jobs.size())));
   std::optional<Progress> progress;
   if (!common.quiet) progress.emplace("prepare " + kind, int64_t(jobs.size()), "files");
@@ -292,8 +294,7 @@ PrepareReport run_jobs(std::vector<Job> jobs, const Converter& convert, const st
   }
   report.manifest_path = (fs::path(common.out_dir) / common.manifest_name).string();
   write_manifest(report, kind, fingerprint, common);
-  report.wall_seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  report.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return report;
 }
 
@@ -331,12 +332,20 @@ std::string relative_to(const std::string& path, const std::string& root) {
 }
 
 // AMASS folder names of protocol 2's datasets, with the other names they ship under.
-const std::vector<std::vector<std::string>> kProtocol2Train = {
-    {"accad"}, {"bmlmovi"}, {"bmlrub", "biomotionlab_ntroje"}, {"cmu"}, {"ekut"},
-    {"eyes_japan_dataset", "eyes_japan"}, {"kit"}, {"mpi_hdm05", "hdm05"},
-    {"mpi_limits", "poseprior"}, {"mpi_mosh", "mosh"}, {"sfu"}, {"totalcapture"}};
-const std::vector<std::vector<std::string>> kProtocol2Test = {
-    {"humaneva"}, {"transitions_mocap", "transitions"}};
+const std::vector<std::vector<std::string>> kProtocol2Train = {{"accad"},
+                                                               {"bmlmovi"},
+                                                               {"bmlrub", "biomotionlab_ntroje"},
+                                                               {"cmu"},
+                                                               {"ekut"},
+                                                               {"eyes_japan_dataset", "eyes_japan"},
+                                                               {"kit"},
+                                                               {"mpi_hdm05", "hdm05"},
+                                                               {"mpi_limits", "poseprior"},
+                                                               {"mpi_mosh", "mosh"},
+                                                               {"sfu"},
+                                                               {"totalcapture"}};
+const std::vector<std::vector<std::string>> kProtocol2Test = {{"humaneva"},
+                                                              {"transitions_mocap", "transitions"}};
 
 bool in_datasets(const std::string& dataset, const std::vector<std::vector<std::string>>& sets) {
   for (const auto& names : sets)
@@ -384,9 +393,12 @@ std::vector<Job> amass_jobs(const AmassOptions& options, int64_t& excluded) {
     if (options.protocol == 2) {
       auto rel = fs::path(relative_to(path, options.root));
       auto dataset = rel.begin()->string();
-      if (in_datasets(dataset, kProtocol2Train)) add(path, "train");
-      else if (in_datasets(dataset, kProtocol2Test)) add(path, "test");
-      else ++excluded;
+      if (in_datasets(dataset, kProtocol2Train))
+        add(path, "train");
+      else if (in_datasets(dataset, kProtocol2Test))
+        add(path, "test");
+      else
+        ++excluded;
     } else {
       add(path, "");
     }
@@ -396,8 +408,7 @@ std::vector<Job> amass_jobs(const AmassOptions& options, int64_t& excluded) {
 
 }  // namespace
 
-std::vector<std::string> assign_splits(const std::vector<std::string>& keys,
-                                       const SplitOptions& options) {
+std::vector<std::string> assign_splits(const std::vector<std::string>& keys, const SplitOptions& options) {
   validate_split_options(options);
   std::optional<std::regex> group;
   if (!options.group_regex.empty()) group = compile_regex(options.group_regex, "--group-regex");
@@ -515,8 +526,8 @@ PrepareReport prepare_amass(const AmassOptions& options, const PrepareCommon& co
     if (poses.dim() != 2 || poses.size(1) < 66)
       fail(path + "[poses]", "expected (T,>=66) axis-angle, got " + c10::str(poses.sizes()));
     if (motion.trans.sizes() != at::IntArrayRef({poses.size(0), 3}))
-      fail(path + "[trans]", "expected (" + std::to_string(poses.size(0)) + ",3), got " +
-                                 c10::str(motion.trans.sizes()));
+      fail(path + "[trans]",
+           "expected (" + std::to_string(poses.size(0)) + ",3), got " + c10::str(motion.trans.sizes()));
     if (!(motion.fps > 0)) fail(path + "[mocap_framerate]", "frame rate must be positive");
     const int64_t stride = std::max<int64_t>(1, std::llround(motion.fps / kTargetFps));
     auto idx = at::arange(0, poses.size(0), stride, at::kLong);
@@ -524,8 +535,8 @@ PrepareReport prepare_amass(const AmassOptions& options, const PrepareCommon& co
     auto aa = poses.index_select(0, idx).narrow(1, 0, 66).to(at::kDouble).reshape({T, 22, 3});
     auto trans = motion.trans.index_select(0, idx).to(at::kDouble);
     Converted out;
-    out.sequence = build_sequence(geo::axis_angle_to_matrix(aa), trans, skeleton,
-                                  motion.fps / double(stride), true);
+    out.sequence =
+        build_sequence(geo::axis_angle_to_matrix(aa), trans, skeleton, motion.fps / double(stride), true);
     char buf[96];
     std::snprintf(buf, sizeof buf, "%g fps, stride %lld", motion.fps, (long long)stride);
     out.sequence.source = "amass " + path + " (" + buf + ")";
@@ -546,9 +557,7 @@ PrepareReport prepare_bvh(const BvhOptions& options, const PrepareCommon& common
     map_text = "map " + file_stamp(options.map_path);
   }
   std::vector<Job> jobs;
-  auto is_bvh = [](const std::string& name) {
-    return ends_with(name, ".bvh") || ends_with(name, ".bvh.gz");
-  };
+  auto is_bvh = [](const std::string& name) { return ends_with(name, ".bvh") || ends_with(name, ".bvh.gz"); };
   for (const auto& input : options.inputs) {
     std::error_code ec;
     if (fs::is_directory(input, ec)) {
@@ -568,8 +577,8 @@ PrepareReport prepare_bvh(const BvhOptions& options, const PrepareCommon& common
   }
   char scale_text[64];
   std::snprintf(scale_text, sizeof scale_text, "%.17g", options.scale);
-  const std::string fingerprint = std::string(kFormat) + "; bvh; joint map " + map_text +
-                                  "; scale " + (options.scale > 0 ? scale_text : "auto") +
+  const std::string fingerprint = std::string(kFormat) + "; bvh; joint map " + map_text + "; scale " +
+                                  (options.scale > 0 ? scale_text : "auto") +
                                   "; y-up to z-up; 60 fps; first frame dropped";
   BvhRetargetOptions retarget;
   retarget.map = map ? &*map : nullptr;
@@ -581,9 +590,9 @@ PrepareReport prepare_bvh(const BvhOptions& options, const PrepareCommon& common
     out.sequence = std::move(result.sequence);
     char buf[64];
     std::snprintf(buf, sizeof buf, "%g fps", result.source_fps);
-    out.sequence.source = "bvh " + path + " (" + result.map.naming + " naming, " +
-                          result.units.description + ", " + std::to_string(result.source_frames) +
-                          " frames at " + buf + ", " + result.resampling + ")";
+    out.sequence.source = "bvh " + path + " (" + result.map.naming + " naming, " + result.units.description +
+                          ", " + std::to_string(result.source_frames) + " frames at " + buf + ", " +
+                          result.resampling + ")";
     out.units = result.units.name;
     out.resampling = result.resampling;
     return out;

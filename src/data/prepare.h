@@ -27,8 +27,7 @@ struct SplitOptions {
 // a hash of (seed, group); the first round(n * test_fraction) are test, the next
 // round(n * val_fraction) validation (at least one each when the fraction is positive and
 // there are groups to spare).
-std::vector<std::string> assign_splits(const std::vector<std::string>& keys,
-                                       const SplitOptions& options);
+std::vector<std::string> assign_splits(const std::vector<std::string>& keys, const SplitOptions& options);
 
 struct PrepareCommon {
   std::string out_dir;

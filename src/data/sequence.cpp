@@ -18,25 +18,22 @@ using geo::smpl::kNumJoints;
 void require_smpl_skeleton(const geo::Skeleton& skeleton, const std::string& where) {
   skeleton.validate(where);
   if (skeleton.num_joints() != kNumJoints)
-    fail(where, "expected a 22-joint SMPL skeleton, got " +
-                    std::to_string(skeleton.num_joints()) + " joints");
+    fail(where,
+         "expected a 22-joint SMPL skeleton, got " + std::to_string(skeleton.num_joints()) + " joints");
   for (int j = 0; j < kNumJoints; ++j)
     if (skeleton.parents[j] != geo::smpl::kParents[j])
-      fail(where, "joint " + std::to_string(j) + " has parent " +
-                      std::to_string(skeleton.parents[j]) + ", SMPL order expects " +
-                      std::to_string(geo::smpl::kParents[j]));
+      fail(where, "joint " + std::to_string(j) + " has parent " + std::to_string(skeleton.parents[j]) +
+                      ", SMPL order expects " + std::to_string(geo::smpl::kParents[j]));
 }
 
 at::Tensor observed(const at::Tensor& per_joint) {
   const auto& idx = geo::smpl::kObserved;
-  return per_joint.index_select(
-      1, at::tensor(std::vector<int64_t>(idx.begin(), idx.end()), at::kLong));
+  return per_joint.index_select(1, at::tensor(std::vector<int64_t>(idx.begin(), idx.end()), at::kLong));
 }
 
 }  // namespace
 
-at::Tensor trans_from_root_positions(const at::Tensor& root_positions,
-                                     const geo::Skeleton& skeleton) {
+at::Tensor trans_from_root_positions(const at::Tensor& root_positions, const geo::Skeleton& skeleton) {
   return root_positions - skeleton.offsets[0].to(root_positions.dtype());
 }
 
@@ -75,7 +72,8 @@ PreparedSequence build_sequence(const at::Tensor& local_rotations, const at::Ten
           .to(at::kFloat)
           .contiguous();
   seq.root_orient = axis_angle.select(1, 0).to(at::kFloat).contiguous();
-  seq.pose_body = axis_angle.narrow(1, 1, kNumJoints - 1).reshape({n, (kNumJoints - 1) * 3}).to(at::kFloat).contiguous();
+  seq.pose_body =
+      axis_angle.narrow(1, 1, kNumJoints - 1).reshape({n, (kNumJoints - 1) * 3}).to(at::kFloat).contiguous();
   seq.trans = keep(root).to(at::kFloat).contiguous();
   seq.fps = fps;
   seq.skeleton = skeleton;
@@ -100,17 +98,19 @@ void require_usable_sequence(const PreparedSequence& s, const std::string& where
     fail(where + "[fps]", "frame rate must be in (0, 1000], got " + std::to_string(s.fps));
   const double any = std::numeric_limits<double>::infinity();
   const std::pair<const char*, std::pair<const at::Tensor*, double>> arrays[] = {
-      {"rotation_local", {&s.rotation_local, any}}, {"sparse", {&s.sparse, kMaxMetres}},
-      {"joints_world", {&s.joints_world, kMaxMetres}}, {"head_transform", {&s.head_transform, kMaxMetres}},
-      {"root_orient", {&s.root_orient, any}},        {"pose_body", {&s.pose_body, any}},
+      {"rotation_local", {&s.rotation_local, any}},
+      {"sparse", {&s.sparse, kMaxMetres}},
+      {"joints_world", {&s.joints_world, kMaxMetres}},
+      {"head_transform", {&s.head_transform, kMaxMetres}},
+      {"root_orient", {&s.root_orient, any}},
+      {"pose_body", {&s.pose_body, any}},
       {"trans", {&s.trans, kMaxMetres}}};
   for (const auto& [key, array] : arrays) {
     const int64_t frame = first_bad_frame(*array.first, array.second);
     if (frame >= 0)
-      fail(where + "[" + key + "]",
-           "frame " + std::to_string(frame) + " holds NaN, Inf" +
-               (array.second < any ? " or a value beyond 1e4 m" : std::string()) +
-               " (a sequence must be finite to train or evaluate on)");
+      fail(where + "[" + key + "]", "frame " + std::to_string(frame) + " holds NaN, Inf" +
+                                        (array.second < any ? " or a value beyond 1e4 m" : std::string()) +
+                                        " (a sequence must be finite to train or evaluate on)");
   }
   if (first_bad_frame(s.skeleton.offsets.reshape({1, -1}), kMaxMetres) >= 0)
     fail(where + "[skeleton_offsets]", "holds NaN, Inf or a bone longer than 1e4 m");
@@ -128,13 +128,11 @@ void write_sequence(const std::string& path, const PreparedSequence& s) {
       {"trans", s.trans},
       {"fps", at::scalar_tensor(s.fps, at::kDouble)},
       {"skeleton_parents",
-       at::tensor(std::vector<int64_t>(s.skeleton.parents.begin(), s.skeleton.parents.end()),
-                  at::kLong)},
+       at::tensor(std::vector<int64_t>(s.skeleton.parents.begin(), s.skeleton.parents.end()), at::kLong)},
       {"skeleton_offsets", s.skeleton.offsets.to(at::kFloat).contiguous()},
       {"fk_error", at::scalar_tensor(s.fk_error, at::kDouble)},
   };
-  std::map<std::string, std::string> strings = {{"source", s.source},
-                                                {"prepare_options", s.prepare_options}};
+  std::map<std::string, std::string> strings = {{"source", s.source}, {"prepare_options", s.prepare_options}};
   io::write_npz(path, arrays, strings);
 }
 
@@ -159,8 +157,7 @@ PreparedSequence read_sequence(const std::string& path) {
   s.skeleton.offsets = array("skeleton_offsets", {kNumJoints, 3}).to(at::kFloat);
   require_smpl_skeleton(s.skeleton, path + "[skeleton_parents]");
   s.source = io::npz_string(npz, "source", path);
-  if (io::npz_has(npz, "prepare_options"))
-    s.prepare_options = io::npz_string(npz, "prepare_options", path);
+  if (io::npz_has(npz, "prepare_options")) s.prepare_options = io::npz_string(npz, "prepare_options", path);
   if (io::npz_has(npz, "fk_error")) s.fk_error = array("fk_error", {}).item<double>();
   require_usable_sequence(s, path);
   return s;

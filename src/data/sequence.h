@@ -43,8 +43,7 @@ PreparedSequence build_sequence(const at::Tensor& local_rotations, const at::Ten
                                 const geo::Skeleton& skeleton, double fps, bool drop_first_frame);
 
 // Root translations for a root that sits at world positions (T,3): trans = positions - offsets[0].
-at::Tensor trans_from_root_positions(const at::Tensor& root_positions,
-                                     const geo::Skeleton& skeleton);
+at::Tensor trans_from_root_positions(const at::Tensor& root_positions, const geo::Skeleton& skeleton);
 
 // The first frame of `t` (frame-major) holding a non-finite value or one beyond `limit` in
 // magnitude, or -1 when there is none.

@@ -6,8 +6,7 @@
 namespace sage::engine {
 
 namespace {
-constexpr Backend kAllBackends[] = {Backend::Generic, Backend::Avx2, Backend::Avx512,
-                                    Backend::Avx512Bf16};
+constexpr Backend kAllBackends[] = {Backend::Generic, Backend::Avx2, Backend::Avx512, Backend::Avx512Bf16};
 
 const char* instructions_of(Backend b) {
   switch (b) {
@@ -54,14 +53,14 @@ Backend resolve_backend(const std::string& name, const std::string& where) {
   for (Backend b : kAllBackends) {
     if (name != backend_name(b)) continue;
     if (!backend_available(b))
-      fail(where, std::string("backend '") + name + "' needs a CPU with " +
-                      instructions_of(b) +
-                      "; this one runs: " + [] {
-                        std::string list;
-                        for (Backend a : available_backends())
-                          list += (list.empty() ? "" : ", ") + std::string(backend_name(a));
-                        return list;
-                      }());
+      fail(
+          where, std::string("backend '") + name + "' needs a CPU with " + instructions_of(b) +
+                     "; this one runs: " + [] {
+                       std::string list;
+                       for (Backend a : available_backends())
+                         list += (list.empty() ? "" : ", ") + std::string(backend_name(a));
+                       return list;
+                     }());
     return b;
   }
   fail(where, "unknown backend '" + name + "' (expected auto, generic, avx2, avx512 or avx512-bf16)");

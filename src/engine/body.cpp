@@ -33,8 +33,7 @@ std::string shape_of(const format::NpyArray& a) {
 
 std::optional<IkBody> body_from_model_meta(const std::string& meta_json, const std::string& where) {
   auto meta = nlohmann::json::parse(meta_json, nullptr, false);
-  if (meta.is_discarded() || !meta.is_object() || !meta.contains("skeleton_offsets"))
-    return std::nullopt;
+  if (meta.is_discarded() || !meta.is_object() || !meta.contains("skeleton_offsets")) return std::nullopt;
   const std::string field = where + "[meta.skeleton_offsets]";
   std::vector<double> flat;
   for (const auto& row : meta["skeleton_offsets"])
@@ -70,14 +69,15 @@ IkBody read_body(const std::string& path) {
     const auto parents = numbers("skeleton_parents", {J}).first;
     for (int j = 0; j < J; ++j)
       if (parents[size_t(j)] != smpl::kParents[size_t(j)])
-        fail(path + "[skeleton_parents]", "joint " + std::to_string(j) + " has parent " +
-                                              std::to_string(int64_t(parents[size_t(j)])) +
-                                              ", SMPL's body has " + std::to_string(smpl::kParents[size_t(j)]));
+        fail(path + "[skeleton_parents]",
+             "joint " + std::to_string(j) + " has parent " + std::to_string(int64_t(parents[size_t(j)])) +
+                 ", SMPL's body has " + std::to_string(smpl::kParents[size_t(j)]));
     IkBody body = body_from_offsets(numbers("skeleton_offsets", {J, 3}).first, path + "[skeleton_offsets]");
     if (!array(kModelFramesKey)) return body;
     // A motion the project wrote: its offsets are the T-pose's; the model's body is had back.
     const auto values = numbers(kModelFramesKey, {J, 3, 3}).first;
-    if (!std::all_of(values.begin(), values.end(), [](double v) { return std::isfinite(v) && std::fabs(v) <= 1 + 1e-6; }))
+    if (!std::all_of(values.begin(), values.end(),
+                     [](double v) { return std::isfinite(v) && std::fabs(v) <= 1 + 1e-6; }))
       fail(path + "[" + kModelFramesKey + "]", "expected rotation matrices (finite, entries in [-1, 1])");
     TPose pose;
     pose.body = body;
@@ -85,19 +85,22 @@ IkBody read_body(const std::string& path) {
     if (array(kFoldedJointsKey))
       for (const double j : numbers(kFoldedJointsKey, {-1}).first) {
         if (!(j >= 1 && j < J) || j != std::floor(j))
-          fail(path + "[" + kFoldedJointsKey + "]", "expected joint indices in [1, 21], got " + std::to_string(j));
+          fail(path + "[" + kFoldedJointsKey + "]",
+               "expected joint indices in [1, 21], got " + std::to_string(j));
         pose.folded[size_t(j)] = true;
       }
     return body_from_t_pose(pose);
   }
   if (!array("J_regressor") || !array("v_template"))
-    fail(path, "expected skeleton_parents and skeleton_offsets (a prepared sequence or an "
-               "exported motion) or an SMPL body model (J_regressor, v_template)");
+    fail(path,
+         "expected skeleton_parents and skeleton_offsets (a prepared sequence or an "
+         "exported motion) or an SMPL body model (J_regressor, v_template)");
   const auto [vertices, vertex_shape] = numbers("v_template", {-1, 3});
   const int64_t V = vertex_shape[0];
   const auto [regressor, regressor_shape] = numbers("J_regressor", {-1, V});
   if (regressor_shape[0] < J)
-    fail(path + "[J_regressor]", "has " + std::to_string(regressor_shape[0]) + " joints, expected at least 22");
+    fail(path + "[J_regressor]",
+         "has " + std::to_string(regressor_shape[0]) + " joints, expected at least 22");
   if (array("kintree_table")) {  // row 0: the parents (any value for the root)
     const auto [tree, tree_shape] = numbers("kintree_table", {2, -1});
     if (tree_shape[1] < J) fail(path + "[kintree_table]", "has fewer than 22 joints");

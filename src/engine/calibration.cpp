@@ -125,15 +125,16 @@ BodyCalibration read_body_file(const std::string& path) {
   } catch (const nlohmann::json::exception& e) {
     fail(path, std::string("not a body file (JSON from sage calibrate): ") + e.what(), ErrorKind::File);
   }
-  if (!doc.is_object()) fail(path, "expected a JSON object (a body file from sage calibrate)", ErrorKind::File);
+  if (!doc.is_object())
+    fail(path, "expected a JSON object (a body file from sage calibrate)", ErrorKind::File);
   BodyCalibration c;
   auto number = [&](const char* key) {
     if (!doc.contains(key) || !doc[key].is_number())
       fail(path + "[" + key + "]", "expected a number (a body file from sage calibrate)", ErrorKind::File);
     const double v = doc[key].get<double>();
     if (!(v > 0 && v <= kMaxScale))
-      fail(path + "[" + key + "]", "expected a scale in (0, " + std::to_string(int(kMaxScale)) +
-                                       "], got " + std::to_string(v),
+      fail(path + "[" + key + "]",
+           "expected a scale in (0, " + std::to_string(int(kMaxScale)) + "], got " + std::to_string(v),
            ErrorKind::File);
     return v;
   };

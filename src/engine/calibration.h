@@ -23,14 +23,14 @@ constexpr double kTPoseSpanShare = 0.9;
 
 struct BodyCalibration {
   int64_t samples = 0;
-  double head_height = 0;      // median height of the tracked head (m): about eye height
+  double head_height = 0;        // median height of the tracked head (m): about eye height
   double model_head_height = 0;  // the model body's standing head height (m)
-  double scale = 1;            // of the whole body: head_height / model_head_height
-  double wrist_span = 0;       // largest wrist-to-wrist distance seen (m, 95th percentile)
-  double model_wrist_span = 0; // the model body's in its T-pose (m)
-  bool arms_measured = false;  // the recording held a T-pose: the arms take their own scale
-  double arm_scale = 1;        // of the upper arms and forearms
-  double height = 0;           // the user's estimated standing height (m): the scaled body's
+  double scale = 1;              // of the whole body: head_height / model_head_height
+  double wrist_span = 0;         // largest wrist-to-wrist distance seen (m, 95th percentile)
+  double model_wrist_span = 0;   // the model body's in its T-pose (m)
+  bool arms_measured = false;    // the recording held a T-pose: the arms take their own scale
+  double arm_scale = 1;          // of the upper arms and forearms
+  double height = 0;             // the user's estimated standing height (m): the scaled body's
 };
 
 // The standing head height of `body` (its T-pose head above its lowest joint, plus the foot

@@ -116,8 +116,7 @@ json section_to_json(Config& config) {
 }
 
 template <class Config>
-void section_from_json(const json& in, Config& config, const std::string& where,
-                       const std::string& path) {
+void section_from_json(const json& in, Config& config, const std::string& where, const std::string& path) {
   if (!in.is_object()) fail(where, "\"" + path + "\": expected a JSON object");
   std::set<std::string> known;
   visit_fields(config, [&](const char* key, auto& value) {
@@ -157,8 +156,7 @@ void section_from_json(const json& in, Config& config, const std::string& where,
     }
   });
   for (const auto& item : in.items()) {
-    if (!known.count(item.key()))
-      fail(where, "\"" + path + "." + item.key() + "\": unknown field");
+    if (!known.count(item.key())) fail(where, "\"" + path + "." + item.key() + "\": unknown field");
   }
 }
 
@@ -204,8 +202,8 @@ void ModelConfig::validate(const std::string& where) const {
           "model.diffusion.timestep_frequencies: expected an even number >= 2");
   require(d.condition_rows >= 1 && d.condition_mask_rows >= 0, where,
           "model.diffusion.condition_rows/condition_mask_rows: expected >= 1 / >= 0");
-  require(d.train_steps >= 1 && d.inference_steps >= 1 && d.inference_steps <= d.train_steps,
-          where, "model.diffusion: expected 1 <= inference_steps <= train_steps");
+  require(d.train_steps >= 1 && d.inference_steps >= 1 && d.inference_steps <= d.train_steps, where,
+          "model.diffusion: expected 1 <= inference_steps <= train_steps");
   require(d.beta_schedule == "squaredcos_cap_v2" || d.beta_schedule == "linear" ||
               d.beta_schedule == "scaled_linear",
           where, "model.diffusion.beta_schedule: expected squaredcos_cap_v2, linear or scaled_linear");
@@ -214,8 +212,8 @@ void ModelConfig::validate(const std::string& where) const {
   const auto& c = decoder;
   require(c.width > 0 && c.heads > 0 && c.width % c.heads == 0, where,
           "model.decoder: width must be a positive multiple of heads");
-  require(c.layers >= 1 && c.mlp_ratio >= 1 && c.condition_dim >= 1 && c.condition_rows >= 1,
-          where, "model.decoder: sizes must be >= 1");
+  require(c.layers >= 1 && c.mlp_ratio >= 1 && c.condition_dim >= 1 && c.condition_rows >= 1, where,
+          "model.decoder: sizes must be >= 1");
   require(c.max_length >= window, where, "model.decoder.max_length: expected >= window");
   require(refiner.hidden >= 1 && refiner.layers >= 1, where, "model.refiner: sizes must be >= 1");
   const auto& weights = smoothing.joint_weights;
@@ -230,17 +228,19 @@ void ModelConfig::validate(const std::string& where) const {
   // Limits no real model reaches (the released one: widths <= 512, 12 layers, 1000 steps), so
   // that a hostile configuration fails here, before any buffer is sized by it.
   auto at_most = [&](int64_t value, int64_t limit, const char* field) {
-    require(value <= limit, where, std::string(field) + ": " + std::to_string(value) +
-                                       " is beyond the limit of " + std::to_string(limit));
+    require(value <= limit, where,
+            std::string(field) + ": " + std::to_string(value) + " is beyond the limit of " +
+                std::to_string(limit));
   };
   at_most(window, 4096, "model.window");
   at_most(joints, 1024, "model.joints");
   at_most(int64_t(sparse_joints.size()), 64, "model.sparse_joints");
   for (int64_t width : {v.width, v.latent_dim, d.width, c.width, c.condition_dim, refiner.hidden})
-    at_most(width, 16384, "model widths (vqvae.width, latent_dim, diffusion.width, decoder.width, "
-                          "condition_dim, refiner.hidden)");
-  for (int64_t layers : {v.encoder_layers, v.decoder_layers, d.upper_layers, d.lower_layers,
-                         c.layers, refiner.layers})
+    at_most(width, 16384,
+            "model widths (vqvae.width, latent_dim, diffusion.width, decoder.width, "
+            "condition_dim, refiner.hidden)");
+  for (int64_t layers :
+       {v.encoder_layers, v.decoder_layers, d.upper_layers, d.lower_layers, c.layers, refiner.layers})
     at_most(layers, 256, "model layers");
   for (int64_t ratio : {v.mlp_ratio, d.mlp_ratio, c.mlp_ratio}) at_most(ratio, 64, "model mlp_ratio");
   at_most(v.codebook_size, 1 << 20, "model.vqvae.codebook_size");
@@ -295,12 +295,13 @@ std::string model_config_document(const ModelConfig& config) {
 std::string find_preset(const std::string& name_or_path) {
   std::error_code ec;
   // A bare name ("sage") is a preset even where a file of that name exists (the executable).
-  const bool bare_name = name_or_path.find('/') == std::string::npos &&
-                         fs::path(name_or_path).extension() != ".json";
+  const bool bare_name =
+      name_or_path.find('/') == std::string::npos && fs::path(name_or_path).extension() != ".json";
   if (!bare_name && fs::is_regular_file(name_or_path, ec)) return name_or_path;
   if (fs::is_directory(name_or_path, ec))
-    fail(name_or_path, "is a folder; expected a preset name (sage, sage-small) or a preset .json "
-                       "file (the folder of a run is --run)");
+    fail(name_or_path,
+         "is a folder; expected a preset name (sage, sage-small) or a preset .json "
+         "file (the folder of a run is --run)");
   std::vector<fs::path> dirs;
   if (const char* env = std::getenv("SAGE_CONFIG_DIR")) dirs.emplace_back(env);
   fs::path exe = executable_dir();

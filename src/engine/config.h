@@ -13,20 +13,20 @@ namespace sage::model {
 
 // Both part VQ-VAEs (section 3).
 struct VqvaeConfig {
-  int64_t width = 256;           // transformer width (emb, stacks, post_quant_emb)
+  int64_t width = 256;  // transformer width (emb, stacks, post_quant_emb)
   int64_t heads = 4;
   int64_t encoder_layers = 4;
   int64_t decoder_layers = 4;
-  int64_t mlp_ratio = 4;         // block MLP hidden = mlp_ratio * width
-  int64_t latent_dim = 384;      // z / zq width, also the diffusion latent width
-  int64_t codebooks = 8;         // latent_dim splits into `codebooks` chunks
-  int64_t codebook_size = 64;    // entries per codebook
-  double beta = 1.0;             // commitment weight
-  double encoder_dropout = 0.0;  // encoder stack input (released config `dropout`)
-  double decoder_dropout = 0.1;  // decoder stack input (released default)
-  double block_dropout = 0.1;    // attention weights, attention output, MLP output
-  int64_t max_length = 2048;     // rows of the frozen sine table
-  double usage_decay = 0.99;     // EMA of codebook usage (`embed_prob`)
+  int64_t mlp_ratio = 4;              // block MLP hidden = mlp_ratio * width
+  int64_t latent_dim = 384;           // z / zq width, also the diffusion latent width
+  int64_t codebooks = 8;              // latent_dim splits into `codebooks` chunks
+  int64_t codebook_size = 64;         // entries per codebook
+  double beta = 1.0;                  // commitment weight
+  double encoder_dropout = 0.0;       // encoder stack input (released config `dropout`)
+  double decoder_dropout = 0.1;       // decoder stack input (released default)
+  double block_dropout = 0.1;         // attention weights, attention output, MLP output
+  int64_t max_length = 2048;          // rows of the frozen sine table
+  double usage_decay = 0.99;          // EMA of codebook usage (`embed_prob`)
   int64_t contrastive_codebooks = 2;  // the contrastive term uses codebooks [0, n)
   double contrastive_temperature = 0.07;
 };
@@ -44,7 +44,7 @@ struct DiffusionConfig {
   double condition_mask_value = 0.01;
   int64_t train_steps = 1000;
   std::string beta_schedule = "squaredcos_cap_v2";  // or "linear", "scaled_linear"
-  double beta_start = 0.00085;  // used by the linear schedules only
+  double beta_start = 0.00085;                      // used by the linear schedules only
   double beta_end = 0.012;
   int64_t inference_steps = 5;
   double eta = 0.0;
@@ -95,8 +95,8 @@ struct ModelConfig {
   RefinerConfig refiner;
   SmoothingConfig smoothing;
 
-  int64_t motion_dim() const { return joints * 6; }             // 132
-  int64_t latent_length() const { return window / 2; }          // 10
+  int64_t motion_dim() const { return joints * 6; }                                       // 132
+  int64_t latent_length() const { return window / 2; }                                    // 10
   int64_t sparse_dim() const { return int64_t(sparse_joints.size()) * sparse_features; }  // 54
 
   // Fails (sage::Error naming `where` and the field) on inconsistent sizes.

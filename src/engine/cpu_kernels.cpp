@@ -20,8 +20,8 @@
 namespace sage::engine::cpu_kernels {
 namespace {
 
-constexpr int64_t kPanel = 32;     // output columns per panel: two zmm accumulators per row
-constexpr int kTileRows = 12;      // rows per micro-tile: 24 accumulators + 2 weights + 1
+constexpr int64_t kPanel = 32;      // output columns per panel: two zmm accumulators per row
+constexpr int kTileRows = 12;       // rows per micro-tile: 24 accumulators + 2 weights + 1
 constexpr int64_t kRowBlock = 240;  // rows whose activations stay in cache across panels
 // Panel rows (128 bytes each) fetched ahead: 12 KB, the fastest of 4 to 192 when the weights
 // stream from memory (2.8 -> 1.9 ms per 12-block pass of the released DiT at 10 rows).
@@ -39,8 +39,9 @@ uint16_t to_bf16(float f) {  // round to nearest even, as LibTorch's conversion
 
 PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, int64_t in) {
   if (in % 2 != 0 || out % kPanel != 0)
-    throw std::invalid_argument("cpu_kernels::pack_linear: needs an even input width and an "
-                                "output width that is a multiple of 32");
+    throw std::invalid_argument(
+        "cpu_kernels::pack_linear: needs an even input width and an "
+        "output width that is a multiple of 32");
   PackedLinear p;
   p.in = in;
   p.out = out;
@@ -91,8 +92,8 @@ SAGE_BF16 inline __m512 exp_ps(__m512 x) {  // e^x, relative error ~1e-7 over fl
 // GELU, tanh approximation: 0.5 v (1 + tanh(u)) = v / (1 + e^(-2u)), u = sqrt(2/pi)(v + 0.044715 v^3).
 SAGE_BF16 inline __m512 gelu_tanh_ps(__m512 v) {
   const __m512 v3 = _mm512_mul_ps(_mm512_mul_ps(v, v), v);
-  const __m512 u = _mm512_mul_ps(_mm512_set1_ps(0.7978845608028654f),
-                                 _mm512_fmadd_ps(v3, _mm512_set1_ps(0.044715f), v));
+  const __m512 u =
+      _mm512_mul_ps(_mm512_set1_ps(0.7978845608028654f), _mm512_fmadd_ps(v3, _mm512_set1_ps(0.044715f), v));
   const __m512 e = exp_ps(_mm512_mul_ps(u, _mm512_set1_ps(-2.0f)));
   return _mm512_div_ps(v, _mm512_add_ps(_mm512_set1_ps(1.0f), e));
 }
@@ -137,8 +138,8 @@ struct Output {
 // Rows [row, row + R) of activations a (rows, in) times one weight panel, with the epilogue on
 // the panel's `cols` valid columns (kGelu and kGatedAdd: all 32).
 template <int R, Epilogue E, typename T>
-SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, const float* bias, int64_t col,
-                    int cols, int64_t row, const Output<T>& out) {
+SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, const float* bias, int64_t col, int cols,
+                    int64_t row, const Output<T>& out) {
   __m512 acc0[R], acc1[R];
   for (int r = 0; r < R; ++r) acc0[r] = acc1[r] = _mm512_setzero_ps();
   // Each step reads one 128-byte row of the panel; weights stream from memory once per pass,
@@ -194,15 +195,15 @@ SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, const float* bias, i
     } else {
       float* x = out.f32 + at;
       _mm512_storeu_ps(x, _mm512_fmadd_ps(v0, _mm512_loadu_ps(out.gate + col), _mm512_loadu_ps(x)));
-      _mm512_storeu_ps(x + 16, _mm512_fmadd_ps(v1, _mm512_loadu_ps(out.gate + col + 16),
-                                               _mm512_loadu_ps(x + 16)));
+      _mm512_storeu_ps(x + 16,
+                       _mm512_fmadd_ps(v1, _mm512_loadu_ps(out.gate + col + 16), _mm512_loadu_ps(x + 16)));
     }
   }
 }
 
 template <Epilogue E, typename T, int R = kTileRows>
-SAGE_BF16 void tile_rows(int rows, const T* a, int64_t in, const T* panel, const float* bias,
-                         int64_t col, int cols, int64_t row, const Output<T>& out) {
+SAGE_BF16 void tile_rows(int rows, const T* a, int64_t in, const T* panel, const float* bias, int64_t col,
+                         int cols, int64_t row, const Output<T>& out) {
   if constexpr (R > 1) {
     if (rows < R) return tile_rows<E, T, R - 1>(rows, a, in, panel, bias, col, cols, row, out);
   }
@@ -216,8 +217,8 @@ std::pair<int64_t, int64_t> share(int64_t n, int id, int team) {
 
 // Thread `id`'s share of the panels of a (rows, in) times w.
 template <Epilogue E, typename T>
-SAGE_BF16 void product(const T* a, int64_t rows, const typename Operands<T>::Linear& w,
-                       const Output<T>& out, int id, int team) {
+SAGE_BF16 void product(const T* a, int64_t rows, const typename Operands<T>::Linear& w, const Output<T>& out,
+                       int id, int team) {
   const int64_t panel_size = w.in * kPanel;
   const auto [first, last] = share((w.out + kPanel - 1) / kPanel, id, team);
   for (int64_t block = 0; block < rows; block += kRowBlock) {
@@ -226,8 +227,8 @@ SAGE_BF16 void product(const T* a, int64_t rows, const typename Operands<T>::Lin
       const int cols = int(std::min<int64_t>(kPanel, w.out - p * kPanel));
       for (int64_t row = block; row < block_end; row += kTileRows)
         tile_rows<E, T>(int(std::min<int64_t>(kTileRows, block_end - row)), a, w.in,
-                        w.panels.data() + p * panel_size, w.bias.data() + p * kPanel,
-                        p * kPanel, cols, row, out);
+                        w.panels.data() + p * panel_size, w.bias.data() + p * kPanel, p * kPanel, cols, row,
+                        out);
     }
   }
 }
@@ -236,8 +237,7 @@ SAGE_BF16 inline float reduce_add(__m512 v) { return _mm512_reduce_add_ps(v); }
 
 // h = LayerNorm(x) * scale + shift (eps 1e-6, no affine of its own), one row.
 template <typename T>
-SAGE_BF16 void norm_modulate(const float* x, int64_t width, const float* shift,
-                             const float* scale, T* h) {
+SAGE_BF16 void norm_modulate(const float* x, int64_t width, const float* shift, const float* scale, T* h) {
   __m512 sum = _mm512_setzero_ps();
   for (int64_t i = 0; i < width; i += 16) sum = _mm512_add_ps(sum, _mm512_loadu_ps(x + i));
   const float mean = reduce_add(sum) / float(width);
@@ -252,8 +252,7 @@ SAGE_BF16 void norm_modulate(const float* x, int64_t width, const float* shift,
     __m512 v[2];
     for (int j = 0; j < 2; ++j) {
       const __m512 n = _mm512_mul_ps(_mm512_sub_ps(_mm512_loadu_ps(x + i + 16 * j), m), rstd);
-      v[j] = _mm512_fmadd_ps(n, _mm512_loadu_ps(scale + i + 16 * j),
-                             _mm512_loadu_ps(shift + i + 16 * j));
+      v[j] = _mm512_fmadd_ps(n, _mm512_loadu_ps(scale + i + 16 * j), _mm512_loadu_ps(shift + i + 16 * j));
     }
     store32(h + i, v[0], v[1]);
   }
@@ -278,10 +277,8 @@ SAGE_BF16 void attend(const float* qkv, int64_t tokens, int64_t width, int64_t h
     }
     float total = 0;
     for (int64_t j = 0; j < tokens; j += 16) {
-      const __mmask16 mask = tokens - j >= 16 ? __mmask16(0xffff)
-                                              : __mmask16((1u << (tokens - j)) - 1);
-      __m512 e = exp_ps(_mm512_sub_ps(_mm512_maskz_loadu_ps(mask, scores + j),
-                                      _mm512_set1_ps(top)));
+      const __mmask16 mask = tokens - j >= 16 ? __mmask16(0xffff) : __mmask16((1u << (tokens - j)) - 1);
+      __m512 e = exp_ps(_mm512_sub_ps(_mm512_maskz_loadu_ps(mask, scores + j), _mm512_set1_ps(top)));
       e = _mm512_maskz_mov_ps(mask, e);
       _mm512_mask_storeu_ps(scores + j, mask, e);
       total += reduce_add(e);
@@ -290,8 +287,8 @@ SAGE_BF16 void attend(const float* qkv, int64_t tokens, int64_t width, int64_t h
     for (int64_t d = 0; d < head_size; d += 16) {
       __m512 acc = _mm512_setzero_ps();
       for (int64_t j = 0; j < tokens; ++j)
-        acc = _mm512_fmadd_ps(_mm512_set1_ps(scores[j]),
-                              _mm512_loadu_ps(qkv + j * stride + 2 * width + d), acc);
+        acc = _mm512_fmadd_ps(_mm512_set1_ps(scores[j]), _mm512_loadu_ps(qkv + j * stride + 2 * width + d),
+                              acc);
       store16(y + i * width + d, _mm512_mul_ps(acc, inv));
     }
   }
@@ -305,8 +302,7 @@ struct Workspace {
 
 template <typename T>
 void run_stack(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
-               const std::vector<BlockOf<typename Operands<T>::Linear>>& blocks, size_t step,
-               int threads) {
+               const std::vector<BlockOf<typename Operands<T>::Linear>>& blocks, size_t step, int threads) {
   if (blocks.empty()) return;
   const int64_t rows = batch * tokens, hidden = blocks.front().fc1.out;
   const int64_t head_size = width / heads;
@@ -330,8 +326,7 @@ void run_stack(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t h
       for (int64_t r = row_first; r < row_last; ++r)
         norm_modulate(x + r * width, width, mod, mod + width, normed + r * width);
 #pragma omp barrier
-      product<Epilogue::kStore, T>(normed, rows, b.qkv, {qkv, nullptr, 3 * width, nullptr}, id,
-                                   team);
+      product<Epilogue::kStore, T>(normed, rows, b.qkv, {qkv, nullptr, 3 * width, nullptr}, id, team);
 #pragma omp barrier
       for (int64_t pair = pair_first; pair < pair_last; ++pair) {
         const int64_t window = pair / heads, head = pair % heads;
@@ -339,16 +334,14 @@ void run_stack(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t h
                attended + window * tokens * width + head * head_size, scores + id * tokens);
       }
 #pragma omp barrier
-      product<Epilogue::kGatedAdd, T>(attended, rows, b.proj, {x, nullptr, width, mod + 2 * width},
-                                      id, team);
+      product<Epilogue::kGatedAdd, T>(attended, rows, b.proj, {x, nullptr, width, mod + 2 * width}, id, team);
 #pragma omp barrier
       for (int64_t r = row_first; r < row_last; ++r)
         norm_modulate(x + r * width, width, mod + 3 * width, mod + 4 * width, normed + r * width);
 #pragma omp barrier
       product<Epilogue::kGelu, T>(normed, rows, b.fc1, {nullptr, act, hidden, nullptr}, id, team);
 #pragma omp barrier
-      product<Epilogue::kGatedAdd, T>(act, rows, b.fc2, {x, nullptr, width, mod + 5 * width}, id,
-                                      team);
+      product<Epilogue::kGatedAdd, T>(act, rows, b.fc2, {x, nullptr, width, mod + 5 * width}, id, team);
 #pragma omp barrier
     }
   }
@@ -396,12 +389,10 @@ bool supports(int64_t, int64_t, int64_t, bool) { return false; }
 void linear_f32(const float*, int64_t, const PackedLinearF32&, float*, bool, int) {
   throw std::logic_error("cpu_kernels::linear_f32: not built for this CPU");
 }
-void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<Block>&, size_t,
-                int) {
+void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<Block>&, size_t, int) {
   throw std::logic_error("cpu_kernels::run_blocks: not built for this CPU");
 }
-void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<BlockF32>&, size_t,
-                int) {
+void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<BlockF32>&, size_t, int) {
   throw std::logic_error("cpu_kernels::run_blocks: not built for this CPU");
 }
 

@@ -21,9 +21,9 @@ namespace sage::engine::cpu_kernels::avx2 {
 #ifdef SAGE_AVX2_KERNELS
 namespace {
 
-constexpr int64_t kPanel = 32;      // pack_linear_f32's panel: four ymm accumulators per row
-constexpr int kTileRows = 3;        // rows per micro-tile: 12 accumulators + broadcast + weights
-constexpr int64_t kRowBlock = 240;  // rows whose activations stay in cache across panels
+constexpr int64_t kPanel = 32;         // pack_linear_f32's panel: four ymm accumulators per row
+constexpr int kTileRows = 3;           // rows per micro-tile: 12 accumulators + broadcast + weights
+constexpr int64_t kRowBlock = 240;     // rows whose activations stay in cache across panels
 constexpr int64_t kPrefetchRows = 96;  // panel rows (128 bytes each) fetched ahead, as for AVX-512
 
 // Lanes [0, n) of 8 set (n may be <= 0 or >= 8).
@@ -52,8 +52,8 @@ SAGE_AVX2 inline __m256 exp_ps(__m256 x) {  // e^x, relative error ~1e-7 over fl
 // GELU, tanh approximation: 0.5 v (1 + tanh(u)) = v / (1 + e^(-2u)), u = sqrt(2/pi)(v + 0.044715 v^3).
 SAGE_AVX2 inline __m256 gelu_tanh_ps(__m256 v) {
   const __m256 v3 = _mm256_mul_ps(_mm256_mul_ps(v, v), v);
-  const __m256 u = _mm256_mul_ps(_mm256_set1_ps(0.7978845608028654f),
-                                 _mm256_fmadd_ps(v3, _mm256_set1_ps(0.044715f), v));
+  const __m256 u =
+      _mm256_mul_ps(_mm256_set1_ps(0.7978845608028654f), _mm256_fmadd_ps(v3, _mm256_set1_ps(0.044715f), v));
   const __m256 e = exp_ps(_mm256_mul_ps(u, _mm256_set1_ps(-2.0f)));
   return _mm256_div_ps(v, _mm256_add_ps(_mm256_set1_ps(1.0f), e));
 }
@@ -76,12 +76,14 @@ struct Output {
 // Rows [row, row + R) of a (rows, in) times one zero-padded weight panel, with the epilogue on
 // the panel's `cols` valid columns (kGelu and kGatedAdd: all 32).
 template <int R, Epilogue E>
-SAGE_AVX2 void tile(const float* a, int64_t in, const float* panel, const float* bias,
-                    int64_t col, int cols, int64_t row, const Output& out) {
+SAGE_AVX2 void tile(const float* a, int64_t in, const float* panel, const float* bias, int64_t col, int cols,
+                    int64_t row, const Output& out) {
   // Four 1-D accumulator arrays, not one 2-D one: GCC keeps these in registers (a 2-D array
   // went to the stack on every step).
   __m256 acc0[R], acc1[R], acc2[R], acc3[R];
-  _Pragma("GCC unroll 4") for (int r = 0; r < R; ++r) acc0[r] = acc1[r] = acc2[r] = acc3[r] = _mm256_setzero_ps();
+  _Pragma("GCC unroll 4") for (int r = 0; r < R; ++r) {
+    acc0[r] = acc1[r] = acc2[r] = acc3[r] = _mm256_setzero_ps();
+  }
   const float* x = a + row * in;
   // Weights stream from memory once per pass: fetch ahead of the hardware prefetcher.
   const char* ahead = reinterpret_cast<const char*>(panel) + kPrefetchRows * 128;
@@ -118,15 +120,15 @@ SAGE_AVX2 void tile(const float* a, int64_t in, const float* panel, const float*
         _mm256_storeu_ps(y + 8 * j, gelu_tanh_ps(v));
       } else {
         _mm256_storeu_ps(y + 8 * j, _mm256_fmadd_ps(v, _mm256_loadu_ps(out.gate + col + 8 * j),
-                                                   _mm256_loadu_ps(y + 8 * j)));
+                                                    _mm256_loadu_ps(y + 8 * j)));
       }
     }
   }
 }
 
 template <Epilogue E, int R = kTileRows>
-SAGE_AVX2 void tile_rows(int rows, const float* a, int64_t in, const float* panel,
-                         const float* bias, int64_t col, int cols, int64_t row, const Output& out) {
+SAGE_AVX2 void tile_rows(int rows, const float* a, int64_t in, const float* panel, const float* bias,
+                         int64_t col, int cols, int64_t row, const Output& out) {
   if constexpr (R > 1) {
     if (rows < R) return tile_rows<E, R - 1>(rows, a, in, panel, bias, col, cols, row, out);
   }
@@ -140,8 +142,8 @@ std::pair<int64_t, int64_t> share(int64_t n, int id, int team) {
 
 // Thread `id`'s share of the panels of a (rows, in) times w.
 template <Epilogue E>
-SAGE_AVX2 void product(const float* a, int64_t rows, const PackedLinearF32& w, const Output& out,
-                       int id, int team) {
+SAGE_AVX2 void product(const float* a, int64_t rows, const PackedLinearF32& w, const Output& out, int id,
+                       int team) {
   const int64_t panel_size = w.in * kPanel;
   const auto [first, last] = share((w.out + kPanel - 1) / kPanel, id, team);
   for (int64_t block = 0; block < rows; block += kRowBlock) {
@@ -150,8 +152,8 @@ SAGE_AVX2 void product(const float* a, int64_t rows, const PackedLinearF32& w, c
       const int cols = int(std::min<int64_t>(kPanel, w.out - p * kPanel));
       for (int64_t row = block; row < block_end; row += kTileRows)
         tile_rows<E>(int(std::min<int64_t>(kTileRows, block_end - row)), a, w.in,
-                     w.panels.data() + p * panel_size, w.bias.data() + p * kPanel, p * kPanel,
-                     cols, row, out);
+                     w.panels.data() + p * panel_size, w.bias.data() + p * kPanel, p * kPanel, cols, row,
+                     out);
     }
   }
 }
@@ -196,8 +198,8 @@ SAGE_AVX2 void attend(const float* qkv, int64_t tokens, int64_t width, int64_t h
     for (int64_t d = 0; d < head_size; d += 8) {
       __m256 acc = _mm256_setzero_ps();
       for (int64_t j = 0; j < tokens; ++j)
-        acc = _mm256_fmadd_ps(_mm256_set1_ps(scores[j]),
-                              _mm256_loadu_ps(qkv + j * stride + 2 * width + d), acc);
+        acc = _mm256_fmadd_ps(_mm256_set1_ps(scores[j]), _mm256_loadu_ps(qkv + j * stride + 2 * width + d),
+                              acc);
       _mm256_storeu_ps(y + i * width + d, _mm256_mul_ps(acc, inv));
     }
   }
@@ -212,8 +214,8 @@ struct Workspace {
 bool available() { return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma"); }
 
 bool supports(int64_t width, int64_t heads, int64_t hidden) {
-  return available() && heads > 0 && width % kPanel == 0 && hidden % kPanel == 0 &&
-         width % heads == 0 && (width / heads) % 8 == 0;
+  return available() && heads > 0 && width % kPanel == 0 && hidden % kPanel == 0 && width % heads == 0 &&
+         (width / heads) % 8 == 0;
 }
 
 void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y, bool accumulate,
@@ -285,8 +287,7 @@ bool supports(int64_t, int64_t, int64_t) { return false; }
 void linear_f32(const float*, int64_t, const PackedLinearF32&, float*, bool, int) {
   throw std::logic_error("cpu_kernels::avx2::linear_f32: not built for this CPU");
 }
-void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<BlockF32>&, size_t,
-                int) {
+void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<BlockF32>&, size_t, int) {
   throw std::logic_error("cpu_kernels::avx2::run_blocks: not built for this CPU");
 }
 

@@ -30,15 +30,13 @@ std::vector<float> make_betas(const model::DiffusionConfig& c) {
   };
   std::vector<float> betas(static_cast<size_t>(n));
   for (int64_t i = 0; i < n; ++i)
-    betas[size_t(i)] =
-        float(std::min(1 - alpha_bar(double(i + 1) / n) / alpha_bar(double(i) / n), 0.999));
+    betas[size_t(i)] = float(std::min(1 - alpha_bar(double(i + 1) / n) / alpha_bar(double(i) / n), 0.999));
   return betas;
 }
 
 }  // namespace
 
-Ddim::Ddim(const model::DiffusionConfig& c)
-    : step_ratio_(c.train_steps / c.inference_steps), eta_(c.eta) {
+Ddim::Ddim(const model::DiffusionConfig& c) : step_ratio_(c.train_steps / c.inference_steps), eta_(c.eta) {
   // cumprod(1 - betas) with a double accumulator, each value rounded to float32 (as LibTorch).
   double product = 1.0;
   for (float beta : make_betas(c)) {

@@ -24,13 +24,10 @@ Mat3 mul(const Mat3& a, const Mat3& b) {
 Mat3 transpose_mul(const Mat3& a, const Mat3& b) {  // a^T b
   Mat3 c{};
   for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j)
-      c[i * 3 + j] = a[i] * b[j] + a[3 + i] * b[3 + j] + a[6 + i] * b[6 + j];
+    for (int j = 0; j < 3; ++j) c[i * 3 + j] = a[i] * b[j] + a[3 + i] * b[3 + j] + a[6 + i] * b[6 + j];
   return c;
 }
-Mat3 transpose(const Mat3& m) {
-  return {m[0], m[3], m[6], m[1], m[4], m[7], m[2], m[5], m[8]};
-}
+Mat3 transpose(const Mat3& m) { return {m[0], m[3], m[6], m[1], m[4], m[7], m[2], m[5], m[8]}; }
 Vec3 rotate(const Mat3& m, const Vec3& v) {
   return {m[0] * v[0] + m[1] * v[1] + m[2] * v[2], m[3] * v[0] + m[4] * v[1] + m[5] * v[2],
           m[6] * v[0] + m[7] * v[1] + m[8] * v[2]};
@@ -40,9 +37,8 @@ Vec3 rotate(const Mat3& m, const Vec3& v) {
 Mat3 axis_angle(const Vec3& axis, double angle) {
   const double c = std::cos(angle), s = std::sin(angle), t = 1 - c;
   const double x = axis[0], y = axis[1], z = axis[2];
-  return {t * x * x + c,     t * x * y - s * z, t * x * z + s * y,
-          t * x * y + s * z, t * y * y + c,     t * y * z - s * x,
-          t * x * z - s * y, t * y * z + s * x, t * z * z + c};
+  return {t * x * x + c,     t * x * y - s * z, t * x * z + s * y, t * x * y + s * z, t * y * y + c,
+          t * y * z - s * x, t * x * z - s * y, t * y * z + s * x, t * z * z + c};
 }
 
 // A unit vector perpendicular to unit `u`.
@@ -108,8 +104,8 @@ Quat matrix_to_quaternion(const Mat3& R) {
                         1 - R[0] - R[4] + R[8]};
   const double d21 = R[7] - R[5], d02 = R[2] - R[6], d10 = R[3] - R[1];
   const double s10 = R[3] + R[1], s02 = R[2] + R[6], s21 = R[7] + R[5];
-  const double rows[4][4] = {{sq[0], d21, d02, d10}, {d21, sq[1], s10, s02}, {d02, s10, sq[2], s21},
-                             {d10, s02, s21, sq[3]}};
+  const double rows[4][4] = {
+      {sq[0], d21, d02, d10}, {d21, sq[1], s10, s02}, {d02, s10, sq[2], s21}, {d10, s02, s21, sq[3]}};
   const int best = int(std::max_element(sq, sq + 4) - sq);
   const double denominator = 2 * std::sqrt(std::max(sq[best], 1e-12));
   Quat q{rows[best][0] / denominator, rows[best][1] / denominator, rows[best][2] / denominator,
@@ -138,8 +134,8 @@ Quat slerp(const Quat& a_in, const Quat& b_in, double u) {
     wa = std::sin((1 - u) * theta) / s;
     wb = std::sin(u * theta) / s;
   }
-  return normalised({wa * a[0] + wb * b[0], wa * a[1] + wb * b[1], wa * a[2] + wb * b[2],
-                     wa * a[3] + wb * b[3]});
+  return normalised(
+      {wa * a[0] + wb * b[0], wa * a[1] + wb * b[1], wa * a[2] + wb * b[2], wa * a[3] + wb * b[3]});
 }
 
 Mat3 sixd_to_matrix(const double* d6) {

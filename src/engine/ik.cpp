@@ -29,8 +29,8 @@ Vec3 swivel_direction(const Vec3& elbow_from_shoulder, const Vec3& u) {
   return any_perpendicular(u);
 }
 
-void lock_arm(const IkBody& body, const Arm& arm, const TrackedPoint& target, Mat3* local,
-              Posed& posed, const IkOptions& options) {
+void lock_arm(const IkBody& body, const Arm& arm, const TrackedPoint& target, Mat3* local, Posed& posed,
+              const IkOptions& options) {
   const double upper = norm(body.offsets[arm.elbow]);
   const double lower = norm(body.offsets[arm.wrist]);
   const double collar_length = norm(body.offsets[arm.shoulder]);
@@ -51,8 +51,8 @@ void lock_arm(const IkBody& body, const Arm& arm, const TrackedPoint& target, Ma
     const double s = norm(axis);
     if (s > kTiny) {
       const double full = std::atan2(s, dot(from, to));
-      const double angle = std::min(
-          full, max_angle * std::tanh(options.collar_share * excess / (collar_length * max_angle)));
+      const double angle =
+          std::min(full, max_angle * std::tanh(options.collar_share * excess / (collar_length * max_angle)));
       posed.global[arm.collar] = mul(axis_angle(scale(axis, 1 / s), angle), posed.global[arm.collar]);
       local[arm.collar] = transpose_mul(posed.global[collar_parent], posed.global[arm.collar]);
       // Re-pose the chain below the collar.
@@ -78,8 +78,7 @@ void lock_arm(const IkBody& body, const Arm& arm, const TrackedPoint& target, Ma
     if (norm(fallback) < 1e-9) fallback = {0, 0, -1};
     u = scale(fallback, 1 / norm(fallback));
   }
-  if (soft > 0 && d > soft_start)
-    d = soft_start + soft * (1 - std::exp(-(d - soft_start) / soft));
+  if (soft > 0 && d > soft_start) d = soft_start + soft * (1 - std::exp(-(d - soft_start) / soft));
   d = std::min(d, reach);
   d = std::max(d, std::fabs(upper - lower) + 1e-6 * reach);
   const Vec3 q = swivel_direction(sub(E, S), u);
@@ -103,8 +102,9 @@ void lock_arm(const IkBody& body, const Arm& arm, const TrackedPoint& target, Ma
     const Vec3 axis = scale(body.offsets[arm.wrist], 1 / forearm_length);  // elbow frame
     const double roll = twist_angle(transpose_mul(posed.global[arm.elbow], target.rotation), axis) -
                         twist_angle(local[arm.wrist], axis);
-    posed.global[arm.elbow] = mul(posed.global[arm.elbow],
-                                  axis_angle(axis, options.forearm_roll_share * std::remainder(roll, 2 * kPi)));
+    posed.global[arm.elbow] =
+        mul(posed.global[arm.elbow],
+            axis_angle(axis, options.forearm_roll_share * std::remainder(roll, 2 * kPi)));
   }
   posed.global[arm.wrist] = target.rotation;
   posed.position[arm.elbow] = new_elbow;
@@ -141,7 +141,6 @@ bool all_finite(const Mat3* m, int count) {
   return true;
 }
 
-
 TrackedFrame tracked_frame(const double* rotations, const double* positions) {
   TrackedFrame frame;
   TrackedPoint* points[3] = {&frame.head, &frame.left_wrist, &frame.right_wrist};
@@ -152,8 +151,7 @@ TrackedFrame tracked_frame(const double* rotations, const double* positions) {
   return frame;
 }
 
-void lock_frame(const IkBody& body, const TrackedFrame& targets, Mat3* local,
-                const IkOptions& options) {
+void lock_frame(const IkBody& body, const TrackedFrame& targets, Mat3* local, const IkOptions& options) {
   constexpr int kNeck = 12;
   Posed posed;
   forward(body, local, posed);

@@ -26,8 +26,7 @@ Model Model::load(const std::string& path, const std::string& backend) {
 }
 
 void Model::predict(const float* windows, int64_t batch, float* upper, float* lower, float* motion,
-                    bool last_only, NormalSource* step_noise, int threads,
-                    StageSeconds* seconds) const {
+                    bool last_only, NormalSource* step_noise, int threads, StageSeconds* seconds) const {
   auto clock = std::chrono::steady_clock::now();
   auto lap = [&](double StageSeconds::*stage) {
     if (!seconds) return;

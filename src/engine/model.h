@@ -39,9 +39,8 @@ class Model {
   // sampled ones out (upper first; the lower model is conditioned on it). motion: each window's
   // last decoder frame (B, 132) when `last_only`, else all its frames (B, N, 132), before the
   // refiner. `step_noise` draws DDIM step noise when eta > 0.
-  void predict(const float* windows, int64_t batch, float* upper, float* lower, float* motion,
-               bool last_only, NormalSource* step_noise, int threads,
-               StageSeconds* seconds = nullptr) const;
+  void predict(const float* windows, int64_t batch, float* upper, float* lower, float* motion, bool last_only,
+               NormalSource* step_noise, int threads, StageSeconds* seconds = nullptr) const;
 
   const Diffusion& diffusion_upper() const { return upper_; }
   const Diffusion& diffusion_lower() const { return lower_; }

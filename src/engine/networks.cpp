@@ -20,8 +20,8 @@ std::vector<float> columns(const float* m, int64_t rows, int64_t cols, int64_t c
 // The Linear module `name` (name.weight (out, in), name.bias (out) when `bias`).
 Linear linear(const Weights& w, const std::string& name, int64_t out, int64_t in, Backend backend,
               bool bias = true) {
-  return Linear(w.values(name + ".weight", {out, in}), bias ? w.values(name + ".bias", {out}) : nullptr,
-                out, in, backend);
+  return Linear(w.values(name + ".weight", {out, in}), bias ? w.values(name + ".bias", {out}) : nullptr, out,
+                in, backend);
 }
 
 // A kernel-1 Conv1d's weight (out, in, 1) as the (out, in) matrix that mixes tokens.
@@ -67,8 +67,9 @@ DitStack::DitStack(const Weights& w, const std::string& prefix, const model::Dif
 
   const bool bf16 = backend == Backend::Avx512Bf16;
   fused_avx2_ = backend == Backend::Avx2;
-  const bool fused = fused_avx2_ ? cpu_kernels::avx2::supports(W, c.heads, hidden)
-                                 : backend != Backend::Generic && cpu_kernels::supports(W, c.heads, hidden, bf16);
+  const bool fused = fused_avx2_
+                         ? cpu_kernels::avx2::supports(W, c.heads, hidden)
+                         : backend != Backend::Generic && cpu_kernels::supports(W, c.heads, hidden, bf16);
   const float scale = float(std::pow(double(W / c.heads), -0.5));
   for (int64_t b = 0; b < layers; ++b) {
     const std::string p = prefix + "blocks." + std::to_string(b) + ".";
@@ -103,8 +104,7 @@ DitStack::DitStack(const Weights& w, const std::string& prefix, const model::Dif
       fused_f32_.push_back({cpu_kernels::pack_linear_f32(qkv_w.data(), qkv_b.data(), 3 * W, W),
                             cpu_kernels::pack_linear_f32(proj_w, proj_b, W, W),
                             cpu_kernels::pack_linear_f32(fc1_w, fc1_b, hidden, W),
-                            cpu_kernels::pack_linear_f32(fc2_w, fc2_b, W, hidden),
-                            std::move(modulation)});
+                            cpu_kernels::pack_linear_f32(fc2_w, fc2_b, W, hidden), std::move(modulation)});
     } else {
       blocks_.push_back({Linear(qkv_w.data(), qkv_b.data(), 3 * W, W, backend),
                          Linear(proj_w, proj_b, W, W, backend), Linear(fc1_w, fc1_b, hidden, W, backend),
@@ -127,8 +127,8 @@ void DitStack::run(float* x, int64_t batch, int64_t tokens, size_t step, int thr
   const int64_t W = width_, rows = batch * tokens, hidden = blocks_.front().fc1.out();
   ScratchScope scratch;
   std::vector<float>&h = scratch.zeros(size_t(rows * W)), &qkv = scratch.zeros(size_t(rows * 3 * W)),
-                    &y = scratch.zeros(size_t(rows * W)), &t = scratch.zeros(size_t(rows * W)),
-                    &f = scratch.zeros(size_t(rows * hidden));
+  &y = scratch.zeros(size_t(rows * W)), &t = scratch.zeros(size_t(rows * W)),
+  &f = scratch.zeros(size_t(rows * hidden));
   auto modulate = [&](const float* shift, const float* scale) {
     layer_norm(x, rows, W, nullptr, nullptr, 1e-6f, h.data());
     for (int64_t r = 0; r < rows; ++r)
@@ -168,16 +168,16 @@ Diffusion::Diffusion(const Weights& w, const std::string& prefix, const model::M
   up_w_ = conv_matrix(w, d + "sparse_up_conv", half, N);
   up_b_ = copy_of(w, d + "sparse_up_conv.bias", {half});
   const float* down = w.values(d + "down_dim.weight", {W, W + D});
-  down_cond_ = Linear(columns(down, W, W + D, 0, W).data(), w.values(d + "down_dim.bias", {W}), W, W,
-                      backend);
+  down_cond_ =
+      Linear(columns(down, W, W + D, 0, W).data(), w.values(d + "down_dim.bias", {W}), W, W, backend);
   down_latent_ = Linear(columns(down, W, W + D, W, D).data(), nullptr, W, D, backend);
   const std::string align = lower ? "upper_align_net" : "align_net";
   align_w_ = conv_matrix(w, d + align, half, half);
   align_b_ = copy_of(w, d + align + ".bias", {half});
   if (lower) {
     const float* init = w.values(d + "down_dim_init.weight", {D, 2 * D});
-    init_upper_ = Linear(columns(init, D, 2 * D, 0, D).data(), w.values(d + "down_dim_init.bias", {D}),
-                         D, D, backend);
+    init_upper_ =
+        Linear(columns(init, D, 2 * D, 0, D).data(), w.values(d + "down_dim_init.bias", {D}), D, D, backend);
     init_noisy_ = Linear(columns(init, D, 2 * D, D, D).data(), nullptr, D, D, backend);
   }
   last_ = linear(w, d + "last", D, W, backend);
@@ -192,8 +192,8 @@ Diffusion::WindowTerms Diffusion::window_terms(const float* sparse, int64_t batc
   if (lower_) terms.upper = &owner.zeros(size_t(batch * half * latent_));
   ScratchScope scratch;
   std::vector<float>&encoded = scratch.zeros(size_t(batch * N * rows_ * 18)),
-                    &condition = scratch.zeros(size_t(batch * N * width_)),
-                    &mixed = scratch.zeros(size_t(batch * half * width_));
+  &condition = scratch.zeros(size_t(batch * N * width_)),
+  &mixed = scratch.zeros(size_t(batch * half * width_));
   mix_tokens(cond_w_.data(), cond_b_.data(), rows_, joints_, sparse, batch * N, 18, encoded.data());
   cond2_.apply(encoded.data(), batch * N, condition.data(), false, threads);
   mix_tokens(up_w_.data(), up_b_.data(), half, N, condition.data(), batch, width_, mixed.data());
@@ -202,8 +202,8 @@ Diffusion::WindowTerms Diffusion::window_terms(const float* sparse, int64_t batc
   return terms;
 }
 
-void Diffusion::predict(const WindowTerms& terms, int64_t batch, const float* noisy, size_t step,
-                        float* z0, int threads) const {
+void Diffusion::predict(const WindowTerms& terms, int64_t batch, const float* noisy, size_t step, float* z0,
+                        int threads) const {
   const int64_t half = window_ / 2, rows = batch * half;
   ScratchScope scratch;
   std::vector<float>& latent = scratch.zeros(size_t(rows * latent_));
@@ -214,7 +214,8 @@ void Diffusion::predict(const WindowTerms& terms, int64_t batch, const float* no
   } else {
     mix_tokens(align_w_.data(), align_b_.data(), half, half, noisy, batch, latent_, latent.data());
   }
-  std::vector<float>& x = scratch.copy(terms.condition->data(), terms.condition->data() + terms.condition->size());
+  std::vector<float>& x =
+      scratch.copy(terms.condition->data(), terms.condition->data() + terms.condition->size());
   down_latent_.apply(latent.data(), rows, x.data(), true, threads);
   stack_.run(x.data(), batch, half, step, threads);
   last_.apply(x.data(), rows, z0, false, threads);
@@ -232,7 +233,7 @@ void Diffusion::sample(const float* sparse, int64_t batch, const float* upper, f
   const WindowTerms terms = window_terms(sparse, batch, upper, threads, scratch);
   const int64_t n = batch * (window_ / 2) * latent_;
   std::vector<float>&z0 = scratch.zeros(static_cast<size_t>(n)),
-                    &noise = scratch.zeros(ddim_.eta() > 0 ? static_cast<size_t>(n) : 0);
+  &noise = scratch.zeros(ddim_.eta() > 0 ? static_cast<size_t>(n) : 0);
   const std::vector<int64_t>& steps = ddim_.timesteps();
   for (size_t s = 0; s < steps.size(); ++s) {
     predict(terms, batch, x, s, z0.data(), threads);
@@ -314,7 +315,7 @@ void Decoder::forward(const float* upper, const float* lower, const float* spars
   const int64_t rows = batch * T, hidden = blocks_.empty() ? 0 : blocks_.front().fc1.out();
   ScratchScope scratch;
   std::vector<float>&encoded = scratch.zeros(size_t(batch * N * rows_ * 18)),
-                    &condition = scratch.zeros(size_t(batch * N * C)), &mixed = scratch.zeros(size_t(rows * C));
+  &condition = scratch.zeros(size_t(batch * N * C)), &mixed = scratch.zeros(size_t(rows * C));
   mix_tokens(cond_w_.data(), cond_b_.data(), rows_, joints_, sparse, batch * N, 18, encoded.data());
   cond2_.apply(encoded.data(), batch * N, condition.data(), false, threads);
   mix_tokens(up_w_.data(), up_b_.data(), T, N, condition.data(), batch, C, mixed.data());
@@ -330,7 +331,7 @@ void Decoder::forward(const float* upper, const float* lower, const float* spars
   for (int64_t r = 0; r < rows; ++r)
     for (int64_t c = 0; c < W; ++c) x[size_t(r * W + c)] += pe_[size_t((r % T) * W + c)];
   std::vector<float>&h = scratch.zeros(size_t(rows * W)), &qkv = scratch.zeros(size_t(rows * 3 * W)),
-                    &y = scratch.zeros(size_t(rows * W)), &f = scratch.zeros(size_t(rows * hidden));
+  &y = scratch.zeros(size_t(rows * W)), &f = scratch.zeros(size_t(rows * hidden));
   for (const Block& b : blocks_) {
     layer_norm(x.data(), rows, W, b.ln1_w.data(), b.ln1_b.data(), 1e-5f, h.data());
     b.qkv.apply(h.data(), rows, qkv.data(), false, threads);
@@ -359,9 +360,9 @@ void Decoder::forward(const float* upper, const float* lower, const float* spars
     }
   const int64_t out_rows = batch * frames;
   layer_norm(up.data(), out_rows, W, ln_f_w_.data(), ln_f_b_.data(), 1e-5f, up.data());
-  std::vector<float>&features = scratch.zeros(size_t(out_rows * W)), &mid = scratch.zeros(size_t(out_rows * W)),
-                    &root = scratch.zeros(size_t(out_rows * 6)),
-                    &body = scratch.zeros(size_t(out_rows * (motion_ - 6)));
+  std::vector<float>&features = scratch.zeros(size_t(out_rows * W)),
+  &mid = scratch.zeros(size_t(out_rows * W)), &root = scratch.zeros(size_t(out_rows * 6)),
+  &body = scratch.zeros(size_t(out_rows * (motion_ - 6)));
   head_.apply(up.data(), out_rows, features.data(), false, threads);
   root1_.apply(features.data(), out_rows, mid.data(), false, threads);
   relu(mid.data(), out_rows * W);
@@ -397,8 +398,8 @@ void Refiner::forward(const float* x, int64_t frames, float* hidden, float* refi
   const int64_t H = hidden_;
   ScratchScope scratch;
   std::vector<float>&features = scratch.copy(x, x + frames * motion_),
-                    &projected = scratch.zeros(size_t(frames * 3 * H)),
-                    &outputs = scratch.zeros(size_t(frames * H)), &gates = scratch.zeros(size_t(3 * H));
+  &projected = scratch.zeros(size_t(frames * 3 * H)), &outputs = scratch.zeros(size_t(frames * H)),
+  &gates = scratch.zeros(size_t(3 * H));
   for (size_t l = 0; l < layers_.size(); ++l) {
     layers_[l].input.apply(features.data(), frames, projected.data(), false, threads);
     float* h = hidden + l * H;

@@ -26,8 +26,8 @@ class DitStack {
  public:
   DitStack() = default;
   // `prefix` ends with "denoiser_upper.": its embed_timestep and blocks.<i> are read.
-  DitStack(const Weights& w, const std::string& prefix, const model::DiffusionConfig& config,
-           int64_t layers, const Ddim& ddim, Backend backend);
+  DitStack(const Weights& w, const std::string& prefix, const model::DiffusionConfig& config, int64_t layers,
+           const Ddim& ddim, Backend backend);
   // x (batch * tokens, width), updated in place by every block at DDIM step index `step`.
   void run(float* x, int64_t batch, int64_t tokens, size_t step, int threads) const;
 
@@ -51,16 +51,16 @@ class Diffusion {
  public:
   Diffusion() = default;
   // `prefix`: "diffusion_upper." or "diffusion_lower." (`lower`).
-  Diffusion(const Weights& w, const std::string& prefix, const model::ModelConfig& config,
-            bool lower, Backend backend);
+  Diffusion(const Weights& w, const std::string& prefix, const model::ModelConfig& config, bool lower,
+            Backend backend);
   // sparse (B, N, S, 18); x (B, N/2, D): the start x_T in, the sampled latent out; upper
   // (B, N/2, D) for the lower model, null for the upper. `step_noise` draws the DDIM noise
   // when eta > 0 (required then).
-  void sample(const float* sparse, int64_t batch, const float* upper, float* x,
-              NormalSource* step_noise, int threads) const;
+  void sample(const float* sparse, int64_t batch, const float* upper, float* x, NormalSource* step_noise,
+              int threads) const;
   // The denoiser's clean-latent prediction z0 (B, N/2, D) from `noisy` at DDIM step index `step`.
-  void denoise(const float* sparse, int64_t batch, const float* upper, const float* noisy,
-               size_t step, float* z0, int threads) const;
+  void denoise(const float* sparse, int64_t batch, const float* upper, const float* noisy, size_t step,
+               float* z0, int threads) const;
   const Ddim& ddim() const { return ddim_; }
 
  private:
@@ -87,12 +87,11 @@ class Diffusion {
 class Decoder {
  public:
   Decoder() = default;
-  Decoder(const Weights& w, const std::string& prefix, const model::ModelConfig& config,
-          Backend backend);
+  Decoder(const Weights& w, const std::string& prefix, const model::ModelConfig& config, Backend backend);
   // upper, lower (B, N/2, D), sparse (B, N, S, 18) -> motion (B, N, 132), or only each window's
   // last frame (B, 132) when `last_only` (what inference uses).
-  void forward(const float* upper, const float* lower, const float* sparse, int64_t batch,
-               bool last_only, float* motion, int threads) const;
+  void forward(const float* upper, const float* lower, const float* sparse, int64_t batch, bool last_only,
+               float* motion, int threads) const;
 
  private:
   struct Block {
@@ -109,8 +108,7 @@ class Decoder {
 class Refiner {
  public:
   Refiner() = default;
-  Refiner(const Weights& w, const std::string& prefix, const model::ModelConfig& config,
-          Backend backend);
+  Refiner(const Weights& w, const std::string& prefix, const model::ModelConfig& config, Backend backend);
   // One sequence: x (frames, 132) -> refined (frames, 132) = x + linear(gru(x)); `hidden`
   // (layers, H) is the state before the first frame, and after the last on return.
   void forward(const float* x, int64_t frames, float* hidden, float* refined, int threads) const;

@@ -41,8 +41,8 @@ constexpr int64_t kColumns = 64;  // output columns per tile: a few vector regis
 constexpr int64_t kRows = 8;      // rows per tile
 
 // One tile of the generic product: rows [r0, r0 + nr) x columns [c0, c0 + nc).
-void generic_tile(const float* x, int64_t in, const float* wt, int64_t out, const float* bias,
-                  float* y, bool accumulate, int64_t r0, int64_t nr, int64_t c0, int64_t nc) {
+void generic_tile(const float* x, int64_t in, const float* wt, int64_t out, const float* bias, float* y,
+                  bool accumulate, int64_t r0, int64_t nr, int64_t c0, int64_t nc) {
   float acc[kRows][kColumns];
   for (int64_t r = 0; r < nr; ++r)
     for (int64_t c = 0; c < nc; ++c)
@@ -54,8 +54,7 @@ void generic_tile(const float* x, int64_t in, const float* wt, int64_t out, cons
       for (int64_t c = 0; c < nc; ++c) acc[r][c] += xv * w[c];
     }
   }
-  for (int64_t r = 0; r < nr; ++r)
-    std::copy(acc[r], acc[r] + nc, y + (r0 + r) * out + c0);
+  for (int64_t r = 0; r < nr; ++r) std::copy(acc[r], acc[r] + nc, y + (r0 + r) * out + c0);
 }
 
 }  // namespace
@@ -75,7 +74,8 @@ Linear::Linear(const float* weight, const float* bias, int64_t out, int64_t in, 
 }
 
 void Linear::apply(const float* x, int64_t rows, float* y, bool accumulate, int threads) const {
-  if (backend_ == Backend::Avx2) return cpu_kernels::avx2::linear_f32(x, rows, packed_, y, accumulate, threads);
+  if (backend_ == Backend::Avx2)
+    return cpu_kernels::avx2::linear_f32(x, rows, packed_, y, accumulate, threads);
   if (backend_ == Backend::Avx512) return cpu_kernels::linear_f32(x, rows, packed_, y, accumulate, threads);
   const int64_t row_tiles = (rows + kRows - 1) / kRows, column_tiles = (out_ + kColumns - 1) / kColumns;
   const int64_t tiles = row_tiles * column_tiles;
@@ -89,8 +89,8 @@ void Linear::apply(const float* x, int64_t rows, float* y, bool accumulate, int 
   }
 }
 
-void layer_norm(const float* x, int64_t rows, int64_t width, const float* gamma, const float* beta,
-                float eps, float* y) {
+void layer_norm(const float* x, int64_t rows, int64_t width, const float* gamma, const float* beta, float eps,
+                float* y) {
   for (int64_t r = 0; r < rows; ++r) {
     const float* in = x + r * width;
     float* out = y + r * width;
@@ -129,8 +129,8 @@ void silu(float* x, int64_t n) {
   for (int64_t i = 0; i < n; ++i) x[i] = x[i] / (1.0f + std::exp(-x[i]));
 }
 
-void mix_tokens(const float* w, const float* b, int64_t out_tokens, int64_t in_tokens,
-                const float* x, int64_t batch, int64_t width, float* y) {
+void mix_tokens(const float* w, const float* b, int64_t out_tokens, int64_t in_tokens, const float* x,
+                int64_t batch, int64_t width, float* y) {
   for (int64_t item = 0; item < batch; ++item) {
     const float* in = x + item * in_tokens * width;
     float* out = y + item * out_tokens * width;
@@ -146,8 +146,7 @@ void mix_tokens(const float* w, const float* b, int64_t out_tokens, int64_t in_t
   }
 }
 
-void attention(const float* qkv, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
-               float* y) {
+void attention(const float* qkv, int64_t batch, int64_t tokens, int64_t width, int64_t heads, float* y) {
   const int64_t hd = width / heads, stride = 3 * width;
   ScratchScope scratch;
   std::vector<float>& scores = scratch.zeros(static_cast<size_t>(tokens));

@@ -19,7 +19,7 @@ class ScratchScope {
   ~ScratchScope();
   ScratchScope(const ScratchScope&) = delete;
   ScratchScope& operator=(const ScratchScope&) = delete;
-  std::vector<float>& zeros(size_t n);                          // n floats, zero
+  std::vector<float>& zeros(size_t n);                              // n floats, zero
   std::vector<float>& copy(const float* first, const float* last);  // a copy of [first, last)
 
  private:
@@ -42,29 +42,28 @@ class Linear {
  private:
   int64_t in_ = 0, out_ = 0;
   Backend backend_ = Backend::Generic;  // avx2, avx512: packed_ on cpu_kernels' linear_f32
-  std::vector<float> transposed_;  // generic: W^T (in, out)
-  std::vector<float> bias_;        // (out), zeros without a bias
+  std::vector<float> transposed_;       // generic: W^T (in, out)
+  std::vector<float> bias_;             // (out), zeros without a bias
   cpu_kernels::PackedLinearF32 packed_;
 };
 
 // y (rows, width) = (x - mean) / sqrt(var + eps) * gamma + beta; gamma/beta null for none.
 // y may be x.
-void layer_norm(const float* x, int64_t rows, int64_t width, const float* gamma, const float* beta,
-                float eps, float* y);
+void layer_norm(const float* x, int64_t rows, int64_t width, const float* gamma, const float* beta, float eps,
+                float* y);
 void gelu_tanh(float* x, int64_t n);  // 0.5 x (1 + tanh(sqrt(2/pi) (x + 0.044715 x^3)))
 void gelu_erf(float* x, int64_t n);   // 0.5 x (1 + erf(x / sqrt 2))
 void relu(float* x, int64_t n);
-void silu(float* x, int64_t n);       // x sigmoid(x)
+void silu(float* x, int64_t n);  // x sigmoid(x)
 
 // A kernel-1 convolution whose channels are tokens: for each of `batch` items,
 // y (out_tokens, width) = W (out_tokens, in_tokens) x (in_tokens, width) + b (out_tokens).
-void mix_tokens(const float* w, const float* b, int64_t out_tokens, int64_t in_tokens,
-                const float* x, int64_t batch, int64_t width, float* y);
+void mix_tokens(const float* w, const float* b, int64_t out_tokens, int64_t in_tokens, const float* x,
+                int64_t batch, int64_t width, float* y);
 
 // Multi-head self-attention of each item's tokens: qkv (batch * tokens, 3 width) holds queries
 // (already scaled by head_size^-1/2), keys and values, each split into `heads`;
 // y (batch * tokens, width).
-void attention(const float* qkv, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
-               float* y);
+void attention(const float* qkv, int64_t batch, int64_t tokens, int64_t width, int64_t heads, float* y);
 
 }  // namespace sage::engine

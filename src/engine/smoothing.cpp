@@ -17,8 +17,7 @@ void MotionSmoother::push(float* motion) {
   if (!active()) return;
   const size_t n = weights_.size();
   if (has_previous_) {
-    for (size_t i = 0; i < n; ++i)
-      motion[i] = weights_[i] * motion[i] + (1.0f - weights_[i]) * previous_[i];
+    for (size_t i = 0; i < n; ++i) motion[i] = weights_[i] * motion[i] + (1.0f - weights_[i]) * previous_[i];
   }
   std::copy(motion, motion + n, previous_.begin());
   has_previous_ = true;

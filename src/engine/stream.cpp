@@ -25,8 +25,7 @@ Stream::Stream(const Model& model, const Options& options)
     : model_(model),
       options_(options),
       noise_(options.seed),
-      smoother_(options.smooth ? MotionSmoother(model.config().smoothing.joint_weights)
-                               : MotionSmoother()) {
+      smoother_(options.smooth ? MotionSmoother(model.config().smoothing.joint_weights) : MotionSmoother()) {
   const auto& c = model.config();
   window_.resize(size_t(c.window * c.sparse_dim()));
   upper_.resize(size_t(c.latent_length() * c.vqvae.latent_dim));
@@ -54,12 +53,14 @@ void Stream::push(const float* frame, float* motion) {
   ++frames_;
   const float sigma = float(options_.init_noise_sigma);
   for (std::vector<float>* start : {&upper_, &lower_}) {  // upper first, as SageModel draws them
-    if (sigma > 0) noise_.fill(start->data(), int64_t(start->size()), sigma);
-    else std::fill(start->begin(), start->end(), 0.0f);
+    if (sigma > 0)
+      noise_.fill(start->data(), int64_t(start->size()), sigma);
+    else
+      std::fill(start->begin(), start->end(), 0.0f);
   }
   float* decoded = options_.refine ? decoded_.data() : motion;
-  model_.predict(window_.data(), 1, upper_.data(), lower_.data(), decoded, /*last_only=*/true,
-                 &noise_, options_.threads);
+  model_.predict(window_.data(), 1, upper_.data(), lower_.data(), decoded, /*last_only=*/true, &noise_,
+                 options_.threads);
   if (options_.refine) model_.refiner().forward(decoded, 1, hidden_.data(), motion, options_.threads);
   smoother_.push(motion);
 }

@@ -24,8 +24,10 @@ ScopedRealtimePriority::ScopedRealtimePriority(int priority) {
   if ((policy_ == SCHED_FIFO || policy_ == SCHED_RR) && priority_ >= priority) return;
   sched_param raised{};
   raised.sched_priority = priority;
-  if (pthread_setschedparam(pthread_self(), SCHED_FIFO, &raised) == 0) raised_ = true;
-  else refused.store(true, std::memory_order_relaxed);
+  if (pthread_setschedparam(pthread_self(), SCHED_FIFO, &raised) == 0)
+    raised_ = true;
+  else
+    refused.store(true, std::memory_order_relaxed);
 #else
   (void)priority;
 #endif

@@ -21,7 +21,7 @@ class ScopedRealtimePriority {
 
  private:
   bool raised_ = false;
-  int policy_ = 0;    // the thread's own, restored at the end
+  int policy_ = 0;  // the thread's own, restored at the end
   int priority_ = 0;
 };
 

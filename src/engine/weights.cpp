@@ -10,8 +10,8 @@ void Weights::add(const std::string& name, Array array) {
   for (int64_t d : array.shape) count *= d;
   if (count != int64_t(array.values.size()))
     fail(where_ + "[" + name + "]", "shape " + format::npy_shape_text(array.shape) + " needs " +
-                                       std::to_string(count) + " values, got " +
-                                       std::to_string(array.values.size()));
+                                        std::to_string(count) + " values, got " +
+                                        std::to_string(array.values.size()));
   arrays_[name] = std::move(array);
 }
 
@@ -32,8 +32,9 @@ const Array& Weights::get(const std::string& name, const std::vector<int64_t>& s
     fail(where_ + "[" + name + "]", "missing weight (expected shape " + format::npy_shape_text(shape) + ")",
          ErrorKind::File);
   if (it->second.shape != shape)
-    fail(where_ + "[" + name + "]", "expected shape " + format::npy_shape_text(shape) + ", got " +
-                                       format::npy_shape_text(it->second.shape),
+    fail(where_ + "[" + name + "]",
+         "expected shape " + format::npy_shape_text(shape) + ", got " +
+             format::npy_shape_text(it->second.shape),
          ErrorKind::File);
   return it->second;
 }

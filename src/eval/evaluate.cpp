@@ -34,19 +34,18 @@ std::string folder_name(const std::string& dir) {
 
 }  // namespace
 
-at::Tensor prediction_to_rotations(const at::Tensor& prediction, int64_t frames,
-                                   const std::string& where) {
+at::Tensor prediction_to_rotations(const at::Tensor& prediction, int64_t frames, const std::string& where) {
   const int64_t J = geo::smpl::kNumJoints;
   if (!prediction.defined() || prediction.dim() != 2 ||
       (prediction.size(1) != J * 6 && prediction.size(1) != J * 3))
     fail(where, "expected a prediction of shape (T,132) 6D or (T,66) axis-angle, got " +
                     (prediction.defined() ? c10::str(prediction.sizes()) : std::string("none")));
   if (!at::isFloatingType(prediction.scalar_type()))
-    fail(where, "expected a floating-point prediction, got " +
-                    std::string(c10::toString(prediction.scalar_type())));
+    fail(where,
+         "expected a floating-point prediction, got " + std::string(c10::toString(prediction.scalar_type())));
   if (prediction.size(0) != frames)
-    fail(where, "prediction has " + std::to_string(prediction.size(0)) +
-                    " frames but the sequence has " + std::to_string(frames));
+    fail(where, "prediction has " + std::to_string(prediction.size(0)) + " frames but the sequence has " +
+                    std::to_string(frames));
   auto p = prediction.detach().to(at::kCPU, at::kDouble);
   if (!at::isfinite(p).all().item<bool>()) fail(where, "prediction holds NaN or Inf");
   const int64_t T = p.size(0);
@@ -70,8 +69,8 @@ at::Tensor read_prediction(const std::string& path) {
   return value.tensor;
 }
 
-Metrics evaluate_sequence(const data::PreparedSequence& sequence,
-                          const at::Tensor& predicted_rotations, const std::string& where) {
+Metrics evaluate_sequence(const data::PreparedSequence& sequence, const at::Tensor& predicted_rotations,
+                          const std::string& where) {
   const int64_t T = sequence.num_frames();
   auto pred_rotations = predicted_rotations.to(at::kCPU, at::kDouble);
   if (pred_rotations.dim() != 4 || pred_rotations.size(0) != T)
@@ -83,8 +82,7 @@ Metrics evaluate_sequence(const data::PreparedSequence& sequence,
   auto gt_aa = at::cat({sequence.root_orient.to(at::kDouble).view({T, 1, 3}),
                         sequence.pose_body.to(at::kDouble).view({T, 21, 3})},
                        1);
-  return compute_metrics(gt_aa, sequence.joints_world, pred_aa, pred_positions, sequence.fps,
-                         where);
+  return compute_metrics(gt_aa, sequence.joints_world, pred_aa, pred_positions, sequence.fps, where);
 }
 
 std::string source_of(const std::string& relative_path, const std::string& fallback) {
@@ -107,8 +105,7 @@ std::vector<std::string> list_sequences(const std::string& data_dir, const std::
     } catch (const nlohmann::json::exception& e) {
       fail(where, std::string("invalid JSON: ") + e.what());
     }
-    if (!manifest.is_object() || !manifest.contains("sequences") ||
-        !manifest["sequences"].is_array())
+    if (!manifest.is_object() || !manifest.contains("sequences") || !manifest["sequences"].is_array())
       fail(where, "expected an object with a \"sequences\" array");
     const auto& entries = manifest["sequences"];
     for (size_t i = 0; i < entries.size(); ++i) {
@@ -130,8 +127,8 @@ std::vector<std::string> list_sequences(const std::string& data_dir, const std::
   if (all.empty()) fail(data_dir, "no prepared sequences found");
   if (selected.empty()) {
     if (fs::exists(manifest_path))
-      notes.push_back("no sequence in split '" + split + "': evaluating all " +
-                      std::to_string(all.size()) + " sequences");
+      notes.push_back("no sequence in split '" + split + "': evaluating all " + std::to_string(all.size()) +
+                      " sequences");
     selected = all;
   }
   std::sort(selected.begin(), selected.end());
@@ -146,8 +143,8 @@ EvalReport evaluate_dataset(const std::string& data_dir, const Predictor& predic
   report.split = options.split;
   auto paths = list_sequences(data_dir, options.split, report.notes);
   if (options.max_sequences > 0 && int64_t(paths.size()) > options.max_sequences) {
-    report.notes.push_back("evaluating the first " + std::to_string(options.max_sequences) +
-                           " of " + std::to_string(paths.size()) + " sequences");
+    report.notes.push_back("evaluating the first " + std::to_string(options.max_sequences) + " of " +
+                           std::to_string(paths.size()) + " sequences");
     paths.resize(size_t(options.max_sequences));
   }
   std::unique_ptr<Progress> progress;
@@ -250,14 +247,14 @@ nlohmann::ordered_json report_to_json(const EvalReport& report) {
   }
   nlohmann::ordered_json sequences = nlohmann::ordered_json::array();
   for (const auto& r : report.sequences) {
-    nlohmann::ordered_json j = {{"path", r.path}, {"source", r.source}, {"frames", r.frames},
-                                {"predict_seconds", r.predict_seconds}};
+    nlohmann::ordered_json j = {
+        {"path", r.path}, {"source", r.source}, {"frames", r.frames}, {"predict_seconds", r.predict_seconds}};
     for (const auto& f : metric_fields()) j[f.key] = r.metrics.*f.value;
     sequences.push_back(j);
   }
-  return {{"data", report.data_dir},  {"split", report.split},   {"settings", report.settings},
-          {"units", units},           {"summary", summary},      {"by_source", by_source},
-          {"sequences", sequences},   {"notes", report.notes}};
+  return {{"data", report.data_dir}, {"split", report.split}, {"settings", report.settings},
+          {"units", units},          {"summary", summary},    {"by_source", by_source},
+          {"sequences", sequences},  {"notes", report.notes}};
 }
 
 void write_report_json(const std::string& path, const EvalReport& report) {
@@ -301,8 +298,7 @@ std::string format_report_table(const EvalReport& report) {
   // A scored prediction file (sage metrics) has no inference time to report.
   if (report.predict_seconds > 0)
     std::snprintf(buf, sizeof buf, "%lld frames, %.1f frames/s inference, %.1fs wall\n",
-                  static_cast<long long>(report.frames), report.frames_per_second(),
-                  report.wall_seconds);
+                  static_cast<long long>(report.frames), report.frames_per_second(), report.wall_seconds);
   else
     std::snprintf(buf, sizeof buf, "%lld frames\n", static_cast<long long>(report.frames));
   out += buf;

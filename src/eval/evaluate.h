@@ -20,8 +20,7 @@ using Predictor = std::function<at::Tensor(const at::Tensor& sparse)>;
 
 // Converts a prediction to local rotation matrices (T,22,3,3) float64: (T,132) 6D or (T,66)
 // axis-angle. Fails naming `where` on any other shape or a frame count other than `frames`.
-at::Tensor prediction_to_rotations(const at::Tensor& prediction, int64_t frames,
-                                   const std::string& where);
+at::Tensor prediction_to_rotations(const at::Tensor& prediction, int64_t frames, const std::string& where);
 
 // A prediction file: (T,132) 6D or (T,66) axis-angle from a .npy, or the `poses` of an
 // AMASS-style .npz (the first 66 values when it carries hand joints). Fails naming the file.
@@ -30,8 +29,8 @@ at::Tensor read_prediction(const std::string& path);
 // Metrics of one prepared sequence against predicted local rotations (T,22,3,3): placed by the
 // sequence's head_transform on its own skeleton, compared with joints_world and with the
 // stored axis-angle (root_orient, pose_body).
-Metrics evaluate_sequence(const data::PreparedSequence& sequence,
-                          const at::Tensor& predicted_rotations, const std::string& where);
+Metrics evaluate_sequence(const data::PreparedSequence& sequence, const at::Tensor& predicted_rotations,
+                          const std::string& where);
 
 struct SequenceResult {
   std::string path;    // relative to the data folder
@@ -50,7 +49,7 @@ struct SourceSummary {
 struct EvalReport {
   std::string data_dir, split;
   std::vector<SequenceResult> sequences;
-  Metrics mean;                         // over sequences
+  Metrics mean;                          // over sequences
   std::vector<SourceSummary> by_source;  // sorted by source name
   std::vector<std::string> notes;        // split fallback, skipped sequences
   int64_t frames = 0;
@@ -62,7 +61,7 @@ struct EvalReport {
 struct EvalOptions {
   std::string split = "test";  // sequences of this manifest split; none there: all sequences
   bool progress = true;
-  int64_t max_sequences = 0;   // 0: all (a quick look at a large set)
+  int64_t max_sequences = 0;  // 0: all (a quick look at a large set)
   // The tracked-point lock (geometry/ik.h) on each prediction before the metrics, towards the
   // sequence's own sparse input on its own skeleton. Off: the published protocol.
   bool ik = false;

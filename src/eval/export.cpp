@@ -30,8 +30,7 @@ std::string lower_extension(const std::string& path) {
   auto dot = path.find_last_of('.');
   if (dot == std::string::npos || (slash != std::string::npos && dot < slash)) return "";
   std::string ext = path.substr(dot);
-  std::transform(ext.begin(), ext.end(), ext.begin(),
-                 [](unsigned char c) { return std::tolower(c); });
+  std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return std::tolower(c); });
   return ext;
 }
 
@@ -80,10 +79,8 @@ at::Tensor lock_to_sparse(const geo::Skeleton& skeleton, const at::Tensor& rotat
     fail("tracked-point lock", "expected a sparse input (" + std::to_string(T) + ",54), got " +
                                    (sparse.defined() ? c10::str(sparse.sizes()) : "none"));
   auto joints = data::sparse_to_joint_major(sparse.to(at::kCPU, at::kDouble));  // (T,3,18)
-  auto local = sixd ? geo::sixd_to_matrix(rotations.to(at::kCPU, at::kDouble).view({T, J, 6}))
-                    : rotations;
-  auto locked = geo::lock_to_tracked_points(skeleton, local,
-                                            geo::sixd_to_matrix(joints.narrow(-1, 0, 6)),
+  auto local = sixd ? geo::sixd_to_matrix(rotations.to(at::kCPU, at::kDouble).view({T, J, 6})) : rotations;
+  auto locked = geo::lock_to_tracked_points(skeleton, local, geo::sixd_to_matrix(joints.narrow(-1, 0, 6)),
                                             joints.narrow(-1, 12, 3), options);
   return sixd ? geo::matrix_to_6d(locked).reshape({T, J * 6}) : locked;
 }
@@ -93,8 +90,9 @@ geo::Skeleton read_skeleton(const std::string& path) {
   if (!io::npz_has(npz, "skeleton_offsets")) {
     if (io::npz_has(npz, "J_regressor") && io::npz_has(npz, "v_template"))
       return io::load_body_model(path).body_skeleton();
-    fail(path, "expected skeleton_parents and skeleton_offsets (a prepared sequence or an "
-               "exported motion) or an SMPL body model (J_regressor, v_template)");
+    fail(path,
+         "expected skeleton_parents and skeleton_offsets (a prepared sequence or an "
+         "exported motion) or an SMPL body model (J_regressor, v_template)");
   }
   const auto& parents = io::npz_get(npz, "skeleton_parents", path);
   const auto& offsets = io::npz_get(npz, "skeleton_offsets", path);
@@ -128,8 +126,8 @@ namespace {
 // `skeleton` (the 22-joint SMPL body) scaled to the user of a body file (`sage calibrate`,
 // engine/calibration.h); fails naming the file.
 geo::Skeleton scaled_skeleton(const geo::Skeleton& skeleton, const std::string& body_path) {
-  const engine::IkBody body = engine::scaled_body(geo::ik_body(skeleton, body_path.c_str()),
-                                                  engine::read_body_file(body_path));
+  const engine::IkBody body =
+      engine::scaled_body(geo::ik_body(skeleton, body_path.c_str()), engine::read_body_file(body_path));
   geo::Skeleton out = skeleton;
   out.offsets = geo::offsets_tensor(body);
   return out;
@@ -146,8 +144,8 @@ at::Tensor z_up_to_y_up() {
   return at::tensor({1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0}, at::kDouble).view({3, 3});
 }
 
-void write_motion(const std::string& path, const at::Tensor& rotation_6d,
-                  const at::Tensor& head_positions, const geo::Skeleton& skeleton, double fps) {
+void write_motion(const std::string& path, const at::Tensor& rotation_6d, const at::Tensor& head_positions,
+                  const geo::Skeleton& skeleton, double fps) {
   if (motion_format_for(path) == MotionFormat::Npy) {
     io::write_npy(path, rotation_6d.to(at::kCPU, at::kFloat).contiguous());
     return;
@@ -168,21 +166,21 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d, const 
   if (format == MotionFormat::Npz) {
     auto poses = geo::matrix_to_axis_angle(t_pose.local_rotations).reshape({T, -1});
     const at::Tensor folded = geo::folded_joints_tensor(t_pose.pose);
-    io::write_npz(path,
-                  {{"poses", poses.contiguous()},
-                   {"trans", motion.trans.contiguous()},
-                   {"betas", at::zeros({16}, at::kDouble)},
-                   {"mocap_framerate", at::scalar_tensor(fps, at::kDouble)},
-                   {"skeleton_parents", at::tensor(std::vector<int64_t>(skeleton.parents.begin(),
-                                                                        skeleton.parents.end()))},
-                   {"skeleton_offsets", t_pose.skeleton.offsets.contiguous()},
-                   {engine::kModelFramesKey, geo::frames_tensor(t_pose.pose)},
-                   {engine::kFoldedJointsKey, folded},
-                   {engine::kFoldedPosesKey,
-                    geo::matrix_to_axis_angle(motion.local_rotations.index_select(1, folded))
-                        .reshape({T, folded.numel() * 3})
-                        .contiguous()}},
-                  {{"gender", "neutral"}, {"source", "sage"}});
+    io::write_npz(
+        path,
+        {{"poses", poses.contiguous()},
+         {"trans", motion.trans.contiguous()},
+         {"betas", at::zeros({16}, at::kDouble)},
+         {"mocap_framerate", at::scalar_tensor(fps, at::kDouble)},
+         {"skeleton_parents",
+          at::tensor(std::vector<int64_t>(skeleton.parents.begin(), skeleton.parents.end()))},
+         {"skeleton_offsets", t_pose.skeleton.offsets.contiguous()},
+         {engine::kModelFramesKey, geo::frames_tensor(t_pose.pose)},
+         {engine::kFoldedJointsKey, folded},
+         {engine::kFoldedPosesKey, geo::matrix_to_axis_angle(motion.local_rotations.index_select(1, folded))
+                                       .reshape({T, folded.numel() * 3})
+                                       .contiguous()}},
+        {{"gender", "neutral"}, {"source", "sage"}});
     return;
   }
   // BVH and glTF: rotate the world so y is up. Only the root's rotation and position see the
@@ -211,12 +209,12 @@ std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_js
 }
 
 std::optional<geo::Skeleton> prediction_skeleton(const std::string& skeleton_path,
-                                                  const std::optional<geo::Skeleton>& model_skeleton,
-                                                  const std::string& body_path) {
-  std::optional<geo::Skeleton> skeleton = skeleton_path.empty() ? model_skeleton : read_skeleton(skeleton_path);
+                                                 const std::optional<geo::Skeleton>& model_skeleton,
+                                                 const std::string& body_path) {
+  std::optional<geo::Skeleton> skeleton =
+      skeleton_path.empty() ? model_skeleton : read_skeleton(skeleton_path);
   if (body_path.empty()) return skeleton;
-  if (!skeleton)
-    fail(body_path, "a body file scales a body, and the model carries none: give a skeleton");
+  if (!skeleton) fail(body_path, "a body file scales a body, and the model carries none: give a skeleton");
   return scaled_skeleton(*skeleton, body_path);
 }
 
@@ -225,9 +223,10 @@ std::optional<PlacedMotion> write_prediction(const std::string& path, const at::
                                              const std::optional<geo::Skeleton>& skeleton, double fps) {
   if (!skeleton) {
     if (motion_format_for(path) != MotionFormat::Npy)
-      fail(path, ".npz, .bvh and .glb outputs place the body on a skeleton and the model carries "
-                 "none: give --skeleton (a prepared sequence, an exported motion or an SMPL body "
-                 "model .npz)");
+      fail(path,
+           ".npz, .bvh and .glb outputs place the body on a skeleton and the model carries "
+           "none: give --skeleton (a prepared sequence, an exported motion or an SMPL body "
+           "model .npz)");
     write_motion(path, rotation_6d, head_positions, geo::Skeleton(), fps);
     return std::nullopt;
   }
@@ -276,7 +275,8 @@ SparseInput read_sparse_input(const std::string& path, const std::string& frame,
       !value.tensor.is_floating_point())
     fail(where, "expected a float array of shape (T," + std::to_string(data::kSparseFeatures) +
                     ") (sparse input, feature-major), a prepared sequence .npz or a .csv/.json "
-                    "recording, got " + io::npy_describe(value));
+                    "recording, got " +
+                    io::npy_describe(value));
   if (value.tensor.size(0) == 0) fail(where, "the sequence has no frames");
   if (const int64_t frame = data::first_bad_frame(value.tensor, kMaxSparseFeature); frame >= 0)
     fail(where, "frame " + std::to_string(frame) + " holds NaN, Inf or a value beyond 1e4");

@@ -55,8 +55,7 @@ geo::Skeleton read_skeleton(const std::string& path);
 
 // The body a model file carries (meta "skeleton_offsets", 22x3, SMPL tree), which `sage train
 // all` stores: unset when the meta has none; fails naming `where` when it is malformed.
-std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_json,
-                                                      const std::string& where);
+std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_json, const std::string& where);
 
 // The observed head positions (T,3) inside a feature-major sparse input (T,54), and all three
 // tracked positions (T,3,3): head, left wrist, right wrist.
@@ -72,8 +71,8 @@ at::Tensor z_up_to_y_up();
 
 // Writes `rotation_6d` (T,132) placed by head_positions (T,3) on `skeleton`, in the format of
 // the extension. Atomic.
-void write_motion(const std::string& path, const at::Tensor& rotation_6d,
-                  const at::Tensor& head_positions, const geo::Skeleton& skeleton, double fps);
+void write_motion(const std::string& path, const at::Tensor& rotation_6d, const at::Tensor& head_positions,
+                  const geo::Skeleton& skeleton, double fps);
 // The same for a motion already placed: `placed` = place_motion(rotation_6d, ..., skeleton).
 void write_motion(const std::string& path, const at::Tensor& rotation_6d, const PlacedMotion& placed,
                   const geo::Skeleton& skeleton, double fps);
@@ -82,8 +81,8 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d, const 
 // else `model_skeleton`, scaled to the user of `body_path` when given; unset when neither
 // (fails naming the body file if it has nothing to scale).
 std::optional<geo::Skeleton> prediction_skeleton(const std::string& skeleton_path,
-                                                  const std::optional<geo::Skeleton>& model_skeleton,
-                                                  const std::string& body_path = "");
+                                                 const std::optional<geo::Skeleton>& model_skeleton,
+                                                 const std::string& body_path = "");
 
 // The same as write_motion for `sage infer`: .npy needs no skeleton; .npz, .bvh and .glb fail
 // clearly without one. Returns the motion placed on the skeleton when there is one (whatever the

@@ -22,14 +22,13 @@ at::Tensor select_joints(const at::Tensor& t, const std::vector<int>& joints) {
   return t.index_select(-2, index);
 }
 
-void require_joint_tensor(const at::Tensor& t, int64_t frames, const char* what,
-                          const std::string& where) {
+void require_joint_tensor(const at::Tensor& t, int64_t frames, const char* what, const std::string& where) {
   if (!t.defined() || t.dim() != 3 || t.size(1) != geo::smpl::kNumJoints || t.size(2) != 3)
     fail(where, std::string(what) + ": expected shape (T,22,3), got " +
                     (t.defined() ? c10::str(t.sizes()) : std::string("none")));
   if (t.size(0) != frames)
-    fail(where, std::string(what) + ": " + std::to_string(t.size(0)) +
-                    " frames, expected " + std::to_string(frames));
+    fail(where, std::string(what) + ": " + std::to_string(t.size(0)) + " frames, expected " +
+                    std::to_string(frames));
   if (!at::isFloatingType(t.scalar_type()))
     fail(where, std::string(what) + ": expected a floating-point array");
 }
@@ -63,15 +62,13 @@ double position_error_cm(const at::Tensor& gt_positions, const at::Tensor& pred_
   return select_joints(dist, joints).mean().item<double>() * kCentimetres;
 }
 
-double velocity_error_cm_s(const at::Tensor& gt_positions, const at::Tensor& pred_positions,
-                           double fps) {
+double velocity_error_cm_s(const at::Tensor& gt_positions, const at::Tensor& pred_positions, double fps) {
   auto velocity = [fps](const at::Tensor& p) {
     auto d = as_double(p);
     const int64_t T = d.size(0);
     return (d.narrow(0, 1, T - 1) - d.narrow(0, 0, T - 1)) * fps;
   };
-  return (velocity(gt_positions) - velocity(pred_positions)).norm(2, -1).mean().item<double>() *
-         kCentimetres;
+  return (velocity(gt_positions) - velocity(pred_positions)).norm(2, -1).mean().item<double>() * kCentimetres;
 }
 
 double jitter_m_s3(const at::Tensor& positions, double fps) {
@@ -89,15 +86,15 @@ at::Tensor place_by_head(const geo::Skeleton& skeleton, const at::Tensor& local_
   auto fk = geo::forward_kinematics(skeleton, rotations).positions;
   auto head = as_double(head_positions).to(fk.device());
   if (head.dim() != 2 || head.size(-1) != 3 || head.size(0) != fk.size(0))
-    fail("place_by_head", "expected head positions of shape (" + std::to_string(fk.size(0)) +
-                              ",3), got " + c10::str(head_positions.sizes()));
+    fail("place_by_head", "expected head positions of shape (" + std::to_string(fk.size(0)) + ",3), got " +
+                              c10::str(head_positions.sizes()));
   auto shift = head - fk.select(-2, head_joint);
   return fk + shift.unsqueeze(-2);
 }
 
 Metrics compute_metrics(const at::Tensor& gt_axis_angle, const at::Tensor& gt_positions,
-                        const at::Tensor& pred_axis_angle, const at::Tensor& pred_positions,
-                        double fps, const std::string& where) {
+                        const at::Tensor& pred_axis_angle, const at::Tensor& pred_positions, double fps,
+                        const std::string& where) {
   if (!gt_axis_angle.defined() || gt_axis_angle.dim() != 3)
     fail(where, "ground-truth rotations: expected shape (T,22,3)");
   const int64_t T = gt_axis_angle.size(0);
@@ -106,8 +103,7 @@ Metrics compute_metrics(const at::Tensor& gt_axis_angle, const at::Tensor& gt_po
   require_joint_tensor(pred_axis_angle, T, "predicted rotations", where);
   require_joint_tensor(pred_positions, T, "predicted positions", where);
   if (T < kMinMetricFrames)
-    fail(where, std::to_string(T) + " frames; the metrics need at least " +
-                    std::to_string(kMinMetricFrames));
+    fail(where, std::to_string(T) + " frames; the metrics need at least " + std::to_string(kMinMetricFrames));
   if (!(fps > 0)) fail(where, "frame rate must be positive, got " + std::to_string(fps));
 
   namespace smpl = geo::smpl;

@@ -18,8 +18,8 @@
 namespace sage::eval {
 
 struct Metrics {
-  double mpjre = 0, upperre = 0, lowerre = 0, mpjpe = 0, mpjve = 0, handpe = 0, upperpe = 0,
-         lowerpe = 0, rootpe = 0, pred_jitter = 0, gt_jitter = 0;
+  double mpjre = 0, upperre = 0, lowerre = 0, mpjpe = 0, mpjve = 0, handpe = 0, upperpe = 0, lowerpe = 0,
+         rootpe = 0, pred_jitter = 0, gt_jitter = 0;
 };
 
 // Every metric with its JSON key and unit, in the released script's order.
@@ -39,8 +39,7 @@ double rotation_error_deg(const at::Tensor& gt_axis_angle, const at::Tensor& pre
                           const std::vector<int>& joints);
 double position_error_cm(const at::Tensor& gt_positions, const at::Tensor& pred_positions,
                          const std::vector<int>& joints = {});
-double velocity_error_cm_s(const at::Tensor& gt_positions, const at::Tensor& pred_positions,
-                           double fps);
+double velocity_error_cm_s(const at::Tensor& gt_positions, const at::Tensor& pred_positions, double fps);
 double jitter_m_s3(const at::Tensor& positions, double fps);
 
 // Global placement of a prediction: FK of local_rotations (T,J,3,3) with the root at its rest
@@ -53,8 +52,8 @@ at::Tensor place_by_head(const geo::Skeleton& skeleton, const at::Tensor& local_
 // (T,22,3) in metres. Fails (naming `where`) on shape mismatches or fewer than
 // kMinMetricFrames frames.
 Metrics compute_metrics(const at::Tensor& gt_axis_angle, const at::Tensor& gt_positions,
-                        const at::Tensor& pred_axis_angle, const at::Tensor& pred_positions,
-                        double fps, const std::string& where);
+                        const at::Tensor& pred_axis_angle, const at::Tensor& pred_positions, double fps,
+                        const std::string& where);
 
 // Each sequence counts once, whatever its length. Empty input gives all zeros.
 Metrics mean_over_sequences(const std::vector<Metrics>& per_sequence);

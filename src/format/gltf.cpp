@@ -19,7 +19,7 @@ constexpr int kFloat = 5126, kUnsignedByte = 5121, kUnsignedShort = 5123;
 constexpr int kArrayBuffer = 34962, kElementArrayBuffer = 34963;
 constexpr double kBoneHalfWidth = 0.03;  // metres: the boxes read as limbs at a human's scale
 constexpr double kHeadHalfSize = 0.09;
-constexpr double kShortestBone = 0.01;   // shorter bones (SMPL's near-coincident joints) get no box
+constexpr double kShortestBone = 0.01;  // shorter bones (SMPL's near-coincident joints) get no box
 
 Vec3 sub(const Vec3& a, const Vec3& b) { return {a[0] - b[0], a[1] - b[1], a[2] - b[2]}; }
 Vec3 add_scaled(const Vec3& a, const Vec3& d, double s) {
@@ -41,8 +41,7 @@ struct Mesh {
   std::vector<uint16_t> indices;
 
   // A box spanning `center - axis*half_length` .. `center + axis*half_length`, `half_width` wide.
-  void add_box(const Vec3& center, const Vec3& axis, double half_length, double half_width,
-               int joint) {
+  void add_box(const Vec3& center, const Vec3& axis, double half_length, double half_width, int joint) {
     const Vec3 helper = std::abs(axis[1]) < 0.9 ? Vec3{0, 1, 0} : Vec3{1, 0, 0};
     const Vec3 side = normalized(cross(helper, axis)), up = cross(axis, side);  // right-handed
     const std::array<Vec3, 3> frame{side, up, axis};
@@ -91,8 +90,8 @@ struct Builder {
   }
 
   template <typename T>
-  int accessor(const std::vector<T>& values, int component, const char* type, int components,
-               int target, bool bounds) {
+  int accessor(const std::vector<T>& values, int component, const char* type, int components, int target,
+               bool bounds) {
     json a = {{"bufferView", view(values, target)},
               {"componentType", component},
               {"count", values.size() / size_t(components)},
@@ -131,8 +130,8 @@ void write_glb(const std::string& path, const GltfMotion& motion) {
   const int64_t J = int64_t(motion.parents.size());
   if (J < 1 || J > 255 || motion.names.size() != size_t(J) || motion.offsets.size() != size_t(J))
     fail(path, "glTF export: expected 1..255 joints with a name, a parent and an offset each, got " +
-                   std::to_string(motion.names.size()) + " names, " + std::to_string(J) +
-                   " parents, " + std::to_string(motion.offsets.size()) + " offsets");
+                   std::to_string(motion.names.size()) + " names, " + std::to_string(J) + " parents, " +
+                   std::to_string(motion.offsets.size()) + " offsets");
   for (int64_t j = 0; j < J; ++j) {
     const int p = motion.parents[size_t(j)];
     if ((j == 0) != (p < 0) || p >= j)
@@ -179,16 +178,15 @@ void write_glb(const std::string& path, const GltfMotion& motion) {
   if (head > 0 && children[size_t(head)].empty()) {
     const Vec3 d = sub(rest_at(head), rest_at(motion.parents[size_t(head)]));
     if (norm(d) >= kShortestBone)
-      mesh.add_box(add_scaled(rest_at(head), normalized(d), kHeadHalfSize), normalized(d),
-                   kHeadHalfSize, kHeadHalfSize * 0.8, head);
+      mesh.add_box(add_scaled(rest_at(head), normalized(d), kHeadHalfSize), normalized(d), kHeadHalfSize,
+                   kHeadHalfSize * 0.8, head);
   }
 
   Builder b;
-  json attributes = {
-      {"POSITION", b.accessor(mesh.positions, kFloat, "VEC3", 3, kArrayBuffer, true)},
-      {"NORMAL", b.accessor(mesh.normals, kFloat, "VEC3", 3, kArrayBuffer, false)},
-      {"JOINTS_0", b.accessor(mesh.joints, kUnsignedByte, "VEC4", 4, kArrayBuffer, false)},
-      {"WEIGHTS_0", b.accessor(mesh.weights, kFloat, "VEC4", 4, kArrayBuffer, false)}};
+  json attributes = {{"POSITION", b.accessor(mesh.positions, kFloat, "VEC3", 3, kArrayBuffer, true)},
+                     {"NORMAL", b.accessor(mesh.normals, kFloat, "VEC3", 3, kArrayBuffer, false)},
+                     {"JOINTS_0", b.accessor(mesh.joints, kUnsignedByte, "VEC4", 4, kArrayBuffer, false)},
+                     {"WEIGHTS_0", b.accessor(mesh.weights, kFloat, "VEC4", 4, kArrayBuffer, false)}};
   const int indices = b.accessor(mesh.indices, kUnsignedShort, "SCALAR", 1, kElementArrayBuffer, false);
 
   // Rest rotations are the identity, so each bind matrix is a translation (column-major).
@@ -248,15 +246,17 @@ void write_glb(const std::string& path, const GltfMotion& motion) {
       {"scene", 0},
       {"scenes", {{{"name", "sage"}, {"nodes", {0, int(J)}}}}},
       {"nodes", nodes},
-      {"skins", {{{"name", "skeleton"}, {"joints", skin_joints}, {"skeleton", 0},
-                  {"inverseBindMatrices", binds}}}},
-      {"materials", {{{"name", "body"},
-                      {"pbrMetallicRoughness",
-                       {{"baseColorFactor", {0.88, 0.45, 0.15, 1.0}}, {"metallicFactor", 0.0},
-                        {"roughnessFactor", 0.8}}}}}},
-      {"meshes", {{{"name", "body"},
-                   {"primitives", {{{"attributes", attributes}, {"indices", indices},
-                                    {"material", 0}}}}}}},
+      {"skins",
+       {{{"name", "skeleton"}, {"joints", skin_joints}, {"skeleton", 0}, {"inverseBindMatrices", binds}}}},
+      {"materials",
+       {{{"name", "body"},
+         {"pbrMetallicRoughness",
+          {{"baseColorFactor", {0.88, 0.45, 0.15, 1.0}},
+           {"metallicFactor", 0.0},
+           {"roughnessFactor", 0.8}}}}}},
+      {"meshes",
+       {{{"name", "body"},
+         {"primitives", {{{"attributes", attributes}, {"indices", indices}, {"material", 0}}}}}}},
       {"animations", {{{"name", "motion"}, {"samplers", samplers}, {"channels", channels}}}},
       {"accessors", b.accessors},
       {"bufferViews", b.buffer_views},
@@ -266,9 +266,9 @@ void write_glb(const std::string& path, const GltfMotion& motion) {
   document["buffers"][0]["byteLength"] = b.bin.size();
 
   std::string body;
-  append_chunk(body, 0x4E4F534A, document.dump(), ' ');  // "JSON"
+  append_chunk(body, 0x4E4F534A, document.dump(), ' ');                           // "JSON"
   append_chunk(body, 0x004E4942, std::string(b.bin.begin(), b.bin.end()), '\0');  // "BIN"
-  const uint32_t header[3] = {0x46546C67, 2, uint32_t(12 + body.size())};  // "glTF", version 2
+  const uint32_t header[3] = {0x46546C67, 2, uint32_t(12 + body.size())};         // "glTF", version 2
   std::string file(reinterpret_cast<const char*>(header), sizeof header);
   write_file_atomic(path, file + body);
 }

@@ -15,15 +15,15 @@ std::string string_entry(const ZipReader& zip, const std::string& key, const std
   const std::string where = path + "[" + key + "]";
   NpyArray v = parse_npy_array(zip.read(key + ".npy"), where);
   if (!v.is_string() || v.strings.size() != 1 || !v.shape.empty())
-    fail(where, "expected a string scalar, got " + npy_dtype_name(v) + " of shape " +
-                    npy_shape_text(v.shape));
+    fail(where,
+         "expected a string scalar, got " + npy_dtype_name(v) + " of shape " + npy_shape_text(v.shape));
   return v.strings[0];
 }
 
 int64_t integer_scalar(const NpyArray& v, const std::string& where) {
   if ((v.kind != 'i' && v.kind != 'u') || v.count != 1)
-    fail(where, "expected an integer scalar, got " + npy_dtype_name(v) + " of shape " +
-                    npy_shape_text(v.shape));
+    fail(where,
+         "expected an integer scalar, got " + npy_dtype_name(v) + " of shape " + npy_shape_text(v.shape));
   unsigned char bytes[8] = {0};
   for (int64_t i = 0; i < v.itemsize; ++i)
     bytes[v.big_endian ? v.itemsize - 1 - i : i] = static_cast<unsigned char>(v.data[size_t(i)]);
@@ -41,11 +41,11 @@ ModelArchive read(const std::string& path, bool arrays) {
     fail(path, "not a sage model file (no 'format' entry \"sage-model\")");
   if (!zip.contains("format_version.npy")) fail(path, "model file without a 'format_version' entry");
   const int64_t version = integer_scalar(
-      parse_npy_array(zip.read("format_version.npy"), path + "[format_version]"),
-      path + "[format_version]");
+      parse_npy_array(zip.read("format_version.npy"), path + "[format_version]"), path + "[format_version]");
   if (version != kModelFormatVersion)
-    fail(path, "model file " + path + " has format version " + std::to_string(version) +
-                   ", this build reads " + std::to_string(kModelFormatVersion),
+    fail(path,
+         "model file " + path + " has format version " + std::to_string(version) + ", this build reads " +
+             std::to_string(kModelFormatVersion),
          ErrorKind::ModelVersion);
   ModelArchive model;
   if (!zip.contains("config.npy")) fail(path, "model file without a 'config' entry");

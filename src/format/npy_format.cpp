@@ -18,9 +18,9 @@ constexpr int kMaxHeaderDepth = 16;  // nesting limit: a malicious "((((..." mus
 //     {'descr': '<f4', 'fortran_order': False, 'shape': (3, 4), }
 struct PyLiteral {
   enum Kind { kString, kBool, kInt, kNone, kSequence, kDict } kind = kNone;
-  std::string text;  // kString
-  bool flag = false;  // kBool
-  int64_t number = 0;  // kInt
+  std::string text;              // kString
+  bool flag = false;             // kBool
+  int64_t number = 0;            // kInt
   std::vector<PyLiteral> items;  // kSequence (tuple or list)
   bool is_list = false;
   std::vector<std::pair<std::string, PyLiteral>> entries;  // kDict
@@ -146,7 +146,6 @@ class HeaderParser {
   size_t pos_ = 0;
 };
 
-
 std::string shape_text_of(const std::vector<int64_t>& shape) {
   std::string s = "(";
   for (size_t i = 0; i < shape.size(); ++i) {
@@ -182,8 +181,7 @@ std::vector<uint32_t> utf8_code_points(const std::string& s) {
   for (size_t i = 0; i < s.size();) {
     unsigned char c = static_cast<unsigned char>(s[i]);
     int extra = c < 0x80 ? 0 : (c >> 5) == 6 ? 1 : (c >> 4) == 14 ? 2 : (c >> 3) == 30 ? 3 : -1;
-    if (extra < 0 || i + extra >= s.size())
-      throw Error("string is not valid UTF-8");
+    if (extra < 0 || i + extra >= s.size()) throw Error("string is not valid UTF-8");
     uint32_t cp = extra == 0 ? c : c & (0x3F >> extra);
     for (int k = 1; k <= extra; ++k) {
       unsigned char cc = static_cast<unsigned char>(s[i + k]);
@@ -247,10 +245,8 @@ void parse_descr(NpyArray& a, const std::string& where) {
     case 'U':
       a.itemsize *= 4;  // UCS-4 characters
       break;
-    case 'S':
-      break;
-    default:
-      unsupported();
+    case 'S': break;
+    default: unsupported();
   }
 }
 
@@ -280,7 +276,8 @@ float half_to_float(uint16_t h) {
 }  // namespace
 
 std::string npy_bytes(const std::string& descr, const std::vector<int64_t>& shape, const std::string& data) {
-  std::string header = "{'descr': '" + descr + "', 'fortran_order': False, 'shape': " + shape_text_of(shape) + ", }";
+  std::string header =
+      "{'descr': '" + descr + "', 'fortran_order': False, 'shape': " + shape_text_of(shape) + ", }";
   // numpy pads the header with spaces to a multiple of 64 bytes and ends it with a newline.
   size_t prefix = kMagicSize + 2 + 2;  // magic, version, 16-bit length (version 1.0)
   bool v2 = header.size() + 1 + prefix + 64 > 0xffff;
@@ -337,15 +334,19 @@ NpyArray parse_npy_array(const std::string& bytes, const std::string& where) {
   if (header.kind != PyLiteral::kDict) fail(where, "bad npy header dict: not a dict");
   const PyLiteral *descr = nullptr, *fortran = nullptr, *shape = nullptr;
   for (const auto& [key, value] : header.entries) {
-    if (key == "descr") descr = &value;
-    else if (key == "fortran_order") fortran = &value;
-    else if (key == "shape") shape = &value;
+    if (key == "descr")
+      descr = &value;
+    else if (key == "fortran_order")
+      fortran = &value;
+    else if (key == "shape")
+      shape = &value;
   }
   if (!descr || !fortran || !shape)
     fail(where, "bad npy header dict: needs 'descr', 'fortran_order' and 'shape'");
   if (descr->kind == PyLiteral::kSequence) fail(where, "structured dtypes (record arrays) are not supported");
   if (descr->kind != PyLiteral::kString) fail(where, "bad npy header dict: 'descr' is not a string");
-  if (fortran->kind != PyLiteral::kBool) fail(where, "bad npy header dict: 'fortran_order' is not True/False");
+  if (fortran->kind != PyLiteral::kBool)
+    fail(where, "bad npy header dict: 'fortran_order' is not True/False");
   if (shape->kind != PyLiteral::kSequence || shape->is_list)
     fail(where, "bad npy header dict: 'shape' is not a tuple");
 
@@ -389,8 +390,9 @@ NpyArray parse_npy_array(const std::string& bytes, const std::string& where) {
     }
     for (int64_t k = 0; k < out.itemsize; k += 4) {
       const auto* b = reinterpret_cast<const unsigned char*>(item + k);
-      uint32_t cp = out.big_endian ? (uint32_t(b[0]) << 24 | uint32_t(b[1]) << 16 | uint32_t(b[2]) << 8 | b[3])
-                                   : (uint32_t(b[3]) << 24 | uint32_t(b[2]) << 16 | uint32_t(b[1]) << 8 | b[0]);
+      uint32_t cp = out.big_endian
+                        ? (uint32_t(b[0]) << 24 | uint32_t(b[1]) << 16 | uint32_t(b[2]) << 8 | b[3])
+                        : (uint32_t(b[3]) << 24 | uint32_t(b[2]) << 16 | uint32_t(b[1]) << 8 | b[0]);
       if (cp == 0) break;  // numpy pads with NULs
       append_utf8(s, cp, where);
     }
@@ -419,9 +421,15 @@ double element(const NpyArray& a, uint64_t i) {
       }
       return a.itemsize == 4 ? as(float()) : as(double());
     case 'i':
-      return a.itemsize == 1 ? as(int8_t()) : a.itemsize == 2 ? as(int16_t()) : a.itemsize == 4 ? as(int32_t()) : as(int64_t());
+      return a.itemsize == 1   ? as(int8_t())
+             : a.itemsize == 2 ? as(int16_t())
+             : a.itemsize == 4 ? as(int32_t())
+                               : as(int64_t());
     case 'u':
-      return a.itemsize == 1 ? as(uint8_t()) : a.itemsize == 2 ? as(uint16_t()) : a.itemsize == 4 ? as(uint32_t()) : as(uint64_t());
+      return a.itemsize == 1   ? as(uint8_t())
+             : a.itemsize == 2 ? as(uint16_t())
+             : a.itemsize == 4 ? as(uint32_t())
+                               : as(uint64_t());
     default:  // bool
       return item[0] != 0 ? 1.0 : 0.0;
   }

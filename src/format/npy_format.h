@@ -9,8 +9,8 @@
 namespace sage::format {
 
 struct NpyArray {
-  std::string descr;  // numpy descr as stored, e.g. "<f4", "<U6", "|b1"
-  char kind = 0;      // numpy kind: f (float16/32/64), i, u (1/2/4/8 bytes), b (bool), U, S
+  std::string descr;     // numpy descr as stored, e.g. "<f4", "<U6", "|b1"
+  char kind = 0;         // numpy kind: f (float16/32/64), i, u (1/2/4/8 bytes), b (bool), U, S
   int64_t itemsize = 0;  // bytes per element (4 per character for U)
   bool big_endian = false;
   bool fortran_order = false;  // of an array of rank > 1
@@ -32,8 +32,7 @@ std::vector<float> npy_float32(const NpyArray& array, const std::string& where);
 std::vector<double> npy_float64(const NpyArray& array, const std::string& where);
 
 // The bytes of a C-order little-endian .npy file holding `data` (already in `descr`'s layout).
-std::string npy_bytes(const std::string& descr, const std::vector<int64_t>& shape,
-                      const std::string& data);
+std::string npy_bytes(const std::string& descr, const std::vector<int64_t>& shape, const std::string& data);
 // The bytes of a 0-d unicode ('<U') scalar.
 std::string npy_string_bytes(const std::string& value);
 

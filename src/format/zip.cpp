@@ -100,8 +100,7 @@ std::string inflate_raw(const char* data, uint64_t size, uint64_t expected, cons
   }
   if (out_left != 0)
     fail(where, "deflated data is shorter than the size in the central directory (" +
-                    std::to_string(expected - out_left) + " of " + std::to_string(expected) +
-                    " bytes)");
+                    std::to_string(expected - out_left) + " of " + std::to_string(expected) + " bytes)");
   return out;
 }
 
@@ -125,8 +124,7 @@ std::string deflate_raw(const std::string& data) {
 
 ZipReader::ZipReader(const std::string& path) : bytes_(read_file(path)), where_(path) { parse(); }
 
-ZipReader::ZipReader(std::string bytes, const std::string& where)
-    : bytes_(std::move(bytes)), where_(where) {
+ZipReader::ZipReader(std::string bytes, const std::string& where) : bytes_(std::move(bytes)), where_(where) {
   parse();
 }
 
@@ -149,8 +147,8 @@ void ZipReader::parse() {
   uint64_t count = c.u16(end + 10, "end record");
   uint64_t dir_size = c.u32(end + 12, "end record");
   uint64_t dir_offset = c.u32(end + 16, "end record");
-  if ((count == 0xffff || dir_size == 0xffffffff || dir_offset == 0xffffffff) &&
-      end >= kZip64LocatorSize && c.u32(end - kZip64LocatorSize, "zip64 locator") == kZip64LocatorSig) {
+  if ((count == 0xffff || dir_size == 0xffffffff || dir_offset == 0xffffffff) && end >= kZip64LocatorSize &&
+      c.u32(end - kZip64LocatorSize, "zip64 locator") == kZip64LocatorSig) {
     uint64_t z64 = c.u64(end - kZip64LocatorSize + 8, "zip64 locator");
     if (c.u32(z64, "zip64 end record") != kZip64EndSig)
       fail(where_, "corrupt archive (bad ZIP64 end-of-central-directory signature)");
@@ -162,8 +160,7 @@ void ZipReader::parse() {
   c.need(dir_offset, dir_size, "central directory");
   // Each central header takes at least 46 bytes: a larger count is corruption.
   if (count > dir_size / kCentralHeaderSize)
-    fail(where_, "corrupt archive (central directory too small for " + std::to_string(count) +
-                     " entries)");
+    fail(where_, "corrupt archive (central directory too small for " + std::to_string(count) + " entries)");
 
   entries_.clear();
   names_.clear();
@@ -184,8 +181,7 @@ void ZipReader::parse() {
     uint16_t extra_len = c.u16(pos + 30, "central directory");
     uint16_t comment_len = c.u16(pos + 32, "central directory");
     e.local_header_offset = c.u32(pos + 42, "central directory");
-    c.need(pos + kCentralHeaderSize, uint64_t(name_len) + extra_len + comment_len,
-           "central directory entry");
+    c.need(pos + kCentralHeaderSize, uint64_t(name_len) + extra_len + comment_len, "central directory entry");
     e.name = bytes_.substr(pos + kCentralHeaderSize, name_len);
     std::string entry_where = where_ + "[" + e.name + "]";
     if (flags & 1) fail(entry_where, "encrypted zip entries are not supported");
@@ -234,8 +230,8 @@ std::string ZipReader::read(const std::string& name) const {
   c.need(local, kLocalHeaderSize, "local header");
   // The local header's name and extra lengths may differ from the central directory's (torch
   // pads the local extra field to align the data), so they are read here.
-  uint64_t data = local + kLocalHeaderSize + c.u16(local + 26, "local header") +
-                  c.u16(local + 28, "local header");
+  uint64_t data =
+      local + kLocalHeaderSize + c.u16(local + 26, "local header") + c.u16(local + 28, "local header");
   c.need(data, e.compressed_size, "entry data");
 
   if (e.uncompressed_size > kMaxZipEntryBytes)

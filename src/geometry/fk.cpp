@@ -9,12 +9,14 @@ FkResult forward_kinematics(const std::vector<int>& parents, const at::Tensor& l
   const int64_t J = static_cast<int64_t>(parents.size());
   if (!local_rotations.defined() || local_rotations.dim() < 3 || local_rotations.size(-3) != J ||
       local_rotations.size(-2) != 3 || local_rotations.size(-1) != 3)
-    fail("forward_kinematics", "expected local rotations of shape (...," + std::to_string(J) +
-                                   ",3,3), got " + (local_rotations.defined() ? c10::str(local_rotations.sizes()) : std::string("none")));
-  if (!local_translations.defined() || local_translations.dim() < 2 ||
-      local_translations.size(-2) != J || local_translations.size(-1) != 3)
-    fail("forward_kinematics", "expected local translations of shape (...," + std::to_string(J) +
-                                   ",3), got " + (local_translations.defined() ? c10::str(local_translations.sizes()) : std::string("none")));
+    fail("forward_kinematics",
+         "expected local rotations of shape (...," + std::to_string(J) + ",3,3), got " +
+             (local_rotations.defined() ? c10::str(local_rotations.sizes()) : std::string("none")));
+  if (!local_translations.defined() || local_translations.dim() < 2 || local_translations.size(-2) != J ||
+      local_translations.size(-1) != 3)
+    fail("forward_kinematics",
+         "expected local translations of shape (...," + std::to_string(J) + ",3), got " +
+             (local_translations.defined() ? c10::str(local_translations.sizes()) : std::string("none")));
   for (int64_t j = 0; j < J; ++j)
     if ((j == 0) != (parents[j] < 0) || parents[j] >= j)
       fail("forward_kinematics", "parent of joint " + std::to_string(j) + " is " +

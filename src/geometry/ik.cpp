@@ -14,9 +14,8 @@ IkBody ik_body(const Skeleton& skeleton, const char* where) {
   const double* o = offsets.data_ptr<double>();
   for (int j = 0; j < smpl::kNumJoints; ++j) {
     if (skeleton.parents[j] != smpl::kParents[j])
-      fail(where, "joint " + std::to_string(j) + " has parent " +
-                      std::to_string(skeleton.parents[j]) + ", expected SMPL's " +
-                      std::to_string(smpl::kParents[j]));
+      fail(where, "joint " + std::to_string(j) + " has parent " + std::to_string(skeleton.parents[j]) +
+                      ", expected SMPL's " + std::to_string(smpl::kParents[j]));
     body.parents[j] = skeleton.parents[j];
     body.offsets[j] = {o[j * 3], o[j * 3 + 1], o[j * 3 + 2]};
   }
@@ -30,24 +29,21 @@ at::Tensor offsets_tensor(const IkBody& body) {
 }
 
 at::Tensor lock_to_tracked_points(const Skeleton& skeleton, const at::Tensor& local_rotations,
-                                  const at::Tensor& tracked_rotations,
-                                  const at::Tensor& tracked_positions, const IkOptions& options) {
+                                  const at::Tensor& tracked_rotations, const at::Tensor& tracked_positions,
+                                  const IkOptions& options) {
   const IkBody body = ik_body(skeleton, "tracked-point lock");
-  auto shape = [](const at::Tensor& t) {
-    return t.defined() ? c10::str(t.sizes()) : std::string("none");
-  };
+  auto shape = [](const at::Tensor& t) { return t.defined() ? c10::str(t.sizes()) : std::string("none"); };
   if (!local_rotations.defined() || local_rotations.dim() != 4 ||
       local_rotations.size(1) != smpl::kNumJoints || local_rotations.size(2) != 3 ||
       local_rotations.size(3) != 3)
     fail("tracked-point lock", "expected local rotations (T,22,3,3), got " + shape(local_rotations));
   const int64_t T = local_rotations.size(0);
-  if (!tracked_rotations.defined() ||
-      tracked_rotations.sizes() != at::IntArrayRef({T, 3, 3, 3}))
-    fail("tracked-point lock", "expected tracked rotations (" + std::to_string(T) +
-                                   ",3,3,3), got " + shape(tracked_rotations));
+  if (!tracked_rotations.defined() || tracked_rotations.sizes() != at::IntArrayRef({T, 3, 3, 3}))
+    fail("tracked-point lock",
+         "expected tracked rotations (" + std::to_string(T) + ",3,3,3), got " + shape(tracked_rotations));
   if (!tracked_positions.defined() || tracked_positions.sizes() != at::IntArrayRef({T, 3, 3}))
-    fail("tracked-point lock", "expected tracked positions (" + std::to_string(T) +
-                                   ",3,3), got " + shape(tracked_positions));
+    fail("tracked-point lock",
+         "expected tracked positions (" + std::to_string(T) + ",3,3), got " + shape(tracked_positions));
   at::Tensor out = local_rotations.to(at::kCPU, at::kDouble).contiguous().clone();
   auto rotations = tracked_rotations.to(at::kCPU, at::kDouble).contiguous();
   auto positions = tracked_positions.to(at::kCPU, at::kDouble).contiguous();

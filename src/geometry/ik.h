@@ -12,8 +12,8 @@ using engine::IkBody;
 using engine::IkOptions;
 using engine::lock_frame;
 using engine::Mat3;
-using engine::TrackedFrame;
 using engine::tracked_frame;
+using engine::TrackedFrame;
 using engine::TrackedPoint;
 using engine::Vec3;
 
@@ -26,8 +26,7 @@ at::Tensor offsets_tensor(const IkBody& body);
 // (T,3,3) in the order head, left wrist, right wrist. Returns corrected local rotations
 // (T,22,3,3) float64 on the CPU; a frame whose lock is not finite stays as it was.
 at::Tensor lock_to_tracked_points(const Skeleton& skeleton, const at::Tensor& local_rotations,
-                                  const at::Tensor& tracked_rotations,
-                                  const at::Tensor& tracked_positions,
+                                  const at::Tensor& tracked_rotations, const at::Tensor& tracked_positions,
                                   const IkOptions& options = {});
 
 }  // namespace sage::geo

@@ -12,8 +12,8 @@ namespace {
 // derivative at 0), so Taylor series are used; their truncation error is far below float64 eps.
 constexpr double kSmallAngleSq = 1e-6;
 
-void require_last_dims(const at::Tensor& t, std::initializer_list<int64_t> dims,
-                       const char* function, const char* expected) {
+void require_last_dims(const at::Tensor& t, std::initializer_list<int64_t> dims, const char* function,
+                       const char* expected) {
   if (!t.defined()) fail(function, std::string("expected a tensor of shape ") + expected);
   const int64_t n = static_cast<int64_t>(dims.size());
   bool ok = t.dim() >= n;
@@ -42,11 +42,13 @@ at::Tensor skew(const at::Tensor& v) {  // (...,3) -> (...,3,3), skew(v) w = v x
 
 int axis_index(char c, const std::string& order) {
   switch (c) {
-    case 'X': case 'x': return 0;
-    case 'Y': case 'y': return 1;
-    case 'Z': case 'z': return 2;
-    default:
-      fail("euler order '" + order + "'", "expected axes X, Y or Z");
+    case 'X':
+    case 'x': return 0;
+    case 'Y':
+    case 'y': return 1;
+    case 'Z':
+    case 'z': return 2;
+    default: fail("euler order '" + order + "'", "expected axes X, Y or Z");
   }
 }
 
@@ -55,9 +57,12 @@ at::Tensor elementary_rotation(int axis, const at::Tensor& angle) {
   auto c = at::cos(angle), s = at::sin(angle);
   auto o = at::zeros_like(angle), l = at::ones_like(angle);
   std::vector<at::Tensor> m;
-  if (axis == 0) m = {l, o, o, o, c, -s, o, s, c};
-  else if (axis == 1) m = {c, o, s, o, l, o, -s, o, c};
-  else m = {c, -s, o, s, c, o, o, o, l};
+  if (axis == 0)
+    m = {l, o, o, o, c, -s, o, s, c};
+  else if (axis == 1)
+    m = {c, o, s, o, l, o, -s, o, c};
+  else
+    m = {c, -s, o, s, c, o, o, o, l};
   return at::stack(m, -1).unflatten(-1, {3, 3});
 }
 
@@ -79,8 +84,7 @@ at::Tensor axis_angle_to_matrix(const at::Tensor& aa) {
   auto b = at::where(small, 0.5 - t2 / 24 + t2 * t2 / 720, (1 - at::cos(t)) / t2s);
   auto K = skew(aa);
   auto eye = at::eye(3, aa.options()).expand(K.sizes());
-  return eye + a.unsqueeze(-1).unsqueeze(-1) * K +
-         b.unsqueeze(-1).unsqueeze(-1) * at::matmul(K, K);
+  return eye + a.unsqueeze(-1).unsqueeze(-1) * K + b.unsqueeze(-1).unsqueeze(-1) * at::matmul(K, K);
 }
 
 at::Tensor axis_angle_to_quaternion(const at::Tensor& aa) {
@@ -106,8 +110,8 @@ at::Tensor quaternion_to_axis_angle(const at::Tensor& q_in) {
   auto s = at::sqrt(safe(s2, small));
   // angle / s = 2 atan2(s, w) / s; near s = 0 (then w ~ 1) its series in s^2 / w^2.
   auto w3 = w * w * w;
-  auto ratio = at::where(small, 2 / w - 2 * s2 / (3 * w3) + 2 * s2 * s2 / (5 * w3 * w * w),
-                         2 * at::atan2(s, w) / s);
+  auto ratio =
+      at::where(small, 2 / w - 2 * s2 / (3 * w3) + 2 * s2 * s2 / (5 * w3 * w * w), 2 * at::atan2(s, w) / s);
   return v * ratio;
 }
 
@@ -115,9 +119,9 @@ at::Tensor quaternion_to_matrix(const at::Tensor& q_in) {
   require_last_dims(q_in, {4}, "quaternion_to_matrix", "(...,4)");
   auto q = normalize(q_in);
   auto w = q.select(-1, 0), x = q.select(-1, 1), y = q.select(-1, 2), z = q.select(-1, 3);
-  return at::stack({1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-                    2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                    2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)},
+  return at::stack({1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y), 2 * (x * y + w * z),
+                    1 - 2 * (x * x + z * z), 2 * (y * z - w * x), 2 * (x * z - w * y), 2 * (y * z + w * x),
+                    1 - 2 * (x * x + y * y)},
                    -1)
       .unflatten(-1, {3, 3});
 }
@@ -129,15 +133,14 @@ at::Tensor matrix_to_quaternion(const at::Tensor& R) {
   // 4 w^2, 4 x^2, 4 y^2, 4 z^2 from the diagonal; each row below equals 4 q_i * (w, x, y, z), so
   // dividing the row of the largest component by 4 |q_i| is well conditioned everywhere
   // (Shepperd's method), near 0 and near pi alike.
-  auto sq = at::stack({1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22,
-                       1 - m00 - m11 + m22}, -1);
+  auto sq =
+      at::stack({1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22}, -1);
   auto d21 = m(2, 1) - m(1, 2), d02 = m(0, 2) - m(2, 0), d10 = m(1, 0) - m(0, 1);
   auto s10 = m(1, 0) + m(0, 1), s02 = m(0, 2) + m(2, 0), s21 = m(2, 1) + m(1, 2);
-  auto rows = at::stack({at::stack({sq.select(-1, 0), d21, d02, d10}, -1),
-                         at::stack({d21, sq.select(-1, 1), s10, s02}, -1),
-                         at::stack({d02, s10, sq.select(-1, 2), s21}, -1),
-                         at::stack({d10, s02, s21, sq.select(-1, 3)}, -1)},
-                        -2);  // (...,4,4)
+  auto rows = at::stack(
+      {at::stack({sq.select(-1, 0), d21, d02, d10}, -1), at::stack({d21, sq.select(-1, 1), s10, s02}, -1),
+       at::stack({d02, s10, sq.select(-1, 2), s21}, -1), at::stack({d10, s02, s21, sq.select(-1, 3)}, -1)},
+      -2);                          // (...,4,4)
   auto best = sq.argmax(-1, true);  // (...,1)
   auto index_sizes = rows.sizes().vec();
   index_sizes[index_sizes.size() - 2] = 1;
@@ -187,8 +190,7 @@ at::Tensor euler_to_matrix(const at::Tensor& angles_deg, const std::string& orde
 at::Tensor matrix_to_euler(const at::Tensor& R, const std::string& order) {
   require_last_dims(R, {3, 3}, "matrix_to_euler", "(...,3,3)");
   if (order.size() != 3) fail("euler order '" + order + "'", "expected three distinct axes");
-  const int i = axis_index(order[0], order), j = axis_index(order[1], order),
-            k = axis_index(order[2], order);
+  const int i = axis_index(order[0], order), j = axis_index(order[1], order), k = axis_index(order[2], order);
   if (i == j || j == k || i == k) fail("euler order '" + order + "'", "expected three distinct axes");
   // R = R_i(a) R_j(b) R_k(c): R[i][k] = s sin b with s = +1 for cyclic orders (XYZ, YZX, ZXY).
   const double s = ((j - i + 3) % 3 == 1) ? 1.0 : -1.0;

@@ -49,15 +49,16 @@ const std::vector<int> kEvalRoot = {0};
 
 Skeleton skeleton_from_rest_joints(const at::Tensor& joints) {
   if (!joints.defined() || joints.dim() != 2 || joints.size(0) != kNumJoints || joints.size(1) != 3)
-    fail("smpl rest joints", "expected shape (22,3), got " +
-                                 (joints.defined() ? c10::str(joints.sizes()) : std::string("none")));
+    fail("smpl rest joints",
+         "expected shape (22,3), got " + (joints.defined() ? c10::str(joints.sizes()) : std::string("none")));
   Skeleton skeleton;
   skeleton.names.assign(kJointNames.begin(), kJointNames.end());
   skeleton.parents.assign(kParents.begin(), kParents.end());
-  auto parent_positions = joints.index_select(
-      0, at::tensor(std::vector<int64_t>(kParents.begin() + 1, kParents.end()),
-                    at::TensorOptions().dtype(at::kLong).device(joints.device())));
-  skeleton.offsets = at::cat({joints.narrow(0, 0, 1), joints.narrow(0, 1, kNumJoints - 1) - parent_positions});
+  auto parent_positions =
+      joints.index_select(0, at::tensor(std::vector<int64_t>(kParents.begin() + 1, kParents.end()),
+                                        at::TensorOptions().dtype(at::kLong).device(joints.device())));
+  skeleton.offsets =
+      at::cat({joints.narrow(0, 0, 1), joints.narrow(0, 1, kNumJoints - 1) - parent_positions});
   return skeleton;
 }
 

@@ -32,13 +32,13 @@ using engine::smpl::kLeftWrist;
 using engine::smpl::kNumJoints;
 using engine::smpl::kParents;
 using engine::smpl::kRightWrist;
-extern const std::array<int, 3> kObserved;       // {15, 20, 21}
-extern const std::vector<int> kUpperPart;        // 14 joints, root included (model part)
-extern const std::vector<int> kLowerPart;        // 9 joints, root included (model part)
-extern const std::vector<int> kEvalUpper;        // 13 joints (evaluation group)
-extern const std::vector<int> kEvalLower;        // 9 joints
-extern const std::vector<int> kEvalHands;        // {20, 21}
-extern const std::vector<int> kEvalRoot;         // {0}
+extern const std::array<int, 3> kObserved;  // {15, 20, 21}
+extern const std::vector<int> kUpperPart;   // 14 joints, root included (model part)
+extern const std::vector<int> kLowerPart;   // 9 joints, root included (model part)
+extern const std::vector<int> kEvalUpper;   // 13 joints (evaluation group)
+extern const std::vector<int> kEvalLower;   // 9 joints
+extern const std::vector<int> kEvalHands;   // {20, 21}
+extern const std::vector<int> kEvalRoot;    // {0}
 // A skeleton with SMPL names/parents and the given (22,3) rest joint positions.
 Skeleton skeleton_from_rest_joints(const at::Tensor& joints);
 }  // namespace smpl

@@ -10,8 +10,8 @@ namespace {
 
 std::array<Mat3, 22> frames_array(const at::Tensor& frames) {
   if (!frames.defined() || frames.sizes() != at::IntArrayRef({smpl::kNumJoints, 3, 3}))
-    fail("T-pose frames", "expected (22,3,3), got " +
-                              (frames.defined() ? c10::str(frames.sizes()) : std::string("none")));
+    fail("T-pose frames",
+         "expected (22,3,3), got " + (frames.defined() ? c10::str(frames.sizes()) : std::string("none")));
   const at::Tensor c = frames.to(at::kCPU, at::kDouble).contiguous();
   std::array<Mat3, 22> out;
   for (size_t j = 0; j < out.size(); ++j) std::copy_n(c.data_ptr<double>() + 9 * j, 9, out[j].begin());
@@ -64,7 +64,8 @@ at::Tensor folded_joints_tensor(const engine::TPose& pose) {
   return at::tensor(joints, at::kLong);
 }
 
-engine::TPose t_pose_from(const at::Tensor& frames, const at::Tensor& folded_joints, const std::string& where) {
+engine::TPose t_pose_from(const at::Tensor& frames, const at::Tensor& folded_joints,
+                          const std::string& where) {
   engine::TPose pose;
   pose.frames = frames_array(frames);
   if (!folded_joints.defined()) return pose;
@@ -75,7 +76,8 @@ engine::TPose t_pose_from(const at::Tensor& frames, const at::Tensor& folded_joi
   for (int64_t i = 0; i < joints.numel(); ++i) {
     const int64_t j = joints.data_ptr<int64_t>()[i];
     if (j < 1 || j >= smpl::kNumJoints)
-      fail(where + "[" + engine::kFoldedJointsKey + "]", "expected joint indices in [1, 21], got " + std::to_string(j));
+      fail(where + "[" + engine::kFoldedJointsKey + "]",
+           "expected joint indices in [1, 21], got " + std::to_string(j));
     pose.folded[size_t(j)] = true;
   }
   return pose;

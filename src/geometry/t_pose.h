@@ -24,7 +24,8 @@ at::Tensor frames_tensor(const engine::TPose& pose);
 at::Tensor folded_joints_tensor(const engine::TPose& pose);
 // The T-pose back from those (its body left SMPL's parents and zero offsets); fails naming
 // `where` for other shapes or values.
-engine::TPose t_pose_from(const at::Tensor& frames, const at::Tensor& folded_joints, const std::string& where);
+engine::TPose t_pose_from(const at::Tensor& frames, const at::Tensor& folded_joints,
+                          const std::string& where);
 
 // Rotations (..,22,3,3) relative to a T-pose back to its model's rest.
 at::Tensor from_t_pose(const engine::TPose& pose, const at::Tensor& local_rotations);

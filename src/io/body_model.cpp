@@ -105,18 +105,22 @@ geo::Skeleton BodyModel::body_skeleton() const {
 }
 
 AmassMotion load_amass(const std::string& path) {
-  NpzArchive npz = read_npz(path, {"poses", "trans", "betas", "gender", "mocap_framerate", "mocap_frame_rate"});
+  NpzArchive npz =
+      read_npz(path, {"poses", "trans", "betas", "gender", "mocap_framerate", "mocap_frame_rate"});
   AmassMotion motion;
   motion.where = path;
   constexpr int64_t kMinPoseWidth = 66;  // 22 body joints x 3 (axis-angle)
   motion.poses = npz_float_array(npz, "poses", path, {-1, -1});
   const int64_t frames = motion.poses.size(0);
   if (frames == 0 || motion.poses.size(1) < kMinPoseWidth || motion.poses.size(1) % 3 != 0)
-    fail(path + "[poses]", "expected shape (T, 3*J) with T >= 1 and at least " + std::to_string(kMinPoseWidth) +
-                               " columns, got " + npy_describe(npz.at("poses")));
+    fail(path + "[poses]", "expected shape (T, 3*J) with T >= 1 and at least " +
+                               std::to_string(kMinPoseWidth) + " columns, got " +
+                               npy_describe(npz.at("poses")));
   motion.trans = npz_float_array(npz, "trans", path, {frames, 3});
-  if (npz_has(npz, "betas")) motion.betas = npz_float_array(npz, "betas", path, {-1});
-  else motion.betas = at::zeros({0}, at::kDouble);
+  if (npz_has(npz, "betas"))
+    motion.betas = npz_float_array(npz, "betas", path, {-1});
+  else
+    motion.betas = at::zeros({0}, at::kDouble);
   if (npz_has(npz, "gender")) motion.gender = npz_string(npz, "gender", path);
   require_finite(motion.poses, path + "[poses]");
   require_finite(motion.trans, path + "[trans]");

@@ -10,7 +10,7 @@
 namespace sage::io {
 
 struct BodyModel {
-  at::Tensor rest_joints;  // (J,3) float64 = J_regressor @ (v_template + shapedirs @ betas)
+  at::Tensor rest_joints;    // (J,3) float64 = J_regressor @ (v_template + shapedirs @ betas)
   std::vector<int> parents;  // from kintree_table row 0 (root: -1), J entries
   int num_vertices = 0;
   int num_betas = 0;
@@ -28,7 +28,7 @@ struct AmassMotion {
   at::Tensor trans;  // (T,3) float64
   at::Tensor betas;  // (B) float64
   std::string gender;
-  double fps = 0;    // mocap_framerate or mocap_frame_rate
+  double fps = 0;  // mocap_framerate or mocap_frame_rate
   std::string where;
 };
 

@@ -23,10 +23,14 @@ namespace {
 bool parse_channel(std::string_view name, int* axis, bool* is_rotation) {
   if (name.size() != 9) return false;
   const char a = name[0];
-  if (a == 'X' || a == 'x') *axis = 0;
-  else if (a == 'Y' || a == 'y') *axis = 1;
-  else if (a == 'Z' || a == 'z') *axis = 2;
-  else return false;
+  if (a == 'X' || a == 'x')
+    *axis = 0;
+  else if (a == 'Y' || a == 'y')
+    *axis = 1;
+  else if (a == 'Z' || a == 'z')
+    *axis = 2;
+  else
+    return false;
   std::string rest;
   for (char c : name.substr(1)) rest += static_cast<char>(c >= 'A' && c <= 'Z' ? c - 'A' + 'a' : c);
   if (rest != "position" && rest != "rotation") return false;
@@ -154,7 +158,7 @@ constexpr long long kMaxFrames = 1LL << 40;
 void parse_hierarchy(Lexer& lex, std::vector<BvhJoint>* joints) {
   lex.expect("HIERARCHY");
   lex.expect("ROOT");
-  std::vector<int> open;        // joints whose '}' is pending
+  std::vector<int> open;  // joints whose '}' is pending
   std::vector<bool> has_offset;
   auto begin_joint = [&](int parent) {
     std::string name(lex.rest_of_line());
@@ -192,8 +196,8 @@ void parse_hierarchy(Lexer& lex, std::vector<BvhJoint>* joints) {
         int axis;
         bool rotation;
         if (!parse_channel(name, &axis, &rotation))
-          fail(lex.at(), "expected a channel name (Xposition ... Zrotation) in joint " +
-                             quote(joint.name) + ", found " + (name.empty() ? "end of file" : quote(name)));
+          fail(lex.at(), "expected a channel name (Xposition ... Zrotation) in joint " + quote(joint.name) +
+                             ", found " + (name.empty() ? "end of file" : quote(name)));
         joint.channels.emplace_back(name);
       }
     } else if (t == "JOINT") {
@@ -210,8 +214,8 @@ void parse_hierarchy(Lexer& lex, std::vector<BvhJoint>* joints) {
       if (!has_offset[j]) fail(lex.at(), "joint " + quote(joint.name) + " has no OFFSET");
       open.pop_back();
     } else {
-      fail(lex.at(), "expected OFFSET, CHANNELS, JOINT, End Site or '}' in joint " +
-                         quote(joint.name) + ", found " + (t.empty() ? "end of file" : quote(t)));
+      fail(lex.at(), "expected OFFSET, CHANNELS, JOINT, End Site or '}' in joint " + quote(joint.name) +
+                         ", found " + (t.empty() ? "end of file" : quote(t)));
     }
   }
 }
@@ -252,7 +256,8 @@ BvhMotion parse_bvh(const std::string& text, const std::string& where) {
   if (t != "MOTION")
     fail(lex.at(), "expected MOTION after the hierarchy, found " + (t.empty() ? "end of file" : quote(t)));
   t = lex.token();
-  if (t == "Frames") lex.expect(":");
+  if (t == "Frames")
+    lex.expect(":");
   else if (t != "Frames:")
     fail(lex.at(), "expected 'Frames:', found " + (t.empty() ? "end of file" : quote(t)));
   const long long declared_frames = lex.integer("the frame count", kMaxFrames);
@@ -262,13 +267,15 @@ BvhMotion parse_bvh(const std::string& text, const std::string& where) {
                        " values any motion of this project holds");
   lex.expect("Frame");
   t = lex.token();
-  if (t == "Time") lex.expect(":");
+  if (t == "Time")
+    lex.expect(":");
   else if (t != "Time:")
     fail(lex.at(), "expected 'Frame Time:', found " + (t.empty() ? "end of file" : quote(t)));
   motion.frame_time = lex.number("the frame time in seconds");
   // 1000 fps to 1 fps: every capture rate there is; outside it the file is damaged.
   if (!(motion.frame_time >= 1e-3 - 1e-12 && motion.frame_time <= 1))
-    fail(lex.at(), "frame time must be 0.001 to 1 s (1000 to 1 fps), found " + format_number(motion.frame_time));
+    fail(lex.at(),
+         "frame time must be 0.001 to 1 s (1000 to 1 fps), found " + format_number(motion.frame_time));
   std::vector<std::string_view> tokens;
   lex.line_tokens(&tokens);
   if (!tokens.empty()) fail(lex.at(), "unexpected " + quote(tokens[0]) + " after the frame time");
@@ -297,7 +304,7 @@ BvhMotion parse_bvh(const std::string& text, const std::string& where) {
   }
   if (frames != declared_frames)
     fail(lex.at(), "Frames: declares " + std::to_string(declared_frames) + " frames but the file has " +
-                    std::to_string(frames) + " (truncated?)");
+                       std::to_string(frames) + " (truncated?)");
   motion.channels = frames == 0 ? at::zeros({0, num_channels}, at::kDouble)
                                 : at::from_blob(values.data(), {frames, num_channels}, at::kDouble).clone();
   return motion;
@@ -394,7 +401,8 @@ void write_bvh(const std::string& path, const geo::Skeleton& skeleton, const at:
   std::vector<std::vector<int>> children(J);
   for (int64_t j = 1; j < J; ++j) children[skeleton.parents[j]].push_back(static_cast<int>(j));
   std::string rotation_channels;
-  for (char c : order) rotation_channels += std::string(" ") + char(std::toupper(static_cast<unsigned char>(c))) + "rotation";
+  for (char c : order)
+    rotation_channels += std::string(" ") + char(std::toupper(static_cast<unsigned char>(c))) + "rotation";
 
   std::string out = "HIERARCHY\n";
   std::vector<int> file_order;  // joints depth-first, as they appear in the file
@@ -404,7 +412,8 @@ void write_bvh(const std::string& path, const geo::Skeleton& skeleton, const at:
     out += pad + (j == 0 ? "ROOT " : "JOINT ") + skeleton.names[j] + "\n" + pad + "{\n";
     out += pad + "\tOFFSET " + format_number(off[3 * j]) + " " + format_number(off[3 * j + 1]) + " " +
            format_number(off[3 * j + 2]) + "\n";
-    out += pad + "\tCHANNELS " + (j == 0 ? "6 Xposition Yposition Zposition" : "3") + rotation_channels + "\n";
+    out +=
+        pad + "\tCHANNELS " + (j == 0 ? "6 Xposition Yposition Zposition" : "3") + rotation_channels + "\n";
     file_order.push_back(j);
     for (int c : children[j]) write_joint(c, depth + 1);
     if (children[j].empty()) {
@@ -420,8 +429,8 @@ void write_bvh(const std::string& path, const geo::Skeleton& skeleton, const at:
   const double* a = angles.data_ptr<double>();
   const double* r = root.data_ptr<double>();
   for (int64_t t = 0; t < T; ++t) {
-    std::string line = format_number(r[3 * t]) + " " + format_number(r[3 * t + 1]) + " " +
-                       format_number(r[3 * t + 2]);
+    std::string line =
+        format_number(r[3 * t]) + " " + format_number(r[3 * t + 1]) + " " + format_number(r[3 * t + 2]);
     for (int j : file_order)
       for (int k = 0; k < 3; ++k) line += " " + format_number(a[(t * J + j) * 3 + k]);
     out += line + "\n";

@@ -45,8 +45,7 @@ BvhMotion parse_bvh(const std::string& text, const std::string& where);
 // of the root joint. Joints appear depth-first (BVH nesting), which may differ from the
 // skeleton's order (SMPL's is not depth-first): match joints read back by name. Leaves end in an
 // End Site along their bone (engine::end_site_offset). Atomic.
-void write_bvh(const std::string& path, const geo::Skeleton& skeleton,
-               const at::Tensor& local_rotations, const at::Tensor& root_positions, double fps,
-               const std::string& order = "ZXY");
+void write_bvh(const std::string& path, const geo::Skeleton& skeleton, const at::Tensor& local_rotations,
+               const at::Tensor& root_positions, double fps, const std::string& order = "ZXY");
 
 }  // namespace sage::io

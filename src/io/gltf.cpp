@@ -6,8 +6,8 @@
 
 namespace sage::io {
 
-void write_glb(const std::string& path, const geo::Skeleton& skeleton,
-               const at::Tensor& local_rotations, const at::Tensor& root_positions, double fps) {
+void write_glb(const std::string& path, const geo::Skeleton& skeleton, const at::Tensor& local_rotations,
+               const at::Tensor& root_positions, double fps) {
   const int64_t J = skeleton.num_joints();
   skeleton.validate(path);
   if (!local_rotations.defined() || local_rotations.dim() != 4 || local_rotations.size(1) != J ||

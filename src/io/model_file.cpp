@@ -19,7 +19,8 @@ void save_model_file(const std::string& path, const ModelFile& model, bool half_
   std::set<std::string> seen;
   for (const auto& [name, tensor] : model.tensors) {
     std::string where = path + "[" + name + "]";
-    if (format::is_model_file_entry(name)) fail(where, "tensor name clashes with the model file's own entries");
+    if (format::is_model_file_entry(name))
+      fail(where, "tensor name clashes with the model file's own entries");
     if (!seen.insert(name).second) fail(where, "tensor name given twice");
     at::Tensor stored = tensor.detach().to(at::kCPU);
     if (half_precision && stored.scalar_type() == at::kFloat) {

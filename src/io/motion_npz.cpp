@@ -18,7 +18,8 @@ engine::TPose read_t_pose(const NpzArchive& npz, const std::string& path) {
   if (npz_has(npz, engine::kFoldedJointsKey)) {
     const auto& joints = npz_get(npz, engine::kFoldedJointsKey, path);
     if (joints.is_string())
-      fail(path + "[" + engine::kFoldedJointsKey + "]", "expected joint indices, got " + npy_describe(joints));
+      fail(path + "[" + engine::kFoldedJointsKey + "]",
+           "expected joint indices, got " + npy_describe(joints));
     folded = joints.tensor;
   }
   return geo::t_pose_from(frames, folded, path);
@@ -39,10 +40,9 @@ at::Tensor poses_in_model_frames(const NpzArchive& npz, const at::Tensor& poses,
     const int64_t n = joints.numel();
     const auto& value = npz_get(npz, engine::kFoldedPosesKey, path);
     if (value.is_string() || value.tensor.sizes() != at::IntArrayRef({T, n * 3}))
-      fail(path + "[" + engine::kFoldedPosesKey + "]", "expected (" + std::to_string(T) + "," +
-                                                           std::to_string(n * 3) +
-                                                           ") axis-angle of the folded joints, got " +
-                                                           npy_describe(value));
+      fail(path + "[" + engine::kFoldedPosesKey + "]",
+           "expected (" + std::to_string(T) + "," + std::to_string(n * 3) +
+               ") axis-angle of the folded joints, got " + npy_describe(value));
     const at::Tensor own = geo::axis_angle_to_matrix(value.tensor.to(at::kDouble).view({T, n, 3}));
     for (int64_t i = 0; i < n; ++i) {
       const int64_t j = joints[i].item<int64_t>(), p = geo::smpl::kParents[size_t(j)];

@@ -20,7 +20,10 @@ at::ScalarType scalar_of(const format::NpyArray& a) {
   switch (a.kind) {
     case 'f': return a.itemsize == 2 ? at::kHalf : a.itemsize == 4 ? at::kFloat : at::kDouble;
     case 'i':
-      return a.itemsize == 1 ? at::kChar : a.itemsize == 2 ? at::kShort : a.itemsize == 4 ? at::kInt : at::kLong;
+      return a.itemsize == 1   ? at::kChar
+             : a.itemsize == 2 ? at::kShort
+             : a.itemsize == 4 ? at::kInt
+                               : at::kLong;
     case 'u': return a.itemsize == 1 ? at::kByte : a.itemsize == 2 ? at::kInt : at::kLong;
     default: return at::kBool;
   }
@@ -76,7 +79,8 @@ NpyValue parse_npy(const std::string& bytes, const std::string& where) {
 at::Tensor npy_tensor(format::NpyArray a, const std::string& where) {
   {  // this reader copies little-endian bytes straight into tensors
     const uint16_t probe = 1;
-    if (*reinterpret_cast<const unsigned char*>(&probe) != 1) fail(where, "big-endian hosts are not supported");
+    if (*reinterpret_cast<const unsigned char*>(&probe) != 1)
+      fail(where, "big-endian hosts are not supported");
   }
   if (a.is_string()) fail(where, "expected a numeric array, got " + format::npy_dtype_name(a));
   std::vector<int64_t> shape = a.shape;
@@ -113,7 +117,8 @@ NpyValue read_npy(const std::string& path) { return parse_npy(read_file(path), p
 namespace {
 // numpy's key for an archive member: the name without its ".npy".
 std::string npz_key(const std::string& name) {
-  if (name.size() > 4 && name.compare(name.size() - 4, 4, ".npy") == 0) return name.substr(0, name.size() - 4);
+  if (name.size() > 4 && name.compare(name.size() - 4, 4, ".npy") == 0)
+    return name.substr(0, name.size() - 4);
   return name;
 }
 }  // namespace
@@ -121,7 +126,8 @@ std::string npz_key(const std::string& name) {
 NpzArchive read_npz(const std::string& path) {
   format::ZipReader zip(path);
   NpzArchive out;
-  for (const auto& name : zip.names()) out[npz_key(name)] = parse_npy(zip.read(name), path + "[" + npz_key(name) + "]");
+  for (const auto& name : zip.names())
+    out[npz_key(name)] = parse_npy(zip.read(name), path + "[" + npz_key(name) + "]");
   return out;
 }
 
@@ -189,7 +195,8 @@ const NpyValue& npz_get(const NpzArchive& npz, const std::string& key, const std
 }
 
 std::string npy_describe(const NpyValue& value) {
-  std::string kind = value.is_string() ? "string (" + value.dtype + ")" : dtype_name(value.tensor.scalar_type());
+  std::string kind =
+      value.is_string() ? "string (" + value.dtype + ")" : dtype_name(value.tensor.scalar_type());
   return kind + (value.shape.empty() ? " scalar" : " array of shape " + format::npy_shape_text(value.shape));
 }
 
@@ -203,7 +210,8 @@ at::Tensor npz_float_array(const NpzArchive& npz, const std::string& key, const 
     for (size_t i = 0; i < shape.size(); ++i)
       expected += (i ? ", " : "") + (shape[i] < 0 ? std::string("*") : std::to_string(shape[i]));
     expected += shape.size() == 1 ? ",)" : ")";
-    fail(where + "[" + key + "]", "expected a numeric array of shape " + expected + ", got " + npy_describe(v));
+    fail(where + "[" + key + "]",
+         "expected a numeric array of shape " + expected + ", got " + npy_describe(v));
   }
   return v.tensor.to(at::kDouble);
 }

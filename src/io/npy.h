@@ -32,8 +32,8 @@ NpzArchive read_npz(const std::string& path);
 // unsupported extra arrays (e.g. pickled objects) still yields the arrays a reader needs.
 NpzArchive read_npz(const std::string& path, const std::vector<std::string>& keys);
 
-std::string serialize_npy(const at::Tensor& tensor);  // C order, little-endian, native dtype
-std::string serialize_npy_string(const std::string& value);  // 0-d '<U' scalar
+std::string serialize_npy(const at::Tensor& tensor);                // C order, little-endian, native dtype
+std::string serialize_npy_string(const std::string& value);         // 0-d '<U' scalar
 void write_npy(const std::string& path, const at::Tensor& tensor);  // atomic
 // Writes an npz atomically; `deflate` chooses np.savez_compressed-style entries.
 void write_npz(const std::string& path, const std::map<std::string, at::Tensor>& arrays,

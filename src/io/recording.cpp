@@ -83,8 +83,9 @@ std::vector<Row> parse_csv(const std::string& text, const std::string& path) {
       auto find = [&](const std::string& name) {
         for (size_t c = 0; c < fields.size(); ++c)
           if (lower(fields[c]) == name) return int(c);
-        fail(where, "missing column '" + name + "' in the header (docs/recording-format.md: "
-                    "timestamp, then head_/left_/right_ px py pz qx qy qz qw)");
+        fail(where, "missing column '" + name +
+                        "' in the header (docs/recording-format.md: "
+                        "timestamp, then head_/left_/right_ px py pz qx qy qz qw)");
       };
       time_column = find("timestamp");
       for (int t = 0; t < 3; ++t)
@@ -92,8 +93,8 @@ std::vector<Row> parse_csv(const std::string& text, const std::string& path) {
       continue;
     }
     if (fields.size() != num_columns)
-      fail(where, std::to_string(fields.size()) + " fields, expected " +
-                      std::to_string(num_columns) + " as in the header");
+      fail(where, std::to_string(fields.size()) + " fields, expected " + std::to_string(num_columns) +
+                      " as in the header");
     auto number = [&](int column, const std::string& name) {
       const std::string& s = fields[size_t(column)];
       char* end = nullptr;
@@ -185,8 +186,7 @@ void check_quaternions(std::vector<Row>& rows, std::vector<std::string>& warning
     }
     if (count > 0)
       warnings.push_back(first + " (normalised" +
-                         (count > 1 ? "; " + std::to_string(count - 1) + " more rows too" : "") +
-                         ")");
+                         (count > 1 ? "; " + std::to_string(count - 1) + " more rows too" : "") + ")");
   }
 }
 
@@ -213,8 +213,7 @@ double check_timestamps(const std::vector<Row>& rows, const std::string& path,
                    " s: timestamps must be in seconds (milliseconds or nanoseconds?)");
   int gaps = 0;
   for (size_t i = 0; i < intervals.size(); ++i) {
-    if (intervals[i] <= options.gap_factor * median || intervals[i] > options.max_gap_seconds)
-      continue;
+    if (intervals[i] <= options.gap_factor * median || intervals[i] > options.max_gap_seconds) continue;
     if (gaps++ < kMaxListedGaps)
       warnings.push_back(rows[i + 1].where + ": gap of " + format_field_value(intervals[i]) +
                          " s before this frame (median interval " + format_field_value(median) +
@@ -347,8 +346,8 @@ TrackerRecording read_recording(const std::string& path, const RecordingOptions&
 
 TrackerRecording parse_recording(const std::string& text, const std::string& path,
                                  const RecordingOptions& options) {
-  std::string ext = lower(path.substr(path.find_last_of('.') == std::string::npos
-                                          ? path.size() : path.find_last_of('.')));
+  std::string ext =
+      lower(path.substr(path.find_last_of('.') == std::string::npos ? path.size() : path.find_last_of('.')));
   if (ext == ".gz") {
     std::string stem = path.substr(0, path.size() - 3);
     auto dot = stem.find_last_of('.');
@@ -392,11 +391,10 @@ TrackerRecording parse_recording(const std::string& text, const std::string& pat
     rec.segment_starts.push_back(frames);
     frames += positions.size(0);
     if (end < rows.size() && rec.segment_starts.size() <= size_t(kMaxListedGaps))
-      rec.warnings.push_back(rows[end].where + ": gap of " +
-                             format_field_value(rows[end].time - rows[end - 1].time) + " s, longer than " +
-                             format_field_value(options.max_gap_seconds) +
-                             " s: the motion restarts here (a new segment from output frame " +
-                             std::to_string(frames) + ")");
+      rec.warnings.push_back(
+          rows[end].where + ": gap of " + format_field_value(rows[end].time - rows[end - 1].time) +
+          " s, longer than " + format_field_value(options.max_gap_seconds) +
+          " s: the motion restarts here (a new segment from output frame " + std::to_string(frames) + ")");
     segment_positions.push_back(positions);
     segment_quats.push_back(quats);
     begin = end;
@@ -406,24 +404,22 @@ TrackerRecording parse_recording(const std::string& text, const std::string& pat
                            " more gaps longer than " + format_field_value(options.max_gap_seconds) + " s");
   at::Tensor positions = at::cat(segment_positions), quats = at::cat(segment_quats);
   if (rec.resampled)
-    rec.warnings.push_back(path + ": resampled from " + format_field_value(rec.source_fps) +
-                           " fps to " + format_field_value(rec.fps) + " fps (" +
-                           std::to_string(rows.size()) + " -> " +
+    rec.warnings.push_back(path + ": resampled from " + format_field_value(rec.source_fps) + " fps to " +
+                           format_field_value(rec.fps) + " fps (" + std::to_string(rows.size()) + " -> " +
                            std::to_string(positions.size(0)) + " frames)");
   rec.rotations = rotation_to_amass(geo::quaternion_to_matrix(quats), rec.frame);
   rec.positions = position_to_amass(positions, rec.frame);
   if (rec.num_frames() < options.window)
     rec.warnings.push_back(path + ": " + std::to_string(rec.num_frames()) +
-                           " frames, shorter than the model window of " +
-                           std::to_string(options.window) +
+                           " frames, shorter than the model window of " + std::to_string(options.window) +
                            "; the window is padded with copies of the first frame");
   return rec;
 }
 
-void write_recording_csv(const std::string& path, const at::Tensor& rotations,
-                         const at::Tensor& positions, double fps) {
-  if (!rotations.defined() || rotations.dim() != 4 || rotations.size(1) != 3 ||
-      rotations.size(2) != 3 || rotations.size(3) != 3)
+void write_recording_csv(const std::string& path, const at::Tensor& rotations, const at::Tensor& positions,
+                         double fps) {
+  if (!rotations.defined() || rotations.dim() != 4 || rotations.size(1) != 3 || rotations.size(2) != 3 ||
+      rotations.size(3) != 3)
     fail(path, "expected rotations of shape (T,3,3,3)");
   const int64_t T = rotations.size(0);
   if (!positions.defined() || positions.sizes() != at::IntArrayRef({T, 3, 3}))

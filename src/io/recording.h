@@ -28,8 +28,8 @@ std::string tracker_frame_name(TrackerFrame frame);
 struct RecordingOptions {
   std::optional<TrackerFrame> frame;  // unset: the file's own "frame" (JSON), else AMASS
   double target_fps = 60.0;
-  int64_t window = 20;                // shorter recordings are accepted with a warning
-  double gap_factor = 2.5;            // an interval above this many median intervals is a gap
+  int64_t window = 20;      // shorter recordings are accepted with a warning
+  double gap_factor = 2.5;  // an interval above this many median intervals is a gap
   // A gap longer than this is not interpolated: the recording splits there into segments whose
   // motion history restarts, as the streaming tracker restarts (TrackerOptions::max_gap_seconds).
   double max_gap_seconds = 0.5;
@@ -40,8 +40,8 @@ struct TrackerRecording {
   at::Tensor rotations;  // (T,3,3,3) global rotation matrices
   at::Tensor positions;  // (T,3,3) metres
   double fps = 60.0;
-  double source_fps = 0;     // median rate of the file's timestamps
-  bool resampled = false;    // timestamps were not already uniform at `fps`
+  double source_fps = 0;                     // median rate of the file's timestamps
+  bool resampled = false;                    // timestamps were not already uniform at `fps`
   TrackerFrame frame = TrackerFrame::Amass;  // the convention the file was read in
   // First frame of each segment (ascending, the first is 0): the frames of a segment are
   // uniform in time; between segments lies a gap longer than max_gap_seconds, left out.
@@ -81,7 +81,7 @@ at::Tensor joint_offset_from_amass(const at::Tensor& offsets, TrackerFrame frame
 
 // Writes a recording (AMASS frame) as CSV with the documented columns, e.g. to export the
 // observed joints of a prepared sequence as a test input for `sage infer`. Atomic.
-void write_recording_csv(const std::string& path, const at::Tensor& rotations,
-                         const at::Tensor& positions, double fps);
+void write_recording_csv(const std::string& path, const at::Tensor& rotations, const at::Tensor& positions,
+                         double fps);
 
 }  // namespace sage::io

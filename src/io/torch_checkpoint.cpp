@@ -23,11 +23,16 @@ TorchValuePtr make(Kind kind) {
 // torch.<Name>Storage -> element type (what the persistent id of a storage names).
 bool storage_dtype(const std::string& name, at::ScalarType& dtype) {
   static const std::map<std::string, at::ScalarType> types = {
-      {"torch.FloatStorage", at::kFloat},    {"torch.DoubleStorage", at::kDouble},
-      {"torch.HalfStorage", at::kHalf},      {"torch.BFloat16Storage", at::kBFloat16},
-      {"torch.LongStorage", at::kLong},      {"torch.IntStorage", at::kInt},
-      {"torch.ShortStorage", at::kShort},    {"torch.CharStorage", at::kChar},
-      {"torch.ByteStorage", at::kByte},      {"torch.BoolStorage", at::kBool},
+      {"torch.FloatStorage", at::kFloat},
+      {"torch.DoubleStorage", at::kDouble},
+      {"torch.HalfStorage", at::kHalf},
+      {"torch.BFloat16Storage", at::kBFloat16},
+      {"torch.LongStorage", at::kLong},
+      {"torch.IntStorage", at::kInt},
+      {"torch.ShortStorage", at::kShort},
+      {"torch.CharStorage", at::kChar},
+      {"torch.ByteStorage", at::kByte},
+      {"torch.BoolStorage", at::kBool},
       {"torch.ComplexFloatStorage", at::kComplexFloat},
       {"torch.ComplexDoubleStorage", at::kComplexDouble},
       {"torch.UntypedStorage", at::kByte}};
@@ -137,14 +142,15 @@ class Unpickler {
 
   void step(uint8_t op, size_t at) {
     switch (op) {
-      case 0x80: byte(); break;              // PROTO
-      case 0x95: le(8); break;               // FRAME (framing only)
+      case 0x80: byte(); break;                          // PROTO
+      case 0x95: le(8); break;                           // FRAME (framing only)
       case '(': marks_.push_back(stack_.size()); break;  // MARK
-      case '0': pop(at); break;              // POP
-      case '1': pop_to_mark(at); break;      // POP_MARK
-      case '2': stack_.push_back(top(at)); break;  // DUP
+      case '0': pop(at); break;                          // POP
+      case '1': pop_to_mark(at); break;                  // POP_MARK
+      case '2': stack_.push_back(top(at)); break;        // DUP
       case 'N': stack_.push_back(make(Kind::None)); break;
-      case 0x88: case 0x89: {                // NEWTRUE / NEWFALSE
+      case 0x88:
+      case 0x89: {  // NEWTRUE / NEWFALSE
         auto b = make(Kind::Bool);
         b->boolean = op == 0x88;
         stack_.push_back(b);
@@ -153,7 +159,8 @@ class Unpickler {
       case 'J': push_int(int32_t(uint32_t(le(4)))); break;  // BININT
       case 'K': push_int(int64_t(le(1))); break;            // BININT1
       case 'M': push_int(int64_t(le(2))); break;            // BININT2
-      case 0x8a: case 0x8b: {                               // LONG1 / LONG4
+      case 0x8a:
+      case 0x8b: {  // LONG1 / LONG4
         uint64_t n = op == 0x8a ? le(1) : le(4);
         if (n > 8) bad(at, "integer of " + std::to_string(n) + " bytes does not fit 64 bits");
         uint64_t v = n ? le(size_t(n)) : 0;
@@ -161,7 +168,7 @@ class Unpickler {
         push_int(int64_t(v));
         break;
       }
-      case 'G': {                                           // BINFLOAT (big-endian)
+      case 'G': {  // BINFLOAT (big-endian)
         const char* p = take(8);
         uint64_t bits = 0;
         for (int i = 0; i < 8; ++i) bits = (bits << 8) | uint8_t(p[i]);
@@ -170,17 +177,19 @@ class Unpickler {
         stack_.push_back(f);
         break;
       }
-      case 'X': push_string(bytes(le(4))); break;           // BINUNICODE
-      case 0x8c: push_string(bytes(le(1))); break;          // SHORT_BINUNICODE
-      case 0x8d: push_string(bytes(le(8))); break;          // BINUNICODE8
-      case 'T': push_string(bytes(le(4))); break;           // BINSTRING
-      case 'U': push_string(bytes(le(1))); break;           // SHORT_BINSTRING
-      case 'B': push_string(bytes(le(4))); break;           // BINBYTES
-      case 'C': push_string(bytes(le(1))); break;           // SHORT_BINBYTES
-      case 0x8e: push_string(bytes(le(8))); break;          // BINBYTES8
-      case ')': stack_.push_back(tuple({})); break;         // EMPTY_TUPLE
+      case 'X': push_string(bytes(le(4))); break;                 // BINUNICODE
+      case 0x8c: push_string(bytes(le(1))); break;                // SHORT_BINUNICODE
+      case 0x8d: push_string(bytes(le(8))); break;                // BINUNICODE8
+      case 'T': push_string(bytes(le(4))); break;                 // BINSTRING
+      case 'U': push_string(bytes(le(1))); break;                 // SHORT_BINSTRING
+      case 'B': push_string(bytes(le(4))); break;                 // BINBYTES
+      case 'C': push_string(bytes(le(1))); break;                 // SHORT_BINBYTES
+      case 0x8e: push_string(bytes(le(8))); break;                // BINBYTES8
+      case ')': stack_.push_back(tuple({})); break;               // EMPTY_TUPLE
       case 't': stack_.push_back(tuple(pop_to_mark(at))); break;  // TUPLE
-      case 0x85: case 0x86: case 0x87: {                   // TUPLE1..3
+      case 0x85:
+      case 0x86:
+      case 0x87: {  // TUPLE1..3
         size_t n = size_t(op - 0x84);
         std::vector<TorchValuePtr> items(n);
         for (size_t i = n; i-- > 0;) items[i] = pop(at);
@@ -194,8 +203,16 @@ class Unpickler {
         stack_.push_back(l);
         break;
       }
-      case 'a': { auto x = pop(at); append(*top(at), {x}, at); break; }  // APPEND
-      case 'e': { auto xs = pop_to_mark(at); append(*top(at), std::move(xs), at); break; }
+      case 'a': {  // APPEND
+        auto x = pop(at);
+        append(*top(at), {x}, at);
+        break;
+      }
+      case 'e': {  // APPENDS
+        auto xs = pop_to_mark(at);
+        append(*top(at), std::move(xs), at);
+        break;
+      }
       case '}': stack_.push_back(make(Kind::Dict)); break;  // EMPTY_DICT
       case 'd': {                                           // DICT
         auto d = make(Kind::Dict);
@@ -203,25 +220,29 @@ class Unpickler {
         stack_.push_back(d);
         break;
       }
-      case 's': {                                           // SETITEM
+      case 's': {  // SETITEM
         auto v = pop(at);
         auto k = pop(at);
         set_items(*top(at), {k, v}, at);
         break;
       }
-      case 'u': { auto kv = pop_to_mark(at); set_items(*top(at), kv, at); break; }  // SETITEMS
-      case 'q': memo_put(le(1), at); break;                 // BINPUT
-      case 'r': memo_put(le(4), at); break;                 // LONG_BINPUT
-      case 0x94: memo_put(memo_.size(), at); break;         // MEMOIZE
-      case 'h': memo_get(le(1), at); break;                 // BINGET
-      case 'j': memo_get(le(4), at); break;                 // LONG_BINGET
-      case 'c': {                                           // GLOBAL
+      case 'u': {
+        auto kv = pop_to_mark(at);
+        set_items(*top(at), kv, at);
+        break;
+      }                                              // SETITEMS
+      case 'q': memo_put(le(1), at); break;          // BINPUT
+      case 'r': memo_put(le(4), at); break;          // LONG_BINPUT
+      case 0x94: memo_put(memo_.size(), at); break;  // MEMOIZE
+      case 'h': memo_get(le(1), at); break;          // BINGET
+      case 'j': memo_get(le(4), at); break;          // LONG_BINGET
+      case 'c': {                                    // GLOBAL
         std::string module = line();
         std::string name = line();
         push_global(module + "." + name);
         break;
       }
-      case 0x93: {                                          // STACK_GLOBAL
+      case 0x93: {  // STACK_GLOBAL
         auto name = pop(at);
         auto module = pop(at);
         if (module->kind != Kind::String || name->kind != Kind::String)
@@ -229,19 +250,19 @@ class Unpickler {
         push_global(module->text + "." + name->text);
         break;
       }
-      case 'R': {                                           // REDUCE
+      case 'R': {  // REDUCE
         auto args = pop(at);
         auto callable = pop(at);
         stack_.push_back(call(*callable, args, at));
         break;
       }
-      case 0x81: {                                          // NEWOBJ
+      case 0x81: {  // NEWOBJ
         auto args = pop(at);
         auto cls = pop(at);
         stack_.push_back(call(*cls, args, at));
         break;
       }
-      case 'b': {                                           // BUILD
+      case 'b': {  // BUILD
         auto state = pop(at);
         top(at)->state = state;
         break;
@@ -281,10 +302,8 @@ class Unpickler {
       }
       if (name == "torch._utils._rebuild_tensor_v2" || name == "torch._utils._rebuild_tensor")
         return rebuild_tensor(*args, at);
-      if (name == "torch._utils._rebuild_parameter" ||
-          name == "torch._utils._rebuild_parameter_with_state") {
-        if (args->items.empty() || args->items[0]->kind != Kind::Tensor)
-          bad(at, name + " without a tensor");
+      if (name == "torch._utils._rebuild_parameter" || name == "torch._utils._rebuild_parameter_with_state") {
+        if (args->items.empty() || args->items[0]->kind != Kind::Tensor) bad(at, name + " without a tensor");
         return args->items[0];
       }
       if (name == "torch._tensor._rebuild_from_type_v2") {  // tensor subclasses: keep the tensor
@@ -319,9 +338,12 @@ class Unpickler {
     bool empty = false;
     for (size_t i = 0; i < size.size(); ++i) {
       int64_t span = size[i] - 1;
-      if (size[i] == 0) empty = true;
-      else if (span > 0 && stride[i] > numel / span) last = numel;  // too far, without overflow
-      else last += span * stride[i];
+      if (size[i] == 0)
+        empty = true;
+      else if (span > 0 && stride[i] > numel / span)
+        last = numel;  // too far, without overflow
+      else
+        last += span * stride[i];
     }
     if (offset < 0 || (!empty && (offset >= numel || last >= numel)))
       bad(at, "tensor of size " + c10::str(at::IntArrayRef(size)) + " at offset " + std::to_string(offset) +
@@ -334,9 +356,8 @@ class Unpickler {
   // ('storage', torch.<Type>Storage, key, location, numel) -> the storage in data/<key>.
   TorchValuePtr persistent(const TorchValuePtr& pid, size_t at) {
     const auto& p = pid->items;
-    if (pid->kind != Kind::Tuple || p.size() < 5 || p[0]->kind != Kind::String ||
-        p[0]->text != "storage" || p[1]->kind != Kind::Global || p[2]->kind != Kind::String ||
-        p[4]->kind != Kind::Int)
+    if (pid->kind != Kind::Tuple || p.size() < 5 || p[0]->kind != Kind::String || p[0]->text != "storage" ||
+        p[1]->kind != Kind::Global || p[2]->kind != Kind::String || p[4]->kind != Kind::Int)
       bad(at, "unsupported persistent id " + pid->describe());
     at::ScalarType dtype;
     if (!storage_dtype(p[1]->text, dtype)) bad(at, "unsupported storage type " + p[1]->text);
@@ -361,8 +382,8 @@ class Unpickler {
     } else {
       // Shares the inflated bytes instead of copying them (checkpoints reach hundreds of MB).
       void* raw = data->data();
-      s->tensor = at::from_blob(raw, {numel}, [data](void*) {},
-                                at::TensorOptions().dtype(dtype));
+      s->tensor = at::from_blob(
+          raw, {numel}, [data](void*) {}, at::TensorOptions().dtype(dtype));
     }
     storages_[key] = s;
     return s;
@@ -439,7 +460,8 @@ TorchValuePtr load_torch_checkpoint(const std::string& path) {
 }
 
 StateDict as_state_dict(const TorchValue& value, const std::string& where) {
-  if (value.kind != Kind::Dict) fail(where, "expected a state dict (a dict of tensors), got " + value.describe());
+  if (value.kind != Kind::Dict)
+    fail(where, "expected a state dict (a dict of tensors), got " + value.describe());
   StateDict out;
   out.reserve(value.entries.size());
   for (const auto& [k, v] : value.entries) {
@@ -452,7 +474,8 @@ StateDict as_state_dict(const TorchValue& value, const std::string& where) {
 
 StateDict find_state_dict(const TorchValue& root, const std::string& where,
                           const std::vector<std::string>& keys) {
-  if (root.kind != Kind::Dict) fail(where, "expected a state dict or a dict holding one, got " + root.describe());
+  if (root.kind != Kind::Dict)
+    fail(where, "expected a state dict or a dict holding one, got " + root.describe());
   bool all_tensors = true;
   for (const auto& entry : root.entries) all_tensors = all_tensors && entry.second->kind == Kind::Tensor;
   if (all_tensors) return as_state_dict(root, where);

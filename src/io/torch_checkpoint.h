@@ -23,11 +23,11 @@ struct TorchValue {
   bool boolean = false;
   int64_t integer = 0;
   double real = 0;
-  std::string text;                    // String: the text; Global/Object: "module.name"
-  std::vector<TorchValuePtr> items;    // Tuple, List; Object: its constructor arguments
+  std::string text;                  // String: the text; Global/Object: "module.name"
+  std::vector<TorchValuePtr> items;  // Tuple, List; Object: its constructor arguments
   std::vector<std::pair<TorchValuePtr, TorchValuePtr>> entries;  // Dict, in insertion order
-  TorchValuePtr state;                 // what BUILD set (e.g. OrderedDict `_metadata`), or null
-  at::Tensor tensor;                   // Tensor; Storage: the flat storage
+  TorchValuePtr state;  // what BUILD set (e.g. OrderedDict `_metadata`), or null
+  at::Tensor tensor;    // Tensor; Storage: the flat storage
 
   bool is_dict() const { return kind == Kind::Dict; }
   // The entry of a dict whose key is the string `key`, or null (also for non-dicts).

@@ -58,12 +58,12 @@ RefinerOutput engine_refine(const engine::Refiner& refiner, const torch::Tensor&
   torch::Tensor input = cpu_float(x);
   const int64_t B = input.size(0), T = input.size(1), L = refiner.layers(), H = refiner.hidden();
   // Per sequence, the engine's state is (layers, H): batch-major here, (layers, B, H) outside.
-  torch::Tensor state = hidden.defined() ? cpu_float(hidden).permute({1, 0, 2}).contiguous()
-                                         : torch::zeros({B, L, H});
+  torch::Tensor state =
+      hidden.defined() ? cpu_float(hidden).permute({1, 0, 2}).contiguous() : torch::zeros({B, L, H});
   torch::Tensor refined = torch::empty_like(input);
   for (int64_t b = 0; b < B; ++b)
-    refiner.forward(input[b].data_ptr<float>(), T, state[b].data_ptr<float>(),
-                    refined[b].data_ptr<float>(), threads);
+    refiner.forward(input[b].data_ptr<float>(), T, state[b].data_ptr<float>(), refined[b].data_ptr<float>(),
+                    threads);
   return {refined.to(x.device()), state.permute({1, 0, 2}).contiguous().to(x.device())};
 }
 

@@ -12,8 +12,7 @@ class FullBodyDecoderImpl : public torch::nn::Module {
  public:
   explicit FullBodyDecoderImpl(const ModelConfig& config);
   // upper, lower (B, N/2, D), sparse (B, N, S, 18) -> (B, N, 132) = [root 6D, 21 joints 6D].
-  torch::Tensor forward(const torch::Tensor& upper, const torch::Tensor& lower,
-                        const torch::Tensor& sparse);
+  torch::Tensor forward(const torch::Tensor& upper, const torch::Tensor& lower, const torch::Tensor& sparse);
 
  private:
   torch::nn::Conv1d cond_encoder{nullptr};

@@ -132,10 +132,11 @@ bool gru_forward_supports(const torch::Tensor& x) {
 std::pair<torch::Tensor, torch::Tensor> gru_forward(torch::nn::GRUImpl& gru, const torch::Tensor& x,
                                                     const torch::Tensor& h0) {
   const auto& o = gru.options;
-  if (!o.batch_first() || o.bidirectional() || !o.bias() || o.dropout() != 0 ||
-      !gru_forward_supports(x) || x.dim() != 3 || x.size(1) == 0)
-    fail("refiner GRU", "gru_forward: expected a batch-first unidirectional GRU with biases and "
-                        "no dropout over a float32 CPU (B, T, I) tensor with T >= 1");
+  if (!o.batch_first() || o.bidirectional() || !o.bias() || o.dropout() != 0 || !gru_forward_supports(x) ||
+      x.dim() != 3 || x.size(1) == 0)
+    fail("refiner GRU",
+         "gru_forward: expected a batch-first unidirectional GRU with biases and "
+         "no dropout over a float32 CPU (B, T, I) tensor with T >= 1");
   const int64_t layers = o.num_layers(), B = x.size(0), H = o.hidden_size();
   const std::vector<torch::Tensor> weights = gru.all_weights();  // per layer: w_ih, w_hh, b_ih, b_hh
   torch::Tensor input = x;

@@ -13,18 +13,15 @@ torch::Tensor draw_normal(at::IntArrayRef sizes, c10::optional<at::Generator> ge
   return cpu.to(options.device());
 }
 
-TimestepEmbedderImpl::TimestepEmbedderImpl(int64_t width, int64_t frequencies)
-    : frequencies_(frequencies) {
-  mlp = register_module("mlp", nn::Sequential(nn::Linear(frequencies, width), nn::SiLU(),
-                                              nn::Linear(width, width)));
+TimestepEmbedderImpl::TimestepEmbedderImpl(int64_t width, int64_t frequencies) : frequencies_(frequencies) {
+  mlp = register_module("mlp",
+                        nn::Sequential(nn::Linear(frequencies, width), nn::SiLU(), nn::Linear(width, width)));
 }
 
-torch::Tensor TimestepEmbedderImpl::frequency_embedding(const torch::Tensor& timesteps,
-                                                        int64_t dim) {
+torch::Tensor TimestepEmbedderImpl::frequency_embedding(const torch::Tensor& timesteps, int64_t dim) {
   const int64_t half = dim / 2;
-  torch::Tensor freqs =
-      torch::exp(-std::log(10000.0) * torch::arange(0, half, torch::kFloat) / double(half))
-          .to(timesteps.device());
+  torch::Tensor freqs = torch::exp(-std::log(10000.0) * torch::arange(0, half, torch::kFloat) / double(half))
+                            .to(timesteps.device());
   torch::Tensor args = timesteps.to(torch::kFloat).unsqueeze(1) * freqs.unsqueeze(0);
   return torch::cat({torch::cos(args), torch::sin(args)}, -1);
 }
@@ -52,15 +49,13 @@ DitMlpImpl::DitMlpImpl(int64_t width, int64_t hidden) {
   fc2 = register_module("fc2", nn::Linear(hidden, width));
 }
 
-torch::Tensor DitMlpImpl::forward(const torch::Tensor& x) {
-  return fc2(torch::gelu(fc1(x), "tanh"));
-}
+torch::Tensor DitMlpImpl::forward(const torch::Tensor& x) { return fc2(torch::gelu(fc1(x), "tanh")); }
 
 DitBlockImpl::DitBlockImpl(int64_t width, int64_t heads, int64_t mlp_ratio) : width_(width) {
   attn = register_module("attn", DitAttention(width, heads));
   mlp = register_module("mlp", DitMlp(width, mlp_ratio * width));
-  adaLN_modulation = register_module(
-      "adaLN_modulation", nn::Sequential(nn::SiLU(), nn::Linear(width, 6 * width)));
+  adaLN_modulation =
+      register_module("adaLN_modulation", nn::Sequential(nn::SiLU(), nn::Linear(width, 6 * width)));
 }
 
 torch::Tensor DitBlockImpl::forward(const torch::Tensor& x, const torch::Tensor& c) {
@@ -73,8 +68,8 @@ torch::Tensor DitBlockImpl::forward(const torch::Tensor& x, const torch::Tensor&
   return h + m[5].unsqueeze(1) * mlp(modulate(h, m[3], m[4]));
 }
 
-DenoiserImpl::DenoiserImpl(const DiffusionConfig& c, int64_t layers, int64_t window,
-                           int64_t latent_dim, bool lower)
+DenoiserImpl::DenoiserImpl(const DiffusionConfig& c, int64_t layers, int64_t window, int64_t latent_dim,
+                           bool lower)
     : lower_(lower) {
   const int64_t half = window / 2;
   embed_timestep = register_module("embed_timestep", TimestepEmbedder(c.width, c.timestep_frequencies));
@@ -119,20 +114,19 @@ LatentDiffusionImpl::LatentDiffusionImpl(const ModelConfig& config, bool lower)
       latent_dim_(config.vqvae.latent_dim),
       sparse_joints_(int64_t(config.sparse_joints.size())) {
   const auto& c = config.diffusion;
-  cond_encoder = register_module("cond_encoder",
-                                 nn::Conv1d(nn::Conv1dOptions(sparse_joints_, c.condition_rows, 1)));
+  cond_encoder =
+      register_module("cond_encoder", nn::Conv1d(nn::Conv1dOptions(sparse_joints_, c.condition_rows, 1)));
   cond_encoder2 = register_module("cond_encoder2", nn::Linear(c.condition_rows * 18, c.width));
-  denoiser_upper = register_module(
-      "denoiser_upper", Denoiser(c, lower ? c.lower_layers : c.upper_layers, config.window,
-                                 latent_dim_, lower));
+  denoiser_upper = register_module("denoiser_upper", Denoiser(c, lower ? c.lower_layers : c.upper_layers,
+                                                              config.window, latent_dim_, lower));
 }
 
 torch::Tensor LatentDiffusionImpl::condition(const torch::Tensor& sparse) {
   const int64_t B = sparse.size(0), N = sparse.size(1), rows = config_.condition_rows;
   torch::Tensor inter = cond_encoder(sparse.reshape({B * N, sparse_joints_, 18}));
   if (is_training() && config_.condition_mask_rows > 0) {
-    torch::Tensor picked = torch::randint(rows, {B, config_.condition_mask_rows},
-                                          sparse.options().dtype(torch::kLong));
+    torch::Tensor picked =
+        torch::randint(rows, {B, config_.condition_mask_rows}, sparse.options().dtype(torch::kLong));
     torch::Tensor mask = torch::zeros({B, rows}, sparse.options().dtype(torch::kBool));
     mask.scatter_(1, picked, true);
     torch::Tensor keep = mask.view({B, 1, rows, 1}).expand({B, N, rows, 18});
@@ -149,16 +143,16 @@ torch::Tensor LatentDiffusionImpl::forward(const torch::Tensor& clean, const tor
   torch::Tensor cond = condition(sparse);
   torch::Tensor noise = draw_normal(clean.sizes(), generator, clean.options());
   auto long_options = clean.options().dtype(torch::kLong);
-  torch::Tensor t = generator ? at::randint(config_.train_steps, {B}, generator,
-                                            long_options.device(generator->device()))
-                                    .to(clean.device())
-                              : torch::randint(config_.train_steps, {B}, long_options);
+  torch::Tensor t =
+      generator ? at::randint(config_.train_steps, {B}, generator, long_options.device(generator->device()))
+                      .to(clean.device())
+                : torch::randint(config_.train_steps, {B}, long_options);
   torch::Tensor noisy = scheduler_.add_noise(clean, noise, t);
   return denoise(noisy, t, cond, upper);
 }
 
 torch::Tensor LatentDiffusionImpl::denoise(const torch::Tensor& noisy, const torch::Tensor& timesteps,
-                                          const torch::Tensor& condition, const torch::Tensor& upper) {
+                                           const torch::Tensor& condition, const torch::Tensor& upper) {
   return denoiser_upper(noisy, timesteps, condition, upper);
 }
 

@@ -70,8 +70,7 @@ TORCH_MODULE(DitBlock);
 class DenoiserImpl : public torch::nn::Module {
  public:
   // `lower`: the lower model, conditioned on upper latents (down_dim_init + upper_align_net).
-  DenoiserImpl(const DiffusionConfig& config, int64_t layers, int64_t window, int64_t latent_dim,
-               bool lower);
+  DenoiserImpl(const DiffusionConfig& config, int64_t layers, int64_t window, int64_t latent_dim, bool lower);
   // noisy (B, N/2, D), timesteps (B,) int64, condition (B, N, W), upper (B, N/2, D) for the
   // lower model. Returns the predicted clean latent (B, N/2, D).
   torch::Tensor forward(const torch::Tensor& noisy, const torch::Tensor& timesteps,

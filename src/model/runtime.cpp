@@ -67,13 +67,13 @@ std::string blas_backend() {
       continue;
     std::string resolved = std::filesystem::weakly_canonical(path).string();
     if (resolved.find("openblas-openmp") != std::string::npos) return "OpenBLAS (OpenMP) " + resolved;
-    if (resolved.find("openblas-pthread") != std::string::npos)
-      return "OpenBLAS (pthreads) " + resolved;
+    if (resolved.find("openblas-pthread") != std::string::npos) return "OpenBLAS (pthreads) " + resolved;
     if (resolved.find("openblas") != std::string::npos) return "OpenBLAS " + resolved;
     if (resolved.find("mkl") != std::string::npos) return "MKL " + resolved;
     return "reference BLAS " + resolved + " (slow: install libopenblas0-openmp)";
   }
-  return "built in (" + std::string(at::show_config().find("MKL") != std::string::npos ? "MKL" : "none found") + ")";
+  return "built in (" +
+         std::string(at::show_config().find("MKL") != std::string::npos ? "MKL" : "none found") + ")";
 }
 
 }  // namespace sage

@@ -25,17 +25,15 @@ int engine_threads(const InferenceOptions& options) {
 
 }  // namespace
 
-at::Generator make_generator(uint64_t seed) {
-  return at::detail::createCPUGenerator(seed);
-}
+at::Generator make_generator(uint64_t seed) { return at::detail::createCPUGenerator(seed); }
 
 SageModelImpl::SageModelImpl(const ModelConfig& config) : config_(config) {
   config.validate("model configuration");
   const int64_t sparse_joints = int64_t(config.sparse_joints.size());
-  vqvae_upper = register_module(
-      "vqvae_upper", Vqvae(config.vqvae, int64_t(config.upper_joints.size()), sparse_joints));
-  vqvae_lower = register_module(
-      "vqvae_lower", Vqvae(config.vqvae, int64_t(config.lower_joints.size()), sparse_joints));
+  vqvae_upper =
+      register_module("vqvae_upper", Vqvae(config.vqvae, int64_t(config.upper_joints.size()), sparse_joints));
+  vqvae_lower =
+      register_module("vqvae_lower", Vqvae(config.vqvae, int64_t(config.lower_joints.size()), sparse_joints));
   diffusion_upper = register_module("diffusion_upper", LatentDiffusion(config, /*lower=*/false));
   diffusion_lower = register_module("diffusion_lower", LatentDiffusion(config, /*lower=*/true));
   decoder = register_module("decoder", FullBodyDecoder(config));
@@ -58,16 +56,15 @@ torch::Tensor SageModelImpl::joint_major(const torch::Tensor& sparse, int64_t fr
   if (x.dim() == frame_dims + 1 && x.size(-1) == s * 18) return sparse_to_joint_major(x);
   if (x.dim() == frame_dims + 2 && x.size(-2) == s && x.size(-1) == 18) return x;
   fail("sparse input", "expected (..., " + std::to_string(s * 18) + ") feature-major or (..., " +
-                           std::to_string(s) + ", 18) joint-major with " +
-                           std::to_string(frame_dims) + " leading dimension(s), got " +
-                           shape_string(sparse));
+                           std::to_string(s) + ", 18) joint-major with " + std::to_string(frame_dims) +
+                           " leading dimension(s), got " + shape_string(sparse));
 }
 
 torch::Tensor SageModelImpl::window_batch(const torch::Tensor& windows) const {
   torch::Tensor sparse = joint_major(windows, 2);
   if (sparse.size(1) != config_.window)
-    fail("sparse input", "expected windows of " + std::to_string(config_.window) +
-                             " frames, got " + shape_string(windows));
+    fail("sparse input",
+         "expected windows of " + std::to_string(config_.window) + " frames, got " + shape_string(windows));
   return sparse;
 }
 
@@ -112,13 +109,12 @@ WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
   const int64_t batch = windows.size(0);
   torch::Tensor upper_start = initial_latent(batch, sigma, options.generator);
   torch::Tensor lower_start = initial_latent(batch, sigma, options.generator);
-  if (!runs_on_engine(options))
-    return predict_windows(windows, upper_start, lower_start, options.generator);
+  if (!runs_on_engine(options)) return predict_windows(windows, upper_start, lower_start, options.generator);
   const engine::Model& engine = engine_model(engine::resolve_backend(options.backend, "backend"));
   std::optional<engine::NormalSource> step_noise;
   if (config_.diffusion.eta > 0)  // seeded from the generator, for reproducible runs
-    step_noise.emplace(uint64_t(
-        torch::randint(int64_t(1) << 62, {1}, options.generator, torch::kLong).item<int64_t>()));
+    step_noise.emplace(
+        uint64_t(torch::randint(int64_t(1) << 62, {1}, options.generator, torch::kLong).item<int64_t>()));
   return engine_predict(engine, window_batch(windows), upper_start, lower_start,
                         step_noise ? &*step_noise : nullptr, engine_threads(options));
 }
@@ -135,8 +131,7 @@ torch::Tensor sliding_windows(const torch::Tensor& sequence, int64_t window) {
   return windows.permute(order).contiguous().narrow(0, 0, T);
 }
 
-torch::Tensor SageModelImpl::infer_unrefined(const torch::Tensor& sparse,
-                                             const InferenceOptions& options) {
+torch::Tensor SageModelImpl::infer_unrefined(const torch::Tensor& sparse, const InferenceOptions& options) {
   if (is_training()) fail("inference", "the model is in training mode; call eval() first");
   std::vector<torch::Tensor> frames;
   {
@@ -168,14 +163,11 @@ torch::Tensor smoothed(engine::MotionSmoother& smoother, const torch::Tensor& fr
 
 }  // namespace
 
-torch::Tensor SageModelImpl::infer_sequence(const torch::Tensor& sparse,
-                                            const InferenceOptions& options) {
+torch::Tensor SageModelImpl::infer_sequence(const torch::Tensor& sparse, const InferenceOptions& options) {
   torch::Tensor frames = infer_unrefined(sparse, options);
   if (refines(options)) {
     c10::InferenceMode guard;
-    frames = refine(frames.to(device()).unsqueeze(0), {}, options)
-                 .refined.squeeze(0)
-                 .to(sparse.device());
+    frames = refine(frames.to(device()).unsqueeze(0), {}, options).refined.squeeze(0).to(sparse.device());
   }
   engine::MotionSmoother smoothing = smoother(options);
   return smoothed(smoothing, frames);

@@ -80,8 +80,7 @@ class SageModelImpl : public torch::nn::Module {
   bool runs_on_engine(const InferenceOptions& options) const;
   // The refiner over x (B, T, 132) from `hidden` (undefined: zeros), on the engine when
   // `options` choose it and inference allows it, as predict_windows.
-  RefinerOutput refine(const torch::Tensor& x, const torch::Tensor& hidden,
-                       const InferenceOptions& options);
+  RefinerOutput refine(const torch::Tensor& x, const torch::Tensor& hidden, const InferenceOptions& options);
   // The smoother `options` ask for (pass-through where the model has none or they turn it off).
   engine::MotionSmoother smoother(const InferenceOptions& options) const {
     return options.smooth ? engine::MotionSmoother(config_.smoothing.joint_weights)

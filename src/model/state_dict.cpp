@@ -12,7 +12,8 @@ namespace sage::model {
 namespace {
 
 void collect(const torch::nn::Module& module, const std::string& prefix, NamedTensors& out) {
-  for (const auto& p : module.named_parameters(/*recurse=*/false)) out.emplace_back(prefix + p.key(), p.value());
+  for (const auto& p : module.named_parameters(/*recurse=*/false))
+    out.emplace_back(prefix + p.key(), p.value());
   for (const auto& b : module.named_buffers(/*recurse=*/false)) out.emplace_back(prefix + b.key(), b.value());
   for (const auto& child : module.named_children()) collect(*child.value(), prefix + child.key() + ".", out);
 }
@@ -51,7 +52,8 @@ Mismatches compare(const NamedTensors& targets, const NamedTensors& values) {
   for (const auto& [name, target] : targets) {
     known.insert(name);
     auto it = given.find(name);
-    if (it == given.end()) m.missing.push_back(name);
+    if (it == given.end())
+      m.missing.push_back(name);
     else if (it->second->sizes() != target.sizes())
       m.misshaped.push_back(name + ": file " + c10::str(it->second->sizes()) + ", model " +
                             c10::str(target.sizes()));

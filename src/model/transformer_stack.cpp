@@ -6,8 +6,7 @@ namespace sage::model {
 
 namespace nn = torch::nn;
 
-SelfAttentionImpl::SelfAttentionImpl(int64_t width, int64_t heads, double dropout)
-    : heads_(heads) {
+SelfAttentionImpl::SelfAttentionImpl(int64_t width, int64_t heads, double dropout) : heads_(heads) {
   key = register_module("key", nn::Linear(width, width));
   query = register_module("query", nn::Linear(width, width));
   value = register_module("value", nn::Linear(width, width));
@@ -26,14 +25,12 @@ torch::Tensor SelfAttentionImpl::forward(const torch::Tensor& x) {
   return resid_drop_(proj(y));
 }
 
-TransformerBlockImpl::TransformerBlockImpl(int64_t width, int64_t heads, int64_t mlp_ratio,
-                                           double dropout) {
+TransformerBlockImpl::TransformerBlockImpl(int64_t width, int64_t heads, int64_t mlp_ratio, double dropout) {
   ln1 = register_module("ln1", nn::LayerNorm(nn::LayerNormOptions({width})));
   ln2 = register_module("ln2", nn::LayerNorm(nn::LayerNormOptions({width})));
   attn = register_module("attn", SelfAttention(width, heads, dropout));
   mlp = register_module("mlp", nn::Sequential(nn::Linear(width, mlp_ratio * width), nn::GELU(),
-                                              nn::Linear(mlp_ratio * width, width),
-                                              nn::Dropout(dropout)));
+                                              nn::Linear(mlp_ratio * width, width), nn::Dropout(dropout)));
 }
 
 torch::Tensor TransformerBlockImpl::forward(const torch::Tensor& x) {
@@ -46,8 +43,8 @@ torch::Tensor sine_position_table(int64_t max_length, int64_t width) {
   const int64_t padded = width + width % 2;
   torch::Tensor pe = torch::zeros({max_length, padded});
   torch::Tensor position = torch::arange(0, max_length, torch::kFloat).unsqueeze(1);
-  torch::Tensor div = torch::exp(torch::arange(0, padded, 2, torch::kFloat) *
-                                 (-std::log(10000.0) / double(padded)));
+  torch::Tensor div =
+      torch::exp(torch::arange(0, padded, 2, torch::kFloat) * (-std::log(10000.0) / double(padded)));
   using torch::indexing::Slice;
   pe.index_put_({Slice(), Slice(0, torch::indexing::None, 2)}, torch::sin(position * div));
   pe.index_put_({Slice(), Slice(1, torch::indexing::None, 2)}, torch::cos(position * div));
@@ -72,8 +69,7 @@ torch::Tensor DownConvImpl::forward(const torch::Tensor& x) {
 }
 
 UpConvImpl::UpConvImpl(int64_t width) {
-  conv = register_module(
-      "conv", nn::ConvTranspose1d(nn::ConvTranspose1dOptions(width, width, 3).stride(2)));
+  conv = register_module("conv", nn::ConvTranspose1d(nn::ConvTranspose1dOptions(width, width, 3).stride(2)));
 }
 
 torch::Tensor UpConvImpl::forward(const torch::Tensor& x) {
@@ -84,8 +80,7 @@ torch::Tensor UpConvImpl::forward(const torch::Tensor& x) {
   const int64_t B = x.size(0), T = x.size(1), C = conv->weight.size(1);
   const torch::Tensor w = conv->weight.permute({0, 2, 1}).reshape({conv->weight.size(0), 3 * C});
   const torch::Tensor y = torch::matmul(x, w).view({B, T, 3, C});
-  const torch::Tensor next_y0 =
-      torch::constant_pad_nd(y.select(2, 0).narrow(1, 1, T - 1), {0, 0, 0, 1});
+  const torch::Tensor next_y0 = torch::constant_pad_nd(y.select(2, 0).narrow(1, 1, T - 1), {0, 0, 0, 1});
   const torch::Tensor even = y.select(2, 1) + conv->bias;
   const torch::Tensor odd = y.select(2, 2) + next_y0 + conv->bias;
   return torch::stack({even, odd}, 2).view({B, 2 * T, C});

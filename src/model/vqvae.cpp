@@ -12,8 +12,7 @@ constexpr double kReinitOffset = 1e-3;
 
 VectorQuantizerImpl::VectorQuantizerImpl(const VqvaeConfig& config) : config_(config) {
   const int64_t dim = config.latent_dim / config.codebooks;
-  embed_prob = register_buffer("embed_prob",
-                               torch::zeros({config.codebook_size, config.codebooks}));
+  embed_prob = register_buffer("embed_prob", torch::zeros({config.codebook_size, config.codebooks}));
   embeddings = register_module("embeddings", nn::ModuleList());
   torch::NoGradGuard no_grad;
   for (int64_t i = 0; i < config.codebooks; ++i) {
@@ -53,10 +52,9 @@ void VectorQuantizerImpl::update_codebooks(const std::vector<torch::Tensor>& fea
   for (int64_t i = 0; i < config_.codebooks; ++i) {
     torch::Tensor closest = similarities[i].detach().argmax(0);  // (entries,)
     torch::Tensor anchor = features[i].detach().index_select(0, closest);
-    torch::Tensor d = torch::exp(-(embed_prob.select(1, i) * entries * kReinitUsageScale) /
-                                     (1 - decay) -
-                                 kReinitOffset)
-                          .unsqueeze(1);
+    torch::Tensor d =
+        torch::exp(-(embed_prob.select(1, i) * entries * kReinitUsageScale) / (1 - decay) - kReinitOffset)
+            .unsqueeze(1);
     torch::Tensor& weight = codebook(i)->weight;
     // set_data: the graph of this step keeps the entries it used (as the released code does).
     weight.set_data(weight.detach() * (1 - d) + anchor * d);
@@ -64,8 +62,8 @@ void VectorQuantizerImpl::update_codebooks(const std::vector<torch::Tensor>& fea
 }
 
 QuantizerOutput VectorQuantizerImpl::forward(const torch::Tensor& encoded) {
-  TORCH_CHECK(encoded.dim() == 3 && encoded.size(2) == config_.latent_dim,
-              "quantizer: expected (B, T, ", config_.latent_dim, "), got ", encoded.sizes());
+  TORCH_CHECK(encoded.dim() == 3 && encoded.size(2) == config_.latent_dim, "quantizer: expected (B, T, ",
+              config_.latent_dim, "), got ", encoded.sizes());
   // Float32 whatever the caller's autocast: distances in bf16 would change which entry is
   // nearest, and the losses and codebook updates need float32.
   c10::impl::ExcludeDispatchKeyGuard no_autocast(c10::DispatchKey::AutocastCPU);
@@ -131,17 +129,17 @@ VqvaeImpl::VqvaeImpl(const VqvaeConfig& config, int64_t part_joints, int64_t spa
   stack.down_sample = false;
   decoder_ = TransformerStack(stack);
   decoder_stacks = register_module("decoder_stacks", nn::ModuleList(decoder_));
-  reg_body = register_module("reg_body", nn::Sequential(nn::Linear(w, w), nn::ReLU(),
-                                                        nn::Linear(w, part_joints * 6)));
+  reg_body = register_module("reg_body",
+                             nn::Sequential(nn::Linear(w, w), nn::ReLU(), nn::Linear(w, part_joints * 6)));
   quantizer = register_module("quantizer", VectorQuantizer(config));
 }
 
 torch::Tensor VqvaeImpl::encode(const torch::Tensor& x, const torch::Tensor& sparse) {
   const int64_t B = x.size(0), N = x.size(1);
-  TORCH_CHECK(x.numel() == B * N * part_joints_ * 6, "vqvae: expected rotations (B, N, ",
-              part_joints_ * 6, "), got ", x.sizes());
-  TORCH_CHECK(sparse.numel() == B * N * sparse_joints_ * 18, "vqvae: expected sparse (B, N, ",
-              sparse_joints_, ", 18), got ", sparse.sizes());
+  TORCH_CHECK(x.numel() == B * N * part_joints_ * 6, "vqvae: expected rotations (B, N, ", part_joints_ * 6,
+              "), got ", x.sizes());
+  TORCH_CHECK(sparse.numel() == B * N * sparse_joints_ * 18, "vqvae: expected sparse (B, N, ", sparse_joints_,
+              ", 18), got ", sparse.sizes());
   torch::Tensor lifted = up_sparse(sparse.reshape({B * N, sparse_joints_, 18}));  // (BN, J, 18)
   torch::Tensor joined = torch::cat({x.reshape({B * N, part_joints_, 6}), lifted}, -1);
   torch::Tensor hidden = encoder_(emb(joined.reshape({B, N, part_joints_ * 24})));

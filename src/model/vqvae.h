@@ -48,12 +48,12 @@ class VectorQuantizerImpl : public torch::nn::Module {
 TORCH_MODULE(VectorQuantizer);
 
 struct VqvaeOutput {
-  torch::Tensor reconstruction;  // (B, N, J*6)
-  torch::Tensor z;               // (B, N/2, D) before quantization
-  torch::Tensor zq;              // (B, N/2, D)
-  torch::Tensor vq_loss;         // scalar: mean commitment loss
+  torch::Tensor reconstruction;    // (B, N, J*6)
+  torch::Tensor z;                 // (B, N/2, D) before quantization
+  torch::Tensor zq;                // (B, N/2, D)
+  torch::Tensor vq_loss;           // scalar: mean commitment loss
   torch::Tensor contrastive_loss;  // scalar (0 outside training); the released vq term adds it
-  torch::Tensor indices;         // (B, N/2, codebooks)
+  torch::Tensor indices;           // (B, N/2, codebooks)
 };
 
 class VqvaeImpl : public torch::nn::Module {

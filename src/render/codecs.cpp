@@ -33,8 +33,8 @@ void png_chunk(std::string& out, const char* type, const std::string& data) {
   put_u32_be(out, static_cast<uint32_t>(data.size()));
   std::string body = std::string(type, 4) + data;
   out += body;
-  put_u32_be(out, static_cast<uint32_t>(
-                      crc32(0, reinterpret_cast<const Bytef*>(body.data()), uInt(body.size()))));
+  put_u32_be(out,
+             static_cast<uint32_t>(crc32(0, reinterpret_cast<const Bytef*>(body.data()), uInt(body.size()))));
 }
 
 int paeth(int a, int b, int c) {
@@ -96,9 +96,7 @@ std::string encode_png(const Image& img) {
   return out;
 }
 
-void write_png(const std::string& path, const Image& img) {
-  write_file_atomic(path, encode_png(img));
-}
+void write_png(const std::string& path, const Image& img) { write_file_atomic(path, encode_png(img)); }
 
 // ---------------------------------------------------------------------------------------------
 // GIF
@@ -120,8 +118,7 @@ std::vector<Rgb> make_palette(const std::vector<Rgb>& key_colours) {
   }
   for (int r = 0; r < 6; ++r)
     for (int g = 0; g < 6; ++g)
-      for (int b = 0; b < 6; ++b)
-        add({uint8_t(r * 51), uint8_t(g * 51), uint8_t(b * 51)});
+      for (int b = 0; b < 6; ++b) add({uint8_t(r * 51), uint8_t(g * 51), uint8_t(b * 51)});
   return palette;
 }
 
@@ -246,12 +243,10 @@ class LzwWriter {
 
 }  // namespace
 
-GifEncoder::GifEncoder(int width, int height, std::vector<Rgb> palette, int loop_count,
-                       int tolerance)
+GifEncoder::GifEncoder(int width, int height, std::vector<Rgb> palette, int loop_count, int tolerance)
     : width_(width), height_(height), tolerance_(tolerance), palette_(std::move(palette)) {
   if (width <= 0 || height <= 0 || width > 65535 || height > 65535)
-    fail("gif", "image size " + std::to_string(width) + "x" + std::to_string(height) +
-                    " outside 1..65535");
+    fail("gif", "image size " + std::to_string(width) + "x" + std::to_string(height) + " outside 1..65535");
   if (palette_.empty() || palette_.size() > 255) fail("gif", "palette must have 1..255 colours");
   quantizer_ = std::make_unique<Quantizer>(palette_);
   out_ = "GIF89a";
@@ -378,8 +373,7 @@ constexpr int kRenderTolerance = 12;
 
 class GifFileWriter : public FrameWriter {
  public:
-  GifFileWriter(std::string path, int width, int height, double fps,
-                const std::vector<Rgb>& keys)
+  GifFileWriter(std::string path, int width, int height, double fps, const std::vector<Rgb>& keys)
       : path_(std::move(path)),
         encoder_(width, height, make_palette(keys), 0, kRenderTolerance),
         clock_(fps) {}
@@ -404,11 +398,10 @@ class Mp4Writer : public FrameWriter {
   Mp4Writer(std::string path, int width, int height, double fps)
       : path_(std::move(path)), width_(width), height_(height) {
     std::string ffmpeg = find_on_path("ffmpeg");
-    if (ffmpeg.empty())
-      fail(path_, "MP4 output needs ffmpeg on PATH (not found); write a .gif instead");
+    if (ffmpeg.empty()) fail(path_, "MP4 output needs ffmpeg on PATH (not found); write a .gif instead");
     if (width % 2 || height % 2)
-      fail(path_, "MP4 (yuv420p) needs an even width and height, got " + std::to_string(width) +
-                      "x" + std::to_string(height));
+      fail(path_, "MP4 (yuv420p) needs an even width and height, got " + std::to_string(width) + "x" +
+                      std::to_string(height));
     std::filesystem::path target(path_);
     if (target.has_parent_path()) std::filesystem::create_directories(target.parent_path());
     std::random_device rd;
@@ -417,8 +410,7 @@ class Mp4Writer : public FrameWriter {
     std::snprintf(rate, sizeof(rate), "%.6g", fps > 0 ? fps : 30.0);
     std::string cmd = shell_quote(ffmpeg) + " -loglevel error -y -f rawvideo -pix_fmt rgb24 -s " +
                       std::to_string(width) + "x" + std::to_string(height) + " -r " + rate +
-                      " -i - -an -c:v libx264 -pix_fmt yuv420p -movflags +faststart " +
-                      shell_quote(temp_);
+                      " -i - -an -c:v libx264 -pix_fmt yuv420p -movflags +faststart " + shell_quote(temp_);
     pipe_ = popen(cmd.c_str(), "w");
     if (!pipe_) fail(path_, "cannot start ffmpeg");
     previous_sigpipe_ = std::signal(SIGPIPE, SIG_IGN);  // ffmpeg exiting must not kill us
@@ -461,8 +453,8 @@ std::string lower_extension(const std::string& path) {
 
 }  // namespace
 
-std::unique_ptr<FrameWriter> open_frame_writer(const std::string& path, int width, int height,
-                                               double fps, const std::vector<Rgb>& palette_keys) {
+std::unique_ptr<FrameWriter> open_frame_writer(const std::string& path, int width, int height, double fps,
+                                               const std::vector<Rgb>& palette_keys) {
   std::string ext = lower_extension(path);
   if (ext == ".gif") return std::make_unique<GifFileWriter>(path, width, height, fps, palette_keys);
   if (ext == ".mp4") return std::make_unique<Mp4Writer>(path, width, height, fps);

@@ -26,8 +26,7 @@ std::vector<Rgb> make_palette(const std::vector<Rgb>& key_colours);
 class GifEncoder {
  public:
   // palette: at most 255 colours; loop_count 0 = forever; tolerance 0 = exact frames.
-  GifEncoder(int width, int height, std::vector<Rgb> palette, int loop_count = 0,
-             int tolerance = 0);
+  GifEncoder(int width, int height, std::vector<Rgb> palette, int loop_count = 0, int tolerance = 0);
   ~GifEncoder();
   GifEncoder(const GifEncoder&) = delete;
   GifEncoder& operator=(const GifEncoder&) = delete;
@@ -67,8 +66,8 @@ class FrameWriter {
 
 // fps is the playback rate; palette_keys feed make_palette for GIF. Fails clearly for other
 // extensions, and for .mp4 when ffmpeg is not on PATH.
-std::unique_ptr<FrameWriter> open_frame_writer(const std::string& path, int width, int height,
-                                               double fps, const std::vector<Rgb>& palette_keys);
+std::unique_ptr<FrameWriter> open_frame_writer(const std::string& path, int width, int height, double fps,
+                                               const std::vector<Rgb>& palette_keys);
 
 // The full path of an executable found on PATH, or "" when absent.
 std::string find_on_path(const std::string& program);

@@ -28,15 +28,12 @@ void Motion::validate(const std::string& where) const {
   if (!joints.isfinite().all().item<bool>()) fail(where, "joint positions contain NaN or Inf");
   const int J = num_joints();
   if (int(parents.size()) != J)
-    fail(where, "expected " + std::to_string(J) + " parents, got " +
-                    std::to_string(parents.size()));
+    fail(where, "expected " + std::to_string(J) + " parents, got " + std::to_string(parents.size()));
   for (int j = 0; j < J; ++j)
     if (parents[j] >= J || parents[j] < -1 || parents[j] == j)
-      fail(where, "joint " + std::to_string(j) + " has an invalid parent " +
-                      std::to_string(parents[j]));
+      fail(where, "joint " + std::to_string(j) + " has an invalid parent " + std::to_string(parents[j]));
   if (!sides.empty() && int(sides.size()) != J)
-    fail(where, "expected " + std::to_string(J) + " side flags, got " +
-                    std::to_string(sides.size()));
+    fail(where, "expected " + std::to_string(J) + " side flags, got " + std::to_string(sides.size()));
   for (int j : tracked)
     if (j < 0 || j >= J) fail(where, "tracked joint " + std::to_string(j) + " out of range");
   if (head >= J) fail(where, "head joint " + std::to_string(head) + " out of range");
@@ -152,8 +149,7 @@ Motion motion_from_prediction(const data::PreparedSequence& sequence, const at::
   return m;
 }
 
-Motion motion_from_bvh(const io::BvhMotion& bvh, const std::string& where,
-                       const std::string& label) {
+Motion motion_from_bvh(const io::BvhMotion& bvh, const std::string& where, const std::string& label) {
   at::NoGradGuard no_grad;
   if (bvh.num_frames() < 1) fail(where, "BVH has no frames");
   auto all_positions = bvh.joint_positions().to(at::kDouble);  // (T,J,3), file units
@@ -193,8 +189,7 @@ Motion motion_from_bvh(const io::BvhMotion& bvh, const std::string& where,
   // Units from the skeleton along its bones where the naming is known, else a 1.7 m body.
   double metres_per_unit;
   try {
-    metres_per_unit =
-        data::detect_units(bvh, data::detect_joint_map(bvh, where), where).metres_per_unit;
+    metres_per_unit = data::detect_units(bvh, data::detect_joint_map(bvh, where), where).metres_per_unit;
   } catch (const sage::Error&) {
     double height = body_height(positions);
     if (!(height > 0)) fail(where, "the skeleton has no height; cannot scale it");
@@ -251,8 +246,7 @@ at::Tensor read_prediction(const std::string& path) {
   return npz.at(numeric[0]).tensor;
 }
 
-std::vector<Motion> load_motions(const std::vector<std::string>& paths,
-                                 const std::string& sequence_path) {
+std::vector<Motion> load_motions(const std::vector<std::string>& paths, const std::string& sequence_path) {
   std::vector<std::string> all;
   if (!sequence_path.empty()) all.push_back(sequence_path);
   all.insert(all.end(), paths.begin(), paths.end());
@@ -280,18 +274,21 @@ std::vector<Motion> load_motions(const std::vector<std::string>& paths,
       continue;
     }
     if (!ends_with(lower(path), ".npy") && !ends_with(lower(path), ".npz"))
-      fail(path, "unknown input type (expected a prepared sequence .npz, a prediction .npy/.npz "
-                 "or a .bvh)");
+      fail(path,
+           "unknown input type (expected a prepared sequence .npz, a prediction .npy/.npz "
+           "or a .bvh)");
     if (!sequence)
-      fail(path, "a prediction needs its sequence: give the prepared sequence .npz before it "
-                 "(or with --gt)");
+      fail(path,
+           "a prediction needs its sequence: give the prepared sequence .npz before it "
+           "(or with --gt)");
     loaded.push_back(
         {motion_from_prediction(*sequence, read_prediction(path), path), Loaded::kPrediction, stem});
   }
 
   // Plain labels when they are unambiguous, file names where there are several of a kind.
   int truths = 0, predictions = 0;
-  for (const auto& l : loaded) truths += l.kind == Loaded::kTruth, predictions += l.kind == Loaded::kPrediction;
+  for (const auto& l : loaded)
+    truths += l.kind == Loaded::kTruth, predictions += l.kind == Loaded::kPrediction;
   std::vector<Motion> out;
   for (size_t i = 0; i < loaded.size(); ++i) {
     Loaded& l = loaded[i];

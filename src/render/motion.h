@@ -15,12 +15,12 @@ namespace sage::render {
 
 struct Motion {
   std::string label;
-  std::string source;         // the file it came from (named in errors), or empty
-  at::Tensor joints;          // (T,J,3) float32 contiguous CPU, z-up world, metres
-  std::vector<int> parents;   // J entries, -1 for the root(s)
-  std::vector<int> sides;     // J entries: +1 left, -1 right, 0 centre; empty = unknown
-  std::vector<int> tracked;   // joints observed by the headset/controllers (head, wrists)
-  int head = -1;              // joint drawn with a head sphere above it, -1 = none
+  std::string source;        // the file it came from (named in errors), or empty
+  at::Tensor joints;         // (T,J,3) float32 contiguous CPU, z-up world, metres
+  std::vector<int> parents;  // J entries, -1 for the root(s)
+  std::vector<int> sides;    // J entries: +1 left, -1 right, 0 centre; empty = unknown
+  std::vector<int> tracked;  // joints observed by the headset/controllers (head, wrists)
+  int head = -1;             // joint drawn with a head sphere above it, -1 = none
   double fps = 30;
   int num_frames() const { return joints.defined() ? int(joints.size(0)) : 0; }
   int num_joints() const { return joints.defined() ? int(joints.size(1)) : 0; }
@@ -48,8 +48,7 @@ Motion motion_from_prediction(const data::PreparedSequence& sequence, const at::
 // such as Bandai-Namco's joint_Root). y-up (BVH's convention; only a body clearly taller along
 // z is taken as z-up) is turned z-up by +90 degrees about x; units become metres by the
 // skeleton's height (data/bvh_retarget.h's detection for known namings, else a 1.7 m body).
-Motion motion_from_bvh(const io::BvhMotion& bvh, const std::string& where,
-                       const std::string& label);
+Motion motion_from_bvh(const io::BvhMotion& bvh, const std::string& where, const std::string& label);
 
 // A prediction file: .npy, or .npz with key "rotation_local", "prediction" or "poses" (or a
 // single array). Shapes are checked by motion_from_prediction.

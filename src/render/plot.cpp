@@ -15,7 +15,7 @@ namespace sage::render {
 namespace {
 
 const Rgb kAxis{60, 60, 60}, kGrid{225, 225, 225}, kText{40, 40, 40};
-const Rgb kSeriesColours[] = {{31, 119, 180},  {255, 127, 14}, {44, 160, 44},  {214, 39, 40},
+const Rgb kSeriesColours[] = {{31, 119, 180},  {255, 127, 14}, {44, 160, 44},   {214, 39, 40},
                               {148, 103, 189}, {140, 86, 75},  {227, 119, 194}, {127, 127, 127},
                               {188, 189, 34},  {23, 190, 207}};
 
@@ -146,8 +146,7 @@ Image plot_image(const std::vector<Series>& series, const PlotOptions& o) {
     double y = py(t.value);
     draw_line(img, left, y, right, y, 1, kGrid);
     draw_line(img, left - 4 * s, y, left, y, 1, kAxis);
-    draw_text(img, left - 6 * s - text_width(t.label, s), int(std::lround(y)) - th / 2, t.label,
-              kText, s);
+    draw_text(img, left - 6 * s - text_width(t.label, s), int(std::lround(y)) - th / 2, t.label, kText, s);
   }
   for (const auto& t : xticks) {
     double x = px(t.value);
@@ -157,17 +156,15 @@ Image plot_image(const std::vector<Series>& series, const PlotOptions& o) {
   }
   draw_line(img, left, top, left, bottom, 1.5, kAxis);
   draw_line(img, left, bottom, right, bottom, 1.5, kAxis);
-  if (!o.title.empty())
-    draw_text(img, (o.width - text_width(o.title, s)) / 2, 6 * s, o.title, kText, s);
+  if (!o.title.empty()) draw_text(img, (o.width - text_width(o.title, s)) / 2, 6 * s, o.title, kText, s);
   if (!o.x_label.empty())
-    draw_text(img, (left + right - text_width(o.x_label, s)) / 2, o.height - th - 4 * s, o.x_label,
-              kText, s);
+    draw_text(img, (left + right - text_width(o.x_label, s)) / 2, o.height - th - 4 * s, o.x_label, kText, s);
   if (!o.y_label.empty()) {
     // Vertical text: each character on its own line, centred on the axis.
     int total = int(o.y_label.size()) * (th + s);
     for (size_t i = 0; i < o.y_label.size(); ++i)
-      draw_text(img, 4 * s, (top + bottom - total) / 2 + int(i) * (th + s),
-                std::string(1, o.y_label[i]), kText, s);
+      draw_text(img, 4 * s, (top + bottom - total) / 2 + int(i) * (th + s), std::string(1, o.y_label[i]),
+                kText, s);
   }
 
   for (size_t k = 0; k < series.size(); ++k) {
@@ -218,8 +215,7 @@ Image plot_image(const std::vector<Series>& series, const PlotOptions& o) {
     for (size_t row = 0; row < named.size(); ++row) {
       size_t k = named[row];
       int y = y0 + pad + int(row) * line;
-      draw_line(img, x0 + pad, y + th / 2.0, x0 + pad + swatch, y + th / 2.0, 2 * s,
-                kSeriesColours[k % 10]);
+      draw_line(img, x0 + pad, y + th / 2.0, x0 + pad + swatch, y + th / 2.0, 2 * s, kSeriesColours[k % 10]);
       draw_text(img, x0 + 2 * pad + swatch, y, series[k].name, kText, s);
     }
   }
@@ -230,8 +226,7 @@ Image plot_image(const std::vector<Series>& series, const PlotOptions& o) {
   return img;
 }
 
-void plot_curves(const std::vector<Series>& series, const std::string& png_path,
-                 const PlotOptions& options) {
+void plot_curves(const std::vector<Series>& series, const std::string& png_path, const PlotOptions& options) {
   write_png(png_path, plot_image(series, options));
 }
 
@@ -292,9 +287,8 @@ CsvCurves load_csv(const std::string& csv_path, const std::string& x_column,
     if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
     auto cells = split_csv_line(line);
     if (cells.size() > header.size())
-      fail(csv_path + ":" + std::to_string(line_no),
-           "expected at most " + std::to_string(header.size()) + " cells, got " +
-               std::to_string(cells.size()));
+      fail(csv_path + ":" + std::to_string(line_no), "expected at most " + std::to_string(header.size()) +
+                                                         " cells, got " + std::to_string(cells.size()));
     double x;
     if (xi >= int(cells.size()) || !parse(cells[xi], line_no, xi, x)) continue;
     for (size_t k = 0; k < yi.size(); ++k) {
@@ -315,8 +309,8 @@ std::vector<Series> read_curves_csv(const std::string& csv_path, const std::stri
   return load_csv(csv_path, x_column, columns).series;
 }
 
-void plot_curves(const std::string& csv_path, const std::string& png_path,
-                 const PlotOptions& options, const std::vector<std::string>& columns) {
+void plot_curves(const std::string& csv_path, const std::string& png_path, const PlotOptions& options,
+                 const std::vector<std::string>& columns) {
   auto curves = load_csv(csv_path, "", columns);
   PlotOptions o = options;
   if (o.x_label.empty()) o.x_label = curves.x_name;

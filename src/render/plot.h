@@ -34,7 +34,7 @@ std::vector<Series> read_curves_csv(const std::string& csv_path, const std::stri
                                     const std::vector<std::string>& columns = {});
 
 // read_curves_csv then plot_curves; the x label defaults to the x column's name.
-void plot_curves(const std::string& csv_path, const std::string& png_path,
-                 const PlotOptions& options = {}, const std::vector<std::string>& columns = {});
+void plot_curves(const std::string& csv_path, const std::string& png_path, const PlotOptions& options = {},
+                 const std::vector<std::string>& columns = {});
 
 }  // namespace sage::render

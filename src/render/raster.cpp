@@ -97,12 +97,10 @@ const Descender kDescenders[] = {
 }  // namespace
 
 Rgb mix(Rgb a, Rgb b, double t) {
-  return {to_byte(a.r + (b.r - a.r) * t), to_byte(a.g + (b.g - a.g) * t),
-          to_byte(a.b + (b.b - a.b) * t)};
+  return {to_byte(a.r + (b.r - a.r) * t), to_byte(a.g + (b.g - a.g) * t), to_byte(a.b + (b.b - a.b) * t)};
 }
 
-Image::Image(int width, int height, Rgb fill)
-    : width_(std::max(0, width)), height_(std::max(0, height)) {
+Image::Image(int width, int height, Rgb fill) : width_(std::max(0, width)), height_(std::max(0, height)) {
   rgb_.resize(static_cast<size_t>(width_) * height_ * 3);
   for (size_t i = 0; i < rgb_.size(); i += 3) {
     rgb_[i] = fill.r;
@@ -133,8 +131,7 @@ void Image::blend(int x, int y, Rgb c, double alpha) {
 
 void fill_rect(Image& img, int x, int y, int w, int h, Rgb c, double alpha) {
   for (int yy = std::max(0, y); yy < std::min(img.height(), y + h); ++yy)
-    for (int xx = std::max(0, x); xx < std::min(img.width(), x + w); ++xx)
-      img.blend(xx, yy, c, alpha);
+    for (int xx = std::max(0, x); xx < std::min(img.width(), x + w); ++xx) img.blend(xx, yy, c, alpha);
 }
 
 void fill_vertical_gradient(Image& img, Rgb top, Rgb bottom) {
@@ -149,8 +146,7 @@ void blit(Image& dst, const Image& src, int x, int y) {
     for (int xx = 0; xx < src.width(); ++xx) dst.set(x + xx, y + yy, src.at(xx, yy));
 }
 
-void draw_line(Image& img, double x0, double y0, double x1, double y1, double width, Rgb c,
-               double alpha) {
+void draw_line(Image& img, double x0, double y0, double x1, double y1, double width, Rgb c, double alpha) {
   if (!finite(x0, y0, x1, y1) || !std::isfinite(width) || width <= 0) return;
   // Lines thinner than a pixel keep a one-pixel footprint and fade instead.
   double r = std::max(width, 1.0) / 2;
@@ -158,8 +154,7 @@ void draw_line(Image& img, double x0, double y0, double x1, double y1, double wi
   double dx = x1 - x0, dy = y1 - y0, len2 = dx * dx + dy * dy;
   for_pixels(img, std::min(x0, x1) - r - 1, std::min(y0, y1) - r - 1, std::max(x0, x1) + r + 1,
              std::max(y0, y1) + r + 1, [&](int x, int y, double px, double py) {
-               double t = len2 > 0 ? std::clamp(((px - x0) * dx + (py - y0) * dy) / len2, 0.0, 1.0)
-                                   : 0.0;
+               double t = len2 > 0 ? std::clamp(((px - x0) * dx + (py - y0) * dy) / len2, 0.0, 1.0) : 0.0;
                double d = std::hypot(px - (x0 + t * dx), py - (y0 + t * dy));
                img.blend(x, y, c, alpha * coverage(r - d));
              });
@@ -168,14 +163,12 @@ void draw_line(Image& img, double x0, double y0, double x1, double y1, double wi
 void fill_disc(Image& img, double cx, double cy, double radius, Rgb c, double alpha) {
   if (!finite(cx, cy, radius, alpha) || radius <= 0) return;
   double r = std::max(radius, 0.5);
-  for_pixels(img, cx - r - 1, cy - r - 1, cx + r + 1, cy + r + 1,
-             [&](int x, int y, double px, double py) {
-               img.blend(x, y, c, alpha * coverage(r - std::hypot(px - cx, py - cy)));
-             });
+  for_pixels(img, cx - r - 1, cy - r - 1, cx + r + 1, cy + r + 1, [&](int x, int y, double px, double py) {
+    img.blend(x, y, c, alpha * coverage(r - std::hypot(px - cx, py - cy)));
+  });
 }
 
-void draw_ring(Image& img, double cx, double cy, double radius, double thickness, Rgb c,
-               double alpha) {
+void draw_ring(Image& img, double cx, double cy, double radius, double thickness, Rgb c, double alpha) {
   if (!finite(cx, cy, radius, thickness) || radius <= 0 || thickness <= 0) return;
   double half = std::max(thickness, 1.0) / 2, outer = radius + half;
   alpha *= std::min(thickness, 1.0);
@@ -198,8 +191,7 @@ void draw_text(Image& img, int x, int y, const std::string& text, Rgb c, int sca
     int gx = x + static_cast<int>(i) * kGlyphAdvance * scale;
     for (int row = 0; row < rows; ++row)
       for (int col = 0; col < kGlyphWidth; ++col)
-        if (glyph[row] & (0x10 >> col))
-          fill_rect(img, gx + col * scale, y + row * scale, scale, scale, c);
+        if (glyph[row] & (0x10 >> col)) fill_rect(img, gx + col * scale, y + row * scale, scale, scale, c);
   }
 }
 

@@ -48,8 +48,7 @@ void draw_line(Image& img, double x0, double y0, double x1, double y1, double wi
                double alpha = 1.0);
 void fill_disc(Image& img, double cx, double cy, double radius, Rgb c, double alpha = 1.0);
 // An annulus centred on radius `radius`, `thickness` pixels wide.
-void draw_ring(Image& img, double cx, double cy, double radius, double thickness, Rgb c,
-               double alpha = 1.0);
+void draw_ring(Image& img, double cx, double cy, double radius, double thickness, Rgb c, double alpha = 1.0);
 
 // Text in the 5x7 font, each font pixel drawn as a scale x scale block; (x, y) is the top-left
 // corner, text_height the cap height (g, j, p, q, y hang two font rows below it). Characters

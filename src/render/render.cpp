@@ -27,8 +27,8 @@ class Renderer {
     for (size_t i = 0; i < motions.size(); ++i) motions[i].validate(motions[i].label);
     panels_ = options.layout == Layout::kSide ? int(motions.size()) : 1;
     if (options.width < 16 || options.height < 16 || options.width > 8192 || options.height > 8192)
-      fail("render", "image size " + std::to_string(options.width) + "x" +
-                         std::to_string(options.height) + " outside 16..8192");
+      fail("render", "image size " + std::to_string(options.width) + "x" + std::to_string(options.height) +
+                         " outside 16..8192");
     if (options.width / panels_ < 64)
       fail("render", "image width " + std::to_string(options.width) + " is too narrow for " +
                          std::to_string(panels_) + " panels side by side");
@@ -141,9 +141,9 @@ class Renderer {
 std::pair<int, int> frame_range(const RenderOptions& o, const Motion& reference, int frames) {
   int end = o.end < 0 ? frames : o.end;
   if (o.begin < 0 || o.begin >= frames || end > frames || end <= o.begin)
-    fail(reference.source.empty() ? reference.label : reference.source, "frame range " + std::to_string(o.begin) + ":" + std::to_string(end) +
-                              " (--frames) is not within the motion's " + std::to_string(frames) +
-                              " frames");
+    fail(reference.source.empty() ? reference.label : reference.source,
+         "frame range " + std::to_string(o.begin) + ":" + std::to_string(end) +
+             " (--frames) is not within the motion's " + std::to_string(frames) + " frames");
   return {o.begin, end};
 }
 

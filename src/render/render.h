@@ -19,10 +19,10 @@ enum class Layout { kSide, kOverlay };
 struct RenderOptions {
   int width = 640, height = 360;  // the whole image
   Layout layout = Layout::kSide;
-  int begin = 0, end = -1;        // frames [begin, end) of the reference; -1: to its end
-  int stride = 0;                 // every stride-th frame; 0: GIF 20-30 fps, MP4 all
-  int frame = -1;                 // still image: this frame, -1: middle of [begin, end)
-  bool progress = false;          // progress bar on stderr
+  int begin = 0, end = -1;  // frames [begin, end) of the reference; -1: to its end
+  int stride = 0;           // every stride-th frame; 0: GIF 20-30 fps, MP4 all
+  int frame = -1;           // still image: this frame, -1: middle of [begin, end)
+  bool progress = false;    // progress bar on stderr
 };
 
 // Colour of the i-th motion (ground truth first: blue, then orange, purple, teal).

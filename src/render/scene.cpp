@@ -61,9 +61,7 @@ Camera CameraPath::at(int frame, int width, int height) const {
   return Camera(eyes[i], targets[i], fov_y_deg, width, height);
 }
 
-double floor_height(const Motion& motion) {
-  return motion.joints.select(2, 2).min().item<double>();
-}
+double floor_height(const Motion& motion) { return motion.joints.select(2, 2).min().item<double>(); }
 
 Vec3 facing_direction(const Motion& m) {
   const int T = m.num_frames(), J = m.num_joints();
@@ -126,8 +124,7 @@ CameraPath follow_camera(const Motion& reference, double floor_z, double aspect)
   for (int t = 0; t < T; ++t) {
     int a = std::max(0, t - half_window), b = std::min(T, t + half_window + 1);
     Vec3 target{(sum_x[b] - sum_x[a]) / (b - a), (sum_y[b] - sum_y[a]) / (b - a), target_z};
-    Vec3 eye = target + bearing * (distance * std::cos(elevation)) +
-               kUp * (distance * std::sin(elevation));
+    Vec3 eye = target + bearing * (distance * std::cos(elevation)) + kUp * (distance * std::sin(elevation));
     path.targets.push_back(target);
     path.eyes.push_back(eye);
   }
@@ -184,8 +181,8 @@ Vec3 head_centre(const Motion& m, const float* data, int t, double head_radius) 
   return head + dir * (0.6 * head_radius);
 }
 
-void draw_shadows(Image& img, const Camera& cam, const std::vector<DrawnMotion>& motions,
-                  double floor_z, const SceneStyle& s) {
+void draw_shadows(Image& img, const Camera& cam, const std::vector<DrawnMotion>& motions, double floor_z,
+                  const SceneStyle& s) {
   // Drawn black on white first and multiplied in once, so overlapping bones do not darken twice.
   Image mask(img.width(), img.height(), {255, 255, 255});
   auto on_floor = [&](Vec3 p) { return cam.project({p.x, p.y, floor_z}); };
@@ -243,8 +240,8 @@ void collect_primitives(const Camera& cam, const DrawnMotion& dm, const SceneSty
     if (pp.visible) {
       double depth = 0.5 * (pj.depth + pp.depth);
       // A bone takes its child's side, so the pelvis-to-hip bones already show left and right.
-      out.push_back({Primitive::kBone, depth, pp.x, pp.y, pj.x, pj.y,
-                     pixel_radius(cam, depth, s.bone_radius), c});
+      out.push_back(
+          {Primitive::kBone, depth, pp.x, pp.y, pj.x, pj.y, pixel_radius(cam, depth, s.bone_radius), c});
     }
     out.push_back({Primitive::kJoint, pj.depth, pj.x, pj.y, pj.x, pj.y,
                    pixel_radius(cam, pj.depth, s.joint_radius), c});
@@ -281,9 +278,8 @@ void draw_primitive(Image& img, const Primitive& p) {
 
 }  // namespace
 
-void draw_scene(Image& img, const Camera& camera, const std::vector<DrawnMotion>& motions,
-                double floor_z, const SceneStyle& style, const Motion* markers_from,
-                int markers_frame) {
+void draw_scene(Image& img, const Camera& camera, const std::vector<DrawnMotion>& motions, double floor_z,
+                const SceneStyle& style, const Motion* markers_from, int markers_frame) {
   fill_vertical_gradient(img, style.sky_top, style.sky_bottom);
   Vec3 centre{0, 0, floor_z};
   if (!motions.empty()) {

@@ -26,9 +26,9 @@ class Camera {
   // Looks from `eye` at `target` with z up; vertical field of view in degrees.
   Camera(Vec3 eye, Vec3 target, double fov_y_deg, int width, int height);
   struct Projected {
-    double x = 0, y = 0;  // pixel coordinates (x right, y down; pixel centres at +0.5)
-    double depth = 0;     // distance along the viewing direction
-    bool visible = false; // in front of the near plane
+    double x = 0, y = 0;   // pixel coordinates (x right, y down; pixel centres at +0.5)
+    double depth = 0;      // distance along the viewing direction
+    bool visible = false;  // in front of the near plane
   };
   Projected project(Vec3 p) const;
   double focal_pixels() const { return focal_; }
@@ -61,11 +61,11 @@ struct SceneStyle {
   Rgb sky_top{246, 246, 246}, sky_bottom{222, 222, 222};
   Rgb grid{150, 150, 150};
   Rgb marker{30, 160, 70};
-  double bone_radius = 0.026;   // metres
+  double bone_radius = 0.026;  // metres
   double joint_radius = 0.032;
   double head_radius = 0.10;
-  double grid_step = 0.5;       // metres between grid lines
-  double grid_radius = 6.0;     // metres around the body the grid fades out over
+  double grid_step = 0.5;    // metres between grid lines
+  double grid_radius = 6.0;  // metres around the body the grid fades out over
   double shadow_strength = 0.22;
 };
 
@@ -77,8 +77,7 @@ struct DrawnMotion {
 
 // Draws the motions into `img`, whose size must match the camera's; the tracked points of
 // `markers_from` at `markers_frame` (if given) are ringed on top.
-void draw_scene(Image& img, const Camera& camera, const std::vector<DrawnMotion>& motions,
-                double floor_z, const SceneStyle& style, const Motion* markers_from = nullptr,
-                int markers_frame = 0);
+void draw_scene(Image& img, const Camera& camera, const std::vector<DrawnMotion>& motions, double floor_z,
+                const SceneStyle& style, const Motion* markers_from = nullptr, int markers_frame = 0);
 
 }  // namespace sage::render

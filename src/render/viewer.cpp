@@ -140,8 +140,7 @@ std::string viewer_html(const std::vector<Motion>& motions, const ViewerOptions&
                         {"SAGE_THREE_JS", assets::text(assets::three_js, assets::three_js_size)}});
 }
 
-void write_viewer(const std::string& path, const std::vector<Motion>& motions,
-                  const ViewerOptions& options) {
+void write_viewer(const std::string& path, const std::vector<Motion>& motions, const ViewerOptions& options) {
   const std::string ext = extension_of(path);
   if (ext != ".html" && ext != ".htm")
     fail(path, "unsupported output format '" + ext + "' (expected .html: the page plays in a browser)");

@@ -57,9 +57,7 @@ void check_pose(const TrackedPose& pose, const char* device) {
   if (n2 < 1e-12) fail(std::string("push: ") + device + " rotation", "zero quaternion");
 }
 
-std::array<float, 4> xyzw(const en::Quat& q) {
-  return {float(q[1]), float(q[2]), float(q[3]), float(q[0])};
-}
+std::array<float, 4> xyzw(const en::Quat& q) { return {float(q[1]), float(q[2]), float(q[3]), float(q[0])}; }
 
 std::array<float, 3> floats(const en::Vec3& v) { return {float(v[0]), float(v[1]), float(v[2])}; }
 
@@ -80,17 +78,18 @@ en::IkBody model_body(const std::string& model_path, const std::string& meta_jso
                       const std::string& skeleton_path) {
   if (!skeleton_path.empty()) return en::read_body(skeleton_path);
   if (auto body = en::body_from_model_meta(meta_json, model_path)) return *body;
-  fail(model_path, "the model file carries no skeleton (meta.skeleton_offsets); pass a "
-                   "skeleton npz (prepared sequence or body model) in the tracker options");
+  fail(model_path,
+       "the model file carries no skeleton (meta.skeleton_offsets); pass a "
+       "skeleton npz (prepared sequence or body model) in the tracker options");
 }
 
 }  // namespace
 
 BodyMeasurement calibrate_body(const std::string& model_path,
-                               const std::vector<std::array<TrackedPose, 3>>& poses,
-                               WorldConvention frame, const std::string& body_path,
-                               const std::string& skeleton_path) {
-  const en::IkBody body = model_body(model_path, format::read_model_header(model_path).meta_json, skeleton_path);
+                               const std::vector<std::array<TrackedPose, 3>>& poses, WorldConvention frame,
+                               const std::string& body_path, const std::string& skeleton_path) {
+  const en::IkBody body =
+      model_body(model_path, format::read_model_header(model_path).meta_json, skeleton_path);
   const en::WorldChange change = en::world_change(world_of(frame));
   std::array<std::vector<en::Vec3>, 3> positions;  // AMASS frame
   for (const auto& sample : poses) {
@@ -100,9 +99,9 @@ BodyMeasurement calibrate_body(const std::string& model_path,
       positions[d].push_back(en::rotate(change.world, {p[0], p[1], p[2]}));
     }
   }
-  const en::BodyCalibration c = en::calibrate_body(body, positions[0].data(), positions[1].data(),
-                                                   positions[2].data(), int64_t(positions[0].size()),
-                                                   "calibrate_body");
+  const en::BodyCalibration c =
+      en::calibrate_body(body, positions[0].data(), positions[1].data(), positions[2].data(),
+                         int64_t(positions[0].size()), "calibrate_body");
   write_file_atomic(body_path, en::body_file_json(c, model_path, "calibrate_body"));
   BodyMeasurement m;
   m.samples = c.samples;
@@ -118,7 +117,7 @@ BodyMeasurement calibrate_body(const std::string& model_path,
 struct Tracker::Impl {
   std::optional<en::Model> model;
   std::optional<en::Stream> stream;
-  en::IkBody body;  // AMASS frame, the model's rest frames
+  en::IkBody body;   // AMASS frame, the model's rest frames
   en::TPose t_pose;  // the body as the caller sees it (engine/t_pose.h)
   en::WorldChange change;
   TrackerOptions options;
@@ -166,8 +165,9 @@ struct Tracker::Impl {
     // A body the model could not compute is never kept, nor is the history that led to it.
     if (!std::all_of(motion.begin(), motion.end(), [](float v) { return std::isfinite(v); })) {
       restart(time);
-      fail("push", "the model produced non-finite values for this pose; its motion history was "
-                   "restarted and the previous body kept");
+      fail("push",
+           "the model produced non-finite values for this pose; its motion history was "
+           "restarted and the previous body kept");
     }
     for (int j = 0; j < 22; ++j) {
       double d6[6];
@@ -175,9 +175,8 @@ struct Tracker::Impl {
       local[size_t(j)] = en::sixd_to_matrix(d6);
     }
     if (options.ik) {
-      const en::TrackedFrame targets{{rotations[0], positions[0]},
-                                     {rotations[1], positions[1]},
-                                     {rotations[2], positions[2]}};
+      const en::TrackedFrame targets{
+          {rotations[0], positions[0]}, {rotations[1], positions[1]}, {rotations[2], positions[2]}};
       en::lock_frame(body, targets, local.data());
     }
     en::place_by_head(body, local.data(), positions[0], posed);
@@ -191,7 +190,8 @@ struct Tracker::Impl {
     for (int j = 0; j < 22; ++j) {
       const en::Mat3 l = en::mul(en::mul(change.joint, local_t_pose[size_t(j)]), en::transpose(change.joint));
       body_pose.local_rotations[size_t(j)] = xyzw(en::matrix_to_quaternion(l));
-      body_pose.joint_positions[size_t(j)] = floats(en::rotate(en::transpose(change.world), posed.position[size_t(j)]));
+      body_pose.joint_positions[size_t(j)] =
+          floats(en::rotate(en::transpose(change.world), posed.position[size_t(j)]));
     }
     body_pose.root_position = body_pose.joint_positions[0];
     const en::Mat3 root_global = en::mul(posed.global[0], en::transpose(t_pose.frames[0]));
@@ -208,11 +208,12 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
   s.change = en::world_change(world_of(options.frame));
   if (options.device != "cpu")
     fail("tracker options", "device '" + options.device + "': the tracker runs on the CPU (the engine)");
-  if (options.threads < 0) fail("tracker options", "threads must be >= 0, got " + std::to_string(options.threads));
+  if (options.threads < 0)
+    fail("tracker options", "threads must be >= 0, got " + std::to_string(options.threads));
   if (options.diffusion_steps < 0) fail("tracker options", "diffusion_steps must be >= 0");
   if (options.realtime_priority < 0 || options.realtime_priority > 99)
-    fail("tracker options", "realtime_priority must be in [0, 99] (0: off), got " +
-                                std::to_string(options.realtime_priority));
+    fail("tracker options",
+         "realtime_priority must be in [0, 99] (0: off), got " + std::to_string(options.realtime_priority));
   if (!(options.init_noise_sigma >= 0 && options.init_noise_sigma <= 10))
     fail("tracker options", "init_noise_sigma must be in [0, 10] (the paper samples with 0.01), got " +
                                 std::to_string(options.init_noise_sigma));
@@ -231,8 +232,8 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
   stream.seed = options.seed;
   stream.refine = options.refiner.value_or(config.refiner.on_by_default);
   stream.smooth = options.smoothing;
-  stream.threads = options.threads > 0 ? options.threads
-                                       : int(std::max(1u, std::thread::hardware_concurrency()));
+  stream.threads =
+      options.threads > 0 ? options.threads : int(std::max(1u, std::thread::hardware_concurrency()));
   stream.realtime_priority = options.realtime_priority;
   s.stream.emplace(*s.model, stream);
   s.features.resize(size_t(config.sparse_dim()));
@@ -357,9 +358,9 @@ void Tracker::write_glb(const std::string& path, const std::vector<BodyPose>& bo
   motion.fps = 1.0 / s.frame_time;
   for (const BodyPose& body : bodies) {
     for (size_t j = 0; j < 22; ++j) {
-      en::Mat3 local = en::mul(en::transpose_mul(s.change.joint,
-                                                 en::quaternion_to_matrix(quaternion(body.local_rotations[j]))),
-                               s.change.joint);
+      en::Mat3 local = en::mul(
+          en::transpose_mul(s.change.joint, en::quaternion_to_matrix(quaternion(body.local_rotations[j]))),
+          s.change.joint);
       if (j == 0) local = en::mul(y_up, local);
       const en::Quat q = en::matrix_to_quaternion(local);
       motion.rotations.push_back({q[1], q[2], q[3], q[0]});

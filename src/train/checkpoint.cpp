@@ -64,9 +64,8 @@ json read_info(torch::serialize::InputArchive& archive, const std::string& path)
 
 }  // namespace
 
-void save_checkpoint(const std::string& path, const NamedModules& modules,
-                     torch::optim::Optimizer& optimizer, const torch::Device& device,
-                     const json& info) {
+void save_checkpoint(const std::string& path, const NamedModules& modules, torch::optim::Optimizer& optimizer,
+                     const torch::Device& device, const json& info) {
   torch::serialize::OutputArchive archive;
   json record = info;
   record["format"] = kFormat;
@@ -98,8 +97,8 @@ json read_checkpoint_info(const std::string& path) {
   return read_info(archive, path);
 }
 
-void load_checkpoint(const std::string& path, const NamedModules& modules,
-                     torch::optim::Optimizer& optimizer, const torch::Device& device) {
+void load_checkpoint(const std::string& path, const NamedModules& modules, torch::optim::Optimizer& optimizer,
+                     const torch::Device& device) {
   torch::serialize::InputArchive archive = open_archive(path, device);
   json info = read_info(archive, path);
   std::map<std::string, model::NamedTensors> by_module;
@@ -115,13 +114,11 @@ void load_checkpoint(const std::string& path, const NamedModules& modules,
   for (const auto& [prefix, module] : modules)
     model::load_state_dict(*module, by_module[prefix], path + " (" + prefix + ")");
   torch::serialize::InputArchive optimizer_archive;
-  if (!archive.try_read("optimizer", optimizer_archive))
-    fail(path, "damaged checkpoint: no optimizer state");
+  if (!archive.try_read("optimizer", optimizer_archive)) fail(path, "damaged checkpoint: no optimizer state");
   try {
     optimizer.load(optimizer_archive);
   } catch (const c10::Error& e) {
-    fail(path, std::string("optimizer state does not match this stage: ") +
-                   e.what_without_backtrace());
+    fail(path, std::string("optimizer state does not match this stage: ") + e.what_without_backtrace());
   }
   std::vector<at::Generator> gens = generators(device);
   for (size_t g = 0; g < gens.size(); ++g) {

@@ -16,15 +16,14 @@ namespace sage::train {
 // Modules by the name their tensors carry in the checkpoint ("vqvae_upper", ...).
 using NamedModules = std::vector<std::pair<std::string, torch::nn::Module*>>;
 
-void save_checkpoint(const std::string& path, const NamedModules& modules,
-                     torch::optim::Optimizer& optimizer, const torch::Device& device,
-                     const nlohmann::json& info);
+void save_checkpoint(const std::string& path, const NamedModules& modules, torch::optim::Optimizer& optimizer,
+                     const torch::Device& device, const nlohmann::json& info);
 
 // The JSON record alone (to rebuild the right optimizer before loading the rest).
 nlohmann::json read_checkpoint_info(const std::string& path);
 
 // Restores weights (strict: every tensor of `modules`), the optimizer and the generators.
-void load_checkpoint(const std::string& path, const NamedModules& modules,
-                     torch::optim::Optimizer& optimizer, const torch::Device& device);
+void load_checkpoint(const std::string& path, const NamedModules& modules, torch::optim::Optimizer& optimizer,
+                     const torch::Device& device);
 
 }  // namespace sage::train

@@ -44,9 +44,9 @@ std::vector<ManifestEntry> read_manifest(const std::string& data_dir) {
   return entries;
 }
 
-MotionSet load_motion_set(const std::string& data_dir, const std::string& split,
-                          int64_t min_frames, int64_t max_sequences, const torch::Device& device,
-                          const AugmentConfig& augment, uint64_t seed) {
+MotionSet load_motion_set(const std::string& data_dir, const std::string& split, int64_t min_frames,
+                          int64_t max_sequences, const torch::Device& device, const AugmentConfig& augment,
+                          uint64_t seed) {
   MotionSet set;
   std::vector<torch::Tensor> rotations, sparse, offsets;
   int64_t rows = 0;
@@ -144,8 +144,8 @@ std::vector<Crop> draw_crops(const MotionSet& set, int64_t length, int64_t per_s
   return crops;
 }
 
-torch::Tensor gather(const MotionSet& set, const torch::Tensor& aligned,
-                     const std::vector<Crop>& crops, int64_t begin, int64_t count) {
+torch::Tensor gather(const MotionSet& set, const torch::Tensor& aligned, const std::vector<Crop>& crops,
+                     int64_t begin, int64_t count) {
   const int64_t length = crops[size_t(begin)].length;
   std::vector<int64_t> first(static_cast<size_t>(count));
   for (int64_t i = 0; i < count; ++i) {
@@ -154,10 +154,10 @@ torch::Tensor gather(const MotionSet& set, const torch::Tensor& aligned,
     first[size_t(i)] = set.first_row[size_t(c.sequence)] + c.start;
   }
   auto long_options = torch::TensorOptions().dtype(torch::kLong);
-  torch::Tensor rows = (torch::tensor(first, long_options).unsqueeze(1) +
-                        torch::arange(length, long_options).unsqueeze(0))
-                           .reshape({-1})
-                           .to(aligned.device());
+  torch::Tensor rows =
+      (torch::tensor(first, long_options).unsqueeze(1) + torch::arange(length, long_options).unsqueeze(0))
+          .reshape({-1})
+          .to(aligned.device());
   std::vector<int64_t> shape{count, length};
   shape.insert(shape.end(), aligned.sizes().begin() + 1, aligned.sizes().end());
   return aligned.index_select(0, rows).view(shape);
@@ -172,16 +172,16 @@ torch::Tensor gather_offsets(const MotionSet& set, const std::vector<Crop>& crop
   return set.offsets.index_select(0, index);
 }
 
-torch::Tensor mask_part_joints(const torch::Tensor& part_rotations, int64_t keep_slot,
-                               double probability, double value,
-                               c10::optional<at::Generator> generator) {
+torch::Tensor mask_part_joints(const torch::Tensor& part_rotations, int64_t keep_slot, double probability,
+                               double value, c10::optional<at::Generator> generator) {
   const int64_t B = part_rotations.size(0), P = part_rotations.size(2);
-  torch::Tensor draw = generator ? at::rand({B, P}, generator, torch::TensorOptions().device(generator->device()))
-                                 : torch::rand({B, P}, part_rotations.options());
+  torch::Tensor draw = generator
+                           ? at::rand({B, P}, generator, torch::TensorOptions().device(generator->device()))
+                           : torch::rand({B, P}, part_rotations.options());
   torch::Tensor masked = (draw < probability).to(part_rotations.device());
   if (keep_slot >= 0) masked.select(1, keep_slot).fill_(false);
-  return torch::where(masked.view({B, 1, P, 1}),
-                      torch::full({}, value, part_rotations.options()), part_rotations);
+  return torch::where(masked.view({B, 1, P, 1}), torch::full({}, value, part_rotations.options()),
+                      part_rotations);
 }
 
 }  // namespace sage::train

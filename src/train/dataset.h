@@ -23,15 +23,15 @@ struct ManifestEntry {
 std::vector<ManifestEntry> read_manifest(const std::string& data_dir);
 
 struct MotionSet {
-  std::vector<std::string> paths;     // per sequence, relative to the data folder
-  std::vector<int64_t> first_row;     // row of each sequence's first frame
-  std::vector<int64_t> frames;        // frames per sequence
-  torch::Tensor rotations;            // (rows, J*6) 6D local rotations
-  torch::Tensor sparse;               // (rows, S, 18) joint-major sparse input
-  torch::Tensor offsets;              // (sequences, J, 3) each sequence's body
-  std::vector<int> parents;           // the kinematic tree (the same for every sequence)
-  int64_t skipped_short = 0;          // sequences left out for having fewer frames than asked
-  int64_t bent_copies = 0;            // how many of the sequences (the last ones) are bent copies
+  std::vector<std::string> paths;  // per sequence, relative to the data folder
+  std::vector<int64_t> first_row;  // row of each sequence's first frame
+  std::vector<int64_t> frames;     // frames per sequence
+  torch::Tensor rotations;         // (rows, J*6) 6D local rotations
+  torch::Tensor sparse;            // (rows, S, 18) joint-major sparse input
+  torch::Tensor offsets;           // (sequences, J, 3) each sequence's body
+  std::vector<int> parents;        // the kinematic tree (the same for every sequence)
+  int64_t skipped_short = 0;       // sequences left out for having fewer frames than asked
+  int64_t bent_copies = 0;         // how many of the sequences (the last ones) are bent copies
 
   int64_t size() const { return int64_t(paths.size()); }
   int64_t rows() const { return rotations.defined() ? rotations.size(0) : 0; }
@@ -47,8 +47,8 @@ struct MotionSet {
 // recorded ones, each named "<path>#bent<k>": copy k of sequence i draws each bend uniformly
 // from its augment range with a generator seeded by (seed, i, k), so a set is the same
 // whatever else is read.
-MotionSet load_motion_set(const std::string& data_dir, const std::string& split,
-                          int64_t min_frames, int64_t max_sequences, const torch::Device& device,
+MotionSet load_motion_set(const std::string& data_dir, const std::string& split, int64_t min_frames,
+                          int64_t max_sequences, const torch::Device& device,
                           const AugmentConfig& augment = {}, uint64_t seed = 0);
 
 // The sequences `indices` of a set (a copy).
@@ -69,8 +69,8 @@ std::vector<Crop> draw_crops(const MotionSet& set, int64_t length, int64_t per_s
 
 // Rows of crops [begin, begin + count) of a tensor aligned with the set, (count, length, ...);
 // the crops must share one length.
-torch::Tensor gather(const MotionSet& set, const torch::Tensor& aligned,
-                     const std::vector<Crop>& crops, int64_t begin, int64_t count);
+torch::Tensor gather(const MotionSet& set, const torch::Tensor& aligned, const std::vector<Crop>& crops,
+                     int64_t begin, int64_t count);
 // Their bodies, (count, J, 3).
 torch::Tensor gather_offsets(const MotionSet& set, const std::vector<Crop>& crops, int64_t begin,
                              int64_t count);
@@ -78,8 +78,7 @@ torch::Tensor gather_offsets(const MotionSet& set, const std::vector<Crop>& crop
 // VQ-VAE input masking (SAGE.md section 3): each joint of part rotations (B, N, P, 6) except
 // slot `keep_slot` (the root; -1: none) is set to `value` for the whole window with
 // probability `probability`. Draws from `generator` when given, else from torch's default one.
-torch::Tensor mask_part_joints(const torch::Tensor& part_rotations, int64_t keep_slot,
-                               double probability, double value,
-                               c10::optional<at::Generator> generator = c10::nullopt);
+torch::Tensor mask_part_joints(const torch::Tensor& part_rotations, int64_t keep_slot, double probability,
+                               double value, c10::optional<at::Generator> generator = c10::nullopt);
 
 }  // namespace sage::train

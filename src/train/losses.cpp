@@ -15,9 +15,7 @@ torch::Tensor smooth_l1(const torch::Tensor& a, const torch::Tensor& b) {
 }
 
 // Mean Euclidean norm over the last dimension.
-torch::Tensor mean_norm(const torch::Tensor& difference) {
-  return difference.norm(2, -1).mean();
-}
+torch::Tensor mean_norm(const torch::Tensor& difference) { return difference.norm(2, -1).mean(); }
 
 torch::Tensor index(const std::vector<int64_t>& values, const torch::Device& device) {
   return torch::tensor(values, torch::TensorOptions().dtype(torch::kLong)).to(device);
@@ -67,16 +65,17 @@ LossTerms vqvae_loss(const torch::Tensor& predicted, const torch::Tensor& target
                      const torch::Tensor& offsets, const std::vector<int>& parents,
                      const torch::Tensor& observed_positions, const ObservedJoints& observed,
                      const VqvaeLossWeights& weights, bool hand_term) {
-  const int64_t B = predicted.size(0), P = int64_t(part_joints.size()),
-                J = int64_t(parents.size());
+  const int64_t B = predicted.size(0), P = int64_t(part_joints.size()), J = int64_t(parents.size());
   torch::Tensor pred = predicted.reshape({B, P, 6}), gt = target.reshape({B, P, 6});
 
   // Root joint x root weight + the other part joints (all joints when the part has no root).
   std::vector<int64_t> others;
   int64_t root_slot = -1;
   for (int64_t i = 0; i < P; ++i) {
-    if (part_joints[i] == 0) root_slot = i;
-    else others.push_back(i);
+    if (part_joints[i] == 0)
+      root_slot = i;
+    else
+      others.push_back(i);
   }
   torch::Tensor recon;
   if (root_slot < 0) {
@@ -85,8 +84,7 @@ LossTerms vqvae_loss(const torch::Tensor& predicted, const torch::Tensor& target
     torch::Tensor other_slots = index(others, pred.device());
     recon = weights.root * smooth_l1(pred.select(1, root_slot), gt.select(1, root_slot)) +
             (others.empty() ? torch::zeros({}, pred.options())
-                            : smooth_l1(pred.index_select(1, other_slots),
-                                        gt.index_select(1, other_slots)));
+                            : smooth_l1(pred.index_select(1, other_slots), gt.index_select(1, other_slots)));
   }
 
   torch::Tensor part = index(part_joints, pred.device());
@@ -96,8 +94,8 @@ LossTerms vqvae_loss(const torch::Tensor& predicted, const torch::Tensor& target
 
   torch::Tensor hand = torch::zeros({}, pred.options());
   if (hand_term) {
-    torch::Tensor placed = head_relative(pred_pos, observed.head) +
-                           observed_positions.select(1, 0).unsqueeze(1);
+    torch::Tensor placed =
+        head_relative(pred_pos, observed.head) + observed_positions.select(1, 0).unsqueeze(1);
     torch::Tensor hands = index(observed.hands, pred.device());
     hand = smooth_l1(placed.index_select(1, hands),
                      observed_positions.narrow(1, 1, int64_t(observed.hands.size())));
@@ -111,9 +109,8 @@ LossTerms diffusion_loss(const torch::Tensor& predicted, const torch::Tensor& ta
 }
 
 LossTerms decoder_loss(const torch::Tensor& predicted, const torch::Tensor& target,
-                       const torch::Tensor& offsets, const std::vector<int>& parents,
-                       int64_t head_joint, const std::vector<int64_t>& hand_joints,
-                       const DecoderLossWeights& weights) {
+                       const torch::Tensor& offsets, const std::vector<int>& parents, int64_t head_joint,
+                       const std::vector<int64_t>& hand_joints, const DecoderLossWeights& weights) {
   const int64_t B = predicted.size(0), J = int64_t(parents.size());
   torch::Tensor pred = predicted.reshape({B, J, 6}), gt = target.reshape({B, J, 6});
   torch::Tensor root = mean_norm(pred.select(1, 0) - gt.select(1, 0));
@@ -124,9 +121,9 @@ LossTerms decoder_loss(const torch::Tensor& predicted, const torch::Tensor& targ
   torch::Tensor position = mean_norm(aligned_error);
   torch::Tensor hand = mean_norm(aligned_error.index_select(1, index(hand_joints, pred.device())));
   torch::Tensor fk = mean_norm(pred_pos - gt_pos).detach();
-  torch::Tensor total = weights.root * root + weights.joints * joints +
-                        weights.position * position + weights.hand * hand;
-  return {{"total", total}, {"root", root},   {"joints", joints},
+  torch::Tensor total =
+      weights.root * root + weights.joints * joints + weights.position * position + weights.hand * hand;
+  return {{"total", total},       {"root", root}, {"joints", joints},
           {"position", position}, {"hand", hand}, {"fk", fk}};
 }
 
@@ -136,13 +133,14 @@ LossTerms refiner_loss(const torch::Tensor& refined, const torch::Tensor& target
   const int64_t B = refined.size(0), T = refined.size(1), J = int64_t(parents.size());
   TORCH_CHECK(T >= 4, "refiner_loss: expected at least 4 frames, got ", T);
   torch::Tensor recon = smooth_l1(refined, target);
-  auto diff = [](const torch::Tensor& x) { return x.narrow(1, 1, x.size(1) - 1) - x.narrow(1, 0, x.size(1) - 1); };
+  auto diff = [](const torch::Tensor& x) {
+    return x.narrow(1, 1, x.size(1) - 1) - x.narrow(1, 0, x.size(1) - 1);
+  };
   torch::Tensor velocity = smooth_l1(diff(refined), diff(target));
   torch::Tensor strided_pred = refined.slice(1, 0, T, weights.stride);
   torch::Tensor strided_gt = target.slice(1, 0, T, weights.stride);
-  torch::Tensor stride_velocity = strided_pred.size(1) >= 2
-                                      ? smooth_l1(diff(strided_pred), diff(strided_gt))
-                                      : torch::zeros({}, refined.options());
+  torch::Tensor stride_velocity = strided_pred.size(1) >= 2 ? smooth_l1(diff(strided_pred), diff(strided_gt))
+                                                            : torch::zeros({}, refined.options());
 
   torch::Tensor body = offsets.unsqueeze(1);  // one body per sequence, all frames
   torch::Tensor pred_pos = body_positions(refined.reshape({B, T, J, 6}), body, parents);
@@ -157,11 +155,10 @@ LossTerms refiner_loss(const torch::Tensor& refined, const torch::Tensor& target
                         3 * pred_pos.narrow(1, 1, T - 3) - pred_pos.narrow(1, 0, T - 3);
   torch::Tensor jitter = mean_norm(third);
   torch::Tensor total = weights.recon * recon + weights.velocity * velocity +
-                        weights.stride_velocity * stride_velocity + weights.fk * fk +
-                        weights.hand * hand + weights.jitter * jitter;
-  return {{"total", total},       {"recon", recon}, {"velocity", velocity},
-          {"stride_velocity", stride_velocity}, {"fk", fk}, {"hand", hand},
-          {"jitter", jitter}};
+                        weights.stride_velocity * stride_velocity + weights.fk * fk + weights.hand * hand +
+                        weights.jitter * jitter;
+  return {{"total", total}, {"recon", recon}, {"velocity", velocity}, {"stride_velocity", stride_velocity},
+          {"fk", fk},       {"hand", hand},   {"jitter", jitter}};
 }
 
 }  // namespace sage::train

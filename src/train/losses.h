@@ -62,13 +62,11 @@ struct DecoderLossWeights {
 // over `hand_joints` only: Hand PE; weight 0 in the released recipe) and fk (position error
 // without head alignment; logged, not weighted).
 LossTerms decoder_loss(const torch::Tensor& predicted, const torch::Tensor& target,
-                       const torch::Tensor& offsets, const std::vector<int>& parents,
-                       int64_t head_joint, const std::vector<int64_t>& hand_joints,
-                       const DecoderLossWeights& weights);
+                       const torch::Tensor& offsets, const std::vector<int>& parents, int64_t head_joint,
+                       const std::vector<int64_t>& hand_joints, const DecoderLossWeights& weights);
 
 struct RefinerLossWeights {
-  double recon = 0.01, velocity = 60.0, stride_velocity = 20.0, fk = 0.01, hand = 0.01,
-         jitter = 0.03;
+  double recon = 0.01, velocity = 60.0, stride_velocity = 20.0, fk = 0.01, hand = 0.01, jitter = 0.03;
   int64_t stride = 3;
 };
 

@@ -87,9 +87,7 @@ struct StageSpec {
   // The epoch's crops, drawn from the loop's sampler.
   std::function<std::vector<Crop>(std::mt19937_64& sampler)> plan;
   // Loss terms ("total" first) of crops [begin, begin + count).
-  std::function<LossTerms(const std::vector<Crop>& plan, int64_t begin, int64_t count,
-                          int64_t epoch)>
-      step;
+  std::function<LossTerms(const std::vector<Crop>& plan, int64_t begin, int64_t count, int64_t epoch)> step;
   // Validation losses and metrics after an epoch (the model is left in any mode).
   std::function<Values(int64_t epoch)> validate;
   // Where set, the stage ships its best weights instead of its last: the loop validates the

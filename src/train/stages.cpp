@@ -89,8 +89,7 @@ struct Batch {
   torch::Tensor offsets;    // (B, J, 3)
 };
 
-Batch gather_batch(const MotionSet& set, const std::vector<Crop>& crops, int64_t begin,
-                   int64_t count) {
+Batch gather_batch(const MotionSet& set, const std::vector<Crop>& crops, int64_t begin, int64_t count) {
   return {gather(set, set.rotations, crops, begin, count), gather(set, set.sparse, crops, begin, count),
           gather_offsets(set, crops, begin, count)};
 }
@@ -106,11 +105,13 @@ class TermMeans {
   void add(const LossTerms& terms, int64_t weight) {
     if (sums_.empty())
       for (const auto& [key, value] : terms) sums_.emplace_back(key, 0.0);
-    for (size_t i = 0; i < terms.size(); ++i) sums_[i].second += terms[i].second.item<double>() * double(weight);
+    for (size_t i = 0; i < terms.size(); ++i)
+      sums_[i].second += terms[i].second.item<double>() * double(weight);
     count_ += weight;
   }
   void add_to(Values& out, const std::string& prefix) const {
-    for (const auto& [key, value] : sums_) out.emplace_back(prefix + key, value / double(std::max<int64_t>(1, count_)));
+    for (const auto& [key, value] : sums_)
+      out.emplace_back(prefix + key, value / double(std::max<int64_t>(1, count_)));
   }
 
  private:
@@ -151,12 +152,11 @@ std::string pipeline_fingerprint(model::SageModelImpl& model) {
 // and read back from there when `reuse` and the fingerprint matches (a resumed stage trains on
 // the very same inputs; retrained networks make new ones). With `decoder_dropout` the decoder
 // runs with its dropout on (train.refiner.input_dropout).
-torch::Tensor pipeline_outputs(RunContext& run, const MotionSet& set, const std::string& cache,
-                               bool reuse, const std::string& label, bool decoder_dropout = false) {
+torch::Tensor pipeline_outputs(RunContext& run, const MotionSet& set, const std::string& cache, bool reuse,
+                               const std::string& label, bool decoder_dropout = false) {
   std::error_code ec;
   const std::string key_path = cache + ".key";
-  const std::string key =
-      pipeline_fingerprint(*run.model()) + (decoder_dropout ? " decoder dropout" : "");
+  const std::string key = pipeline_fingerprint(*run.model()) + (decoder_dropout ? " decoder dropout" : "");
   if (reuse && fs::is_regular_file(cache, ec) && fs::is_regular_file(key_path, ec) &&
       read_file(key_path) == key) {
     torch::Tensor cached;
@@ -220,8 +220,7 @@ StageSpec vqvae_stage(RunContext& run, bool upper) {
   const auto& cfg = run.config().vqvae;
   auto& model = run.model();
   model::VqvaeImpl* vqvae = (upper ? model->vqvae_upper : model->vqvae_lower).get();
-  const std::vector<int64_t> part =
-      upper ? run.model_config().upper_joints : run.model_config().lower_joints;
+  const std::vector<int64_t> part = upper ? run.model_config().upper_joints : run.model_config().lower_joints;
   spec.epochs = cfg.epochs;
   spec.batch_size = cfg.batch_size;
   spec.saved = {{upper ? "vqvae_upper" : "vqvae_lower", vqvae}};
@@ -235,11 +234,11 @@ StageSpec vqvae_stage(RunContext& run, bool upper) {
     vqvae->train();
   };
   spec.plan = [&run](std::mt19937_64& rng) {
-    return draw_crops(run.train_set(), run.model_config().window,
-                      run.config().vqvae.windows_per_sequence, rng);
+    return draw_crops(run.train_set(), run.model_config().window, run.config().vqvae.windows_per_sequence,
+                      rng);
   };
-  spec.step = [&run, vqvae, part, upper](const std::vector<Crop>& plan, int64_t begin,
-                                         int64_t count, int64_t) {
+  spec.step = [&run, vqvae, part, upper](const std::vector<Crop>& plan, int64_t begin, int64_t count,
+                                         int64_t) {
     return vqvae_batch_loss(run, *vqvae, part, upper, gather_batch(run.train_set(), plan, begin, count),
                             c10::nullopt);
   };
@@ -282,8 +281,7 @@ StageSpec diffusion_stage(RunContext& run, bool upper) {
   const DiffusionTrainConfig cfg = upper ? run.config().diffusion_upper : run.config().diffusion_lower;
   model::LatentDiffusionImpl* diffusion = (upper ? model->diffusion_upper : model->diffusion_lower).get();
   model::VqvaeImpl* vqvae = (upper ? model->vqvae_upper : model->vqvae_lower).get();
-  const std::vector<int64_t> part =
-      upper ? run.model_config().upper_joints : run.model_config().lower_joints;
+  const std::vector<int64_t> part = upper ? run.model_config().upper_joints : run.model_config().lower_joints;
   const double sigma = run.model_config().diffusion.init_noise_sigma;
   spec.epochs = cfg.epochs;
   spec.batch_size = cfg.batch_size;
@@ -312,8 +310,8 @@ StageSpec diffusion_stage(RunContext& run, bool upper) {
     return fast ? sample_frozen(fast->diffusion_upper(), b.sparse, start)
                 : m->diffusion_upper->sample(b.sparse, start);
   };
-  spec.step = [&run, vqvae, diffusion, part, upper_condition, frozen](
-                  const std::vector<Crop>& plan, int64_t begin, int64_t count, int64_t) {
+  spec.step = [&run, vqvae, diffusion, part, upper_condition, frozen](const std::vector<Crop>& plan,
+                                                                      int64_t begin, int64_t count, int64_t) {
     Batch b = gather_batch(run.train_set(), plan, begin, count);
     torch::Tensor target = target_latent(run, *vqvae, part, b);
     torch::Tensor upper = upper_condition(b, c10::nullopt, frozen.get());
@@ -372,8 +370,7 @@ enum class DecoderLatents { Sampled, Joint, Encoded };
 // `frozen`: in Sampled steps of a bf16 run, the engine that samples the latents (null: the
 // modules sample them; validation).
 LossTerms decoder_batch_loss(RunContext& run, const Batch& b, DecoderLatents latents,
-                             c10::optional<at::Generator> generator,
-                             const engine::Model* frozen) {
+                             c10::optional<at::Generator> generator, const engine::Model* frozen) {
   auto& m = run.model();
   const auto& cfg = run.config().decoder;
   const auto& mc = run.model_config();
@@ -383,8 +380,8 @@ LossTerms decoder_batch_loss(RunContext& run, const Batch& b, DecoderLatents lat
   if (latents == DecoderLatents::Joint) {
     torch::Tensor upper_start = m->initial_latent(B, sigma, generator);
     torch::Tensor lower_start = m->initial_latent(B, sigma, generator);
-    motion = trained_forward(
-        run, [&] { return m->predict_windows(b.sparse, upper_start, lower_start).motion; });
+    motion =
+        trained_forward(run, [&] { return m->predict_windows(b.sparse, upper_start, lower_start).motion; });
   } else {
     torch::Tensor upper, lower;
     if (latents == DecoderLatents::Encoded) {
@@ -402,8 +399,8 @@ LossTerms decoder_batch_loss(RunContext& run, const Batch& b, DecoderLatents lat
     motion = trained_forward(run, [&] { return m->decoder(upper, lower, b.sparse); });
   }
   DecoderLossWeights w{cfg.root_weight, cfg.joint_weight, cfg.position_weight, cfg.hand_weight};
-  return decoder_loss(motion.select(1, -1), b.rotations.select(1, -1), b.offsets,
-                      run.train_set().parents, run.observed().head, run.observed().hands, w);
+  return decoder_loss(motion.select(1, -1), b.rotations.select(1, -1), b.offsets, run.train_set().parents,
+                      run.observed().head, run.observed().hands, w);
 }
 
 StageSpec decoder_stage(RunContext& run) {
@@ -448,8 +445,8 @@ StageSpec decoder_stage(RunContext& run) {
     const DecoderLatents latents = epoch < cfg.encoded_latent_epochs ? DecoderLatents::Encoded
                                    : epoch < cfg.decoder_only_epochs ? DecoderLatents::Sampled
                                                                      : DecoderLatents::Joint;
-    return decoder_batch_loss(run, gather_batch(run.train_set(), plan, begin, count), latents,
-                              c10::nullopt, frozen.get());
+    return decoder_batch_loss(run, gather_batch(run.train_set(), plan, begin, count), latents, c10::nullopt,
+                              frozen.get());
   };
   spec.validate = [&run](int64_t) {
     Values out;
@@ -496,16 +493,14 @@ StageSpec refiner_stage(RunContext& run) {
   const MotionSet& all = run.train_set();
   std::vector<int64_t> chosen = random_subset(all, cfg.sequences, run.config().seed);
   std::shared_ptr<const MotionSet> train =
-      int64_t(chosen.size()) == all.size()
-          ? std::shared_ptr<const MotionSet>(&all, [](const MotionSet*) {})
-          : std::make_shared<const MotionSet>(select_sequences(all, chosen));
+      int64_t(chosen.size()) == all.size() ? std::shared_ptr<const MotionSet>(&all, [](const MotionSet*) {})
+                                           : std::make_shared<const MotionSet>(select_sequences(all, chosen));
   auto inputs = std::make_shared<torch::Tensor>(
-      pipeline_outputs(run, *train, (fs::path(dir) / "train_inputs.pt").string(),
-                       run.options().resume, "refiner inputs (train)", cfg.input_dropout));
+      pipeline_outputs(run, *train, (fs::path(dir) / "train_inputs.pt").string(), run.options().resume,
+                       "refiner inputs (train)", cfg.input_dropout));
   auto val_inputs = std::make_shared<torch::Tensor>();
   if (run.metric_set().size() > 0)
-    *val_inputs = pipeline_outputs(run, run.metric_set(),
-                                   (fs::path(dir) / "validation_inputs.pt").string(),
+    *val_inputs = pipeline_outputs(run, run.metric_set(), (fs::path(dir) / "validation_inputs.pt").string(),
                                    run.options().resume, "refiner inputs (validation)");
   spec.epochs = cfg.epochs;
   spec.batch_size = cfg.batch_size;
@@ -521,10 +516,10 @@ StageSpec refiner_stage(RunContext& run) {
   spec.plan = [train, cfg](std::mt19937_64& rng) {
     return draw_crops(*train, cfg.crop_frames, cfg.crops_per_sequence, rng);
   };
-  RefinerLossWeights w{cfg.recon_weight, cfg.velocity_weight, cfg.stride_velocity_weight,
-                       cfg.fk_weight, cfg.hand_weight, cfg.jitter_weight, cfg.velocity_stride};
-  spec.step = [&run, train, inputs, w, noise = cfg.input_noise](
-                  const std::vector<Crop>& plan, int64_t begin, int64_t count, int64_t) {
+  RefinerLossWeights w{cfg.recon_weight, cfg.velocity_weight, cfg.stride_velocity_weight, cfg.fk_weight,
+                       cfg.hand_weight,  cfg.jitter_weight,   cfg.velocity_stride};
+  spec.step = [&run, train, inputs, w, noise = cfg.input_noise](const std::vector<Crop>& plan, int64_t begin,
+                                                                int64_t count, int64_t) {
     // Crops of one step share the shortest one's length (sequences shorter than a crop).
     std::vector<Crop> crops(plan.begin() + begin, plan.begin() + begin + count);
     int64_t length = crops.front().length;
@@ -535,8 +530,8 @@ StageSpec refiner_stage(RunContext& run) {
     torch::Tensor target = gather(*train, train->rotations, crops, 0, count);
     torch::Tensor refined =
         trained_forward(run, [&] { return run.model()->refiner->forward(input).refined; });
-    return refiner_loss(refined, target, gather_offsets(*train, crops, 0, count),
-                        train->parents, run.observed(), w);
+    return refiner_loss(refined, target, gather_offsets(*train, crops, 0, count), train->parents,
+                        run.observed(), w);
   };
   spec.validate = [&run, val_inputs, w](int64_t) {
     Values out;
@@ -567,10 +562,8 @@ StageSpec refiner_stage(RunContext& run) {
     constexpr double kRejected = std::numeric_limits<double>::max();
     for (const char* key : {"mpjpe", "mpjve", "pred_jitter"})
       if (!record.contains(key) || !start.contains(key)) return kRejected;
-    if (record["mpjpe"].get<double>() > start["mpjpe"].get<double>() + kRefinerMpjpeBudget)
-      return kRejected;
-    if (record["pred_jitter"].get<double>() > start["pred_jitter"].get<double>())
-      return kRejected;
+    if (record["mpjpe"].get<double>() > start["mpjpe"].get<double>() + kRefinerMpjpeBudget) return kRejected;
+    if (record["pred_jitter"].get<double>() > start["pred_jitter"].get<double>()) return kRejected;
     return record["mpjve"].get<double>();
   };
   return spec;
@@ -621,9 +614,9 @@ torch::Tensor decoded_true_latents(RunContext& run, int64_t i, TrueLatentDecodin
 nlohmann::json reference_metrics(RunContext& run) {
   const MotionSet& set = run.metric_set();
   if (set.size() == 0) return nlohmann::json();
-  torch::Tensor unrefined = pipeline_outputs(
-      run, set, (fs::path(run.stage_dir(Stage::Refiner)) / "validation_inputs.pt").string(),
-      /*reuse=*/true, "pipeline (validation)");
+  torch::Tensor unrefined =
+      pipeline_outputs(run, set, (fs::path(run.stage_dir(Stage::Refiner)) / "validation_inputs.pt").string(),
+                       /*reuse=*/true, "pipeline (validation)");
   auto& m = run.model();
   m->eval();
   torch::NoGradGuard no_grad;
@@ -631,16 +624,22 @@ nlohmann::json reference_metrics(RunContext& run) {
   nlohmann::json out = {
       {"split", "validation"},
       {"sequences", set.paths},
-      {"model", values_json(metrics_of(run, [&](int64_t i) {
-         return m->refiner->forward(set.rows_of(unrefined, i).unsqueeze(0)).refined.squeeze(0);
-       }))},
+      {"model", values_json(metrics_of(
+                    run,
+                    [&](int64_t i) {
+                      return m->refiner->forward(set.rows_of(unrefined, i).unsqueeze(0)).refined.squeeze(0);
+                    }))},
       {"without_refiner", values_json(metrics_of(run, [&](int64_t i) { return set.rows_of(unrefined, i); }))},
-      {"mean_training_pose", values_json(metrics_of(run, [&](int64_t i) {
-         return mean_pose.expand({set.frames[size_t(i)], mean_pose.size(0)});
-       }))},
-      {"decoder_on_true_latents", values_json(metrics_of(run, [&](int64_t i) {
-         return decoded_true_latents(run, i, TrueLatentDecoding::FullBodyDecoder);
-       }))},
+      {"mean_training_pose",
+       values_json(metrics_of(run,
+                              [&](int64_t i) {
+                                return mean_pose.expand({set.frames[size_t(i)], mean_pose.size(0)});
+                              }))},
+      {"decoder_on_true_latents", values_json(metrics_of(run,
+                                                         [&](int64_t i) {
+                                                           return decoded_true_latents(
+                                                               run, i, TrueLatentDecoding::FullBodyDecoder);
+                                                         }))},
       {"vqvae_reconstruction", values_json(metrics_of(run, [&](int64_t i) {
          return decoded_true_latents(run, i, TrueLatentDecoding::VqvaeDecoders);
        }))}};

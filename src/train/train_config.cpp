@@ -146,8 +146,7 @@ struct Reader {
     value = j.get<double>();
   }
   void get(const std::string& key, const json& j, int64_t& value) {
-    if (!j.is_number_integer())
-      fail(where, "train." + key + ": expected an integer, got " + type_word(j));
+    if (!j.is_number_integer()) fail(where, "train." + key + ": expected an integer, got " + type_word(j));
     value = j.get<int64_t>();
   }
   void get(const std::string& key, const json& j, uint64_t& value) {
@@ -190,8 +189,7 @@ struct Reader {
   }
   void reject_unknown() const {
     for (const auto& item : in.items())
-      if (!known.count(item.key()))
-        fail(where, "train." + prefix + item.key() + ": unknown key");
+      if (!known.count(item.key())) fail(where, "train." + prefix + item.key() + ": unknown key");
   }
 };
 
@@ -201,8 +199,7 @@ void require(bool ok, const std::string& where, const std::string& what) {
 
 void check_optimizer(const OptimizerConfig& o, const std::string& where, const std::string& stage) {
   require(o.lr > 0, where, "train." + stage + ".lr: expected > 0");
-  require(o.betas.size() == 2 && o.betas[0] >= 0 && o.betas[0] < 1 && o.betas[1] >= 0 &&
-              o.betas[1] < 1,
+  require(o.betas.size() == 2 && o.betas[0] >= 0 && o.betas[0] < 1 && o.betas[1] >= 0 && o.betas[1] < 1,
           where, "train." + stage + ".betas: expected two numbers in [0, 1)");
   require(o.weight_decay >= 0, where, "train." + stage + ".weight_decay: expected >= 0");
   require(o.gamma > 0, where, "train." + stage + ".gamma: expected > 0");
@@ -214,8 +211,7 @@ void check_common(int64_t epochs, int64_t batch, int64_t per_sequence, const std
                   const std::string& stage, const char* per_sequence_key) {
   require(epochs >= 0, where, "train." + stage + ".epochs: expected >= 0");
   require(batch >= 1, where, "train." + stage + ".batch_size: expected >= 1");
-  require(per_sequence >= 1, where,
-          "train." + stage + "." + per_sequence_key + ": expected >= 1");
+  require(per_sequence >= 1, where, "train." + stage + "." + per_sequence_key + ": expected >= 1");
 }
 
 }  // namespace
@@ -228,18 +224,17 @@ void TrainConfig::validate(const std::string& where) const {
           "train.vqvae.mask_probability: expected a probability in [0, 1]");
   for (const auto* d : {&diffusion_upper, &diffusion_lower}) {
     std::string stage = d == &diffusion_upper ? "diffusion_upper" : "diffusion_lower";
-    check_common(d->epochs, d->batch_size, d->windows_per_sequence, where, stage,
-                 "windows_per_sequence");
+    check_common(d->epochs, d->batch_size, d->windows_per_sequence, where, stage, "windows_per_sequence");
     check_optimizer(d->optimizer, where, stage);
   }
   check_common(decoder.epochs, decoder.batch_size, decoder.windows_per_sequence, where, "decoder",
                "windows_per_sequence");
   check_optimizer(decoder.optimizer, where, "decoder");
   require(decoder.decoder_only_epochs >= 0, where, "train.decoder.decoder_only_epochs: expected >= 0");
-  require(decoder.encoded_latent_epochs >= 0 &&
-              decoder.encoded_latent_epochs <= decoder.decoder_only_epochs,
-          where, "train.decoder.encoded_latent_epochs: expected 0 to decoder_only_epochs (" +
-                     std::to_string(decoder.decoder_only_epochs) + ")");
+  require(decoder.encoded_latent_epochs >= 0 && decoder.encoded_latent_epochs <= decoder.decoder_only_epochs,
+          where,
+          "train.decoder.encoded_latent_epochs: expected 0 to decoder_only_epochs (" +
+              std::to_string(decoder.decoder_only_epochs) + ")");
   require(decoder.finetune_lr > 0, where, "train.decoder.finetune_lr: expected > 0");
   check_common(refiner.epochs, refiner.batch_size, refiner.crops_per_sequence, where, "refiner",
                "crops_per_sequence");
@@ -294,8 +289,7 @@ json apply_overrides(const json& train, const std::vector<std::string>& sets) {
   for (const auto& assignment : sets) {
     const std::string where = "--set " + assignment;
     const auto eq = assignment.find('=');
-    if (eq == std::string::npos || eq == 0)
-      fail(where, "expected KEY=VALUE, e.g. vqvae.lr=2e-4");
+    if (eq == std::string::npos || eq == 0) fail(where, "expected KEY=VALUE, e.g. vqvae.lr=2e-4");
     const std::string path = assignment.substr(0, eq), text = assignment.substr(eq + 1);
     json* node = &out;
     size_t start = 0;
@@ -314,10 +308,9 @@ json apply_overrides(const json& train, const std::vector<std::string>& sets) {
     } catch (const json::exception&) {
       value = text;
     }
-    const bool same_kind = (node->is_number() && value.is_number()) ||
-                           (node->is_array() && value.is_array()) ||
-                           (node->is_string() && value.is_string()) ||
-                           (node->is_boolean() && value.is_boolean());
+    const bool same_kind =
+        (node->is_number() && value.is_number()) || (node->is_array() && value.is_array()) ||
+        (node->is_string() && value.is_string()) || (node->is_boolean() && value.is_boolean());
     if (!same_kind || (node->is_number_integer() && !value.is_number_integer()))
       fail(where, "expected " + type_word(*node) + ", got " + type_word(value));
     *node = value;

@@ -30,10 +30,10 @@ struct VqvaeTrainConfig {
   OptimizerConfig optimizer{1e-4, {0.9, 0.99}, 1e-4, {30, 50}, 0.25};
   double mask_probability = 0.5;  // per non-root part joint, for the whole window
   double mask_value = 0.01;
-  double root_weight = 0.2;   // recon: root x root_weight + other joints
-  double vq_weight = 0.25;    // commitment + contrastive
+  double root_weight = 0.2;  // recon: root x root_weight + other joints
+  double vq_weight = 0.25;   // commitment + contrastive
   double fk_weight = 5.0;
-  double hand_weight = 5.0;   // upper part only
+  double hand_weight = 5.0;  // upper part only
 };
 
 // One latent diffusion model (section 4).
@@ -58,10 +58,10 @@ struct DecoderTrainConfig {
   int64_t windows_per_sequence = 500;
   OptimizerConfig optimizer{1e-4, {0.9, 0.999}, 1e-4, {}, 1.0};
   double finetune_lr = 8e-5;
-  double root_weight = 0.02;      // mean ||root 6D error||
-  double joint_weight = 1.0;      // mean ||6D error|| of the other joints
-  double position_weight = 5.0;   // mean ||position error|| after head alignment
-  double hand_weight = 0.0;       // the same for the hands alone (not in the released recipe)
+  double root_weight = 0.02;     // mean ||root 6D error||
+  double joint_weight = 1.0;     // mean ||6D error|| of the other joints
+  double position_weight = 5.0;  // mean ||position error|| after head alignment
+  double hand_weight = 0.0;      // the same for the hands alone (not in the released recipe)
 };
 
 // Refiner (section 6): random crops of the frozen pipeline's per-frame outputs.

@@ -32,9 +32,8 @@ std::atomic<bool>& interrupt_flag() {
 }
 
 const std::vector<Stage>& all_stages() {
-  static const std::vector<Stage> stages{Stage::VqvaeUpper,     Stage::VqvaeLower,
-                                         Stage::DiffusionUpper, Stage::DiffusionLower,
-                                         Stage::Decoder,        Stage::Refiner};
+  static const std::vector<Stage> stages{Stage::VqvaeUpper,     Stage::VqvaeLower, Stage::DiffusionUpper,
+                                         Stage::DiffusionLower, Stage::Decoder,    Stage::Refiner};
   return stages;
 }
 
@@ -108,8 +107,10 @@ void load_module_weights(const std::string& path, const NamedModules& modules,
     auto it = by_module.find(name);
     if (it == by_module.end()) continue;
     if (may_start_fresh.count(name) && !model::state_dict_matches(*module, it->second)) {
-      std::fprintf(stderr, "%s: its %s has other sizes than this run's configuration: the %s "
-                   "starts from a fresh initialisation\n", path.c_str(), name.c_str(), name.c_str());
+      std::fprintf(stderr,
+                   "%s: its %s has other sizes than this run's configuration: the %s "
+                   "starts from a fresh initialisation\n",
+                   path.c_str(), name.c_str(), name.c_str());
       by_module.erase(it);
       continue;
     }
@@ -141,30 +142,29 @@ json load_run_document(const RunOptions& options, const std::string& config_path
 
 }  // namespace
 
-RunContext::RunContext(const RunOptions& options)
-    : options_(options), device_(parse_device(options.device)) {
+RunContext::RunContext(const RunOptions& options) : options_(options), device_(parse_device(options.device)) {
   if (options.run_dir.empty()) fail("--run", "a run folder is required");
   if (options.data_dir.empty()) fail("--data", "a folder of prepared sequences is required");
   fs::create_directories(options.run_dir);
   const std::string config_path = (fs::path(options.run_dir) / "config.json").string();
   std::error_code ec;
   if (options.resume && !fs::is_regular_file(config_path, ec))
-    fail(options.run_dir, "nothing to resume: the folder holds no run (no config.json); start "
-                          "without --resume");
+    fail(options.run_dir,
+         "nothing to resume: the folder holds no run (no config.json); start "
+         "without --resume");
   document_ = load_run_document(options, config_path);
   const std::string recorded_init = document_.value("init_model", "");
   if (!options.init_model.empty()) {
     init_model_ = fs::absolute(options.init_model).lexically_normal().string();
     if (!recorded_init.empty() && recorded_init != init_model_)
-      fail("--init", "this run started from " + recorded_init + ", not " + init_model_ +
-                         "; use a new --run folder");
+      fail("--init",
+           "this run started from " + recorded_init + ", not " + init_model_ + "; use a new --run folder");
     document_["init_model"] = init_model_;
   } else {
     init_model_ = recorded_init;
   }
   const std::string where = config_path;
-  json train = train_config_to_json(
-      train_config_from_json(document_.value("train", json::object()), where));
+  json train = train_config_to_json(train_config_from_json(document_.value("train", json::object()), where));
   train = apply_overrides(train, options.overrides);
   if (options.seed) train["seed"] = *options.seed;
   config_ = train_config_from_json(train, "--set");
@@ -184,8 +184,7 @@ RunContext::RunContext(const RunOptions& options)
   model_ = model::SageModel(model_config_);
   if (!init_model_.empty()) {
     NamedModules modules;
-    for (const auto& child : model_->named_children())
-      modules.emplace_back(child.key(), child.value().get());
+    for (const auto& child : model_->named_children()) modules.emplace_back(child.key(), child.value().get());
     std::set<std::string> trained;
     for (Stage stage : options.stages.empty() ? all_stages() : options.stages)
       trained.insert(stage_module(stage));
@@ -196,11 +195,11 @@ RunContext::RunContext(const RunOptions& options)
 
 const MotionSet& RunContext::train_set() {
   if (!train_) {
-    train_ = load_motion_set(options_.data_dir, "train", model_config_.window, 0, device_,
-                             config_.augment, config_.seed);
+    train_ = load_motion_set(options_.data_dir, "train", model_config_.window, 0, device_, config_.augment,
+                             config_.seed);
     if (train_->size() == 0)
-      fail(options_.data_dir, "no \"train\" sequences of at least " +
-                                  std::to_string(model_config_.window) + " frames in manifest.json");
+      fail(options_.data_dir, "no \"train\" sequences of at least " + std::to_string(model_config_.window) +
+                                  " frames in manifest.json");
     if (train_->bent_copies > 0 && !options_.quiet)
       std::fprintf(stderr, "train: %lld sequences and %lld bent copies of them (train.augment)\n",
                    static_cast<long long>(train_->size() - train_->bent_copies),
@@ -218,8 +217,8 @@ const MotionSet& RunContext::validation_set() {
 const MotionSet& RunContext::metric_set() {
   if (!metric_) {
     const MotionSet& all = validation_set();
-    metric_ = select_sequences(
-        all, random_subset(all, config_.validation.sequences, config_.validation.seed));
+    metric_ =
+        select_sequences(all, random_subset(all, config_.validation.sequences, config_.validation.seed));
   }
   return *metric_;
 }
@@ -258,11 +257,10 @@ void RunContext::load_stage_weights(Stage stage) {
   const std::string path = (fs::path(stage_dir(stage)) / kWeights).string();
   if (!stage_finished(stage) && !init_model_.empty()) return;  // loaded at the start
   if (!stage_finished(stage))
-    fail(path, "missing: train the " + stage_name(stage) + " stage first (" +
-                   stage_command(stage) + " --run " + options_.run_dir + ")");
+    fail(path, "missing: train the " + stage_name(stage) + " stage first (" + stage_command(stage) +
+                   " --run " + options_.run_dir + ")");
   NamedModules modules;
-  for (const auto& child : model_->named_children())
-    modules.emplace_back(child.key(), child.value().get());
+  for (const auto& child : model_->named_children()) modules.emplace_back(child.key(), child.value().get());
   load_module_weights(path, modules);
 }
 
@@ -376,9 +374,8 @@ uint64_t stage_seed(const RunContext& run, Stage stage) {
 }
 
 // One optimizer step on crops [begin, begin + count) of `plan`; the step's loss terms.
-LossTerms optimizer_step(StageSpec& spec, torch::optim::Optimizer& optimizer,
-                         const std::vector<Crop>& plan, int64_t begin, int64_t count,
-                         int64_t epoch) {
+LossTerms optimizer_step(StageSpec& spec, torch::optim::Optimizer& optimizer, const std::vector<Crop>& plan,
+                         int64_t begin, int64_t count, int64_t epoch) {
   LossTerms terms = spec.step(plan, begin, count, epoch);
   // A non-finite loss would turn every weight NaN: stop before the step, while the checkpoint
   // still holds the last good weights.
@@ -405,15 +402,15 @@ const json* best_record(const json& history) {
 }
 
 // `shipped`: the history record of the weights written (the last epoch, or the selected one).
-void save_weights(RunContext& run, const StageSpec& spec, const std::string& path,
-                  const json& shipped) {
+void save_weights(RunContext& run, const StageSpec& spec, const std::string& path, const json& shipped) {
   io::ModelFile file;
   file.config_json = run.document().dump();
-  file.meta_json = json{{"stage", stage_name(spec.stage)},
-                        {"epochs", spec.epochs},
-                        {"training_data", run.options().data_dir},
-                        {"last_epoch", shipped}}
-                       .dump();
+  file.meta_json = json{
+      {"stage", stage_name(spec.stage)},
+      {"epochs", spec.epochs},
+      {"training_data", run.options().data_dir},
+      {"last_epoch",
+       shipped}}.dump();
   for (const auto& [prefix, module] : spec.saved)
     for (const auto& [key, tensor] : model::named_state(*module))
       file.tensors.emplace_back(prefix + "." + key, tensor.detach().cpu());
@@ -453,19 +450,22 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
     epoch = info.at("epoch").get<int64_t>();
     first_step = info.at("step").get<int64_t>();
     restore_sampler(sampler, info.at("sampler").get<std::string>());
-    for (const auto& item : info.at("sums")) sums.emplace_back(item[0].get<std::string>(), item[1].get<double>());
+    for (const auto& item : info.at("sums"))
+      sums.emplace_back(item[0].get<std::string>(), item[1].get<double>());
     history = info.at("history");
     if (epoch >= spec.epochs && fs::is_regular_file(weights, ec)) {
       result.already_done = true;
       const json* best = spec.score ? best_record(history) : nullptr;
-      if (best) result.last_epoch = *best;
-      else if (!history.empty()) result.last_epoch = history.back();
+      if (best)
+        result.last_epoch = *best;
+      else if (!history.empty())
+        result.last_epoch = history.back();
       if (!options.quiet) std::fprintf(stderr, "%s: already trained (%s)\n", name.c_str(), weights.c_str());
       return result;
     }
     if (!options.quiet)
-      std::fprintf(stderr, "%s: resuming at epoch %lld step %lld\n", name.c_str(),
-                   (long long)epoch + 1, (long long)first_step);
+      std::fprintf(stderr, "%s: resuming at epoch %lld step %lld\n", name.c_str(), (long long)epoch + 1,
+                   (long long)first_step);
   } else {
     optimizer = spec.make_optimizer(phase);
   }
@@ -474,8 +474,13 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
     json sums_json = json::array();
     for (const auto& [key, value] : sums) sums_json.push_back({key, value});
     save_checkpoint(checkpoint, spec.saved, *optimizer, run.device(),
-                    {{"stage", name}, {"epoch", at_epoch}, {"step", at_step}, {"phase", phase},
-                     {"sampler", epoch_start}, {"sums", sums_json}, {"history", history}});
+                    {{"stage", name},
+                     {"epoch", at_epoch},
+                     {"step", at_step},
+                     {"phase", phase},
+                     {"sampler", epoch_start},
+                     {"sums", sums_json},
+                     {"history", history}});
   };
 
   // Best-epoch selection: the starting weights are the first candidate.
@@ -489,8 +494,7 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
     start["score"] = spec.score(start, start);
     history.push_back(start);
     save_weights(run, spec, best_weights, start);
-    if (!options.quiet)
-      std::fprintf(stderr, "%s before training: %s\n", name.c_str(), start.dump().c_str());
+    if (!options.quiet) std::fprintf(stderr, "%s before training: %s\n", name.c_str(), start.dump().c_str());
   }
 
   if (!options.quiet && epoch < spec.epochs)
@@ -511,8 +515,8 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
     spec.set_modes(epoch);
     std::optional<Progress> progress;
     if (!options.quiet)
-      progress.emplace(name + " " + std::to_string(epoch + 1) + "/" + std::to_string(spec.epochs),
-                       steps, "step");
+      progress.emplace(name + " " + std::to_string(epoch + 1) + "/" + std::to_string(spec.epochs), steps,
+                       "step");
     for (int64_t s = first_step; s < steps; ++s) {
       LossTerms terms = optimizer_step(spec, *optimizer, plan, s * batch, batch, epoch);
       if (sums.empty())
@@ -526,10 +530,12 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
       if (stop && s + 1 < steps) {
         save(epoch, s + 1, epoch_start);
         result.interrupted = true;
-        result.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+        result.wall_seconds =
+            std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
         if (progress) {
           progress->finish("interrupted");
-          std::fprintf(stderr, "%s: stopped at epoch %lld step %lld; checkpoint %s (continue with --resume)\n",
+          std::fprintf(stderr,
+                       "%s: stopped at epoch %lld step %lld; checkpoint %s (continue with --resume)\n",
                        name.c_str(), (long long)epoch + 1, (long long)s + 1, checkpoint.c_str());
         }
         return result;
@@ -538,12 +544,14 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
     if (progress) progress->finish(running_summary(sums, steps));
     first_step = 0;
     json record = {{"epoch", epoch + 1}, {"phase", phase}, {"lr", lr}, {"steps", steps}};
-    for (const auto& [key, value] : sums) record["train_" + key] = value / double(std::max<int64_t>(1, steps));
+    for (const auto& [key, value] : sums)
+      record["train_" + key] = value / double(std::max<int64_t>(1, steps));
     {
       torch::NoGradGuard no_grad;
       for (const auto& [key, value] : spec.validate(epoch)) record[key] = value;
     }
-    record["seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - epoch_started).count();
+    record["seconds"] =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - epoch_started).count();
     if (spec.score) {
       const json* best = best_record(history);
       record["score"] = spec.score(record, history.front());
@@ -556,7 +564,8 @@ StageResult run_stage(RunContext& run, StageSpec& spec) {
     write_curves(dir, name, history);
     save(epoch + 1, 0, sampler_state(sampler));
     ++result.epochs_run;
-    if (!options.quiet) std::fprintf(stderr, "%s epoch %lld: %s\n", name.c_str(), (long long)epoch + 1, record.dump().c_str());
+    if (!options.quiet)
+      std::fprintf(stderr, "%s epoch %lld: %s\n", name.c_str(), (long long)epoch + 1, record.dump().c_str());
     const bool stop = interrupt_flag().load() ||
                       (options.stop_after_steps >= 0 && steps_this_call >= options.stop_after_steps);
     if (stop && epoch + 1 < spec.epochs) {
@@ -599,8 +608,8 @@ StageResult train_stage(Stage stage, const RunOptions& options) {
   return detail::run_stage(run, spec);
 }
 
-StepTimes time_training_steps(Stage stage, const RunOptions& options, int64_t epoch,
-                              int64_t warmup, int64_t steps) {
+StepTimes time_training_steps(Stage stage, const RunOptions& options, int64_t epoch, int64_t warmup,
+                              int64_t steps) {
   detail::RunContext run(options);
   detail::StageSpec spec = detail::make_stage(run, stage);
   const uint64_t seed = detail::stage_seed(run, stage);
@@ -622,8 +631,7 @@ StepTimes time_training_steps(Stage stage, const RunOptions& options, int64_t ep
     const auto started = std::chrono::steady_clock::now();
     LossTerms terms = detail::optimizer_step(spec, *optimizer, plan, next, count, epoch);
     const double loss = terms.front().second.item<double>();
-    const double seconds =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+    const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
     next += count;
     if (i < warmup) continue;
     out.seconds.push_back(seconds);
@@ -643,8 +651,9 @@ std::vector<StageResult> train_all(const RunOptions& options) {
   };
   for (Stage stage : all_stages()) {
     if (!trains(stage) && run.init_model().empty())
-      fail("--stages", stage_name(stage) + " is left out and this run has not trained it: its "
-                       "weights must come from a model (--init MODEL.sage)");
+      fail("--stages", stage_name(stage) +
+                           " is left out and this run has not trained it: its "
+                           "weights must come from a model (--init MODEL.sage)");
     if (trains(stage)) detail::check_can_start(run, stage);
   }
   for (Stage stage : all_stages()) {
@@ -704,8 +713,7 @@ std::vector<StageResult> train_all(const RunOptions& options) {
     meta["validation_metrics"] = references["model"];
     file.meta_json = meta.dump();
   }
-  io::save_model_file((fs::path(options.run_dir) / "model.sage").string(), file,
-                      options.half_precision);
+  io::save_model_file((fs::path(options.run_dir) / "model.sage").string(), file, options.half_precision);
   return results;
 }
 

@@ -24,9 +24,9 @@ namespace sage::train {
 
 enum class Stage { VqvaeUpper, VqvaeLower, DiffusionUpper, DiffusionLower, Decoder, Refiner };
 
-const std::vector<Stage>& all_stages();  // in training order
-std::string stage_name(Stage stage);     // "vqvae-upper", ...
-std::string stage_command(Stage stage);  // "sage train vqvae --part upper", ...
+const std::vector<Stage>& all_stages();                                // in training order
+std::string stage_name(Stage stage);                                   // "vqvae-upper", ...
+std::string stage_command(Stage stage);                                // "sage train vqvae --part upper", ...
 Stage parse_stage(const std::string& name, const std::string& where);  // inverse of stage_name
 
 struct RunOptions {
@@ -36,10 +36,10 @@ struct RunOptions {
   std::vector<std::string> overrides;  // "stage.key=value" over the preset's "train"
   std::optional<uint64_t> seed;        // overrides train.seed
   std::string device = "cpu";
-  bool resume = false;                 // continue a stage from its checkpoint
+  bool resume = false;  // continue a stage from its checkpoint
   bool quiet = false;
-  bool half_precision = true;          // model.sage storage (train all)
-  std::string data_note;               // provenance/licence of the training data, for model.sage
+  bool half_precision = true;  // model.sage storage (train all)
+  std::string data_note;       // provenance/licence of the training data, for model.sage
   // A model file (.sage) of the run's architecture: every network starts from its weights instead
   // of a fresh initialisation, and a stage the run has not trained takes its weights from it.
   // Kept in RUN/config.json, so a resumed run needs it only once.
@@ -54,12 +54,12 @@ struct RunOptions {
 
 struct StageResult {
   Stage stage = Stage::VqvaeUpper;
-  bool interrupted = false;        // stopped early; the checkpoint holds where
-  bool already_done = false;       // --resume found the stage finished
-  int64_t epochs_run = 0;          // in this call
+  bool interrupted = false;         // stopped early; the checkpoint holds where
+  bool already_done = false;        // --resume found the stage finished
+  int64_t epochs_run = 0;           // in this call
   std::vector<double> step_losses;  // total loss of every optimizer step in this call
   double wall_seconds = 0;
-  nlohmann::json last_epoch;       // the last log record (losses, validation, metrics)
+  nlohmann::json last_epoch;  // the last log record (losses, validation, metrics)
 };
 
 // Set from a SIGINT handler: the loop finishes its step, saves a checkpoint and returns.
@@ -77,7 +77,7 @@ struct StepTimes {
   std::vector<double> losses;   // its total loss
   std::string precision;        // the run's precision note
 };
-StepTimes time_training_steps(Stage stage, const RunOptions& options, int64_t epoch,
-                              int64_t warmup, int64_t steps);
+StepTimes time_training_steps(Stage stage, const RunOptions& options, int64_t epoch, int64_t warmup,
+                              int64_t steps);
 
 }  // namespace sage::train

@@ -51,8 +51,8 @@ at::Tensor rest_joints() {
   // a rough T-pose, y-up, as SMPL's rest frame
   const double y[22] = {0.93, 0.84, 0.84, 1.04, 0.46, 0.46, 1.17, 0.06, 0.06, 1.22, 0.0,
                         0.0,  1.44, 1.35, 1.35, 1.53, 1.38, 1.38, 1.37, 1.37, 1.37, 1.37};
-  const double x[22] = {0, 0.06, -0.06, 0, 0.1, -0.1, 0, 0.09, -0.09, 0, 0.11,
-                        -0.11, 0, 0.08, -0.08, 0, 0.18, -0.18, 0.44, -0.44, 0.69, -0.69};
+  const double x[22] = {0,     0.06, -0.06, 0,     0.1, -0.1, 0,     0.09, -0.09, 0,    0.11,
+                        -0.11, 0,    0.08,  -0.08, 0,   0.18, -0.18, 0.44, -0.44, 0.69, -0.69};
   for (int i = 0; i < 22; ++i) j[i][0] = x[i], j[i][1] = y[i];
   return j;
 }
@@ -101,15 +101,15 @@ class EvalCli : public ::testing::Test {
 
 TEST_F(EvalCli, EvalWritesEveryMetricPerSequenceAndSource) {
   auto json_path = dir.file("report.json");
-  auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir +
-                       " --json " + json_path + " --init-noise-sigma 0 --steps 2");
+  auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir + " --json " +
+                       json_path + " --init-noise-sigma 0 --steps 2");
   ASSERT_EQ(r.exit_code, 0) << r.out;
   EXPECT_NE(r.out.find("mpjpe (cm)"), std::string::npos) << r.out;
   auto j = nlohmann::json::parse(sage::test::read_bytes(json_path));
   EXPECT_EQ(j["summary"]["sequences"], 2);  // the test split
   EXPECT_EQ(j["settings"]["steps"], 2);
-  for (const char* key : {"mpjre", "upperre", "lowerre", "mpjpe", "mpjve", "handpe", "upperpe",
-                          "lowerpe", "rootpe", "pred_jitter", "gt_jitter"}) {
+  for (const char* key : {"mpjre", "upperre", "lowerre", "mpjpe", "mpjve", "handpe", "upperpe", "lowerpe",
+                          "rootpe", "pred_jitter", "gt_jitter"}) {
     ASSERT_TRUE(j["summary"][key].is_number()) << key;
     EXPECT_GE(j["summary"][key].get<double>(), 0) << key;
   }
@@ -118,17 +118,16 @@ TEST_F(EvalCli, EvalWritesEveryMetricPerSequenceAndSource) {
   // a random model is far from the truth
   EXPECT_GT(j["summary"]["mpjre"].get<double>(), 1.0);
 
-  auto bad = run_command(sage_binary() + " eval --model " + model_path + " --data " + data_dir +
-                         " --window 10");
+  auto bad =
+      run_command(sage_binary() + " eval --model " + model_path + " --data " + data_dir + " --window 10");
   EXPECT_EQ(bad.exit_code, 1);
   EXPECT_NE(bad.out.find("trained with a window of 20 frames"), std::string::npos) << bad.out;
 }
 
 TEST_F(EvalCli, PredictionsWrittenByEvalScoreTheSameUnderSageMetrics) {
   const std::string report_path = dir.file("report.json"), frames = dir.file("frames");
-  auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir +
-                       " --json " + report_path + " --predictions " + frames +
-                       " --init-noise-sigma 0 --steps 2");
+  auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir + " --json " +
+                       report_path + " --predictions " + frames + " --init-noise-sigma 0 --steps 2");
   ASSERT_EQ(r.exit_code, 0) << r.out;
   auto report = nlohmann::json::parse(sage::test::read_bytes(report_path));
   ASSERT_EQ(report["sequences"].size(), 2u);
@@ -156,8 +155,8 @@ TEST_F(EvalCli, MetricsOfTheTruthAreZeroAndMismatchesFailClearly) {
   auto pred = dir.file("pred.npy");
   sage::io::write_npy(pred, seq.rotation_local);
   auto json_path = dir.file("m.json");
-  auto r = run_command(sage_binary() + " metrics --data " + seq_path + " --prediction " + pred +
-                       " --json " + json_path);
+  auto r = run_command(sage_binary() + " metrics --data " + seq_path + " --prediction " + pred + " --json " +
+                       json_path);
   ASSERT_EQ(r.exit_code, 0) << r.out;
   auto j = nlohmann::json::parse(sage::test::read_bytes(json_path));
   EXPECT_LT(j["summary"]["mpjpe"].get<double>(), 1e-3);
@@ -166,8 +165,7 @@ TEST_F(EvalCli, MetricsOfTheTruthAreZeroAndMismatchesFailClearly) {
   sage::io::write_npy(pred, seq.rotation_local.narrow(0, 0, 10));
   auto bad = run_command(sage_binary() + " metrics --data " + seq_path + " --prediction " + pred);
   EXPECT_EQ(bad.exit_code, 1);
-  EXPECT_NE(bad.out.find("prediction has 10 frames but the sequence has 24"), std::string::npos)
-      << bad.out;
+  EXPECT_NE(bad.out.find("prediction has 10 frames but the sequence has 24"), std::string::npos) << bad.out;
 }
 
 TEST_F(EvalCli, EvalWithIkLocksTheHandsToTheTrackedWrists) {
@@ -191,8 +189,8 @@ TEST_F(EvalCli, EvalWithIkLocksTheHandsToTheTrackedWrists) {
 
   // --json-ik: both reports from one inference, equal to the two separate runs.
   const std::string both = dir.file("both.json"), both_ik = dir.file("both-ik.json");
-  auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir +
-                       " --json " + both + " --json-ik " + both_ik + " --init-noise-sigma 0 --steps 2");
+  auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir + " --json " +
+                       both + " --json-ik " + both_ik + " --init-noise-sigma 0 --steps 2");
   ASSERT_EQ(r.exit_code, 0) << r.out;
   auto one = nlohmann::json::parse(sage::test::read_bytes(both));
   auto one_ik = nlohmann::json::parse(sage::test::read_bytes(both_ik));
@@ -271,8 +269,8 @@ TEST_F(EvalCli, InferFromARecordingToBvhAndNpz) {
   EXPECT_EQ(motion.num_frames(), T);
 
   auto npz = dir.file("out.npz");
-  r = run_command(sage_binary() + " -q infer --model " + model_path + " --input " + rec +
-                  " --output " + npz + " --skeleton " + seq_path);
+  r = run_command(sage_binary() + " -q infer --model " + model_path + " --input " + rec + " --output " + npz +
+                  " --skeleton " + seq_path);
   ASSERT_EQ(r.exit_code, 0) << r.out;
   auto archive = sage::io::read_npz(npz);
   EXPECT_EQ(sage::io::npz_get(archive, "poses", npz).shape, (std::vector<int64_t>{T, 66}));
@@ -291,11 +289,13 @@ TEST_F(EvalCli, CalibrateFitsTheBodyToTheUser) {
   const int64_t T = 30;
   auto rotations = at::eye(3, at::kDouble).expand({T, 3, 3, 3}).contiguous();
   auto positions = at::tensor({0.0, 0.0, 1.40, 0.2, 0.0, 0.9, -0.2, 0.0, 0.9}, at::kDouble)
-                       .view({1, 3, 3}).expand({T, 3, 3}).contiguous();
+                       .view({1, 3, 3})
+                       .expand({T, 3, 3})
+                       .contiguous();
   sage::io::write_recording_csv(rec, rotations, positions, 60);
   auto body = dir.file("body.json");
-  auto r = run_command(sage_binary() + " calibrate " + rec + " -o " + body + " --model " +
-                       model_path + " --skeleton " + seq_path);
+  auto r = run_command(sage_binary() + " calibrate " + rec + " -o " + body + " --model " + model_path +
+                       " --skeleton " + seq_path);
   ASSERT_EQ(r.exit_code, 0) << r.out;
   EXPECT_NE(r.out.find("arms: not measured"), std::string::npos) << r.out;
   std::ifstream in(body);
@@ -309,12 +309,12 @@ TEST_F(EvalCli, CalibrateFitsTheBodyToTheUser) {
   EXPECT_EQ(doc["source"], rec);
 
   auto plain = dir.file("plain.npz"), fitted = dir.file("fitted.npz");
-  r = run_command(sage_binary() + " infer --model " + model_path + " --input " + rec +
-                  " --output " + plain + " --skeleton " + seq_path);
+  r = run_command(sage_binary() + " infer --model " + model_path + " --input " + rec + " --output " + plain +
+                  " --skeleton " + seq_path);
   ASSERT_EQ(r.exit_code, 0) << r.out;
   EXPECT_NE(r.out.find("sage calibrate and --body fit the body"), std::string::npos) << r.out;
-  r = run_command(sage_binary() + " infer --model " + model_path + " --input " + rec +
-                  " --output " + fitted + " --skeleton " + seq_path + " --body " + body);
+  r = run_command(sage_binary() + " infer --model " + model_path + " --input " + rec + " --output " + fitted +
+                  " --skeleton " + seq_path + " --body " + body);
   ASSERT_EQ(r.exit_code, 0) << r.out;
   EXPECT_NE(r.out.find("tracked points: head 0.0 mm"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("feet: the lower foot joint"), std::string::npos) << r.out;
@@ -324,8 +324,8 @@ TEST_F(EvalCli, CalibrateFitsTheBodyToTheUser) {
   EXPECT_LT((offsets(fitted) - scale * offsets(plain)).abs().max().item<double>(), 1e-9);
 
   sage::write_file_atomic(body, "{\"scale\": -1, \"arm_scale\": 1}");
-  r = run_command(sage_binary() + " infer --model " + model_path + " --input " + rec +
-                  " --output " + fitted + " --skeleton " + seq_path + " --body " + body);
+  r = run_command(sage_binary() + " infer --model " + model_path + " --input " + rec + " --output " + fitted +
+                  " --skeleton " + seq_path + " --body " + body);
   EXPECT_EQ(r.exit_code, 1);
   EXPECT_NE(r.out.find(body + "[scale]"), std::string::npos) << r.out;
   r = run_command(sage_binary() + " calibrate " + rec + " -o " + rec + " --model " + model_path +
@@ -354,13 +354,13 @@ TEST_F(EvalCli, InferRestartsTheMotionAfterALongGap) {
   std::ofstream(whole) << again.rdbuf() << shifted;
 
   auto out_part = dir.file("part.npy"), out_whole = dir.file("gap.npy");
-  auto r = run_command(sage_binary() + " infer --model " + model_path + " --input " + whole +
-                       " --output " + out_whole);
+  auto r = run_command(sage_binary() + " infer --model " + model_path + " --input " + whole + " --output " +
+                       out_whole);
   ASSERT_EQ(r.exit_code, 0) << r.out;
   EXPECT_NE(r.out.find("gap of 3599.4"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("(" + std::to_string(2 * T) + " frames in 2 segments"), std::string::npos) << r.out;
-  r = run_command(sage_binary() + " -q infer --model " + model_path + " --input " + part +
-                  " --output " + out_part);
+  r = run_command(sage_binary() + " -q infer --model " + model_path + " --input " + part + " --output " +
+                  out_part);
   ASSERT_EQ(r.exit_code, 0) << r.out;
   auto both = sage::io::read_npy(out_whole).tensor, alone = sage::io::read_npy(out_part).tensor;
   ASSERT_EQ(both.size(0), 2 * T);
@@ -394,8 +394,8 @@ TEST_F(EvalCli, RecordWritesTheObservedJointsOfASequence) {
   auto seq_path = data_dir + "/B/seq2.npz";
   auto seq = sage::data::read_sequence(seq_path);  // 36 frames at 60 fps
   auto rec = dir.file("rec.csv");
-  auto r = run_command(sage_binary() + " record " + seq_path + " --out " + rec +
-                       " --start 0.1 --seconds 0.25");
+  auto r =
+      run_command(sage_binary() + " record " + seq_path + " --out " + rec + " --start 0.1 --seconds 0.25");
   ASSERT_EQ(r.exit_code, 0) << r.out;
   EXPECT_NE(r.out.find("15 frames"), std::string::npos) << r.out;
   auto recording = sage::io::read_recording(rec);
@@ -438,9 +438,9 @@ TEST_F(EvalCli, InferPlacesBvhOutputsOnTheModelsOwnSkeleton) {
     for (const auto& candidate : motion.joints)
       if (candidate.name == sage::geo::smpl::kJointNames[size_t(j)]) joint = &candidate;
     ASSERT_NE(joint, nullptr) << j;
-    const double length = std::sqrt(joint->offset[0] * joint->offset[0] +
-                                    joint->offset[1] * joint->offset[1] +
-                                    joint->offset[2] * joint->offset[2]);
+    const double length =
+        std::sqrt(joint->offset[0] * joint->offset[0] + joint->offset[1] * joint->offset[1] +
+                  joint->offset[2] * joint->offset[2]);
     EXPECT_NEAR(length, skeleton.offsets[j].norm().item<double>(), 1e-5) << j;
   }
 }
@@ -486,7 +486,8 @@ TEST_F(EvalCli, SmoothingRunsAsTheModelSaysUnlessTurnedOff) {
     EXPECT_EQ(r.exit_code, 0) << r.out;
     return sage::io::read_npy(out).tensor.view({-1, 22, 6});
   };
-  const at::Tensor smoothed = infer("", dir.file("on.npy")), raw = infer(" --no-smoothing", dir.file("off.npy"));
+  const at::Tensor smoothed = infer("", dir.file("on.npy")),
+                   raw = infer(" --no-smoothing", dir.file("off.npy"));
   EXPECT_TRUE(at::equal(smoothed.narrow(1, 20, 2), raw.narrow(1, 20, 2)));  // weight 1: as predicted
   EXPECT_GT((smoothed.select(1, 0) - raw.select(1, 0)).abs().max().item<double>(), 1e-3);
   EXPECT_TRUE(at::equal(smoothed[0], raw[0]));  // the first frame starts the low-pass

@@ -102,8 +102,8 @@ TEST_F(ImportOfficial, ImportedModelReproducesTheReferencePipeline) {
   auto model = sage::io::load_model_file(file("tiny.sage"));
   EXPECT_NE(model.config_json.find("\"tiny\""), std::string::npos);
   EXPECT_NE(model.meta_json.find("official SAGE release"), std::string::npos);
-  for (const char* prefix : {"vqvae_upper.", "vqvae_lower.", "diffusion_upper.", "diffusion_lower.", "decoder.",
-                             "refiner."}) {
+  for (const char* prefix :
+       {"vqvae_upper.", "vqvae_lower.", "diffusion_upper.", "diffusion_lower.", "decoder.", "refiner."}) {
     bool found = false;
     for (const auto& [name, t] : model.tensors) found = found || name.rfind(prefix, 0) == 0;
     EXPECT_TRUE(found) << prefix;
@@ -122,10 +122,11 @@ TEST_F(ImportOfficial, ImportedModelReproducesTheReferencePipeline) {
 }
 
 TEST_F(ImportOfficial, HalfPrecisionModelStaysClose) {
-  auto imported = sage_cli("-q import-official " + file("release") + " -o " + file("half.sage") + " --preset " +
-                           file("tiny.json") + " --half");
+  auto imported = sage_cli("-q import-official " + file("release") + " -o " + file("half.sage") +
+                           " --preset " + file("tiny.json") + " --half");
   ASSERT_EQ(imported.exit_code, 0) << imported.out;
-  EXPECT_LT(std::filesystem::file_size(file("half.sage")), std::filesystem::file_size(file("tiny.sage")) * 0.6);
+  EXPECT_LT(std::filesystem::file_size(file("half.sage")),
+            std::filesystem::file_size(file("tiny.sage")) * 0.6);
   auto inferred = sage_cli("-q infer --model " + file("half.sage") + " --input " + file("sparse.npy") +
                            " --output " + file("half_out.npy") + " --init-noise-sigma 0 --backend generic");
   ASSERT_EQ(inferred.exit_code, 0) << inferred.out;
@@ -138,15 +139,17 @@ TEST_F(ImportOfficial, BrokenReleaseNamesFileAndKeys) {
   auto r = sage_cli("import-official " + file("broken") + " -o " + file("broken.sage") + " --preset " +
                     file("tiny.json"));
   EXPECT_NE(r.exit_code, 0);
-  for (const char* part : {"decoder/best.pth.tar[decoder_state_dict]", "1 missing key (post_quant_emb.weight)",
-                           "1 unexpected key (renamed.weight)", "post_quant_emb.bias: file [3]"})
+  for (const char* part :
+       {"decoder/best.pth.tar[decoder_state_dict]", "1 missing key (post_quant_emb.weight)",
+        "1 unexpected key (renamed.weight)", "post_quant_emb.bias: file [3]"})
     EXPECT_NE(r.out.find(part), std::string::npos) << part << " not in: " << r.out;
   EXPECT_FALSE(std::filesystem::exists(file("broken.sage")));
 
   auto missing = sage_cli("import-official " + file("release") + "/upper_vqvae -o " + file("x.sage"));
   EXPECT_NE(missing.exit_code, 0);
   EXPECT_NE(missing.out.find("upper_vqvae/best.pth.tar"), std::string::npos) << missing.out;
-  auto wrong_preset = sage_cli("import-official " + file("release") + " -o " + file("y.sage") + " --preset sage-small");
+  auto wrong_preset =
+      sage_cli("import-official " + file("release") + " -o " + file("y.sage") + " --preset sage-small");
   EXPECT_NE(wrong_preset.exit_code, 0);
   EXPECT_NE(wrong_preset.out.find("upper_vqvae/best.pth.tar"), std::string::npos) << wrong_preset.out;
   EXPECT_NE(wrong_preset.out.find("mis-shaped"), std::string::npos) << wrong_preset.out;

@@ -22,8 +22,10 @@ TEST(Inspect, Npz) {
   at::Tensor poses = torch::arange(12, torch::kDouble).reshape({4, 3});  // 0..11
   at::Tensor with_nan = torch::tensor({1.0, std::nan(""), 3.0}, torch::kDouble);
   sage::io::write_npz(path,
-                      {{"poses", poses}, {"rate", torch::tensor(30.0, torch::kDouble)},
-                       {"mask", torch::tensor({true, false, true})}, {"gaps", with_nan},
+                      {{"poses", poses},
+                       {"rate", torch::tensor(30.0, torch::kDouble)},
+                       {"mask", torch::tensor({true, false, true})},
+                       {"gaps", with_nan},
                        {"none", torch::zeros({0, 3})}},
                       {{"gender", "female"}});
   auto r = run_command(inspect(path));
@@ -70,14 +72,15 @@ TEST(Inspect, LargeArraysInChunksAndBombsRefused) {
 TEST(Inspect, Bvh) {
   TempDir dir;
   std::string path = dir.file("walk.bvh");
-  sage::test::write_bytes(path,
-                          "HIERARCHY\n"
-                          "ROOT Hips\n{\n  OFFSET 0 0 0\n"
-                          "  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
-                          "  JOINT Spine\n  {\n    OFFSET 0 10 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n"
-                          "    End Site\n    {\n      OFFSET 0 5 0\n    }\n  }\n}\n"
-                          "MOTION\nFrames: 3\nFrame Time: 0.04\n"
-                          "0 90 0 0 0 0 0 0 0\n1 90 0 0 0 0 10 0 0\n2 90 0 0 0 0 20 0 0\n");
+  sage::test::write_bytes(
+      path,
+      "HIERARCHY\n"
+      "ROOT Hips\n{\n  OFFSET 0 0 0\n"
+      "  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+      "  JOINT Spine\n  {\n    OFFSET 0 10 0\n    CHANNELS 3 Zrotation Xrotation Yrotation\n"
+      "    End Site\n    {\n      OFFSET 0 5 0\n    }\n  }\n}\n"
+      "MOTION\nFrames: 3\nFrame Time: 0.04\n"
+      "0 90 0 0 0 0 0 0 0\n1 90 0 0 0 0 10 0 0\n2 90 0 0 0 0 20 0 0\n");
   auto r = run_command(inspect(path));
   ASSERT_EQ(r.exit_code, 0) << r.out;
   EXPECT_CONTAINS(r.out, "walk.bvh: BVH motion\n");

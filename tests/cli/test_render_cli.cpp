@@ -22,9 +22,7 @@ class RenderCli : public ::testing::Test {
   sage::test::CommandResult sage(const std::string& args) {
     return sage::test::run_command(std::string(SAGE_BINARY) + " -q " + args);
   }
-  std::string head(const std::string& path, size_t n) {
-    return sage::test::read_bytes(path).substr(0, n);
-  }
+  std::string head(const std::string& path, size_t n) { return sage::test::read_bytes(path).substr(0, n); }
   sage::test::TempDir dir_;
   std::string seq_, pred_;
 };

@@ -55,9 +55,8 @@ TEST_F(TrainCli, BadSettingsFailWithOneLine) {
 
 TEST_F(TrainCli, CtrlCSavesACheckpointAndResumeFinishes) {
   const std::string run = dir.file("run");
-  const std::string command =
-      train("vqvae --part upper --run " + run + " --set vqvae.epochs=200") + " > " +
-      dir.file("out.txt") + " 2>&1";
+  const std::string command = train("vqvae --part upper --run " + run + " --set vqvae.epochs=200") + " > " +
+                              dir.file("out.txt") + " 2>&1";
   pid_t pid = fork();
   ASSERT_GE(pid, 0);
   if (pid == 0) {
@@ -80,8 +79,7 @@ TEST_F(TrainCli, CtrlCSavesACheckpointAndResumeFinishes) {
   // Without --resume the checkpoint is kept; with it the stage finishes (fewer epochs now).
   auto again = run_command(train("vqvae --part upper --run " + run));
   EXPECT_EQ(again.exit_code, 1);
-  auto resumed =
-      run_command(train("vqvae --part upper --run " + run + " --resume --set vqvae.epochs=2"));
+  auto resumed = run_command(train("vqvae --part upper --run " + run + " --resume --set vqvae.epochs=2"));
   ASSERT_EQ(resumed.exit_code, 0) << resumed.out;
   EXPECT_TRUE(fs::is_regular_file(run + "/vqvae-upper/weights.sage"));
 }

@@ -15,8 +15,8 @@ TEST(Version, NamesTheEngineBackendsThisCpuRuns) {
   for (sage::engine::Backend b : sage::engine::available_backends())
     backends += (backends.empty() ? "" : ", ") + std::string(sage::engine::backend_name(b));
   EXPECT_CONTAINS(r.out, "sage " SAGE_VERSION "\n");
-  EXPECT_CONTAINS(r.out, "engine backends " + backends + " (auto: " +
-                             sage::engine::backend_name(sage::engine::best_backend()) + ")\n");
+  EXPECT_CONTAINS(r.out, "engine backends " + backends +
+                             " (auto: " + sage::engine::backend_name(sage::engine::best_backend()) + ")\n");
   EXPECT_EQ(backends.rfind("generic", 0), 0u) << "generic runs everywhere and comes first";
 }
 

@@ -19,9 +19,7 @@ using namespace sage;
 // Spine1-3, neck and head stack on the pelvis 0.1 m apart.
 geo::Skeleton upright_body() {
   auto rest = at::zeros({22, 3}, at::kDouble);
-  auto put = [&](int j, double x, double y, double z) {
-    rest[j] = at::tensor({x, y, z}, at::kDouble);
-  };
+  auto put = [&](int j, double x, double y, double z) { rest[j] = at::tensor({x, y, z}, at::kDouble); };
   put(0, 0, 0, 1.0);
   put(1, -0.1, 0, 0.9), put(2, 0.1, 0, 0.9);
   put(3, 0, 0, 1.1), put(6, 0, 0, 1.2), put(9, 0, 0, 1.3), put(12, 0, 0, 1.4), put(15, 0, 0, 1.5);

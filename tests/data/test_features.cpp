@@ -62,8 +62,8 @@ TEST(SparseFeatures, HandBuiltRotationAndTranslationRates) {
 TEST(SparseFeatures, ExplicitPreviousFrameMatchesTheFullSequence) {
   HandBuilt m(6);
   auto full = data::sparse_features(m.rotations, m.positions);
-  auto tail = data::sparse_features(m.rotations.narrow(0, 3, 3), m.positions.narrow(0, 3, 3),
-                                    m.rotations[2], m.positions[2]);
+  auto tail = data::sparse_features(m.rotations.narrow(0, 3, 3), m.positions.narrow(0, 3, 3), m.rotations[2],
+                                    m.positions[2]);
   EXPECT_TRUE(at::allclose(tail, full.narrow(0, 3, 3), 1e-12, 1e-12));
 }
 
@@ -72,8 +72,8 @@ TEST(SparseFeatures, JointMajorRoundTrip) {
   auto jm = data::sparse_to_joint_major(f);
   ASSERT_EQ(jm.sizes(), at::IntArrayRef({2, 3, 18}));
   // Left wrist (joint 1): rot at 6..11, drot at 24..29, p at 39..41, dp at 48..50.
-  auto expected = at::cat({at::arange(6, 12), at::arange(24, 30), at::arange(39, 42),
-                           at::arange(48, 51)}).to(at::kDouble);
+  auto expected = at::cat({at::arange(6, 12), at::arange(24, 30), at::arange(39, 42), at::arange(48, 51)})
+                      .to(at::kDouble);
   EXPECT_TRUE(at::equal(jm[0][1], expected));
   EXPECT_TRUE(at::equal(data::sparse_to_feature_major(jm), f));
 }
@@ -84,7 +84,8 @@ TEST(SparseFeatures, RejectsBadShapes) {
 }
 
 TEST(RigidTransforms, PacksRotationAndPosition) {
-  auto M = data::rigid_transforms(rot_z(0.3).unsqueeze(0), at::tensor({1.0, 2.0, 3.0}, at::kDouble).unsqueeze(0));
+  auto M =
+      data::rigid_transforms(rot_z(0.3).unsqueeze(0), at::tensor({1.0, 2.0, 3.0}, at::kDouble).unsqueeze(0));
   EXPECT_TRUE(at::allclose(M[0].narrow(0, 0, 3).narrow(1, 0, 3), rot_z(0.3)));
   EXPECT_TRUE(at::allclose(M[0].select(1, 3), at::tensor({1.0, 2.0, 3.0, 1.0}, at::kDouble)));
   EXPECT_TRUE(at::allclose(M[0][3].narrow(0, 0, 3), at::zeros({3}, at::kDouble)));
@@ -126,12 +127,11 @@ TEST(BuildSequence, DropsFirstFrameAndKeepsTrueVelocities) {
   // Root joint position = trans + offsets[0]; head transform carries the head's FK position.
   EXPECT_TRUE(at::allclose(seq.joints_world.select(1, 0).to(at::kDouble),
                            trans.narrow(0, 1, T - 1) + skeleton.offsets[0], 1e-6, 1e-6));
-  EXPECT_TRUE(at::allclose(seq.head_transform.select(2, 3).narrow(1, 0, 3),
-                           seq.joints_world.select(1, 15)));
+  EXPECT_TRUE(at::allclose(seq.head_transform.select(2, 3).narrow(1, 0, 3), seq.joints_world.select(1, 15)));
   EXPECT_TRUE(at::allclose(seq.sparse.narrow(1, 36, 3), seq.joints_world.select(1, 15)));
   // Identity body joints: 6D [1,0,0,0,1,0] and zero axis-angle.
-  EXPECT_TRUE(at::allclose(seq.rotation_local[0].narrow(0, 6, 6),
-                           at::tensor({1.f, 0.f, 0.f, 0.f, 1.f, 0.f})));
+  EXPECT_TRUE(
+      at::allclose(seq.rotation_local[0].narrow(0, 6, 6), at::tensor({1.f, 0.f, 0.f, 0.f, 1.f, 0.f})));
   EXPECT_NEAR(seq.pose_body.abs().max().item<double>(), 0.0, 1e-7);
 }
 
@@ -176,8 +176,9 @@ TEST(BuildSequence, NonFiniteOrAbsurdValuesAreNeitherWrittenNorRead) {
   auto joints = good;
   joints.joints_world = good.joints_world.clone();
   joints.joints_world[2][5][1] = INFINITY;
-  EXPECT_EQ(error_writing(joints), dir / "bad.npz" + "[joints_world]: frame 2 holds NaN, Inf or a value beyond 1e4 m "
-                                   "(a sequence must be finite to train or evaluate on)");
+  EXPECT_EQ(error_writing(joints), dir / "bad.npz" +
+                                       "[joints_world]: frame 2 holds NaN, Inf or a value beyond 1e4 m "
+                                       "(a sequence must be finite to train or evaluate on)");
   auto far = good;
   far.trans = good.trans.clone();
   far.trans[3][0] = 2e4;
@@ -193,8 +194,10 @@ TEST(BuildSequence, NonFiniteOrAbsurdValuesAreNeitherWrittenNorRead) {
   std::map<std::string, at::Tensor> tensors;
   std::map<std::string, std::string> strings;
   for (const auto& [key, value] : arrays)
-    if (value.is_string()) strings[key] = value.strings.front();
-    else tensors[key] = value.tensor;
+    if (value.is_string())
+      strings[key] = value.strings.front();
+    else
+      tensors[key] = value.tensor;
   tensors["sparse"] = tensors["sparse"].clone();
   tensors["sparse"][1][0] = NAN;
   io::write_npz(dir / "nan.npz", tensors, strings);
@@ -202,7 +205,8 @@ TEST(BuildSequence, NonFiniteOrAbsurdValuesAreNeitherWrittenNorRead) {
     data::read_sequence(dir / "nan.npz");
     FAIL() << "a NaN was read";
   } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("nan.npz[sparse]: frame 1 holds NaN"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("nan.npz[sparse]: frame 1 holds NaN"), std::string::npos)
+        << e.what();
   }
 }
 

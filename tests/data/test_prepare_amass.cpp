@@ -130,8 +130,7 @@ std::map<std::string, std::string> splits_of(const nlohmann::json& manifest) {
 
 TEST_F(PrepareAmass, Protocol1ListsGiveSplitsAndReportMissingFiles) {
   test::write_text(dir / "splits/CMU_train.txt", "CMU/s1/walk_poses.npz\n");
-  test::write_text(dir / "splits/CMU_test.txt",
-                   "HumanEva/s2/turn_poses.npz\r\n\nCMU/s9/missing_poses.npz\n");
+  test::write_text(dir / "splits/CMU_test.txt", "HumanEva/s2/turn_poses.npz\r\n\nCMU/s9/missing_poses.npz\n");
   options.splits_dir = dir / "splits";
   options.protocol = 1;
   common.split.val_fraction = 0;

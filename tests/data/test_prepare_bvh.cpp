@@ -318,8 +318,8 @@ TEST_F(PrepareBvh, RerunSkipsUpToDateOutputs) {
 
   // A newer input is converted again, and only that one.
   const std::string spin = dir / "bvh/bandai/spin.bvh";
-  fs::last_write_time(spin, fs::last_write_time(common.out_dir + "/bandai/spin.npz") +
-                                std::chrono::seconds(5));
+  fs::last_write_time(spin,
+                      fs::last_write_time(common.out_dir + "/bandai/spin.npz") + std::chrono::seconds(5));
   auto third = data::prepare_bvh(options, common);
   EXPECT_EQ(third.written, 1);
   EXPECT_EQ(third.up_to_date, 3);
@@ -353,21 +353,21 @@ struct TextJoint {
   double x, y, z;
 };
 const TextJoint kBandai[] = {
-    {"Hips", -1, 0, 90, 0},        {"Spine", 0, 0, 15, 0},         {"Chest", 1, 0, 10, 0},
-    {"Neck", 2, 0, 15, 0},         {"Head", 3, 0, 8, 0},           {"Shoulder_L", 2, 4, 12, 0},
-    {"UpperArm_L", 5, 12, 0, 0},   {"LowerArm_L", 6, 25, 0, 0},    {"Hand_L", 7, 22, 0, 0},
-    {"Shoulder_R", 2, -4, 12, 0},  {"UpperArm_R", 9, -12, 0, 0},   {"LowerArm_R", 10, -25, 0, 0},
-    {"Hand_R", 11, -22, 0, 0},     {"UpperLeg_L", 0, 9, -5, 0},    {"LowerLeg_L", 13, 0, -40, 0},
-    {"Foot_L", 14, 0, -40, 0},     {"Toes_L", 15, 0, -5, 12},      {"UpperLeg_R", 0, -9, -5, 0},
-    {"LowerLeg_R", 17, 0, -40, 0}, {"Foot_R", 18, 0, -40, 0},      {"Toes_R", 19, 0, -5, 12}};
+    {"Hips", -1, 0, 90, 0},        {"Spine", 0, 0, 15, 0},       {"Chest", 1, 0, 10, 0},
+    {"Neck", 2, 0, 15, 0},         {"Head", 3, 0, 8, 0},         {"Shoulder_L", 2, 4, 12, 0},
+    {"UpperArm_L", 5, 12, 0, 0},   {"LowerArm_L", 6, 25, 0, 0},  {"Hand_L", 7, 22, 0, 0},
+    {"Shoulder_R", 2, -4, 12, 0},  {"UpperArm_R", 9, -12, 0, 0}, {"LowerArm_R", 10, -25, 0, 0},
+    {"Hand_R", 11, -22, 0, 0},     {"UpperLeg_L", 0, 9, -5, 0},  {"LowerLeg_L", 13, 0, -40, 0},
+    {"Foot_L", 14, 0, -40, 0},     {"Toes_L", 15, 0, -5, 12},    {"UpperLeg_R", 0, -9, -5, 0},
+    {"LowerLeg_R", 17, 0, -40, 0}, {"Foot_R", 18, 0, -40, 0},    {"Toes_R", 19, 0, -5, 12}};
 constexpr int kBandaiJoints = sizeof(kBandai) / sizeof(kBandai[0]);
 
 void emit_joint(std::string& out, int j, int depth) {
   const std::string ind(depth, '\t');
   const auto& jt = kBandai[j];
   out += ind + (jt.parent < 0 ? "ROOT " : "JOINT ") + jt.name + "\n" + ind + "{\n";
-  out += ind + "\tOFFSET " + std::to_string(jt.x) + " " + std::to_string(jt.y) + " " +
-         std::to_string(jt.z) + "\n";
+  out += ind + "\tOFFSET " + std::to_string(jt.x) + " " + std::to_string(jt.y) + " " + std::to_string(jt.z) +
+         "\n";
   out += ind + (jt.parent < 0 ? "\tCHANNELS 6 Xposition Yposition Zposition " : "\tCHANNELS 3 ") +
          "Zrotation Xrotation Yrotation\n";
   bool leaf = true;
@@ -444,7 +444,8 @@ TEST(BvhRetarget, ScaleOverrideAndUnitDetection) {
   options.scale = 0.02;
   auto result = data::retarget_bvh(motion, "bandai.bvh", options);
   EXPECT_EQ(result.units.metres_per_unit, 0.02);
-  EXPECT_NEAR(result.sequence.skeleton.offsets[15][1].item<double>(), 0.16, 1e-6);  // head: 8 units up (y, source frame)
+  EXPECT_NEAR(result.sequence.skeleton.offsets[15][1].item<double>(), 0.16,
+              1e-6);  // head: 8 units up (y, source frame)
   auto map = data::detect_joint_map(motion, "bandai.bvh");
   EXPECT_NEAR(data::detect_units(motion, map, "bandai.bvh").metres_per_unit, 0.01, 0);
 }
@@ -493,14 +494,13 @@ TEST(AssignSplits, FractionsGroupsHoldoutAndSeed) {
   o.val_fraction = o.test_fraction = 0;
   o.rules = {{"validation", "_elderly_"}};
   auto held = data::assign_splits(keys, o);
-  for (size_t i = 0; i < keys.size(); ++i)
-    EXPECT_EQ(held[i], i % 7 == 1 ? "validation" : "train") << keys[i];
+  for (size_t i = 0; i < keys.size(); ++i) EXPECT_EQ(held[i], i % 7 == 1 ? "validation" : "train") << keys[i];
   // Named rules before the fractions, the first match winning: a whole content and a style.
   o.rules = {{"content", "raise-up-"}, {"validation", "_elderly_"}};
   std::vector<std::string> mixed;
   for (int i = 0; i < 140; ++i)
-    mixed.push_back(std::string("dataset-2_") + (i % 2 ? "raise-up-both-hands_" : "walk_") +
-                    styles[i % 7] + "_" + std::to_string(i) + ".npz");
+    mixed.push_back(std::string("dataset-2_") + (i % 2 ? "raise-up-both-hands_" : "walk_") + styles[i % 7] +
+                    "_" + std::to_string(i) + ".npz");
   auto named = data::assign_splits(mixed, o);
   for (size_t i = 0; i < mixed.size(); ++i)
     EXPECT_EQ(named[i], i % 2 ? "content" : i % 7 == 1 ? "validation" : "train") << mixed[i];

@@ -12,8 +12,8 @@ using sage::test::max_abs_diff;
 namespace {
 
 ck::PackedLinearF32 pack_f32(const torch::Tensor& w, const torch::Tensor& b) {
-  return ck::pack_linear_f32(w.data_ptr<float>(), b.defined() ? b.data_ptr<float>() : nullptr,
-                             w.size(0), w.size(1));
+  return ck::pack_linear_f32(w.data_ptr<float>(), b.defined() ? b.data_ptr<float>() : nullptr, w.size(0),
+                             w.size(1));
 }
 
 using LinearF32 = void (*)(const float*, int64_t, const ck::PackedLinearF32&, float*, bool, int);
@@ -69,8 +69,7 @@ TEST(CpuKernels, Bf16PackingRoundsAsLibTorchAndLaysOutPairs) {
     }
   EXPECT_EQ(packed.panels[0], 0x3f80);  // 1.0
   EXPECT_EQ(packed.panels[2], 0x3f82);  // 1.015625 (row 1, pair 0, member 0)
-  EXPECT_THROW(ck::pack_linear(w.data_ptr<float>(), b.data_ptr<float>(), 40, 6),
-               std::invalid_argument);
+  EXPECT_THROW(ck::pack_linear(w.data_ptr<float>(), b.data_ptr<float>(), 40, 6), std::invalid_argument);
 }
 
 // One DiT block in float32 LibTorch, as the kernel computes it (queries pre-scaled in qkv).
@@ -100,11 +99,10 @@ class FusedBlocks : public ::testing::Test {
     torch::manual_seed(7);
     auto weight = [](int64_t out, int64_t in) { return torch::randn({out, in}) / std::sqrt(in); };
     for (int i = 0; i < 2; ++i) {
-      ReferenceBlock r{weight(3 * kWidth, kWidth), torch::randn({3 * kWidth}) * 0.1,
-                       weight(kWidth, kWidth),     torch::randn({kWidth}) * 0.1,
-                       weight(kHidden, kWidth),    torch::randn({kHidden}) * 0.1,
-                       weight(kWidth, kHidden),    torch::randn({kWidth}) * 0.1,
-                       torch::randn({6 * kWidth}) * 0.5};
+      ReferenceBlock r{
+          weight(3 * kWidth, kWidth),   torch::randn({3 * kWidth}) * 0.1, weight(kWidth, kWidth),
+          torch::randn({kWidth}) * 0.1, weight(kHidden, kWidth),          torch::randn({kHidden}) * 0.1,
+          weight(kWidth, kHidden),      torch::randn({kWidth}) * 0.1,     torch::randn({6 * kWidth}) * 0.5};
       r.modulation.narrow(0, kWidth, kWidth).add_(1);      // 1 + scale1
       r.modulation.narrow(0, 4 * kWidth, kWidth).add_(1);  // 1 + scale2
       ck::Block k;
@@ -115,10 +113,9 @@ class FusedBlocks : public ::testing::Test {
       k.proj = pack(r.proj_w, r.proj_b);
       k.fc1 = pack(r.fc1_w, r.fc1_b);
       k.fc2 = pack(r.fc2_w, r.fc2_b);
-      k.modulation.emplace_back(r.modulation.data_ptr<float>(),
-                                r.modulation.data_ptr<float>() + 6 * kWidth);
-      ck::BlockF32 f{pack_f32(r.qkv_w, r.qkv_b), pack_f32(r.proj_w, r.proj_b),
-                     pack_f32(r.fc1_w, r.fc1_b), pack_f32(r.fc2_w, r.fc2_b), k.modulation};
+      k.modulation.emplace_back(r.modulation.data_ptr<float>(), r.modulation.data_ptr<float>() + 6 * kWidth);
+      ck::BlockF32 f{pack_f32(r.qkv_w, r.qkv_b), pack_f32(r.proj_w, r.proj_b), pack_f32(r.fc1_w, r.fc1_b),
+                     pack_f32(r.fc2_w, r.fc2_b), k.modulation};
       reference_.push_back(r);
       blocks_.push_back(std::move(k));
       blocks_f32_.push_back(std::move(f));

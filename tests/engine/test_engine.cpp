@@ -66,7 +66,8 @@ TEST_F(Engine, UnknownOrUnavailableBackendsFailClearly) {
     se::resolve_backend("cuda", "--backend");
     FAIL() << "accepted an unknown backend";
   } catch (const sage::Error& e) {
-    EXPECT_STREQ(e.what(), "--backend: unknown backend 'cuda' (expected auto, generic, avx2, avx512 or avx512-bf16)");
+    EXPECT_STREQ(e.what(),
+                 "--backend: unknown backend 'cuda' (expected auto, generic, avx2, avx512 or avx512-bf16)");
   }
   for (se::Backend b : {se::Backend::Avx2, se::Backend::Avx512, se::Backend::Avx512Bf16}) {
     if (se::backend_available(b)) continue;
@@ -108,9 +109,8 @@ TEST_F(Engine, DecoderEqualsTheModuleOnAllFramesAndTheLast) {
     auto engine = sm::engine_model(*model_, backend);
     torch::Tensor all = torch::empty({B, N, M}), last = torch::empty({B, M});
     for (bool last_only : {false, true})
-      engine->decoder().forward(upper.data_ptr<float>(), lower.data_ptr<float>(),
-                                sparse_.data_ptr<float>(), B, last_only,
-                                (last_only ? last : all).data_ptr<float>(), 2);
+      engine->decoder().forward(upper.data_ptr<float>(), lower.data_ptr<float>(), sparse_.data_ptr<float>(),
+                                B, last_only, (last_only ? last : all).data_ptr<float>(), 2);
     EXPECT_TRUE(close(all, want, backend));
     EXPECT_TRUE(close(last, want.select(1, -1), backend));
     EXPECT_TRUE(torch::equal(last, all.select(1, -1))) << se::backend_name(backend);

@@ -53,15 +53,13 @@ std::map<std::string, at::Tensor> write_dataset(const std::string& dir, bool man
 Predictor oracle(const std::string& dir, const std::map<std::string, at::Tensor>& truth,
                  double extra_deg = 0) {
   std::vector<std::pair<at::Tensor, at::Tensor>> table;
-  for (const auto& [path, rot] : truth)
-    table.emplace_back(data::read_sequence(dir + "/" + path).sparse, rot);
+  for (const auto& [path, rot] : truth) table.emplace_back(data::read_sequence(dir + "/" + path).sparse, rot);
   return [table, extra_deg](const at::Tensor& sparse) {
     for (const auto& [s, rot] : table)
       if (s.sizes() == sparse.sizes() && at::equal(s, sparse)) {
         const int64_t T = rot.size(0);
         auto R = geo::sixd_to_matrix(rot.to(at::kDouble).view({T, 22, 6}));
-        auto turn = geo::axis_angle_to_matrix(
-            at::tensor({extra_deg * M_PI / 180, 0.0, 0.0}, at::kDouble));
+        auto turn = geo::axis_angle_to_matrix(at::tensor({extra_deg * M_PI / 180, 0.0, 0.0}, at::kDouble));
         R.select(1, 5).copy_(at::matmul(R.select(1, 5), turn));
         return geo::matrix_to_6d(R).reshape({T, 132}).to(at::kFloat);
       }
@@ -131,9 +129,7 @@ TEST(Evaluate, FallsBackToAllSequences) {
 TEST(Evaluate, WrongFrameCountNamesTheSequence) {
   TempDir dir;
   write_dataset(dir.path());
-  Predictor short_by_one = [](const at::Tensor& sparse) {
-    return at::zeros({sparse.size(0) - 1, 132});
-  };
+  Predictor short_by_one = [](const at::Tensor& sparse) { return at::zeros({sparse.size(0) - 1, 132}); };
   try {
     evaluate_dataset(dir.path(), short_by_one, quiet_options());
     FAIL() << "expected an error";
@@ -152,8 +148,8 @@ TEST(Evaluate, JsonReportHasEveryMetric) {
   auto path = dir.file("out/report.json");
   write_report_json(path, report);
   auto j = nlohmann::json::parse(sage::test::read_bytes(path));
-  for (const char* key : {"mpjre", "upperre", "lowerre", "mpjpe", "mpjve", "handpe", "upperpe",
-                          "lowerpe", "rootpe", "pred_jitter", "gt_jitter"}) {
+  for (const char* key : {"mpjre", "upperre", "lowerre", "mpjpe", "mpjve", "handpe", "upperpe", "lowerpe",
+                          "rootpe", "pred_jitter", "gt_jitter"}) {
     EXPECT_TRUE(j["summary"].contains(key)) << key;
     EXPECT_TRUE(j["sequences"][0].contains(key)) << key;
     EXPECT_TRUE(j["by_source"]["B"].contains(key)) << key;
@@ -198,8 +194,8 @@ TEST(Evaluate, RecordingOfTheObservedJointsGivesTheTrainingFeatures) {
   auto rec = io::read_recording(path);
   auto sparse = data::sparse_features(rec.rotations, rec.positions);
   // frame 0 of a recording has no predecessor; every later frame matches
-  EXPECT_TRUE(at::allclose(sparse.narrow(0, 1, T - 1).to(at::kFloat), seq.sparse.narrow(0, 1, T - 1),
-                           1e-5, 1e-5));
+  EXPECT_TRUE(
+      at::allclose(sparse.narrow(0, 1, T - 1).to(at::kFloat), seq.sparse.narrow(0, 1, T - 1), 1e-5, 1e-5));
 }
 
 }  // namespace

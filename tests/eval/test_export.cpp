@@ -80,7 +80,8 @@ TEST(Export, NpzPosesAndTransRoundTripToTheSameBody) {
   auto expected = geo::sixd_to_matrix(m.rotation_6d.view({15, 22, 6}));
   auto back = geo::axis_angle_to_matrix(read_prediction(path).view({15, 22, 3}));
   EXPECT_LT((back - expected).abs().max().item<double>(), 1e-9);
-  EXPECT_LT((read_skeleton(path).offsets - m.skeleton.offsets.to(at::kDouble)).abs().max().item<double>(), 1e-12);
+  EXPECT_LT((read_skeleton(path).offsets - m.skeleton.offsets.to(at::kDouble)).abs().max().item<double>(),
+            1e-12);
 }
 
 // A body whose rest lies flat (bones along local x, as Bandai-Namco's) is written standing in
@@ -248,8 +249,7 @@ TEST(Export, SkeletonReadsBackFromAnExportedMotionAndAPreparedSequence) {
   auto seq = data::build_sequence(R, at::zeros({6, 3}, at::kDouble), m.skeleton, 60, false);
   auto seq_path = dir.file("seq.npz");
   data::write_sequence(seq_path, seq);
-  EXPECT_TRUE(at::allclose(read_skeleton(seq_path).offsets, m.skeleton.offsets.to(at::kDouble),
-                           1e-6, 1e-6));
+  EXPECT_TRUE(at::allclose(read_skeleton(seq_path).offsets, m.skeleton.offsets.to(at::kDouble), 1e-6, 1e-6));
   // the head positions inside the sparse input are the head joint's
   auto head = head_positions_from_sparse(seq.sparse);
   EXPECT_TRUE(at::allclose(head, seq.joints_world.select(1, 15), 1e-6, 1e-6));
@@ -260,8 +260,7 @@ TEST(Export, SkeletonReadsBackFromAnExportedMotionAndAPreparedSequence) {
   // `sage infer --input` takes a prepared sequence for its sparse input.
   auto input = read_sparse_input(seq_path, "", 20);
   EXPECT_TRUE(at::equal(input.sparse, seq.sparse.to(at::kFloat)));
-  EXPECT_TRUE(at::allclose(input.head_positions, seq.joints_world.select(1, 15).to(at::kDouble),
-                           1e-6, 1e-6));
+  EXPECT_TRUE(at::allclose(input.head_positions, seq.joints_world.select(1, 15).to(at::kDouble), 1e-6, 1e-6));
   try {
     read_sparse_input(dir.file("other.npz"), "", 20);
     FAIL() << "expected an error";

@@ -47,9 +47,9 @@ TEST(Metrics, GroupsAverageOnlyTheirJoints) {
   pred.select(1, 0).select(1, 2).fill_(0.22);   // root 22 cm off
   auto aa = at::zeros({8, 22, 3}, at::kDouble);
   auto m = compute_metrics(aa, gt, aa, pred, kFps, "test");
-  EXPECT_NEAR(m.handpe, 5.0, 1e-9);          // (10 + 0) / 2
-  EXPECT_NEAR(m.upperpe, 10.0 / 13, 1e-9);   // wrist is one of 13 upper joints
-  EXPECT_NEAR(m.lowerpe, 22.0 / 9, 1e-9);    // root is one of 9 lower joints
+  EXPECT_NEAR(m.handpe, 5.0, 1e-9);         // (10 + 0) / 2
+  EXPECT_NEAR(m.upperpe, 10.0 / 13, 1e-9);  // wrist is one of 13 upper joints
+  EXPECT_NEAR(m.lowerpe, 22.0 / 9, 1e-9);   // root is one of 9 lower joints
   EXPECT_NEAR(m.rootpe, 22.0, 1e-9);
   EXPECT_NEAR(m.mpjpe, 32.0 / 22, 1e-9);
 }
@@ -140,7 +140,8 @@ TEST(Metrics, AveragesOverSequencesNotFrames) {
   auto long_gt = at::zeros({100, 22, 3}, at::kDouble);
   auto aa10 = at::zeros({10, 22, 3}, at::kDouble), aa100 = at::zeros({100, 22, 3}, at::kDouble);
   auto a = compute_metrics(aa10, short_gt, aa10, short_gt + 0.01, kFps, "a");
-  auto b = compute_metrics(aa100, long_gt, aa100, long_gt + at::tensor({0.03, 0.0, 0.0}, at::kDouble), kFps, "b");
+  auto b =
+      compute_metrics(aa100, long_gt, aa100, long_gt + at::tensor({0.03, 0.0, 0.0}, at::kDouble), kFps, "b");
   EXPECT_NEAR(a.mpjpe, std::sqrt(3.0), 1e-9);
   EXPECT_NEAR(b.mpjpe, 3.0, 1e-9);
   auto mean = mean_over_sequences({a, b});

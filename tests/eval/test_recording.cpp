@@ -24,8 +24,8 @@ std::string row(double t, std::array<double, 3> p, std::array<double, 4> q = {0,
   s.precision(17);
   s << t;
   for (int k = 0; k < 3; ++k)
-    s << "," << p[0] + k << "," << p[1] << "," << p[2] << "," << q[0] << "," << q[1] << ","
-      << q[2] << "," << q[3];
+    s << "," << p[0] + k << "," << p[1] << "," << p[2] << "," << q[0] << "," << q[1] << "," << q[2] << ","
+      << q[3];
   return s.str() + "\n";
 }
 
@@ -100,10 +100,10 @@ TEST(Recording, ParsesJsonWithItsFrame) {
   auto path = dir.file("rec.json");
   std::string frames;
   for (int i = 0; i < 4; ++i) {
-    std::string pose = "{\"position\": [0, 1.6, " + std::to_string(-0.1 * i) +
-                       "], \"orientation\": [0, 0, 0, 1]}";
-    frames += std::string(i ? "," : "") + "{\"t\": " + std::to_string(i / 60.0) +
-              ", \"head\": " + pose + ", \"left\": " + pose + ", \"right\": " + pose + "}";
+    std::string pose =
+        "{\"position\": [0, 1.6, " + std::to_string(-0.1 * i) + "], \"orientation\": [0, 0, 0, 1]}";
+    frames += std::string(i ? "," : "") + "{\"t\": " + std::to_string(i / 60.0) + ", \"head\": " + pose +
+              ", \"left\": " + pose + ", \"right\": " + pose + "}";
   }
   sage::test::write_bytes(path, "{\"frame\": \"openxr\", \"frames\": [" + frames + "]}");
   auto rec = read_recording(path);
@@ -121,8 +121,9 @@ TEST(Recording, ParsesJsonWithItsFrame) {
 TEST(Recording, JsonErrorsNameTheFrameAndField) {
   TempDir dir;
   auto path = dir.file("bad.json");
-  sage::test::write_bytes(path, "{\"frames\": [{\"t\": 0, \"head\": {\"position\": [0, 0], "
-                                "\"orientation\": [0, 0, 0, 1]}}]}");
+  sage::test::write_bytes(path,
+                          "{\"frames\": [{\"t\": 0, \"head\": {\"position\": [0, 0], "
+                          "\"orientation\": [0, 0, 0, 1]}}]}");
   EXPECT_TRUE(contains(error_of(path), "bad.json[frames.0]: head.position: expected an array of 3"))
       << error_of(path);
   sage::test::write_bytes(path, "{\"frames\": [");
@@ -169,15 +170,12 @@ TEST(Recording, CsvErrorsNameTheLine) {
 TEST(Recording, RejectsTimestampsGoingBackwardsOrRepeating) {
   TempDir dir;
   auto path = dir.file("t.csv");
-  sage::test::write_bytes(path, kHeader + row(0, {0, 0, 0}) + row(0.1, {0, 0, 0}) +
-                                    row(0.05, {0, 0, 0}));
-  EXPECT_TRUE(contains(error_of(path), "t.csv:4: timestamp 0.05 goes backwards (0.1 at"))
-      << error_of(path);
+  sage::test::write_bytes(path, kHeader + row(0, {0, 0, 0}) + row(0.1, {0, 0, 0}) + row(0.05, {0, 0, 0}));
+  EXPECT_TRUE(contains(error_of(path), "t.csv:4: timestamp 0.05 goes backwards (0.1 at")) << error_of(path);
   sage::test::write_bytes(path, kHeader + row(0, {0, 0, 0}) + row(0, {0, 0, 0}));
   EXPECT_TRUE(contains(error_of(path), "t.csv:3: timestamp 0 repeats")) << error_of(path);
   // milliseconds instead of seconds
-  sage::test::write_bytes(path, kHeader + row(0, {0, 0, 0}) + row(16.7, {0, 0, 0}) +
-                                    row(33.3, {0, 0, 0}));
+  sage::test::write_bytes(path, kHeader + row(0, {0, 0, 0}) + row(16.7, {0, 0, 0}) + row(33.3, {0, 0, 0}));
   EXPECT_TRUE(contains(error_of(path), "timestamps must be in seconds")) << error_of(path);
 }
 
@@ -248,8 +246,9 @@ TEST(Recording, LongGapsSplitIntoSegments) {
   EXPECT_EQ(rec.segment_starts, (std::vector<int64_t>{0, 30, 30 + 59}));
   ASSERT_EQ(rec.num_frames(), 30 + 59 + 1);  // the 30 fps segment resampled: 29/30 s at 60 fps
   EXPECT_TRUE(rec.resampled);
-  EXPECT_TRUE(has_warning(rec, "long.csv:32: gap of 3599.52 s, longer than 0.5 s: the motion restarts "
-                               "here (a new segment from output frame 30)"))
+  EXPECT_TRUE(has_warning(rec,
+                          "long.csv:32: gap of 3599.52 s, longer than 0.5 s: the motion restarts "
+                          "here (a new segment from output frame 30)"))
       << rec.warnings.front();
   EXPECT_TRUE(has_warning(rec, "a new segment from output frame 89"));
   EXPECT_NEAR(rec.positions[29][0][0].item<double>(), 0.29, 1e-9);

@@ -62,13 +62,14 @@ TEST(Zip, PythonReadsWhatWeWrite) {
   w.add("s.txt", "stored entry");
   w.add("d.txt", std::string(5000, 'z') + "tail", true);
   w.write(dir.file("out.zip"));
-  EXPECT_EQ(sage::test::run_python(
-                "import zipfile\n"
-                "z = zipfile.ZipFile(r'" + dir.file("out.zip") + "')\n"
-                "assert z.testzip() is None\n"
-                "assert z.read('s.txt') == b'stored entry'\n"
-                "assert z.read('d.txt') == b'z' * 5000 + b'tail'\n"
-                "assert z.getinfo('d.txt').compress_type == zipfile.ZIP_DEFLATED\n"),
+  EXPECT_EQ(sage::test::run_python("import zipfile\n"
+                                   "z = zipfile.ZipFile(r'" +
+                                   dir.file("out.zip") +
+                                   "')\n"
+                                   "assert z.testzip() is None\n"
+                                   "assert z.read('s.txt') == b'stored entry'\n"
+                                   "assert z.read('d.txt') == b'z' * 5000 + b'tail'\n"
+                                   "assert z.getinfo('d.txt').compress_type == zipfile.ZIP_DEFLATED\n"),
             0);
 }
 
@@ -78,7 +79,9 @@ TEST(Zip, ReadsPythonZipWithExtraFieldsAndComment) {
   std::string path = dir.file("py.zip");
   ASSERT_EQ(sage::test::run_python(
                 "import zipfile\n"
-                "with zipfile.ZipFile(r'" + path + "', 'w') as z:\n"
+                "with zipfile.ZipFile(r'" +
+                path +
+                "', 'w') as z:\n"
                 "    with z.open('z64.bin', 'w', force_zip64=True) as f: f.write(bytes(range(256)) * 4)\n"
                 "    i = zipfile.ZipInfo('extra.txt'); i.extra = b'\\xfe\\xca\\x04\\x00abcd'\n"
                 "    z.writestr(i, 'with extra')\n"
@@ -101,20 +104,26 @@ TEST(Zip, ReadsZip64CentralDirectory) {
   // Hand-made ZIP64 archive (as writers produce for > 4 GiB): saturated sizes and offset in the
   // central directory, the real values in the ZIP64 extra field, ZIP64 end records, and 5 bytes
   // of prefix so that a misread offset shows.
-  ASSERT_EQ(sage::test::run_python(
-                "import struct, zlib, zipfile\n"
-                "data = b'zip64 payload ' * 10; name = b'big.bin'; crc = zlib.crc32(data); pre = b'#####'\n"
-                "lx = struct.pack('<HHQQ', 1, 16, len(data), len(data))\n"
-                "local = struct.pack('<IHHHHHIIIHH', 0x04034b50, 45, 0, 0, 0, 0x21, crc, 0xffffffff, 0xffffffff, len(name), len(lx)) + name + lx + data\n"
-                "cx = struct.pack('<HHQQQ', 1, 24, len(data), len(data), len(pre))\n"
-                "central = struct.pack('<IHHHHHHIIIHHHHHII', 0x02014b50, 45, 45, 0, 0, 0, 0x21, crc, 0xffffffff, 0xffffffff, len(name), len(cx), 0, 0, 0, 0, 0xffffffff) + name + cx\n"
-                "off = len(pre) + len(local)\n"
-                "end64 = struct.pack('<IQHHIIQQQQ', 0x06064b50, 44, 45, 45, 0, 0, 1, 1, len(central), off)\n"
-                "loc = struct.pack('<IIQI', 0x07064b50, 0, off + len(central), 1)\n"
-                "end = struct.pack('<IHHHHIIH', 0x06054b50, 0, 0, 0xffff, 0xffff, 0xffffffff, 0xffffffff, 0)\n"
-                "open(r'" + path + "', 'wb').write(pre + local + central + end64 + loc + end)\n"
-                "assert zipfile.ZipFile(r'" + path + "').read('big.bin') == data\n"),
-            0);
+  ASSERT_EQ(
+      sage::test::run_python(
+          "import struct, zlib, zipfile\n"
+          "data = b'zip64 payload ' * 10; name = b'big.bin'; crc = zlib.crc32(data); pre = b'#####'\n"
+          "lx = struct.pack('<HHQQ', 1, 16, len(data), len(data))\n"
+          "local = struct.pack('<IHHHHHIIIHH', 0x04034b50, 45, 0, 0, 0, 0x21, crc, 0xffffffff, 0xffffffff, "
+          "len(name), len(lx)) + name + lx + data\n"
+          "cx = struct.pack('<HHQQQ', 1, 24, len(data), len(data), len(pre))\n"
+          "central = struct.pack('<IHHHHHHIIIHHHHHII', 0x02014b50, 45, 45, 0, 0, 0, 0x21, crc, 0xffffffff, "
+          "0xffffffff, len(name), len(cx), 0, 0, 0, 0, 0xffffffff) + name + cx\n"
+          "off = len(pre) + len(local)\n"
+          "end64 = struct.pack('<IQHHIIQQQQ', 0x06064b50, 44, 45, 45, 0, 0, 1, 1, len(central), off)\n"
+          "loc = struct.pack('<IIQI', 0x07064b50, 0, off + len(central), 1)\n"
+          "end = struct.pack('<IHHHHIIH', 0x06054b50, 0, 0, 0xffff, 0xffff, 0xffffffff, 0xffffffff, 0)\n"
+          "open(r'" +
+          path +
+          "', 'wb').write(pre + local + central + end64 + loc + end)\n"
+          "assert zipfile.ZipFile(r'" +
+          path + "').read('big.bin') == data\n"),
+      0);
   sage::format::ZipReader r(path);
   ASSERT_EQ(r.names(), std::vector<std::string>{"big.bin"});
   std::string expected;
@@ -174,8 +183,9 @@ TEST(Zip, EntriesLargerThanTheLimitFailAtOnce) {
   } catch (const sage::Error& e) {
     message = e.what();
   }
-  EXPECT_EQ(message, "bomb.npz[big.npy]: entry of 536870913 bytes is larger than 512 MiB (the most "
-                     "any array of this project holds)");
+  EXPECT_EQ(message,
+            "bomb.npz[big.npy]: entry of 536870913 bytes is larger than 512 MiB (the most "
+            "any array of this project holds)");
 }
 
 // Files are read whole only up to the limit; the size is checked before reading.
@@ -190,8 +200,9 @@ TEST(Zip, FilesLargerThanTheLimitAreNotRead) {
   } catch (const sage::Error& e) {
     message = e.what();
   }
-  EXPECT_EQ(message, path + ": file of 1073741825 bytes is larger than 1024 MiB (the most any input "
-                            "of this project holds)");
+  EXPECT_EQ(message, path +
+                         ": file of 1073741825 bytes is larger than 1024 MiB (the most any input "
+                         "of this project holds)");
 }
 
 // A temporary left by a killed writer is removed; one of a running writer, and other files, stay.

@@ -32,13 +32,13 @@ Skeleton chain3() {
   return s;
 }
 
-
 }  // namespace
 
 TEST(Skeleton, RestPositionsAndLookup) {
   auto s = chain3();
-  EXPECT_LT(sage::test::max_abs_diff(s.rest_positions(),
-                    torch::tensor({0.0, 0.0, 1.0, 1.0, 0.0, 1.0, 2.0, 0.0, 1.0}, kF64).view({3, 3})),
+  EXPECT_LT(sage::test::max_abs_diff(
+                s.rest_positions(),
+                torch::tensor({0.0, 0.0, 1.0, 1.0, 0.0, 1.0, 2.0, 0.0, 1.0}, kF64).view({3, 3})),
             1e-15);
   EXPECT_EQ(s.index_of("tip"), 2);
   EXPECT_EQ(s.index_of("nope"), -1);
@@ -81,8 +81,8 @@ TEST(Fk, BranchingBatchedAndDifferentiable) {
   EXPECT_LT(sage::test::max_abs_diff(p.select(-2, 0), trans + s.offsets[0]), 1e-14);
   for (int j = 1; j < 4; ++j) {
     int parent = s.parents[j];
-    auto expected = p.select(-2, parent) +
-                    torch::matmul(G.select(-3, parent), s.offsets[j].view({3, 1})).squeeze(-1);
+    auto expected =
+        p.select(-2, parent) + torch::matmul(G.select(-3, parent), s.offsets[j].view({3, 1})).squeeze(-1);
     EXPECT_LT(sage::test::max_abs_diff(p.select(-2, j), expected), 1e-12) << "joint " << j;
   }
   auto grad = torch::autograd::grad({p.sum()}, {aa})[0];

@@ -45,8 +45,8 @@ at::Tensor angle_between_vectors(const at::Tensor& a, const at::Tensor& b) {
 
 struct Scene {
   Skeleton skeleton = sage::test::smpl_like_skeleton();
-  at::Tensor predicted;       // (T,22,3,3) the "network's" pose
-  at::Tensor truth;           // (T,22,3,3) the pose the targets come from
+  at::Tensor predicted;                           // (T,22,3,3) the "network's" pose
+  at::Tensor truth;                               // (T,22,3,3) the pose the targets come from
   at::Tensor target_rotations, target_positions;  // (T,3,3,3), (T,3,3)
 };
 
@@ -83,22 +83,19 @@ at::Tensor within_reach(const Scene& s, const Placed& body, int k) {
 
 TEST(TrackedPointLock, ReachableTargetsAreMetExactly) {
   Scene s = make_scene(120, 0.15);
-  auto locked = lock_to_tracked_points(s.skeleton, s.predicted, s.target_rotations,
-                                       s.target_positions);
+  auto locked = lock_to_tracked_points(s.skeleton, s.predicted, s.target_rotations, s.target_positions);
   auto before = place(s.skeleton, s.predicted, s.target_positions.select(1, 0));
   auto p = place(s.skeleton, locked, s.target_positions.select(1, 0));
   for (int k = 0; k < 3; ++k) {
     const int joint = k == 0 ? smpl::kHead : k == 1 ? smpl::kLeftWrist : smpl::kRightWrist;
     auto frames = k == 0 ? at::ones({120}, at::kBool) : within_reach(s, p, k);
     ASSERT_GT(frames.sum().item<int64_t>(), 20) << "targets reachable, joint " << joint;
-    auto position_error =
-        (p.position.select(1, joint) - s.target_positions.select(1, k)).norm(2, -1);
+    auto position_error = (p.position.select(1, joint) - s.target_positions.select(1, k)).norm(2, -1);
     auto rotation_error = angle_between(p.global.select(1, joint), s.target_rotations.select(1, k));
     EXPECT_LT(position_error.masked_select(frames).max().item<double>(), 1e-3) << joint;  // < 1 mm
-    EXPECT_LT(rotation_error.max().item<double>(), 0.1) << "joint " << joint;  // < 0.1 deg
+    EXPECT_LT(rotation_error.max().item<double>(), 0.1) << "joint " << joint;             // < 0.1 deg
     // Beyond the reach the wrist still gets closer than the network put it.
-    auto error_before =
-        (before.position.select(1, joint) - s.target_positions.select(1, k)).norm(2, -1);
+    auto error_before = (before.position.select(1, joint) - s.target_positions.select(1, k)).norm(2, -1);
     EXPECT_TRUE((position_error <= error_before + 1e-9).all().item<bool>()) << joint;
   }
   // Before the lock the prediction was far off (the test measures something).
@@ -116,16 +113,18 @@ TEST(TrackedPointLock, ElbowStaysOnTheNetworksSide) {
   Scene s = make_scene(120, 0.15);
   IkOptions head_alone;  // the neck keeps its rotation, so the body stays where it was placed
   head_alone.neck_share = 0;
-  auto locked = lock_to_tracked_points(s.skeleton, s.predicted, s.target_rotations,
-                                       s.target_positions, head_alone);
+  auto locked =
+      lock_to_tracked_points(s.skeleton, s.predicted, s.target_rotations, s.target_positions, head_alone);
   auto before = place(s.skeleton, s.predicted, s.target_positions.select(1, 0));
   auto after = place(s.skeleton, locked, s.target_positions.select(1, 0));
-  for (auto [shoulder, elbow, k] : {std::tuple{kLeftShoulder, kLeftElbow, 1},
-                                    std::tuple{kRightShoulder, kRightElbow, 2}}) {
+  for (auto [shoulder, elbow, k] :
+       {std::tuple{kLeftShoulder, kLeftElbow, 1}, std::tuple{kRightShoulder, kRightElbow, 2}}) {
     auto frames = within_reach(s, before, k);  // the collar stays, so the shoulder does too
     ASSERT_GT(frames.sum().item<int64_t>(), 20);
     auto S = after.position.select(1, shoulder);
-    EXPECT_LT((S - before.position.select(1, shoulder)).norm(2, -1).masked_select(frames).max().item<double>(), 1e-9);
+    EXPECT_LT(
+        (S - before.position.select(1, shoulder)).norm(2, -1).masked_select(frames).max().item<double>(),
+        1e-9);
     auto u = s.target_positions.select(1, k) - S;
     u = u / u.norm(2, -1, true);
     auto side = [&](const at::Tensor& E) {
@@ -151,21 +150,20 @@ at::Tensor roll_about(const at::Tensor& R, const at::Tensor& axis) {
 
 TEST(TrackedPointLock, WristKeepsTheNetworksRollAboutTheForearm) {
   Scene s = make_scene(120, 0.15);
-  auto locked = lock_to_tracked_points(s.skeleton, s.predicted, s.target_rotations,
-                                       s.target_positions);
+  auto locked = lock_to_tracked_points(s.skeleton, s.predicted, s.target_rotations, s.target_positions);
   for (int wrist : {smpl::kLeftWrist, smpl::kRightWrist}) {
     auto axis = s.skeleton.offsets[wrist].to(at::kDouble);
     axis = axis / axis.norm();
-    auto difference = roll_about(locked.select(1, wrist), axis) -
-                      roll_about(s.predicted.select(1, wrist), axis);
+    auto difference =
+        roll_about(locked.select(1, wrist), axis) - roll_about(s.predicted.select(1, wrist), axis);
     difference = at::remainder(difference + M_PI, 2 * M_PI) - M_PI;
     EXPECT_LT(difference.abs().max().item<double>(), 1e-6) << "wrist " << wrist;
   }
   // Without the transfer the tracked roll change lands in the wrist (the test can fail).
   IkOptions wrist_alone;
   wrist_alone.forearm_roll_share = 0;
-  auto plain = lock_to_tracked_points(s.skeleton, s.predicted, s.target_rotations,
-                                      s.target_positions, wrist_alone);
+  auto plain =
+      lock_to_tracked_points(s.skeleton, s.predicted, s.target_rotations, s.target_positions, wrist_alone);
   auto axis = s.skeleton.offsets[smpl::kLeftWrist].to(at::kDouble);
   axis = axis / axis.norm();
   auto difference = roll_about(plain.select(1, smpl::kLeftWrist), axis) -
@@ -184,8 +182,8 @@ std::array<Mat3, 22> identity_pose() {
 TrackedFrame rest_targets(const Skeleton& skeleton) {
   auto rest = skeleton.rest_positions();
   TrackedFrame f;
-  for (auto [point, joint] : {std::pair{&f.head, smpl::kHead}, std::pair{&f.left_wrist, 20},
-                              std::pair{&f.right_wrist, 21}}) {
+  for (auto [point, joint] :
+       {std::pair{&f.head, smpl::kHead}, std::pair{&f.left_wrist, 20}, std::pair{&f.right_wrist, 21}}) {
     point->rotation = {1, 0, 0, 0, 1, 0, 0, 0, 1};
     for (int k = 0; k < 3; ++k) point->position[k] = rest[joint][k].item<double>();
   }
@@ -200,8 +198,9 @@ at::Tensor as_tensor(const std::array<Mat3, 22>& pose) {
 
 at::Tensor positions_of(const Skeleton& skeleton, const std::array<Mat3, 22>& pose,
                         const TrackedFrame& targets) {
-  auto head = at::tensor({targets.head.position[0], targets.head.position[1],
-                          targets.head.position[2]}, at::kDouble).view({1, 3});
+  auto head =
+      at::tensor({targets.head.position[0], targets.head.position[1], targets.head.position[2]}, at::kDouble)
+          .view({1, 3});
   return place(skeleton, as_tensor(pose), head).position[0];
 }
 
@@ -274,8 +273,7 @@ TEST(TrackedPointLock, DegenerateInputGivesNoNaN) {
   Skeleton skeleton = sage::test::smpl_like_skeleton();
   const IkBody body = ik_body(skeleton);
   auto rest = skeleton.rest_positions();
-  auto check = [&](const std::array<Mat3, 22>& pose, const TrackedFrame& targets,
-                   const char* what) {
+  auto check = [&](const std::array<Mat3, 22>& pose, const TrackedFrame& targets, const char* what) {
     auto locked = pose;
     lock_frame(body, targets, locked.data());
     for (const auto& m : locked)
@@ -283,8 +281,7 @@ TEST(TrackedPointLock, DegenerateInputGivesNoNaN) {
     // Still rotations.
     auto R = as_tensor(locked);
     auto should_be_identity = at::matmul(R.transpose(-1, -2), R);
-    EXPECT_TRUE(at::allclose(should_be_identity, at::eye(3, at::kDouble).expand_as(R), 1e-9, 1e-9))
-        << what;
+    EXPECT_TRUE(at::allclose(should_be_identity, at::eye(3, at::kDouble).expand_as(R), 1e-9, 1e-9)) << what;
   };
   TrackedFrame targets = rest_targets(skeleton);
   // Target exactly at the shoulder.

@@ -15,7 +15,6 @@ namespace {
 
 using sage::test::kF64;
 
-
 // Random unit axes times angles: uniform in [0, pi), plus near 0 (1e-8..1e-4) and near pi
 // (pi - 1e-6 .. pi - 1e-3).
 torch::Tensor test_axis_angles(int64_t n_random) {
@@ -29,8 +28,8 @@ torch::Tensor test_axis_angles(int64_t n_random) {
   return axes * angles.unsqueeze(-1);
 }
 
-using sage::test::rot_z;
 using sage::test::elementary;
+using sage::test::rot_z;
 
 // Central finite differences of sum(f(x) * weights) against autograd.
 void expect_gradient_matches(const std::function<torch::Tensor(const torch::Tensor&)>& f,
@@ -122,7 +121,8 @@ TEST(Rotation, BatchedOverLeadingDimensions) {
   EXPECT_EQ(R.sizes(), torch::IntArrayRef({150, 4, 3, 3}));
   EXPECT_EQ(matrix_to_6d(R).sizes(), torch::IntArrayRef({150, 4, 6}));
   EXPECT_EQ(matrix_to_quaternion(R).sizes(), torch::IntArrayRef({150, 4, 4}));
-  EXPECT_LT(sage::test::max_abs_diff(axis_angle_to_matrix(aa.reshape({-1, 3})).view(R.sizes()), R), 0.0 + 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(axis_angle_to_matrix(aa.reshape({-1, 3})).view(R.sizes()), R),
+            0.0 + 1e-15);
   // Float32 works the same way, to float32 precision.
   EXPECT_LT(sage::test::max_abs_diff(matrix_to_axis_angle(R.to(torch::kFloat)).to(torch::kDouble), aa), 2e-3);
 }
@@ -161,7 +161,8 @@ TEST(Rotation, EulerRejectsBadOrders) {
   EXPECT_THROW(matrix_to_euler(torch::eye(3, kF64), "XXZ"), sage::Error);
   EXPECT_THROW(axis_angle_to_matrix(torch::zeros({2, 4}, kF64)), sage::Error);
   // Lower-case axes and fewer channels are fine (BVH joints with one or two rotation channels).
-  EXPECT_LT(sage::test::max_abs_diff(euler_to_matrix(torch::tensor({90.0}, kF64), "z"), rot_z(M_PI / 2)), 1e-15);
+  EXPECT_LT(sage::test::max_abs_diff(euler_to_matrix(torch::tensor({90.0}, kF64), "z"), rot_z(M_PI / 2)),
+            1e-15);
 }
 
 TEST(Rotation, SlerpEndpointsMidpointShortestPath) {
@@ -170,11 +171,13 @@ TEST(Rotation, SlerpEndpointsMidpointShortestPath) {
   auto u = torch::tensor({0.0, 0.5, 1.0}, kF64);
   auto q = quaternion_slerp(q0.expand({3, 4}), q1.expand({3, 4}), u);
   EXPECT_LT(sage::test::max_abs_diff(q[0], q0), 1e-12);
-  EXPECT_LT(sage::test::max_abs_diff(q[1], axis_angle_to_quaternion(torch::tensor({0.0, 0.0, 0.8}, kF64))), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(q[1], axis_angle_to_quaternion(torch::tensor({0.0, 0.0, 0.8}, kF64))),
+            1e-12);
   EXPECT_LT(sage::test::max_abs_diff(q[2], q1), 1e-12);
   // -q1 is the same rotation: the midpoint must not take the long way round.
   auto mid = quaternion_slerp(q0, -q1, torch::tensor(0.5, kF64));
-  EXPECT_LT(sage::test::max_abs_diff(quaternion_to_axis_angle(mid), torch::tensor({0.0, 0.0, 0.8}, kF64)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(quaternion_to_axis_angle(mid), torch::tensor({0.0, 0.0, 0.8}, kF64)),
+            1e-12);
   // Equal inputs stay put (no 0/0).
   auto same = quaternion_slerp(q0, q0, torch::tensor(0.3, kF64));
   EXPECT_LT(sage::test::max_abs_diff(same, q0), 1e-12);
@@ -192,17 +195,18 @@ TEST(Rotation, RotationChange) {
   EXPECT_EQ(d.sizes(), R.sizes());
   EXPECT_LT(sage::test::max_abs_diff(d[0], torch::eye(3, kF64).expand({2, 3, 3})), 0.0 + 1e-15);
   // R_{t-1} * change_t = R_t.
-  EXPECT_LT(sage::test::max_abs_diff(torch::matmul(R.narrow(0, 0, R.size(0) - 1), d.narrow(0, 1, R.size(0) - 1)),
-                    R.narrow(0, 1, R.size(0) - 1)),
-            1e-12);
+  EXPECT_LT(
+      sage::test::max_abs_diff(torch::matmul(R.narrow(0, 0, R.size(0) - 1), d.narrow(0, 1, R.size(0) - 1)),
+                               R.narrow(0, 1, R.size(0) - 1)),
+      1e-12);
   auto two = torch::stack({rot_z(0.3), rot_z(1.0)});
   EXPECT_LT(sage::test::max_abs_diff(rotation_change(two)[1], rot_z(0.7)), 1e-12);
 }
 
 TEST(Rotation, GradientsAreFiniteAndMatchFiniteDifferences) {
-  auto samples = torch::tensor({{0.3, -0.5, 0.8}, {1e-7, 2e-7, -1e-7}, {0.0, 0.0, 0.0},
-                                {0.0, M_PI - 1e-3, 0.0}, {2.0, 1.0, -0.5}},
-                               kF64);
+  auto samples = torch::tensor(
+      {{0.3, -0.5, 0.8}, {1e-7, 2e-7, -1e-7}, {0.0, 0.0, 0.0}, {0.0, M_PI - 1e-3, 0.0}, {2.0, 1.0, -0.5}},
+      kF64);
   expect_gradient_matches([](const torch::Tensor& x) { return axis_angle_to_matrix(x); }, samples);
   expect_gradient_matches([](const torch::Tensor& x) { return axis_angle_to_quaternion(x); }, samples);
   // Through a matrix: the round trip is the identity map, so its Jacobian is I.
@@ -245,12 +249,14 @@ TEST(Rotation, RunsOnCudaWhenAvailable) {
   auto aa = test_axis_angles(100);
   auto cuda = aa.to(torch::kCUDA);
   EXPECT_LT(sage::test::max_abs_diff(matrix_to_axis_angle(axis_angle_to_matrix(cuda)).cpu(), aa), 1e-6);
-  EXPECT_LT(sage::test::max_abs_diff(sixd_to_matrix(axis_angle_to_6d(cuda)).cpu(), axis_angle_to_matrix(aa)), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(sixd_to_matrix(axis_angle_to_6d(cuda)).cpu(), axis_angle_to_matrix(aa)),
+            1e-12);
   EXPECT_LT(sage::test::max_abs_diff(matrix_to_euler(euler_to_matrix(cuda * 20, "ZXY"), "ZXY").cpu(),
-                    matrix_to_euler(euler_to_matrix(aa * 20, "ZXY"), "ZXY")),
+                                     matrix_to_euler(euler_to_matrix(aa * 20, "ZXY"), "ZXY")),
             1e-9);
   auto q = axis_angle_to_quaternion(cuda);
-  EXPECT_EQ(quaternion_slerp(q, q.flip(0), torch::full({q.size(0)}, 0.5, kF64).to(torch::kCUDA)).device().type(),
-            torch::kCUDA);
+  EXPECT_EQ(
+      quaternion_slerp(q, q.flip(0), torch::full({q.size(0)}, 0.5, kF64).to(torch::kCUDA)).device().type(),
+      torch::kCUDA);
   EXPECT_EQ(rotation_change(axis_angle_to_matrix(cuda)).device().type(), torch::kCUDA);
 }

@@ -80,18 +80,21 @@ TEST(BodyModel, RestJointsMatchNumpyWithAndWithoutBetas) {
 
   sage::geo::Skeleton body = zero.body_skeleton();
   EXPECT_EQ(body.num_joints(), 22);
-  EXPECT_EQ(body.parents, std::vector<int>(sage::geo::smpl::kParents.begin(), sage::geo::smpl::kParents.end()));
+  EXPECT_EQ(body.parents,
+            std::vector<int>(sage::geo::smpl::kParents.begin(), sage::geo::smpl::kParents.end()));
   EXPECT_TRUE(body.rest_positions().to(at::kDouble).allclose(zero.rest_joints.narrow(0, 0, 22), 1e-9, 1e-9));
 
-  EXPECT_CONTAINS(error_of([&] { load_body_model(dir.file("model.npz"), torch::zeros({17}, torch::kDouble)); }),
-                  "got 17 betas, the model has 16");
+  EXPECT_CONTAINS(
+      error_of([&] { load_body_model(dir.file("model.npz"), torch::zeros({17}, torch::kDouble)); }),
+      "got 17 betas, the model has 16");
 }
 
 TEST(BodyModel, MinusOneRootAndBadTrees) {
   SKIP_WITHOUT_PYTHON();
   TempDir dir;
   make_model(dir.path(), "np.int64");
-  NpzArchive npz = read_npz(dir.file("model.npz"), {"v_template", "shapedirs", "J_regressor", "kintree_table"});
+  NpzArchive npz =
+      read_npz(dir.file("model.npz"), {"v_template", "shapedirs", "J_regressor", "kintree_table"});
   std::map<std::string, at::Tensor> arrays;
   for (const auto& [k, v] : npz) arrays[k] = v.tensor;
   arrays["kintree_table"][0][0] = -1;
@@ -113,8 +116,9 @@ TEST(BodyModel, MinusOneRootAndBadTrees) {
   for (const auto& [k, v] : npz) arrays[k] = v.tensor;
   arrays["J_regressor"] = arrays["J_regressor"].narrow(1, 0, 40);
   write_npz(dir.file("reg.npz"), arrays);
-  EXPECT_CONTAINS(error_of([&] { load_body_model(dir.file("reg.npz")); }),
-                  "reg.npz[J_regressor]: expected a numeric array of shape (*, 50), got float64 array of shape (52, 40)");
+  EXPECT_CONTAINS(
+      error_of([&] { load_body_model(dir.file("reg.npz")); }),
+      "reg.npz[J_regressor]: expected a numeric array of shape (*, 50), got float64 array of shape (52, 40)");
 }
 
 TEST(Amass, LoadsBothFrameRateKeys) {
@@ -123,7 +127,10 @@ TEST(Amass, LoadsBothFrameRateKeys) {
   at::Tensor trans = torch::arange(30, torch::kDouble).reshape({10, 3}) * 0.01;
   at::Tensor betas = torch::arange(16, torch::kDouble) * 0.1;
   write_npz(dir.file("old.npz"),
-            {{"poses", poses}, {"trans", trans}, {"betas", betas}, {"mocap_framerate", torch::tensor(120.0, torch::kDouble)}},
+            {{"poses", poses},
+             {"trans", trans},
+             {"betas", betas},
+             {"mocap_framerate", torch::tensor(120.0, torch::kDouble)}},
             {{"gender", "female"}});
   AmassMotion m = load_amass(dir.file("old.npz"));
   EXPECT_TRUE(m.poses.equal(poses));
@@ -134,7 +141,9 @@ TEST(Amass, LoadsBothFrameRateKeys) {
   EXPECT_EQ(m.where, dir.file("old.npz"));
 
   write_npz(dir.file("new.npz"),
-            {{"poses", poses.to(at::kFloat)}, {"trans", trans}, {"betas", betas},
+            {{"poses", poses.to(at::kFloat)},
+             {"trans", trans},
+             {"betas", betas},
              {"mocap_frame_rate", torch::tensor(60.0, torch::kDouble)}},
             {{"gender", "neutral"}}, /*deflate=*/true);
   AmassMotion n = load_amass(dir.file("new.npz"));
@@ -164,20 +173,25 @@ TEST(Amass, BadFilesNameTheKey) {
     write_npz(dir.file(name), arrays, {{"gender", "male"}});
     return error_of([&] { load_amass(dir.file(name)); });
   };
-  EXPECT_CONTAINS(load_error("a.npz", {{"trans", trans}, {"mocap_framerate", rate}}), "a.npz[poses]: missing key");
-  EXPECT_CONTAINS(load_error("b.npz", {{"poses", poses}, {"trans", trans.narrow(0, 0, 9)}, {"mocap_framerate", rate}}),
-                  "b.npz[trans]: expected a numeric array of shape (10, 3), got float64 array of shape (9, 3)");
-  EXPECT_CONTAINS(load_error("c.npz", {{"poses", poses.narrow(1, 0, 63)}, {"trans", trans}, {"mocap_framerate", rate}}),
-                  "c.npz[poses]: expected shape (T, 3*J)");
+  EXPECT_CONTAINS(load_error("a.npz", {{"trans", trans}, {"mocap_framerate", rate}}),
+                  "a.npz[poses]: missing key");
+  EXPECT_CONTAINS(
+      load_error("b.npz", {{"poses", poses}, {"trans", trans.narrow(0, 0, 9)}, {"mocap_framerate", rate}}),
+      "b.npz[trans]: expected a numeric array of shape (10, 3), got float64 array of shape (9, 3)");
+  EXPECT_CONTAINS(
+      load_error("c.npz", {{"poses", poses.narrow(1, 0, 63)}, {"trans", trans}, {"mocap_framerate", rate}}),
+      "c.npz[poses]: expected shape (T, 3*J)");
   at::Tensor nan_poses = poses.clone();
   nan_poses[7][3] = std::nan("");
   EXPECT_CONTAINS(load_error("d.npz", {{"poses", nan_poses}, {"trans", trans}, {"mocap_framerate", rate}}),
                   "d.npz[poses]: contains NaN or infinite values (first at frame 7)");
-  EXPECT_CONTAINS(load_error("e.npz", {{"poses", poses}, {"trans", trans}}), "e.npz[mocap_framerate]: missing key");
+  EXPECT_CONTAINS(load_error("e.npz", {{"poses", poses}, {"trans", trans}}),
+                  "e.npz[mocap_framerate]: missing key");
   EXPECT_CONTAINS(load_error("f.npz", {{"poses", poses}, {"trans", trans}, {"mocap_framerate", -rate}}),
                   "f.npz[mocap_framerate]: expected a positive frame rate");
-  EXPECT_CONTAINS(load_error("g.npz", {{"poses", poses.to(at::kBool)}, {"trans", trans}, {"mocap_framerate", rate}}),
-                  "g.npz[poses]: expected a numeric array");
+  EXPECT_CONTAINS(
+      load_error("g.npz", {{"poses", poses.to(at::kBool)}, {"trans", trans}, {"mocap_framerate", rate}}),
+      "g.npz[poses]: expected a numeric array");
 }
 
 }  // namespace

@@ -105,7 +105,8 @@ TEST(Bvh, WriteReadReproducesJointPositions) {
     for (int j = 0; j < 22; ++j) {
       const int k = motion.skeleton().index_of(skeleton.names[j]);
       ASSERT_GE(k, 0) << skeleton.names[j];
-      EXPECT_LT(sage::test::max_abs_diff(positions.select(1, k), fk.positions.select(1, j)), 1e-5) << order << " " << j;
+      EXPECT_LT(sage::test::max_abs_diff(positions.select(1, k), fk.positions.select(1, j)), 1e-5)
+          << order << " " << j;
       EXPECT_LT(sage::test::max_abs_diff(rotations.select(1, k), R.select(1, j)), 1e-7) << order << " " << j;
     }
     // Leaves got End Sites.
@@ -135,7 +136,8 @@ TEST(Bvh, ParsesMixedChannelCountsAndOrders) {
 
   auto positions = motion.joint_positions();
   // Frame 0: no rotation; the leg's position channels (3,0,0) replace its offset.
-  auto expected0 = torch::tensor({10.0, 20.0, 30.0, 10.0, 30.0, 30.0, 10.0, 35.0, 30.0, 13.0, 20.0, 30.0}, kF64);
+  auto expected0 =
+      torch::tensor({10.0, 20.0, 30.0, 10.0, 30.0, 30.0, 10.0, 35.0, 30.0, 13.0, 20.0, 30.0}, kF64);
   EXPECT_LT(sage::test::max_abs_diff(positions[0].reshape(-1), expected0), 1e-12);
   // Frame 1: root Z 90 maps the chest offset (0,10,0) to (-10,0,0); the chest's X 90 then
   // Z 90 carry the head offset (0,5,0) to (0,0,5); the leg's position (0,0,7) stays on Z.
@@ -143,7 +145,8 @@ TEST(Bvh, ParsesMixedChannelCountsAndOrders) {
   EXPECT_LT(sage::test::max_abs_diff(positions[1].reshape(-1), expected1), 1e-12);
   // The leg's rotation is R_X(90) R_Z(90) R_Y(0), in its channel order.
   auto local = motion.local_rotations();
-  EXPECT_LT(sage::test::max_abs_diff(local[1][3], torch::matmul(elementary('X', 90), elementary('Z', 90))), 1e-12);
+  EXPECT_LT(sage::test::max_abs_diff(local[1][3], torch::matmul(elementary('X', 90), elementary('Z', 90))),
+            1e-12);
   EXPECT_LT(sage::test::max_abs_diff(local[1][0], elementary('Z', 90)), 1e-12);
   auto translations = motion.local_translations();
   EXPECT_LT(sage::test::max_abs_diff(translations[1][1], torch::tensor({0.0, 10.0, 0.0}, kF64)), 0.0 + 1e-15);
@@ -195,8 +198,9 @@ TEST(Bvh, BombsStopAtTheLimits) {
   } catch (const Error& e) {
     message = e.what();
   }
-  EXPECT_EQ(message, path + ": gzip data inflates to more than 128 MiB (the most any input of this "
-                            "project holds)");
+  EXPECT_EQ(message, path +
+                         ": gzip data inflates to more than 128 MiB (the most any input of this "
+                         "project holds)");
   // A trailer that understates the size (ISIZE, refused up front when honest) changes nothing:
   // inflation still stops at the limit.
   std::string bytes = test::read_bytes(path);
@@ -209,12 +213,14 @@ TEST(Bvh, BombsStopAtTheLimits) {
   } catch (const Error& e) {
     message = e.what();
   }
-  EXPECT_EQ(message, lying + ": gzip data inflates to more than 128 MiB (the most any input of this "
-                             "project holds)");
+  EXPECT_EQ(message, lying +
+                         ": gzip data inflates to more than 128 MiB (the most any input of this "
+                         "project holds)");
 
   const std::string many = replace_once(kMixedBvh, "Frames: 2", "Frames: 2000000000");
-  EXPECT_EQ(parse_error(many), "test.bvh:27: Frames: 2000000000 x 16 channels is more than the 16777216 "
-                               "values any motion of this project holds");
+  EXPECT_EQ(parse_error(many),
+            "test.bvh:27: Frames: 2000000000 x 16 channels is more than the 16777216 "
+            "values any motion of this project holds");
 }
 
 TEST(Bvh, MalformedFilesNameTheLineAndTheProblem) {
@@ -230,9 +236,12 @@ TEST(Bvh, MalformedFilesNameTheLineAndTheProblem) {
       {replace_once(good, "10 20 30", "10 2x0 30"), "test.bvh:29: expected a finite number, found '2x0'"},
       {replace_once(good, "10 20 30", "10 nan 30"), "test.bvh:29: expected a finite number, found 'nan'"},
       {replace_once(good, "10 20 30", "10 1e999 30"), "test.bvh:29: expected a finite number"},
-      {replace_once(good, "10 20 30 0", "10 20 30"), "test.bvh:29: expected 16 values (one per channel), found 15"},
-      {replace_once(good, "CHANNELS 1 Yrotation", "CHANNELS 1 Wrotation"), "test.bvh:12: expected a channel name"},
-      {replace_once(good, "CHANNELS 3 Xrotation", "CHANNELS -3 Xrotation"), "test.bvh:9: expected a channel count"},
+      {replace_once(good, "10 20 30 0", "10 20 30"),
+       "test.bvh:29: expected 16 values (one per channel), found 15"},
+      {replace_once(good, "CHANNELS 1 Yrotation", "CHANNELS 1 Wrotation"),
+       "test.bvh:12: expected a channel name"},
+      {replace_once(good, "CHANNELS 3 Xrotation", "CHANNELS -3 Xrotation"),
+       "test.bvh:9: expected a channel count"},
       {replace_once(good, "OFFSET 0 10 0", "OFFSET 0 1.0.0 0"), "test.bvh:8: expected an OFFSET value"},
       {good.substr(0, good.find("MOTION")), "expected MOTION after the hierarchy, found end of file"},
       {replace_once(good, "MOTION", "MOTON"), "test.bvh:26: expected MOTION"},
@@ -247,7 +256,8 @@ TEST(Bvh, MalformedFilesNameTheLineAndTheProblem) {
   };
   for (const auto& c : cases) {
     const auto message = parse_error(c.text);
-    EXPECT_NE(message.find(c.needle), std::string::npos) << "expected '" << c.needle << "' in '" << message << "'";
+    EXPECT_NE(message.find(c.needle), std::string::npos)
+        << "expected '" << c.needle << "' in '" << message << "'";
     EXPECT_EQ(message.find('\n'), std::string::npos) << message;
   }
 }
@@ -279,8 +289,9 @@ TEST(Bvh, RandomCorruptionNeverCrashes) {
         break;
       }
       case 3: {  // insert a plausible but misplaced token
-        const std::vector<std::string> tokens = {" { ", " } ", " JOINT x\n", " End Site ", " OFFSET ", " nan ",
-                                                 " CHANNELS 9999999 ", " MOTION ", "\n", " -0.5 ", " Frames: 1 "};
+        const std::vector<std::string> tokens = {" { ",      " } ",    " JOINT x\n",         " End Site ",
+                                                 " OFFSET ", " nan ",  " CHANNELS 9999999 ", " MOTION ",
+                                                 "\n",       " -0.5 ", " Frames: 1 "};
         text.insert(pick(text.size()), tokens[pick(tokens.size())]);
         break;
       }
@@ -319,8 +330,8 @@ TEST(Bvh, RealCmuFile) {
 }
 
 TEST(Bvh, RealBandaiNamcoFile) {
-  const std::string path = std::string(SAGE_SHARED_DIR) +
-                           "/data/bandai-namco-2/dataset-2_raise-up-both-hands_active_001.bvh.gz";
+  const std::string path =
+      std::string(SAGE_SHARED_DIR) + "/data/bandai-namco-2/dataset-2_raise-up-both-hands_active_001.bvh.gz";
   if (!std::filesystem::exists(path)) GTEST_SKIP() << path << " not present";
   auto motion = io::read_bvh(path);
   EXPECT_EQ(motion.joints.size(), 22u);

@@ -32,8 +32,8 @@ Motion make_motion(int64_t T) {
   // SMPL's tree with a plausible rest pose, y-up: legs down, arms out, head up.
   const double y[22] = {0.93, 0.84, 0.84, 1.04, 0.46, 0.46, 1.17, 0.06, 0.06, 1.22, 0.0,
                         0.0,  1.44, 1.35, 1.35, 1.53, 1.38, 1.38, 1.37, 1.37, 1.37, 1.37};
-  const double x[22] = {0, 0.06, -0.06, 0, 0.1, -0.1, 0, 0.09, -0.09, 0, 0.11,
-                        -0.11, 0, 0.08, -0.08, 0, 0.18, -0.18, 0.44, -0.44, 0.69, -0.69};
+  const double x[22] = {0,     0.06, -0.06, 0,     0.1, -0.1, 0,     0.09, -0.09, 0,    0.11,
+                        -0.11, 0,    0.08,  -0.08, 0,   0.18, -0.18, 0.44, -0.44, 0.69, -0.69};
   auto rest = at::zeros({22, 3}, at::kDouble);
   for (int j = 0; j < 22; ++j) rest[j][0] = x[j], rest[j][1] = y[j], rest[j][2] = 0.01 * j;
   Motion m;
@@ -72,9 +72,9 @@ TEST(Gltf, ReadsBackAsTheBodyThatWasWritten) {
   ASSERT_EQ(motion.times.size(), size_t(T));
   EXPECT_NEAR(motion.times.back(), (T - 1) / 60.0, 1e-6);
   EXPECT_EQ(doc["animations"][0]["channels"].size(), 23u);  // 22 rotations, the root's translation
-  auto expected = sage::geo::forward_kinematics(
-                      m.skeleton, m.rotations, m.root - m.skeleton.offsets[0].view({1, 3}))
-                      .positions;
+  auto expected =
+      sage::geo::forward_kinematics(m.skeleton, m.rotations, m.root - m.skeleton.offsets[0].view({1, 3}))
+          .positions;
   double worst = 0;
   for (int64_t t = 0; t < T; ++t)
     for (int j = 0; j < 22; ++j)

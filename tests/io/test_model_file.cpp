@@ -45,7 +45,8 @@ TEST(ModelFile, HalfPrecisionLoadsBackAsFloat32) {
   auto model = sample_model();
   sage::io::save_model_file(dir.file("full.sage"), model);
   sage::io::save_model_file(dir.file("half.sage"), model, /*half_precision=*/true);
-  EXPECT_LT(std::filesystem::file_size(dir.file("half.sage")), std::filesystem::file_size(dir.file("full.sage")));
+  EXPECT_LT(std::filesystem::file_size(dir.file("half.sage")),
+            std::filesystem::file_size(dir.file("full.sage")));
   auto back = sage::io::load_model_file(dir.file("half.sage"));
   ASSERT_EQ(back.tensors.size(), model.tensors.size());
   for (size_t i = 0; i < model.tensors.size(); ++i) {
@@ -69,7 +70,8 @@ TEST(ModelFile, NumpyReadsIt) {
   SKIP_WITHOUT_PYTHON();
   sage::test::TempDir dir;
   sage::io::save_model_file(dir.file("m.sage"), sample_model());
-  EXPECT_EQ(sage::test::run_python("z = np.load('" + dir.file("m.sage") + "')\n"
+  EXPECT_EQ(sage::test::run_python("z = np.load('" + dir.file("m.sage") +
+                                   "')\n"
                                    "assert str(z['format']) == 'sage-model', z['format']\n"
                                    "assert int(z['format_version']) == 1\n"
                                    "assert z['alpha.count'].tolist() == [5, -1]\n"
@@ -88,7 +90,8 @@ TEST(ModelFile, WrongFilesAreRejected) {
   zip.write(dir.file("v2.sage"));
   std::string e = error_of([&] { sage::io::load_model_file(dir.file("v2.sage")); });
   EXPECT_NE(e.find("model file " + dir.file("v2.sage") + " has format version 2, this build reads 1"),
-            std::string::npos) << e;
+            std::string::npos)
+      << e;
   // An ordinary npz.
   sage::io::write_npz(dir.file("plain.npz"), {{"x", torch::ones({2})}});
   EXPECT_FALSE(sage::io::is_model_file(dir.file("plain.npz")));

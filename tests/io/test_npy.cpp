@@ -22,8 +22,8 @@ const std::vector<at::ScalarType> kTypes = {at::kHalf, at::kFloat, at::kDouble, 
 const std::vector<std::vector<int64_t>> kShapes = {{}, {0}, {5}, {2, 3}, {2, 0, 3}, {2, 3, 4}};
 
 at::Tensor sample(const std::vector<int64_t>& shape, at::ScalarType type) {
-  at::Tensor t = torch::arange(at::IntArrayRef(shape).empty() ? 1 : c10::multiply_integers(shape),
-                               torch::kDouble);
+  at::Tensor t =
+      torch::arange(at::IntArrayRef(shape).empty() ? 1 : c10::multiply_integers(shape), torch::kDouble);
   t = (t * 7).fmod(23) - 11;  // negative and positive values
   if (type == at::kByte) t = t.abs() * 11;
   if (type == at::kHalf || type == at::kFloat || type == at::kDouble) t = t * 0.25;
@@ -92,7 +92,8 @@ TEST(Npz, NumpyReadsWhatWeWrite) {
     std::string path = dir.file(deflate ? "ours_d.npz" : "ours.npz");
     write_npz(path, arrays, {{"gender", "neutral"}}, deflate);
     std::string script =
-        "z = np.load(r'" + path + "')\n"
+        "z = np.load(r'" + path +
+        "')\n"
         "def sample(shape, dt):\n"
         "    t = np.arange(int(np.prod(shape)), dtype=np.float64)\n"
         "    t = np.fmod(t * 7, 23) - 11\n"
@@ -121,28 +122,31 @@ TEST(Npy, ReadsNumpyFortranBigEndianVersionsAndStrings) {
   SKIP_WITHOUT_PYTHON();
   TempDir dir;
   std::string d = dir.path();
-  ASSERT_EQ(run_python("d = r'" + d + "'\n"
-                       "a = np.arange(24, dtype=np.float64).reshape(2, 3, 4) * 0.5\n"
-                       "np.save(d + '/fortran.npy', np.asfortranarray(a))\n"
-                       "np.save(d + '/big_f8.npy', a.astype('>f8'))\n"
-                       "np.save(d + '/big_i4.npy', (a * 2 - 20).astype('>i4'))\n"
-                       "np.save(d + '/big_f8_fortran.npy', np.asfortranarray(a.astype('>f8')))\n"
-                       "np.save(d + '/u2.npy', np.array([0, 1, 65535], dtype='>u2'))\n"
-                       "np.save(d + '/u4.npy', np.array([0, 4294967295], dtype='<u4'))\n"
-                       "np.save(d + '/u8.npy', np.array([0, 2**63 - 1], dtype='<u8'))\n"
-                       "np.save(d + '/u8_big.npy', np.array([2**63], dtype='<u8'))\n"
-                       "np.save(d + '/bool.npy', np.array([[True, False], [False, True]]))\n"
-                       "np.save(d + '/str0.npy', np.array('caf\\u00e9'))\n"
-                       "np.save(d + '/bytes0.npy', np.array(b'abc'))\n"
-                       "np.save(d + '/str1.npy', np.array(['x', 'yy', '']))\n"
-                       "np.save(d + '/str_big.npy', np.array(['hi', 'there'], dtype='>U5'))\n"
-                       "np.save(d + '/str_fortran.npy', np.asfortranarray(np.array([['a', 'b', 'c'], ['d', 'e', 'f']])))\n"
-                       "np.save(d + '/obj.npy', np.array([{'a': 1}], dtype=object), allow_pickle=True)\n"
-                       "np.save(d + '/complex.npy', np.array([1j]))\n"
-                       "with open(d + '/v2.npy', 'wb') as f: np.lib.format.write_array(f, a, version=(2, 0))\n"
-                       "with open(d + '/v3.npy', 'wb') as f: np.lib.format.write_array(f, a, version=(3, 0))\n"
-                       "np.savez_compressed(d + '/comp.npz', a=a, s=np.array('male'), e=np.zeros((0, 3)))\n"),
-            0);
+  ASSERT_EQ(
+      run_python(
+          "d = r'" + d +
+          "'\n"
+          "a = np.arange(24, dtype=np.float64).reshape(2, 3, 4) * 0.5\n"
+          "np.save(d + '/fortran.npy', np.asfortranarray(a))\n"
+          "np.save(d + '/big_f8.npy', a.astype('>f8'))\n"
+          "np.save(d + '/big_i4.npy', (a * 2 - 20).astype('>i4'))\n"
+          "np.save(d + '/big_f8_fortran.npy', np.asfortranarray(a.astype('>f8')))\n"
+          "np.save(d + '/u2.npy', np.array([0, 1, 65535], dtype='>u2'))\n"
+          "np.save(d + '/u4.npy', np.array([0, 4294967295], dtype='<u4'))\n"
+          "np.save(d + '/u8.npy', np.array([0, 2**63 - 1], dtype='<u8'))\n"
+          "np.save(d + '/u8_big.npy', np.array([2**63], dtype='<u8'))\n"
+          "np.save(d + '/bool.npy', np.array([[True, False], [False, True]]))\n"
+          "np.save(d + '/str0.npy', np.array('caf\\u00e9'))\n"
+          "np.save(d + '/bytes0.npy', np.array(b'abc'))\n"
+          "np.save(d + '/str1.npy', np.array(['x', 'yy', '']))\n"
+          "np.save(d + '/str_big.npy', np.array(['hi', 'there'], dtype='>U5'))\n"
+          "np.save(d + '/str_fortran.npy', np.asfortranarray(np.array([['a', 'b', 'c'], ['d', 'e', 'f']])))\n"
+          "np.save(d + '/obj.npy', np.array([{'a': 1}], dtype=object), allow_pickle=True)\n"
+          "np.save(d + '/complex.npy', np.array([1j]))\n"
+          "with open(d + '/v2.npy', 'wb') as f: np.lib.format.write_array(f, a, version=(2, 0))\n"
+          "with open(d + '/v3.npy', 'wb') as f: np.lib.format.write_array(f, a, version=(3, 0))\n"
+          "np.savez_compressed(d + '/comp.npz', a=a, s=np.array('male'), e=np.zeros((0, 3)))\n"),
+      0);
   at::Tensor a = torch::arange(24, torch::kDouble).reshape({2, 3, 4}) * 0.5;
   for (const char* name : {"fortran.npy", "big_f8.npy", "big_f8_fortran.npy", "v2.npy", "v3.npy"}) {
     NpyValue v = read_npy(dir.file(name));
@@ -180,7 +184,8 @@ TEST(Npy, ReadsNumpyFortranBigEndianVersionsAndStrings) {
   EXPECT_EQ(read_npy(dir.file("str_fortran.npy")).strings,
             (std::vector<std::string>{"a", "b", "c", "d", "e", "f"}));
 
-  EXPECT_CONTAINS(error_of([&] { read_npy(dir.file("obj.npy")); }), "object arrays (pickled) are not supported");
+  EXPECT_CONTAINS(error_of([&] { read_npy(dir.file("obj.npy")); }),
+                  "object arrays (pickled) are not supported");
   EXPECT_CONTAINS(error_of([&] { read_npy(dir.file("obj.npy")); }), dir.file("obj.npy"));
   EXPECT_CONTAINS(error_of([&] { read_npy(dir.file("complex.npy")); }), "unsupported dtype '<c16'");
 
@@ -214,13 +219,16 @@ TEST(Npy, ClearErrors) {
   w.add("poses.npy", good.substr(0, good.size() - 1));
   TempDir dir;
   w.write(dir.file("x.npz"));
-  EXPECT_CONTAINS(error_of([&] { read_npz(dir.file("x.npz")); }), dir.file("x.npz") + "[poses]: data size mismatch");
+  EXPECT_CONTAINS(error_of([&] { read_npz(dir.file("x.npz")); }),
+                  dir.file("x.npz") + "[poses]: data size mismatch");
   NpzArchive z;
   z["a"].tensor = torch::zeros({3, 2}, torch::kDouble);
   z["a"].shape = {3, 2};
   z["a"].dtype = "<f8";
   EXPECT_CONTAINS(error_of([&] { npz_get(z, "b", "m.npz"); }), "m.npz[b]: missing key (the file has: a)");
-  EXPECT_CONTAINS(error_of([&] { npz_float_array(z, "a", "m.npz", {-1, 3}); }),
+  EXPECT_CONTAINS(error_of([&] {
+                    npz_float_array(z, "a", "m.npz", {-1, 3});
+                  }),
                   "m.npz[a]: expected a numeric array of shape (*, 3), got float64 array of shape (3, 2)");
   EXPECT_EQ(npz_float_array(z, "a", "m.npz", {3, -1}).sizes().vec(), (std::vector<int64_t>{3, 2}));
   EXPECT_CONTAINS(error_of([&] { npz_string(z, "a", "m.npz"); }), "m.npz[a]: expected a string scalar");
@@ -228,7 +236,8 @@ TEST(Npy, ClearErrors) {
 }
 
 TEST(Npy, CorruptInputsOnlyThrowSageError) {
-  std::map<std::string, at::Tensor> arrays = {{"f", sample({3, 4}, at::kDouble)}, {"b", sample({5}, at::kBool)}};
+  std::map<std::string, at::Tensor> arrays = {{"f", sample({3, 4}, at::kDouble)},
+                                              {"b", sample({5}, at::kBool)}};
   const std::string npy = serialize_npy(sample({3, 4}, at::kFloat));
   const std::string str = serialize_npy_string("hello");
   TempDir dir;
@@ -287,20 +296,30 @@ TEST(Npz, AmassSampleReadsExactly) {
     for (auto [i, value] : elements) EXPECT_EQ(flat[i].item<double>(), value) << key << "[" << i << "]";
   };
   check("poses", {601, 156}, 0x1.7654111ef870cp+11,
-        {{0, 0x1.c6478c892919cp-1}, {1, 0x1.d334d975aeb03p-1}, {46878, -0x1.4b4d836199545p-3},
+        {{0, 0x1.c6478c892919cp-1},
+         {1, 0x1.d334d975aeb03p-1},
+         {46878, -0x1.4b4d836199545p-3},
          {93755, 0x1.8b76f7f380a2cp-2}});
   check("trans", {601, 3}, 0x1.739f4b837fe94p+8,
-        {{0, -0x1.972ccdec74a5bp-3}, {1, 0x1.17c275c03a701p-3}, {901, 0x1.1c7e9c33c97b8p-3},
+        {{0, -0x1.972ccdec74a5bp-3},
+         {1, 0x1.17c275c03a701p-3},
+         {901, 0x1.1c7e9c33c97b8p-3},
          {1802, 0x1.5b952bd96ee0ap-1}});
   check("betas", {16}, 0x1.2bce8938bcb12p+3,
-        {{0, 0x1.1b64ad375f31cp+1}, {1, 0x1.00caee8c7ce3fp+1}, {8, 0x1.12a952e90fc21p-4},
+        {{0, 0x1.1b64ad375f31cp+1},
+         {1, 0x1.00caee8c7ce3fp+1},
+         {8, 0x1.12a952e90fc21p-4},
          {15, 0x1.9d140a9a2be1cp-3}});
   check("dmpls", {601, 8}, -0x1.bb7c93876bdbep+9,
-        {{0, 0x1.0015fe419b1f5p-1}, {1, -0x1.2cf46c4551d1cp-1}, {2404, 0x1.b36213b8e4e47p-1},
+        {{0, 0x1.0015fe419b1f5p-1},
+         {1, -0x1.2cf46c4551d1cp-1},
+         {2404, 0x1.b36213b8e4e47p-1},
          {4807, 0x1.9a01f86a5e318p-1}});
   check("mocap_framerate", {}, 120.0, {{0, 120.0}});
   check("marker_data", {601, 85, 3}, 0x1.395f6bbaf5ef2p+15,
-        {{0, -0x1.23eb083126e98p-4}, {1, -0x1.278049ba5e354p-6}, {76627, -0x1.c9c0df3b645a2p-3},
+        {{0, -0x1.23eb083126e98p-4},
+         {1, -0x1.278049ba5e354p-6},
+         {76627, -0x1.c9c0df3b645a2p-3},
          {153254, 0x1.b5a38d4fdf3b6p-1}});
   EXPECT_EQ(z.at("marker_data").tensor.isnan().sum().item<int64_t>(), 3);
 

@@ -115,9 +115,9 @@ class TorchCheckpoint : public ::testing::Test {
       std::string dtype = c10::toString(t.scalar_type());
       std::string want = expected[i].dtype;
       // torch dtype names vs ATen scalar type names
-      const std::map<std::string, std::string> aten = {
-          {"float32", "Float"}, {"float16", "Half"}, {"int64", "Long"}, {"bool", "Bool"},
-          {"bfloat16", "BFloat16"}, {"float64", "Double"}};
+      const std::map<std::string, std::string> aten = {{"float32", "Float"},     {"float16", "Half"},
+                                                       {"int64", "Long"},        {"bool", "Bool"},
+                                                       {"bfloat16", "BFloat16"}, {"float64", "Double"}};
       EXPECT_EQ(dtype, aten.at(want));
       EXPECT_EQ(t.sizes().vec(), expected[i].shape);
       at::Tensor c = t.contiguous();
@@ -225,7 +225,8 @@ TEST_F(TorchCheckpoint, StateDictErrorsNameTheKey) {
 TEST_F(TorchCheckpoint, BadFilesFailClearly) {
   expect_error([&] { sage::io::load_torch_checkpoint(file("absent.pt")); }, {"absent.pt", "no such file"});
   sage::test::write_bytes(file("text.pt"), "just some text, not a checkpoint");
-  expect_error([&] { sage::io::load_torch_checkpoint(file("text.pt")); }, {"text.pt", "not a PyTorch checkpoint"});
+  expect_error([&] { sage::io::load_torch_checkpoint(file("text.pt")); },
+               {"text.pt", "not a PyTorch checkpoint"});
   expect_error([&] { sage::io::load_torch_checkpoint(file("legacy.pt")); }, {"legacy.pt", "legacy"});
   std::string good = sage::test::read_bytes(file("state.pt"));
   sage::test::write_bytes(file("truncated.pt"), good.substr(0, good.size() / 2));
@@ -255,11 +256,17 @@ std::string rewritten(const std::string& path, const std::string& entry_suffix,
 
 TEST_F(TorchCheckpoint, CorruptArchivesFailClearly) {
   auto same = rewritten(file("state.pt"), "/version", [](std::string s) { return s; });
-  EXPECT_EQ(sage::io::as_state_dict(*sage::io::parse_torch_checkpoint(same, "renamed.pt"), "renamed.pt").size(),
-            manifest().size());
-  auto short_pickle = rewritten(file("state.pt"), "/data.pkl", [](std::string s) { return s.substr(0, s.size() / 2); });
-  expect_error([&] { sage::io::parse_torch_checkpoint(short_pickle, "cut.pt"); }, {"cut.pt", "truncated pickle"});
-  auto bad_opcode = rewritten(file("state.pt"), "/data.pkl", [](std::string s) { s[2] = '\xff'; return s; });
+  EXPECT_EQ(
+      sage::io::as_state_dict(*sage::io::parse_torch_checkpoint(same, "renamed.pt"), "renamed.pt").size(),
+      manifest().size());
+  auto short_pickle =
+      rewritten(file("state.pt"), "/data.pkl", [](std::string s) { return s.substr(0, s.size() / 2); });
+  expect_error([&] { sage::io::parse_torch_checkpoint(short_pickle, "cut.pt"); },
+               {"cut.pt", "truncated pickle"});
+  auto bad_opcode = rewritten(file("state.pt"), "/data.pkl", [](std::string s) {
+    s[2] = '\xff';
+    return s;
+  });
   expect_error([&] { sage::io::parse_torch_checkpoint(bad_opcode, "op.pt"); }, {"op.pt", "opcode 0xff"});
   auto short_storage = rewritten(file("state.pt"), "/data/0", [](std::string s) { return s.substr(0, 4); });
   expect_error([&] { sage::io::parse_torch_checkpoint(short_storage, "storage.pt"); },
@@ -279,11 +286,20 @@ std::string binunicode(const std::string& text) {
 }
 
 std::string one_tensor_checkpoint(int offset, int size) {
-  std::string pkl = "\x80\x02" "ctorch._utils\n_rebuild_tensor_v2\n" "((";  // PROTO, GLOBAL, MARKs
+  std::string pkl =
+      "\x80\x02"
+      "ctorch._utils\n_rebuild_tensor_v2\n"
+      "((";  // PROTO, GLOBAL, MARKs
   pkl += binunicode("storage") + "ctorch\nFloatStorage\n" + binunicode("0") + binunicode("cpu");
-  pkl += "K\x04" "tQ";                                                      // numel 4, TUPLE, BINPERSID
+  pkl +=
+      "K\x04"
+      "tQ";  // numel 4, TUPLE, BINPERSID
   pkl += "K" + std::string(1, char(offset)) + "K" + std::string(1, char(size)) + "\x85";  // size
-  pkl += "K\x01" "\x85" "\x89" ")tR.";  // stride (1,), requires_grad, hooks, TUPLE, REDUCE, STOP
+  pkl +=
+      "K\x01"
+      "\x85"
+      "\x89"
+      ")tR.";  // stride (1,), requires_grad, hooks, TUPLE, REDUCE, STOP
   float values[4] = {1.5f, -2.f, 3.25f, 4.f};
   sage::format::ZipWriter zip;
   zip.add("hand/data.pkl", pkl);

@@ -25,8 +25,7 @@ Grads run(torch::nn::GRU& gru, const torch::Tensor& x, const torch::Tensor& h0, 
   if (h0.defined()) hi = h0.clone().requires_grad_();
   auto [out, hidden] = forward(xi, hi);
   // Weights on both outputs so that every path carries a distinct gradient.
-  torch::Tensor loss = (out * torch::linspace(-1, 2, out.size(-1))).pow(2).sum() +
-                       (hidden * 0.7).sin().sum();
+  torch::Tensor loss = (out * torch::linspace(-1, 2, out.size(-1))).pow(2).sum() + (hidden * 0.7).sin().sum();
   loss.backward();
   Grads g{out.detach(), hidden.detach(), xi.grad(), hi.defined() ? hi.grad() : torch::Tensor(), {}};
   for (auto& p : gru->parameters()) g.dparams.push_back(p.grad().clone());
@@ -51,9 +50,8 @@ TEST(Gru, OutputsAndGradientsEqualTheModule) {
   for (bool with_state : {false, true}) {
     SCOPED_TRACE(with_state ? "given h0" : "zero h0");
     const torch::Tensor h0 = with_state ? torch::randn({2, 3, 5}) : torch::Tensor();
-    Grads module = run(gru, x, h0, [&](const torch::Tensor& a, const torch::Tensor& b) {
-      return gru->forward(a, b);
-    });
+    Grads module =
+        run(gru, x, h0, [&](const torch::Tensor& a, const torch::Tensor& b) { return gru->forward(a, b); });
     Grads mine = run(gru, x, h0, [&](const torch::Tensor& a, const torch::Tensor& b) {
       return sage::model::gru_forward(*gru, a, b);
     });
@@ -84,8 +82,7 @@ TEST(Gru, RejectsWhatItDoesNotCompute) {
   torch::nn::GRU dropout(torch::nn::GRUOptions(4, 8).num_layers(2).dropout(0.5).batch_first(true));
   EXPECT_THROW(sage::model::gru_forward(*dropout, torch::randn({1, 3, 4}), {}), sage::Error);
   torch::nn::GRU plain(torch::nn::GRUOptions(4, 8).batch_first(true));
-  EXPECT_THROW(sage::model::gru_forward(*plain, torch::randn({1, 3, 4}, torch::kDouble), {}),
-               sage::Error);
+  EXPECT_THROW(sage::model::gru_forward(*plain, torch::randn({1, 3, 4}, torch::kDouble), {}), sage::Error);
   EXPECT_FALSE(sage::model::gru_forward_supports(torch::randn({1, 3, 4}, torch::kDouble)));
 }
 

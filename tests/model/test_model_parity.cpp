@@ -66,16 +66,13 @@ class ModelParity : public ::testing::Test {
     std::ofstream(dir_->file("config.json")) << sm::model_config_document(c);
     sage::io::write_npz(dir_->file("weights.npz"), sage::test::state_map(**model_));
     sage::io::write_npz(dir_->file("inputs.npz"), inputs_);
-    const std::string script =
-        std::string(SAGE_SOURCE_DIR) + "/tests/model/reference/sage_reference.py";
-    auto result = sage::test::run_command("/usr/bin/python3 " + script + " " +
-                                          dir_->file("config.json") + " " +
-                                          dir_->file("weights.npz") + " " +
-                                          dir_->file("inputs.npz") + " " + dir_->file("out.npz"));
+    const std::string script = std::string(SAGE_SOURCE_DIR) + "/tests/model/reference/sage_reference.py";
+    auto result = sage::test::run_command("/usr/bin/python3 " + script + " " + dir_->file("config.json") +
+                                          " " + dir_->file("weights.npz") + " " + dir_->file("inputs.npz") +
+                                          " " + dir_->file("out.npz"));
     python_log_ = result.out;
     if (result.exit_code != 0) return;
-    for (const auto& [key, value] : sage::io::read_npz(dir_->file("out.npz")))
-      reference_[key] = value.tensor;
+    for (const auto& [key, value] : sage::io::read_npz(dir_->file("out.npz"))) reference_[key] = value.tensor;
   }
   static void TearDownTestSuite() {
     if (worst_ >= 0) std::printf("largest difference to the reference: %.3g\n", worst_);
@@ -142,8 +139,7 @@ TEST_F(ModelParity, DenoisersAtSeveralTimesteps) {
   for (int64_t t : kTimesteps) {
     torch::Tensor ts = torch::full({noisy.size(0)}, t, torch::kLong);
     torch::Tensor up = model().diffusion_upper->denoise(noisy, ts, cond_u);
-    torch::Tensor low =
-        model().diffusion_lower->denoise(noisy, ts, cond_l, inputs_.at("den.upper"));
+    torch::Tensor low = model().diffusion_lower->denoise(noisy, ts, cond_l, inputs_.at("den.upper"));
     EXPECT_LT(diff(up, ref("den_upper.t" + std::to_string(t))), kTolerance) << t;
     EXPECT_LT(diff(low, ref("den_lower.t" + std::to_string(t))), kTolerance) << t;
   }
@@ -175,8 +171,8 @@ TEST_F(ModelParity, DdimSamplingAndDecoderWithGivenAndZeroNoise) {
 
 TEST_F(ModelParity, FullBodyDecoder) {
   torch::NoGradGuard no_grad;
-  torch::Tensor out = model().decoder(inputs_.at("dec.upper"), inputs_.at("dec.lower"),
-                                      inputs_.at("dec.sparse"));
+  torch::Tensor out =
+      model().decoder(inputs_.at("dec.upper"), inputs_.at("dec.lower"), inputs_.at("dec.sparse"));
   EXPECT_LT(diff(out, ref("dec.out")), kTolerance);
 }
 
@@ -202,11 +198,9 @@ TEST_F(ModelParity, WholeSequenceAndStreamingOnlinePipeline) {
     sm::InferenceOptions options = float32_options(backend);
     options.init_noise_sigma = 0.0;
     options.batch_size = 8;  // several batches of windows
-    EXPECT_LT(diff(model().infer_sequence(sparse, options), ref("seq.out")), kTolerance)
-        << backend;
+    EXPECT_LT(diff(model().infer_sequence(sparse, options), ref("seq.out")), kTolerance) << backend;
     // Joint-major input is accepted as well.
-    EXPECT_LT(diff(model().infer_sequence(sm::sparse_to_joint_major(sparse), options),
-                   ref("seq.out")),
+    EXPECT_LT(diff(model().infer_sequence(sm::sparse_to_joint_major(sparse), options), ref("seq.out")),
               kTolerance)
         << backend;
     sm::SageStream stream(*model_, options);

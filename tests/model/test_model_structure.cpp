@@ -110,11 +110,9 @@ TEST(ModelConfig, RejectsBadFieldsWithTheirName) {
   };
   EXPECT_NE(message(R"({"model": {"vqvae": {"widht": 3}}})").find("model.vqvae.widht\": unknown field"),
             std::string::npos);
-  EXPECT_NE(message(R"({"model": {"vqvae": {"heads": "4"}}})").find("model.vqvae.heads"),
-            std::string::npos);
+  EXPECT_NE(message(R"({"model": {"vqvae": {"heads": "4"}}})").find("model.vqvae.heads"), std::string::npos);
   EXPECT_NE(message(R"({"model": {"window": 7}})").find("model.window"), std::string::npos);
-  EXPECT_NE(message(R"({"model": {"vqvae": {"latent_dim": 100}}})").find("cfg.json"),
-            std::string::npos);
+  EXPECT_NE(message(R"({"model": {"vqvae": {"latent_dim": 100}}})").find("cfg.json"), std::string::npos);
   EXPECT_NE(message(R"({"model": {"refiner": {"on_by_default": 1}}})")
                 .find("model.refiner.on_by_default\": expected true or false"),
             std::string::npos);
@@ -132,8 +130,9 @@ TEST(ModelConfig, RejectsBadFieldsWithTheirName) {
   // Sizes no real model has fail before anything is sized by them.
   EXPECT_EQ(message(R"({"model": {"diffusion": {"train_steps": 1000000000000}}})"),
             "cfg.json: model.diffusion.train_steps: 1000000000000 is beyond the limit of 100000");
-  EXPECT_NE(message(R"({"model": {"decoder": {"width": 1048576, "heads": 4}}})").find("beyond the limit of 16384"),
-            std::string::npos);
+  EXPECT_NE(
+      message(R"({"model": {"decoder": {"width": 1048576, "heads": 4}}})").find("beyond the limit of 16384"),
+      std::string::npos);
 }
 
 TEST(ModelConfig, TheRefinerRunsAsTheModelSaysUnlessTold) {
@@ -217,8 +216,7 @@ TEST(ModelLoading, ModelFileRoundTripGivesTheSameModel) {
   sm::InferenceOptions options;
   options.init_noise_sigma = 0.0;
   torch::Tensor sparse = torch::randn({5, 54});
-  EXPECT_TRUE(torch::equal(loaded->infer_sequence(sparse, options),
-                           model->infer_sequence(sparse, options)));
+  EXPECT_TRUE(torch::equal(loaded->infer_sequence(sparse, options), model->infer_sequence(sparse, options)));
 
   // A file whose tensors do not fit its configuration fails clearly.
   sage::io::ModelFile wrong = sm::model_file_of(*model);

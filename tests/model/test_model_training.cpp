@@ -56,8 +56,7 @@ TEST(QuantizerTraining, UsageEmaReinitAndContrastiveOnHandMadeCase) {
   EXPECT_TRUE(torch::equal(out.indices, torch::tensor({{{0, 1}, {0, 1}}}, torch::kLong)));
   // (|f - e|^2 summed over both chunks) / 4 dims, times (1 + beta).
   EXPECT_LT(max_abs_diff(out.commitment, torch::tensor({{1.0f, 2.5f}})), 1e-6);
-  EXPECT_LT(max_abs_diff(out.zq, torch::tensor({{{0.f, 0.f, -1.f, -1.f}, {0.f, 0.f, -1.f, -1.f}}})),
-            1e-6);
+  EXPECT_LT(max_abs_diff(out.zq, torch::tensor({{{0.f, 0.f, -1.f, -1.f}, {0.f, 0.f, -1.f, -1.f}}})), 1e-6);
 
   // Usage EMA from zero: 0.01 * batch usage.
   EXPECT_LT(max_abs_diff(q->usage(), torch::tensor({{0.01f, 0.f}, {0.f, 0.01f}})), 1e-8);

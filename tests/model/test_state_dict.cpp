@@ -14,8 +14,9 @@ struct TinyImpl : torch::nn::Module {
   TinyImpl() {
     lin = register_module("lin", torch::nn::Linear(3, 4));
     count = register_buffer("count", torch::zeros({2}, torch::kLong));
-    blocks = register_module("blocks", torch::nn::ModuleList(torch::nn::LayerNorm(torch::nn::LayerNormOptions({4})),
-                                                             torch::nn::Linear(4, 2)));
+    blocks = register_module("blocks",
+                             torch::nn::ModuleList(torch::nn::LayerNorm(torch::nn::LayerNormOptions({4})),
+                                                   torch::nn::Linear(4, 2)));
     scale = register_parameter("scale", torch::ones({}));
   }
   torch::Tensor forward(const torch::Tensor& x) {
@@ -63,18 +64,20 @@ TEST(StateDict, LoadCopiesAndConverts) {
 TEST(StateDict, MismatchesAreReportedTogether) {
   Tiny target;
   auto values = sage::model::named_state(*Tiny());
-  values.erase(values.begin() + 2);                        // lin.weight missing
-  values.emplace_back("extra.weight", torch::ones({1}));   // unexpected
-  values[0].second = torch::ones({2, 2});                  // scale mis-shaped
+  values.erase(values.begin() + 2);                       // lin.weight missing
+  values.emplace_back("extra.weight", torch::ones({1}));  // unexpected
+  values[0].second = torch::ones({2, 2});                 // scale mis-shaped
   auto before = target->lin->bias.clone();
   std::string e = error_of([&] { sage::model::load_state_dict(*target, values, "ckpt/best.pth.tar"); });
-  for (const char* part : {"ckpt/best.pth.tar", "1 missing key (lin.weight)", "1 unexpected key (extra.weight)",
-                           "1 mis-shaped key (scale: file [2, 2], model [])"})
+  for (const char* part :
+       {"ckpt/best.pth.tar", "1 missing key (lin.weight)", "1 unexpected key (extra.weight)",
+        "1 mis-shaped key (scale: file [2, 2], model [])"})
     EXPECT_NE(e.find(part), std::string::npos) << part << " not in: " << e;
   EXPECT_TRUE(torch::equal(target->lin->bias, before)) << "nothing may be copied on error";
 
   std::string many = error_of([&] { sage::model::load_state_dict(*target, {}, "empty.pt"); });
-  EXPECT_NE(many.find("8 missing keys (scale, count, lin.weight, lin.bias, blocks.0.weight, ...)"), std::string::npos)
+  EXPECT_NE(many.find("8 missing keys (scale, count, lin.weight, lin.bias, blocks.0.weight, ...)"),
+            std::string::npos)
       << many;
 }
 
@@ -99,11 +102,13 @@ m = Tiny()
 with torch.no_grad():
     for p in m.parameters(): p.normal_()
 x = torch.linspace(-1, 1, 15).reshape(5, 3)
-torch.save({'state_dict': m.state_dict(), 'x': x, 'y': m(x).detach()}, ')PY" + dir.file("tiny.pt") + "')"),
+torch.save({'state_dict': m.state_dict(), 'x': x, 'y': m(x).detach()}, ')PY" +
+                                   dir.file("tiny.pt") + "')"),
             0);
   auto root = sage::io::load_torch_checkpoint(dir.file("tiny.pt"));
   Tiny tiny;
-  sage::model::load_state_dict(*tiny, sage::io::find_state_dict(*root, dir.file("tiny.pt")), dir.file("tiny.pt"));
+  sage::model::load_state_dict(*tiny, sage::io::find_state_dict(*root, dir.file("tiny.pt")),
+                               dir.file("tiny.pt"));
   torch::NoGradGuard no_grad;
   auto y = tiny->forward(root->find("x")->tensor);
   EXPECT_TRUE(torch::allclose(y, root->find("y")->tensor, 1e-6, 1e-6)) << y << root->find("y")->tensor;

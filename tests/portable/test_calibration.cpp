@@ -23,9 +23,7 @@ namespace {
 
 using sage::test::kShippedModel;
 
-std::string temp_path(const std::string& name) {
-  return testing::TempDir() + "/sage_calibration_" + name;
-}
+std::string temp_path(const std::string& name) { return testing::TempDir() + "/sage_calibration_" + name; }
 
 using sage::test::lying_ik_body;
 
@@ -59,8 +57,8 @@ Samples standing(const en::IkBody& body, bool t_pose, int count = 30) {
 }
 
 en::BodyCalibration calibrate(const en::IkBody& model, const Samples& s) {
-  return en::calibrate_body(model, s.head.data(), s.left.data(), s.right.data(),
-                            int64_t(s.head.size()), "test");
+  return en::calibrate_body(model, s.head.data(), s.left.data(), s.right.data(), int64_t(s.head.size()),
+                            "test");
 }
 
 }  // namespace

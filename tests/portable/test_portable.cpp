@@ -67,7 +67,8 @@ const std::vector<sage::BodyPose>& run_tracker(const std::string& backend, bool 
   return runs[{backend, ik}] = bodies;
 }
 
-double largest_position_difference(const std::vector<sage::BodyPose>& a, const std::vector<sage::BodyPose>& b) {
+double largest_position_difference(const std::vector<sage::BodyPose>& a,
+                                   const std::vector<sage::BodyPose>& b) {
   double worst = 0;
   for (size_t f = 0; f < a.size(); ++f)
     for (int j = 0; j < 22; ++j)
@@ -150,7 +151,8 @@ TEST(Portable, TrackerPutsHeadAndHandsOnTheTrackedPoints) {
       const double d = distance(locked[size_t(f)].joint_positions[20 + side], p[size_t(1 + side)]);
       EXPECT_LT(d, 1e-3) << (side ? "right" : "left") << " wrist, frame " << f;
       wrists_locked += d / (2 * kFrames);
-      wrists_free += distance(free[size_t(f)].joint_positions[20 + side], p[size_t(1 + side)]) / (2 * kFrames);
+      wrists_free +=
+          distance(free[size_t(f)].joint_positions[20 + side], p[size_t(1 + side)]) / (2 * kFrames);
     }
     // The feet stay below the hips, on a standing body.
     EXPECT_LT(locked[size_t(f)].joint_positions[10][2], locked[size_t(f)].joint_positions[0][2]);

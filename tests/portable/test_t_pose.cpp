@@ -53,9 +53,9 @@ void expect_t_pose(const std::array<en::Vec3, 22>& p, double tolerance) {
     const double left = side == 0 ? 1 : -1;
     const int hip = 1 + side, knee = 4 + side, ankle = 7 + side, foot = 10 + side;
     const int collar = 13 + side, shoulder = 16 + side, elbow = 18 + side, wrist = 20 + side;
-    expect_along(hip, knee, y, -1);          // legs straight down
+    expect_along(hip, knee, y, -1);  // legs straight down
     expect_along(knee, ankle, y, -1);
-    expect_along(ankle, foot, z, +1);        // feet forward
+    expect_along(ankle, foot, z, +1);         // feet forward
     expect_along(collar, shoulder, x, left);  // arms out to the side, horizontal
     expect_along(shoulder, elbow, x, left);
     expect_along(elbow, wrist, x, left);
@@ -85,7 +85,7 @@ TEST(TPose, TurnsALyingBodyUprightWithItsBoneLengths) {
     EXPECT_GT(en::norm(pose.body.offsets[j]), 0.04) << "no zero-length bone: " << j;
   }
   EXPECT_EQ(pose.body.offsets[0], body.offsets[0]);  // the root's rest position stays
-  for (const en::Mat3& c : pose.frames) {  // proper rotations
+  for (const en::Mat3& c : pose.frames) {            // proper rotations
     const en::Mat3 ctc = en::transpose_mul(c, c);
     EXPECT_LT(max_difference(ctc, en::kIdentity), 1e-12);
   }
@@ -181,7 +181,9 @@ TEST(TPose, TrackerSkeletonIsATPoseItsBodiesAreRelativeTo) {
   }
   ASSERT_TRUE(tracker.latest(body));
   // FK with the matrices in Unity's own axes (a change of basis keeps products as they are).
-  auto matrix = [](const std::array<float, 4>& q) { return en::quaternion_to_matrix({q[3], q[0], q[1], q[2]}); };
+  auto matrix = [](const std::array<float, 4>& q) {
+    return en::quaternion_to_matrix({q[3], q[0], q[1], q[2]});
+  };
   std::array<en::Mat3, 22> global;
   std::array<en::Vec3, 22> position;
   for (size_t j = 0; j < 22; ++j) {

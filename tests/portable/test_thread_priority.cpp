@@ -47,8 +47,8 @@ bool may_raise() {
   return true;
 }
 
-#define SKIP_WITHOUT_PRIVILEGES()                                                             \
-  if (!may_raise())                                                                           \
+#define SKIP_WITHOUT_PRIVILEGES() \
+  if (!may_raise())               \
   GTEST_SKIP() << "this process may not use SCHED_FIFO (needs root, CAP_SYS_NICE or ulimit -r)"
 
 using sage::test::standing_poses;

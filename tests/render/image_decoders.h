@@ -28,8 +28,8 @@ struct GifFile {
   std::string error;  // empty when the file decoded cleanly
 };
 
-inline std::vector<uint8_t> lzw_decode(const std::string& data, int min_code_size,
-                                       size_t expected, std::string& error) {
+inline std::vector<uint8_t> lzw_decode(const std::string& data, int min_code_size, size_t expected,
+                                       std::string& error) {
   const int clear = 1 << min_code_size, end = clear + 1;
   std::vector<std::vector<uint8_t>> table;
   auto reset = [&] {
@@ -203,8 +203,8 @@ struct DecodedPng {
 inline DecodedPng decode_png_with_python(const std::string& png_path) {
   TempDir dir;
   std::string raw = dir.file("raw.bin");
-  std::string script = std::string(kPythonPngReader) + "w, h, rows = read_png('" + png_path +
-                       "')\nopen('" + raw + "', 'wb').write(('%d %d\\n' % (w, h)).encode() + b''.join(rows))\n";
+  std::string script = std::string(kPythonPngReader) + "w, h, rows = read_png('" + png_path + "')\nopen('" +
+                       raw + "', 'wb').write(('%d %d\\n' % (w, h)).encode() + b''.join(rows))\n";
   DecodedPng out;
   if (run_python(script) != 0) return out;
   std::string bytes = read_bytes(raw);

@@ -20,7 +20,7 @@ inline data::PreparedSequence walking_sequence(int64_t frames, double fps = 60) 
   auto t = at::arange(frames, at::kDouble) / fps;
   auto aa = at::zeros({frames, 22, 3}, at::kDouble);
   auto swing = 0.5 * at::sin(2 * M_PI * t);
-  aa.select(1, 1).select(1, 0).copy_(swing);    // hips swing about x
+  aa.select(1, 1).select(1, 0).copy_(swing);  // hips swing about x
   aa.select(1, 2).select(1, 0).copy_(-swing);
   aa.select(1, 16).select(1, 2).copy_(-1.2 + 0.3 * swing);  // arms down-ish
   aa.select(1, 17).select(1, 2).copy_(1.2 + 0.3 * swing);
@@ -30,8 +30,7 @@ inline data::PreparedSequence walking_sequence(int64_t frames, double fps = 60) 
   auto root = at::zeros({frames, 3}, at::kDouble);
   root.select(1, 1).copy_(-1.2 * t);
   root.select(1, 2).fill_(0.93);
-  return data::build_sequence(local, data::trans_from_root_positions(root, skeleton), skeleton,
-                              fps, false);
+  return data::build_sequence(local, data::trans_from_root_positions(root, skeleton), skeleton, fps, false);
 }
 
 }  // namespace sage::test

@@ -32,14 +32,14 @@ Image pattern_image(int w, int h, unsigned seed) {
 TEST(Raster, DiscCoversItsInsideAndNothingFarOutside) {
   Image img(40, 40, kWhite);
   fill_disc(img, 20, 20, 6, kRed);
-  EXPECT_EQ(img.at(20, 20), kRed);   // pixel centre (20.5, 20.5), well inside
-  EXPECT_EQ(img.at(24, 20), kRed);   // 4.5 px from the centre
-  EXPECT_EQ(img.at(28, 20), kWhite); // 8.5 px away
+  EXPECT_EQ(img.at(20, 20), kRed);    // pixel centre (20.5, 20.5), well inside
+  EXPECT_EQ(img.at(24, 20), kRed);    // 4.5 px from the centre
+  EXPECT_EQ(img.at(28, 20), kWhite);  // 8.5 px away
   EXPECT_EQ(img.at(20, 12), kWhite);
   // The edge pixel (distance 6.0 from the centre, on the rim) is about half covered.
   Rgb edge = img.at(25, 19);  // centre (25.5, 19.5): distance 5.52, coverage ~0.98
   EXPECT_LT(edge.g, 60);
-  Rgb rim = img.at(26, 20);   // centre (26.5, 20.5): distance 6.52, coverage ~0
+  Rgb rim = img.at(26, 20);  // centre (26.5, 20.5): distance 6.52, coverage ~0
   EXPECT_GT(rim.g, 200);
 }
 

@@ -57,7 +57,7 @@ TEST(Plot, StraightLineRisesAcrossThePlot) {
   ASSERT_GT(last, first + 200);
   double a = series_row(img, first + 2), b = series_row(img, (first + last) / 2),
          c = series_row(img, last - 2);
-  EXPECT_GT(a, b + 50);  // rows grow downwards: rising data goes up
+  EXPECT_GT(a, b + 50);          // rows grow downwards: rising data goes up
   EXPECT_NEAR(a - b, b - c, 4);  // linear
   EXPECT_EQ(img.at(img.width() - 2, img.height() / 2), (Rgb{255, 255, 255}));
 }

@@ -66,8 +66,7 @@ TEST(Scene, KnownPoseLandsWhereHandProjectionSays) {
 
   // Background: the sky gradient where nothing is drawn (above the horizon, off the bodies).
   auto sky = [&](int y) { return mix(style.sky_top, style.sky_bottom, double(y) / (H - 1)); };
-  for (auto [x, y] : {std::pair<int, int>{x2, y2 - 15}, {x2 + 15, y2}, {20, 20}, {x1, y1 - 12},
-                      {180, 60}})
+  for (auto [x, y] : {std::pair<int, int>{x2, y2 - 15}, {x2 + 15, y2}, {20, 20}, {x1, y1 - 12}, {180, 60}})
     EXPECT_EQ(img.at(x, y), sky(y)) << x << "," << y;
   // Nothing at the mirrored spot of the lone joint.
   EXPECT_FALSE(blue_dominant(img.at(2 * 100 - x2, y2)));

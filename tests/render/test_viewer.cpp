@@ -55,7 +55,7 @@ TEST(Viewer, PageIsSelfContainedAndCarriesTheMotions) {
   motions[1].label = "tricky </script> label";
   std::string page = viewer_html(motions, {"a <title>", Layout::kSide});
 
-  EXPECT_EQ(page.find("@SAGE_"), std::string::npos);       // every placeholder filled
+  EXPECT_EQ(page.find("@SAGE_"), std::string::npos);         // every placeholder filled
   EXPECT_NE(page.find("WebGLRenderer"), std::string::npos);  // three.js inlined
   EXPECT_EQ(count(page, "<script"), 3u);
   EXPECT_EQ(count(page, "</script>"), 3u);  // the label cannot close an element
@@ -90,12 +90,12 @@ TEST(Viewer, HeadlessChromiumDrawsBothSkeletons) {
   sage::test::TempDir dir;
   std::string page = dir.file("page.html"), shot = dir.file("shot.png");
   write_viewer(page, truth_and_prediction(), {"test", Layout::kSide});
-  auto result = sage::test::run_command(
-      "timeout 120 " + chromium +
-      " --headless --no-sandbox --disable-gpu --disable-background-networking"
-      " --disable-component-update --disable-sync --no-first-run --user-data-dir=" +
-      dir.file("profile") + " --virtual-time-budget=3000 --screenshot=" + shot +
-      " --window-size=800,600 file://" + page);
+  auto result =
+      sage::test::run_command("timeout 120 " + chromium +
+                              " --headless --no-sandbox --disable-gpu --disable-background-networking"
+                              " --disable-component-update --disable-sync --no-first-run --user-data-dir=" +
+                              dir.file("profile") + " --virtual-time-budget=3000 --screenshot=" + shot +
+                              " --window-size=800,600 file://" + page);
   ASSERT_TRUE(std::filesystem::exists(shot)) << result.out;
   auto png = sage::test::decode_png_with_python(shot);
   ASSERT_TRUE(png.ok);

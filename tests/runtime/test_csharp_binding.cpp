@@ -39,9 +39,12 @@ BodyTable read_body_csv(const std::string& path) {
     std::stringstream fields(line);
     std::string field;
     while (std::getline(fields, field, ',')) {
-      if (row.size() == 0) row.push_back(double(std::strtoll(field.c_str(), nullptr, 10)));
-      else if (row.size() == 1) row.push_back(std::strtod(field.c_str(), nullptr));
-      else row.push_back(std::strtof(field.c_str(), nullptr));
+      if (row.size() == 0)
+        row.push_back(double(std::strtoll(field.c_str(), nullptr, 10)));
+      else if (row.size() == 1)
+        row.push_back(std::strtod(field.c_str(), nullptr));
+      else
+        row.push_back(std::strtof(field.c_str(), nullptr));
     }
     table.rows.push_back(std::move(row));
   }
@@ -67,9 +70,7 @@ const std::filesystem::path kBuildDir = std::filesystem::path(SAGE_BINARY).paren
 
 // Both programs on one thread each (the products' sums then round alike, and a busy CI machine
 // does not stall a multi-threaded team at every barrier) and the build folder's libsage.so.
-std::string environment() {
-  return "OMP_NUM_THREADS=1 LD_LIBRARY_PATH=" + quoted(kBuildDir.string()) + " ";
-}
+std::string environment() { return "OMP_NUM_THREADS=1 LD_LIBRARY_PATH=" + quoted(kBuildDir.string()) + " "; }
 
 std::string replay_check(const std::string& arguments) {
   return environment() + "mono " + quoted(kReplayCheck) + " " + arguments;
@@ -110,8 +111,7 @@ TEST(CSharpBinding, GivesTheReplayExamplesBodies) {
   for (size_t t = 0; t < c.rows.size(); ++t) {
     ASSERT_EQ(c.rows[t].size(), columns) << "replay.c row " << t;
     ASSERT_EQ(csharp.rows[t].size(), columns) << "ReplayCheck row " << t;
-    for (size_t k = 0; k < columns; ++k)
-      worst = std::max(worst, std::abs(csharp.rows[t][k] - c.rows[t][k]));
+    for (size_t k = 0; k < columns; ++k) worst = std::max(worst, std::abs(csharp.rows[t][k] - c.rows[t][k]));
   }
   std::printf("%zu bodies; largest difference between C and C#: %.3g\n", c.rows.size(), worst);
   EXPECT_LE(worst, 1e-6);

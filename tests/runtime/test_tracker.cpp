@@ -46,8 +46,8 @@ std::string make_model(const TempDir& dir) {
   nlohmann::json meta;
   at::Tensor offsets = test_offsets();
   for (int j = 0; j < 22; ++j)
-    meta["skeleton_offsets"].push_back({offsets[j][0].item<double>(), offsets[j][1].item<double>(),
-                                        offsets[j][2].item<double>()});
+    meta["skeleton_offsets"].push_back(
+        {offsets[j][0].item<double>(), offsets[j][1].item<double>(), offsets[j][2].item<double>()});
   std::string path = dir.file("tiny.sage");
   sage::io::save_model_file(path, sage::model::model_file_of(*model, meta.dump()));
   return path;
@@ -75,8 +75,8 @@ sage::TrackedPose pose_of(const at::Tensor& R, const at::Tensor& p) {
   at::Tensor q = sage::geo::matrix_to_quaternion(R).to(torch::kDouble);
   sage::TrackedPose pose;
   for (int k = 0; k < 3; ++k) pose.position[k] = float(p[k].item<double>());
-  pose.rotation = {float(q[1].item<double>()), float(q[2].item<double>()),
-                   float(q[3].item<double>()), float(q[0].item<double>())};
+  pose.rotation = {float(q[1].item<double>()), float(q[2].item<double>()), float(q[3].item<double>()),
+                   float(q[0].item<double>())};
   return pose;
 }
 
@@ -152,8 +152,8 @@ TEST(Tracker, IkPutsTheWristsOnTheirTrackedPoses) {
   Motion m = synthetic_motion(30);
   for (int64_t i = 0; i < 30; ++i)
     for (int k = 1; k < 3; ++k)
-      m.positions[i][k] = m.positions[i][0] +
-                          torch::tensor({k == 1 ? 0.1 : -0.1, 0.05, -0.15}, torch::kDouble);
+      m.positions[i][k] =
+          m.positions[i][0] + torch::tensor({k == 1 ? 0.1 : -0.1, 0.05, -0.15}, torch::kDouble);
   sage::TrackerOptions options;
   options.skeleton_path = skeleton_path;
   sage::Tracker locked(path, options);
@@ -352,8 +352,8 @@ TEST(Tracker, GlbOfItsBodiesReadsBackWhereTheyWere) {
   TempDir dir;
   std::string path = make_model(dir);
   Motion m = synthetic_motion(10);
-  for (sage::WorldConvention frame : {sage::WorldConvention::Amass, sage::WorldConvention::OpenXR,
-                                      sage::WorldConvention::Unity}) {
+  for (sage::WorldConvention frame :
+       {sage::WorldConvention::Amass, sage::WorldConvention::OpenXR, sage::WorldConvention::Unity}) {
     sage::TrackerOptions options;
     options.frame = frame;
     sage::Tracker tracker(path, options);
@@ -386,8 +386,7 @@ TEST(Tracker, GlbOfItsBodiesReadsBackWhereTheyWere) {
             torch::tensor({double(p[0]), double(p[1]), double(p[2])}, torch::kDouble).view({1, 3}),
             io_frame)[0];
         const double want[3] = {amass[0].item<double>(), amass[2].item<double>(), -amass[1].item<double>()};
-        for (size_t k = 0; k < 3; ++k)
-          worst = std::max(worst, std::abs(motion.positions[t][j][k] - want[k]));
+        for (size_t k = 0; k < 3; ++k) worst = std::max(worst, std::abs(motion.positions[t][j][k] - want[k]));
       }
     EXPECT_LT(worst, 1e-3) << "convention " << int(frame);
   }
@@ -460,8 +459,9 @@ TEST(CApi, ErrorPathsGiveCodesAndMessages) {
   sage::test::write_bytes(empty, "");
   sage::test::write_bytes(cut, bytes.substr(0, bytes.size() / 2));
   std::string wrong = dir.file("wrong.sage");
-  sage::io::write_npz(wrong, {{"format_version", torch::tensor(sage::format::kModelFormatVersion)}},
-                      {{"format", "sage-model"}, {"config", "{\"model\": {\"joints\": -3}}"}, {"meta", "{}"}});
+  sage::io::write_npz(
+      wrong, {{"format_version", torch::tensor(sage::format::kModelFormatVersion)}},
+      {{"format", "sage-model"}, {"config", "{\"model\": {\"joints\": -3}}"}, {"meta", "{}"}});
   for (const std::string& damaged : {empty, cut, wrong}) {
     EXPECT_EQ(sage_tracker_create(damaged.c_str(), nullptr, &tracker), SAGE_ERROR_FILE) << damaged;
     EXPECT_NE(std::string(sage_last_error()).find(damaged), std::string::npos) << sage_last_error();
@@ -571,11 +571,10 @@ TEST(Replay, BvhReadsBackAsTheTrackersBodies) {
       csv << "\n";
     }
   }
-  const std::string replay =
-      (std::filesystem::path(SAGE_BINARY).parent_path() / "sage_replay").string();
+  const std::string replay = (std::filesystem::path(SAGE_BINARY).parent_path() / "sage_replay").string();
   // As many threads as this process (test_main): the products' sums then round alike.
-  auto run = sage::test::run_command("OMP_NUM_THREADS=2 " + replay + " " + model + " " +
-                                     recording + " " + bvh);
+  auto run =
+      sage::test::run_command("OMP_NUM_THREADS=2 " + replay + " " + model + " " + recording + " " + bvh);
   ASSERT_EQ(run.exit_code, 0) << run.out;
 
   sage::Tracker tracker(model);

@@ -104,7 +104,8 @@ inline GlbMotion glb_motion(const Glb& glb, int joints) {
     for (int c : doc["nodes"][j].value("children", std::vector<int>{})) m.parents[size_t(c)] = j;
   }
   const json& animation = doc["animations"][0];
-  std::vector<std::vector<double>> rotations(static_cast<size_t>(joints)), translations(static_cast<size_t>(joints));
+  std::vector<std::vector<double>> rotations(static_cast<size_t>(joints)),
+      translations(static_cast<size_t>(joints));
   for (const json& channel : animation["channels"]) {
     const json& sampler = animation["samplers"][channel["sampler"].get<int>()];
     EXPECT_EQ(sampler["interpolation"], "LINEAR");

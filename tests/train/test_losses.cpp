@@ -35,8 +35,8 @@ torch::Tensor body(const torch::Tensor& root, bool turned) {
 }
 
 TEST(TrainLosses, BodyPositionsPutTheRootAtTheOriginOnEachSamplesBody) {
-  torch::Tensor rotations = torch::stack({body(identity_6d(), false), body(identity_6d(), true)})
-                                .view({2, 4, 6});
+  torch::Tensor rotations =
+      torch::stack({body(identity_6d(), false), body(identity_6d(), true)}).view({2, 4, 6});
   torch::Tensor o = offsets(2);
   o[1] *= 2;  // a second body twice as large
   torch::Tensor p = body_positions(rotations, o, kParents);
@@ -64,8 +64,8 @@ TEST(TrainLosses, VqvaeTermsMatchHandValues) {
   torch::Tensor observed = torch::tensor({10.f, 0.f, 0.f, 9.f, 1.f, 0.f}).view({1, 2, 3});
   ObservedJoints joints{2, {3}};
   VqvaeLossWeights w;
-  LossTerms t = vqvae_loss(predicted, target, torch::tensor(0.4f), part, offsets(1), kParents,
-                           observed, joints, w, true);
+  LossTerms t = vqvae_loss(predicted, target, torch::tensor(0.4f), part, offsets(1), kParents, observed,
+                           joints, w, true);
   // recon: root: two elements off by 1 -> SmoothL1 0.5 each, mean over 6 = 1/6, x0.2;
   //        others: j1 has four elements off by 1 -> 2.0 over 12 elements.
   const double recon = 0.2 / 6 + 2.0 / 12;
@@ -81,8 +81,8 @@ TEST(TrainLosses, VqvaeTermsMatchHandValues) {
   EXPECT_NEAR(term(t, "total").item<double>(), recon + 0.25 * 0.4 + 5 * fk + 5 * hand, 1e-5);
 
   // The lower part has no hand term.
-  LossTerms lower = vqvae_loss(predicted, target, torch::tensor(0.4f), part, offsets(1), kParents,
-                               observed, joints, w, false);
+  LossTerms lower = vqvae_loss(predicted, target, torch::tensor(0.4f), part, offsets(1), kParents, observed,
+                               joints, w, false);
   EXPECT_EQ(term(lower, "hand").item<double>(), 0.0);
   EXPECT_NEAR(term(lower, "total").item<double>(), recon + 0.1 + 5 * fk, 1e-5);
 }
@@ -113,8 +113,7 @@ TEST(TrainLosses, DecoderTermsMatchHandValues) {
   // The hand term weighs in only when asked (the released recipe has none).
   w.hand = 3;
   LossTerms with_hand = decoder_loss(predicted, target, offsets(1), kParents, 2, {3}, w);
-  EXPECT_NEAR(term(with_hand, "total").item<double>(), 0.02 * root + joints + 5 * position + 6,
-              1e-5);
+  EXPECT_NEAR(term(with_hand, "total").item<double>(), 0.02 * root + joints + 5 * position + 6, 1e-5);
 }
 
 TEST(TrainLosses, RefinerTermsMatchHandValues) {
@@ -125,11 +124,11 @@ TEST(TrainLosses, RefinerTermsMatchHandValues) {
   refined[0][3] = body(identity_6d(), true)[0];
   RefinerLossWeights w;
   LossTerms t = refiner_loss(refined, target, offsets(1), kParents, ObservedJoints{2, {3}}, w);
-  const double recon = 2.0 / (T * 24);      // four elements off by 1 at one frame
-  const double velocity = 4.0 / (4 * 24);   // two of the four differences carry the change
-  const double stride = 2.0 / 24;           // frames 0 and 3: one difference
+  const double recon = 2.0 / (T * 24);     // four elements off by 1 at one frame
+  const double velocity = 4.0 / (4 * 24);  // two of the four differences carry the change
+  const double stride = 2.0 / 24;          // frames 0 and 3: one difference
   const double fk = 2 * std::sqrt(2.0) / (T * 4);
-  const double hand = 1.5 / (T * 2 * 3);    // j3 off by (0,-2,0) at frame 3, head (j2) exact
+  const double hand = 1.5 / (T * 2 * 3);  // j3 off by (0,-2,0) at frame 3, head (j2) exact
   // Third differences p[t+3] - 3p[t+2] + 3p[t+1] - p[t] at t = 0, 1 hold the frame-3 change
   // (j2 (-1,1,0), j3 (-1,-1,0)) with weights 1 and -3: norms sqrt(2) and 3 sqrt(2) per joint.
   const double jitter = (2 * std::sqrt(2.0) + 6 * std::sqrt(2.0)) / 8;
@@ -140,8 +139,7 @@ TEST(TrainLosses, RefinerTermsMatchHandValues) {
   EXPECT_NEAR(term(t, "hand").item<double>(), hand, 1e-7);
   EXPECT_NEAR(term(t, "jitter").item<double>(), jitter, 1e-5);
   EXPECT_NEAR(term(t, "total").item<double>(),
-              0.01 * recon + 60 * velocity + 20 * stride + 0.01 * fk + 0.01 * hand + 0.03 * jitter,
-              1e-5);
+              0.01 * recon + 60 * velocity + 20 * stride + 0.01 * fk + 0.01 * hand + 0.03 * jitter, 1e-5);
 }
 
 TEST(TrainMasking, MasksWholeJointsButNeverTheRoot) {

@@ -138,8 +138,8 @@ TEST_F(TrainRun, WritesLogsCurvesWeightsAndTheModelFile) {
   }
   // The finished model against its two references, by the same evaluation.
   auto references = nlohmann::json::parse(read_file(dir_->file("run/metrics.json")));
-  for (const char* kind : {"model", "without_refiner", "mean_training_pose",
-                           "decoder_on_true_latents", "vqvae_reconstruction"})
+  for (const char* kind :
+       {"model", "without_refiner", "mean_training_pose", "decoder_on_true_latents", "vqvae_reconstruction"})
     EXPECT_GT(references[kind]["mpjpe"].get<double>(), 0.0) << kind;
   // Three different predictions of the same sequences.
   EXPECT_NE(references["decoder_on_true_latents"]["mpjpe"].get<double>(),
@@ -284,8 +284,7 @@ TEST_F(TrainRun, ALaterStageNamesTheStageItNeeds) {
     train_stage(Stage::DiffusionLower, o);
     FAIL() << "expected an error";
   } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("sage train vqvae --part lower"), std::string::npos)
-        << e.what();
+    EXPECT_NE(std::string(e.what()).find("sage train vqvae --part lower"), std::string::npos) << e.what();
   }
 }
 
@@ -358,8 +357,7 @@ TEST_F(TrainRun, AnInitModelStartsTheStagesAndStandsInForTheUntrained) {
     train_all(bare);
     FAIL() << "trained a refiner on untrained stages";
   } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("--stages: vqvae-upper is left out"), std::string::npos)
-        << e.what();
+    EXPECT_NE(std::string(e.what()).find("--stages: vqvae-upper is left out"), std::string::npos) << e.what();
   }
   // Only the refiner, from the shipped model: the other networks ship as they were.
   RunOptions o = options("fine_tuned");
@@ -495,8 +493,7 @@ TEST_F(TrainRun, EncodedLatentEpochsTrainTheDecoderWithoutTheDiffusionModels) {
   RunOptions wrong = options("too_many_encoded");
   wrong.init_model = init;
   wrong.stages = {Stage::Decoder};
-  wrong.overrides = {"decoder.epochs=2", "decoder.decoder_only_epochs=1",
-                     "decoder.encoded_latent_epochs=2"};
+  wrong.overrides = {"decoder.epochs=2", "decoder.decoder_only_epochs=1", "decoder.encoded_latent_epochs=2"};
   try {
     train_all(wrong);
     FAIL() << "more encoded-latent epochs than decoder-only ones were accepted";
@@ -549,8 +546,8 @@ TEST_F(TrainRun, BentCopiesJoinTheTrainingSplitAsTheAugmentationMakesThem) {
     const auto again = data::bend_spine(seq, data::SpineBend{12, 20, 0.5});
     const int64_t copy = 4 + 2 * i;
     EXPECT_TRUE(at::allclose(set.rows_of(set.rotations, copy), again.rotation_local, 1e-6, 1e-6));
-    EXPECT_TRUE(at::allclose(set.rows_of(set.sparse, copy),
-                             data::sparse_to_joint_major(again.sparse), 1e-6, 1e-6));
+    EXPECT_TRUE(
+        at::allclose(set.rows_of(set.sparse, copy), data::sparse_to_joint_major(again.sparse), 1e-6, 1e-6));
     EXPECT_TRUE(at::equal(set.offsets[copy], plain.offsets[i]));
     // A bent copy differs from its recording in the spine and the sparse input, not the legs.
     auto recorded = plain.rows_of(plain.rotations, i).reshape({-1, 22, 6});
@@ -573,8 +570,8 @@ TEST_F(TrainRun, BentCopiesJoinTheTrainingSplitAsTheAugmentationMakesThem) {
   RunOptions o = options("bent_copies");
   o.init_model = dir_->file("run/model.sage");
   o.stages = {Stage::Decoder};
-  o.overrides = {"decoder.epochs=1", "decoder.decoder_only_epochs=1",
-                 "decoder.encoded_latent_epochs=1", "augment.bent_copies=1"};
+  o.overrides = {"decoder.epochs=1", "decoder.decoder_only_epochs=1", "decoder.encoded_latent_epochs=1",
+                 "augment.bent_copies=1"};
   const auto results = train_all(o);
   ASSERT_EQ(results.size(), 1u);
   EXPECT_EQ(results[0].step_losses.size(), 8u);  // twice the sequences: twice the windows
@@ -631,9 +628,9 @@ TEST(TrainConfig, OverridesChangeOneKeyAndRejectMistakes) {
   fails_with("augment.neck_degrees=[30,10]", "train.augment.neck_degrees: expected [min, max]");
   fails_with("augment.spine_degrees=[0]", "train.augment.spine_degrees: expected [min, max]");
   fails_with("augment.head_share=[0,2]", "train.augment.head_share: expected [min, max] within [0, 1]");
-  EXPECT_EQ(train_config_from_json(apply_overrides(base, {"augment.bent_copies=2"}), "--set")
-                .augment.bent_copies,
-            2);
+  EXPECT_EQ(
+      train_config_from_json(apply_overrides(base, {"augment.bent_copies=2"}), "--set").augment.bent_copies,
+      2);
   EXPECT_EQ(TrainConfig().augment.bent_copies, 0);  // the released recipe has none
   EXPECT_EQ(train_config_from_json(apply_overrides(base, {"precision=fp32"}), "--set").precision, "fp32");
   EXPECT_EQ(TrainConfig().precision, "bf16");
@@ -641,8 +638,7 @@ TEST(TrainConfig, OverridesChangeOneKeyAndRejectMistakes) {
     train_config_from_json(nlohmann::json{{"vqvae", {{"epoch", 3}}}}, "preset.json");
     ADD_FAILURE() << "unknown key accepted";
   } catch (const Error& e) {
-    EXPECT_NE(std::string(e.what()).find("preset.json: train.vqvae.epoch: unknown key"),
-              std::string::npos)
+    EXPECT_NE(std::string(e.what()).find("preset.json: train.vqvae.epoch: unknown key"), std::string::npos)
         << e.what();
   }
 }

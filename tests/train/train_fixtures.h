@@ -30,9 +30,8 @@ inline void write_training_data(const std::string& dir, int train = 4, int valid
     seq.source = "synthetic " + std::to_string(i);
     const std::string name = "seq_" + std::to_string(i) + ".npz";
     data::write_sequence((std::filesystem::path(dir) / name).string(), seq);
-    sequences.push_back({{"path", name},
-                         {"split", i < train ? "train" : "validation"},
-                         {"frames", seq.num_frames()}});
+    sequences.push_back(
+        {{"path", name}, {"split", i < train ? "train" : "validation"}, {"frames", seq.num_frames()}});
   }
   std::ofstream(std::filesystem::path(dir) / "manifest.json")
       << nlohmann::json{{"sequences", sequences}}.dump(1);

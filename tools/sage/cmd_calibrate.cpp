@@ -36,14 +36,15 @@ void run(const CalibrateArgs& args) {
   const double* p = tracked.data_ptr<double>();
   for (int64_t t = 0; t < T; ++t)
     for (int d = 0; d < 3; ++d, p += 3) points[d].push_back({p[0], p[1], p[2]});
-  const sage::engine::BodyCalibration c = sage::engine::calibrate_body(
-      sage::geo::ik_body(*skeleton, args.model.c_str()), points[0].data(), points[1].data(),
-      points[2].data(), T, args.input);
+  const sage::engine::BodyCalibration c =
+      sage::engine::calibrate_body(sage::geo::ik_body(*skeleton, args.model.c_str()), points[0].data(),
+                                   points[1].data(), points[2].data(), T, args.input);
   sage::write_file_atomic(args.output, sage::engine::body_file_json(c, args.model, args.input));
   if (sage::cli::global_options().quiet) return;
-  std::printf("head %.3f m above the floor over %lld frames: the body x%.3f of the model's (standing "
-              "head height %.3f m), about %.2f m tall\n",
-              c.head_height, static_cast<long long>(c.samples), c.scale, c.model_head_height, c.height);
+  std::printf(
+      "head %.3f m above the floor over %lld frames: the body x%.3f of the model's (standing "
+      "head height %.3f m), about %.2f m tall\n",
+      c.head_height, static_cast<long long>(c.samples), c.scale, c.model_head_height, c.height);
   if (c.arms_measured)
     std::printf("arms: wrists %.3f m apart in a T-pose (the model's %.3f m): arms x%.3f\n", c.wrist_span,
                 c.model_wrist_span, c.arm_scale);
@@ -55,9 +56,10 @@ void run(const CalibrateArgs& args) {
 
 sage::cli::CommandRegistrar register_calibrate(38, [](CLI::App& app) {
   auto args = std::make_shared<CalibrateArgs>();
-  auto* cmd = app.add_subcommand(
-      "calibrate", "The user's body (height, arm span, eye height) from a few seconds of tracked "
-                   "poses standing or in a T-pose, as a body file for infer --body and the tracker");
+  auto* cmd =
+      app.add_subcommand("calibrate",
+                         "The user's body (height, arm span, eye height) from a few seconds of tracked "
+                         "poses standing or in a T-pose, as a body file for infer --body and the tracker");
   cmd->add_option("input", args->input,
                   "Tracker recording .csv/.json (floor at height 0), a sparse input .npy or a "
                   "prepared sequence .npz: the user standing upright, best in a T-pose (arms out)")

@@ -20,10 +20,10 @@ namespace {
 
 struct EvalArgs {
   std::string model, data, split = "test", json;
-  std::string json_ik;  // the same predictions locked by IK, a second report
+  std::string json_ik;      // the same predictions locked by IK, a second report
   std::string predictions;  // folder for each sequence's predicted frames (.npy)
-  int64_t steps = 0;   // 0: the model's
-  int64_t window = 0;  // 0: the model's
+  int64_t steps = 0;        // 0: the model's
+  int64_t window = 0;       // 0: the model's
   int64_t max_sequences = 0;
   bool ik = false;
   sage::cli::InferenceArgs inference;
@@ -33,13 +33,12 @@ struct EvalArgs {
 // Ground truth beside the prediction for the `count` sequences with the largest MPJPE, as
 // DIR/<rank>_<sequence>.gif (predicted again: the evaluation keeps no predictions).
 void render_worst(const sage::eval::EvalReport& report, const sage::eval::Predictor& predictor,
-                  const std::string& data_dir, int64_t count, const std::string& out_dir,
-                  bool ik, bool quiet) {
+                  const std::string& data_dir, int64_t count, const std::string& out_dir, bool ik,
+                  bool quiet) {
   namespace fs = std::filesystem;
   std::vector<const sage::eval::SequenceResult*> order;
   for (const auto& r : report.sequences) order.push_back(&r);
-  std::sort(order.begin(), order.end(),
-            [](auto* a, auto* b) { return a->metrics.mpjpe > b->metrics.mpjpe; });
+  std::sort(order.begin(), order.end(), [](auto* a, auto* b) { return a->metrics.mpjpe > b->metrics.mpjpe; });
   if (int64_t(order.size()) > count) order.resize(size_t(count));
   fs::create_directories(out_dir);
   for (size_t i = 0; i < order.size(); ++i) {
@@ -47,10 +46,9 @@ void render_worst(const sage::eval::EvalReport& report, const sage::eval::Predic
     auto sequence = sage::data::read_sequence(path);
     at::Tensor prediction = predictor(sequence.sparse).to(at::kCPU);
     if (ik) prediction = sage::eval::lock_to_sparse(sequence.skeleton, prediction, sequence.sparse);
-    const std::string gif =
-        (fs::path(out_dir) / (std::to_string(i + 1) + "_" +
-                              fs::path(order[i]->path).stem().string() + ".gif"))
-            .string();
+    const std::string gif = (fs::path(out_dir) / (std::to_string(i + 1) + "_" +
+                                                  fs::path(order[i]->path).stem().string() + ".gif"))
+                                .string();
     sage::render::render_comparison_gif(sequence, prediction, gif);
     if (!quiet) std::printf("rendered %s (MPJPE %.2f cm)\n", gif.c_str(), order[i]->metrics.mpjpe);
   }
@@ -62,9 +60,9 @@ sage::model::SageModel load_model(const EvalArgs& args, const c10::Device& devic
   auto config = sage::model::parse_model_config(file.config_json, args.model + "[config]");
   // The window is built into the weights (the decoder treats the N frames as channels).
   if (args.window > 0 && args.window != config.window)
-    sage::fail(args.model, "the model was trained with a window of " +
-                               std::to_string(config.window) + " frames; --window " +
-                               std::to_string(args.window) + " needs a model trained with it");
+    sage::fail(args.model, "the model was trained with a window of " + std::to_string(config.window) +
+                               " frames; --window " + std::to_string(args.window) +
+                               " needs a model trained with it");
   if (args.steps > 0) {
     config.diffusion.inference_steps = args.steps;
     config.validate("--steps");
@@ -83,8 +81,8 @@ int64_t render_count(const EvalArgs& args) {
   } catch (const std::exception&) {
   }
   if (count < 1 || used != args.render[0].size())
-    sage::fail("--render", "expected a positive number of sequences then a folder, got '" +
-                               args.render[0] + "'");
+    sage::fail("--render",
+               "expected a positive number of sequences then a folder, got '" + args.render[0] + "'");
   return count;
 }
 
@@ -118,17 +116,17 @@ void run(const EvalArgs& args) {
   eval_options.ik = args.ik;
   eval_options.predictions_dir = args.predictions;
   auto report = sage::eval::evaluate_dataset(args.data, predictor, eval_options);
-  report.settings = {{"model", args.model},
-                     {"refiner", model->refines(options)},
-                     {"smoothing", model->smoother(options).active()},
-                     {"ik", args.ik},
-                     {"window", config.window},
-                     {"steps", config.diffusion.inference_steps},
-                     {"init_noise_sigma",
-                      options.init_noise_sigma.value_or(config.diffusion.init_noise_sigma)},
-                     {"seed", args.inference.seed},
-                     {"backend", args.inference.backend_name()},
-                     {"device", device.str()}};
+  report.settings = {
+      {"model", args.model},
+      {"refiner", model->refines(options)},
+      {"smoothing", model->smoother(options).active()},
+      {"ik", args.ik},
+      {"window", config.window},
+      {"steps", config.diffusion.inference_steps},
+      {"init_noise_sigma", options.init_noise_sigma.value_or(config.diffusion.init_noise_sigma)},
+      {"seed", args.inference.seed},
+      {"backend", args.inference.backend_name()},
+      {"device", device.str()}};
   for (const auto& note : report.notes) std::fprintf(stderr, "sage: note: %s\n", note.c_str());
   std::printf("%s", sage::eval::format_report_table(report).c_str());
   if (!args.json.empty()) {
@@ -154,13 +152,13 @@ void run(const EvalArgs& args) {
 
 sage::cli::CommandRegistrar register_eval(50, [](CLI::App& app) {
   auto args = std::make_shared<EvalArgs>();
-  auto* cmd = app.add_subcommand(
-      "eval", "Evaluate a model on prepared sequences (MPJRE, MPJPE, MPJVE, jitter, ...)");
+  auto* cmd =
+      app.add_subcommand("eval", "Evaluate a model on prepared sequences (MPJRE, MPJPE, MPJVE, jitter, ...)");
   cmd->add_option("--model", args->model, "Model file (.sage)")->required();
   cmd->add_option("--data", args->data, "Folder of prepared sequences (sage prepare)")
-      ->required()->check(CLI::ExistingDirectory);
-  cmd->add_option("--split", args->split,
-                  "Manifest split to evaluate (all sequences when it has none)")
+      ->required()
+      ->check(CLI::ExistingDirectory);
+  cmd->add_option("--split", args->split, "Manifest split to evaluate (all sequences when it has none)")
       ->capture_default_str();
   cmd->add_option("--json", args->json, "Write per-sequence results and the summary as JSON");
   cmd->add_option("--json-ik", args->json_ik,
@@ -178,8 +176,8 @@ sage::cli::CommandRegistrar register_eval(50, [](CLI::App& app) {
                 "Lock the hands and head to the tracked poses (IK, as sage infer and the tracker "
                 "do) before the metrics; off by default, the published protocol");
   args->inference.add_to(cmd);
-  cmd->add_option("--max-sequences", args->max_sequences,
-                  "Evaluate only the first N sequences (0: all)")->check(CLI::NonNegativeNumber);
+  cmd->add_option("--max-sequences", args->max_sequences, "Evaluate only the first N sequences (0: all)")
+      ->check(CLI::NonNegativeNumber);
   cmd->add_option("--render", args->render,
                   "N DIR: render ground truth beside prediction (GIF) for the N sequences with "
                   "the largest MPJPE into DIR")

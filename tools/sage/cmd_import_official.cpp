@@ -23,9 +23,9 @@ struct ImportArgs {
 
 // One state dict of the release: the file, where inside it, and the submodule it fills.
 struct Source {
-  const char* file;        // relative to DIR
-  const char* key;         // the entry holding the state dict; or the file is the state dict
-  const char* submodule;   // SageModel child (the model file's key prefix)
+  const char* file;       // relative to DIR
+  const char* key;        // the entry holding the state dict; or the file is the state dict
+  const char* submodule;  // SageModel child (the model file's key prefix)
 };
 
 // The released layout. The vqvae and refiner files are plain state dicts in the release;
@@ -66,7 +66,8 @@ void run(const ImportArgs& args) {
     }
     sage::io::StateDict state = sage::io::find_state_dict(*root, path, {source.key});
     torch::nn::Module& target = child(*model, source.submodule);
-    sage::model::load_state_dict(target, state, root->find(source.key) ? path + "[" + source.key + "]" : path);
+    sage::model::load_state_dict(target, state,
+                                 root->find(source.key) ? path + "[" + source.key + "]" : path);
     if (!quiet)
       std::printf("%-16s %4zu tensors, %11lld parameters  from %s\n", source.submodule, state.size(),
                   static_cast<long long>(count_elements(target.parameters())), path.c_str());
@@ -89,7 +90,9 @@ sage::cli::CommandRegistrar register_import_official(50, [](CLI::App& app) {
       "import-official",
       "Convert the released SAGE checkpoints (DIR/{upper_vqvae,lower_vqvae,decoder,refiner}/best.pth.tar) "
       "into a model file");
-  cmd->add_option("dir", args->dir, "Folder of the released checkpoints")->required()->check(CLI::ExistingDirectory);
+  cmd->add_option("dir", args->dir, "Folder of the released checkpoints")
+      ->required()
+      ->check(CLI::ExistingDirectory);
   cmd->add_option("-o,--output", args->output, "Model file to write (.sage)")->required();
   cmd->add_option("--preset", args->preset, "Model preset (name or JSON file) the checkpoints must match")
       ->capture_default_str();

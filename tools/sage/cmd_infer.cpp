@@ -47,9 +47,10 @@ void run(const InferArgs& args) {
   at::Tensor rotations = sage::eval::infer_input(*model, input, args.inference.options());
   const bool lock = !args.no_ik && skeleton.has_value();
   if (!args.no_ik && !skeleton)
-    std::fprintf(stderr, "sage: warning: no skeleton to lock the hands and head on (the model "
-                         "carries none and no --skeleton was given): writing the motion as "
-                         "predicted\n");
+    std::fprintf(stderr,
+                 "sage: warning: no skeleton to lock the hands and head on (the model "
+                 "carries none and no --skeleton was given): writing the motion as "
+                 "predicted\n");
   if (lock) rotations = sage::eval::lock_to_sparse(*skeleton, rotations, input.sparse);
   const auto placement =
       sage::eval::write_prediction(args.output, rotations, input.head_positions, skeleton, input.fps);
@@ -59,8 +60,8 @@ void run(const InferArgs& args) {
     // head on the headset.
     const at::Tensor& placed = placement->positions;
     const auto tracked = sage::eval::tracked_positions_from_sparse(input.sparse.to(at::kDouble));
-    const auto distance = (placed.index_select(1, at::tensor({15, 20, 21}, at::kLong)) - tracked)
-                              .norm(2, -1).mean(0);
+    const auto distance =
+        (placed.index_select(1, at::tensor({15, 20, 21}, at::kLong)) - tracked).norm(2, -1).mean(0);
     std::printf("tracked points: head %.1f mm, left wrist %.1f mm, right wrist %.1f mm away (mean)\n",
                 1000 * distance[0].item<double>(), 1000 * distance[1].item<double>(),
                 1000 * distance[2].item<double>());
@@ -70,11 +71,11 @@ void run(const InferArgs& args) {
                 args.body.empty() ? "; sage calibrate and --body fit the body to the user" : "");
   }
   std::printf("wrote %s (%lld frames%s, %s)\n", args.output.c_str(),
-                static_cast<long long>(rotations.size(0)),
-                input.segment_starts.size() > 1
-                    ? (" in " + std::to_string(input.segment_starts.size()) + " segments").c_str()
-                    : "",
-                lock ? "hands and head locked to the tracked poses" : "as predicted");
+              static_cast<long long>(rotations.size(0)),
+              input.segment_starts.size() > 1
+                  ? (" in " + std::to_string(input.segment_starts.size()) + " segments").c_str()
+                  : "",
+              lock ? "hands and head locked to the tracked poses" : "as predicted");
 }
 
 sage::cli::CommandRegistrar register_infer(40, [](CLI::App& app) {

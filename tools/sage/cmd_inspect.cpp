@@ -49,7 +49,8 @@ std::string describe_array(const sage::io::NpyValue& v) {
     if (v.shape.empty()) return quoted(v.strings.empty() ? "" : v.strings[0]);
     std::string s = "[";
     constexpr size_t kMaxItems = 4;
-    for (size_t i = 0; i < std::min(v.strings.size(), kMaxItems); ++i) s += (i ? ", " : "") + quoted(v.strings[i]);
+    for (size_t i = 0; i < std::min(v.strings.size(), kMaxItems); ++i)
+      s += (i ? ", " : "") + quoted(v.strings[i]);
     if (v.strings.size() > kMaxItems) s += ", ...";
     return s + "] (" + std::to_string(v.strings.size()) + " strings)";
   }
@@ -57,7 +58,8 @@ std::string describe_array(const sage::io::NpyValue& v) {
   if (t.numel() == 0) return "empty";
   if (t.scalar_type() == at::kBool) {
     int64_t n = t.sum().item<int64_t>();
-    return t.dim() == 0 ? (n ? "True" : "False") : std::to_string(n) + " of " + std::to_string(t.numel()) + " true";
+    return t.dim() == 0 ? (n ? "True" : "False")
+                        : std::to_string(n) + " of " + std::to_string(t.numel()) + " true";
   }
   if (t.dim() == 0) return format_number(t.to(at::kDouble).item<double>());
   // In chunks, so that the summary needs no more memory than the array itself holds.
@@ -129,8 +131,9 @@ void print_model_file(const std::string& path) {
     int64_t params = numel(child.value()->parameters()), buffers = numel(child.value()->buffers());
     total += params;
     total_buffers += buffers;
-    std::printf("  %-16s %8zu %12lld %10lld\n", child.key().c_str(), sage::model::named_state(*child.value()).size(),
-                static_cast<long long>(params), static_cast<long long>(buffers));
+    std::printf("  %-16s %8zu %12lld %10lld\n", child.key().c_str(),
+                sage::model::named_state(*child.value()).size(), static_cast<long long>(params),
+                static_cast<long long>(buffers));
   }
   std::printf("  %-16s %8zu %12lld %10lld\n", "total", file.tensors.size(), static_cast<long long>(total),
               static_cast<long long>(total_buffers));
@@ -148,7 +151,8 @@ const std::vector<FileKind>& kinds() {
       // Before npz: a model file is an npz whose first entry is format.npy.
       {"sage model",
        [](const Sniff& s) {
-         return s.starts_with("PK\x03\x04", 4) && s.head.size() >= 40 && s.head.compare(30, 10, "format.npy") == 0;
+         return s.starts_with("PK\x03\x04", 4) && s.head.size() >= 40 &&
+                s.head.compare(30, 10, "format.npy") == 0;
        },
        print_model_file},
       {"npz", [](const Sniff& s) { return s.starts_with("PK\x03\x04", 4) || s.starts_with("PK\x05\x06", 4); },
@@ -157,7 +161,9 @@ const std::vector<FileKind>& kinds() {
          print_arrays(path + ": npz archive, " + std::to_string(arrays.size()) + " arrays", arrays);
        }},
       {"npy", [](const Sniff& s) { return s.starts_with("\x93NUMPY", 6); },
-       [](const std::string& path) { print_arrays(path + ": npy array", {{"(array)", sage::io::read_npy(path)}}); }},
+       [](const std::string& path) {
+         print_arrays(path + ": npy array", {{"(array)", sage::io::read_npy(path)}});
+       }},
   };
   return all;
 }

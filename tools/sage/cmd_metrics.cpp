@@ -18,8 +18,7 @@ void run(const MetricsArgs& args) {
   sage::require_not_an_input(args.json, {args.data, args.prediction}, "--json");
   auto sequence = sage::data::read_sequence(args.data);
   auto prediction = sage::eval::read_prediction(args.prediction);
-  auto rotations =
-      sage::eval::prediction_to_rotations(prediction, sequence.num_frames(), args.prediction);
+  auto rotations = sage::eval::prediction_to_rotations(prediction, sequence.num_frames(), args.prediction);
   sage::eval::EvalReport report;
   report.data_dir = args.data;
   report.split = "";
@@ -41,13 +40,16 @@ void run(const MetricsArgs& args) {
 
 sage::cli::CommandRegistrar register_metrics(60, [](CLI::App& app) {
   auto args = std::make_shared<MetricsArgs>();
-  auto* cmd = app.add_subcommand(
-      "metrics", "Evaluation metrics (MPJRE, MPJPE, MPJVE, jitter...) of one prepared sequence "
-                 "against a prediction (.npy (T,132) 6D or (T,66) axis-angle, or .npz poses)");
+  auto* cmd =
+      app.add_subcommand("metrics",
+                         "Evaluation metrics (MPJRE, MPJPE, MPJVE, jitter...) of one prepared sequence "
+                         "against a prediction (.npy (T,132) 6D or (T,66) axis-angle, or .npz poses)");
   cmd->add_option("--data", args->data, "Prepared sequence (.npz from sage prepare)")
-      ->required()->check(CLI::ExistingFile);
+      ->required()
+      ->check(CLI::ExistingFile);
   cmd->add_option("--prediction", args->prediction, "Predicted local rotations")
-      ->required()->check(CLI::ExistingFile);
+      ->required()
+      ->check(CLI::ExistingFile);
   cmd->add_option("--json", args->json, "Also write the metrics as JSON");
   cmd->callback([args] { run(*args); });
 });

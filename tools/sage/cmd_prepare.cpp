@@ -9,10 +9,8 @@
 namespace {
 
 void add_common_options(CLI::App* cmd, sage::data::PrepareCommon& c) {
-  cmd->add_option("--out", c.out_dir, "Output folder (one .npz per sequence + manifest)")
-      ->required();
-  cmd->add_option("--val-fraction", c.split.val_fraction,
-                  "Share of files (or groups) for validation")
+  cmd->add_option("--out", c.out_dir, "Output folder (one .npz per sequence + manifest)")->required();
+  cmd->add_option("--val-fraction", c.split.val_fraction, "Share of files (or groups) for validation")
       ->check(sage::cli::finite_number() & CLI::Range(0.0, 1.0));
   cmd->add_option("--test-fraction", c.split.test_fraction, "Share of files (or groups) for test")
       ->check(sage::cli::finite_number() & CLI::Range(0.0, 1.0));
@@ -20,10 +18,9 @@ void add_common_options(CLI::App* cmd, sage::data::PrepareCommon& c) {
   cmd->add_option("--group-regex", c.split.group_regex,
                   "Files whose first capture group is equal share a split (e.g. a style)");
   cmd->add_option_function<std::string>(
-         "--holdout-regex",
-         [&c](const std::string& regex) { c.split.rules.emplace_back("validation", regex); },
-         "Files matching this go to validation (e.g. one whole style); same as --split "
-         "validation=REGEX");
+      "--holdout-regex", [&c](const std::string& regex) { c.split.rules.emplace_back("validation", regex); },
+      "Files matching this go to validation (e.g. one whole style); same as --split "
+      "validation=REGEX");
   cmd->add_option_function<std::vector<std::string>>(
          "--split",
          [&c](const std::vector<std::string>& rules) {
@@ -38,13 +35,11 @@ void add_common_options(CLI::App* cmd, sage::data::PrepareCommon& c) {
          "the first matching rule wins), e.g. --split content=raise-up- --split "
          "validation=_elderly_")
       ->allow_extra_args(false);
-  cmd->add_option("--manifest", c.manifest_name, "Manifest file name inside --out")
-      ->capture_default_str();
+  cmd->add_option("--manifest", c.manifest_name, "Manifest file name inside --out")->capture_default_str();
   cmd->add_flag("--force", c.force, "Rewrite outputs even when up to date");
 }
 
-void run(const std::function<sage::data::PrepareReport()>& prepare,
-         sage::data::PrepareCommon& common) {
+void run(const std::function<sage::data::PrepareReport()>& prepare, sage::data::PrepareCommon& common) {
   const auto& global = sage::cli::global_options();
   common.threads = global.threads;
   common.quiet = global.quiet;
@@ -53,8 +48,8 @@ void run(const std::function<sage::data::PrepareReport()>& prepare,
 }
 
 sage::cli::CommandRegistrar register_prepare(20, [](CLI::App& app) {
-  auto* prepare = app.add_subcommand(
-      "prepare", "Motion capture (AMASS npz, BVH) to SAGE-ready 60 fps sequences");
+  auto* prepare =
+      app.add_subcommand("prepare", "Motion capture (AMASS npz, BVH) to SAGE-ready 60 fps sequences");
   prepare->require_subcommand(1);
 
   auto amass_common = std::make_shared<sage::data::PrepareCommon>();
@@ -83,9 +78,8 @@ sage::cli::CommandRegistrar register_prepare(20, [](CLI::App& app) {
   b->add_option("--scale", bvh->scale, "Metres per file unit (default: from skeleton height)")
       ->check(sage::cli::finite_number() & CLI::Range(1e-6, 1e3));
   add_common_options(b, *bvh_common);
-  b->callback([bvh, bvh_common] {
-    run([&] { return sage::data::prepare_bvh(*bvh, *bvh_common); }, *bvh_common);
-  });
+  b->callback(
+      [bvh, bvh_common] { run([&] { return sage::data::prepare_bvh(*bvh, *bvh_common); }, *bvh_common); });
 });
 
 }  // namespace

@@ -22,10 +22,8 @@ sage::cli::CommandRegistrar register_record(35, [](CLI::App& app) {
   auto args = std::make_shared<RecordArgs>();
   auto* cmd = app.add_subcommand(
       "record", "Write the head and wrist poses of a prepared sequence as a tracker recording (CSV)");
-  cmd->add_option("sequence", args->sequence, "Prepared sequence (.npz from sage prepare)")
-      ->required();
-  cmd->add_option("--out,-o", args->out, "Recording to write (.csv, docs/recording-format.md)")
-      ->required();
+  cmd->add_option("sequence", args->sequence, "Prepared sequence (.npz from sage prepare)")->required();
+  cmd->add_option("--out,-o", args->out, "Recording to write (.csv, docs/recording-format.md)")->required();
   cmd->add_option("--start", args->start, "First second to keep")
       ->check(sage::cli::finite_number() & CLI::NonNegativeNumber);
   cmd->add_option("--seconds", args->seconds, "Seconds to keep (0: to the end)")
@@ -48,8 +46,8 @@ sage::cli::CommandRegistrar register_record(35, [](CLI::App& app) {
         {sage::geo::smpl::kHead, sage::geo::smpl::kLeftWrist, sage::geo::smpl::kRightWrist}, at::kLong);
     sage::io::write_recording_csv(args->out, fk.global_rotations.index_select(1, observed),
                                   fk.positions.index_select(1, observed), seq.fps);
-    std::printf("%s: %lld frames (%.2f s at %.0f fps) from %s\n", args->out.c_str(),
-                (long long)count, double(count) / seq.fps, seq.fps, args->sequence.c_str());
+    std::printf("%s: %lld frames (%.2f s at %.0f fps) from %s\n", args->out.c_str(), (long long)count,
+                double(count) / seq.fps, seq.fps, args->sequence.c_str());
   });
 });
 

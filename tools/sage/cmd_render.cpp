@@ -40,8 +40,7 @@ void run(const RenderArgs& args) {
   sage::render::RenderOptions options;
   parse_size(args.size, options);
   if (!args.frames.empty()) parse_frames(args.frames, options);
-  options.layout = args.layout == "overlay" ? sage::render::Layout::kOverlay
-                                            : sage::render::Layout::kSide;
+  options.layout = args.layout == "overlay" ? sage::render::Layout::kOverlay : sage::render::Layout::kSide;
   options.stride = args.stride;
   options.frame = args.frame;
   options.progress = !sage::cli::global_options().quiet;

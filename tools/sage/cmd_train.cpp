@@ -42,8 +42,7 @@ void add_common(CLI::App* cmd, TrainArgs& a) {
                   "--set vqvae.lr=2e-4 --set decoder.epochs=3")
       ->take_all()
       ->expected(1);
-  cmd->add_option("--seed", a.seed, "Random seed (overrides train.seed)")
-      ->check(CLI::NonNegativeNumber);
+  cmd->add_option("--seed", a.seed, "Random seed (overrides train.seed)")->check(CLI::NonNegativeNumber);
   cmd->add_option("--device", a.run.device, "cpu or cuda[:N]")->capture_default_str();
   cmd->add_flag("--resume", a.run.resume, "Continue from the stage's checkpoint");
   cmd->add_option("--init", a.run.init_model,
@@ -101,10 +100,9 @@ sage::cli::CommandRegistrar register_train(40, [](CLI::App& app) {
       report({sage::train::train_stage(stage, args->run)}, args->run);
     });
   };
-  add_part_stage("vqvae", "Train a part VQ-VAE (SAGE.md section 3)", Stage::VqvaeUpper,
-                 Stage::VqvaeLower);
-  add_part_stage("diffusion", "Train a part latent diffusion model (section 4)",
-                 Stage::DiffusionUpper, Stage::DiffusionLower);
+  add_part_stage("vqvae", "Train a part VQ-VAE (SAGE.md section 3)", Stage::VqvaeUpper, Stage::VqvaeLower);
+  add_part_stage("diffusion", "Train a part latent diffusion model (section 4)", Stage::DiffusionUpper,
+                 Stage::DiffusionLower);
 
   auto add_stage = [&](const char* name, const char* help, Stage stage) {
     auto* cmd = train->add_subcommand(name, help);
@@ -115,18 +113,17 @@ sage::cli::CommandRegistrar register_train(40, [](CLI::App& app) {
       report({sage::train::train_stage(stage, args->run)}, args->run);
     });
   };
-  add_stage("decoder", "Train the full-body decoder, then fine-tune it with both diffusion models "
-                       "(section 5)",
+  add_stage("decoder",
+            "Train the full-body decoder, then fine-tune it with both diffusion models "
+            "(section 5)",
             Stage::Decoder);
-  add_stage("refiner", "Train the refiner on the frozen pipeline's outputs (section 6)",
-            Stage::Refiner);
+  add_stage("refiner", "Train the refiner on the frozen pipeline's outputs (section 6)", Stage::Refiner);
 
   auto* all = train->add_subcommand("all", "Train every stage in order, then write RUN/model.sage");
   add_common(all, *args);
   all->add_option("--data-note", args->run.data_note,
                   "Provenance and licence of the training data, stored in model.sage");
-  all->add_flag("--full-precision", args->full_precision,
-                "Store model.sage in float32 (default: float16)");
+  all->add_flag("--full-precision", args->full_precision, "Store model.sage in float32 (default: float16)");
   all->add_option("--stages", args->stages,
                   "Train only these stages (e.g. decoder,refiner); the others keep the run's or "
                   "--init's weights")

@@ -12,8 +12,8 @@
 
 namespace {
 sage::cli::CommandRegistrar register_version(100, [](CLI::App& app) {
-  auto* cmd = app.add_subcommand("version",
-                                 "Print version, engine backends, LibTorch, BLAS, threads and CUDA");
+  auto* cmd =
+      app.add_subcommand("version", "Print version, engine backends, LibTorch, BLAS, threads and CUDA");
   cmd->callback([] {
     std::printf("sage %s\n", SAGE_VERSION);
     std::string backends;
@@ -26,8 +26,9 @@ sage::cli::CommandRegistrar register_version(100, [](CLI::App& app) {
     std::printf("threads %d\n", at::get_num_threads());
     bool cuda = torch::cuda::is_available();
     std::printf("cuda %s", cuda ? "available" : "not available");
-    if (cuda) std::printf(" (%d device%s)", int(torch::cuda::device_count()),
-                          torch::cuda::device_count() == 1 ? "" : "s");
+    if (cuda)
+      std::printf(" (%d device%s)", int(torch::cuda::device_count()),
+                  torch::cuda::device_count() == 1 ? "" : "s");
     std::printf("\n");
   });
 });

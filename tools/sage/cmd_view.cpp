@@ -20,14 +20,12 @@ void run(const ViewArgs& args) {
   sage::require_not_an_input(args.out, inputs, "--out");
   auto motions = sage::render::load_motions(args.files, args.gt);
   sage::render::ViewerOptions options;
-  options.layout = args.layout == "side" ? sage::render::Layout::kSide
-                                         : sage::render::Layout::kOverlay;
-  options.title = args.title.empty()
-                      ? "sage view: " + std::filesystem::path(args.gt.empty() ? args.files.front()
-                                                                               : args.gt)
-                                            .filename()
-                                            .string()
-                      : args.title;
+  options.layout = args.layout == "side" ? sage::render::Layout::kSide : sage::render::Layout::kOverlay;
+  options.title =
+      args.title.empty()
+          ? "sage view: " +
+                std::filesystem::path(args.gt.empty() ? args.files.front() : args.gt).filename().string()
+          : args.title;
   sage::render::write_viewer(args.out, motions, options);
   if (!sage::cli::global_options().quiet) std::printf("wrote %s\n", args.out.c_str());
 }

@@ -22,8 +22,7 @@ void InferenceArgs::add_to(CLI::App* cmd) {
   auto* off = cmd->add_flag("--no-refiner", no_refiner,
                             "Skip the refiner: the decoder's frames as they are (default: the "
                             "model's choice, model.refiner.on_by_default)");
-  cmd->add_flag("--refiner", refiner, "Run the refiner even where the model ships it off")
-      ->excludes(off);
+  cmd->add_flag("--refiner", refiner, "Run the refiner even where the model ships it off")->excludes(off);
   cmd->add_flag("--no-smoothing", no_smoothing,
                 "Skip the model's output smoothing (model.smoothing: a causal low-pass of the "
                 "pelvis, spine and leg rotations, where the model has one)");

@@ -16,9 +16,9 @@ struct InferenceArgs {
   uint64_t seed = 0;
   int64_t batch_size = 1024;
   std::string backend = "auto";  // the engine's, or "libtorch" (the networks' own forward)
-  bool no_refiner = false;  // the decoder's frames as they are
-  bool refiner = false;     // the refiner even where the model ships it off
-  bool no_smoothing = false;  // without the model's output smoothing
+  bool no_refiner = false;       // the decoder's frames as they are
+  bool refiner = false;          // the refiner even where the model ships it off
+  bool no_smoothing = false;     // without the model's output smoothing
 
   // --init-noise-sigma, --device, --seed, --batch-size, --backend, --no-refiner, --refiner,
   // --no-smoothing.
