@@ -406,8 +406,10 @@ namespace {
 double element(const NpyArray& a, uint64_t i) {
   const int64_t position = a.fortran_order ? fortran_offset(int64_t(i), a.shape) : int64_t(i);
   unsigned char item[8] = {0};
-  std::memcpy(item, a.data.data() + position * a.itemsize, size_t(a.itemsize));
-  if (a.big_endian) std::reverse(item, item + a.itemsize);
+  // The header check allows items of 1-8 bytes; the bound also tells the compiler so.
+  const size_t size = std::min(size_t(a.itemsize), sizeof item);
+  std::memcpy(item, a.data.data() + position * a.itemsize, size);
+  if (a.big_endian) std::reverse(item, item + size);
   auto as = [&](auto value) {
     std::memcpy(&value, item, sizeof value);
     return double(value);

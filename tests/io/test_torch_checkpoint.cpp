@@ -122,8 +122,9 @@ class TorchCheckpoint : public ::testing::Test {
       EXPECT_EQ(t.sizes().vec(), expected[i].shape);
       at::Tensor c = t.contiguous();
       ASSERT_EQ(size_t(c.nbytes()), expected[i].bytes.size());
-      if (c.nbytes() > 0)  // an empty tensor's data pointer is null, which memcmp may not take
+      if (c.nbytes() > 0) {  // an empty tensor's data pointer is null, which memcmp may not take
         EXPECT_EQ(std::memcmp(c.data_ptr(), expected[i].bytes.data(), c.nbytes()), 0);
+      }
     }
   }
 

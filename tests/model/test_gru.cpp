@@ -37,7 +37,9 @@ void expect_same(const Grads& mine, const Grads& module, double tolerance) {
   EXPECT_LE(max_abs_diff(mine.hidden, module.hidden), tolerance);
   EXPECT_LE(max_abs_diff(mine.dx, module.dx), tolerance);
   ASSERT_EQ(mine.dh0.defined(), module.dh0.defined());
-  if (mine.dh0.defined()) EXPECT_LE(max_abs_diff(mine.dh0, module.dh0), tolerance);
+  if (mine.dh0.defined()) {
+    EXPECT_LE(max_abs_diff(mine.dh0, module.dh0), tolerance);
+  }
   ASSERT_EQ(mine.dparams.size(), module.dparams.size());
   for (size_t i = 0; i < mine.dparams.size(); ++i)
     EXPECT_LE(max_abs_diff(mine.dparams[i], module.dparams[i]), tolerance) << "parameter " << i;
