@@ -6,7 +6,7 @@
 // realtime_priority) and with it off (0: the pushing thread's own policy).
 //
 //   bench_contention [--presets sage-small,sage] [--frames 300] [--backend auto]
-//                    [--threads 1,2] [--nice N] [--realtime-priority 1,0]
+//                    [--threads 1,2] [--nice N] [--realtime-priority 1,0] [--steps N]
 #include <sys/resource.h>
 #include <sys/syscall.h>
 #include <unistd.h>
@@ -40,6 +40,7 @@ struct Settings {
   std::vector<int> threads{1, 2};
   int frames = 300;
   std::string backend = "auto";
+  int steps = 0;  // DDIM steps per frame (0: the preset's)
 };
 
 std::vector<std::string> split(const std::string& s) {
@@ -117,6 +118,7 @@ int main(int argc, char** argv) {
           "                        [--realtime-priority 1,0] (SCHED_FIFO priority of the pushes,\n"
           "                        one row each; 0: the thread's own policy; default: the\n"
           "                        tracker's, then 0)\n"
+          "                        [--steps N]  (DDIM steps per frame; default: the preset's)\n"
           "  Single-stream latency of the engine per thread count and push priority, quiet\n"
           "  and with one busy thread per core beside it, side by side in one run.\n");
       return 0;
@@ -130,6 +132,8 @@ int main(int argc, char** argv) {
       s.nice = std::stoi(value), ++i;
     } else if (a == "--frames") {
       s.frames = std::max(10, std::stoi(value)), ++i;
+    } else if (a == "--steps") {
+      s.steps = std::max(0, std::stoi(value)), ++i;
     } else if (a == "--backend") {
       s.backend = value, ++i;
     } else if (a == "--threads") {
@@ -158,11 +162,17 @@ int main(int argc, char** argv) {
                         : "refused or not available: those rows run at the thread's own policy");
     for (const auto& preset : s.presets) {
       torch::manual_seed(0);
-      sage::model::SageModel model(sage::model::load_model_config(preset));
+      sage::model::ModelConfig config = sage::model::load_model_config(preset);
+      if (s.steps > 0) {
+        config.diffusion.inference_steps = s.steps;
+        config.validate(preset + " with --steps " + std::to_string(s.steps));
+      }
+      sage::model::SageModel model(config);
       model->eval();
       auto engine = sage::model::engine_model(*model, backend);
-      std::printf("\n%s\n%-14s %-8s %-9s %-6s %10s %10s %10s %12s\n", preset.c_str(), "pushes", "threads",
-                  "priority", "load", "median ms", "p90 ms", "p99 ms", "p99 / quiet");
+      std::printf("\n%s, %d DDIM steps\n%-14s %-8s %-9s %-6s %10s %10s %10s %12s\n", preset.c_str(),
+                  int(config.diffusion.inference_steps), "pushes", "threads", "priority", "load", "median ms",
+                  "p90 ms", "p99 ms", "p99 / quiet");
       for (bool paced : {true, false})
         for (int threads : s.threads) {
           // One quiet reference per row group: the priority cannot matter on idle cores.
