@@ -22,20 +22,16 @@ TorchValuePtr make(Kind kind) {
 
 // torch.<Name>Storage -> element type (what the persistent id of a storage names).
 bool storage_dtype(const std::string& name, at::ScalarType& dtype) {
+  // clang-format off
   static const std::map<std::string, at::ScalarType> types = {
-      {"torch.FloatStorage", at::kFloat},
-      {"torch.DoubleStorage", at::kDouble},
-      {"torch.HalfStorage", at::kHalf},
-      {"torch.BFloat16Storage", at::kBFloat16},
-      {"torch.LongStorage", at::kLong},
-      {"torch.IntStorage", at::kInt},
-      {"torch.ShortStorage", at::kShort},
-      {"torch.CharStorage", at::kChar},
-      {"torch.ByteStorage", at::kByte},
-      {"torch.BoolStorage", at::kBool},
-      {"torch.ComplexFloatStorage", at::kComplexFloat},
-      {"torch.ComplexDoubleStorage", at::kComplexDouble},
+      {"torch.FloatStorage", at::kFloat},    {"torch.DoubleStorage", at::kDouble},
+      {"torch.HalfStorage", at::kHalf},      {"torch.BFloat16Storage", at::kBFloat16},
+      {"torch.LongStorage", at::kLong},      {"torch.IntStorage", at::kInt},
+      {"torch.ShortStorage", at::kShort},    {"torch.CharStorage", at::kChar},
+      {"torch.ByteStorage", at::kByte},      {"torch.BoolStorage", at::kBool},
+      {"torch.ComplexFloatStorage", at::kComplexFloat}, {"torch.ComplexDoubleStorage", at::kComplexDouble},
       {"torch.UntypedStorage", at::kByte}};
+  // clang-format on
   auto it = types.find(name);
   if (it == types.end()) return false;
   dtype = it->second;
