@@ -163,10 +163,7 @@ int main(int argc, char** argv) {
     for (const auto& preset : s.presets) {
       torch::manual_seed(0);
       sage::model::ModelConfig config = sage::model::load_model_config(preset);
-      if (s.steps > 0) {
-        config.diffusion.inference_steps = s.steps;
-        config.validate(preset + " with --steps " + std::to_string(s.steps));
-      }
+      config.override_inference_steps(s.steps, preset + " with --steps " + std::to_string(s.steps));
       sage::model::SageModel model(config);
       model->eval();
       auto engine = sage::model::engine_model(*model, backend);

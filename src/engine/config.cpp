@@ -172,6 +172,12 @@ fs::path executable_dir() {
 
 }  // namespace
 
+void ModelConfig::override_inference_steps(int64_t steps, const std::string& where) {
+  if (steps <= 0) return;
+  diffusion.inference_steps = steps;
+  validate(where);
+}
+
 void ModelConfig::validate(const std::string& where) const {
   require(window >= 2 && window % 2 == 0, where, "model.window: expected an even number >= 2");
   require(joints >= 1, where, "model.joints: expected >= 1");

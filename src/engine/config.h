@@ -101,6 +101,9 @@ struct ModelConfig {
 
   // Fails (sage::Error naming `where` and the field) on inconsistent sizes.
   void validate(const std::string& where) const;
+  // Samples `steps` DDIM steps instead of the configured ones when steps > 0 (0 keeps them),
+  // validated naming `where` (the option that asked for them).
+  void override_inference_steps(int64_t steps, const std::string& where);
 };
 
 // The "model" object of a preset (missing fields keep their defaults, unknown ones fail).

@@ -65,10 +65,8 @@ std::array<float, 3> floats(const en::Vec3& v) { return {float(v[0]), float(v[1]
 en::Model load_model(const std::string& path, const TrackerOptions& options, std::string& meta_json) {
   en::ModelWeights file = en::read_model_weights(path);
   model::ModelConfig config = file.config();
-  if (options.diffusion_steps > 0) {
-    config.diffusion.inference_steps = options.diffusion_steps;
-    config.validate(path + " with diffusion_steps=" + std::to_string(options.diffusion_steps));
-  }
+  config.override_inference_steps(options.diffusion_steps,
+                                  path + " with diffusion_steps=" + std::to_string(options.diffusion_steps));
   meta_json = std::move(file.meta_json);
   return en::Model(config, file.weights, en::resolve_backend(options.backend, "tracker options: backend"));
 }

@@ -135,6 +135,21 @@ TEST(ModelConfig, RejectsBadFieldsWithTheirName) {
       std::string::npos);
 }
 
+TEST(ModelConfig, InferenceStepsOverrideKeepsOrReplacesAndIsValidated) {
+  sm::ModelConfig config = sm::load_model_config("sage-small");
+  config.override_inference_steps(0, "--steps");  // 0: the model's own
+  EXPECT_EQ(config.diffusion.inference_steps, 5);
+  config.override_inference_steps(2, "--steps");
+  EXPECT_EQ(config.diffusion.inference_steps, 2);
+  try {
+    config.override_inference_steps(config.diffusion.train_steps + 1, "--steps");
+    ADD_FAILURE() << "more steps than the schedule has were accepted";
+  } catch (const sage::Error& e) {
+    EXPECT_EQ(std::string(e.what()).rfind("--steps: ", 0), 0u) << e.what();
+    EXPECT_NE(std::string(e.what()).find("inference_steps <= train_steps"), std::string::npos) << e.what();
+  }
+}
+
 TEST(ModelConfig, TheRefinerRunsAsTheModelSaysUnlessTold) {
   sm::ModelConfig config = sage::test::tiny_model_config();
   EXPECT_TRUE(config.refiner.on_by_default);

@@ -64,8 +64,7 @@ sage::model::SageModel load_model(const EvalArgs& args, const c10::Device& devic
                                " frames; --window " + std::to_string(args.window) +
                                " needs a model trained with it");
   if (args.steps > 0) {
-    config.diffusion.inference_steps = args.steps;
-    config.validate("--steps");
+    config.override_inference_steps(args.steps, "--steps");
     file.config_json = sage::model::model_config_document(config);
   }
   return sage::model::sage_model_from_file(file, device, args.model);
