@@ -88,4 +88,20 @@ void load_state_dict(torch::nn::Module& module, const NamedTensors& values, cons
   for (auto& [name, target] : targets) target.copy_(*given.at(name));
 }
 
+int64_t load_shared_state(torch::nn::Module& module, const NamedTensors& values) {
+  NamedTensors targets = named_state(module);
+  std::unordered_map<std::string, const torch::Tensor*> given;
+  for (const auto& [name, tensor] : values) given.emplace(name, &tensor);
+  std::vector<std::pair<torch::Tensor*, const torch::Tensor*>> shared;
+  for (auto& [name, target] : targets) {
+    auto it = given.find(name);
+    if (it == given.end()) continue;
+    if (it->second->sizes() != target.sizes()) return 0;
+    shared.emplace_back(&target, it->second);
+  }
+  torch::NoGradGuard no_grad;
+  for (auto& [target, value] : shared) target->copy_(*value);
+  return int64_t(shared.size());
+}
+
 }  // namespace sage::model

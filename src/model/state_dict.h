@@ -24,4 +24,10 @@ void load_state_dict(torch::nn::Module& module, const NamedTensors& values, cons
 // True when `values` holds exactly the module's keys, each of its shape (load_state_dict would take it).
 bool state_dict_matches(const torch::nn::Module& module, const NamedTensors& values);
 
+// What a network of another depth can take from `values` (e.g. 3 DiT blocks where `values` holds
+// 4): when every name the two share has the same shape in both, copies those tensors (under
+// NoGradGuard) and returns how many; when any shared name has another shape (another width),
+// copies nothing and returns 0. The module's other tensors keep their values.
+int64_t load_shared_state(torch::nn::Module& module, const NamedTensors& values);
+
 }  // namespace sage::model

@@ -107,10 +107,21 @@ void load_module_weights(const std::string& path, const NamedModules& modules,
     auto it = by_module.find(name);
     if (it == by_module.end()) continue;
     if (may_start_fresh.count(name) && !model::state_dict_matches(*module, it->second)) {
-      std::fprintf(stderr,
-                   "%s: its %s has other sizes than this run's configuration: the %s "
-                   "starts from a fresh initialisation\n",
-                   path.c_str(), name.c_str(), name.c_str());
+      const int64_t module_tensors = int64_t(model::named_state(*module).size());
+      const int64_t taken = model::load_shared_state(*module, it->second);
+      if (taken > 0)  // another depth: the blocks both have start from the file's
+        std::fprintf(stderr,
+                     "%s: its %s has another depth than this run's configuration: %lld of the "
+                     "%s's %lld tensors start from the file's of the same names, %lld fresh; %lld "
+                     "of the file's %zu are left out\n",
+                     path.c_str(), name.c_str(), (long long)taken, name.c_str(), (long long)module_tensors,
+                     (long long)(module_tensors - taken), (long long)(int64_t(it->second.size()) - taken),
+                     it->second.size());
+      else
+        std::fprintf(stderr,
+                     "%s: its %s has other sizes than this run's configuration: the %s "
+                     "starts from a fresh initialisation\n",
+                     path.c_str(), name.c_str(), name.c_str());
       by_module.erase(it);
       continue;
     }

@@ -46,7 +46,9 @@ struct RunOptions {
   std::string init_model;
   // The stages this call trains (empty: every one). A stage left out keeps the weights the run
   // already has for it, else init_model's. The network a stage trains whose sizes differ from
-  // init_model's (the run's config changed them, e.g. a wider decoder) starts fresh instead.
+  // init_model's (the run's config changed them) starts fresh instead: wholly where a width
+  // changed (e.g. a wider decoder); where only the depth did (e.g. 3 DiT blocks, not 4), from the
+  // tensors both have (its first blocks and every other layer), the rest fresh.
   std::vector<Stage> stages;
   // Tests: behave as if interrupted once this many optimizer steps ran in this call.
   int64_t stop_after_steps = -1;

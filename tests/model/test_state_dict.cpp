@@ -81,6 +81,40 @@ TEST(StateDict, MismatchesAreReportedTogether) {
       << many;
 }
 
+// A network of another depth takes the tensors both have: fewer blocks than the file drop its
+// last ones, more keep their own; any shared name of another shape copies nothing.
+struct StackImpl : torch::nn::Module {
+  StackImpl(int64_t depth, int64_t width) {
+    embed = register_module("embed", torch::nn::Linear(3, width));
+    blocks = register_module("blocks", torch::nn::ModuleList());
+    for (int64_t b = 0; b < depth; ++b) blocks->push_back(torch::nn::Linear(width, width));
+  }
+  torch::Tensor block_weight(size_t b) const { return blocks->ptr<torch::nn::LinearImpl>(b)->weight; }
+  torch::nn::Linear embed{nullptr};
+  torch::nn::ModuleList blocks{nullptr};
+};
+TORCH_MODULE(Stack);
+
+TEST(StateDict, SharedStateTakesTheBlocksBothHave) {
+  Stack deep(3, 4);
+  const auto values = sage::model::named_state(*deep);
+  Stack shallow(2, 4);
+  EXPECT_EQ(sage::model::load_shared_state(*shallow, values), 6);  // embed, blocks.0-1
+  EXPECT_TRUE(torch::equal(shallow->embed->weight, deep->embed->weight));
+  EXPECT_TRUE(torch::equal(shallow->block_weight(1), deep->block_weight(1)));
+
+  Stack deeper(4, 4);
+  const torch::Tensor own = deeper->block_weight(3).clone();
+  EXPECT_EQ(sage::model::load_shared_state(*deeper, values), 8);
+  EXPECT_TRUE(torch::equal(deeper->block_weight(2), deep->block_weight(2)));
+  EXPECT_TRUE(torch::equal(deeper->block_weight(3), own)) << "a block the file lacks keeps its values";
+
+  Stack wider(2, 8);
+  const torch::Tensor before = wider->embed->weight.clone();
+  EXPECT_EQ(sage::model::load_shared_state(*wider, values), 0);
+  EXPECT_TRUE(torch::equal(wider->embed->weight, before)) << "a width change copies nothing";
+}
+
 // A PyTorch module with the same structure saved by torch.save, loaded by our reader into the
 // LibTorch module: same outputs.
 TEST(StateDict, TorchSaveParity) {

@@ -453,6 +453,38 @@ TEST_F(TrainRun, AResizedNetworkOfATrainedStageStartsFreshFromTheInitModel) {
   }
 }
 
+// A preset that deepens the network a stage trains (here the upper DiT, 2 blocks where the init
+// model has 1) starts it from the tensors both have: at a learning rate too small to move a weight
+// (1e-30) they come out as the init model's,
+// the new block is there, and the networks the run does not train are the init model's.
+TEST_F(TrainRun, ADeeperNetworkStartsFromTheBlocksTheInitModelHas) {
+  const std::string init = dir_->file("run/model.sage");
+  nlohmann::json preset = test::tiny_preset();
+  preset["model"]["diffusion"]["upper_layers"] = 2;
+  RunOptions o = options("deep_upper");
+  o.config = dir_->file("deep_upper.json");
+  std::ofstream(o.config) << preset.dump(1);
+  o.init_model = init;
+  o.stages = {Stage::DiffusionUpper};
+  o.overrides = {"diffusion_upper.epochs=1", "diffusion_upper.lr=1e-30"};
+  train_all(o);
+  std::map<std::string, at::Tensor> old;
+  for (const auto& [name, tensor] : io::load_model_file(init).tensors) old.emplace(name, tensor);
+  size_t taken = 0, added = 0;
+  for (const auto& [name, tensor] : io::load_model_file(o.run_dir + "/model.sage").tensors) {
+    if (name.rfind("diffusion_upper.denoiser_upper.blocks.1.", 0) == 0) {
+      EXPECT_FALSE(old.count(name)) << name;
+      ++added;
+      continue;
+    }
+    ASSERT_TRUE(old.count(name)) << name;
+    EXPECT_TRUE(at::allclose(old.at(name), tensor, /*rtol=*/0, /*atol=*/1e-6)) << name;
+    taken += name.rfind("diffusion_upper.", 0) == 0;
+  }
+  EXPECT_GT(taken, 20u);
+  EXPECT_GT(added, 5u);
+}
+
 TEST_F(TrainRun, EncodedLatentEpochsTrainTheDecoderWithoutTheDiffusionModels) {
   // A second init model whose diffusion models are zeroed: a decoder trained on encoded
   // latents cannot tell the two apart, one trained on sampled latents can.

@@ -49,7 +49,8 @@ void add_common(CLI::App* cmd, TrainArgs& a) {
                   "Start every network from this model's weights (a .sage of the run's preset) "
                   "instead of a fresh initialisation: fine-tuning; stages the run has not trained "
                   "keep its weights; a network this call trains whose sizes the run's --config "
-                  "changed (e.g. a wider decoder) starts fresh")
+                  "changed starts fresh: wholly for another width (e.g. a wider decoder), from "
+                  "the blocks both have for another depth (e.g. 3 DiT blocks, not 4)")
       ->check(CLI::ExistingFile);
   cmd->add_option("--val-sequences", a.val_sequences,
                   "Validation sequences for the per-epoch metrics (0: all; same as --set "
