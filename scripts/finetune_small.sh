@@ -11,7 +11,9 @@
 # sampled ones (about 40 minutes on an idle machine); then a fifth, the decoder on bent copies of
 # the training sequences (train.augment: stooped postures the training styles never show), 30
 # encoded epochs and 6 sampled ones (about 45 minutes); then a sixth, both diffusion models on the
-# bent copies too and 4 more sampled decoder epochs (about 23 minutes).
+# bent copies too and 4 more sampled decoder epochs (about 23 minutes); then a seventh of the
+# same, with 3 blocks in each DiT (configs/sage-small-fast.json) started from the sixth's first 3
+# and 2 DDIM steps (62 minutes on a 2-core first-generation Zen EPYC without AVX512-BF16).
 #   scripts/finetune_small.sh [BASE_MODEL] [DATA_DIR] [WORK_DIR]
 #   (defaults: work/run-small/model.sage, work/bandai, work/)
 # Resumable: run it again after an interruption and it continues where it stopped.
@@ -25,14 +27,14 @@ SAGE=./build/sage
 ./scripts/build.sh --target sage >/dev/null
 NOTE="Trained on Bandai-Namco-Research-Motiondataset-2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
 
-# round RUN INIT STAGES [--set KEY=VALUE ...]: one `sage train all` from INIT into $WORK/RUN,
-# resumed where an earlier call stopped.
+# [CONFIG=PRESET] round RUN INIT STAGES [--set KEY=VALUE ...]: one `sage train all` of PRESET
+# (default sage-small) from INIT into $WORK/RUN, resumed where an earlier call stopped.
 round() {
   local run=$1 init=$2 stages=$3
   shift 3
   local resume=()
   [ -f "$WORK/$run/config.json" ] && resume=(--resume)
-  "$SAGE" train all --config sage-small --init "$init" --data "$DATA" --run "$WORK/$run" "${resume[@]}" \
+  "$SAGE" train all --config "${CONFIG:-sage-small}" --init "$init" --data "$DATA" --run "$WORK/$run" "${resume[@]}" \
     --stages "$stages" "$@" --data-note "$NOTE"
 }
 
@@ -80,4 +82,14 @@ round finetune-small-10 "$WORK/finetune-small-9/model.sage" diffusion-upper,diff
   --set diffusion_lower.epochs=8 --set diffusion_lower.lr=1e-4 --set 'diffusion_lower.milestones=[6]' --set diffusion_lower.gamma=0.3 \
   --set decoder.epochs=4 --set decoder.decoder_only_epochs=4 --set decoder.encoded_latent_epochs=0 --set decoder.lr=5e-5 \
   --set 'decoder.milestones=[3]' --set decoder.gamma=0.3
-echo "model: $WORK/finetune-small-10/model.sage"
+# The seventh round (configs/sage-small-fast.json): 3 blocks in each DiT where sage-small has 4,
+# started from the first 3 of the sixth round's (the last block dropped), both diffusion models on
+# the copies again (8 epochs each, lr 2e-4, x0.3 at 6), then 4 sampled decoder epochs (lr 5e-5, x0.3
+# at 3) on their 2-step samples.
+CONFIG=configs/sage-small-fast.json round finetune-small-11 "$WORK/finetune-small-10/model.sage" \
+  diffusion-upper,diffusion-lower,decoder --set augment.bent_copies=1 \
+  --set diffusion_upper.epochs=8 --set diffusion_upper.lr=2e-4 --set 'diffusion_upper.milestones=[6]' --set diffusion_upper.gamma=0.3 \
+  --set diffusion_lower.epochs=8 --set diffusion_lower.lr=2e-4 --set 'diffusion_lower.milestones=[6]' --set diffusion_lower.gamma=0.3 \
+  --set decoder.epochs=4 --set decoder.decoder_only_epochs=4 --set decoder.encoded_latent_epochs=0 --set decoder.lr=5e-5 \
+  --set 'decoder.milestones=[3]' --set decoder.gamma=0.3
+echo "model: $WORK/finetune-small-11/model.sage"

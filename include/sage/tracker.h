@@ -36,7 +36,7 @@ struct TrackerOptions {
   // 0: one per core.
   int threads = 1;
   WorldConvention frame = WorldConvention::Amass;
-  int diffusion_steps = 0;      // DDIM steps; 0 = the model's (5)
+  int diffusion_steps = 0;      // DDIM steps; 0 = the model's (the shipped model: 2)
   std::optional<bool> refiner;  // unset: the model's default (model.refiner.on_by_default)
   // The model's output smoothing (model.smoothing: a causal low-pass of the pelvis, spine and
   // leg rotations), where the model has one; false: the network's frames as they are.

@@ -306,7 +306,7 @@ std::string find_preset(const std::string& name_or_path) {
   if (!bare_name && fs::is_regular_file(name_or_path, ec)) return name_or_path;
   if (fs::is_directory(name_or_path, ec))
     fail(name_or_path,
-         "is a folder; expected a preset name (sage, sage-small) or a preset .json "
+         "is a folder; expected a preset name (sage, sage-small, sage-small-fast) or a preset .json "
          "file (the folder of a run is --run)");
   std::vector<fs::path> dirs;
   if (const char* env = std::getenv("SAGE_CONFIG_DIR")) dirs.emplace_back(env);

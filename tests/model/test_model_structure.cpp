@@ -78,7 +78,7 @@ TEST(ModelStructure, FullPresetMatchesOfficialStateDict) {
 }
 
 TEST(ModelConfig, PresetsRoundTripAndValidate) {
-  for (const char* name : {"sage", "sage-small"}) {
+  for (const char* name : {"sage", "sage-small", "sage-small-fast"}) {
     sm::ModelConfig config = sm::load_model_config(name);
     EXPECT_EQ(config.name, name);
     EXPECT_FALSE(config.description.empty());
@@ -93,6 +93,21 @@ TEST(ModelConfig, PresetsRoundTripAndValidate) {
   int64_t parameters = 0;
   for (const auto& p : small->parameters()) parameters += p.numel();
   EXPECT_EQ(parameters, 13823944);
+  // sage-small-fast: sage-small but for 3 blocks a DiT and 2 DDIM steps.
+  sm::ModelConfig fast = sm::load_model_config("sage-small-fast");
+  EXPECT_EQ(fast.diffusion.upper_layers, 3);
+  EXPECT_EQ(fast.diffusion.lower_layers, 3);
+  EXPECT_EQ(fast.diffusion.inference_steps, 2);
+  sm::ModelConfig as_fast = sm::load_model_config("sage-small");
+  as_fast.name = fast.name;
+  as_fast.description = fast.description;
+  as_fast.diffusion.upper_layers = as_fast.diffusion.lower_layers = 3;
+  as_fast.diffusion.inference_steps = 2;
+  EXPECT_EQ(sm::model_config_to_json(as_fast), sm::model_config_to_json(fast));
+  sm::SageModel fast_model(fast);
+  parameters = 0;
+  for (const auto& p : fast_model->parameters()) parameters += p.numel();
+  EXPECT_EQ(parameters, 11456968);
   // A bare "model" object and a path are accepted; "train" is ignored.
   EXPECT_EQ(sm::parse_model_config(R"({"window": 10})", "x").window, 10);
   EXPECT_EQ(sm::parse_model_config(R"({"model": {}, "train": {"lr": 1}})", "x").window, 20);

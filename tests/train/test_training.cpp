@@ -625,6 +625,9 @@ TEST(TrainConfig, ReleasedPresetHoldsTheDefaults) {
   auto small = model::load_preset_document(std::string(SAGE_SOURCE_DIR) + "/configs/sage-small.json");
   ASSERT_TRUE(small.contains("train"));
   EXPECT_NO_THROW(train_config_from_json(small["train"], "sage-small.json"));
+  // sage-small-fast trains as sage-small does.
+  auto fast = model::load_preset_document(std::string(SAGE_SOURCE_DIR) + "/configs/sage-small-fast.json");
+  EXPECT_EQ(fast["train"], small["train"]);
 }
 
 TEST(TrainConfig, OverridesChangeOneKeyAndRejectMistakes) {
