@@ -2,7 +2,9 @@
 
 #include <cmath>
 
+#include "engine/ik.h"
 #include "geometry/fk.h"
+#include "geometry/ik.h"
 #include "geometry/rotation.h"
 #include "sage/error.h"
 
@@ -12,10 +14,27 @@ namespace {
 
 constexpr int kLeftHip = 1, kRightHip = 2, kNeck = 12, kHead = 15;
 constexpr int kSpine[] = {3, 6, 9};
+constexpr engine::Limb kLegs[] = {{0, kLeftHip, 4, 7}, {0, kRightHip, 5, 8}};
+constexpr int kToes[] = {10, 11};  // SMPL's feet: the joints below the ankles
+// How far (metres) the knee's bend direction leans towards the toes: more than a knee straight
+// or overstretched by a few degrees puts off the line, less than a bent knee does.
+constexpr double kToesPull = 0.02;
 
 // Rotations (T,3,3) by `radians` about unit axes (T,3).
 at::Tensor rotations_about(const at::Tensor& axes, double radians) {
   return geo::axis_angle_to_matrix(axes * radians);
+}
+
+// `sequence` posed anew (local rotations (T,22,3,3), translations (T,3)), keeping its provenance.
+// Every frame is kept: the first has no predecessor (identity rotation change, zero position
+// change), as in build_sequence without dropping the first frame.
+PreparedSequence rebuilt(const PreparedSequence& sequence, const at::Tensor& local, const at::Tensor& trans) {
+  PreparedSequence out =
+      build_sequence(local, trans, sequence.skeleton, sequence.fps, /*drop_first_frame=*/false);
+  out.source = sequence.source;
+  out.prepare_options = sequence.prepare_options;
+  out.fk_error = sequence.fk_error;
+  return out;
 }
 
 }  // namespace
@@ -52,12 +71,46 @@ PreparedSequence bend_spine(const PreparedSequence& sequence, const SpineBend& b
   turn(kNeck, neck);
   turn(kHead, -(spine + neck) * bend.head_share);
 
-  PreparedSequence out = build_sequence(bent, sequence.trans, sequence.skeleton, sequence.fps,
-                                        /*drop_first_frame=*/false);
-  out.source = sequence.source;
-  out.prepare_options = sequence.prepare_options;
-  out.fk_error = sequence.fk_error;
-  return out;
+  return rebuilt(sequence, bent, sequence.trans);
+}
+
+PreparedSequence crouch(const PreparedSequence& sequence, double metres) {
+  const std::string where = "crouch";
+  if (!(metres >= 0 && metres <= 0.5))
+    fail(where, "expected a crouch of 0 to 0.5 m, got " + std::to_string(metres));
+  const int64_t T = sequence.num_frames();
+  auto local = geo::sixd_to_matrix(sequence.rotation_local.to(at::kDouble).reshape({T, -1, 6})).contiguous();
+  if (local.size(1) != 22) fail(where, "expected the 22-joint SMPL skeleton");
+  const engine::IkBody body = geo::ik_body(sequence.skeleton, "crouch");
+  auto trans = sequence.trans.to(at::kDouble).contiguous().clone();
+  // The legs' IK options: no forearm roll, a hard reach.
+  engine::IkOptions legs;
+  legs.forearm_roll_share = 0;
+  legs.reach_softness = 0;
+  auto* rotations = reinterpret_cast<engine::Mat3*>(local.data_ptr<double>());
+  double* t = trans.data_ptr<double>();
+  for (int64_t f = 0; f < T; ++f) {
+    engine::Mat3* frame = rotations + f * 22;
+    engine::Posed posed;
+    engine::forward(body, frame, posed);
+    const engine::Vec3 shift{t[3 * f], t[3 * f + 1], t[3 * f + 2]};
+    engine::TrackedPoint feet[2];
+    for (int k = 0; k < 2; ++k)
+      feet[k] = {posed.global[kLegs[k].wrist], engine::add(posed.position[kLegs[k].wrist], shift)};
+    t[3 * f + 2] -= metres;
+    for (auto& p : posed.position) p = engine::add(p, {shift[0], shift[1], shift[2] - metres});
+    for (int k = 0; k < 2; ++k) {
+      // The knee folds in its recorded plane; a straight (or overstretched) knee folds over the
+      // toes, where a knee bends.
+      const engine::Limb& leg = kLegs[k];
+      const engine::Vec3 toes = engine::sub(posed.position[kToes[k]], posed.position[leg.wrist]);
+      const double toes_length = engine::norm(toes);
+      engine::Vec3 bend = engine::sub(posed.position[leg.elbow], posed.position[leg.shoulder]);
+      if (toes_length > 1e-9) bend = engine::add(bend, engine::scale(toes, kToesPull / toes_length));
+      engine::solve_two_bone(body, leg, feet[k], bend, frame, posed, legs);
+    }
+  }
+  return rebuilt(sequence, local, trans);
 }
 
 }  // namespace sage::data

@@ -6,6 +6,7 @@
 // such postures from recorded motion: the three spine joints and the neck turn forward about
 // the body's left-right axis, the head turns part of it back (a stooped person still looks
 // ahead), and the arms follow the chest, so the sparse input (head and wrists) is recomputed.
+// A crouch makes bent knees the same way: the body sinks and the legs fold to keep the feet.
 #include "data/sequence.h"
 
 namespace sage::data {
@@ -23,5 +24,13 @@ struct SpineBend {
 // unchanged. The result keeps the frame count; its first frame has no predecessor (identity
 // rotation change, zero position change), as in build_sequence without dropping the first frame.
 PreparedSequence bend_spine(const PreparedSequence& sequence, const SpineBend& bend);
+
+// The sequence with the whole body `metres` lower and both feet where they were: per frame the
+// root translation sinks by `metres` along z (up), then two-bone IK (engine::lock_limb) puts
+// each ankle back on its recorded position with its recorded global rotation, the knee kept in
+// its swivel plane, so the hips and knees flex. The feet below the ankles, the pelvis's
+// rotation and the upper body are unchanged; the sparse input is recomputed. `metres` in
+// [0, 0.5]; where a leg cannot fold that far the ankle stops short of its place.
+PreparedSequence crouch(const PreparedSequence& sequence, double metres);
 
 }  // namespace sage::data

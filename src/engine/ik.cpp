@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <utility>
 
 namespace sage::engine {
 
@@ -11,11 +12,7 @@ void translate(Posed& posed, const Vec3& shift) {
   for (auto& p : posed.position) p = add(p, shift);
 }
 
-struct Arm {
-  int collar, shoulder, elbow, wrist;
-};
-
-// A direction in the swivel plane, perpendicular to `u`: from the predicted elbow when it is
+// A direction in the swivel plane, perpendicular to `u`: from `elbow_from_shoulder` when it is
 // off the shoulder-target line, else the world's down (then backwards) axis.
 Vec3 swivel_direction(const Vec3& elbow_from_shoulder, const Vec3& u) {
   Vec3 q = sub(elbow_from_shoulder, scale(u, dot(elbow_from_shoulder, u)));
@@ -29,18 +26,17 @@ Vec3 swivel_direction(const Vec3& elbow_from_shoulder, const Vec3& u) {
   return any_perpendicular(u);
 }
 
-void lock_arm(const IkBody& body, const Arm& arm, const TrackedPoint& target, Mat3* local, Posed& posed,
-              const IkOptions& options) {
-  const double upper = norm(body.offsets[arm.elbow]);
-  const double lower = norm(body.offsets[arm.wrist]);
+}  // namespace
+
+void turn_collar(const IkBody& body, const Limb& arm, const TrackedPoint& target, Mat3* local, Posed& posed,
+                 const IkOptions& options) {
+  const double reach = norm(body.offsets[arm.elbow]) + norm(body.offsets[arm.wrist]);
   const double collar_length = norm(body.offsets[arm.shoulder]);
-  const double reach = upper + lower;
   if (reach < kTiny) return;
-  const double soft = std::max(0.0, options.reach_softness) * reach;
-  const double soft_start = reach - soft;
+  const double soft_start = reach - std::max(0.0, options.reach_softness) * reach;
   const int collar_parent = body.parents[arm.collar];
 
-  // Collar: a bounded share of what the arm cannot reach.
+  // A bounded share of what the arm cannot reach.
   const double distance = norm(sub(target.position, posed.position[arm.shoulder]));
   const double excess = distance - soft_start;
   const double max_angle = options.collar_max_degrees * kPi / 180;
@@ -63,8 +59,16 @@ void lock_arm(const IkBody& body, const Arm& arm, const TrackedPoint& target, Ma
       }
     }
   }
+}
 
-  // Two-bone IK in the swivel plane of the predicted elbow.
+void solve_two_bone(const IkBody& body, const Limb& arm, const TrackedPoint& target,
+                    const Vec3& bend_direction, Mat3* local, Posed& posed, const IkOptions& options) {
+  const double upper = norm(body.offsets[arm.elbow]);
+  const double lower = norm(body.offsets[arm.wrist]);
+  const double reach = upper + lower;
+  if (reach < kTiny) return;
+  const double soft = std::max(0.0, options.reach_softness) * reach;
+  const double soft_start = reach - soft;
   const Vec3 S = posed.position[arm.shoulder];
   const Vec3 E = posed.position[arm.elbow];
   const Vec3 W = posed.position[arm.wrist];
@@ -81,7 +85,7 @@ void lock_arm(const IkBody& body, const Arm& arm, const TrackedPoint& target, Ma
   if (soft > 0 && d > soft_start) d = soft_start + soft * (1 - std::exp(-(d - soft_start) / soft));
   d = std::min(d, reach);
   d = std::max(d, std::fabs(upper - lower) + 1e-6 * reach);
-  const Vec3 q = swivel_direction(sub(E, S), u);
+  const Vec3 q = swivel_direction(bend_direction, u);
   double cos_a = (upper * upper + d * d - lower * lower) / (2 * std::max(upper, kTiny) * d);
   cos_a = std::clamp(cos_a, -1.0, 1.0);
   const double sin_a = std::sqrt(std::max(0.0, 1 - cos_a * cos_a));
@@ -113,8 +117,6 @@ void lock_arm(const IkBody& body, const Arm& arm, const TrackedPoint& target, Ma
   local[arm.elbow] = transpose_mul(posed.global[arm.shoulder], posed.global[arm.elbow]);
   local[arm.wrist] = transpose_mul(posed.global[arm.elbow], target.rotation);
 }
-
-}  // namespace
 
 void forward(const IkBody& body, const Mat3* local, Posed& posed, int from) {
   for (int j = from; j < 22; ++j) {
@@ -168,8 +170,13 @@ void lock_frame(const IkBody& body, const TrackedFrame& targets, Mat3* local, co
   forward(body, local, posed, smpl::kHead);
   translate(posed, sub(targets.head.position, posed.position[smpl::kHead]));
 
-  lock_arm(body, {13, 16, 18, smpl::kLeftWrist}, targets.left_wrist, local, posed, options);
-  lock_arm(body, {14, 17, 19, smpl::kRightWrist}, targets.right_wrist, local, posed, options);
+  // Each arm: the collar's share, then two-bone IK in the swivel plane of the predicted elbow.
+  for (const auto& [arm, target] : {std::pair{Limb{13, 16, 18, smpl::kLeftWrist}, targets.left_wrist},
+                                    std::pair{Limb{14, 17, 19, smpl::kRightWrist}, targets.right_wrist}}) {
+    turn_collar(body, arm, target, local, posed, options);
+    const Vec3 elbow = sub(posed.position[arm.elbow], posed.position[arm.shoulder]);
+    solve_two_bone(body, arm, target, elbow, local, posed, options);
+  }
 }
 
 }  // namespace sage::engine

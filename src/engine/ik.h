@@ -71,6 +71,22 @@ void forward(const IkBody& body, const Mat3* local, Posed& posed, int from = 0);
 // placement, SAGE.md section 7).
 void place_by_head(const IkBody& body, const Mat3* local, const Vec3& head, Posed& posed);
 
+// A chain of two bones below a base joint: collar, shoulder, elbow, wrist for an arm; pelvis, hip,
+// knee, ankle for a leg.
+struct Limb {
+  int collar, shoulder, elbow, wrist;
+};
+// Step 3 above for one limb of a body posed in `posed` (world positions), in two parts. Each
+// updates `local` and the limb's joints in `posed` (not the joints below the wrist).
+// The collar's bounded turn towards a target beyond the soft reach (none with
+// options.collar_max_degrees 0).
+void turn_collar(const IkBody& body, const Limb& limb, const TrackedPoint& target, Mat3* local, Posed& posed,
+                 const IkOptions& options);
+// Two-bone IK: the wrist on the target, with the target's global rotation, and the elbow in the
+// plane of the shoulder, the target and `bend_direction` (world; its part across the
+// shoulder-target line is the way the elbow bends out).
+void solve_two_bone(const IkBody& body, const Limb& limb, const TrackedPoint& target,
+                    const Vec3& bend_direction, Mat3* local, Posed& posed, const IkOptions& options);
 // One frame: local rotations (22, SMPL order) corrected in place.
 void lock_frame(const IkBody& body, const TrackedFrame& targets, Mat3* local_rotations,
                 const IkOptions& options = {});

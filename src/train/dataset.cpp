@@ -88,7 +88,9 @@ MotionSet load_motion_set(const std::string& data_dir, const std::string& split,
       bend.spine_degrees = draw(augment.spine_degrees);
       bend.neck_degrees = draw(augment.neck_degrees);
       bend.head_share = draw(augment.head_share);
-      add(set.paths[i] + "#bent" + std::to_string(k), data::bend_spine(recorded[i], bend));
+      const double crouch = draw(augment.crouch_metres);
+      data::PreparedSequence copy = data::bend_spine(recorded[i], bend);
+      add(set.paths[i] + "#bent" + std::to_string(k), crouch > 0 ? data::crouch(copy, crouch) : copy);
       ++set.bent_copies;
     }
   }

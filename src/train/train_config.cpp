@@ -97,6 +97,7 @@ void visit_fields(AugmentConfig& c, V& v) {
   v("spine_degrees", c.spine_degrees);
   v("neck_degrees", c.neck_degrees);
   v("head_share", c.head_share);
+  v("crouch_metres", c.crouch_metres);
 }
 
 template <class V>
@@ -260,6 +261,8 @@ void TrainConfig::validate(const std::string& where) const {
           "train.augment.neck_degrees: expected [min, max] within [-90, 90] degrees");
   require(range(augment.head_share, 0, 1), where,
           "train.augment.head_share: expected [min, max] within [0, 1]");
+  require(range(augment.crouch_metres, 0, 0.5), where,
+          "train.augment.crouch_metres: expected [min, max] within [0, 0.5] metres");
 }
 
 json train_config_to_json(const TrainConfig& config) {

@@ -102,13 +102,15 @@ struct ValidationConfig {
 };
 
 // Bent copies of the training sequences (data/augment.h), appended to the training split for
-// every stage; none in the released recipe. Each copy draws its bends and head share uniformly
-// from the [min, max] ranges, from the run's seed and the sequence's index.
+// every stage; none in the released recipe. Each copy draws its bends, head share and crouch
+// uniformly from the [min, max] ranges, from the run's seed and the sequence's index; a copy
+// whose crouch is above 0 is crouched (data::crouch) after it is bent.
 struct AugmentConfig {
   int64_t bent_copies = 0;                    // per training sequence
   std::vector<double> spine_degrees{-5, 15};  // forward bend of spine1-3 together
   std::vector<double> neck_degrees{0, 30};    // forward bend of the neck
   std::vector<double> head_share{0, 1};       // share of the whole bend the head turns back
+  std::vector<double> crouch_metres{0, 0};    // how far the body sinks on bent knees, after the bend
 };
 
 struct TrainConfig {

@@ -1,4 +1,4 @@
-// The spine bend (data/augment.h) on an upright hand-built body with known answers.
+// The spine bend and the crouch (data/augment.h) on an upright hand-built body with known answers.
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
@@ -30,6 +30,7 @@ geo::Skeleton upright_body() {
   return geo::smpl::skeleton_from_rest_joints(rest);
 }
 
+using sage::test::elementary;
 using sage::test::rot_z;
 
 // T frames standing still, the whole body turned by `yaw` about z, at `offset`.
@@ -116,6 +117,75 @@ TEST(SpineBend, NoBendChangesNothingAndBadBendsAreRefused) {
     FAIL() << "a head share of 1.5 was accepted";
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("head share in [0, 1]"), std::string::npos) << e.what();
+  }
+}
+
+// Global rotations (T,22,3,3) of a prepared sequence, by FK of its stored local rotations.
+at::Tensor global_rotations(const data::PreparedSequence& s) {
+  const int64_t T = s.num_frames();
+  auto local = geo::sixd_to_matrix(s.rotation_local.to(at::kDouble).reshape({T, 22, 6}));
+  return geo::forward_kinematics(s.skeleton, local, s.trans.to(at::kDouble)).global_rotations;
+}
+
+TEST(Crouch, TheBodySinksOnBentKneesAndTheFeetStay) {
+  for (double yaw : {0.0, 1.2, -2.5}) {
+    auto seq = standing(3, yaw);
+    auto low = data::crouch(seq, 0.05);
+    ASSERT_EQ(low.num_frames(), 3);
+    auto moved = (low.joints_world - seq.joints_world).to(at::kDouble);
+    // Ankles and toes stay, and so do the ankles' global rotations.
+    for (int j : {7, 8, 10, 11}) EXPECT_LT(moved[1][j].abs().max().item<double>(), 1e-6) << "joint " << j;
+    auto turn =
+        at::matmul(global_rotations(low).select(1, 7), global_rotations(seq).select(1, 7).transpose(1, 2));
+    EXPECT_LT((turn - at::eye(3, at::kDouble)).abs().max().item<double>(), 1e-6);
+    // Everything above the legs sinks 5 cm, unturned.
+    const auto down = at::tensor({0.0, 0.0, -0.05}, at::kDouble);
+    for (int j : {0, 1, 2, 3, 6, 9, 12, 15, 16, 20, 21})
+      EXPECT_LT((moved[1][j] - down).abs().max().item<double>(), 1e-6) << "joint " << j;
+    EXPECT_TRUE(at::allclose(head_rotations(low), head_rotations(seq), 1e-5, 1e-6));
+    // Each knee folds forward: thigh and shank 0.4 m over a hip-to-ankle span of 0.75 m put it
+    // sqrt(0.4^2 - 0.375^2) ahead of that line, 0.375 m below the hip.
+    const auto forward = at::tensor({-std::sin(yaw), std::cos(yaw), 0.0}, at::kDouble);
+    for (int knee : {4, 5}) {
+      EXPECT_NEAR(moved[1][knee].dot(forward).item<double>(), std::sqrt(0.16 - 0.375 * 0.375), 1e-6);
+      EXPECT_NEAR(moved[1][knee][2].item<double>(), -0.025, 1e-6);
+    }
+    // The sparse input is the crouched body's.
+    EXPECT_TRUE(at::allclose(low.sparse.narrow(1, 36, 3).to(at::kDouble),
+                             low.joints_world.select(1, 15).to(at::kDouble), 1e-5, 1e-6));
+  }
+}
+
+TEST(Crouch, AnOverstretchedKneeStillFoldsForward) {
+  // The left knee 2 degrees behind the hip-ankle line (thigh back, shank forward, foot level).
+  auto seq = standing(2, 0.0);
+  auto local = geo::sixd_to_matrix(seq.rotation_local.to(at::kDouble).reshape({2, 22, 6}));
+  local.select(1, 1).copy_(elementary('X', -2).expand({2, 3, 3}));
+  local.select(1, 4).copy_(elementary('X', 4).expand({2, 3, 3}));
+  local.select(1, 7).copy_(elementary('X', -2).expand({2, 3, 3}));
+  seq = data::build_sequence(local, seq.trans.to(at::kDouble), seq.skeleton, 60.0, false);
+  auto knee_ahead_of_hip = [](const data::PreparedSequence& s) {  // forward is +y
+    return (s.joints_world[0][4][1] - s.joints_world[0][1][1]).item<double>();
+  };
+  ASSERT_LT(knee_ahead_of_hip(seq), -0.01);
+  auto low = data::crouch(seq, 0.05);
+  EXPECT_GT(knee_ahead_of_hip(low), 0.1);
+  EXPECT_LT((low.joints_world[0][7] - seq.joints_world[0][7]).abs().max().item<double>(), 1e-6);
+}
+
+TEST(Crouch, NoCrouchChangesNothingAndBadOnesAreRefused) {
+  auto seq = standing(3, 0.3);
+  auto same = data::crouch(seq, 0.0);
+  EXPECT_TRUE(at::allclose(same.rotation_local, seq.rotation_local, 1e-6, 1e-6));
+  EXPECT_TRUE(at::allclose(same.sparse, seq.sparse, 1e-6, 1e-6));
+  for (double bad : {-0.01, 0.6, std::nan("")}) {
+    try {
+      data::crouch(seq, bad);
+      FAIL() << "a crouch of " << bad << " m was accepted";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("crouch: expected a crouch of 0 to 0.5 m"), std::string::npos)
+          << e.what();
+    }
   }
 }
 

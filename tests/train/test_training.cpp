@@ -598,6 +598,21 @@ TEST_F(TrainRun, BentCopiesJoinTheTrainingSplitAsTheAugmentationMakesThem) {
   EXPECT_TRUE(at::equal(a.sparse, b.sparse));
   EXPECT_FALSE(at::allclose(a.rows_of(a.sparse, 4), a.rows_of(a.sparse, 5)));
 
+  // A crouch (here fixed) follows the bend: the copy is the bent sequence, crouched.
+  bent.spine_degrees = {12, 12};
+  bent.neck_degrees = {20, 20};
+  bent.head_share = {0.5, 0.5};
+  bent.crouch_metres = {0.04, 0.04};
+  const MotionSet low = load_motion_set(dir_->file("data"), "train", 8, 0, torch::kCPU, bent);
+  ASSERT_EQ(low.size(), 12);
+  const auto first = data::read_sequence(dir_->file("data/" + plain.paths[0]));
+  const auto crouched = data::crouch(data::bend_spine(first, data::SpineBend{12, 20, 0.5}), 0.04);
+  EXPECT_TRUE(at::allclose(low.rows_of(low.rotations, 4), crouched.rotation_local, 1e-6, 1e-6));
+  EXPECT_TRUE(
+      at::allclose(low.rows_of(low.sparse, 4), data::sparse_to_joint_major(crouched.sparse), 1e-6, 1e-6));
+  EXPECT_GT((low.rows_of(low.rotations, 4) - set.rows_of(set.rotations, 4)).abs().max().item<double>(), 1e-2);
+  bent.crouch_metres = {0, 0};
+
   // A run with bent copies trains on them and says so in its model file.
   RunOptions o = options("bent_copies");
   o.init_model = dir_->file("run/model.sage");
@@ -663,6 +678,8 @@ TEST(TrainConfig, OverridesChangeOneKeyAndRejectMistakes) {
   fails_with("augment.neck_degrees=[30,10]", "train.augment.neck_degrees: expected [min, max]");
   fails_with("augment.spine_degrees=[0]", "train.augment.spine_degrees: expected [min, max]");
   fails_with("augment.head_share=[0,2]", "train.augment.head_share: expected [min, max] within [0, 1]");
+  fails_with("augment.crouch_metres=[0,0.8]",
+             "train.augment.crouch_metres: expected [min, max] within [0, 0.5] metres");
   EXPECT_EQ(
       train_config_from_json(apply_overrides(base, {"augment.bent_copies=2"}), "--set").augment.bent_copies,
       2);
