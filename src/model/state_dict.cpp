@@ -37,6 +37,13 @@ NamedTensors named_state(const torch::nn::Module& module) {
 
 namespace {
 
+// `values` by name (pointers into `values`).
+std::unordered_map<std::string, const torch::Tensor*> index_by_name(const NamedTensors& values) {
+  std::unordered_map<std::string, const torch::Tensor*> given;
+  for (const auto& [name, tensor] : values) given.emplace(name, &tensor);
+  return given;
+}
+
 // How `values` differs from the module's state: keys it lacks, keys it has in excess, and keys of
 // another shape ("name: file [..], model [..]").
 struct Mismatches {
@@ -45,8 +52,7 @@ struct Mismatches {
 };
 
 Mismatches compare(const NamedTensors& targets, const NamedTensors& values) {
-  std::unordered_map<std::string, const torch::Tensor*> given;
-  for (const auto& [name, tensor] : values) given.emplace(name, &tensor);
+  const auto given = index_by_name(values);
   Mismatches m;
   std::unordered_set<std::string> known;
   for (const auto& [name, target] : targets) {
@@ -82,16 +88,14 @@ void load_state_dict(torch::nn::Module& module, const NamedTensors& values, cons
     fail(where, what);
   }
 
-  std::unordered_map<std::string, const torch::Tensor*> given;
-  for (const auto& [name, tensor] : values) given.emplace(name, &tensor);
+  const auto given = index_by_name(values);
   torch::NoGradGuard no_grad;
   for (auto& [name, target] : targets) target.copy_(*given.at(name));
 }
 
 int64_t load_shared_state(torch::nn::Module& module, const NamedTensors& values) {
   NamedTensors targets = named_state(module);
-  std::unordered_map<std::string, const torch::Tensor*> given;
-  for (const auto& [name, tensor] : values) given.emplace(name, &tensor);
+  const auto given = index_by_name(values);
   std::vector<std::pair<torch::Tensor*, const torch::Tensor*>> shared;
   for (auto& [name, target] : targets) {
     auto it = given.find(name);
