@@ -13,7 +13,9 @@
 # encoded epochs and 6 sampled ones (about 45 minutes); then a sixth, both diffusion models on the
 # bent copies too and 4 more sampled decoder epochs (about 23 minutes); then a seventh of the
 # same, with 3 blocks in each DiT (configs/sage-small-fast.json) started from the sixth's first 3
-# and 2 DDIM steps (62 minutes on a 2-core first-generation Zen EPYC without AVX512-BF16).
+# and 2 DDIM steps (62 minutes on a 2-core first-generation Zen EPYC without AVX512-BF16); then
+# an eighth, the lower diffusion model and the decoder on bent copies that also crouch by up to
+# 3 cm (train.augment.crouch_metres; under 3 minutes on 2 cores with AVX512-BF16).
 #   scripts/finetune_small.sh [BASE_MODEL] [DATA_DIR] [WORK_DIR]
 #   (defaults: work/run-small/model.sage, work/bandai, work/)
 # Resumable: run it again after an interruption and it continues where it stopped.
@@ -92,4 +94,9 @@ CONFIG=configs/sage-small-fast.json round finetune-small-11 "$WORK/finetune-smal
   --set diffusion_lower.epochs=8 --set diffusion_lower.lr=2e-4 --set 'diffusion_lower.milestones=[6]' --set diffusion_lower.gamma=0.3 \
   --set decoder.epochs=4 --set decoder.decoder_only_epochs=4 --set decoder.encoded_latent_epochs=0 --set decoder.lr=5e-5 \
   --set 'decoder.milestones=[3]' --set decoder.gamma=0.3
-echo "model: $WORK/finetune-small-11/model.sage"
+CONFIG=configs/sage-small-fast.json round finetune-small-12 "$WORK/finetune-small-11/model.sage" \
+  diffusion-lower,decoder --set augment.bent_copies=1 --set 'augment.crouch_metres=[0,0.03]' \
+  --set diffusion_lower.epochs=4 --set diffusion_lower.lr=1e-4 --set 'diffusion_lower.milestones=[3]' --set diffusion_lower.gamma=0.3 \
+  --set decoder.epochs=3 --set decoder.decoder_only_epochs=3 --set decoder.encoded_latent_epochs=0 --set decoder.lr=5e-5 \
+  --set 'decoder.milestones=[2]' --set decoder.gamma=0.3
+echo "model: $WORK/finetune-small-12/model.sage"
