@@ -13,6 +13,8 @@
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #include <immintrin.h>
 #include <omp.h>
+
+#include "engine/dit_stack.h"
 // One target for both variants: the float32 instantiations contain no BF16 instruction.
 #define SAGE_BF16 __attribute__((target("avx512f,avx512bw,avx512dq,avx512vl,avx512bf16,fma")))
 #endif
@@ -210,10 +212,7 @@ SAGE_BF16 void tile_rows(int rows, const T* a, int64_t in, const T* panel, const
   tile<R, E, T>(a, in, panel, bias, col, cols, row, out);
 }
 
-// [begin, end) of n items for thread `id` of `team`.
-std::pair<int64_t, int64_t> share(int64_t n, int id, int team) {
-  return {n * id / team, n * (id + 1) / team};
-}
+using stack::share;
 
 // Thread `id`'s share of the panels of a (rows, in) times w.
 template <Epilogue E, typename T>
@@ -294,58 +293,31 @@ SAGE_BF16 void attend(const float* qkv, int64_t tokens, int64_t width, int64_t h
   }
 }
 
+// The phases of stack::run with activations T (bf16 as uint16_t, or float).
 template <typename T>
-struct Workspace {
-  std::vector<T> normed, attended, hidden;
-  std::vector<float> qkv, scores;
-};
-
-template <typename T>
-void run_stack(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
-               const std::vector<BlockOf<typename Operands<T>::Linear>>& blocks, size_t step, int threads) {
-  if (blocks.empty()) return;
-  const int64_t rows = batch * tokens, hidden = blocks.front().fc1.out;
-  const int64_t head_size = width / heads;
-  threads = std::max(threads, 1);
-  thread_local Workspace<T> ws;
-  ws.normed.resize(size_t(rows * width));
-  ws.attended.resize(size_t(rows * width));
-  ws.hidden.resize(size_t(rows * hidden));
-  ws.qkv.resize(size_t(rows * 3 * width));
-  ws.scores.resize(size_t(threads * tokens));
-  T *normed = ws.normed.data(), *attended = ws.attended.data(), *act = ws.hidden.data();
-  float *qkv = ws.qkv.data(), *scores = ws.scores.data();
-
-#pragma omp parallel num_threads(threads)
-  {
-    const int id = omp_get_thread_num(), team = omp_get_num_threads();
-    const auto [row_first, row_last] = share(rows, id, team);
-    const auto [pair_first, pair_last] = share(batch * heads, id, team);
-    for (const auto& b : blocks) {
-      const float* mod = b.modulation[step].data();
-      for (int64_t r = row_first; r < row_last; ++r)
-        norm_modulate(x + r * width, width, mod, mod + width, normed + r * width);
-#pragma omp barrier
-      product<Epilogue::kStore, T>(normed, rows, b.qkv, {qkv, nullptr, 3 * width, nullptr}, id, team);
-#pragma omp barrier
-      for (int64_t pair = pair_first; pair < pair_last; ++pair) {
-        const int64_t window = pair / heads, head = pair % heads;
-        attend(qkv + window * tokens * 3 * width + head * head_size, tokens, width, head_size,
-               attended + window * tokens * width + head * head_size, scores + id * tokens);
-      }
-#pragma omp barrier
-      product<Epilogue::kGatedAdd, T>(attended, rows, b.proj, {x, nullptr, width, mod + 2 * width}, id, team);
-#pragma omp barrier
-      for (int64_t r = row_first; r < row_last; ++r)
-        norm_modulate(x + r * width, width, mod + 3 * width, mod + 4 * width, normed + r * width);
-#pragma omp barrier
-      product<Epilogue::kGelu, T>(normed, rows, b.fc1, {nullptr, act, hidden, nullptr}, id, team);
-#pragma omp barrier
-      product<Epilogue::kGatedAdd, T>(act, rows, b.fc2, {x, nullptr, width, mod + 5 * width}, id, team);
-#pragma omp barrier
-    }
+struct Kernels {
+  using Activation = T;
+  using Linear = typename Operands<T>::Linear;
+  SAGE_BF16 static void modulate(const float* x, int64_t width, const float* shift, const float* scale,
+                                 T* h) {
+    norm_modulate(x, width, shift, scale, h);
   }
-}
+  SAGE_BF16 static void store(const T* a, int64_t rows, const Linear& w, float* y, int64_t ld, int id,
+                              int team) {
+    product<Epilogue::kStore, T>(a, rows, w, {y, nullptr, ld, nullptr}, id, team);
+  }
+  SAGE_BF16 static void gated_add(const T* a, int64_t rows, const Linear& w, float* x, int64_t ld,
+                                  const float* gate, int id, int team) {
+    product<Epilogue::kGatedAdd, T>(a, rows, w, {x, nullptr, ld, gate}, id, team);
+  }
+  SAGE_BF16 static void gelu(const T* a, int64_t rows, const Linear& w, T* y, int64_t ld, int id, int team) {
+    product<Epilogue::kGelu, T>(a, rows, w, {nullptr, y, ld, nullptr}, id, team);
+  }
+  SAGE_BF16 static void attend(const float* qkv, int64_t tokens, int64_t width, int64_t head_size, T* y,
+                               float* scores) {
+    cpu_kernels::attend(qkv, tokens, width, head_size, y, scores);
+  }
+};
 
 }  // namespace
 
@@ -373,12 +345,12 @@ bool supports(int64_t width, int64_t heads, int64_t hidden, bool bf16) {
 
 void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
                 const std::vector<Block>& blocks, size_t step, int threads) {
-  run_stack<uint16_t>(x, batch, tokens, width, heads, blocks, step, threads);
+  stack::run<Kernels<uint16_t>>(x, batch, tokens, width, heads, blocks, step, threads);
 }
 
 void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
                 const std::vector<BlockF32>& blocks, size_t step, int threads) {
-  run_stack<float>(x, batch, tokens, width, heads, blocks, step, threads);
+  stack::run<Kernels<float>>(x, batch, tokens, width, heads, blocks, step, threads);
 }
 
 #else  // no kernel in this build: the generic backend runs instead

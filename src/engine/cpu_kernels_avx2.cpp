@@ -13,6 +13,8 @@
 #define SAGE_AVX2_KERNELS 1
 #include <immintrin.h>
 #include <omp.h>
+
+#include "engine/dit_stack.h"
 #define SAGE_AVX2 __attribute__((target("avx2,fma")))
 #endif
 
@@ -135,10 +137,7 @@ SAGE_AVX2 void tile_rows(int rows, const float* a, int64_t in, const float* pane
   tile<R, E>(a, in, panel, bias, col, cols, row, out);
 }
 
-// [begin, end) of n items for thread `id` of `team`.
-std::pair<int64_t, int64_t> share(int64_t n, int id, int team) {
-  return {n * id / team, n * (id + 1) / team};
-}
+using stack::share;
 
 // Thread `id`'s share of the panels of a (rows, in) times w.
 template <Epilogue E>
@@ -205,8 +204,29 @@ SAGE_AVX2 void attend(const float* qkv, int64_t tokens, int64_t width, int64_t h
   }
 }
 
-struct Workspace {
-  std::vector<float> normed, attended, hidden, qkv, scores;
+// The phases of stack::run, float32 throughout.
+struct Kernels {
+  using Activation = float;
+  SAGE_AVX2 static void modulate(const float* x, int64_t width, const float* shift, const float* scale,
+                                 float* h) {
+    norm_modulate(x, width, shift, scale, h);
+  }
+  SAGE_AVX2 static void store(const float* a, int64_t rows, const PackedLinearF32& w, float* y, int64_t ld,
+                              int id, int team) {
+    product<Epilogue::kStore>(a, rows, w, {y, ld, nullptr}, id, team);
+  }
+  SAGE_AVX2 static void gated_add(const float* a, int64_t rows, const PackedLinearF32& w, float* x,
+                                  int64_t ld, const float* gate, int id, int team) {
+    product<Epilogue::kGatedAdd>(a, rows, w, {x, ld, gate}, id, team);
+  }
+  SAGE_AVX2 static void gelu(const float* a, int64_t rows, const PackedLinearF32& w, float* y, int64_t ld,
+                             int id, int team) {
+    product<Epilogue::kGelu>(a, rows, w, {y, ld, nullptr}, id, team);
+  }
+  SAGE_AVX2 static void attend(const float* qkv, int64_t tokens, int64_t width, int64_t head_size, float* y,
+                               float* scores) {
+    avx2::attend(qkv, tokens, width, head_size, y, scores);
+  }
 };
 
 }  // namespace
@@ -236,48 +256,7 @@ void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y
 
 void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
                 const std::vector<BlockF32>& blocks, size_t step, int threads) {
-  if (blocks.empty()) return;
-  const int64_t rows = batch * tokens, hidden = blocks.front().fc1.out;
-  const int64_t head_size = width / heads;
-  threads = std::max(threads, 1);
-  thread_local Workspace ws;
-  ws.normed.resize(size_t(rows * width));
-  ws.attended.resize(size_t(rows * width));
-  ws.hidden.resize(size_t(rows * hidden));
-  ws.qkv.resize(size_t(rows * 3 * width));
-  ws.scores.resize(size_t(threads * tokens));
-  float *normed = ws.normed.data(), *attended = ws.attended.data(), *act = ws.hidden.data();
-  float *qkv = ws.qkv.data(), *scores = ws.scores.data();
-
-#pragma omp parallel num_threads(threads)
-  {
-    const int id = omp_get_thread_num(), team = omp_get_num_threads();
-    const auto [row_first, row_last] = share(rows, id, team);
-    const auto [pair_first, pair_last] = share(batch * heads, id, team);
-    for (const auto& b : blocks) {
-      const float* mod = b.modulation[step].data();
-      for (int64_t r = row_first; r < row_last; ++r)
-        norm_modulate(x + r * width, width, mod, mod + width, normed + r * width);
-#pragma omp barrier
-      product<Epilogue::kStore>(normed, rows, b.qkv, {qkv, 3 * width, nullptr}, id, team);
-#pragma omp barrier
-      for (int64_t pair = pair_first; pair < pair_last; ++pair) {
-        const int64_t window = pair / heads, head = pair % heads;
-        attend(qkv + window * tokens * 3 * width + head * head_size, tokens, width, head_size,
-               attended + window * tokens * width + head * head_size, scores + id * tokens);
-      }
-#pragma omp barrier
-      product<Epilogue::kGatedAdd>(attended, rows, b.proj, {x, width, mod + 2 * width}, id, team);
-#pragma omp barrier
-      for (int64_t r = row_first; r < row_last; ++r)
-        norm_modulate(x + r * width, width, mod + 3 * width, mod + 4 * width, normed + r * width);
-#pragma omp barrier
-      product<Epilogue::kGelu>(normed, rows, b.fc1, {act, hidden, nullptr}, id, team);
-#pragma omp barrier
-      product<Epilogue::kGatedAdd>(act, rows, b.fc2, {x, width, mod + 5 * width}, id, team);
-#pragma omp barrier
-    }
-  }
+  stack::run<Kernels>(x, batch, tokens, width, heads, blocks, step, threads);
 }
 
 #else  // no AVX2 kernel in this build: the generic backend runs instead
