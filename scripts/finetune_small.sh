@@ -15,7 +15,8 @@
 # same, with 3 blocks in each DiT (configs/sage-small-fast.json) started from the sixth's first 3
 # and 2 DDIM steps (62 minutes on a 2-core first-generation Zen EPYC without AVX512-BF16); then
 # an eighth, the lower diffusion model and the decoder on bent copies that also crouch by up to
-# 3 cm (train.augment.crouch_metres; under 3 minutes on 2 cores with AVX512-BF16).
+# 3 cm (train.augment.crouch_metres; under 3 minutes on 2 cores with AVX512-BF16); then a ninth
+# of the same from it, crouched by up to 6 cm with the decoder's hand loss weighted.
 #   scripts/finetune_small.sh [BASE_MODEL] [DATA_DIR] [WORK_DIR]
 #   (defaults: work/run-small/model.sage, work/bandai, work/)
 # Resumable: run it again after an interruption and it continues where it stopped.
@@ -99,4 +100,9 @@ CONFIG=configs/sage-small-fast.json round finetune-small-12 "$WORK/finetune-smal
   --set diffusion_lower.epochs=4 --set diffusion_lower.lr=1e-4 --set 'diffusion_lower.milestones=[3]' --set diffusion_lower.gamma=0.3 \
   --set decoder.epochs=3 --set decoder.decoder_only_epochs=3 --set decoder.encoded_latent_epochs=0 --set decoder.lr=5e-5 \
   --set 'decoder.milestones=[2]' --set decoder.gamma=0.3
-echo "model: $WORK/finetune-small-12/model.sage"
+CONFIG=configs/sage-small-fast.json round finetune-small-13 "$WORK/finetune-small-12/model.sage" \
+  diffusion-lower,decoder --set augment.bent_copies=1 --set 'augment.crouch_metres=[0,0.06]' \
+  --set diffusion_lower.epochs=4 --set diffusion_lower.lr=1e-4 --set 'diffusion_lower.milestones=[3]' --set diffusion_lower.gamma=0.3 \
+  --set decoder.epochs=3 --set decoder.decoder_only_epochs=3 --set decoder.encoded_latent_epochs=0 --set decoder.lr=5e-5 \
+  --set 'decoder.milestones=[2]' --set decoder.gamma=0.3 --set decoder.hand_weight=5
+echo "model: $WORK/finetune-small-13/model.sage"
