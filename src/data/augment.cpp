@@ -93,12 +93,11 @@ PreparedSequence crouch(const PreparedSequence& sequence, double metres) {
     engine::Mat3* frame = rotations + f * 22;
     engine::Posed posed;
     engine::forward(body, frame, posed);
-    const engine::Vec3 shift{t[3 * f], t[3 * f + 1], t[3 * f + 2]};
+    engine::translate(posed, {t[3 * f], t[3 * f + 1], t[3 * f + 2]});
     engine::TrackedPoint feet[2];
-    for (int k = 0; k < 2; ++k)
-      feet[k] = {posed.global[kLegs[k].wrist], engine::add(posed.position[kLegs[k].wrist], shift)};
+    for (int k = 0; k < 2; ++k) feet[k] = {posed.global[kLegs[k].wrist], posed.position[kLegs[k].wrist]};
+    engine::translate(posed, {0, 0, -metres});
     t[3 * f + 2] -= metres;
-    for (auto& p : posed.position) p = engine::add(p, {shift[0], shift[1], shift[2] - metres});
     for (int k = 0; k < 2; ++k) {
       // The knee folds in its recorded plane; a straight (or overstretched) knee folds over the
       // toes, where a knee bends.

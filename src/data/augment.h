@@ -26,9 +26,9 @@ struct SpineBend {
 PreparedSequence bend_spine(const PreparedSequence& sequence, const SpineBend& bend);
 
 // The sequence with the whole body `metres` lower and both feet where they were: per frame the
-// root translation sinks by `metres` along z (up), then two-bone IK (engine::lock_limb) puts
-// each ankle back on its recorded position with its recorded global rotation, the knee kept in
-// its swivel plane, so the hips and knees flex. The feet below the ankles, the pelvis's
+// root translation sinks by `metres` along z (up), then two-bone IK (engine::solve_two_bone)
+// puts each ankle back on its recorded position with its recorded global rotation, the knee kept
+// in its swivel plane (over the toes where the leg is straight), so the hips and knees flex. The feet below the ankles, the pelvis's
 // rotation and the upper body are unchanged; the sparse input is recomputed. `metres` in
 // [0, 0.5]; where a leg cannot fold that far the ankle stops short of its place.
 PreparedSequence crouch(const PreparedSequence& sequence, double metres);

@@ -6,11 +6,11 @@
 
 namespace sage::engine {
 
-namespace {
-
 void translate(Posed& posed, const Vec3& shift) {
   for (auto& p : posed.position) p = add(p, shift);
 }
+
+namespace {
 
 // A direction in the swivel plane, perpendicular to `u`: from `elbow_from_shoulder` when it is
 // off the shoulder-target line, else the world's down (then backwards) axis.

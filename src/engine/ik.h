@@ -67,6 +67,8 @@ struct Posed {
 // FK of local rotations (22, SMPL order) with the root at its rest position, for joints from
 // `from` on (those before it already posed).
 void forward(const IkBody& body, const Mat3* local, Posed& posed, int from = 0);
+// Every joint of `posed` moved by `shift` (world).
+void translate(Posed& posed, const Vec3& shift);
 // FK, then the body translated so that its head joint lies on `head` (the evaluation's
 // placement, SAGE.md section 7).
 void place_by_head(const IkBody& body, const Mat3* local, const Vec3& head, Posed& posed);

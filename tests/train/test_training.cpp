@@ -611,7 +611,6 @@ TEST_F(TrainRun, BentCopiesJoinTheTrainingSplitAsTheAugmentationMakesThem) {
   EXPECT_TRUE(
       at::allclose(low.rows_of(low.sparse, 4), data::sparse_to_joint_major(crouched.sparse), 1e-6, 1e-6));
   EXPECT_GT((low.rows_of(low.rotations, 4) - set.rows_of(set.rotations, 4)).abs().max().item<double>(), 1e-2);
-  bent.crouch_metres = {0, 0};
 
   // A run with bent copies trains on them and says so in its model file.
   RunOptions o = options("bent_copies");
