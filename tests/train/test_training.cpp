@@ -683,6 +683,15 @@ TEST(TrainConfig, OverridesChangeOneKeyAndRejectMistakes) {
       train_config_from_json(apply_overrides(base, {"augment.bent_copies=2"}), "--set").augment.bent_copies,
       2);
   EXPECT_EQ(TrainConfig().augment.bent_copies, 0);  // the released recipe has none
+  // The crouch range goes into a run's config.json and comes back from it.
+  const TrainConfig crouched =
+      train_config_from_json(apply_overrides(base, {"augment.crouch_metres=[0,0.03]"}), "--set");
+  EXPECT_EQ(crouched.augment.crouch_metres, (std::vector<double>{0, 0.03}));
+  const auto written = nlohmann::json::parse(train_config_to_json(crouched).dump());
+  EXPECT_EQ(written["augment"]["crouch_metres"], nlohmann::json::parse("[0, 0.03]"));
+  EXPECT_EQ(train_config_from_json(written, "config.json").augment.crouch_metres,
+            crouched.augment.crouch_metres);
+  EXPECT_EQ(TrainConfig().augment.crouch_metres, (std::vector<double>{0, 0}));  // none by default
   EXPECT_EQ(train_config_from_json(apply_overrides(base, {"precision=fp32"}), "--set").precision, "fp32");
   EXPECT_EQ(TrainConfig().precision, "bf16");
   try {
