@@ -2,6 +2,7 @@
 
 #include <cmath>
 
+#include "data/bvh_retarget.h"
 #include "engine/ik.h"
 #include "geometry/fk.h"
 #include "geometry/ik.h"
@@ -19,18 +20,30 @@ constexpr int kToes[] = {10, 11};  // SMPL's feet: the joints below the ankles
 // How far (metres) the knee's bend direction leans towards the toes: more than a knee straight
 // or overstretched by a few degrees puts off the line, less than a bent knee does.
 constexpr double kToesPull = 0.02;
+// Each SMPL joint's mirror partner: left and right swap, the pelvis, spine, neck and head stay.
+constexpr int64_t kMirrorPartner[22] = {0,  2,  1,  3,  5,  4,  6,  8,  7,  9,  11,
+                                        10, 12, 14, 13, 15, 17, 16, 19, 18, 21, 20};
 
 // Rotations (T,3,3) by `radians` about unit axes (T,3).
 at::Tensor rotations_about(const at::Tensor& axes, double radians) {
   return geo::axis_angle_to_matrix(axes * radians);
 }
 
-// `sequence` posed anew (local rotations (T,22,3,3), translations (T,3)), keeping its provenance.
-// Every frame is kept: the first has no predecessor (identity rotation change, zero position
-// change), as in build_sequence without dropping the first frame.
-PreparedSequence rebuilt(const PreparedSequence& sequence, const at::Tensor& local, const at::Tensor& trans) {
-  PreparedSequence out =
-      build_sequence(local, trans, sequence.skeleton, sequence.fps, /*drop_first_frame=*/false);
+// The sequence's local rotations as matrices, (T,22,3,3) float64; fails naming `where` unless
+// the skeleton has SMPL's 22 joints.
+at::Tensor local_rotations(const PreparedSequence& sequence, const std::string& where) {
+  const int64_t T = sequence.num_frames();
+  auto local = geo::sixd_to_matrix(sequence.rotation_local.to(at::kDouble).reshape({T, -1, 6}));
+  if (local.size(1) != 22) fail(where, "expected the 22-joint SMPL skeleton");
+  return local;
+}
+
+// `sequence` posed anew (local rotations (T,22,3,3), translations (T,3), on `skeleton`), keeping
+// its provenance. Every frame is kept: the first has no predecessor (identity rotation change,
+// zero position change), as in build_sequence without dropping the first frame.
+PreparedSequence rebuilt(const PreparedSequence& sequence, const at::Tensor& local, const at::Tensor& trans,
+                         const geo::Skeleton& skeleton) {
+  PreparedSequence out = build_sequence(local, trans, skeleton, sequence.fps, /*drop_first_frame=*/false);
   out.source = sequence.source;
   out.prepare_options = sequence.prepare_options;
   out.fk_error = sequence.fk_error;
@@ -46,9 +59,7 @@ PreparedSequence bend_spine(const PreparedSequence& sequence, const SpineBend& b
       fail(where, "expected bends of at most 90 degrees, got " + std::to_string(degrees));
   if (!(bend.head_share >= 0 && bend.head_share <= 1))
     fail(where, "expected a head share in [0, 1], got " + std::to_string(bend.head_share));
-  const int64_t T = sequence.num_frames();
-  auto local = geo::sixd_to_matrix(sequence.rotation_local.to(at::kDouble).reshape({T, -1, 6}));
-  if (local.size(1) != 22) fail(where, "expected the 22-joint SMPL skeleton");
+  auto local = local_rotations(sequence, where);
   auto fk = geo::forward_kinematics(sequence.skeleton, local, sequence.trans.to(at::kDouble));
 
   // Left-right axis in the world: right hip -> left hip, made horizontal (z is up).
@@ -71,7 +82,7 @@ PreparedSequence bend_spine(const PreparedSequence& sequence, const SpineBend& b
   turn(kNeck, neck);
   turn(kHead, -(spine + neck) * bend.head_share);
 
-  return rebuilt(sequence, bent, sequence.trans);
+  return rebuilt(sequence, bent, sequence.trans, sequence.skeleton);
 }
 
 PreparedSequence crouch(const PreparedSequence& sequence, double metres) {
@@ -79,8 +90,7 @@ PreparedSequence crouch(const PreparedSequence& sequence, double metres) {
   if (!(metres >= 0 && metres <= 0.5))
     fail(where, "expected a crouch of 0 to 0.5 m, got " + std::to_string(metres));
   const int64_t T = sequence.num_frames();
-  auto local = geo::sixd_to_matrix(sequence.rotation_local.to(at::kDouble).reshape({T, -1, 6})).contiguous();
-  if (local.size(1) != 22) fail(where, "expected the 22-joint SMPL skeleton");
+  auto local = local_rotations(sequence, where).contiguous();
   const engine::IkBody body = geo::ik_body(sequence.skeleton, "crouch");
   auto trans = sequence.trans.to(at::kDouble).contiguous().clone();
   // The legs' IK options: no forearm roll, a hard reach.
@@ -109,7 +119,36 @@ PreparedSequence crouch(const PreparedSequence& sequence, double metres) {
       engine::solve_two_bone(body, leg, feet[k], bend, frame, posed, legs);
     }
   }
-  return rebuilt(sequence, local, trans);
+  return rebuilt(sequence, local, trans, sequence.skeleton);
+}
+
+PreparedSequence mirror(const PreparedSequence& sequence) {
+  auto local = local_rotations(sequence, "mirror");
+  const auto partners = at::tensor(at::ArrayRef<int64_t>(kMirrorPartner, 22), at::kLong);
+  const auto M = at::diag(at::tensor({-1.0, 1.0, 1.0}, at::kDouble));
+  // Global rotations reflect as M G M; SMPL's tree is symmetric (a partner's parent is the
+  // parent's partner), so local ones do too: (M G_p M)^T (M G_j M) = M G_p^T G_j M.
+  auto mirrored = at::matmul(at::matmul(M, local.index_select(1, partners)), M);
+  geo::Skeleton skeleton = sequence.skeleton;
+  const auto offsets = sequence.skeleton.offsets.to(at::kDouble);
+  skeleton.offsets = at::matmul(offsets.index_select(0, partners), M);  // rows: (M v)^T = v^T M
+  auto root = sequence.trans.to(at::kDouble) + offsets[0];
+  return rebuilt(sequence, mirrored, trans_from_root_positions(at::matmul(root, M), skeleton), skeleton);
+}
+
+PreparedSequence reverse_time(const PreparedSequence& sequence) {
+  auto local = local_rotations(sequence, "reverse_time");
+  return rebuilt(sequence, local.flip({0}), sequence.trans.to(at::kDouble).flip({0}), sequence.skeleton);
+}
+
+PreparedSequence change_speed(const PreparedSequence& sequence, double factor) {
+  const std::string where = "change_speed";
+  if (!(factor >= 0.5 && factor <= 2))
+    fail(where, "expected a speed factor in [0.5, 2], got " + std::to_string(factor));
+  auto local = local_rotations(sequence, where);
+  // resample puts output frame k at source frame k * fps_in / fps_out: here k * factor.
+  const ResampledMotion faster = resample(local, sequence.trans.to(at::kDouble), factor, 1.0);
+  return rebuilt(sequence, faster.local_rotations, faster.trans, sequence.skeleton);
 }
 
 }  // namespace sage::data

@@ -3,7 +3,9 @@
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
+#include <cmath>
 #include <filesystem>
+#include <regex>
 
 #include "core/files.h"
 #include "data/augment.h"
@@ -59,7 +61,10 @@ MotionSet load_motion_set(const std::string& data_dir, const std::string& split,
     sparse.push_back(data::sparse_to_joint_major(seq.sparse.to(torch::kFloat)));
     offsets.push_back(seq.skeleton.offsets.to(torch::kFloat));
   };
+  // The recorded sequences, kept while their copies are made.
   std::vector<data::PreparedSequence> recorded;
+  const bool copies =
+      augment.mirror || augment.reverse_locomotion || augment.speed_copies > 0 || augment.bent_copies > 0;
   for (const auto& entry : read_manifest(data_dir)) {
     if (entry.split != split) continue;
     if (max_sequences > 0 && set.size() >= max_sequences) break;
@@ -74,9 +79,40 @@ MotionSet load_motion_set(const std::string& data_dir, const std::string& split,
       fail(path, "skeleton_parents differ from those of " + set.paths.front() +
                      " (training expects one kinematic tree)");
     add(entry.path, seq);
-    if (augment.bent_copies > 0) recorded.push_back(std::move(seq));
+    if (copies) recorded.push_back(std::move(seq));
   }
   const size_t count = recorded.size();
+  auto add_copy = [&](const std::string& name, const data::PreparedSequence& copy, int64_t& counter) {
+    if (copy.num_frames() < min_frames) {
+      ++set.skipped_short;
+      return;
+    }
+    add(name, copy);
+    ++counter;
+  };
+  if (augment.mirror)
+    for (size_t i = 0; i < count; ++i)
+      add_copy(set.paths[i] + "#mirrored", data::mirror(recorded[i]), set.mirrored_copies);
+  if (augment.reverse_locomotion) {
+    const std::regex locomotion = augment.locomotion_regex("load_motion_set");
+    for (size_t i = 0; i < count; ++i)
+      if (std::regex_search(set.paths[i], locomotion))
+        add_copy(set.paths[i] + "#reversed", data::reverse_time(recorded[i]), set.reversed_copies);
+  }
+  for (size_t i = 0; i < count; ++i) {
+    for (int64_t k = 0; k < augment.speed_copies; ++k) {
+      // Its own stream (the last word), apart from the bent copies' generators.
+      std::seed_seq words{uint32_t(seed), uint32_t(seed >> 32), uint32_t(i), uint32_t(k), 0x5eedu};
+      std::mt19937_64 rng(words);
+      // Log-uniform, so a factor and its reciprocal are equally likely; clamped against rounding
+      // out of the range (validated by the config).
+      const std::vector<double>& range = augment.speed_range;
+      std::uniform_real_distribution<double> log_factor(std::log(range[0]), std::log(range[1]));
+      const double factor = std::clamp(std::exp(log_factor(rng)), range[0], range[1]);
+      add_copy(set.paths[i] + "#speed" + std::to_string(k), data::change_speed(recorded[i], factor),
+               set.speed_copies);
+    }
+  }
   for (size_t i = 0; i < count; ++i) {
     for (int64_t k = 0; k < augment.bent_copies; ++k) {
       std::mt19937_64 rng(seed * 1000003ULL + i * 131ULL + uint64_t(k));

@@ -30,10 +30,14 @@ struct MotionSet {
   torch::Tensor sparse;            // (rows, S, 18) joint-major sparse input
   torch::Tensor offsets;           // (sequences, J, 3) each sequence's body
   std::vector<int> parents;        // the kinematic tree (the same for every sequence)
-  int64_t skipped_short = 0;       // sequences left out for having fewer frames than asked
-  int64_t bent_copies = 0;         // how many of the sequences (the last ones) are bent copies
+  int64_t skipped_short = 0;       // sequences (or speed copies) left out as shorter than asked
+  // Copies made by train.augment, after the recorded sequences in this order (so the recorded
+  // ones are the first size() - copies()).
+  int64_t mirrored_copies = 0, reversed_copies = 0, speed_copies = 0;
+  int64_t bent_copies = 0;  // how many of the sequences (the last ones) are bent copies
 
   int64_t size() const { return int64_t(paths.size()); }
+  int64_t copies() const { return mirrored_copies + reversed_copies + speed_copies + bent_copies; }
   int64_t rows() const { return rotations.defined() ? rotations.size(0) : 0; }
   // One sequence's rows of a (rows, ...) tensor aligned with this set.
   torch::Tensor rows_of(const torch::Tensor& aligned, int64_t sequence) const {
@@ -42,11 +46,14 @@ struct MotionSet {
 };
 
 // Reads the sequences of `split` with at least `min_frames` frames (at most `max_sequences`
-// of them, in manifest order, when > 0) onto `device`; empty when there are none. With
-// augment.bent_copies > 0, bent copies of every sequence read (data/augment.h) follow the
-// recorded ones, each named "<path>#bent<k>": copy k of sequence i draws each bend uniformly
-// from its augment range with a generator seeded by (seed, i, k), so a set is the same
-// whatever else is read.
+// of them, in manifest order, when > 0) onto `device`; empty when there are none. The copies
+// `augment` asks for (train_config.h AugmentConfig, data/augment.h), each of a recorded sequence
+// i read here, follow the recorded ones in this order: "<path>#mirrored" (augment.mirror),
+// "<path>#reversed" (augment.reverse_locomotion, where the path matches reverse_pattern),
+// "<path>#speed<k>" (k < augment.speed_copies; shorter than min_frames: left out and counted in
+// skipped_short), "<path>#bent<k>" (k < augment.bent_copies). Speed copy k and bent copy k of
+// sequence i draw from generators seeded by (seed, i, k), so a set is the same whatever else is
+// read.
 MotionSet load_motion_set(const std::string& data_dir, const std::string& split, int64_t min_frames,
                           int64_t max_sequences, const torch::Device& device,
                           const AugmentConfig& augment = {}, uint64_t seed = 0);

@@ -15,6 +15,15 @@ double OptimizerConfig::lr_at(int64_t epoch) const {
   return lr * std::pow(gamma, double(passed));
 }
 
+std::regex AugmentConfig::locomotion_regex(const std::string& where) const {
+  try {
+    return std::regex(reverse_pattern, std::regex::ECMAScript | std::regex::icase);
+  } catch (const std::regex_error& e) {
+    fail(where, "train.augment.reverse_pattern: not a regular expression (\"" + reverse_pattern +
+                    "\": " + e.what() + ")");
+  }
+}
+
 namespace {
 
 // One list of fields per struct, walked by both the JSON writer and the reader.
@@ -93,6 +102,11 @@ void visit_fields(ValidationConfig& c, V& v) {
 
 template <class V>
 void visit_fields(AugmentConfig& c, V& v) {
+  v("mirror", c.mirror);
+  v("reverse_locomotion", c.reverse_locomotion);
+  v("reverse_pattern", c.reverse_pattern);
+  v("speed_copies", c.speed_copies);
+  v("speed_range", c.speed_range);
   v("bent_copies", c.bent_copies);
   v("spine_degrees", c.spine_degrees);
   v("neck_degrees", c.neck_degrees);
@@ -251,10 +265,14 @@ void TrainConfig::validate(const std::string& where) const {
   require(validation.windows >= 1, where, "train.validation.windows: expected >= 1");
   require(validation.sequences >= 0, where, "train.validation.sequences: expected >= 0 (0: all)");
   require(validation.batch_size >= 1, where, "train.validation.batch_size: expected >= 1");
+  augment.locomotion_regex(where);
+  require(augment.speed_copies >= 0, where, "train.augment.speed_copies: expected >= 0");
   require(augment.bent_copies >= 0, where, "train.augment.bent_copies: expected >= 0");
   auto range = [](const std::vector<double>& r, double lo, double hi) {
     return r.size() == 2 && r[0] >= lo && r[0] <= r[1] && r[1] <= hi;
   };
+  require(range(augment.speed_range, 0.5, 2), where,
+          "train.augment.speed_range: expected [min, max] factors within [0.5, 2]");
   require(range(augment.spine_degrees, -90, 90), where,
           "train.augment.spine_degrees: expected [min, max] within [-90, 90] degrees");
   require(range(augment.neck_degrees, -90, 90), where,

@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 
 #include <cstdint>
+#include <regex>
 #include <string>
 #include <vector>
 
@@ -101,16 +102,38 @@ struct ValidationConfig {
   uint64_t seed = 20240617;
 };
 
-// Bent copies of the training sequences (data/augment.h), appended to the training split for
-// every stage; none in the released recipe. Each copy draws its bends, head share and crouch
-// uniformly from the [min, max] ranges, from the run's seed and the sequence's index; a copy
-// whose crouch is above 0 is crouched (data::crouch) after it is bent.
+// Copies of the training sequences (data/augment.h) appended to the training split for every
+// stage; none in the released recipe. All are made from the recorded sequences alone (a mirrored
+// copy is not also reversed, sped up or bent), in this order after them: mirrored, reversed,
+// speed and bent copies.
+//
+// Motion copies: with `mirror`, one mirror image of each sequence (left and right swapped); with
+// `reverse_locomotion`, one time-reversed copy of each sequence whose manifest path matches
+// `reverse_pattern` (an ECMAScript regular expression, case-insensitive, found anywhere in the
+// path; time reversal keeps only locomotion plausible: a walk backwards is still a walk, a sit
+// down reversed is a stand up with the wrong dynamics); `speed_copies` copies of each played
+// faster or slower, each by a factor drawn log-uniformly from `speed_range` (so [0.8, 1.25] is as
+// likely slower as faster) from the run's seed and the sequence's index and copy. A speed copy
+// with fewer frames than a training window is left out.
+//
+// Bent copies: each draws its bends, head share and crouch uniformly from the [min, max] ranges,
+// from the run's seed and the sequence's index; a copy whose crouch is above 0 is crouched
+// (data::crouch) after it is bent.
 struct AugmentConfig {
-  int64_t bent_copies = 0;                    // per training sequence
-  std::vector<double> spine_degrees{-5, 15};  // forward bend of spine1-3 together
-  std::vector<double> neck_degrees{0, 30};    // forward bend of the neck
-  std::vector<double> head_share{0, 1};       // share of the whole bend the head turns back
-  std::vector<double> crouch_metres{0, 0};    // how far the body sinks on bent knees, after the bend
+  bool mirror = false;                         // one mirrored copy per training sequence
+  bool reverse_locomotion = false;             // one reversed copy per sequence matching the pattern
+  std::string reverse_pattern = "walk|run";    // which manifest paths are locomotion
+  int64_t speed_copies = 0;                    // per training sequence
+  std::vector<double> speed_range{0.8, 1.25};  // [min, max] factor, within [0.5, 2]
+  int64_t bent_copies = 0;                     // per training sequence
+  std::vector<double> spine_degrees{-5, 15};   // forward bend of spine1-3 together
+  std::vector<double> neck_degrees{0, 30};     // forward bend of the neck
+  std::vector<double> head_share{0, 1};        // share of the whole bend the head turns back
+  std::vector<double> crouch_metres{0, 0};     // how far the body sinks on bent knees, after the bend
+
+  // reverse_pattern compiled as described; fails naming `where` and the key when it is not a
+  // regular expression.
+  std::regex locomotion_regex(const std::string& where) const;
 };
 
 struct TrainConfig {

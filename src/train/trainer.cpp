@@ -211,10 +211,14 @@ const MotionSet& RunContext::train_set() {
     if (train_->size() == 0)
       fail(options_.data_dir, "no \"train\" sequences of at least " + std::to_string(model_config_.window) +
                                   " frames in manifest.json");
-    if (train_->bent_copies > 0 && !options_.quiet)
-      std::fprintf(stderr, "train: %lld sequences and %lld bent copies of them (train.augment)\n",
-                   static_cast<long long>(train_->size() - train_->bent_copies),
-                   static_cast<long long>(train_->bent_copies));
+    if (train_->copies() > 0 && !options_.quiet)
+      std::fprintf(stderr,
+                   "train: %lld sequences and copies of them (train.augment): %lld mirrored, %lld reversed, "
+                   "%lld at other speeds, %lld bent\n",
+                   static_cast<long long>(train_->size() - train_->copies()),
+                   static_cast<long long>(train_->mirrored_copies),
+                   static_cast<long long>(train_->reversed_copies),
+                   static_cast<long long>(train_->speed_copies), static_cast<long long>(train_->bent_copies));
   }
   return *train_;
 }

@@ -1,10 +1,12 @@
-// The spine bend and the crouch (data/augment.h) on an upright hand-built body with known answers.
+// The spine bend and the crouch (data/augment.h) on an upright hand-built body with known answers;
+// the mirror image, time reversal and speed change on a moving, lopsided one.
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
 #include <cmath>
 
 #include "data/augment.h"
+#include "data/features.h"
 #include "data/sequence.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
@@ -184,6 +186,227 @@ TEST(Crouch, NoCrouchChangesNothingAndBadOnesAreRefused) {
       FAIL() << "a crouch of " << bad << " m was accepted";
     } catch (const Error& e) {
       EXPECT_NE(std::string(e.what()).find("crouch: expected a crouch of 0 to 0.5 m"), std::string::npos)
+          << e.what();
+    }
+  }
+}
+
+// A lopsided body (left forearm 5 cm longer and the right foot 2 cm further out than their
+// partners) moving through T frames: every joint turns smoothly about an axis of its own and the
+// root walks a curve while it turns left (yaw 0.03 rad per frame). With `drop_first_frame` its
+// first frame has true velocities, as a prepared sequence's has.
+data::PreparedSequence moving(int T, bool drop_first_frame) {
+  geo::Skeleton body = upright_body();
+  body.offsets = body.offsets.to(at::kDouble).clone();
+  body.offsets[20][0] -= 0.05;  // the left wrist, further along -x (the left)
+  body.offsets[11][0] += 0.02;  // the right foot, further along +x (the right)
+  const int64_t n = T + (drop_first_frame ? 1 : 0);
+  auto t = at::arange(n, at::kDouble).view({n, 1, 1});
+  auto which = at::arange(66, at::kDouble).view({1, 22, 3});
+  auto aa = 0.3 * at::sin(0.07 * t * (1 + 0.1 * which) + which);
+  aa.select(1, 0).select(1, 2).copy_(0.03 * t.view({n}));
+  auto frames = t.view({n});
+  auto trans =
+      at::stack({0.02 * frames, 0.1 * at::sin(0.05 * frames), 0.9 + 0.01 * at::cos(0.2 * frames)}, 1);
+  return data::build_sequence(geo::axis_angle_to_matrix(aa), trans, body, 60.0, drop_first_frame);
+}
+
+double max_diff(const at::Tensor& a, const at::Tensor& b) {
+  if (a.sizes() != b.sizes()) return INFINITY;
+  return (a.to(at::kDouble) - b.to(at::kDouble)).abs().max().item<double>();
+}
+
+constexpr int kPartner[22] = {0, 2, 1, 3, 5, 4, 6, 8, 7, 9, 11, 10, 12, 14, 13, 15, 17, 16, 19, 18, 21, 20};
+const auto kReflect = at::diag(at::tensor({-1.0, 1.0, 1.0}, at::kDouble));  // x -> -x
+
+// The mirror image of a sparse input (T,54), worked out on the file layout: each rotation
+// becomes M R M, whose columns are -M c0 and M c1 (M = diag(-1, 1, 1)), so its 6D [c0 | c1]
+// flips signs (+,-,-,-,+,+); each position or position change flips x; the wrists swap.
+at::Tensor mirrored_sparse(const at::Tensor& sparse) {
+  auto out = sparse.to(at::kDouble).clone();
+  const auto rotation_signs = at::tensor({1.0, -1.0, -1.0, -1.0, 1.0, 1.0}, at::kDouble);
+  const auto position_signs = at::tensor({-1.0, 1.0, 1.0}, at::kDouble);
+  const int64_t swapped[3] = {0, 2, 1};  // head, then the other wrist in each wrist's slot
+  for (int slot = 0; slot < 3; ++slot) {
+    const int64_t from = swapped[slot];
+    for (int64_t base : {0, 18})  // rot, drot
+      out.narrow(1, base + 6 * slot, 6)
+          .copy_(sparse.narrow(1, base + 6 * from, 6).to(at::kDouble) * rotation_signs);
+    for (int64_t base : {36, 45})  // p, dp
+      out.narrow(1, base + 3 * slot, 3)
+          .copy_(sparse.narrow(1, base + 3 * from, 3).to(at::kDouble) * position_signs);
+  }
+  return out;
+}
+
+// Prepared sequences store float32: a copy made and undone agrees to its rounding.
+constexpr double kFloatTolerance = 2e-6;
+
+TEST(Mirror, MirroringTwiceGivesTheSequenceBack) {
+  const auto seq = moving(12, true);
+  const auto once = data::mirror(seq);
+  ASSERT_EQ(once.num_frames(), 12);
+  EXPECT_GT(max_diff(once.joints_world, seq.joints_world), 0.1);
+  EXPECT_NEAR(max_diff(once.skeleton.offsets, seq.skeleton.offsets), 0.05, 1e-6);  // the lopsided forearm
+  const auto twice = data::mirror(once);
+  EXPECT_LT(max_diff(twice.rotation_local, seq.rotation_local), kFloatTolerance);
+  EXPECT_LT(max_diff(twice.trans, seq.trans), kFloatTolerance);
+  EXPECT_LT(max_diff(twice.joints_world, seq.joints_world), kFloatTolerance);
+  EXPECT_LT(max_diff(twice.skeleton.offsets, seq.skeleton.offsets), 1e-12);  // sign flips and swaps
+  EXPECT_EQ(twice.skeleton.parents, seq.skeleton.parents);
+  EXPECT_EQ(twice.skeleton.names, seq.skeleton.names);
+}
+
+TEST(Mirror, LeftAndRightSwapThroughTheReflection) {
+  const auto seq = moving(12, false);
+  const auto mirrored = data::mirror(seq);
+  // Every joint stands where its partner's reflection does: the left wrist where the right
+  // wrist's reflection is, and so on; the lopsided body is the same body reflected.
+  auto reflected = at::matmul(seq.joints_world.to(at::kDouble), kReflect);
+  for (int j = 0; j < 22; ++j) {
+    EXPECT_LT(max_diff(mirrored.joints_world.select(1, j), reflected.select(1, kPartner[j])), kFloatTolerance)
+        << "joint " << j;
+    EXPECT_LT(max_diff(mirrored.skeleton.offsets[j],
+                       at::matmul(seq.skeleton.offsets[kPartner[j]].to(at::kDouble), kReflect)),
+              1e-12)
+        << "joint " << j;
+  }
+  EXPECT_GT(max_diff(mirrored.joints_world.select(1, 20), seq.joints_world.select(1, 20)), 0.5);
+  // The root turned left by 0.03 rad a frame; mirrored it turns right as fast.
+  auto root = geo::sixd_to_matrix(mirrored.rotation_local.to(at::kDouble).narrow(1, 0, 6));
+  auto recorded_root = geo::sixd_to_matrix(seq.rotation_local.to(at::kDouble).narrow(1, 0, 6));
+  auto yaw_step = [](const at::Tensor& R) {  // heading change of the root's y axis, frame 0 to 11
+    auto a = R[0].select(1, 1), b = R[11].select(1, 1);
+    return std::atan2(a[0].item<double>() * b[1].item<double>() - a[1].item<double>() * b[0].item<double>(),
+                      a[0].item<double>() * b[0].item<double>() + a[1].item<double>() * b[1].item<double>());
+  };
+  EXPECT_GT(yaw_step(recorded_root), 0.2);
+  EXPECT_NEAR(yaw_step(root), -yaw_step(recorded_root), 1e-6);
+}
+
+TEST(Mirror, TheSparseInputIsTheMirrorImageOfTheRecordedOne) {
+  const auto seq = moving(12, false);
+  const auto mirrored = data::mirror(seq);
+  EXPECT_LT(max_diff(mirrored.sparse, mirrored_sparse(seq.sparse)), 1e-5);
+  EXPECT_GT(max_diff(mirrored.sparse, seq.sparse), 0.1);
+}
+
+TEST(ReverseTime, TheLastFrameComesFirstAndTheVelocitiesTurnAround) {
+  const int T = 10;
+  const auto seq = moving(T, true);
+  const auto reversed = data::reverse_time(seq);
+  ASSERT_EQ(reversed.num_frames(), T);
+  auto flipped = [](const at::Tensor& x) { return x.flip({0}); };
+  EXPECT_LT(max_diff(reversed.rotation_local, flipped(seq.rotation_local)), kFloatTolerance);
+  EXPECT_LT(max_diff(reversed.trans, flipped(seq.trans)), kFloatTolerance);
+  EXPECT_LT(max_diff(reversed.joints_world[0], seq.joints_world[T - 1]), kFloatTolerance);
+  EXPECT_LT(max_diff(reversed.joints_world, flipped(seq.joints_world)), kFloatTolerance);
+  // Rotations and positions of the sparse input: frame t is the recorded frame T-1-t.
+  for (int64_t base : {0, 36})
+    EXPECT_LT(max_diff(reversed.sparse.narrow(1, base, base == 0 ? 18 : 9),
+                       flipped(seq.sparse.narrow(1, base, base == 0 ? 18 : 9))),
+              kFloatTolerance);
+  // Velocities, t >= 1: the position change is the recorded one at T-t negated, the rotation
+  // change the recorded one at T-t transposed.
+  auto later = [&](const at::Tensor& x) { return x.narrow(0, 1, T - 1); };
+  auto recorded_later = [&](const at::Tensor& x) { return flipped(x.narrow(0, 1, T - 1)); };
+  EXPECT_LT(max_diff(later(reversed.sparse.narrow(1, 45, 9)), -recorded_later(seq.sparse.narrow(1, 45, 9))),
+            1e-6);
+  auto drot = [](const at::Tensor& s) {
+    return geo::sixd_to_matrix(s.narrow(1, 18, 18).to(at::kDouble).reshape({-1, 3, 6}));
+  };
+  EXPECT_LT(max_diff(later(drot(reversed.sparse)), recorded_later(drot(seq.sparse)).transpose(2, 3)), 1e-5);
+  // Frame 0 has no predecessor.
+  EXPECT_LT(max_diff(reversed.sparse[0].narrow(0, 45, 9), at::zeros({9})), 1e-12);
+  EXPECT_LT(max_diff(drot(reversed.sparse)[0], at::eye(3, at::kDouble).expand({3, 3, 3})), 1e-6);
+}
+
+TEST(ReverseTime, ReversingTwiceGivesBackAllButTheFirstFramesVelocities) {
+  const int T = 10;
+  const auto seq = moving(T, true);  // its frame 0 has true velocities
+  const auto twice = data::reverse_time(data::reverse_time(seq));
+  ASSERT_EQ(twice.num_frames(), T);
+  EXPECT_LT(max_diff(twice.rotation_local, seq.rotation_local), kFloatTolerance);
+  EXPECT_LT(max_diff(twice.trans, seq.trans), kFloatTolerance);
+  EXPECT_LT(max_diff(twice.joints_world, seq.joints_world), kFloatTolerance);
+  EXPECT_LT(max_diff(twice.head_transform, seq.head_transform), kFloatTolerance);
+  EXPECT_LT(max_diff(twice.pose_body, seq.pose_body), 1e-5);
+  // The sparse input: rotations and positions on every frame, velocities from frame 1 on.
+  EXPECT_LT(max_diff(twice.sparse.narrow(1, 0, 18), seq.sparse.narrow(1, 0, 18)), kFloatTolerance);
+  EXPECT_LT(max_diff(twice.sparse.narrow(1, 36, 9), seq.sparse.narrow(1, 36, 9)), kFloatTolerance);
+  EXPECT_LT(max_diff(twice.sparse.narrow(0, 1, T - 1), seq.sparse.narrow(0, 1, T - 1)), 1e-5);
+  // Frame 0's velocities are the identity and zero where the recording's were not.
+  const auto no_change = at::tensor({1.0, 0.0, 0.0, 0.0, 1.0, 0.0}, at::kDouble).repeat({3});
+  EXPECT_LT(max_diff(twice.sparse[0].narrow(0, 18, 18), no_change), 1e-6);
+  EXPECT_LT(max_diff(twice.sparse[0].narrow(0, 45, 9), at::zeros({9})), 1e-12);
+  EXPECT_GT(max_diff(seq.sparse[0].narrow(0, 45, 9), at::zeros({9})), 1e-3);
+}
+
+// Local rotations (T,22,3,3) of a prepared sequence.
+at::Tensor local_matrices(const data::PreparedSequence& s) {
+  return geo::sixd_to_matrix(s.rotation_local.to(at::kDouble).reshape({s.num_frames(), 22, 6}));
+}
+
+TEST(ChangeSpeed, OneIsTheSequenceItself) {
+  const auto seq = moving(9, false);
+  const auto same = data::change_speed(seq, 1.0);
+  ASSERT_EQ(same.num_frames(), 9);
+  EXPECT_LT(max_diff(same.rotation_local, seq.rotation_local), kFloatTolerance);
+  EXPECT_LT(max_diff(same.trans, seq.trans), kFloatTolerance);
+  EXPECT_LT(max_diff(same.sparse, seq.sparse), 1e-5);
+}
+
+TEST(ChangeSpeed, TwiceAsFastKeepsEveryOtherFrame) {
+  for (int T : {21, 20}) {
+    const auto seq = moving(T, false);
+    const auto fast = data::change_speed(seq, 2.0);
+    ASSERT_EQ(fast.num_frames(), (T - 1) / 2 + 1) << T << " frames";
+    const auto every_other = at::arange(0, T, 2, at::kLong);
+    EXPECT_LT(max_diff(fast.rotation_local, seq.rotation_local.index_select(0, every_other)),
+              kFloatTolerance);
+    EXPECT_LT(max_diff(fast.trans, seq.trans.index_select(0, every_other)), kFloatTolerance);
+    EXPECT_LT(max_diff(fast.joints_world, seq.joints_world.index_select(0, every_other)), kFloatTolerance);
+    // The sparse input's position changes span two recorded frames.
+    auto p = seq.sparse.narrow(1, 36, 9).index_select(0, every_other);
+    EXPECT_LT(max_diff(fast.sparse.narrow(1, 45, 9).narrow(0, 1, fast.num_frames() - 1),
+                       p.narrow(0, 1, fast.num_frames() - 1) - p.narrow(0, 0, fast.num_frames() - 1)),
+              1e-6);
+  }
+}
+
+TEST(ChangeSpeed, BetweenFramesTheMotionIsInterpolated) {
+  const auto seq = moving(21, false);
+  const auto local = local_matrices(seq);
+  const auto trans = seq.trans.to(at::kDouble);
+  // Half way between recorded frames a and a+1: the translation's mean and each rotation turned
+  // half of the way to the next, R_a exp(log(R_a^T R_{a+1}) / 2).
+  auto half_way = [&](int64_t a) {
+    auto step = geo::matrix_to_axis_angle(at::matmul(local[a].transpose(1, 2), local[a + 1]));
+    return at::matmul(local[a], geo::axis_angle_to_matrix(step * 0.5));
+  };
+  const auto faster = data::change_speed(seq, 1.5);
+  ASSERT_EQ(faster.num_frames(), 14);                                     // floor(20 / 1.5) + 1
+  EXPECT_LT(max_diff(faster.trans[1], (trans[1] + trans[2]) / 2), 1e-6);  // recorded frame 1.5
+  EXPECT_LT(max_diff(local_matrices(faster)[1], half_way(1)), 1e-6);
+  EXPECT_LT(max_diff(faster.rotation_local[2], seq.rotation_local[3]), kFloatTolerance);  // frame 3
+  EXPECT_LT(max_diff(faster.trans[13], (trans[19] + trans[20]) / 2), 1e-6);               // frame 19.5
+  EXPECT_GT(max_diff(local_matrices(faster)[1], local[1]), 1e-3);
+  const auto slower = data::change_speed(seq, 0.5);
+  ASSERT_EQ(slower.num_frames(), 41);
+  EXPECT_LT(max_diff(local_matrices(slower)[7], half_way(3)), 1e-6);  // recorded frame 3.5
+  EXPECT_LT(max_diff(slower.rotation_local[8], seq.rotation_local[4]), kFloatTolerance);
+  EXPECT_EQ(data::change_speed(moving(20, false), 1.5).num_frames(), 13);  // floor(19 / 1.5) + 1
+}
+
+TEST(ChangeSpeed, FactorsOutsideHalfToDoubleAreRefused) {
+  const auto seq = moving(5, false);
+  for (double bad : {0.4, 2.5, 0.0, -1.0, std::nan("")}) {
+    try {
+      data::change_speed(seq, bad);
+      FAIL() << "a speed factor of " << bad << " was accepted";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("change_speed: expected a speed factor in [0.5, 2]"),
+                std::string::npos)
           << e.what();
     }
   }

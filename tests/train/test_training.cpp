@@ -7,6 +7,7 @@
 #include <fstream>
 #include <map>
 #include <numeric>
+#include <set>
 #include <sstream>
 
 #include "engine/backend.h"
@@ -701,6 +702,138 @@ TEST(TrainConfig, OverridesChangeOneKeyAndRejectMistakes) {
     EXPECT_NE(std::string(e.what()).find("preset.json: train.vqvae.epoch: unknown key"), std::string::npos)
         << e.what();
   }
+}
+
+TEST(TrainConfig, MotionCopySettingsRoundTripAndBadOnesAreRefused) {
+  const nlohmann::json base = train_config_to_json(TrainConfig());
+  // None by default: the released recipe is unchanged.
+  const AugmentConfig none;
+  EXPECT_FALSE(none.mirror);
+  EXPECT_FALSE(none.reverse_locomotion);
+  EXPECT_EQ(none.reverse_pattern, "walk|run");
+  EXPECT_EQ(none.speed_copies, 0);
+  EXPECT_EQ(none.speed_range, (std::vector<double>{0.8, 1.25}));
+  const TrainConfig set = train_config_from_json(
+      apply_overrides(base, {"augment.mirror=true", "augment.reverse_locomotion=true",
+                             "augment.reverse_pattern=jog|stroll", "augment.speed_copies=3",
+                             "augment.speed_range=[0.6,1.7]"}),
+      "--set");
+  EXPECT_TRUE(set.augment.mirror);
+  EXPECT_TRUE(set.augment.reverse_locomotion);
+  EXPECT_EQ(set.augment.reverse_pattern, "jog|stroll");
+  EXPECT_EQ(set.augment.speed_copies, 3);
+  EXPECT_EQ(set.augment.speed_range, (std::vector<double>{0.6, 1.7}));
+  // Through a run's config.json and back.
+  const auto written = nlohmann::json::parse(train_config_to_json(set).dump());
+  EXPECT_EQ(written["augment"]["mirror"], true);
+  EXPECT_EQ(written["augment"]["reverse_locomotion"], true);
+  EXPECT_EQ(written["augment"]["reverse_pattern"], "jog|stroll");
+  EXPECT_EQ(written["augment"]["speed_copies"], 3);
+  EXPECT_EQ(written["augment"]["speed_range"], nlohmann::json::parse("[0.6, 1.7]"));
+  EXPECT_EQ(train_config_to_json(train_config_from_json(written, "config.json")), train_config_to_json(set));
+  auto fails_with = [&](const std::string& assignment, const std::string& needle) {
+    try {
+      train_config_from_json(apply_overrides(base, {assignment}), "--set");
+      ADD_FAILURE() << assignment << " was accepted";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find(needle), std::string::npos) << e.what();
+    }
+  };
+  fails_with("augment.mirror=1", "expected a boolean, got an integer");
+  fails_with("augment.reverse_pattern=walk(", "train.augment.reverse_pattern: not a regular expression");
+  fails_with("augment.speed_copies=-1", "train.augment.speed_copies: expected >= 0");
+  fails_with("augment.speed_copies=1.5", "expected an integer");
+  for (const char* range : {"[0.4,1]", "[1,2.5]", "[1.2,0.9]", "[1]"})
+    fails_with(std::string("augment.speed_range=") + range,
+               "train.augment.speed_range: expected [min, max] factors within [0.5, 2]");
+  try {
+    train_config_from_json(nlohmann::json{{"augment", {{"mirror", "yes"}}}}, "preset.json");
+    ADD_FAILURE() << "a string mirror accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("preset.json: train.augment.mirror: expected true or false"),
+              std::string::npos)
+        << e.what();
+  }
+}
+
+TEST(MotionCopies, FollowTheRecordedSequencesAsTheAugmentationsMakeThem) {
+  TempDir dir;
+  test::write_training_data(dir.file("data"));  // seq_0 .. seq_3 for training, 48 frames each
+  const std::string data = dir.file("data");
+  const MotionSet plain = load_motion_set(data, "train", 8, 0, torch::kCPU);
+  ASSERT_EQ(plain.size(), 4);
+  EXPECT_EQ(plain.copies(), 0);
+  AugmentConfig augment;
+  augment.mirror = true;
+  augment.reverse_locomotion = true;
+  augment.reverse_pattern = "SEQ_[13]";  // case-insensitive
+  augment.speed_copies = 2;
+  augment.speed_range = {1.5, 1.5};  // fixed, so each copy can be made again here
+  augment.bent_copies = 1;
+  augment.spine_degrees = {12, 12};
+  augment.neck_degrees = {20, 20};
+  augment.head_share = {0.5, 0.5};
+  const MotionSet set = load_motion_set(data, "train", 8, 0, torch::kCPU, augment, 7);
+  ASSERT_EQ(set.size(), 4 + 4 + 2 + 8 + 4);
+  EXPECT_EQ(set.mirrored_copies, 4);
+  EXPECT_EQ(set.reversed_copies, 2);
+  EXPECT_EQ(set.speed_copies, 8);
+  EXPECT_EQ(set.bent_copies, 4);
+  EXPECT_EQ(set.copies(), 18);
+  EXPECT_EQ(set.paths[4], "seq_0.npz#mirrored");
+  EXPECT_EQ(set.paths[8], "seq_1.npz#reversed");
+  EXPECT_EQ(set.paths[9], "seq_3.npz#reversed");
+  EXPECT_EQ(set.paths[10], "seq_0.npz#speed0");
+  EXPECT_EQ(set.paths[11], "seq_0.npz#speed1");
+  EXPECT_EQ(set.paths[18], "seq_0.npz#bent0");
+  auto same_as = [&](int64_t copy, const data::PreparedSequence& expected) {
+    ASSERT_EQ(set.frames[size_t(copy)], expected.num_frames()) << set.paths[size_t(copy)];
+    EXPECT_TRUE(at::allclose(set.rows_of(set.rotations, copy), expected.rotation_local, 1e-6, 1e-6))
+        << set.paths[size_t(copy)];
+    EXPECT_TRUE(
+        at::allclose(set.rows_of(set.sparse, copy), data::sparse_to_joint_major(expected.sparse), 1e-6, 1e-6))
+        << set.paths[size_t(copy)];
+    EXPECT_TRUE(at::allclose(set.offsets[copy], expected.skeleton.offsets.to(torch::kFloat), 1e-6, 1e-6))
+        << set.paths[size_t(copy)];
+  };
+  std::vector<data::PreparedSequence> recorded;
+  for (int i = 0; i < 4; ++i)
+    recorded.push_back(data::read_sequence(data + "/seq_" + std::to_string(i) + ".npz"));
+  for (int i = 0; i < 4; ++i) {
+    EXPECT_TRUE(at::equal(set.rows_of(set.rotations, i), plain.rows_of(plain.rotations, i)));
+    same_as(4 + i, data::mirror(recorded[size_t(i)]));
+    same_as(10 + 2 * i, data::change_speed(recorded[size_t(i)], 1.5));
+    same_as(18 + i, data::bend_spine(recorded[size_t(i)], data::SpineBend{12, 20, 0.5}));
+  }
+  same_as(8, data::reverse_time(recorded[1]));
+  same_as(9, data::reverse_time(recorded[3]));
+  EXPECT_EQ(set.frames[10], 32);  // floor(47 / 1.5) + 1
+  // Copies are new motion, not the recorded one again.
+  for (int64_t copy : {4, 8, 10})
+    EXPECT_FALSE(at::allclose(set.rows_of(set.sparse, copy).narrow(0, 0, 8),
+                              set.rows_of(set.sparse, copy == 8 ? 1 : 0).narrow(0, 0, 8), 1e-3, 1e-3))
+        << set.paths[size_t(copy)];
+
+  // Drawn speeds: the same set each time it is read, a different speed for each copy, within
+  // the range's frame counts.
+  augment.speed_range = {0.8, 1.25};
+  const MotionSet a = load_motion_set(data, "train", 8, 0, torch::kCPU, augment, 7);
+  const MotionSet b = load_motion_set(data, "train", 8, 0, torch::kCPU, augment, 7);
+  EXPECT_EQ(a.frames, b.frames);
+  EXPECT_TRUE(at::equal(a.sparse, b.sparse));
+  std::set<int64_t> lengths;
+  for (int64_t k = 10; k < 18; ++k) {
+    EXPECT_GE(a.frames[size_t(k)], int64_t(47 / 1.25) + 1) << a.paths[size_t(k)];
+    EXPECT_LE(a.frames[size_t(k)], int64_t(47 / 0.8) + 1) << a.paths[size_t(k)];
+    lengths.insert(a.frames[size_t(k)]);
+  }
+  EXPECT_GT(lengths.size(), 2u);
+  // A speed copy shorter than a window is left out, and counted.
+  augment.speed_range = {2, 2};
+  const MotionSet windows_of_30 = load_motion_set(data, "train", 30, 0, torch::kCPU, augment, 7);
+  EXPECT_EQ(windows_of_30.speed_copies, 0);
+  EXPECT_EQ(windows_of_30.skipped_short, 8);
+  EXPECT_EQ(windows_of_30.size(), 4 + 4 + 2 + 4);
 }
 
 }  // namespace
