@@ -21,3 +21,11 @@ target_precompile_headers(bench_training REUSE_FROM sage_pch)
 add_executable(bench_contention ${CMAKE_CURRENT_SOURCE_DIR}/bench_contention.cpp)
 target_link_libraries(bench_contention PRIVATE sage_model Threads::Threads)
 target_precompile_headers(bench_contention REUSE_FROM sage_pch)
+
+# knn_baseline: nearest training frames by the tracked points as a prediction, scored like sage eval.
+add_executable(knn_baseline ${CMAKE_CURRENT_SOURCE_DIR}/knn_baseline.cpp)
+target_link_libraries(knn_baseline PRIVATE sage_eval)
+if(TARGET CLI11::CLI11)
+  target_link_libraries(knn_baseline PRIVATE CLI11::CLI11)
+endif()
+target_precompile_headers(knn_baseline REUSE_FROM sage_pch)
