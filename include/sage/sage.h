@@ -75,6 +75,8 @@ typedef struct sage_options {
                                process may), the thread's policy restored after; 0: off; up to 99 */
   int32_t use_smoothing;     /* 1 (default): the model's output smoothing (pelvis, spine and legs), where
                                it has one; 0: the network's frames as they are */
+  int32_t use_foot_lock;     /* 1 (default): a planted foot stays where it landed and no foot goes under
+                               the floor (height 0); 0: the legs as predicted */
 } sage_options;
 
 typedef struct sage_body {

@@ -62,6 +62,10 @@ struct TrackerOptions {
   // Tracked-point lock (IK): the body's head and wrists put on the pushed poses (arms by
   // two-bone IK in the network's elbow plane, head and wrist rotations as tracked).
   bool ik = true;
+  // Foot lock: a foot the model puts down stays where it landed until it lifts (two-bone leg
+  // IK; hips, knees and ankles only, so the body stays on the head), and neither foot goes
+  // under the floor at height 0 of the world convention (docs/streaming.md).
+  bool foot_lock = true;
 };
 
 struct BodyPose {

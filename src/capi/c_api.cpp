@@ -69,6 +69,7 @@ void sage_options_default(sage_options* options) {
   options->use_refiner = -1;
   options->use_ik = 1;
   options->use_smoothing = 1;
+  options->use_foot_lock = 1;
   options->realtime_priority = 1;
   options->max_gap_seconds = 0.5f;
 }
@@ -98,6 +99,7 @@ sage_status sage_tracker_create(const char* model_path, const sage_options* opti
     if (o.use_refiner >= 0) to.refiner = o.use_refiner != 0;
     to.ik = o.use_ik != 0;
     to.smoothing = o.use_smoothing != 0;
+    to.foot_lock = o.use_foot_lock != 0;
     to.init_noise_sigma = o.init_noise_sigma;
     to.seed = o.seed;
     to.max_gap_seconds = o.max_gap_seconds > 0 ? o.max_gap_seconds : 0.5;

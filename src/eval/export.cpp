@@ -66,23 +66,48 @@ PlacedMotion place_rotations(const at::Tensor& local_rotations, const at::Tensor
   return m;
 }
 
-at::Tensor lock_to_sparse(const geo::Skeleton& skeleton, const at::Tensor& rotations,
-                          const at::Tensor& sparse, const geo::IkOptions& options) {
+namespace {
+
+// Predicted rotations (T,132) 6D or (T,22,3,3) as (T,22,3,3) float64 on the CPU, checked against
+// a sparse input (T,54); `sixd` says which they were.
+at::Tensor rotations_for_lock(const at::Tensor& rotations, const at::Tensor& sparse, const char* where,
+                              bool& sixd) {
   const int64_t J = geo::smpl::kNumJoints;
-  const bool sixd = rotations.defined() && rotations.dim() == 2 && rotations.size(1) == J * 6;
+  sixd = rotations.defined() && rotations.dim() == 2 && rotations.size(1) == J * 6;
   if (!sixd && !(rotations.defined() && rotations.dim() == 4))
-    fail("tracked-point lock", "expected rotations (T,132) 6D or (T,22,3,3), got " +
-                                   (rotations.defined() ? c10::str(rotations.sizes()) : "none"));
+    fail(where, "expected rotations (T,132) 6D or (T,22,3,3), got " +
+                    (rotations.defined() ? c10::str(rotations.sizes()) : "none"));
   const int64_t T = rotations.size(0);
   if (!sparse.defined() || sparse.dim() != 2 || sparse.size(0) != T ||
       sparse.size(1) != data::kSparseFeatures)
-    fail("tracked-point lock", "expected a sparse input (" + std::to_string(T) + ",54), got " +
-                                   (sparse.defined() ? c10::str(sparse.sizes()) : "none"));
+    fail(where, "expected a sparse input (" + std::to_string(T) + ",54), got " +
+                    (sparse.defined() ? c10::str(sparse.sizes()) : "none"));
+  return sixd ? geo::sixd_to_matrix(rotations.to(at::kCPU, at::kDouble).view({T, J, 6})) : rotations;
+}
+
+at::Tensor as_given(const at::Tensor& locked, bool sixd) {
+  return sixd ? geo::matrix_to_6d(locked).reshape({locked.size(0), geo::smpl::kNumJoints * 6}) : locked;
+}
+
+}  // namespace
+
+at::Tensor lock_to_sparse(const geo::Skeleton& skeleton, const at::Tensor& rotations,
+                          const at::Tensor& sparse, const geo::IkOptions& options) {
+  bool sixd = false;
+  auto local = rotations_for_lock(rotations, sparse, "tracked-point lock", sixd);
   auto joints = data::sparse_to_joint_major(sparse.to(at::kCPU, at::kDouble));  // (T,3,18)
-  auto local = sixd ? geo::sixd_to_matrix(rotations.to(at::kCPU, at::kDouble).view({T, J, 6})) : rotations;
-  auto locked = geo::lock_to_tracked_points(skeleton, local, geo::sixd_to_matrix(joints.narrow(-1, 0, 6)),
-                                            joints.narrow(-1, 12, 3), options);
-  return sixd ? geo::matrix_to_6d(locked).reshape({T, J * 6}) : locked;
+  return as_given(geo::lock_to_tracked_points(skeleton, local, geo::sixd_to_matrix(joints.narrow(-1, 0, 6)),
+                                              joints.narrow(-1, 12, 3), options),
+                  sixd);
+}
+
+at::Tensor lock_feet_to_floor(const geo::Skeleton& skeleton, const at::Tensor& rotations,
+                              const at::Tensor& sparse, const engine::FootLockOptions& options) {
+  bool sixd = false;
+  auto local = rotations_for_lock(rotations, sparse, "foot lock", sixd);
+  return as_given(
+      geo::lock_feet(skeleton, local, head_positions_from_sparse(sparse.to(at::kCPU, at::kDouble)), options),
+      sixd);
 }
 
 geo::Skeleton read_skeleton(const std::string& path) {

@@ -48,6 +48,12 @@ PlacedMotion place_rotations(const at::Tensor& local_rotations, const at::Tensor
 at::Tensor lock_to_sparse(const geo::Skeleton& skeleton, const at::Tensor& rotations,
                           const at::Tensor& sparse, const geo::IkOptions& options = {});
 
+// The foot lock (engine/foot_lock.h) of predicted local rotations, the body placed by the head
+// observed in the sparse input (T,54), on `skeleton`, the floor at height 0. Rotations as in
+// lock_to_sparse: (T,22,3,3) give (T,22,3,3) float64, (T,132) 6D give (T,132) 6D float64.
+at::Tensor lock_feet_to_floor(const geo::Skeleton& skeleton, const at::Tensor& rotations,
+                              const at::Tensor& sparse, const engine::FootLockOptions& options = {});
+
 // The skeleton to place a prediction on, from an npz with skeleton_parents and skeleton_offsets
 // (a prepared sequence, or a motion this module wrote) or an SMPL/SMPL-H body model npz (its
 // first 22 joints, zero shape).

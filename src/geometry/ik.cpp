@@ -62,4 +62,32 @@ at::Tensor lock_to_tracked_points(const Skeleton& skeleton, const at::Tensor& lo
   return out;
 }
 
+at::Tensor lock_feet(const Skeleton& skeleton, const at::Tensor& local_rotations,
+                     const at::Tensor& head_positions, const engine::FootLockOptions& options) {
+  const IkBody body = ik_body(skeleton, "foot lock");
+  auto shape = [](const at::Tensor& t) { return t.defined() ? c10::str(t.sizes()) : std::string("none"); };
+  if (!local_rotations.defined() || local_rotations.dim() != 4 ||
+      local_rotations.size(1) != smpl::kNumJoints || local_rotations.size(2) != 3 ||
+      local_rotations.size(3) != 3)
+    fail("foot lock", "expected local rotations (T,22,3,3), got " + shape(local_rotations));
+  const int64_t T = local_rotations.size(0);
+  if (!head_positions.defined() || head_positions.sizes() != at::IntArrayRef({T, 3}))
+    fail("foot lock", "expected head positions (" + std::to_string(T) + ",3), got " + shape(head_positions));
+  at::Tensor out = local_rotations.to(at::kCPU, at::kDouble).contiguous().clone();
+  auto heads = head_positions.to(at::kCPU, at::kDouble).contiguous();
+  Mat3* local = reinterpret_cast<Mat3*>(out.data_ptr<double>());
+  const double* H = heads.data_ptr<double>();
+  engine::FootLock lock(body, options);
+  engine::Posed posed;
+  for (int64_t t = 0; t < T; ++t) {
+    Mat3* frame_local = local + t * smpl::kNumJoints;
+    std::array<Mat3, 22> before;
+    std::copy(frame_local, frame_local + 22, before.begin());
+    engine::place_by_head(body, frame_local, {H[3 * t], H[3 * t + 1], H[3 * t + 2]}, posed);
+    lock.apply(frame_local, posed);
+    if (!engine::all_finite(frame_local, 22)) std::copy(before.begin(), before.end(), frame_local);
+  }
+  return out;
+}
+
 }  // namespace sage::geo

@@ -3,6 +3,7 @@
 // Skeleton.
 #include <ATen/ATen.h>
 
+#include "engine/foot_lock.h"
 #include "engine/ik.h"
 #include "geometry/skeleton.h"
 
@@ -28,5 +29,11 @@ at::Tensor offsets_tensor(const IkBody& body);
 at::Tensor lock_to_tracked_points(const Skeleton& skeleton, const at::Tensor& local_rotations,
                                   const at::Tensor& tracked_rotations, const at::Tensor& tracked_positions,
                                   const IkOptions& options = {});
+
+// The foot lock (engine/foot_lock.h) over a sequence, in frame order from a fresh state: local
+// rotations (T,22,3,3) placed by the observed head positions (T,3) on `skeleton`. Returns
+// (T,22,3,3) float64 on the CPU; a frame whose lock is not finite stays as it was.
+at::Tensor lock_feet(const Skeleton& skeleton, const at::Tensor& local_rotations,
+                     const at::Tensor& head_positions, const engine::FootLockOptions& options = {});
 
 }  // namespace sage::geo

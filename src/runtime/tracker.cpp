@@ -11,6 +11,7 @@
 #include "engine/body.h"
 #include "engine/calibration.h"
 #include "engine/config.h"
+#include "engine/foot_lock.h"
 #include "engine/ik.h"
 #include "engine/model.h"
 #include "engine/stream.h"
@@ -115,8 +116,9 @@ BodyMeasurement calibrate_body(const std::string& model_path,
 struct Tracker::Impl {
   std::optional<en::Model> model;
   std::optional<en::Stream> stream;
-  en::IkBody body;   // AMASS frame, the model's rest frames
-  en::TPose t_pose;  // the body as the caller sees it (engine/t_pose.h)
+  std::optional<en::FootLock> foot_lock;  // when options.foot_lock
+  en::IkBody body;                        // AMASS frame, the model's rest frames
+  en::TPose t_pose;                       // the body as the caller sees it (engine/t_pose.h)
   en::WorldChange change;
   TrackerOptions options;
   double frame_time = 1.0 / 60.0;
@@ -145,6 +147,7 @@ struct Tracker::Impl {
 
   void restart(double time) {
     stream->reset();
+    if (foot_lock) foot_lock->reset();
     has_previous = false;
     grid_origin = time;
     next_tick = 0;
@@ -178,6 +181,7 @@ struct Tracker::Impl {
       en::lock_frame(body, targets, local.data());
     }
     en::place_by_head(body, local.data(), positions[0], posed);
+    if (foot_lock) foot_lock->apply(local.data(), posed);
     en::place_folded_joints(t_pose, posed.position.data());  // where get_skeleton's FK puts them
 
     // Relative to the T-pose, then out of the AMASS frame: positions W^T p, global rotations
@@ -224,6 +228,7 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
   s.body = model_body(model_path, meta_json, options.skeleton_path);
   if (!options.body_path.empty()) s.body = en::scaled_body(s.body, en::read_body_file(options.body_path));
   s.t_pose = en::t_pose(s.body);
+  if (options.foot_lock) s.foot_lock.emplace(s.body);
   const auto& config = s.model->config();
   en::Stream::Options stream;
   stream.init_noise_sigma = options.init_noise_sigma;
@@ -317,6 +322,7 @@ void Tracker::reset() {
   auto& s = *impl_;
   std::lock_guard<std::mutex> lock(s.mutex);
   s.stream->reset();
+  if (s.foot_lock) s.foot_lock->reset();
   s.has_last = false;
   s.has_body = false;
   s.has_previous = false;

@@ -713,8 +713,11 @@ std::vector<StageResult> train_all(const RunOptions& options) {
                {"skeleton_offsets", offsets},
                {"training_data",
                 {{"dir", options.data_dir},
-                 {"sequences", train.size() - train.bent_copies},
+                 {"sequences", train.size() - train.copies()},
                  {"bent_copies", train.bent_copies},
+                 {"mirrored_copies", train.mirrored_copies},
+                 {"reversed_copies", train.reversed_copies},
+                 {"speed_copies", train.speed_copies},
                  {"frames", frames}}},
                {"license", options.data_note},
                {"stages", stages}};

@@ -20,10 +20,11 @@ namespace {
 
 struct InferArgs {
   std::string model, input, output;
-  std::string frame;     // recordings: amass, openxr or unity ("" = the file's, else amass)
-  std::string skeleton;  // .npz/.bvh/.glb outputs: the body to place the motion on
-  std::string body;      // a body file (sage calibrate): that body scaled to the user
-  bool no_ik = false;    // the body as predicted, not locked to the tracked points
+  std::string frame;          // recordings: amass, openxr or unity ("" = the file's, else amass)
+  std::string skeleton;       // .npz/.bvh/.glb outputs: the body to place the motion on
+  std::string body;           // a body file (sage calibrate): that body scaled to the user
+  bool no_ik = false;         // the body as predicted, not locked to the tracked points
+  bool no_foot_lock = false;  // the legs as predicted: no planted feet, no floor
   sage::cli::InferenceArgs inference;
 };
 
@@ -52,6 +53,8 @@ void run(const InferArgs& args) {
                  "carries none and no --skeleton was given): writing the motion as "
                  "predicted\n");
   if (lock) rotations = sage::eval::lock_to_sparse(*skeleton, rotations, input.sparse);
+  const bool foot_lock = !args.no_foot_lock && skeleton.has_value();
+  if (foot_lock) rotations = sage::eval::lock_feet_to_floor(*skeleton, rotations, input.sparse);
   const auto placement =
       sage::eval::write_prediction(args.output, rotations, input.head_positions, skeleton, input.fps);
   if (sage::cli::global_options().quiet) return;
@@ -75,7 +78,9 @@ void run(const InferArgs& args) {
               input.segment_starts.size() > 1
                   ? (" in " + std::to_string(input.segment_starts.size()) + " segments").c_str()
                   : "",
-              lock ? "hands and head locked to the tracked poses" : "as predicted");
+              lock ? (foot_lock ? "hands and head locked to the tracked poses, feet to the floor"
+                                : "hands and head locked to the tracked poses")
+                   : (foot_lock ? "feet locked to the floor" : "as predicted"));
 }
 
 sage::cli::CommandRegistrar register_infer(40, [](CLI::App& app) {
@@ -107,6 +112,9 @@ sage::cli::CommandRegistrar register_infer(40, [](CLI::App& app) {
   cmd->add_flag("--no-ik", args->no_ik,
                 "Write the body as the network predicts it, without the tracked-point lock (by "
                 "default IK puts the wrists and head on their tracked poses)");
+  cmd->add_flag("--no-foot-lock", args->no_foot_lock,
+                "Write the legs as the network predicts them (by default a planted foot stays where "
+                "it landed until it lifts, and no foot goes under the floor at height 0)");
   args->inference.add_to(cmd);
   cmd->callback([args] { run(*args); });
 });

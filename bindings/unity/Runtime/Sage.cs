@@ -109,6 +109,7 @@ internal struct Options {
   public IntPtr bodyPath;      // const char*
   public int realtimePriority;
   public int useSmoothing;
+  public int useFootLock;      // 4 bytes of padding after it, as in C
 }
 
 /// <summary>sage_tracker*: destroyed exactly once, even if Dispose is forgotten.</summary>
@@ -221,6 +222,7 @@ public sealed class TrackerSettings {
   public string BodyPath { get; set; }               // null: the model's body; else Tracker.Calibrate's file
   public int RealtimePriority { get; set; }          // SCHED_FIFO priority of each push (Threads 1); 0: off
   public bool UseSmoothing { get; set; }             // the model's smoothing of pelvis, spine and legs
+  public bool UseFootLock { get; set; }              // planted feet stay put, no foot under the floor
 
   public TrackerSettings() {
     Native.sage_options_default(out Options defaults);
@@ -238,6 +240,7 @@ public sealed class TrackerSettings {
     BodyPath = Utf8.Read(defaults.bodyPath);
     RealtimePriority = defaults.realtimePriority;
     UseSmoothing = defaults.useSmoothing != 0;
+    UseFootLock = defaults.useFootLock != 0;
   }
 }
 
@@ -274,6 +277,7 @@ public sealed class Tracker : IDisposable {
         bodyPath = body,
         realtimePriority = settings.RealtimePriority,
         useSmoothing = settings.UseSmoothing ? 1 : 0,
+        useFootLock = settings.UseFootLock ? 1 : 0,
       };
       Status status = Native.sage_tracker_create(model, ref options, out handle);
       if (status != Status.Ok) {

@@ -127,7 +127,7 @@ static class ReplayCheck {
     ExpectLayout(Marshal.SizeOf(typeof(TrackedPose)), 32, "sizeof(TrackedPose)");
     ExpectLayout(Marshal.SizeOf(typeof(Body)), 664, "sizeof(Body)");
     if (IntPtr.Size != 8) return;
-    ExpectLayout(Marshal.SizeOf(typeof(Options)), 80, "sizeof(Options)");
+    ExpectLayout(Marshal.SizeOf(typeof(Options)), 88, "sizeof(Options)");
     ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "seed"), 32, "offsetof(Options, seed)");
     ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "skeletonPath"), 48,
                  "offsetof(Options, skeletonPath)");
@@ -135,6 +135,7 @@ static class ReplayCheck {
     ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "bodyPath"), 64, "offsetof(Options, bodyPath)");
     ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "realtimePriority"), 72,
                  "offsetof(Options, realtimePriority)");
+    ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "useFootLock"), 80, "offsetof(Options, useFootLock)");
   }
 
   static void ExpectLayout(int actual, int inC, string what) {

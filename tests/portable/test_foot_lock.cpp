@@ -1,0 +1,230 @@
+// The foot lock (engine/foot_lock.h): a planted foot does not move, a lifted one is free, the
+// release is gradual, no foot goes under the floor, the body stays on its head, and nothing
+// turns NaN when a leg cannot reach.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+#include <vector>
+
+#include "engine/foot_lock.h"
+
+namespace en = sage::engine;
+
+namespace {
+
+constexpr int kLeftAnkle = 7, kRightAnkle = 8, kLeftToes = 10, kRightToes = 11, kHead = 15;
+
+// A body standing upright in its rest pose (z up, facing +y, left at +x): ankles 11 cm and
+// toes 4 cm above the floor (FootLockOptions' flat foot) when the pelvis is at 0.95 m.
+en::IkBody standing_body() {
+  en::IkBody body;
+  auto& o = body.offsets;
+  o[0] = {0, 0, 0.95};
+  o[1] = {0.09, 0, -0.06};
+  o[2] = {-0.09, 0, -0.06};
+  o[4] = o[5] = {0, 0, -0.39};
+  o[7] = o[8] = {0, 0, -0.39};
+  o[10] = o[11] = {0, 0.12, -0.07};
+  o[3] = {0, 0, 0.1};
+  o[6] = o[9] = {0, 0, 0.12};
+  o[12] = {0, 0, 0.15};
+  o[15] = {0, 0, 0.12};
+  o[13] = {0.04, 0, 0.1};
+  o[14] = {-0.04, 0, 0.1};
+  o[16] = {0.12, 0, 0};
+  o[17] = {-0.12, 0, 0};
+  o[18] = {0.26, 0, 0};
+  o[19] = {-0.26, 0, 0};
+  o[20] = {0.24, 0, 0};
+  o[21] = {-0.24, 0, 0};
+  return body;
+}
+
+using Frame = std::array<en::Mat3, 22>;
+
+en::Mat3 identity() { return en::axis_angle({1, 0, 0}, 0); }
+
+Frame rest_frame() {
+  Frame f;
+  f.fill(identity());
+  return f;
+}
+
+// The head where the rest pose puts it, moved by `shift`.
+en::Vec3 head_at(const en::IkBody& body, const Frame& local, const en::Vec3& shift) {
+  en::Posed posed;
+  en::forward(body, local.data(), posed);
+  return en::add(posed.position[kHead], shift);
+}
+
+struct Result {
+  Frame local;
+  en::Posed posed;
+};
+
+// One frame through place_by_head, then the lock.
+Result lock_frame(en::FootLock& lock, const en::IkBody& body, Frame local, const en::Vec3& head) {
+  Result r;
+  en::place_by_head(body, local.data(), head, r.posed);
+  lock.apply(local.data(), r.posed);
+  r.local = local;
+  return r;
+}
+
+double distance(const en::Vec3& a, const en::Vec3& b) { return en::norm(en::sub(a, b)); }
+
+}  // namespace
+
+TEST(FootLock, AStandingFootDoesNotMoveWhileThePredictionJitters) {
+  const en::IkBody body = standing_body();
+  en::FootLock lock(body);
+  std::mt19937 rng(3);
+  std::normal_distribution<double> noise(0, 1);
+  const en::Vec3 head = head_at(body, rest_frame(), {0, 0, 0});
+  std::vector<Result> results;
+  for (int t = 0; t < 90; ++t) {
+    // Knees a little bent; the network's legs tremble (a tenth of a degree a frame) and the
+    // trunk sways with the head.
+    Frame local = rest_frame();
+    local[4] = local[5] = en::axis_angle({1, 0, 0}, -0.25);
+    for (int j : {1, 2, 4, 5, 7, 8}) {
+      const en::Vec3 axis{noise(rng), noise(rng), noise(rng)};
+      local[size_t(j)] =
+          en::mul(en::axis_angle(en::scale(axis, 1 / en::norm(axis)), 0.0015 * std::fabs(noise(rng))),
+                  local[size_t(j)]);
+    }
+    const en::Vec3 sway{0.002 * noise(rng), 0.002 * noise(rng), 0.001 * noise(rng)};
+    results.push_back(lock_frame(lock, body, local, en::add(head, sway)));
+    ASSERT_TRUE(lock.planted(0) && lock.planted(1)) << "frame " << t;
+  }
+  for (size_t t = 1; t < results.size(); ++t)
+    for (int joint : {kLeftAnkle, kRightAnkle, kLeftToes, kRightToes})
+      EXPECT_LT(distance(results[t].posed.position[size_t(joint)], results[0].posed.position[size_t(joint)]),
+                1e-9)
+          << "frame " << t << ", joint " << joint;
+}
+
+TEST(FootLock, ALiftedFootIsFreeAndTheBodyStaysOnTheHead) {
+  const en::IkBody body = standing_body();
+  en::FootLock lock(body);
+  const en::Vec3 head = head_at(body, rest_frame(), {0, 0, 0});
+  for (int t = 0; t < 30; ++t) {
+    // The left leg swings forward and up (hip and knee flexed), well off the floor.
+    Frame local = rest_frame();
+    local[1] = en::axis_angle({1, 0, 0}, 0.6 + 0.02 * t);
+    local[4] = en::axis_angle({1, 0, 0}, -0.9);
+    en::Posed free;
+    en::place_by_head(body, local.data(), head, free);
+    const Result r = lock_frame(lock, body, local, head);
+    EXPECT_FALSE(lock.planted(0));
+    for (int j : {1, 4, 7, 10}) {
+      EXPECT_EQ(r.local[size_t(j)], local[size_t(j)]) << "frame " << t << ", joint " << j;
+      EXPECT_EQ(r.posed.position[size_t(j)], free.position[size_t(j)]) << "frame " << t << ", joint " << j;
+    }
+    // Hips, knees and ankles only: the pelvis, trunk, arms and head are where they were.
+    for (int j : {0, 3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21})
+      EXPECT_EQ(r.posed.position[size_t(j)], free.position[size_t(j)]) << "frame " << t << ", joint " << j;
+    EXPECT_LT(distance(r.posed.position[kHead], head), 1e-12);
+  }
+}
+
+TEST(FootLock, AFootThatLiftsEasesToThePredictionAndAFootThatLandsPlants) {
+  const en::IkBody body = standing_body();
+  en::FootLockOptions options;
+  en::FootLock lock(body, options);
+  const en::Vec3 head = head_at(body, rest_frame(), {0, 0, 0});
+  // Standing, then the prediction's right foot slides out fast (1.5 m/s) for 6 frames, then
+  // stands again 15 cm out.
+  en::Vec3 previous{};
+  bool released = false;
+  for (int t = 0; t < 60; ++t) {
+    const double slide = std::clamp(t - 10, 0, 6) * 0.025;
+    Frame local = rest_frame();
+    // Turning the right hip about y moves the right foot out sideways (and 1.5 cm up).
+    local[2] = en::axis_angle({0, 1, 0}, std::asin(slide / 0.78));
+    en::Posed free;
+    en::place_by_head(body, local.data(), head, free);
+    const Result r = lock_frame(lock, body, local, head);
+    const en::Vec3 ankle = r.posed.position[kRightAnkle];
+    ASSERT_TRUE(std::isfinite(ankle[0]) && std::isfinite(ankle[1]) && std::isfinite(ankle[2]));
+    if (t > 0) {
+      EXPECT_LT(distance(ankle, previous), 0.05) << "frame " << t << ": the foot jumps";
+    }
+    previous = ankle;
+    if (t < 10) {
+      EXPECT_TRUE(lock.planted(1));
+    }
+    if (t >= 11 && t <= 16) {
+      EXPECT_FALSE(lock.planted(1)) << "frame " << t;
+      released = true;
+    }
+    // Well after the release and the landing, the foot stands where the prediction put it down.
+    if (t > 40) {
+      EXPECT_TRUE(lock.planted(1)) << "frame " << t;
+      EXPECT_LT(distance(ankle, free.position[kRightAnkle]), 0.02) << "frame " << t;
+    }
+  }
+  EXPECT_TRUE(released);
+}
+
+TEST(FootLock, NoFootGoesUnderTheFloor) {
+  const en::IkBody body = standing_body();
+  en::FootLock lock(body);
+  // The head 6 cm lower than the body stands: the soles as predicted are 6 cm under the floor.
+  const en::Vec3 head = head_at(body, rest_frame(), {0, 0, -0.06});
+  for (int t = 0; t < 20; ++t) {
+    const Result r = lock_frame(lock, body, rest_frame(), head);
+    for (int joint : {kLeftAnkle, kRightAnkle})
+      EXPECT_GE(r.posed.position[size_t(joint)][2], 0.11 - 1e-9) << "frame " << t << ", joint " << joint;
+    for (int joint : {kLeftToes, kRightToes})  // on the floor, not above it
+      EXPECT_NEAR(r.posed.position[size_t(joint)][2], 0.04, 1e-9) << "frame " << t << ", joint " << joint;
+    EXPECT_GT(r.posed.position[4][1], r.posed.position[1][1]);  // the knees bend forward
+    EXPECT_LT(distance(r.posed.position[kHead], head), 1e-12);
+  }
+}
+
+TEST(FootLock, ALegThatCannotReachStaysFiniteAndStraight) {
+  const en::IkBody body = standing_body();
+  en::FootLock lock(body);
+  const en::Vec3 head = head_at(body, rest_frame(), {0, 0, 0});
+  lock_frame(lock, body, rest_frame(), head);  // both feet plant
+  // The head rises 3 cm a frame (a jump): the planted feet are soon out of reach, then lift.
+  for (int t = 1; t < 20; ++t) {
+    const Result r = lock_frame(lock, body, rest_frame(), en::add(head, {0, 0, 0.03 * t}));
+    for (const auto& m : r.local)
+      for (double v : m) ASSERT_TRUE(std::isfinite(v)) << "frame " << t;
+    const double leg = distance(r.posed.position[1], r.posed.position[kLeftAnkle]);
+    EXPECT_LE(leg, 0.78 + 1e-9) << "frame " << t;
+    EXPECT_GT(leg, 0.76) << "frame " << t;
+  }
+}
+
+TEST(FootLock, ResetForgetsWhereAFootWasPlanted) {
+  const en::IkBody body = standing_body();
+  en::FootLock lock(body);
+  const en::Vec3 head = head_at(body, rest_frame(), {0, 0, 0});
+  lock_frame(lock, body, rest_frame(), head);
+  lock.reset();
+  EXPECT_FALSE(lock.planted(0));
+  // After a reset, a body 10 cm to the side plants where it is now, not where it was.
+  const en::Vec3 moved = en::add(head, {0.1, 0, 0});
+  const Result r = lock_frame(lock, body, rest_frame(), moved);
+  en::Posed free;
+  const Frame rest = rest_frame();
+  en::place_by_head(body, rest.data(), moved, free);
+  EXPECT_LT(distance(r.posed.position[kLeftAnkle], free.position[kLeftAnkle]), 1e-12);
+}
+
+TEST(FootLock, BadOptionsAreRefused) {
+  en::FootLockOptions o;
+  o.lift_height = o.plant_height / 2;
+  EXPECT_THROW(en::FootLock(standing_body(), o), std::exception);
+  o = {};
+  o.fps = std::nan("");
+  EXPECT_THROW(en::validate(o, "test"), std::exception);
+  o = {};
+  o.release_frames = -1;
+  EXPECT_THROW(en::validate(o, "test"), std::exception);
+  EXPECT_NO_THROW(en::validate(en::FootLockOptions{}, "test"));
+}
