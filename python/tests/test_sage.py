@@ -179,6 +179,11 @@ def test_metrics_equal_the_cli(model, sequence, tmp_path):
         assert value == pytest.approx(cli[key], rel=1e-6, abs=1e-9), key
     assert sage.metrics(sequence, str(tmp_path / "pred.npy")) == ours
     assert ours["mpjpe"] > 0
+    foot = {"pred_foot_skate", "gt_foot_skate", "pred_contact", "gt_contact", "contact_precision",
+            "contact_recall", "pred_penetration", "gt_penetration", "pred_float_bob", "gt_float_bob",
+            "pred_foot_height", "gt_foot_height"}
+    assert foot <= set(ours)
+    assert 0 <= ours["contact_precision"] <= 1 and 0 <= ours["contact_recall"] <= 1
 
 
 def test_tracker_streams_bodies_on_the_pushed_head(recording, tmp_path):

@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <map>
+#include <regex>
 
 #include "core/files.h"
 #include "core/progress.h"
@@ -30,6 +31,37 @@ std::string folder_name(const std::string& dir) {
   auto p = fs::path(dir).lexically_normal();
   if (p.filename().empty()) p = p.parent_path();
   return p.filename().string();
+}
+
+// Mean metrics per key (a source or a group), sorted by key.
+std::vector<SourceSummary> summarise(const std::vector<SequenceResult>& results,
+                                     const std::string SequenceResult::*key) {
+  std::map<std::string, SourceSummary> summaries;
+  std::map<std::string, std::vector<Metrics>> metrics;
+  for (const auto& r : results) {
+    auto& s = summaries[r.*key];
+    s.source = r.*key;
+    s.sequences += 1;
+    s.frames += r.frames;
+    metrics[r.*key].push_back(r.metrics);
+  }
+  std::vector<SourceSummary> out;
+  for (auto& [name, s] : summaries) {
+    s.mean = mean_over_sequences(metrics[name]);
+    out.push_back(s);
+  }
+  return out;
+}
+
+nlohmann::ordered_json summaries_to_json(const std::vector<SourceSummary>& summaries) {
+  nlohmann::ordered_json out = nlohmann::ordered_json::object();
+  for (const auto& s : summaries) {
+    auto j = metrics_to_json(s.mean);
+    j["sequences"] = s.sequences;
+    j["frames"] = s.frames;
+    out[s.source] = j;
+  }
+  return out;
 }
 
 }  // namespace
@@ -92,6 +124,21 @@ std::string source_of(const std::string& relative_path, const std::string& fallb
   return first->string();
 }
 
+std::regex group_pattern(const std::string& pattern, const std::string& where) {
+  try {
+    return std::regex(pattern, std::regex::ECMAScript);
+  } catch (const std::regex_error& e) {
+    fail(where, "'" + pattern + "' is not a regular expression: " + e.what());
+  }
+}
+
+std::string group_of(const std::string& relative_path, const std::regex& pattern) {
+  std::smatch match;
+  if (!std::regex_search(relative_path, match, pattern)) return "other";
+  const std::string group = pattern.mark_count() > 0 ? match[1].str() : match[0].str();
+  return group.empty() ? "other" : group;
+}
+
 std::vector<std::string> list_sequences(const std::string& data_dir, const std::string& split,
                                         std::vector<std::string>& notes) {
   if (!fs::is_directory(data_dir)) fail(data_dir, "not a folder of prepared sequences");
@@ -141,6 +188,9 @@ EvalReport evaluate_dataset(const std::string& data_dir, const Predictor& predic
   EvalReport report;
   report.data_dir = data_dir;
   report.split = options.split;
+  report.group_by = options.group_by;
+  std::regex pattern;  // compiled before any inference, so a bad pattern fails at once
+  if (!report.group_by.empty()) pattern = group_pattern(report.group_by, "group_by");
   auto paths = list_sequences(data_dir, options.split, report.notes);
   if (options.max_sequences > 0 && int64_t(paths.size()) > options.max_sequences) {
     report.notes.push_back("evaluating the first " + std::to_string(options.max_sequences) + " of " +
@@ -163,6 +213,7 @@ EvalReport evaluate_dataset(const std::string& data_dir, const Predictor& predic
     SequenceResult result;
     result.path = relative;
     result.source = source_of(relative, fallback_source);
+    if (!report.group_by.empty()) result.group = group_of(relative, pattern);
     result.frames = T;
     const auto start = std::chrono::steady_clock::now();
     at::Tensor prediction;
@@ -201,24 +252,10 @@ EvalReport evaluate_dataset(const std::string& data_dir, const Predictor& predic
   if (report.sequences.empty()) fail(data_dir, "no sequence long enough to evaluate");
 
   std::vector<Metrics> all;
-  std::map<std::string, std::vector<const SequenceResult*>> grouped;
-  for (const auto& r : report.sequences) {
-    all.push_back(r.metrics);
-    grouped[r.source].push_back(&r);
-  }
+  for (const auto& r : report.sequences) all.push_back(r.metrics);
   report.mean = mean_over_sequences(all);
-  for (const auto& [source, results] : grouped) {
-    SourceSummary s;
-    s.source = source;
-    std::vector<Metrics> metrics;
-    for (const auto* r : results) {
-      metrics.push_back(r->metrics);
-      s.frames += r->frames;
-    }
-    s.sequences = int64_t(results.size());
-    s.mean = mean_over_sequences(metrics);
-    report.by_source.push_back(s);
-  }
+  report.by_source = summarise(report.sequences, &SequenceResult::source);
+  if (!report.group_by.empty()) report.by_group = summarise(report.sequences, &SequenceResult::group);
   report.wall_seconds = seconds_since(wall_start);
   return report;
 }
@@ -238,23 +275,25 @@ nlohmann::ordered_json report_to_json(const EvalReport& report) {
   summary["predict_seconds"] = report.predict_seconds;
   summary["wall_seconds"] = report.wall_seconds;
   summary["frames_per_second"] = report.frames_per_second();
-  nlohmann::ordered_json by_source = nlohmann::ordered_json::object();
-  for (const auto& s : report.by_source) {
-    auto j = metrics_to_json(s.mean);
-    j["sequences"] = s.sequences;
-    j["frames"] = s.frames;
-    by_source[s.source] = j;
-  }
   nlohmann::ordered_json sequences = nlohmann::ordered_json::array();
   for (const auto& r : report.sequences) {
-    nlohmann::ordered_json j = {
-        {"path", r.path}, {"source", r.source}, {"frames", r.frames}, {"predict_seconds", r.predict_seconds}};
+    nlohmann::ordered_json j = {{"path", r.path}, {"source", r.source}};
+    if (!report.group_by.empty()) j["group"] = r.group;
+    j["frames"] = r.frames;
+    j["predict_seconds"] = r.predict_seconds;
     for (const auto& f : metric_fields()) j[f.key] = r.metrics.*f.value;
     sequences.push_back(j);
   }
-  return {{"data", report.data_dir}, {"split", report.split}, {"settings", report.settings},
-          {"units", units},          {"summary", summary},    {"by_source", by_source},
-          {"sequences", sequences},  {"notes", report.notes}};
+  nlohmann::ordered_json out = {
+      {"data", report.data_dir}, {"split", report.split}, {"settings", report.settings},
+      {"units", units},          {"summary", summary},    {"by_source", summaries_to_json(report.by_source)}};
+  if (!report.group_by.empty()) {
+    out["group_by"] = report.group_by;
+    out["by_group"] = summaries_to_json(report.by_group);
+  }
+  out["sequences"] = sequences;
+  out["notes"] = report.notes;
+  return out;
 }
 
 void write_report_json(const std::string& path, const EvalReport& report) {
@@ -267,9 +306,12 @@ std::string format_report_table(const EvalReport& report) {
     for (const auto& s : report.by_source) columns.emplace_back(s.source, &s.mean);
   size_t width = 10;
   for (const auto& [name, m] : columns) width = std::max(width, name.size() + 2);
+  auto label_of = [](const MetricField& f) { return std::string(f.key) + " (" + f.unit + ")"; };
+  int label = 20;
+  for (const auto& f : metric_fields()) label = std::max(label, int(label_of(f).size()) + 1);
   char buf[128];
   std::string out;
-  std::snprintf(buf, sizeof buf, "%-20s", "metric");
+  std::snprintf(buf, sizeof buf, "%-*s", label, "metric");
   out += buf;
   for (const auto& [name, m] : columns) {
     std::snprintf(buf, sizeof buf, "%*s", int(width), name.c_str());
@@ -277,7 +319,7 @@ std::string format_report_table(const EvalReport& report) {
   }
   out += "\n";
   for (const auto& f : metric_fields()) {
-    std::snprintf(buf, sizeof buf, "%-20s", (std::string(f.key) + " (" + f.unit + ")").c_str());
+    std::snprintf(buf, sizeof buf, "%-*s", label, label_of(f).c_str());
     out += buf;
     for (const auto& [name, m] : columns) {
       std::snprintf(buf, sizeof buf, "%*.2f", int(width), m->*f.value);
@@ -285,7 +327,7 @@ std::string format_report_table(const EvalReport& report) {
     }
     out += "\n";
   }
-  std::snprintf(buf, sizeof buf, "%-20s", "sequences");
+  std::snprintf(buf, sizeof buf, "%-*s", label, "sequences");
   out += buf;
   std::snprintf(buf, sizeof buf, "%*zu", int(width), report.sequences.size());
   out += buf;
@@ -302,6 +344,46 @@ std::string format_report_table(const EvalReport& report) {
   else
     std::snprintf(buf, sizeof buf, "%lld frames\n", static_cast<long long>(report.frames));
   out += buf;
+  return out;
+}
+
+std::string format_group_table(const EvalReport& report) {
+  if (report.by_group.empty()) return "";
+  struct Column {
+    const char* title;
+    double Metrics::*value;
+  };
+  const Column columns[] = {{"mpjpe", &Metrics::mpjpe},
+                            {"lowerpe", &Metrics::lowerpe},
+                            {"skate", &Metrics::pred_foot_skate},
+                            {"gt_skate", &Metrics::gt_foot_skate},
+                            {"contact_p", &Metrics::contact_precision},
+                            {"contact_r", &Metrics::contact_recall},
+                            {"bob", &Metrics::pred_float_bob},
+                            {"gt_bob", &Metrics::gt_float_bob},
+                            {"foot_h", &Metrics::pred_foot_height},
+                            {"gt_foot_h", &Metrics::gt_foot_height}};
+  int name_width = 6;
+  for (const auto& g : report.by_group) name_width = std::max(name_width, int(g.source.size()) + 1);
+  char buf[128];
+  std::string out = "by group (" + report.group_by + "); skate cm/s, contact fraction, the rest cm\n";
+  std::snprintf(buf, sizeof buf, "%-*s%6s%8s", name_width, "group", "seqs", "frames");
+  out += buf;
+  for (const auto& c : columns) {
+    std::snprintf(buf, sizeof buf, "%10s", c.title);
+    out += buf;
+  }
+  out += "\n";
+  for (const auto& g : report.by_group) {
+    std::snprintf(buf, sizeof buf, "%-*s%6lld%8lld", name_width, g.source.c_str(),
+                  static_cast<long long>(g.sequences), static_cast<long long>(g.frames));
+    out += buf;
+    for (const auto& c : columns) {
+      std::snprintf(buf, sizeof buf, "%10.2f", g.mean.*c.value);
+      out += buf;
+    }
+    out += "\n";
+  }
   return out;
 }
 

@@ -2,11 +2,12 @@
 // Evaluation of a predictor over a folder of prepared sequences (data/sequence.h) by the
 // protocol of SAGE.md section 7: the predictor maps each sequence's sparse input to 6D local
 // rotations, the body is placed by the observed head, metrics are computed per sequence and
-// averaged over sequences, overall and per source.
+// averaged over sequences, overall, per source and (optionally) per group of names.
 #include <ATen/ATen.h>
 
 #include <functional>
 #include <nlohmann/json.hpp>
+#include <regex>
 #include <string>
 #include <vector>
 
@@ -35,6 +36,7 @@ Metrics evaluate_sequence(const data::PreparedSequence& sequence, const at::Tens
 struct SequenceResult {
   std::string path;    // relative to the data folder
   std::string source;  // first folder of `path`, else the data folder's name
+  std::string group;   // by EvalOptions::group_by; empty without grouping
   int64_t frames = 0;
   double predict_seconds = 0;
   Metrics metrics;
@@ -51,6 +53,8 @@ struct EvalReport {
   std::vector<SequenceResult> sequences;
   Metrics mean;                          // over sequences
   std::vector<SourceSummary> by_source;  // sorted by source name
+  std::string group_by;                  // the pattern, empty without grouping
+  std::vector<SourceSummary> by_group;   // sorted by group name (`source` holds the group)
   std::vector<std::string> notes;        // split fallback, skipped sequences
   int64_t frames = 0;
   double predict_seconds = 0, wall_seconds = 0;
@@ -69,6 +73,10 @@ struct EvalOptions {
   // (before the lock), is written to this folder as <relative path without .npz>.npy: the
   // frames `sage metrics` and other tools can score again without a second inference.
   std::string predictions_dir;
+  // Where not empty, a regular expression (ECMAScript) that sorts sequences into groups
+  // (group_of) for a breakdown beside by_source, e.g. dataset-\d+_([a-z-]+)_ for the kind
+  // of motion in Bandai-Namco names.
+  std::string group_by;
 };
 
 // Sequences of DIR: from DIR/manifest.json (entries with "path" and "split"), else every .npz
@@ -79,16 +87,30 @@ std::vector<std::string> list_sequences(const std::string& data_dir, const std::
 // The source a sequence counts under: the first folder of its relative path, else `fallback`.
 std::string source_of(const std::string& relative_path, const std::string& fallback);
 
+// A group pattern compiled, failing naming `where` when it is not a regular expression.
+std::regex group_pattern(const std::string& pattern, const std::string& where);
+
+// The group of a sequence: the first capture group of the first match of `pattern` in its
+// relative path, or the whole match when the pattern has no group; "other" when it does not
+// match or the group is empty.
+std::string group_of(const std::string& relative_path, const std::regex& pattern);
+
 EvalReport evaluate_dataset(const std::string& data_dir, const Predictor& predictor,
                             const EvalOptions& options = {});
 
-// JSON: {"data", "split", "settings", "units", "summary", "by_source", "sequences", "notes"};
-// every metric under its key (mpjre, upperre, ..., gt_jitter).
+// JSON: {"data", "split", "settings", "units", "summary", "by_source", ["group_by", "by_group",]
+// "sequences", "notes"}; every metric under its key (mpjre, upperre, ..., gt_foot_height). With
+// grouping each sequence also names its "group".
 nlohmann::ordered_json report_to_json(const EvalReport& report);
 void write_report_json(const std::string& path, const EvalReport& report);  // atomic
 nlohmann::ordered_json metrics_to_json(const Metrics& metrics);
 
 // A table for the terminal: one row per metric, a column for all sequences and one per source.
 std::string format_report_table(const EvalReport& report);
+
+// The per-group breakdown for the terminal: one row per group with its sequences, frames and the
+// main metrics (MPJPE, Lower PE, foot skating, contact precision/recall, float). Empty without
+// grouping.
+std::string format_group_table(const EvalReport& report);
 
 }  // namespace sage::eval

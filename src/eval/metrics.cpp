@@ -33,16 +33,44 @@ void require_joint_tensor(const at::Tensor& t, int64_t frames, const char* what,
     fail(where, std::string(what) + ": expected a floating-point array");
 }
 
+// Height (T) and horizontal displacement to the next frame (T-1) of one joint.
+struct JointTrack {
+  at::Tensor height, step;
+};
+JointTrack track(const at::Tensor& positions, int joint) {
+  auto p = as_double(positions).select(-2, joint);
+  const int64_t T = p.size(0);
+  auto xy = p.narrow(-1, 0, 2);
+  return {p.select(-1, 2), (xy.narrow(0, 1, T - 1) - xy.narrow(0, 0, T - 1)).norm(2, -1)};
+}
+
 }  // namespace
 
 const std::vector<MetricField>& metric_fields() {
   static const std::vector<MetricField> fields = {
-      {"mpjre", "deg", &Metrics::mpjre},           {"upperre", "deg", &Metrics::upperre},
-      {"lowerre", "deg", &Metrics::lowerre},       {"mpjpe", "cm", &Metrics::mpjpe},
-      {"mpjve", "cm/s", &Metrics::mpjve},          {"handpe", "cm", &Metrics::handpe},
-      {"upperpe", "cm", &Metrics::upperpe},        {"lowerpe", "cm", &Metrics::lowerpe},
-      {"rootpe", "cm", &Metrics::rootpe},          {"pred_jitter", "m/s^3", &Metrics::pred_jitter},
+      {"mpjre", "deg", &Metrics::mpjre},
+      {"upperre", "deg", &Metrics::upperre},
+      {"lowerre", "deg", &Metrics::lowerre},
+      {"mpjpe", "cm", &Metrics::mpjpe},
+      {"mpjve", "cm/s", &Metrics::mpjve},
+      {"handpe", "cm", &Metrics::handpe},
+      {"upperpe", "cm", &Metrics::upperpe},
+      {"lowerpe", "cm", &Metrics::lowerpe},
+      {"rootpe", "cm", &Metrics::rootpe},
+      {"pred_jitter", "m/s^3", &Metrics::pred_jitter},
       {"gt_jitter", "m/s^3", &Metrics::gt_jitter},
+      {"pred_foot_skate", "cm/s", &Metrics::pred_foot_skate},
+      {"gt_foot_skate", "cm/s", &Metrics::gt_foot_skate},
+      {"pred_contact", "fraction", &Metrics::pred_contact},
+      {"gt_contact", "fraction", &Metrics::gt_contact},
+      {"contact_precision", "fraction", &Metrics::contact_precision},
+      {"contact_recall", "fraction", &Metrics::contact_recall},
+      {"pred_penetration", "cm", &Metrics::pred_penetration},
+      {"gt_penetration", "cm", &Metrics::gt_penetration},
+      {"pred_float_bob", "cm", &Metrics::pred_float_bob},
+      {"gt_float_bob", "cm", &Metrics::gt_float_bob},
+      {"pred_foot_height", "cm", &Metrics::pred_foot_height},
+      {"gt_foot_height", "cm", &Metrics::gt_foot_height},
   };
   return fields;
 }
@@ -76,6 +104,53 @@ double jitter_m_s3(const at::Tensor& positions, double fps) {
   const int64_t n = p.size(0) - 3;
   auto third = p.narrow(0, 3, n) - 3 * p.narrow(0, 2, n) + 3 * p.narrow(0, 1, n) - p.narrow(0, 0, n);
   return (third * (fps * fps * fps)).norm(2, -1).mean().item<double>();
+}
+
+double toe_rest_level(const at::Tensor& positions) {
+  auto toes = select_joints(as_double(positions), {kLeftToe, kRightToe}).select(-1, 2);
+  return at::quantile(std::get<0>(toes.min(-1)), kToeRestQuantile).item<double>();
+}
+
+double foot_skate_cm_s(const at::Tensor& positions, double fps, double level) {
+  const int64_t T = positions.size(0);
+  const std::pair<int, double> joints[] = {{kLeftAnkle, kAnkleFloorHeight},
+                                           {kLeftToe, kToeFloorHeight},
+                                           {kRightAnkle, kAnkleFloorHeight},
+                                           {kRightToe, kToeFloorHeight}};
+  double sum = 0;
+  for (const auto& [joint, H] : joints) {
+    auto [height, step] = track(positions, joint);
+    auto h = height.narrow(0, 0, T - 1) - level;  // the frame a step starts from
+    auto weight = 2 - at::pow(2.0, h / H);
+    sum += at::where(h < H, step * weight, at::zeros_like(step)).sum().item<double>() / double(T);
+  }
+  return sum / 4 * fps * kCentimetres;
+}
+
+at::Tensor foot_contacts(const at::Tensor& positions, double fps, double level) {
+  const int64_t T = positions.size(0);
+  std::vector<at::Tensor> feet;
+  for (const auto& [ankle, toe] : {std::pair{kLeftAnkle, kLeftToe}, std::pair{kRightAnkle, kRightToe}}) {
+    auto a = track(positions, ankle);
+    auto t = track(positions, toe);
+    auto near_floor = (t.height - level < kToeFloorHeight).logical_or(a.height - level < kAnkleFloorHeight);
+    feet.push_back(near_floor.narrow(0, 0, T - 1).logical_and(t.step * fps < kContactToeSpeed));
+  }
+  return at::stack(feet, 1);
+}
+
+ContactAgreement contact_agreement(const at::Tensor& predicted, const at::Tensor& truth) {
+  const double both = predicted.logical_and(truth).sum().item<double>();
+  const double claimed = predicted.sum().item<double>(), real = truth.sum().item<double>();
+  return {claimed > 0 ? both / claimed : 1.0, real > 0 ? both / real : 1.0};
+}
+
+FootHeight lowest_foot_height(const at::Tensor& positions) {
+  auto feet = select_joints(as_double(positions), {kLeftAnkle, kRightAnkle, kLeftToe, kRightToe});
+  auto lowest = std::get<0>(feet.select(-1, 2).min(-1));
+  return {at::clamp_min(-lowest, 0).mean().item<double>() * kCentimetres,
+          lowest.std(/*unbiased=*/false).item<double>() * kCentimetres,
+          lowest.mean().item<double>() * kCentimetres};
 }
 
 at::Tensor place_by_head(const geo::Skeleton& skeleton, const at::Tensor& local_rotations,
@@ -122,6 +197,25 @@ Metrics compute_metrics(const at::Tensor& gt_axis_angle, const at::Tensor& gt_po
   m.rootpe = position_error_cm(gt_positions, pred_positions, smpl::kEvalRoot);
   m.pred_jitter = jitter_m_s3(pred_positions, fps);
   m.gt_jitter = jitter_m_s3(gt_positions, fps);
+  // The prediction is to stand where the truth stands: one resting level for both bodies, so a
+  // floating prediction loses contacts instead of being measured from its own floating feet.
+  const double level = toe_rest_level(gt_positions);
+  m.pred_foot_skate = foot_skate_cm_s(pred_positions, fps, level);
+  m.gt_foot_skate = foot_skate_cm_s(gt_positions, fps, level);
+  auto pred_contacts = foot_contacts(pred_positions, fps, level);
+  auto gt_contacts = foot_contacts(gt_positions, fps, level);
+  m.pred_contact = pred_contacts.any(1).to(at::kDouble).mean().item<double>();
+  m.gt_contact = gt_contacts.any(1).to(at::kDouble).mean().item<double>();
+  const auto agreement = contact_agreement(pred_contacts, gt_contacts);
+  m.contact_precision = agreement.precision;
+  m.contact_recall = agreement.recall;
+  const auto pred_height = lowest_foot_height(pred_positions), gt_height = lowest_foot_height(gt_positions);
+  m.pred_penetration = pred_height.penetration_cm;
+  m.gt_penetration = gt_height.penetration_cm;
+  m.pred_float_bob = pred_height.bob_cm;
+  m.gt_float_bob = gt_height.bob_cm;
+  m.pred_foot_height = pred_height.mean_cm;
+  m.gt_foot_height = gt_height.mean_cm;
   return m;
 }
 

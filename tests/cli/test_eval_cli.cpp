@@ -161,11 +161,39 @@ TEST_F(EvalCli, MetricsOfTheTruthAreZeroAndMismatchesFailClearly) {
   auto j = nlohmann::json::parse(sage::test::read_bytes(json_path));
   EXPECT_LT(j["summary"]["mpjpe"].get<double>(), 1e-3);
   EXPECT_LT(j["summary"]["mpjre"].get<double>(), 1e-3);
+  // the truth's own feet: the same skating and heights, every contact agreed
+  for (const char* key : {"foot_skate", "contact", "penetration", "float_bob", "foot_height"})
+    EXPECT_NEAR(j["summary"][std::string("pred_") + key].get<double>(),
+                j["summary"][std::string("gt_") + key].get<double>(), 1e-3)
+        << key;
+  EXPECT_DOUBLE_EQ(j["summary"]["contact_precision"].get<double>(), 1.0);
+  EXPECT_DOUBLE_EQ(j["summary"]["contact_recall"].get<double>(), 1.0);
+  EXPECT_EQ(j["units"]["gt_foot_skate"], "cm/s");
 
   sage::io::write_npy(pred, seq.rotation_local.narrow(0, 0, 10));
   auto bad = run_command(sage_binary() + " metrics --data " + seq_path + " --prediction " + pred);
   EXPECT_EQ(bad.exit_code, 1);
   EXPECT_NE(bad.out.find("prediction has 10 frames but the sequence has 24"), std::string::npos) << bad.out;
+}
+
+TEST_F(EvalCli, EvalGroupsSequencesByTheirNames) {
+  auto json_path = dir.file("grouped.json");
+  auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir + " --json " +
+                       json_path + " --init-noise-sigma 0 --steps 2 --split all --group-by 'seq([01])'");
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  EXPECT_NE(r.out.find("by group (seq([01]))"), std::string::npos) << r.out;
+  auto j = nlohmann::json::parse(sage::test::read_bytes(json_path));
+  EXPECT_EQ(j["group_by"], "seq([01])");
+  ASSERT_EQ(j["by_group"].size(), 3u) << j["by_group"].dump();
+  EXPECT_EQ(j["by_group"]["0"]["sequences"], 1);
+  EXPECT_EQ(j["by_group"]["1"]["frames"], 30);
+  EXPECT_EQ(j["by_group"]["other"]["frames"], 36);  // B/seq2
+  EXPECT_TRUE(j["by_group"]["0"]["pred_foot_skate"].is_number());
+
+  auto bad = run_command(sage_binary() + " eval --model " + model_path + " --data " + data_dir +
+                         " --group-by '([a-z'");
+  EXPECT_EQ(bad.exit_code, 1);
+  EXPECT_NE(bad.out.find("--group-by: '([a-z' is not a regular expression"), std::string::npos) << bad.out;
 }
 
 TEST_F(EvalCli, EvalWithIkLocksTheHandsToTheTrackedWrists) {

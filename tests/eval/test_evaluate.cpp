@@ -148,8 +148,12 @@ TEST(Evaluate, JsonReportHasEveryMetric) {
   auto path = dir.file("out/report.json");
   write_report_json(path, report);
   auto j = nlohmann::json::parse(sage::test::read_bytes(path));
-  for (const char* key : {"mpjre", "upperre", "lowerre", "mpjpe", "mpjve", "handpe", "upperpe", "lowerpe",
-                          "rootpe", "pred_jitter", "gt_jitter"}) {
+  for (const char* key : {"mpjre",          "upperre",          "lowerre",        "mpjpe",
+                          "mpjve",          "handpe",           "upperpe",        "lowerpe",
+                          "rootpe",         "pred_jitter",      "gt_jitter",      "pred_foot_skate",
+                          "gt_foot_skate",  "pred_contact",     "gt_contact",     "contact_precision",
+                          "contact_recall", "pred_penetration", "gt_penetration", "pred_float_bob",
+                          "gt_float_bob",   "pred_foot_height", "gt_foot_height"}) {
     EXPECT_TRUE(j["summary"].contains(key)) << key;
     EXPECT_TRUE(j["sequences"][0].contains(key)) << key;
     EXPECT_TRUE(j["by_source"]["B"].contains(key)) << key;
@@ -158,7 +162,71 @@ TEST(Evaluate, JsonReportHasEveryMetric) {
   EXPECT_EQ(j["summary"]["sequences"].get<int>(), 3);
   EXPECT_EQ(j["settings"]["model"], "m.sage");
   EXPECT_EQ(j["units"]["mpjve"], "cm/s");
+  EXPECT_EQ(j["units"]["pred_foot_skate"], "cm/s");
+  EXPECT_EQ(j["units"]["contact_precision"], "fraction");
+  EXPECT_EQ(j["units"]["pred_float_bob"], "cm");
+  EXPECT_FALSE(j.contains("by_group"));  // no grouping asked for
+  EXPECT_FALSE(j["sequences"][0].contains("group"));
   EXPECT_EQ(j["sequences"][1]["path"], "B/four.npz");
+}
+
+TEST(Evaluate, GroupByPutsEachKindOfMotionInItsGroup) {
+  TempDir dir;
+  const std::vector<std::pair<std::string, int64_t>> entries = {{"bn/dataset-1_walk_happy_001.npz", 30},
+                                                                {"bn/dataset-1_walk_sad_001.npz", 20},
+                                                                {"bn/dataset-2_run-fast_proud_001.npz", 40},
+                                                                {"bn/odd.npz", 25}};
+  std::map<std::string, at::Tensor> truth;
+  int64_t seed = 1;
+  for (const auto& [path, frames] : entries) {
+    auto seq = make_sequence(frames, seed++);
+    data::write_sequence(dir.path() + "/" + path, seq);
+    truth[path] = seq.rotation_local;
+  }
+  auto options = quiet_options();
+  options.group_by = "dataset-\\d+_([a-z-]+)_";
+  auto report = evaluate_dataset(dir.path(), oracle(dir.path(), truth, 8.0), options);
+  ASSERT_EQ(report.by_group.size(), 3u);  // sorted by name
+  EXPECT_EQ(report.by_group[0].source, "other");
+  EXPECT_EQ(report.by_group[0].sequences, 1);
+  EXPECT_EQ(report.by_group[1].source, "run-fast");
+  EXPECT_EQ(report.by_group[1].frames, 40);
+  EXPECT_EQ(report.by_group[2].source, "walk");
+  EXPECT_EQ(report.by_group[2].sequences, 2);
+  EXPECT_EQ(report.by_group[2].frames, 50);
+  ASSERT_EQ(report.by_source.size(), 1u);  // one folder
+  // each group's mean is over its own sequences (sorted paths: walk_happy, walk_sad come first)
+  EXPECT_NEAR(report.by_group[2].mean.mpjpe,
+              (report.sequences[0].metrics.mpjpe + report.sequences[1].metrics.mpjpe) / 2, 1e-12);
+  EXPECT_EQ(report.sequences[2].group, "run-fast");
+  EXPECT_EQ(report.sequences[3].group, "other");
+  auto table = format_group_table(report);
+  EXPECT_NE(table.find("run-fast"), std::string::npos) << table;
+  EXPECT_NE(table.find("contact_p"), std::string::npos) << table;
+  auto j = report_to_json(report);
+  EXPECT_EQ(j["group_by"], options.group_by);
+  EXPECT_EQ(j["by_group"]["walk"]["sequences"], 2);
+  EXPECT_DOUBLE_EQ(j["by_group"]["walk"]["gt_foot_skate"].get<double>(),
+                   report.by_group[2].mean.gt_foot_skate);
+  EXPECT_EQ(j["sequences"][0]["group"], "walk");
+  EXPECT_TRUE(
+      format_group_table(evaluate_dataset(dir.path(), oracle(dir.path(), truth), quiet_options())).empty());
+
+  options.group_by = "([a-z";
+  EXPECT_THROW(evaluate_dataset(dir.path(), oracle(dir.path(), truth), options), sage::Error);
+}
+
+TEST(Evaluate, GroupIsTheFirstCaptureOrTheWholeMatch) {
+  EXPECT_EQ(group_of("x/dataset-1_bow_active_001.npz", group_pattern("dataset-\\d+_([a-z-]+)_", "t")), "bow");
+  EXPECT_EQ(group_of("x/dataset-1_bow_active_001.npz", group_pattern("bow|walk", "t")), "bow");
+  EXPECT_EQ(group_of("CMU/01_01.npz", group_pattern("dataset-\\d+_([a-z-]+)_", "t")), "other");
+  EXPECT_EQ(group_of("a.npz", group_pattern("(b)?a", "t")), "other");  // an empty group
+  try {
+    group_pattern("(", "--group-by");
+    FAIL() << "expected an error";
+  } catch (const sage::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("--group-by"), std::string::npos) << e.what();
+  }
 }
 
 TEST(Evaluate, AxisAnglePredictionsAreAccepted) {

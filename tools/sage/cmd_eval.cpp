@@ -1,5 +1,6 @@
 // sage eval: a model over a folder of prepared sequences by the online protocol, with the
-// metrics of SAGE.md section 7 per sequence, per source and overall.
+// metrics of SAGE.md section 7 and the foot metrics per sequence, per source, per group of
+// names (--group-by) and overall.
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
@@ -22,6 +23,7 @@ struct EvalArgs {
   std::string model, data, split = "test", json;
   std::string json_ik;      // the same predictions locked by IK, a second report
   std::string predictions;  // folder for each sequence's predicted frames (.npy)
+  std::string group_by;     // regular expression: a breakdown by the kind in each name
   int64_t steps = 0;        // 0: the model's
   int64_t window = 0;       // 0: the model's
   int64_t max_sequences = 0;
@@ -90,6 +92,8 @@ void run(const EvalArgs& args) {
   sage::require_not_an_input(args.json_ik, {args.model}, "--json-ik");
   if (!args.json_ik.empty() && args.ik) sage::fail("--json-ik", "needs the plain report (drop --ik)");
   const int64_t render = render_count(args);
+  if (!args.group_by.empty())
+    sage::eval::group_pattern(args.group_by, "--group-by");  // before the model loads
   const bool quiet = sage::cli::global_options().quiet;
   c10::Device device = sage::parse_device(args.inference.device);
   auto model = load_model(args, device);
@@ -114,6 +118,7 @@ void run(const EvalArgs& args) {
   eval_options.max_sequences = args.max_sequences;
   eval_options.ik = args.ik;
   eval_options.predictions_dir = args.predictions;
+  eval_options.group_by = args.group_by;
   auto report = sage::eval::evaluate_dataset(args.data, predictor, eval_options);
   report.settings = {
       {"model", args.model},
@@ -127,7 +132,8 @@ void run(const EvalArgs& args) {
       {"backend", args.inference.backend_name()},
       {"device", device.str()}};
   for (const auto& note : report.notes) std::fprintf(stderr, "sage: note: %s\n", note.c_str());
-  std::printf("%s", sage::eval::format_report_table(report).c_str());
+  std::printf("%s%s", sage::eval::format_report_table(report).c_str(),
+              sage::eval::format_group_table(report).c_str());
   if (!args.json.empty()) {
     sage::eval::write_report_json(args.json, report);
     if (!quiet) std::printf("wrote %s\n", args.json.c_str());
@@ -142,7 +148,8 @@ void run(const EvalArgs& args) {
     locked.predict_seconds = report.predict_seconds;
     locked.settings = report.settings;
     locked.settings["ik"] = true;
-    std::printf("with the tracked-point lock (IK):\n%s", sage::eval::format_report_table(locked).c_str());
+    std::printf("with the tracked-point lock (IK):\n%s%s", sage::eval::format_report_table(locked).c_str(),
+                sage::eval::format_group_table(locked).c_str());
     sage::eval::write_report_json(args.json_ik, locked);
     if (!quiet) std::printf("wrote %s\n", args.json_ik.c_str());
   }
@@ -151,8 +158,8 @@ void run(const EvalArgs& args) {
 
 sage::cli::CommandRegistrar register_eval(50, [](CLI::App& app) {
   auto args = std::make_shared<EvalArgs>();
-  auto* cmd =
-      app.add_subcommand("eval", "Evaluate a model on prepared sequences (MPJRE, MPJPE, MPJVE, jitter, ...)");
+  auto* cmd = app.add_subcommand(
+      "eval", "Evaluate a model on prepared sequences (MPJRE, MPJPE, MPJVE, jitter, foot skating, ...)");
   cmd->add_option("--model", args->model, "Model file (.sage)")->required();
   cmd->add_option("--data", args->data, "Folder of prepared sequences (sage prepare)")
       ->required()
@@ -174,6 +181,10 @@ sage::cli::CommandRegistrar register_eval(50, [](CLI::App& app) {
   cmd->add_flag("--ik", args->ik,
                 "Lock the hands and head to the tracked poses (IK, as sage infer and the tracker "
                 "do) before the metrics; off by default, the published protocol");
+  cmd->add_option("--group-by", args->group_by,
+                  "REGEX: also break the results down by group, the first capture group of REGEX "
+                  "(else the whole match) in each sequence's path, 'other' where it does not match; "
+                  "e.g. 'dataset-\\d+_([a-z-]+)_' for the kind of Bandai-Namco motion");
   args->inference.add_to(cmd);
   cmd->add_option("--max-sequences", args->max_sequences, "Evaluate only the first N sequences (0: all)")
       ->check(CLI::NonNegativeNumber);

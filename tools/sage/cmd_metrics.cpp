@@ -40,10 +40,10 @@ void run(const MetricsArgs& args) {
 
 sage::cli::CommandRegistrar register_metrics(60, [](CLI::App& app) {
   auto args = std::make_shared<MetricsArgs>();
-  auto* cmd =
-      app.add_subcommand("metrics",
-                         "Evaluation metrics (MPJRE, MPJPE, MPJVE, jitter...) of one prepared sequence "
-                         "against a prediction (.npy (T,132) 6D or (T,66) axis-angle, or .npz poses)");
+  auto* cmd = app.add_subcommand(
+      "metrics",
+      "Evaluation metrics (MPJRE, MPJPE, MPJVE, jitter, foot skating...) of one prepared sequence "
+      "against a prediction (.npy (T,132) 6D or (T,66) axis-angle, or .npz poses)");
   cmd->add_option("--data", args->data, "Prepared sequence (.npz from sage prepare)")
       ->required()
       ->check(CLI::ExistingFile);
