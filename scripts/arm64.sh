@@ -23,7 +23,7 @@ SAGE_PORTABLE_WRITE="$reference" build/tests/portable/test_portable \
 # the shipped model takes about 8 s, so the tests that push it hundreds of times more (their
 # code is the same portable code) run on x86 only too: what arm64 must show is that its bodies,
 # through the C++ tracker and the C API, are x86's, and that the rest of the suite holds.
-on_x86_only=ThreadPriority.TrackerPushesRunAtFifoAndGiveTheSameBodies:Allocations.*
+on_x86_only=ThreadPriority.TrackerPushesRunAtFifoAndGiveTheSameBodies:Allocations.*:FootLock.TheTracker*
 on_x86_only+=:Smoothing.TheTrackerAndTheCApiSmoothAsTheModelSays:Smoothing.TheStreamSmoothsItsFramesWhereTheModelSaysSo
 on_x86_only+=:Calibration.TrackerAndCApiTakeTheBodyFile:Portable.TrackerPutsHeadAndHandsOnTheTrackedPoints
 on_x86_only+=:Portable.EveryBackendGivesTheGenericBodies

@@ -8,6 +8,10 @@
 #include <vector>
 
 #include "engine/foot_lock.h"
+#include "portable_fixtures.h"
+#include "sage/sage.h"
+#include "sage/tracker.h"
+#include "standing_poses.h"
 
 namespace en = sage::engine;
 
@@ -227,4 +231,88 @@ TEST(FootLock, BadOptionsAreRefused) {
   o.release_frames = -1;
   EXPECT_THROW(en::validate(o, "test"), std::exception);
   EXPECT_NO_THROW(en::validate(en::FootLockOptions{}, "test"));
+}
+
+// On the shipped model: a user standing still with the hands swinging. With the lock (the
+// default) the feet the network puts down stand still to the micrometre; without it they are
+// the network's, which moves them. The C API's switch is the same switch.
+TEST(FootLock, TheTrackerHoldsAStandingUsersFeetAndTheCApiTurnsItOff) {
+  // The user as tall as the model's body: the head as high as puts the lower toes where they
+  // stand when the foot is flat (FootLockOptions::toe_height).
+  float drop = 0;
+  auto run = [&drop](bool foot_lock) {
+    sage::TrackerOptions options;
+    options.foot_lock = foot_lock;
+    sage::Tracker tracker(sage::test::kShippedModel, options);
+    std::vector<sage::BodyPose> bodies;
+    for (int i = 0; i < 60; ++i) {
+      auto p = sage::test::standing_poses(i);
+      for (auto& pose : p) pose.position[2] -= drop;
+      tracker.push(i / 60.0, p[0], p[1], p[2]);
+      sage::BodyPose body;
+      if (tracker.latest(body)) bodies.push_back(body);
+    }
+    return bodies;
+  };
+  auto largest_motion = [](const std::vector<sage::BodyPose>& bodies, int joint) {
+    double largest = 0;
+    for (size_t i = 30; i < bodies.size(); ++i)
+      for (int k = 0; k < 3; ++k)
+        largest = std::max(largest, double(std::fabs(bodies[i].joint_positions[size_t(joint)][size_t(k)] -
+                                                     bodies[30].joint_positions[size_t(joint)][size_t(k)])));
+    return largest;
+  };
+  for (int pass = 0; pass < 3; ++pass) {  // the network's legs depend on the head's height
+    const sage::BodyPose last = run(false).back();
+    drop += std::min(last.joint_positions[kLeftToes][2], last.joint_positions[kRightToes][2]) -
+            float(en::FootLockOptions{}.toe_height);
+  }
+  const auto locked = run(true), free = run(false);
+  ASSERT_EQ(locked.size(), 60u);
+  // A foot the network keeps on the floor (toes below the planting height throughout) stands
+  // still; one it lifts clear is the network's.
+  const en::FootLockOptions defaults;
+  int on_floor = 0;
+  double free_motion = 0;
+  for (int foot = 0; foot < 2; ++foot) {
+    double low = 1e9, high = -1e9;
+    for (size_t i = 30; i < free.size(); ++i) {
+      low = std::min(low, double(free[i].joint_positions[size_t(kLeftToes + foot)][2]));
+      high = std::max(high, double(free[i].joint_positions[size_t(kLeftToes + foot)][2]));
+    }
+    for (int joint : {kLeftAnkle + foot, kLeftToes + foot}) {
+      if (high < defaults.toe_height + defaults.plant_height) {
+        EXPECT_LT(largest_motion(locked, joint), 1e-6) << "joint " << joint;
+        free_motion = std::max(free_motion, largest_motion(free, joint));
+      } else if (low > defaults.toe_height + defaults.lift_height) {
+        for (size_t i = 30; i < free.size(); ++i)
+          for (int k = 0; k < 3; ++k)
+            EXPECT_NEAR(locked[i].joint_positions[size_t(joint)][size_t(k)],
+                        free[i].joint_positions[size_t(joint)][size_t(k)], 1e-6)
+                << "frame " << i << ", joint " << joint;
+      }
+    }
+    on_floor += high < defaults.toe_height + defaults.plant_height;
+  }
+  ASSERT_GE(on_floor, 1) << "no foot on the floor: nothing to test";
+  EXPECT_GT(free_motion, 1e-4);  // the network's feet do move: the lock had work to do
+
+  sage_options options;
+  sage_options_default(&options);
+  EXPECT_EQ(options.use_foot_lock, 1);
+  options.use_foot_lock = 0;
+  sage_tracker* tracker = nullptr;
+  ASSERT_EQ(sage_tracker_create(sage::test::kShippedModel.c_str(), &options, &tracker), SAGE_OK);
+  for (int i = 0; i < 60; ++i) {
+    auto standing = sage::test::standing_poses(i);
+    for (auto& pose : standing) pose.position[2] -= drop;
+    const auto p = sage::test::c_poses(standing);
+    sage_tracker_push(tracker, i / 60.0, &p[0], &p[1], &p[2]);
+  }
+  sage_body body;
+  ASSERT_EQ(sage_tracker_get_body(tracker, &body), SAGE_OK);
+  for (int j = 0; j < 22; ++j)
+    for (int k = 0; k < 3; ++k)
+      EXPECT_EQ(body.joint_positions[j][k], free.back().joint_positions[size_t(j)][size_t(k)]);
+  sage_tracker_destroy(tracker);
 }

@@ -95,7 +95,7 @@ double body_distance(const sage::BodyPose& a, const sage::BodyPose& b) {
 }
 
 // Joint positions the whole-sequence pipeline gives, placed as evaluation places them; with
-// `ik`, locked to the tracked points as `sage infer` locks them.
+// `ik`, locked to the tracked points and the feet to the floor as `sage infer` locks them.
 at::Tensor whole_sequence_positions(const std::string& model_path, const Motion& m, bool ik) {
   auto model = sage::model::load_sage_model(model_path, torch::kCPU);
   // The model file rounds the synthetic poses through float32 quaternions like the tracker does.
@@ -112,6 +112,7 @@ at::Tensor whole_sequence_positions(const std::string& model_path, const Motion&
   skeleton.parents.assign(sage::geo::smpl::kParents.begin(), sage::geo::smpl::kParents.end());
   skeleton.offsets = test_offsets();
   if (ik) motion = sage::eval::lock_to_sparse(skeleton, motion, sparse);
+  if (ik) motion = sage::eval::lock_feet_to_floor(skeleton, motion, sparse);
   return sage::eval::place_motion(motion, P.select(1, 0), skeleton).positions;
 }
 
@@ -125,6 +126,7 @@ TEST(Tracker, StreamingEqualsWholeSequenceInference) {
     sage::TrackerOptions options;
     options.backend = "generic";
     options.ik = ik;
+    options.foot_lock = ik;
     sage::Tracker tracker(path, options);
     for (int64_t i = 0; i < 45; ++i) {
       EXPECT_EQ(push_frame(tracker, 10.0 + i / 60.0, m, i), sage::PushResult::Accepted);
