@@ -72,7 +72,8 @@ struct Prediction {
   py::object trans;            // (T,3) SMPL root translation, or None
   double fps = 60;
   std::vector<int64_t> segment_starts;
-  bool locked = false;  // hands and head locked to the tracked poses (IK)
+  bool locked = false;       // hands and head locked to the tracked poses (IK)
+  bool feet_locked = false;  // planted feet held, no foot under the floor (the foot lock)
   std::vector<std::string> warnings;
 };
 
@@ -84,10 +85,10 @@ class Model {
     skeleton_ = sage::eval::skeleton_from_model_meta(file_.meta_json, path);
   }
 
-  Prediction infer(const py::object& input, const std::string& frame, bool ik, std::optional<bool> refiner,
-                   bool smoothing, std::optional<double> init_noise_sigma, uint64_t seed,
-                   const std::string& backend, const std::string& skeleton_path, const std::string& body_path,
-                   const std::string& output) {
+  Prediction infer(const py::object& input, const std::string& frame, bool ik, bool foot_lock,
+                   std::optional<bool> refiner, bool smoothing, std::optional<double> init_noise_sigma,
+                   uint64_t seed, const std::string& backend, const std::string& skeleton_path,
+                   const std::string& body_path, const std::string& output) {
     const auto& config = model_->config();
     if (!output.empty()) sage::eval::motion_format_for(output);  // before any work
     sage::eval::SparseInput sparse;
@@ -132,6 +133,8 @@ class Model {
       rotations = sage::eval::infer_input(*model_, sparse, options);
       out.locked = ik && skeleton.has_value();
       if (out.locked) rotations = sage::eval::lock_to_sparse(*skeleton, rotations, sparse.sparse);
+      out.feet_locked = foot_lock && skeleton.has_value();
+      if (out.feet_locked) rotations = sage::eval::lock_feet_to_floor(*skeleton, rotations, sparse.sparse);
     }
     out.rotation_6d = to_numpy(rotations.to(at::kFloat));
     out.local_rotations = out.joint_positions = out.trans = py::none();
@@ -262,6 +265,8 @@ PYBIND11_MODULE(sage, m) {
                     "first frame of each segment (a recording's long gaps restart the history)")
       .def_readonly("locked", &Prediction::locked,
                     "True when hands and head were locked to the tracked poses (IK)")
+      .def_readonly("feet_locked", &Prediction::feet_locked,
+                    "True when the foot lock held planted feet and kept both above the floor")
       .def_readonly("warnings", &Prediction::warnings)
       .def("__repr__", [](const Prediction& p) {
         return "<sage.Prediction " + std::to_string(p.rotation_6d.shape(0)) + " frames at " +
@@ -271,14 +276,16 @@ PYBIND11_MODULE(sage, m) {
   py::class_<Model>(m, "Model", "A model file (.sage) loaded for whole-sequence inference")
       .def(py::init<const std::string&, const std::string&>(), py::arg("path"), py::arg("device") = "cpu")
       .def("infer", &Model::infer, py::arg("input"), py::kw_only(), py::arg("frame") = "",
-           py::arg("ik") = true, py::arg("refiner") = py::none(), py::arg("smoothing") = true,
-           py::arg("init_noise_sigma") = py::none(), py::arg("seed") = 0, py::arg("backend") = "auto",
-           py::arg("skeleton") = "", py::arg("body") = "", py::arg("output") = "",
+           py::arg("ik") = true, py::arg("foot_lock") = true, py::arg("refiner") = py::none(),
+           py::arg("smoothing") = true, py::arg("init_noise_sigma") = py::none(), py::arg("seed") = 0,
+           py::arg("backend") = "auto", py::arg("skeleton") = "", py::arg("body") = "",
+           py::arg("output") = "",
            "Full-body motion from a sparse input: a (T,54) array (feature-major, as `sage "
            "infer`'s .npy), or the path of a .npy, a prepared sequence .npz or a tracker "
            "recording .csv/.json (`frame`: its world, default the file's). `backend`: the engine's "
            "(auto, generic, avx2, avx512, avx512-bf16) or libtorch (the reference). `ik` locks hands "
-           "and head to the tracked poses; `refiner` None is the model's choice; `smoothing` the "
+           "and head to the tracked poses; `foot_lock` holds a planted foot where it landed and "
+           "keeps both above the floor (height 0); `refiner` None is the model's choice; `smoothing` the "
            "model's output smoothing (pelvis, spine and legs), where it has one; `skeleton` an "
            "npz body to place the motion on (default the model's); `output` also writes the motion "
            "as `sage infer` does, by extension: .npy, .npz, .bvh or .glb.")
@@ -292,7 +299,7 @@ PYBIND11_MODULE(sage, m) {
                             "The streaming tracker: push the three tracked poses each frame, read "
                             "the body (the C++ sage::Tracker)")
       .def(py::init([](const std::string& path, const std::string& world, int threads, bool ik,
-                       std::optional<bool> refiner, bool smoothing, int diffusion_steps,
+                       bool foot_lock, std::optional<bool> refiner, bool smoothing, int diffusion_steps,
                        double init_noise_sigma, uint64_t seed, double max_gap_seconds,
                        const std::string& skeleton, const std::string& body, const std::string& backend,
                        const std::string& device, int realtime_priority) {
@@ -300,6 +307,7 @@ PYBIND11_MODULE(sage, m) {
              options.frame = world_of(world);
              options.threads = threads;
              options.ik = ik;
+             options.foot_lock = foot_lock;
              options.refiner = refiner;
              options.smoothing = smoothing;
              options.diffusion_steps = diffusion_steps;
@@ -314,10 +322,10 @@ PYBIND11_MODULE(sage, m) {
              return new sage::Tracker(path, options);
            }),
            py::arg("path"), py::kw_only(), py::arg("world") = "amass", py::arg("threads") = 1,
-           py::arg("ik") = true, py::arg("refiner") = py::none(), py::arg("smoothing") = true,
-           py::arg("diffusion_steps") = 0, py::arg("init_noise_sigma") = 0.0, py::arg("seed") = 0,
-           py::arg("max_gap_seconds") = 0.5, py::arg("skeleton") = "", py::arg("body") = "",
-           py::arg("backend") = "auto", py::arg("device") = "cpu",
+           py::arg("ik") = true, py::arg("foot_lock") = true, py::arg("refiner") = py::none(),
+           py::arg("smoothing") = true, py::arg("diffusion_steps") = 0, py::arg("init_noise_sigma") = 0.0,
+           py::arg("seed") = 0, py::arg("max_gap_seconds") = 0.5, py::arg("skeleton") = "",
+           py::arg("body") = "", py::arg("backend") = "auto", py::arg("device") = "cpu",
            py::arg("realtime_priority") = sage::TrackerOptions{}.realtime_priority)
       .def(
           "push",

@@ -126,6 +126,23 @@ def test_infer_without_ik_equals_the_cli(model, recording, tmp_path):
     np.testing.assert_allclose(prediction.rotation_6d, np.load(out), atol=1e-6)
 
 
+def test_foot_lock_off_equals_the_cli_and_the_lock_turns_only_the_legs(model, recording, tmp_path):
+    out = tmp_path / "cli.npy"
+    run("infer", "--model", MODEL, "--input", recording, "--output", str(out), "--no-foot-lock")
+    free = model.infer(recording, foot_lock=False)
+    assert not free.feet_locked
+    np.testing.assert_allclose(free.rotation_6d, np.load(out), atol=1e-6)
+    locked = model.infer(recording)
+    assert locked.feet_locked
+    a, b = locked.rotation_6d.reshape(-1, 22, 6), free.rotation_6d.reshape(-1, 22, 6)
+    legs = [1, 2, 4, 5, 7, 8]  # hips, knees, ankles
+    rest = [j for j in range(22) if j not in legs]
+    np.testing.assert_array_equal(a[:, rest], b[:, rest])
+    assert np.abs(a[:, legs] - b[:, legs]).max() > 1e-3
+    # No sole under the floor: the toes stay at least their flat-foot height (4 cm) up.
+    assert locked.joint_positions[:, [10, 11], 2].min() >= 0.04 - 1e-6
+
+
 def test_smoothing_off_equals_the_clis_no_smoothing(model, recording, tmp_path):
     out = tmp_path / "cli.npy"
     run("infer", "--model", MODEL, "--input", recording, "--output", str(out), "--no-ik",
