@@ -24,8 +24,8 @@ namespace fs = std::filesystem;
 struct Args {
   std::string data, split = "test", train_split = "train", json, group_by;
   int64_t max_sequences = 0, stride = 1;
-  int threads = 0;
-  bool plain_mean = false;
+  int threads = 1;  // LibTorch's; the products run on the BLAS library's own threads
+  bool plain_mean = false, foot_lock = false;
   sage::eval::KnnOptions knn;
 };
 
@@ -82,6 +82,7 @@ void run(const Args& args) {
   options.split = args.split;
   options.max_sequences = args.max_sequences;
   options.group_by = args.group_by;
+  options.foot_lock = args.foot_lock;
   auto report = sage::eval::evaluate_dataset(args.data, predictor, options);
   const auto& w = knn.weights;
   report.settings = {{"model", "knn_baseline"},
@@ -90,6 +91,7 @@ void run(const Args& args) {
                      {"stride", args.stride},
                      {"k", knn.k},
                      {"distance_weighted", knn.distance_weighted},
+                     {"foot_lock", args.foot_lock},
                      {"past_offsets", knn.past_offsets},
                      {"weights",
                       {{"position", w.position},
@@ -138,6 +140,9 @@ int main(int argc, char** argv) {
   app.add_option("--past", args.knn.past_offsets,
                  "Frames back whose tracked positions join the feature (motion context), e.g. --past 5 10")
       ->check(CLI::PositiveNumber);
+  app.add_flag("--foot-lock", args.foot_lock,
+               "Hold planted feet and keep soles above the floor before the metrics, as sage eval "
+               "--foot-lock does (off: the published protocol)");
   app.add_flag("--plain-mean", args.plain_mean, "Average the neighbours equally (default: by 1/distance)");
   app.add_option("--position-weight", w.position, "Weight of the wrist positions and head height (m)")
       ->capture_default_str();
@@ -148,7 +153,10 @@ int main(int argc, char** argv) {
   app.add_option("--spin-weight", w.spin, "Weight of the three rotation changes (about rad/s)")
       ->capture_default_str();
   app.add_option("--past-weight", w.past, "Weight of the past positions (m)")->capture_default_str();
-  app.add_option("-j,--threads", args.threads, "CPU threads (default: all cores)")
+  app.add_option("-j,--threads", args.threads,
+                 "LibTorch CPU threads (0: all cores); the distance products use the BLAS library's own "
+                 "threads, which a second team of busy-waiting threads slows several times")
+      ->capture_default_str()
       ->check(CLI::NonNegativeNumber);
   try {
     app.parse(argc, argv);

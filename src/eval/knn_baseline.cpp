@@ -12,8 +12,14 @@
 namespace sage::eval {
 namespace {
 
-constexpr int64_t kMaxDistanceEntries = int64_t(64) << 20;  // 256 MB of float32 distances
-constexpr double kDistanceFloor = 1e-3;                     // of the 1/distance weights
+// The scores are computed for kQueryBlock query frames against kTile training frames at a time (a
+// 16 MB tile that stays in cache), and kept only as minima over chunks of kChunk training frames.
+constexpr int64_t kQueryBlock = 256;
+constexpr int64_t kTile = 16384;
+constexpr int64_t kChunk = 64;
+// Padding frames sit this far away in every feature: never among the nearest of real ones.
+constexpr double kPadding = 1e15;
+constexpr double kDistanceFloor = 1e-3;  // of the 1/distance weights
 
 // Joint-major views of the sparse input: rotations (T,3,3,3), changes (T,3,3,3), positions and
 // position changes (T,3,3), float64.
@@ -103,8 +109,13 @@ KnnBaseline::KnnBaseline(KnnOptions options, at::Tensor head_forward, const std:
         at::matmul(heading.transpose(1, 2), geo::sixd_to_matrix(rotations.narrow(1, 0, 6)))));
   }
   if (features.empty()) fail("KnnBaseline", "no training sequences");
+  frames_ = 0;
+  for (const auto& f : features) frames_ += f.size(0);
+  const int64_t padded = (frames_ + kChunk - 1) / kChunk * kChunk;
+  features.push_back(
+      at::full({padded - frames_, features.front().size(1)}, kPadding, at::TensorOptions(at::kFloat)));
   features_ = at::cat(features, 0);
-  squared_norms_ = features_.square().sum(1);
+  scores_ = at::cat({-2 * features_.t(), features_.square().sum(1).unsqueeze(0)}, 0).contiguous();
   body_ = at::cat(body, 0).to(at::kFloat);
   root_ = at::cat(root, 0).to(at::kFloat);
   if (options_.k < 1 || options_.k > frames())
@@ -114,20 +125,36 @@ KnnBaseline::KnnBaseline(KnnOptions options, at::Tensor head_forward, const std:
 
 at::Tensor KnnBaseline::predict(const at::Tensor& sparse) const {
   auto query = knn_features(sparse, head_forward_, options_);
-  const int64_t T = query.size(0), N = frames(), k = options_.k;
+  const int64_t T = query.size(0), k = options_.k, padded = scores_.size(1), chunks = padded / kChunk;
   if (T == 0) return at::zeros({0, 6 * geo::smpl::kNumJoints}, at::kFloat);
-  const int64_t block = std::max<int64_t>(1, kMaxDistanceEntries / N);
+  // [q, 1] . [-2 x, |x|^2] = |q - x|^2 - |q|^2: the order of the training frames by distance.
+  auto augmented = at::cat({query, at::ones({T, 1}, at::kFloat)}, 1);
+  auto tile = at::empty({std::min(kQueryBlock, T) * kTile}, at::kFloat);
+  auto minima = at::empty({std::min(kQueryBlock, T), chunks}, at::kFloat);
   std::vector<at::Tensor> indices, weights;
-  for (int64_t start = 0; start < T; start += block) {
-    auto q = query.narrow(0, start, std::min(block, T - start));
-    // |q - x|^2 = |q|^2 + |x|^2 - 2 q.x; the clamp takes rounding below zero back to it.
-    auto squared = at::addmm(squared_norms_.unsqueeze(0), q, features_.t(), 1, -2)
-                       .add_(q.square().sum(1, true))
-                       .clamp_min_(0);
-    auto [distance, index] = squared.topk(k, 1, /*largest=*/false, /*sorted=*/true);
-    auto weight =
-        options_.distance_weighted ? 1.0 / (distance.sqrt() + kDistanceFloor) : at::ones_like(distance);
-    indices.push_back(index);
+  for (int64_t start = 0; start < T; start += kQueryBlock) {
+    const int64_t B = std::min(kQueryBlock, T - start);
+    for (int64_t first = 0; first < padded; first += kTile) {
+      const int64_t n = std::min(kTile, padded - first);
+      auto s = tile.narrow(0, 0, B * n).view({B, n});
+      at::mm_out(s, augmented.narrow(0, start, B), scores_.narrow(1, first, n));
+      minima.narrow(0, 0, B)
+          .narrow(1, first / kChunk, n / kChunk)
+          .copy_(s.view({B, n / kChunk, kChunk}).amin(2));
+    }
+    // The k nearest lie in the k chunks with the smallest minima (each of those minima is a
+    // frame at least as near as anything in the chunks left out), so the exact distances and
+    // the top-k, slow over all N frames, are needed for k * kChunk of them.
+    auto best_chunks = std::get<1>(minima.narrow(0, 0, B).topk(std::min(k, chunks), 1, false, false));
+    auto candidates = (best_chunks.unsqueeze(-1) * kChunk + at::arange(kChunk, at::kLong)).view({B, -1});
+    auto q = query.narrow(0, start, B).unsqueeze(1);
+    auto squared = (features_.index_select(0, candidates.view(-1)).view({B, candidates.size(1), -1}) - q)
+                       .square()
+                       .sum(-1);
+    auto [nearest, position] = squared.topk(k, 1, false, true);
+    auto distance = nearest.sqrt();
+    auto weight = options_.distance_weighted ? 1.0 / (distance + kDistanceFloor) : at::ones_like(distance);
+    indices.push_back(candidates.gather(1, position));
     weights.push_back(weight / weight.sum(1, true));
   }
   auto index = at::cat(indices, 0).view(-1);        // (T*k)

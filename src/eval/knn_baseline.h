@@ -16,6 +16,9 @@
 //   past       per offset o of past_offsets: H_t^T (p_j(t-o) - p_head(t)) for the  9 per offset
 //              three points (frames before the first take the first frame's)
 // Frames whose head forward axis points straight up or down have no heading; they take yaw 0.
+// The invariance holds for any fixed axis; the axis only has to stay off the vertical. A folder
+// that mixes sources with other head rest frames (one axis for all) still matches frames of one
+// source with each other, their headings off by a constant turn per source.
 //
 // Prediction for a query frame: its k nearest training frames (L2 on the weighted features), the
 // local rotations of joints 1-21 as the (optionally distance-weighted) mean of the neighbours' 6D
@@ -39,8 +42,9 @@ struct KnnWeights {
 
 struct KnnOptions {
   int64_t k = 8;
-  std::vector<int64_t> past_offsets;  // frames back, each > 0 (e.g. 5 and 10); empty: none
-  bool distance_weighted = true;      // weights 1/(distance + 1 mm) instead of the plain mean
+  // Frames back, each > 0; 5 and 10 (83 and 167 ms) did best on Bandai-Namco validation styles.
+  std::vector<int64_t> past_offsets = {5, 10};
+  bool distance_weighted = true;  // weights 1/(distance + 1 mm) instead of the plain mean
   KnnWeights weights;
   double fps = data::kTargetFps;  // of the sparse input, for the velocity blocks
 };
@@ -67,19 +71,20 @@ class KnnBaseline {
   KnnBaseline(KnnOptions options, at::Tensor head_forward, const std::vector<at::Tensor>& sparse,
               const std::vector<at::Tensor>& rotation_local, int64_t stride = 1);
 
-  // sparse (T,54) -> local rotations (T,132) 6D float32 (an eval::Predictor). Distances are
-  // computed a block of query frames at a time so that the distance matrix stays under 256 MB.
+  // sparse (T,54) -> local rotations (T,132) 6D float32 (an eval::Predictor); exact nearest
+  // frames, in about 50 MB of working memory beside the training frames.
   at::Tensor predict(const at::Tensor& sparse) const;
 
-  int64_t frames() const { return features_.size(0); }
+  int64_t frames() const { return frames_; }
 
  private:
   KnnOptions options_;
   at::Tensor head_forward_;
-  at::Tensor features_;       // (N,F) float32
-  at::Tensor squared_norms_;  // (N) of features_
-  at::Tensor body_;           // (N,126) 6D local rotations of joints 1-21
-  at::Tensor root_;           // (N,6) 6D root rotation in the frame's heading frame
+  int64_t frames_ = 0;   // N
+  at::Tensor features_;  // (N',F) float32: N padded to whole chunks by far-away frames
+  at::Tensor scores_;    // (F+1,N') [-2 x, |x|^2]^T
+  at::Tensor body_;      // (N,126) 6D local rotations of joints 1-21
+  at::Tensor root_;      // (N,6) 6D root rotation in the frame's heading frame
 };
 
 }  // namespace sage::eval
