@@ -69,6 +69,9 @@ struct EvalOptions {
   // The tracked-point lock (geometry/ik.h) on each prediction before the metrics, towards the
   // sequence's own sparse input on its own skeleton. Off: the published protocol.
   bool ik = false;
+  // The foot lock (eval::lock_feet_to_floor) after the tracked-point lock, as sage infer and the
+  // tracker apply it: planted feet held, no sole under the floor. Off: the published protocol.
+  bool foot_lock = false;
   // Where not empty, each sequence's prediction (T,132) 6D float32, as the predictor gives it
   // (before the lock), is written to this folder as <relative path without .npz>.npy: the
   // frames `sage metrics` and other tools can score again without a second inference.

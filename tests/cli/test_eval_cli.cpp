@@ -230,6 +230,41 @@ TEST_F(EvalCli, EvalWithIkLocksTheHandsToTheTrackedWrists) {
   }
 }
 
+// --foot-lock scores the legs as sage infer and the tracker show them; --json-locks gives that
+// report (after IK) from the same inference, and --render still predicts after the replays.
+TEST_F(EvalCli, EvalWithTheFootLockKeepsTheSolesAboveTheFloor) {
+  const std::string plain = dir.file("fl-plain.json"), ik = dir.file("fl-ik.json"),
+                    locks = dir.file("fl-locks.json"), separate = dir.file("fl-separate.json");
+  auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir + " --json " +
+                       plain + " --json-ik " + ik + " --json-locks " + locks +
+                       " --init-noise-sigma 0 --steps 2 --render 1 " + dir.file("fl-worst"));
+  ASSERT_EQ(r.exit_code, 0) << r.out;
+  auto both = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir +
+                          " --json " + separate + " --ik --foot-lock --init-noise-sigma 0 --steps 2");
+  ASSERT_EQ(both.exit_code, 0) << both.out;
+  auto a = nlohmann::json::parse(sage::test::read_bytes(plain));
+  auto b = nlohmann::json::parse(sage::test::read_bytes(ik));
+  auto c = nlohmann::json::parse(sage::test::read_bytes(locks));
+  auto d = nlohmann::json::parse(sage::test::read_bytes(separate));
+  EXPECT_EQ(c["settings"]["foot_lock"], true);
+  EXPECT_EQ(b["settings"]["foot_lock"], false);
+  EXPECT_EQ(d["settings"]["foot_lock"], true);
+  for (const char* key : {"mpjpe", "handpe", "lowerpe", "pred_penetration", "pred_foot_skate"})
+    EXPECT_DOUBLE_EQ(c["summary"][key].get<double>(), d["summary"][key].get<double>()) << key;
+  // The foot lock moves only the legs: the hands stay where IK put them, the ground truth is
+  // the same, and no prediction's sole goes under the floor.
+  EXPECT_DOUBLE_EQ(c["summary"]["handpe"].get<double>(), b["summary"]["handpe"].get<double>());
+  EXPECT_DOUBLE_EQ(c["summary"]["gt_foot_skate"].get<double>(), a["summary"]["gt_foot_skate"].get<double>());
+  EXPECT_NE(c["summary"]["lowerpe"].get<double>(), b["summary"]["lowerpe"].get<double>());
+  EXPECT_DOUBLE_EQ(c["summary"]["pred_penetration"].get<double>(), 0.0);
+  EXPECT_TRUE(std::filesystem::exists(dir.file("fl-worst")));
+
+  auto bad = run_command(sage_binary() + " eval --model " + model_path + " --data " + data_dir +
+                         " --foot-lock --json-locks " + dir.file("x.json"));
+  EXPECT_EQ(bad.exit_code, 1);
+  EXPECT_NE(bad.out.find("needs the plain report"), std::string::npos) << bad.out;
+}
+
 // Bad numbers and arguments fail at once with the place named, before any work is done.
 TEST_F(EvalCli, BadNumbersAndArgumentsFailClearlyBeforeAnyWork) {
   const std::string seq = data_dir + "/B/seq2.npz";

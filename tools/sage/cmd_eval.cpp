@@ -22,12 +22,14 @@ namespace {
 struct EvalArgs {
   std::string model, data, split = "test", json;
   std::string json_ik;      // the same predictions locked by IK, a second report
+  std::string json_locks;   // the same predictions with IK and the foot lock, a third
   std::string predictions;  // folder for each sequence's predicted frames (.npy)
   std::string group_by;     // regular expression: a breakdown by the kind in each name
   int64_t steps = 0;        // 0: the model's
   int64_t window = 0;       // 0: the model's
   int64_t max_sequences = 0;
   bool ik = false;
+  bool foot_lock = false;
   sage::cli::InferenceArgs inference;
   std::vector<std::string> render;  // N DIR: GIFs of the N sequences with the largest MPJPE
 };
@@ -36,7 +38,7 @@ struct EvalArgs {
 // DIR/<rank>_<sequence>.gif (predicted again: the evaluation keeps no predictions).
 void render_worst(const sage::eval::EvalReport& report, const sage::eval::Predictor& predictor,
                   const std::string& data_dir, int64_t count, const std::string& out_dir, bool ik,
-                  bool quiet) {
+                  bool foot_lock, bool quiet) {
   namespace fs = std::filesystem;
   std::vector<const sage::eval::SequenceResult*> order;
   for (const auto& r : report.sequences) order.push_back(&r);
@@ -48,6 +50,8 @@ void render_worst(const sage::eval::EvalReport& report, const sage::eval::Predic
     auto sequence = sage::data::read_sequence(path);
     at::Tensor prediction = predictor(sequence.sparse).to(at::kCPU);
     if (ik) prediction = sage::eval::lock_to_sparse(sequence.skeleton, prediction, sequence.sparse);
+    if (foot_lock)
+      prediction = sage::eval::lock_feet_to_floor(sequence.skeleton, prediction, sequence.sparse);
     const std::string gif = (fs::path(out_dir) / (std::to_string(i + 1) + "_" +
                                                   fs::path(order[i]->path).stem().string() + ".gif"))
                                 .string();
@@ -90,7 +94,10 @@ int64_t render_count(const EvalArgs& args) {
 void run(const EvalArgs& args) {
   sage::require_not_an_input(args.json, {args.model}, "--json");
   sage::require_not_an_input(args.json_ik, {args.model}, "--json-ik");
-  if (!args.json_ik.empty() && args.ik) sage::fail("--json-ik", "needs the plain report (drop --ik)");
+  sage::require_not_an_input(args.json_locks, {args.model}, "--json-locks");
+  if ((!args.json_ik.empty() || !args.json_locks.empty()) && (args.ik || args.foot_lock))
+    sage::fail(args.json_ik.empty() ? "--json-locks" : "--json-ik",
+               "needs the plain report (drop --ik and --foot-lock)");
   const int64_t render = render_count(args);
   if (!args.group_by.empty())
     sage::eval::group_pattern(args.group_by, "--group-by");  // before the model loads
@@ -100,15 +107,16 @@ void run(const EvalArgs& args) {
   const auto& config = model->config();
 
   sage::model::InferenceOptions options = args.inference.options();
-  // With --json-ik the predictions are kept and evaluated a second time under the lock: the
-  // same numbers as a separate --ik run (same seed, same order) for half the inference.
+  // With --json-ik or --json-locks the predictions are kept and evaluated again under the locks:
+  // the same numbers as a separate --ik run (same seed, same order) for a fraction of the
+  // inference.
   std::vector<at::Tensor> kept;
   size_t replayed = 0;
   bool replay = false;
   sage::eval::Predictor predictor = [&](const at::Tensor& sparse) {
     if (replay) return kept.at(replayed++);
     at::Tensor prediction = model->infer_sequence(sparse.to(device), options);
-    if (!args.json_ik.empty()) kept.push_back(prediction.to(at::kCPU));
+    if (!args.json_ik.empty() || !args.json_locks.empty()) kept.push_back(prediction.to(at::kCPU));
     return prediction;
   };
 
@@ -117,6 +125,7 @@ void run(const EvalArgs& args) {
   eval_options.progress = !quiet;
   eval_options.max_sequences = args.max_sequences;
   eval_options.ik = args.ik;
+  eval_options.foot_lock = args.foot_lock;
   eval_options.predictions_dir = args.predictions;
   eval_options.group_by = args.group_by;
   auto report = sage::eval::evaluate_dataset(args.data, predictor, eval_options);
@@ -125,6 +134,7 @@ void run(const EvalArgs& args) {
       {"refiner", model->refines(options)},
       {"smoothing", model->smoother(options).active()},
       {"ik", args.ik},
+      {"foot_lock", args.foot_lock},
       {"window", config.window},
       {"steps", config.diffusion.inference_steps},
       {"init_noise_sigma", options.init_noise_sigma.value_or(config.diffusion.init_noise_sigma)},
@@ -138,22 +148,31 @@ void run(const EvalArgs& args) {
     sage::eval::write_report_json(args.json, report);
     if (!quiet) std::printf("wrote %s\n", args.json.c_str());
   }
-  if (!args.json_ik.empty()) {
+  // The kept predictions evaluated again under the locks, reported as `title` into `path`.
+  auto replay_locked = [&](bool foot_lock, const std::string& path, const char* title) {
     replay = true;
+    replayed = 0;
     eval_options.ik = true;
+    eval_options.foot_lock = foot_lock;
     eval_options.predictions_dir.clear();  // the same frames, written once
     auto locked = sage::eval::evaluate_dataset(args.data, predictor, eval_options);
-    for (size_t i = 0; i < locked.sequences.size(); ++i)  // the inference ran once, for both
+    for (size_t i = 0; i < locked.sequences.size(); ++i)  // the inference ran once, for all
       locked.sequences[i].predict_seconds = report.sequences[i].predict_seconds;
     locked.predict_seconds = report.predict_seconds;
     locked.settings = report.settings;
     locked.settings["ik"] = true;
-    std::printf("with the tracked-point lock (IK):\n%s%s", sage::eval::format_report_table(locked).c_str(),
+    locked.settings["foot_lock"] = foot_lock;
+    std::printf("%s:\n%s%s", title, sage::eval::format_report_table(locked).c_str(),
                 sage::eval::format_group_table(locked).c_str());
-    sage::eval::write_report_json(args.json_ik, locked);
-    if (!quiet) std::printf("wrote %s\n", args.json_ik.c_str());
-  }
-  if (render > 0) render_worst(report, predictor, args.data, render, args.render[1], args.ik, quiet);
+    sage::eval::write_report_json(path, locked);
+    if (!quiet) std::printf("wrote %s\n", path.c_str());
+    replay = false;  // --render predicts again
+  };
+  if (!args.json_ik.empty()) replay_locked(false, args.json_ik, "with the tracked-point lock (IK)");
+  if (!args.json_locks.empty())
+    replay_locked(true, args.json_locks, "with the tracked-point lock (IK) and the foot lock");
+  if (render > 0)
+    render_worst(report, predictor, args.data, render, args.render[1], args.ik, args.foot_lock, quiet);
 }
 
 sage::cli::CommandRegistrar register_eval(50, [](CLI::App& app) {
@@ -170,6 +189,9 @@ sage::cli::CommandRegistrar register_eval(50, [](CLI::App& app) {
   cmd->add_option("--json-ik", args->json_ik,
                   "Also evaluate the same predictions with the tracked-point lock (as --ik) and "
                   "write that report here: both reports for one inference");
+  cmd->add_option("--json-locks", args->json_locks,
+                  "Also evaluate the same predictions with both locks, the tracked-point lock and "
+                  "the foot lock (as sage infer and the tracker apply them), and write that report here");
   cmd->add_option("--predictions", args->predictions,
                   "Write each sequence's predicted frames ((T,132) 6D, before IK) as DIR/<name>.npy, "
                   "for sage metrics or your own analysis");
@@ -181,6 +203,9 @@ sage::cli::CommandRegistrar register_eval(50, [](CLI::App& app) {
   cmd->add_flag("--ik", args->ik,
                 "Lock the hands and head to the tracked poses (IK, as sage infer and the tracker "
                 "do) before the metrics; off by default, the published protocol");
+  cmd->add_flag("--foot-lock", args->foot_lock,
+                "Hold planted feet and keep the soles above the floor (the foot lock, as sage infer "
+                "and the tracker do; after --ik where both are given) before the metrics; off by default");
   cmd->add_option("--group-by", args->group_by,
                   "REGEX: also break the results down by group, the first capture group of REGEX "
                   "(else the whole match) in each sequence's path, 'other' where it does not match; "
