@@ -29,3 +29,11 @@ if(TARGET CLI11::CLI11)
   target_link_libraries(knn_baseline PRIVATE CLI11::CLI11)
 endif()
 target_precompile_headers(knn_baseline REUSE_FROM sage_pch)
+
+# foot_lock_sweep: the foot lock's settings replayed on saved predictions, scored like sage eval.
+add_executable(foot_lock_sweep ${CMAKE_CURRENT_SOURCE_DIR}/foot_lock_sweep.cpp)
+target_link_libraries(foot_lock_sweep PRIVATE sage_eval)
+if(TARGET CLI11::CLI11)
+  target_link_libraries(foot_lock_sweep PRIVATE CLI11::CLI11)
+endif()
+target_precompile_headers(foot_lock_sweep REUSE_FROM sage_pch)

@@ -21,6 +21,9 @@
 
 namespace sage::engine {
 
+// The defaults were chosen on the validation split with bench/foot_lock_sweep (the most
+// contacts in common with the ground truth's, Lower PE within 0.05 cm of the best):
+// models/README.md.
 struct FootLockOptions {
   double floor_height = 0;  // world z of the floor, metres (the tracked space's floor: 0)
   // Where the sole is: the ankle and toe joints stand this high above the floor when the
@@ -32,12 +35,12 @@ struct FootLockOptions {
   // Plant: the sole within plant_height of the floor and the predicted ankle's horizontal
   // speed under plant_speed. Lift: the sole above lift_height, the ankle faster than
   // lift_speed, or farther than max_drift (horizontally) from where it was planted.
-  double plant_height = 0.03;
-  double plant_speed = 0.3;  // m/s
+  double plant_height = 0.05;
+  double plant_speed = 0.9;  // m/s
   double lift_height = 0.06;
-  double lift_speed = 0.7;  // m/s
-  double max_drift = 0.15;  // metres
-  int release_frames = 8;   // frames a lifted foot takes to reach the predicted one
+  double lift_speed = 1.1;  // m/s
+  double max_drift = 0.08;  // metres
+  int release_frames = 4;   // frames a lifted foot takes to reach the predicted one
   double fps = 60;          // model frames per second (the speeds' time base)
 };
 

@@ -231,7 +231,9 @@ EvalReport evaluate_dataset(const std::string& data_dir, const Predictor& predic
     }
     at::Tensor rotations = prediction_to_rotations(prediction, T, path);
     if (options.ik) rotations = lock_to_sparse(sequence.skeleton, rotations, sequence.sparse);
-    if (options.foot_lock) rotations = lock_feet_to_floor(sequence.skeleton, rotations, sequence.sparse);
+    if (options.foot_lock)
+      rotations =
+          lock_feet_to_floor(sequence.skeleton, rotations, sequence.sparse, options.foot_lock_options);
     result.metrics = evaluate_sequence(sequence, rotations, path);
     report.frames += T;
     report.predict_seconds += result.predict_seconds;

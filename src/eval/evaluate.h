@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "data/sequence.h"
+#include "engine/foot_lock.h"
 #include "eval/metrics.h"
 
 namespace sage::eval {
@@ -72,6 +73,7 @@ struct EvalOptions {
   // The foot lock (eval::lock_feet_to_floor) after the tracked-point lock, as sage infer and the
   // tracker apply it: planted feet held, no sole under the floor. Off: the published protocol.
   bool foot_lock = false;
+  engine::FootLockOptions foot_lock_options;  // the tracker's defaults
   // Where not empty, each sequence's prediction (T,132) 6D float32, as the predictor gives it
   // (before the lock), is written to this folder as <relative path without .npz>.npy: the
   // frames `sage metrics` and other tools can score again without a second inference.
