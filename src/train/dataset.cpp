@@ -99,7 +99,9 @@ MotionSet load_motion_set(const std::string& data_dir, const std::string& split,
       if (std::regex_search(set.paths[i], locomotion))
         add_copy(set.paths[i] + "#reversed", data::reverse_time(recorded[i]), set.reversed_copies);
   }
+  const std::regex speed_paths = augment.speed_regex("load_motion_set");
   for (size_t i = 0; i < count; ++i) {
+    if (!augment.speed_pattern.empty() && !std::regex_search(set.paths[i], speed_paths)) continue;
     for (int64_t k = 0; k < augment.speed_copies; ++k) {
       // Its own stream (the last word), apart from the bent copies' generators.
       std::seed_seq words{uint32_t(seed), uint32_t(seed >> 32), uint32_t(i), uint32_t(k), 0x5eedu};
@@ -109,8 +111,11 @@ MotionSet load_motion_set(const std::string& data_dir, const std::string& split,
       const std::vector<double>& range = augment.speed_range;
       std::uniform_real_distribution<double> log_factor(std::log(range[0]), std::log(range[1]));
       const double factor = std::clamp(std::exp(log_factor(rng)), range[0], range[1]);
-      add_copy(set.paths[i] + "#speed" + std::to_string(k), data::change_speed(recorded[i], factor),
-               set.speed_copies);
+      const data::PreparedSequence copy = data::change_speed(recorded[i], factor);
+      add_copy(set.paths[i] + "#speed" + std::to_string(k), copy, set.speed_copies);
+      if (augment.mirror)
+        add_copy(set.paths[i] + "#speed" + std::to_string(k) + "#mirrored", data::mirror(copy),
+                 set.speed_copies);
     }
   }
   for (size_t i = 0; i < count; ++i) {

@@ -15,13 +15,25 @@ double OptimizerConfig::lr_at(int64_t epoch) const {
   return lr * std::pow(gamma, double(passed));
 }
 
-std::regex AugmentConfig::locomotion_regex(const std::string& where) const {
+namespace {
+
+std::regex path_pattern(const std::string& pattern, const char* key, const std::string& where) {
   try {
-    return std::regex(reverse_pattern, std::regex::ECMAScript | std::regex::icase);
+    return std::regex(pattern, std::regex::ECMAScript | std::regex::icase);
   } catch (const std::regex_error& e) {
-    fail(where, "train.augment.reverse_pattern: not a regular expression (\"" + reverse_pattern +
+    fail(where, std::string("train.augment.") + key + ": not a regular expression (\"" + pattern +
                     "\": " + e.what() + ")");
   }
+}
+
+}  // namespace
+
+std::regex AugmentConfig::locomotion_regex(const std::string& where) const {
+  return path_pattern(reverse_pattern, "reverse_pattern", where);
+}
+
+std::regex AugmentConfig::speed_regex(const std::string& where) const {
+  return path_pattern(speed_pattern, "speed_pattern", where);
 }
 
 namespace {
@@ -106,6 +118,7 @@ void visit_fields(AugmentConfig& c, V& v) {
   v("reverse_locomotion", c.reverse_locomotion);
   v("reverse_pattern", c.reverse_pattern);
   v("speed_copies", c.speed_copies);
+  v("speed_pattern", c.speed_pattern);
   v("speed_range", c.speed_range);
   v("bent_copies", c.bent_copies);
   v("spine_degrees", c.spine_degrees);
@@ -266,6 +279,7 @@ void TrainConfig::validate(const std::string& where) const {
   require(validation.sequences >= 0, where, "train.validation.sequences: expected >= 0 (0: all)");
   require(validation.batch_size >= 1, where, "train.validation.batch_size: expected >= 1");
   augment.locomotion_regex(where);
+  augment.speed_regex(where);
   require(augment.speed_copies >= 0, where, "train.augment.speed_copies: expected >= 0");
   require(augment.bent_copies >= 0, where, "train.augment.bent_copies: expected >= 0");
   auto range = [](const std::vector<double>& r, double lo, double hi) {

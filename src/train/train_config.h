@@ -113,8 +113,10 @@ struct ValidationConfig {
 // path; time reversal keeps only locomotion plausible: a walk backwards is still a walk, a sit
 // down reversed is a stand up with the wrong dynamics); `speed_copies` copies of each played
 // faster or slower, each by a factor drawn log-uniformly from `speed_range` (so [0.8, 1.25] is as
-// likely slower as faster) from the run's seed and the sequence's index and copy. A speed copy
-// with fewer frames than a training window is left out.
+// likely slower as faster) from the run's seed and the sequence's index and copy, of the
+// sequences whose path matches `speed_pattern` (as reverse_pattern; empty: every sequence), each
+// also mirrored with `mirror` (so that a rare motion's copies come in both directions). A speed
+// copy with fewer frames than a training window is left out.
 //
 // Bent copies: each draws its bends, head share and crouch uniformly from the [min, max] ranges,
 // from the run's seed and the sequence's index; a copy whose crouch is above 0 is crouched
@@ -123,7 +125,8 @@ struct AugmentConfig {
   bool mirror = false;                         // one mirrored copy per training sequence
   bool reverse_locomotion = false;             // one reversed copy per sequence matching the pattern
   std::string reverse_pattern = "walk|run";    // which manifest paths are locomotion
-  int64_t speed_copies = 0;                    // per training sequence
+  int64_t speed_copies = 0;                    // per training sequence (matching speed_pattern)
+  std::string speed_pattern;                   // which manifest paths get speed copies ("": all)
   std::vector<double> speed_range{0.8, 1.25};  // [min, max] factor, within [0.5, 2]
   int64_t bent_copies = 0;                     // per training sequence
   std::vector<double> spine_degrees{-5, 15};   // forward bend of spine1-3 together
@@ -131,9 +134,10 @@ struct AugmentConfig {
   std::vector<double> head_share{0, 1};        // share of the whole bend the head turns back
   std::vector<double> crouch_metres{0, 0};     // how far the body sinks on bent knees, after the bend
 
-  // reverse_pattern compiled as described; fails naming `where` and the key when it is not a
-  // regular expression.
+  // reverse_pattern and speed_pattern compiled as described; fail naming `where` and the key
+  // when not a regular expression.
   std::regex locomotion_regex(const std::string& where) const;
+  std::regex speed_regex(const std::string& where) const;
 };
 
 struct TrainConfig {

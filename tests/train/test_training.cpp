@@ -742,6 +742,7 @@ TEST(TrainConfig, MotionCopySettingsRoundTripAndBadOnesAreRefused) {
   fails_with("augment.mirror=1", "expected a boolean, got an integer");
   fails_with("augment.reverse_pattern=walk(", "train.augment.reverse_pattern: not a regular expression");
   fails_with("augment.speed_copies=-1", "train.augment.speed_copies: expected >= 0");
+  fails_with("augment.speed_pattern=walk(", "train.augment.speed_pattern: not a regular expression");
   fails_with("augment.speed_copies=1.5", "expected an integer");
   for (const char* range : {"[0.4,1]", "[1,2.5]", "[1.2,0.9]", "[1]"})
     fails_with(std::string("augment.speed_range=") + range,
@@ -774,18 +775,20 @@ TEST(MotionCopies, FollowTheRecordedSequencesAsTheAugmentationsMakeThem) {
   augment.neck_degrees = {20, 20};
   augment.head_share = {0.5, 0.5};
   const MotionSet set = load_motion_set(data, "train", 8, 0, torch::kCPU, augment, 7);
-  ASSERT_EQ(set.size(), 4 + 4 + 2 + 8 + 4);
+  // Each speed copy comes with its mirror image (mirror is on).
+  ASSERT_EQ(set.size(), 4 + 4 + 2 + 16 + 4);
   EXPECT_EQ(set.mirrored_copies, 4);
   EXPECT_EQ(set.reversed_copies, 2);
-  EXPECT_EQ(set.speed_copies, 8);
+  EXPECT_EQ(set.speed_copies, 16);
   EXPECT_EQ(set.bent_copies, 4);
-  EXPECT_EQ(set.copies(), 18);
+  EXPECT_EQ(set.copies(), 26);
   EXPECT_EQ(set.paths[4], "seq_0.npz#mirrored");
   EXPECT_EQ(set.paths[8], "seq_1.npz#reversed");
   EXPECT_EQ(set.paths[9], "seq_3.npz#reversed");
   EXPECT_EQ(set.paths[10], "seq_0.npz#speed0");
-  EXPECT_EQ(set.paths[11], "seq_0.npz#speed1");
-  EXPECT_EQ(set.paths[18], "seq_0.npz#bent0");
+  EXPECT_EQ(set.paths[11], "seq_0.npz#speed0#mirrored");
+  EXPECT_EQ(set.paths[12], "seq_0.npz#speed1");
+  EXPECT_EQ(set.paths[26], "seq_0.npz#bent0");
   auto same_as = [&](int64_t copy, const data::PreparedSequence& expected) {
     ASSERT_EQ(set.frames[size_t(copy)], expected.num_frames()) << set.paths[size_t(copy)];
     EXPECT_TRUE(at::allclose(set.rows_of(set.rotations, copy), expected.rotation_local, 1e-6, 1e-6))
@@ -802,8 +805,9 @@ TEST(MotionCopies, FollowTheRecordedSequencesAsTheAugmentationsMakeThem) {
   for (int i = 0; i < 4; ++i) {
     EXPECT_TRUE(at::equal(set.rows_of(set.rotations, i), plain.rows_of(plain.rotations, i)));
     same_as(4 + i, data::mirror(recorded[size_t(i)]));
-    same_as(10 + 2 * i, data::change_speed(recorded[size_t(i)], 1.5));
-    same_as(18 + i, data::bend_spine(recorded[size_t(i)], data::SpineBend{12, 20, 0.5}));
+    same_as(10 + 4 * i, data::change_speed(recorded[size_t(i)], 1.5));
+    same_as(11 + 4 * i, data::mirror(data::change_speed(recorded[size_t(i)], 1.5)));
+    same_as(26 + i, data::bend_spine(recorded[size_t(i)], data::SpineBend{12, 20, 0.5}));
   }
   same_as(8, data::reverse_time(recorded[1]));
   same_as(9, data::reverse_time(recorded[3]));
@@ -822,17 +826,23 @@ TEST(MotionCopies, FollowTheRecordedSequencesAsTheAugmentationsMakeThem) {
   EXPECT_EQ(a.frames, b.frames);
   EXPECT_TRUE(at::equal(a.sparse, b.sparse));
   std::set<int64_t> lengths;
-  for (int64_t k = 10; k < 18; ++k) {
+  for (int64_t k = 10; k < 26; ++k) {
     EXPECT_GE(a.frames[size_t(k)], int64_t(47 / 1.25) + 1) << a.paths[size_t(k)];
     EXPECT_LE(a.frames[size_t(k)], int64_t(47 / 0.8) + 1) << a.paths[size_t(k)];
     lengths.insert(a.frames[size_t(k)]);
   }
   EXPECT_GT(lengths.size(), 2u);
+  // speed_pattern: speed copies of the matching sequences alone.
+  augment.speed_pattern = "seq_2";
+  const MotionSet only = load_motion_set(data, "train", 8, 0, torch::kCPU, augment, 7);
+  EXPECT_EQ(only.speed_copies, 4);
+  EXPECT_EQ(only.paths[10], "seq_2.npz#speed0");
+  augment.speed_pattern.clear();
   // A speed copy shorter than a window is left out, and counted.
   augment.speed_range = {2, 2};
   const MotionSet windows_of_30 = load_motion_set(data, "train", 30, 0, torch::kCPU, augment, 7);
   EXPECT_EQ(windows_of_30.speed_copies, 0);
-  EXPECT_EQ(windows_of_30.skipped_short, 8);
+  EXPECT_EQ(windows_of_30.skipped_short, 16);  // each copy and its mirror image
   EXPECT_EQ(windows_of_30.size(), 4 + 4 + 2 + 4);
 }
 
