@@ -7,6 +7,7 @@
 #include "geometry/fk.h"
 #include "geometry/ik.h"
 #include "geometry/rotation.h"
+#include "geometry/t_pose.h"
 #include "sage/error.h"
 
 namespace sage::data {
@@ -125,15 +126,22 @@ PreparedSequence crouch(const PreparedSequence& sequence, double metres) {
 PreparedSequence mirror(const PreparedSequence& sequence) {
   auto local = local_rotations(sequence, "mirror");
   const auto partners = at::tensor(at::ArrayRef<int64_t>(kMirrorPartner, 22), at::kLong);
-  const auto M = at::diag(at::tensor({-1.0, 1.0, 1.0}, at::kDouble));
-  // Global rotations reflect as M G M; SMPL's tree is symmetric (a partner's parent is the
-  // parent's partner), so local ones do too: (M G_p M)^T (M G_j M) = M G_p^T G_j M.
-  auto mirrored = at::matmul(at::matmul(M, local.index_select(1, partners)), M);
-  geo::Skeleton skeleton = sequence.skeleton;
+  // A body's own rest frames are its data's (Bandai-Namco's bones lie along their local x), so
+  // the reflection is made where every joint's frame is the same: relative to the T-pose
+  // (x left, y up, z forward), where the sagittal reflection is x -> -x for every joint. Global
+  // rotations reflect as W G S (W the world's reflection, S the T-pose's); SMPL's tree is
+  // symmetric (a partner's parent is the parent's partner), so a joint's local rotation is its
+  // partner's as S L S, and the root's W L S. The body stays the recorded one: a symmetric
+  // skeleton's mirror image is itself.
+  const geo::TPoseMotion t = geo::to_t_pose(sequence.skeleton, local, "mirror");
+  const auto S = at::diag(at::tensor({-1.0, 1.0, 1.0}, at::kDouble));
+  const auto W = S;  // the world's x = 0 plane: vertical, since z is up
+  auto mirrored = at::matmul(at::matmul(S, t.local_rotations.index_select(1, partners)), S);
+  mirrored.select(1, 0).copy_(at::matmul(at::matmul(W, t.local_rotations.select(1, 0)), S));
   const auto offsets = sequence.skeleton.offsets.to(at::kDouble);
-  skeleton.offsets = at::matmul(offsets.index_select(0, partners), M);  // rows: (M v)^T = v^T M
   auto root = sequence.trans.to(at::kDouble) + offsets[0];
-  return rebuilt(sequence, mirrored, trans_from_root_positions(at::matmul(root, M), skeleton), skeleton);
+  return rebuilt(sequence, geo::from_t_pose(t.pose, mirrored),
+                 trans_from_root_positions(at::matmul(root, W), sequence.skeleton), sequence.skeleton);
 }
 
 PreparedSequence reverse_time(const PreparedSequence& sequence) {

@@ -45,15 +45,18 @@ PreparedSequence bend_spine(const PreparedSequence& sequence, const SpineBend& b
 // [0, 0.5]; where a leg cannot fold that far the ankle stops short of its place.
 PreparedSequence crouch(const PreparedSequence& sequence, double metres);
 
-// The mirror image of the sequence through the world plane x = 0, M = diag(-1, 1, 1). Any
+// The mirror image of the sequence through the world plane x = 0, W = diag(-1, 1, 1). Any
 // vertical plane gives the same motion up to a turn about z (the up axis), so a fixed one serves
-// whatever the body's heading. Joint j takes its mirror partner's reflected quantities (partner:
-// left <-> right, the pelvis, spine, neck and head their own): local rotation M R_partner M,
-// offset M offset_partner (the skeleton is mirrored too, so an asymmetric body stays the same
-// body, reflected), and world position M p_partner; the root's position is reflected (trans is
-// converted through trans_from_root_positions with the mirrored offsets). The sparse input is
-// then the reflection of the recorded one with the wrists swapped: rotations M R M, positions
-// M p. Mirroring twice gives back the sequence (to float32 rounding). Keeps the frame count.
+// whatever the body's heading. The reflection is made on the rotations relative to the body's
+// T-pose (geometry/t_pose.h: every joint's frame x left, y up, z forward, S = diag(-1, 1, 1)),
+// because the data's own rest frames need not be symmetric (Bandai-Namco's bones lie along their
+// local x): joint j takes its mirror partner's (left <-> right; the pelvis, spine, neck and head
+// their own) T-pose rotation as S L_partner S, the root W L_0 S, and the root's position is
+// reflected. The skeleton stays the recorded one, so the local rotations stay in its rest frames,
+// as every other sequence's: on a left-right symmetric body each world position is then W
+// p_partner and the sparse input the reflection of the recorded one with the wrists swapped
+// (rotations W R S', positions W p). Mirroring twice gives back the sequence (to float32
+// rounding). Keeps the frame count.
 PreparedSequence mirror(const PreparedSequence& sequence);
 
 // The sequence played backwards: frame t takes the local rotations and root translation of frame

@@ -11,6 +11,7 @@
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
 #include "sage/error.h"
+#include "lying_body.h"
 #include "tensor_test_util.h"
 
 namespace {
@@ -191,15 +192,29 @@ TEST(Crouch, NoCrouchChangesNothingAndBadOnesAreRefused) {
   }
 }
 
-// A lopsided body (left forearm 5 cm longer and the right foot 2 cm further out than their
-// partners) moving through T frames: every joint turns smoothly about an axis of its own and the
+// The body of the Bandai-Namco data: its rest pose lies flat, every bone along its joint's local
+// x, so its rest frames are not the world's (tests/support/lying_body.h).
+geo::Skeleton lying_body() {
+  geo::Skeleton body = upright_body();
+  std::vector<double> flat;
+  for (const auto& o : test::kLyingBodyOffsets) flat.insert(flat.end(), o.begin(), o.end());
+  body.offsets = at::tensor(flat, at::kDouble).view({22, 3});
+  return body;
+}
+
+// `body` moving through T frames: every joint turns smoothly about an axis of its own and the
 // root walks a curve while it turns left (yaw 0.03 rad per frame). With `drop_first_frame` its
-// first frame has true velocities, as a prepared sequence's has.
-data::PreparedSequence moving(int T, bool drop_first_frame) {
+// first frame has true velocities, as a prepared sequence's has. The default body is lopsided
+// (left forearm 5 cm longer and the right foot 2 cm further out than their partners).
+geo::Skeleton lopsided_body() {
   geo::Skeleton body = upright_body();
   body.offsets = body.offsets.to(at::kDouble).clone();
   body.offsets[20][0] -= 0.05;  // the left wrist, further along -x (the left)
   body.offsets[11][0] += 0.02;  // the right foot, further along +x (the right)
+  return body;
+}
+
+data::PreparedSequence moving(int T, bool drop_first_frame, const geo::Skeleton& body = lopsided_body()) {
   const int64_t n = T + (drop_first_frame ? 1 : 0);
   auto t = at::arange(n, at::kDouble).view({n, 1, 1});
   auto which = at::arange(66, at::kDouble).view({1, 22, 3});
@@ -243,34 +258,40 @@ at::Tensor mirrored_sparse(const at::Tensor& sparse) {
 constexpr double kFloatTolerance = 2e-6;
 
 TEST(Mirror, MirroringTwiceGivesTheSequenceBack) {
-  const auto seq = moving(12, true);
-  const auto once = data::mirror(seq);
-  ASSERT_EQ(once.num_frames(), 12);
-  EXPECT_GT(max_diff(once.joints_world, seq.joints_world), 0.1);
-  EXPECT_NEAR(max_diff(once.skeleton.offsets, seq.skeleton.offsets), 0.05, 1e-6);  // the lopsided forearm
-  const auto twice = data::mirror(once);
-  EXPECT_LT(max_diff(twice.rotation_local, seq.rotation_local), kFloatTolerance);
-  EXPECT_LT(max_diff(twice.trans, seq.trans), kFloatTolerance);
-  EXPECT_LT(max_diff(twice.joints_world, seq.joints_world), kFloatTolerance);
-  EXPECT_LT(max_diff(twice.skeleton.offsets, seq.skeleton.offsets), 1e-12);  // sign flips and swaps
-  EXPECT_EQ(twice.skeleton.parents, seq.skeleton.parents);
-  EXPECT_EQ(twice.skeleton.names, seq.skeleton.names);
+  const geo::Skeleton lopsided = lopsided_body(), lying = lying_body();
+  for (const geo::Skeleton* b : {&lopsided, &lying}) {
+    const geo::Skeleton& body = *b;
+    const auto seq = moving(12, true, body);
+    const auto once = data::mirror(seq);
+    ASSERT_EQ(once.num_frames(), 12);
+    EXPECT_GT(max_diff(once.joints_world, seq.joints_world), 0.1);
+    // The body is the recorded one, lopsided or not: its rotations stay in its rest frames.
+    EXPECT_TRUE(at::equal(once.skeleton.offsets, seq.skeleton.offsets));
+    const auto twice = data::mirror(once);
+    // The lying body has a zero-length bone (spine2), whose rotation the T-pose moves into its
+    // parent's (geometry/t_pose.h): the pair comes back as one, the same motion.
+    if (&body != &lying) EXPECT_LT(max_diff(twice.rotation_local, seq.rotation_local), kFloatTolerance);
+    EXPECT_LT(max_diff(twice.trans, seq.trans), kFloatTolerance);
+    EXPECT_LT(max_diff(twice.joints_world, seq.joints_world), kFloatTolerance);
+    EXPECT_EQ(twice.skeleton.parents, seq.skeleton.parents);
+    EXPECT_EQ(twice.skeleton.names, seq.skeleton.names);
+  }
 }
 
 TEST(Mirror, LeftAndRightSwapThroughTheReflection) {
-  const auto seq = moving(12, false);
-  const auto mirrored = data::mirror(seq);
-  // Every joint stands where its partner's reflection does: the left wrist where the right
-  // wrist's reflection is, and so on; the lopsided body is the same body reflected.
-  auto reflected = at::matmul(seq.joints_world.to(at::kDouble), kReflect);
-  for (int j = 0; j < 22; ++j) {
-    EXPECT_LT(max_diff(mirrored.joints_world.select(1, j), reflected.select(1, kPartner[j])), kFloatTolerance)
-        << "joint " << j;
-    EXPECT_LT(max_diff(mirrored.skeleton.offsets[j],
-                       at::matmul(seq.skeleton.offsets[kPartner[j]].to(at::kDouble), kReflect)),
-              1e-12)
-        << "joint " << j;
+  // On a symmetric body whose rest frames are the world's (upright) and on one whose are not
+  // (lying, as the data's): every joint stands where its partner's reflection does, the left
+  // wrist where the right wrist's reflection is, and so on.
+  for (const auto& body : {upright_body(), lying_body()}) {
+    const auto seq = moving(12, false, body);
+    const auto mirrored = data::mirror(seq);
+    auto reflected = at::matmul(seq.joints_world.to(at::kDouble), kReflect);
+    for (int j = 0; j < 22; ++j)
+      EXPECT_LT(max_diff(mirrored.joints_world.select(1, j), reflected.select(1, kPartner[j])), 1e-5)
+          << "joint " << j;
   }
+  const auto seq = moving(12, false, upright_body());
+  const auto mirrored = data::mirror(seq);
   EXPECT_GT(max_diff(mirrored.joints_world.select(1, 20), seq.joints_world.select(1, 20)), 0.5);
   // The root turned left by 0.03 rad a frame; mirrored it turns right as fast.
   auto root = geo::sixd_to_matrix(mirrored.rotation_local.to(at::kDouble).narrow(1, 0, 6));
@@ -285,10 +306,17 @@ TEST(Mirror, LeftAndRightSwapThroughTheReflection) {
 }
 
 TEST(Mirror, TheSparseInputIsTheMirrorImageOfTheRecordedOne) {
-  const auto seq = moving(12, false);
+  const auto seq = moving(12, false, upright_body());
   const auto mirrored = data::mirror(seq);
   EXPECT_LT(max_diff(mirrored.sparse, mirrored_sparse(seq.sparse)), 1e-5);
   EXPECT_GT(max_diff(mirrored.sparse, seq.sparse), 0.1);
+  // On the lying body the positions still reflect (the rotations' 6D differ with the rest frames).
+  const auto lying = moving(12, false, lying_body());
+  const auto lying_mirrored = data::mirror(lying);
+  for (int64_t base : {36, 45})
+    EXPECT_LT(
+        max_diff(lying_mirrored.sparse.narrow(1, base, 9), mirrored_sparse(lying.sparse).narrow(1, base, 9)),
+        1e-5);
 }
 
 TEST(ReverseTime, TheLastFrameComesFirstAndTheVelocitiesTurnAround) {
