@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "data/bvh_retarget.h"
+#include "engine/foot_lock.h"
 #include "engine/ik.h"
 #include "geometry/fk.h"
 #include "geometry/ik.h"
@@ -16,11 +17,6 @@ namespace {
 
 constexpr int kLeftHip = 1, kRightHip = 2, kNeck = 12, kHead = 15;
 constexpr int kSpine[] = {3, 6, 9};
-constexpr engine::Limb kLegs[] = {{0, kLeftHip, 4, 7}, {0, kRightHip, 5, 8}};
-constexpr int kToes[] = {10, 11};  // SMPL's feet: the joints below the ankles
-// How far (metres) the knee's bend direction leans towards the toes: more than a knee straight
-// or overstretched by a few degrees puts off the line, less than a bent knee does.
-constexpr double kToesPull = 0.02;
 // Each SMPL joint's mirror partner: left and right swap, the pelvis, spine, neck and head stay.
 constexpr int64_t kMirrorPartner[22] = {0,  2,  1,  3,  5,  4,  6,  8,  7,  9,  11,
                                         10, 12, 14, 13, 15, 17, 16, 19, 18, 21, 20};
@@ -106,19 +102,15 @@ PreparedSequence crouch(const PreparedSequence& sequence, double metres) {
     engine::forward(body, frame, posed);
     engine::translate(posed, {t[3 * f], t[3 * f + 1], t[3 * f + 2]});
     engine::TrackedPoint feet[2];
-    for (int k = 0; k < 2; ++k) feet[k] = {posed.global[kLegs[k].wrist], posed.position[kLegs[k].wrist]};
+    for (int k = 0; k < 2; ++k)
+      feet[k] = {posed.global[engine::kLegs[k].wrist], posed.position[engine::kLegs[k].wrist]};
     engine::translate(posed, {0, 0, -metres});
     t[3 * f + 2] -= metres;
-    for (int k = 0; k < 2; ++k) {
-      // The knee folds in its recorded plane; a straight (or overstretched) knee folds over the
-      // toes, where a knee bends.
-      const engine::Limb& leg = kLegs[k];
-      const engine::Vec3 toes = engine::sub(posed.position[kToes[k]], posed.position[leg.wrist]);
-      const double toes_length = engine::norm(toes);
-      engine::Vec3 bend = engine::sub(posed.position[leg.elbow], posed.position[leg.shoulder]);
-      if (toes_length > 1e-9) bend = engine::add(bend, engine::scale(toes, kToesPull / toes_length));
-      engine::solve_two_bone(body, leg, feet[k], bend, frame, posed, legs);
-    }
+    // The knee folds in its recorded plane; a straight (or overstretched) knee folds over the
+    // toes, where a knee bends.
+    for (int k = 0; k < 2; ++k)
+      engine::solve_two_bone(body, engine::kLegs[k], feet[k], engine::knee_bend_direction(posed, k), frame,
+                             posed, legs);
   }
   return rebuilt(sequence, local, trans, sequence.skeleton);
 }
