@@ -28,16 +28,26 @@ at::Tensor offsets_tensor(const IkBody& body) {
   return at::tensor(flat, at::kDouble).view({smpl::kNumJoints, 3});
 }
 
+namespace {
+
+std::string shape(const at::Tensor& t) { return t.defined() ? c10::str(t.sizes()) : std::string("none"); }
+
+// The frame count of local rotations (T,22,3,3); fails naming `where` for any other shape.
+int64_t require_local_rotations(const at::Tensor& local_rotations, const char* where) {
+  if (!local_rotations.defined() || local_rotations.dim() != 4 ||
+      local_rotations.size(1) != smpl::kNumJoints || local_rotations.size(2) != 3 ||
+      local_rotations.size(3) != 3)
+    fail(where, "expected local rotations (T,22,3,3), got " + shape(local_rotations));
+  return local_rotations.size(0);
+}
+
+}  // namespace
+
 at::Tensor lock_to_tracked_points(const Skeleton& skeleton, const at::Tensor& local_rotations,
                                   const at::Tensor& tracked_rotations, const at::Tensor& tracked_positions,
                                   const IkOptions& options) {
   const IkBody body = ik_body(skeleton, "tracked-point lock");
-  auto shape = [](const at::Tensor& t) { return t.defined() ? c10::str(t.sizes()) : std::string("none"); };
-  if (!local_rotations.defined() || local_rotations.dim() != 4 ||
-      local_rotations.size(1) != smpl::kNumJoints || local_rotations.size(2) != 3 ||
-      local_rotations.size(3) != 3)
-    fail("tracked-point lock", "expected local rotations (T,22,3,3), got " + shape(local_rotations));
-  const int64_t T = local_rotations.size(0);
+  const int64_t T = require_local_rotations(local_rotations, "tracked-point lock");
   if (!tracked_rotations.defined() || tracked_rotations.sizes() != at::IntArrayRef({T, 3, 3, 3}))
     fail("tracked-point lock",
          "expected tracked rotations (" + std::to_string(T) + ",3,3,3), got " + shape(tracked_rotations));
@@ -65,12 +75,7 @@ at::Tensor lock_to_tracked_points(const Skeleton& skeleton, const at::Tensor& lo
 at::Tensor lock_feet(const Skeleton& skeleton, const at::Tensor& local_rotations,
                      const at::Tensor& head_positions, const engine::FootLockOptions& options) {
   const IkBody body = ik_body(skeleton, "foot lock");
-  auto shape = [](const at::Tensor& t) { return t.defined() ? c10::str(t.sizes()) : std::string("none"); };
-  if (!local_rotations.defined() || local_rotations.dim() != 4 ||
-      local_rotations.size(1) != smpl::kNumJoints || local_rotations.size(2) != 3 ||
-      local_rotations.size(3) != 3)
-    fail("foot lock", "expected local rotations (T,22,3,3), got " + shape(local_rotations));
-  const int64_t T = local_rotations.size(0);
+  const int64_t T = require_local_rotations(local_rotations, "foot lock");
   if (!head_positions.defined() || head_positions.sizes() != at::IntArrayRef({T, 3}))
     fail("foot lock", "expected head positions (" + std::to_string(T) + ",3), got " + shape(head_positions));
   at::Tensor out = local_rotations.to(at::kCPU, at::kDouble).contiguous().clone();
