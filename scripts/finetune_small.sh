@@ -105,4 +105,19 @@ CONFIG=configs/sage-small-fast.json round finetune-small-13 "$WORK/finetune-smal
   --set diffusion_lower.epochs=4 --set diffusion_lower.lr=1e-4 --set 'diffusion_lower.milestones=[3]' --set diffusion_lower.gamma=0.3 \
   --set decoder.epochs=3 --set decoder.decoder_only_epochs=3 --set decoder.encoded_latent_epochs=0 --set decoder.lr=5e-5 \
   --set 'decoder.milestones=[2]' --set decoder.gamma=0.3 --set decoder.hand_weight=5
-echo "model: $WORK/finetune-small-13/model.sage"
+# The tenth round: the motion of Bandai-Namco dataset 1 beside dataset 2 (side steps, walking
+# backwards, bows; prepared with its own held-out splits: every walk-left take, the waving takes,
+# and the "sad" and "tired" styles beside "elderly" and "exhausted"), and two more copies of
+# each training sequence: mirrored, and for locomotion played backwards.
+DATA1=${DATA1:-../shared/data}
+"$SAGE" prepare bvh --in "$DATA1/bandai-namco-2" "$DATA1/bandai-namco-1" "$DATA1/cmu" --out "$WORK/bandai-v2" \
+  --val-fraction 0 --test-fraction 0 --split lateral=dataset-1_walk-left_ --split 'content=_wave-|dataset-1_bye' \
+  --split 'validation=_elderly_|_sad_' --split 'test=_exhausted_|_tired_'
+NOTE="Trained on Bandai-Namco-Research-Motiondataset-1 and -2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"
+DATA="$WORK/bandai-v2" CONFIG=configs/sage-small-fast.json round finetune-small-14 "$WORK/finetune-small-13/model.sage" \
+  diffusion-lower,decoder --set augment.bent_copies=1 --set 'augment.crouch_metres=[0,0.06]' \
+  --set augment.mirror=true --set augment.reverse_locomotion=true \
+  --set diffusion_lower.epochs=4 --set diffusion_lower.lr=1e-4 --set 'diffusion_lower.milestones=[3]' --set diffusion_lower.gamma=0.3 \
+  --set decoder.epochs=3 --set decoder.decoder_only_epochs=3 --set decoder.encoded_latent_epochs=0 --set decoder.lr=5e-5 \
+  --set 'decoder.milestones=[2]' --set decoder.gamma=0.3 --set decoder.hand_weight=5
+echo "model: $WORK/finetune-small-14/model.sage"
