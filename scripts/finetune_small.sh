@@ -60,7 +60,7 @@ round finetune-small-4 "$WORK/finetune-small-3/model.sage" decoder \
 round finetune-small-5 "$WORK/finetune-small-4/model.sage" decoder \
   --set decoder.epochs=2 --set decoder.decoder_only_epochs=0 --set decoder.finetune_lr=5e-5
 # The fourth round: 50 more encoded-latent epochs (a warm restart), then 6 sampled ones (2 joint
-# epochs after them raised Lower PE, models/README.md, so the round stops there).
+# epochs after them raised Lower PE, models/sage-small-training/HISTORY.md, so the round stops there).
 round finetune-small-6 "$WORK/finetune-small-5/model.sage" decoder \
   --set decoder.epochs=50 --set decoder.decoder_only_epochs=50 --set decoder.encoded_latent_epochs=50 \
   --set decoder.windows_per_sequence=20 --set decoder.lr=2e-4 --set 'decoder.milestones=[35]' --set decoder.gamma=0.3

@@ -4,7 +4,7 @@
 //   y_0 = x_0,  y_t = w_j x_t + (1 - w_j) y_{t-1}   for the 6 values of joint j,
 // w_j = 1 passes joint j through. Why: the pelvis, spine and legs are not observed, and the
 // window-by-window prediction leaves frame-to-frame noise in their rotations that placing the
-// body by its head carries 1-1.5 m down to the feet (models/README.md, "Output smoothing").
+// body by its head carries 1-1.5 m down to the feet (models/sage-small-training/HISTORY.md, "Output smoothing").
 // The result is 6D as the networks give it (columns not re-orthonormalised: every reader of
 // 6D does Gram-Schmidt). One frame of state; push never allocates.
 #include <cstdint>
