@@ -270,7 +270,9 @@ TEST(Mirror, MirroringTwiceGivesTheSequenceBack) {
     const auto twice = data::mirror(once);
     // The lying body has a zero-length bone (spine2), whose rotation the T-pose moves into its
     // parent's (geometry/t_pose.h): the pair comes back as one, the same motion.
-    if (&body != &lying) EXPECT_LT(max_diff(twice.rotation_local, seq.rotation_local), kFloatTolerance);
+    if (&body != &lying) {
+      EXPECT_LT(max_diff(twice.rotation_local, seq.rotation_local), kFloatTolerance);
+    }
     EXPECT_LT(max_diff(twice.trans, seq.trans), kFloatTolerance);
     EXPECT_LT(max_diff(twice.joints_world, seq.joints_world), kFloatTolerance);
     EXPECT_EQ(twice.skeleton.parents, seq.skeleton.parents);
