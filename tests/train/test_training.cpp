@@ -613,18 +613,22 @@ TEST_F(TrainRun, BentCopiesJoinTheTrainingSplitAsTheAugmentationMakesThem) {
       at::allclose(low.rows_of(low.sparse, 4), data::sparse_to_joint_major(crouched.sparse), 1e-6, 1e-6));
   EXPECT_GT((low.rows_of(low.rotations, 4) - set.rows_of(set.rotations, 4)).abs().max().item<double>(), 1e-2);
 
-  // A run with bent copies trains on them and says so in its model file.
+  // A run with bent and mirrored copies trains on them and says so in its model file, counting
+  // the recorded sequences apart from every kind of copy.
   RunOptions o = options("bent_copies");
   o.init_model = dir_->file("run/model.sage");
   o.stages = {Stage::Decoder};
   o.overrides = {"decoder.epochs=1", "decoder.decoder_only_epochs=1", "decoder.encoded_latent_epochs=1",
-                 "augment.bent_copies=1"};
+                 "augment.bent_copies=1", "augment.mirror=true"};
   const auto results = train_all(o);
   ASSERT_EQ(results.size(), 1u);
-  EXPECT_EQ(results[0].step_losses.size(), 8u);  // twice the sequences: twice the windows
+  EXPECT_EQ(results[0].step_losses.size(), 12u);  // three times the sequences: three times the windows
   const auto meta = nlohmann::json::parse(io::load_model_file(o.run_dir + "/model.sage").meta_json);
   EXPECT_EQ(meta["training_data"]["sequences"], 4);
   EXPECT_EQ(meta["training_data"]["bent_copies"], 4);
+  EXPECT_EQ(meta["training_data"]["mirrored_copies"], 4);
+  EXPECT_EQ(meta["training_data"]["reversed_copies"], 0);
+  EXPECT_EQ(meta["training_data"]["speed_copies"], 0);
 }
 
 TEST(TrainConfig, ReleasedPresetHoldsTheDefaults) {
