@@ -4,7 +4,8 @@
  * Units: metres; quaternions (x, y, z, w); world convention chosen at creation.
  * Thread safety: a tracker may be used from any thread; calls on one tracker are serialised by
  * an internal lock. sage_last_error() is per thread: it describes the last failed call made on
- * the calling thread.
+ * the calling thread. Its string belongs to the library and stays valid, unchanged, until the
+ * next failed sage_* call on that thread (or the thread's exit): copy it to keep it longer.
  */
 #ifndef SAGE_H
 #define SAGE_H
@@ -60,13 +61,14 @@ typedef struct sage_pose {
 
 typedef struct sage_options {
   const char* device;      /* "cpu" (default; the engine runs on the CPU) */
-  int32_t threads;         /* 1 (default): all work on the calling thread; N: a team of N; 0: one per core */
+  int32_t threads;         /* 1 (default): all work on the calling thread; N: a team of N, at most the
+                              machine's cores (creation fails above); 0: one per core */
   int32_t world;           /* sage_world */
   int32_t diffusion_steps; /* 0 = the model's */
   int32_t use_refiner;     /* -1 (default): the model's choice; 1 on; 0 off */
   float init_noise_sigma;  /* 0 (default): deterministic */
   uint64_t seed;
-  float max_gap_seconds;     /* default 0.5; at most 10 */
+  float max_gap_seconds;     /* in (0, 10]; 0: the default, 0.5; NaN or negative fails creation */
   const char* skeleton_path; /* NULL: the model's */
   int32_t backend;           /* sage_backend; creation fails for one this CPU cannot run */
   int32_t use_ik;            /* 1 (default): hands and head locked to the tracked poses; 0: as predicted */
@@ -93,6 +95,9 @@ SAGE_API void sage_options_default(sage_options* options);
 SAGE_API sage_status sage_tracker_create(const char* model_path, const sage_options* options,
                                          sage_tracker** out_tracker);
 SAGE_API void sage_tracker_destroy(sage_tracker* tracker);
+/* `timestamp` in seconds, any origin, |timestamp| <= 1e10. A non-finite or larger timestamp, a
+   non-finite pose, a position beyond 1e4 m or a zero quaternion: SAGE_ERROR_INVALID_ARGUMENT,
+   and the tracker is as it was before the call. */
 SAGE_API sage_status sage_tracker_push(sage_tracker* tracker, double timestamp, const sage_pose* head,
                                        const sage_pose* left_wrist, const sage_pose* right_wrist);
 SAGE_API sage_status sage_tracker_get_body(sage_tracker* tracker, sage_body* out_body);
@@ -104,7 +109,7 @@ SAGE_API sage_status sage_tracker_get_skeleton(sage_tracker* tracker, int32_t* p
    out, which measures the arms too): poses[3 * i + 0, 1, 2] = head, left wrist, right wrist of
    frame i, in `world`'s convention (sage_world) with the floor at height 0. Writes the body file
    `body_path` (JSON) that sage_options.body_path takes; `model_path`'s body is the one scaled.
-   No network runs. */
+   No network runs. A `body_path` that is `model_path` (by any name or link) is refused. */
 SAGE_API sage_status sage_calibrate(const char* model_path, int32_t world, const sage_pose* poses,
                                     int32_t count, const char* body_path);
 SAGE_API const char* sage_joint_name(int32_t joint);

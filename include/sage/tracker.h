@@ -32,8 +32,8 @@ struct TrackerOptions {
   std::string device = "cpu";  // "cpu": the engine runs on the CPU (anything else fails)
   // Threads of the engine. 1 (default): all work on the thread that calls push, so the caller
   // decides where it runs (and pins it), and nothing spins between frames; beside a busy game
-  // this keeps its latency (README "Performance"). N > 1: a team of N for dedicated cores;
-  // 0: one per core.
+  // this keeps its latency (README "Performance"). N > 1: a team of N for dedicated cores, at
+  // most the machine's cores (std::thread::hardware_concurrency); 0: one per core.
   int threads = 1;
   WorldConvention frame = WorldConvention::Amass;
   int diffusion_steps = 0;      // DDIM steps; 0 = the model's (the shipped model: 2)
@@ -100,7 +100,7 @@ struct BodyMeasurement {
 // height 0, against the body of `model_path` (or of `skeleton_path`), and writes the body file
 // `body_path` (JSON, atomic) that TrackerOptions::body_path and `sage infer --body` take. Only
 // geometry: no network runs. Throws sage::Error (no poses, non-finite values, a head at floor
-// level, an unwritable path).
+// level, an unwritable path, a `body_path` that is the model or skeleton file itself).
 BodyMeasurement calibrate_body(const std::string& model_path,
                                const std::vector<std::array<TrackedPose, 3>>& poses, WorldConvention frame,
                                const std::string& body_path, const std::string& skeleton_path = "");
@@ -113,7 +113,9 @@ class Tracker {
   Tracker(const Tracker&) = delete;
   Tracker& operator=(const Tracker&) = delete;
 
-  // Throws sage::Error on non-finite values or a zero quaternion; such a frame changes nothing.
+  // `timestamp` in seconds, any origin, |timestamp| <= 1e10. Throws sage::Error on non-finite
+  // values, a timestamp beyond that, a position beyond 1e4 m or a zero quaternion; such a frame
+  // changes nothing.
   PushResult push(double timestamp, const TrackedPose& head, const TrackedPose& left_wrist,
                   const TrackedPose& right_wrist);
   // False until the first model frame exists.

@@ -102,7 +102,9 @@ sage_status sage_tracker_create(const char* model_path, const sage_options* opti
     to.foot_lock = o.use_foot_lock != 0;
     to.init_noise_sigma = o.init_noise_sigma;
     to.seed = o.seed;
-    to.max_gap_seconds = o.max_gap_seconds > 0 ? o.max_gap_seconds : 0.5;
+    // 0 (a zeroed struct) is the default; anything else the tracker checks, NaN and negatives
+    // refused rather than replaced.
+    to.max_gap_seconds = o.max_gap_seconds == 0 ? 0.5 : o.max_gap_seconds;
     if (o.skeleton_path) to.skeleton_path = o.skeleton_path;
     if (o.body_path) to.body_path = o.body_path;
     to.backend = kBackends[o.backend];

@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <mutex>
 #include <thread>
 
@@ -32,6 +33,13 @@ namespace en = engine;
 constexpr double kMaxGapSeconds = 10.0;
 // Tracked positions farther from the origin are input errors (units, uninitialised memory).
 constexpr double kMaxPositionMetres = 1e4;
+// Timestamps beyond 1e10 s (317 years of seconds; Unix time is 1.8e9) are input errors: kept,
+// one would make every later push stale, and a double no longer resolves a 60 fps tick there.
+constexpr double kMaxTimestampSeconds = 1e10;
+
+// The most threads a team may have: the cores this machine runs at once. A larger OpenMP team
+// only waits at its barriers (4096 on 2 cores: seconds a push).
+int max_threads() { return int(std::max(1u, std::thread::hardware_concurrency())); }
 
 en::World world_of(WorldConvention c) {
   switch (c) {
@@ -87,6 +95,7 @@ en::IkBody model_body(const std::string& model_path, const std::string& meta_jso
 BodyMeasurement calibrate_body(const std::string& model_path,
                                const std::vector<std::array<TrackedPose, 3>>& poses, WorldConvention frame,
                                const std::string& body_path, const std::string& skeleton_path) {
+  require_not_an_input(body_path, {model_path, skeleton_path}, "calibrate_body: body_path");
   const en::IkBody body =
       model_body(model_path, format::read_model_header(model_path).meta_json, skeleton_path);
   const en::WorldChange change = en::world_change(world_of(frame));
@@ -210,8 +219,10 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
   s.change = en::world_change(world_of(options.frame));
   if (options.device != "cpu")
     fail("tracker options", "device '" + options.device + "': the tracker runs on the CPU (the engine)");
-  if (options.threads < 0)
-    fail("tracker options", "threads must be >= 0, got " + std::to_string(options.threads));
+  if (options.threads < 0 || options.threads > max_threads())
+    fail("tracker options", "threads must be in [0, " + std::to_string(max_threads()) +
+                                "] (this machine's cores; 0: one per core), got " +
+                                std::to_string(options.threads));
   if (options.diffusion_steps < 0) fail("tracker options", "diffusion_steps must be >= 0");
   if (options.realtime_priority < 0 || options.realtime_priority > 99)
     fail("tracker options",
@@ -235,8 +246,7 @@ Tracker::Tracker(const std::string& model_path, const TrackerOptions& options)
   stream.seed = options.seed;
   stream.refine = options.refiner.value_or(config.refiner.on_by_default);
   stream.smooth = options.smoothing;
-  stream.threads =
-      options.threads > 0 ? options.threads : int(std::max(1u, std::thread::hardware_concurrency()));
+  stream.threads = options.threads > 0 ? options.threads : max_threads();
   stream.realtime_priority = options.realtime_priority;
   s.stream.emplace(*s.model, stream);
   s.features.resize(size_t(config.sparse_dim()));
@@ -248,6 +258,12 @@ Tracker::~Tracker() = default;
 PushResult Tracker::push(double timestamp, const TrackedPose& head, const TrackedPose& left,
                          const TrackedPose& right) {
   if (!std::isfinite(timestamp)) fail("push", "timestamp is not finite");
+  if (std::fabs(timestamp) > kMaxTimestampSeconds) {
+    char value[32];
+    std::snprintf(value, sizeof value, "%g", timestamp);
+    fail("push", std::string("timestamp ") + value +
+                     " s is beyond the 1e10 s a clock in seconds reaches (timestamps are in seconds)");
+  }
   const TrackedPose* poses[3] = {&head, &left, &right};
   const char* names[3] = {"head", "left wrist", "right wrist"};
   for (int i = 0; i < 3; ++i)
