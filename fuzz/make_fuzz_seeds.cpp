@@ -1,14 +1,18 @@
 // Seeds no text editor makes: a complete model file of a tiny configuration (every weight the
 // engine reads, small random values), so the model-file fuzzer starts past the archive and the
-// configuration, where the networks are built.
-//   make_fuzz_seeds DIR   writes DIR/tiny.sage
+// configuration, where the networks are built; and torch.save archives whose pickles nest past
+// the unpickler's depth bound (tuples, and lists appended into lists), so the checkpoint fuzzer
+// starts at that bound.
+//   make_fuzz_seeds DIR   writes DIR/model_file/tiny.sage and DIR/checkpoint/deep_*.pt
 #include <cstdio>
 #include <filesystem>
 #include <random>
 
 #include "engine/config.h"
 #include "engine/model.h"
+#include "format/zip.h"
 #include "io/model_file.h"
+#include "io/torch_checkpoint.h"
 #include "sage/error.h"
 
 namespace {
@@ -25,6 +29,22 @@ constexpr const char* kTinyConfig = R"({
     "refiner": {"hidden": 8, "layers": 1}
   }
 })";
+
+// Writes DIR/<name>: a torch.save archive of `pickle`, which the unpickler must refuse.
+void write_checkpoint_seed(const std::filesystem::path& dir, const std::string& name,
+                           const std::string& pickle) {
+  sage::format::ZipWriter zip;
+  zip.add("archive/data.pkl", pickle);
+  zip.add("archive/version", "3\n");
+  const std::string path = (dir / name).string();
+  zip.write(path);
+  try {
+    sage::io::load_torch_checkpoint(path);
+  } catch (const sage::Error&) {
+    return;
+  }
+  sage::fail(path, "loads, but its pickle nests past the bound");
+}
 
 }  // namespace
 
@@ -46,8 +66,16 @@ int main(int argc, char** argv) {
       for (int64_t i = 0; i < values.numel(); ++i) v[i] = normal(rng);
       file.tensors.emplace_back(name, values);
     }
-    std::filesystem::create_directories(argv[1]);
-    const std::string path = (std::filesystem::path(argv[1]) / "tiny.sage").string();
+    const std::filesystem::path seeds(argv[1]);
+    std::filesystem::create_directories(seeds / "model_file");
+    std::filesystem::create_directories(seeds / "checkpoint");
+    const size_t deep = 2000;  // twice the bound, small enough for the fuzzer's length limit
+    write_checkpoint_seed(seeds / "checkpoint", "deep_tuples.pt",
+                          "\x80\x02]" + std::string(deep, '\x85') + ".");  // ((([],),),)...
+    write_checkpoint_seed(
+        seeds / "checkpoint", "deep_lists.pt",
+        "\x80\x02" + std::string(deep, ']') + std::string(deep - 1, 'a') + ".");  // [[[...]]]
+    const std::string path = (seeds / "model_file" / "tiny.sage").string();
     sage::io::save_model_file(path, file, /*half_precision=*/true);
     sage::engine::Model::load(path, "generic");  // the seed itself must load
     std::printf("%s: %zu weights, %ju bytes\n", path.c_str(), file.tensors.size(),

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The parsers under AddressSanitizer + UndefinedBehaviorSanitizer (clang, build-fuzz/): their
 # unit tests, then each libFuzzer target for a fixed time from seeds made of the project's own
-# files (and a tiny model file fuzz/make_fuzz_seeds.cpp writes). Fails on any test failure,
-# crash, leak, timeout (5 s per input) or allocation over 256 MB.
+# files (and those fuzz/make_fuzz_seeds.cpp writes: a tiny model file, over-deep pickles). Fails
+# on any test failure, crash, leak, timeout (5 s per input) or allocation over 256 MB.
 #   scripts/hardening.sh [SECONDS_PER_TARGET]   (default 20; findings land in build-fuzz/findings/)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -25,7 +25,7 @@ rm -rf "$seeds" && mkdir -p "$seeds"/{bvh,npy,zip,recording,checkpoint,model_con
 cp configs/*.json "$seeds/model_config/"
 cp configs/*.json "$seeds/train_config/"
 printf '{"train": {"decoder": {"epochs": 4}}, "set": ["vqvae.lr=2e-4", "refiner.milestones=[4,8]", "precision=fp32"]}' > "$seeds/train_config/overrides.json"
-"$BUILD/make_fuzz_seeds" "$seeds/model_file" >/dev/null
+"$BUILD/make_fuzz_seeds" "$seeds" >/dev/null
 head -c 3000 examples/walk-elderly.csv > "$seeds/recording/csv"
 printf '\x01{"frame": "openxr", "frames": [{"t": 0, "head": {"position": [0, 1.6, 0], "orientation": [0, 0, 0, 1]}, "left": {"position": [-0.3, 1.1, 0], "orientation": [0, 0, 0, 1]}, "right": {"position": [0.3, 1.1, 0], "orientation": [0, 0, 0, 1]}}, {"t": 0.0166, "head": {"position": [0, 1.6, 0], "orientation": [0, 0, 0, 1]}, "left": {"position": [-0.3, 1.1, 0], "orientation": [0, 0, 0, 1]}, "right": {"position": [0.3, 1.1, 0], "orientation": [0, 0, 0, 1]}}]}' > "$seeds/recording/json"
 cat > "$seeds/bvh/small.bvh" <<'BVH'

@@ -5,6 +5,7 @@
 #include <unordered_map>
 
 #include "core/files.h"
+#include "core/limits.h"
 #include "format/zip.h"
 #include "sage/error.h"
 
@@ -13,6 +14,10 @@ namespace sage::io {
 namespace {
 
 using Kind = TorchValue::Kind;
+
+// Levels of nesting a pickle may build: Python's pickler stops at its recursion limit of 1000,
+// and a state dict nests about 5 deep. A hostile file nesting 100,000 deep is refused early.
+constexpr size_t kMaxPickleDepth = 1000;
 
 TorchValuePtr make(Kind kind) {
   auto v = std::make_shared<TorchValue>();
@@ -105,8 +110,19 @@ class Unpickler {
     stack_.resize(m);
     return items;
   }
-  TorchValuePtr tuple(std::vector<TorchValuePtr> items) {
+  // `parent` holds `child`: its depth grows to cover it, within kMaxPickleDepth. A container
+  // filled after another one took it in leaves that one's depth short; nothing walks the tree
+  // recursively (the destructor included), so this bound is for messages, not for the stack.
+  void nest(TorchValue& parent, const TorchValuePtr& child, size_t at) const {
+    if (!child) return;
+    parent.depth = std::max(parent.depth, child->depth + 1);
+    if (parent.depth > kMaxPickleDepth)
+      bad(at, "pickle nests deeper than " + std::to_string(kMaxPickleDepth) +
+                  " levels (Python's pickler writes no deeper)");
+  }
+  TorchValuePtr tuple(std::vector<TorchValuePtr> items, size_t at) {
     auto t = make(Kind::Tuple);
+    for (const auto& x : items) nest(*t, x, at);
     t->items = std::move(items);
     return t;
   }
@@ -129,11 +145,18 @@ class Unpickler {
   void set_items(TorchValue& dict, const std::vector<TorchValuePtr>& kv, size_t at) {
     if (dict.kind != Kind::Dict) bad(at, "SETITEM on a " + dict.describe());
     if (kv.size() % 2) bad(at, "malformed pickle: odd SETITEMS");
-    for (size_t i = 0; i < kv.size(); i += 2) dict.entries.emplace_back(kv[i], kv[i + 1]);
+    for (size_t i = 0; i < kv.size(); i += 2) {
+      nest(dict, kv[i], at);
+      nest(dict, kv[i + 1], at);
+      dict.entries.emplace_back(kv[i], kv[i + 1]);
+    }
   }
   void append(TorchValue& list, std::vector<TorchValuePtr> items, size_t at) {
     if (list.kind != Kind::List) bad(at, "APPEND on a " + list.describe());
-    for (auto& x : items) list.items.push_back(std::move(x));
+    for (auto& x : items) {
+      nest(list, x, at);
+      list.items.push_back(std::move(x));
+    }
   }
 
   void step(uint8_t op, size_t at) {
@@ -173,29 +196,29 @@ class Unpickler {
         stack_.push_back(f);
         break;
       }
-      case 'X': push_string(bytes(le(4))); break;                 // BINUNICODE
-      case 0x8c: push_string(bytes(le(1))); break;                // SHORT_BINUNICODE
-      case 0x8d: push_string(bytes(le(8))); break;                // BINUNICODE8
-      case 'T': push_string(bytes(le(4))); break;                 // BINSTRING
-      case 'U': push_string(bytes(le(1))); break;                 // SHORT_BINSTRING
-      case 'B': push_string(bytes(le(4))); break;                 // BINBYTES
-      case 'C': push_string(bytes(le(1))); break;                 // SHORT_BINBYTES
-      case 0x8e: push_string(bytes(le(8))); break;                // BINBYTES8
-      case ')': stack_.push_back(tuple({})); break;               // EMPTY_TUPLE
-      case 't': stack_.push_back(tuple(pop_to_mark(at))); break;  // TUPLE
+      case 'X': push_string(bytes(le(4))); break;                     // BINUNICODE
+      case 0x8c: push_string(bytes(le(1))); break;                    // SHORT_BINUNICODE
+      case 0x8d: push_string(bytes(le(8))); break;                    // BINUNICODE8
+      case 'T': push_string(bytes(le(4))); break;                     // BINSTRING
+      case 'U': push_string(bytes(le(1))); break;                     // SHORT_BINSTRING
+      case 'B': push_string(bytes(le(4))); break;                     // BINBYTES
+      case 'C': push_string(bytes(le(1))); break;                     // SHORT_BINBYTES
+      case 0x8e: push_string(bytes(le(8))); break;                    // BINBYTES8
+      case ')': stack_.push_back(tuple({}, at)); break;               // EMPTY_TUPLE
+      case 't': stack_.push_back(tuple(pop_to_mark(at), at)); break;  // TUPLE
       case 0x85:
       case 0x86:
       case 0x87: {  // TUPLE1..3
         size_t n = size_t(op - 0x84);
         std::vector<TorchValuePtr> items(n);
         for (size_t i = n; i-- > 0;) items[i] = pop(at);
-        stack_.push_back(tuple(std::move(items)));
+        stack_.push_back(tuple(std::move(items), at));
         break;
       }
       case ']': stack_.push_back(make(Kind::List)); break;  // EMPTY_LIST
       case 'l': {                                           // LIST
         auto l = make(Kind::List);
-        l->items = pop_to_mark(at);
+        append(*l, pop_to_mark(at), at);
         stack_.push_back(l);
         break;
       }
@@ -260,6 +283,7 @@ class Unpickler {
       }
       case 'b': {  // BUILD
         auto state = pop(at);
+        nest(*top(at), state, at);
         top(at)->state = state;
         break;
       }
@@ -309,6 +333,7 @@ class Unpickler {
     }
     auto obj = make(Kind::Object);
     obj->text = callable.kind == Kind::Global ? name : "<" + callable.describe() + ">";
+    nest(*obj, args, at);
     obj->items = args->items;
     return obj;
   }
@@ -329,6 +354,19 @@ class Unpickler {
       stride.push_back(s->integer);
     }
     if (size.size() != stride.size()) bad(at, "cannot rebuild a tensor: size and stride differ in rank");
+    auto t = make(Kind::Tensor);
+    // A view of stride 0 may hold more elements than its storage, but a real one no more than a
+    // storage may (a zip entry's limit); past it numel overflows. Such a tensor stays unbuilt, for
+    // as_state_dict to name by its key, so an extra nobody loads never stops a load.
+    uint64_t elements = 1;
+    for (int64_t n : size) {
+      if (n > 1 && elements > kMaxZipEntryBytes / uint64_t(n)) {
+        t->text = "tensor of size " + c10::str(at::IntArrayRef(size)) + " has more than " +
+                  std::to_string(kMaxZipEntryBytes) + " elements (the most a checkpoint's storage holds)";
+        return t;
+      }
+      elements *= uint64_t(std::max<int64_t>(n, 1));
+    }
     // The view must lie inside its storage (a corrupt file must not read out of bounds).
     int64_t numel = storage.numel(), last = offset;
     bool empty = false;
@@ -344,7 +382,6 @@ class Unpickler {
     if (offset < 0 || (!empty && (offset >= numel || last >= numel)))
       bad(at, "tensor of size " + c10::str(at::IntArrayRef(size)) + " at offset " + std::to_string(offset) +
                   " lies outside its storage of " + std::to_string(numel) + " elements");
-    auto t = make(Kind::Tensor);
     t->tensor = empty ? at::empty(size, storage.options()) : storage.as_strided(size, stride, offset);
     return t;
   }
@@ -397,6 +434,27 @@ class Unpickler {
 
 }  // namespace
 
+TorchValue::~TorchValue() {
+  std::vector<TorchValuePtr> pending;
+  auto take_children = [&pending](TorchValue& v) {
+    for (auto& x : v.items) pending.push_back(std::move(x));
+    for (auto& [k, x] : v.entries) {
+      pending.push_back(std::move(k));
+      pending.push_back(std::move(x));
+    }
+    pending.push_back(std::move(v.state));
+    v.items.clear();
+    v.entries.clear();
+  };
+  take_children(*this);
+  while (!pending.empty()) {
+    TorchValuePtr v = std::move(pending.back());
+    pending.pop_back();
+    // The last owner empties it before it goes, so its own destructor has nothing to free.
+    if (v && v.use_count() == 1) take_children(*v);
+  }
+}
+
 const TorchValue* TorchValue::find(const std::string& key) const {
   if (kind != Kind::Dict) return nullptr;
   for (const auto& [k, v] : entries)
@@ -415,6 +473,7 @@ std::string TorchValue::describe() const {
     case Kind::List: return "list (" + std::to_string(items.size()) + " items)";
     case Kind::Dict: return "dict (" + std::to_string(entries.size()) + " entries)";
     case Kind::Tensor:
+      if (!tensor.defined()) return "tensor not built (" + text + ")";
       return std::string("tensor ") + c10::toString(tensor.scalar_type()) + " " + c10::str(tensor.sizes());
     case Kind::Storage: return std::string("storage ") + c10::toString(tensor.scalar_type());
     case Kind::Global: return "class " + text;
@@ -463,6 +522,7 @@ StateDict as_state_dict(const TorchValue& value, const std::string& where) {
   for (const auto& [k, v] : value.entries) {
     if (k->kind != Kind::String) fail(where, "state dict key is a " + k->describe() + ", expected a string");
     if (v->kind != Kind::Tensor) fail(where + "[" + k->text + "]", "expected a tensor, got " + v->describe());
+    if (!v->tensor.defined()) fail(where + "[" + k->text + "]", v->text);
     out.emplace_back(k->text, v->tensor);
   }
   return out;

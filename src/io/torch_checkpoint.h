@@ -27,7 +27,15 @@ struct TorchValue {
   std::vector<TorchValuePtr> items;  // Tuple, List; Object: its constructor arguments
   std::vector<std::pair<TorchValuePtr, TorchValuePtr>> entries;  // Dict, in insertion order
   TorchValuePtr state;  // what BUILD set (e.g. OrderedDict `_metadata`), or null
-  at::Tensor tensor;    // Tensor; Storage: the flat storage
+  at::Tensor tensor;    // Tensor; Storage: the flat storage; undefined for a tensor that
+                        // cannot be built, whose `text` says why (as_state_dict fails with it)
+  size_t depth = 1;     // levels of values in and below this one, as the unpickler built it
+
+  TorchValue() = default;
+  TorchValue(const TorchValue&) = delete;
+  TorchValue& operator=(const TorchValue&) = delete;
+  // Frees the values below iteratively: a deep tree must not overflow the stack.
+  ~TorchValue();
 
   bool is_dict() const { return kind == Kind::Dict; }
   // The entry of a dict whose key is the string `key`, or null (also for non-dicts).

@@ -286,27 +286,28 @@ std::string binunicode(const std::string& text) {
   return op + text;
 }
 
-std::string one_tensor_checkpoint(int offset, int size) {
-  std::string pkl =
-      "\x80\x02"
-      "ctorch._utils\n_rebuild_tensor_v2\n"
-      "((";  // PROTO, GLOBAL, MARKs
-  pkl += binunicode("storage") + "ctorch\nFloatStorage\n" + binunicode("0") + binunicode("cpu");
-  pkl +=
-      "K\x04"
-      "tQ";  // numel 4, TUPLE, BINPERSID
-  pkl += "K" + std::string(1, char(offset)) + "K" + std::string(1, char(size)) + "\x85";  // size
-  pkl +=
-      "K\x01"
-      "\x85"
-      "\x89"
-      ")tR.";  // stride (1,), requires_grad, hooks, TUPLE, REDUCE, STOP
+std::string checkpoint_of_pickle(const std::string& pkl) {
   float values[4] = {1.5f, -2.f, 3.25f, 4.f};
   sage::format::ZipWriter zip;
   zip.add("hand/data.pkl", pkl);
   zip.add("hand/data/0", std::string(reinterpret_cast<const char*>(values), sizeof values));
   zip.add("hand/version", "3\n");
   return zip.finish();
+}
+
+// The pickle of `_rebuild_tensor_v2(<4-float storage>, offset, size, stride, False, ())`.
+std::string tensor_pickle(const std::string& offset, const std::string& size, const std::string& stride) {
+  std::string pkl = "ctorch._utils\n_rebuild_tensor_v2\n((";  // GLOBAL, MARKs
+  pkl += binunicode("storage") + "ctorch\nFloatStorage\n" + binunicode("0") + binunicode("cpu");
+  pkl += "K\x04tQ";                                 // numel 4, TUPLE, BINPERSID
+  return pkl + offset + size + stride + "\x89)tR";  // requires_grad, hooks, TUPLE, REDUCE
+}
+
+std::string one_tensor_checkpoint(int offset, int size) {
+  return checkpoint_of_pickle("\x80\x02" +
+                              tensor_pickle("K" + std::string(1, char(offset)),
+                                            "K" + std::string(1, char(size)) + "\x85", "K\x01\x85") +
+                              ".");
 }
 
 TEST(TorchCheckpointPickle, TensorViewsStayInsideTheirStorage) {
@@ -317,6 +318,52 @@ TEST(TorchCheckpointPickle, TensorViewsStayInsideTheirStorage) {
                {"hand.pt", "outside its storage of 4 elements"});
   expect_error([] { sage::io::parse_torch_checkpoint(one_tensor_checkpoint(4, 1), "hand.pt"); },
                {"hand.pt", "outside its storage"});
+}
+
+// A pickle nesting 100,000 tuples (the 100 KB file) is refused at the bound Python's own
+// pickler keeps; 1,000 levels still load.
+TEST(TorchCheckpointPickle, NestingIsBounded) {
+  auto nested = [](size_t levels) {
+    return checkpoint_of_pickle("\x80\x02]" + std::string(levels, '\x85') + ".");
+  };
+  expect_error([&] { sage::io::parse_torch_checkpoint(nested(100000), "deep.pt"); },
+               {"deep.pt: pickle nests deeper than 1000 levels", "data.pkl offset 1002"});
+  auto deepest = sage::io::parse_torch_checkpoint(nested(999), "deep.pt");
+  EXPECT_EQ(deepest->depth, 1000u);
+}
+
+// Freeing a tree is iterative: a chain a million values deep would overflow the stack otherwise.
+TEST(TorchCheckpointPickle, DeepTreesAreFreedIteratively) {
+  auto root = std::make_shared<TorchValue>();
+  TorchValue* last = root.get();
+  for (int i = 0; i < 1000000; ++i) {
+    last->items.push_back(std::make_shared<TorchValue>());
+    last = last->items.back().get();
+  }
+  root.reset();
+  SUCCEED();
+}
+
+std::string long1(int64_t v) {
+  std::string op = "\x8a\x08";
+  for (int i = 0; i < 8; ++i) op += char((uint64_t(v) >> (8 * i)) & 0xff);
+  return op;
+}
+
+// A tensor of size (2^40, 2^40) over a 4-float storage (strides 0) is no numel overflow deep in
+// LibTorch: the state dict names the file and the tensor.
+TEST(TorchCheckpointPickle, TensorsTooLargeAreNamed) {
+  const std::string huge = long1(int64_t(1) << 40);
+  const std::string pkl =
+      "\x80\x02}(" + binunicode("small") +
+      tensor_pickle(std::string("K\x00", 2), "K\x02\x85", std::string("K\x00\x85", 3)) + binunicode("big") +
+      tensor_pickle(std::string("K\x00", 2), huge + huge + "\x86", std::string("K\x00K\x00\x86", 5)) + "u.";
+  auto root = sage::io::parse_torch_checkpoint(checkpoint_of_pickle(pkl), "huge.pt");
+  ASSERT_EQ(root->kind, Kind::Dict);
+  EXPECT_TRUE(torch::equal(root->find("small")->tensor, torch::tensor({1.5f, 1.5f})));
+  expect_error(
+      [&] { sage::io::find_state_dict(*root, "huge.pt"); },
+      {"huge.pt[big]: tensor of size [1099511627776, 1099511627776] has more than 536870912 elements"});
 }
 
 }  // namespace
