@@ -124,4 +124,46 @@ IkBody read_body(const std::string& path) {
   return body_from_offsets(offsets, path + "[J_regressor]");
 }
 
+IkBody in_smpl_rest(const IkBody& body) {
+  const double pitch = kRestFootPitchDegrees * kPi / 180;
+  const Vec3 foot_direction{0, -std::sin(pitch), std::cos(pitch)};
+  const TPose pose = t_pose(body);
+  const double limit = std::cos(kSmplRestDegrees * kPi / 180);
+  bool in_rest = true;
+  for (int j = 0; j < 22; ++j) {
+    if (j == 7 || j == 8) {  // the ankles (and the feet after them): their T-pose frame levels
+      const Vec3& foot = body.offsets[size_t(j + 3)];  // the foot, which the rest pitches
+      in_rest &= norm(foot) < kTiny || dot(foot, foot_direction) >= limit * norm(foot);
+    } else if (j != 10 && j != 11) {
+      const Mat3& c = pose.frames[size_t(j)];  // its angle's cosine is (trace - 1) / 2
+      in_rest &= (c[0] + c[4] + c[8] - 1) / 2 >= limit;
+    }
+  }
+  if (in_rest) return body;
+  IkBody rest = pose.body;
+  for (const int foot : {10, 11}) rest.offsets[size_t(foot)] = scale(foot_direction, norm(rest.offsets[size_t(foot)]));
+  return rest;
+}
+
+IkBody default_smpl_rest_body() {
+  IkBody body;
+  body.offsets = {{
+      {0.0, -0.21, 0.03},                                     // pelvis: its rest position
+      {0.0647, -0.09, 0.0},      {-0.0647, -0.09, 0.0},       // hips
+      {0.0, 0.0893, 0.0},                                     // spine1
+      {0.0, -0.3907, 0.0},       {0.0, -0.3907, 0.0},         // knees
+      {0.0, 0.0449, 0.0},                                     // spine2
+      {0.0, -0.4097, 0.0},       {0.0, -0.4097, 0.0},         // ankles
+      {0.0, 0.0449, 0.0},                                     // spine3
+      {0.0, -0.0755, 0.0900},    {0.0, -0.0755, 0.0900},      // feet
+      {0.0, 0.1637, 0.0},                                     // neck
+      {0.0498, 0.1299, -0.0024}, {-0.0498, 0.1299, -0.0024},  // collars
+      {0.0, 0.0645, 0.0},                                     // head
+      {0.0535, 0.0, 0.0},        {-0.0535, 0.0, 0.0},         // shoulders
+      {0.2432, 0.0, 0.0},        {-0.2432, 0.0, 0.0},         // elbows
+      {0.2228, 0.0, 0.0},        {-0.2228, 0.0, 0.0},         // wrists
+  }};
+  return body;
+}
+
 }  // namespace sage::engine

@@ -15,6 +15,7 @@ file(GLOB srcs CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
 add_executable(test_portable ${srcs})
 target_link_libraries(test_portable PRIVATE sage_runtime sage_capi ${gtest_target})
 target_include_directories(test_portable PRIVATE ${PROJECT_SOURCE_DIR}/tests/support)
-target_compile_definitions(test_portable PRIVATE SAGE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+target_compile_definitions(test_portable PRIVATE SAGE_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+  SAGE_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared")
 gtest_discover_tests(test_portable DISCOVERY_TIMEOUT 120 PROPERTIES TIMEOUT 600 LABELS portable
   ENVIRONMENT ${SAGE_TEST_ENVIRONMENT})

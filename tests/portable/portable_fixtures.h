@@ -17,4 +17,12 @@ inline engine::IkBody lying_ik_body() {
   return body;
 }
 
+// Rest positions (offsets summed along the chain).
+inline std::array<engine::Vec3, 22> rest_positions(const engine::IkBody& body) {
+  std::array<engine::Vec3, 22> p;
+  for (size_t j = 0; j < 22; ++j)
+    p[j] = body.parents[j] < 0 ? body.offsets[j] : engine::add(p[size_t(body.parents[j])], body.offsets[j]);
+  return p;
+}
+
 }  // namespace sage::test

@@ -18,13 +18,7 @@ using sage::test::kShippedModel;
 
 using sage::test::lying_ik_body;
 
-// Rest positions (offsets summed along the chain).
-std::array<en::Vec3, 22> rest_positions(const en::IkBody& body) {
-  std::array<en::Vec3, 22> p;
-  for (size_t j = 0; j < 22; ++j)
-    p[j] = body.parents[j] < 0 ? body.offsets[j] : en::add(p[size_t(body.parents[j])], body.offsets[j]);
-  return p;
-}
+using sage::test::rest_positions;
 
 std::array<en::Mat3, 22> random_rotations(std::mt19937& rng) {
   std::normal_distribution<double> normal;
