@@ -11,12 +11,25 @@
  * so other clients of the API (bindings/unity/Tests/ReplayCheck.cs) can be compared with it.
  *
  * RECORDING.csv has the columns of docs/recording-format.md in that order:
- *   timestamp, head p(3) q(4: x y z w), left p q, right p q. */
+ *   timestamp, head p(3) q(4: x y z w), left p q, right p q.
+ * A row the tracker refuses is reported with its line and skipped, as a live integration
+ * drops a bad frame; so are pushes it ignores (timestamps out of order), and restarts after a
+ * tracking gap are reported (their bodies are kept: the BVH runs on across the gap).
+ *
+ * Exit status 0 only when OUT was written in full. OUT is never one of the inputs, and never
+ * half written: it is written to a temporary beside it and renamed over it once every byte is
+ * on disk, so a full disk leaves the previous OUT (or none), never a truncated one. */
+#define _POSIX_C_SOURCE 200809L /* getline, fsync, fileno */
+
+#include <errno.h>
+#include <fcntl.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 #include <time.h>
+#include <unistd.h>
 
 #include "sage/sage.h"
 
@@ -113,10 +126,8 @@ static void write_csv(FILE* f, const sage_body* bodies, size_t frames) {
   }
 }
 
-static void write_bvh(FILE* out, sage_tracker* tracker, int world, const sage_body* bodies, size_t frames) {
-  int32_t parents[SAGE_NUM_JOINTS];
-  float offsets[SAGE_NUM_JOINTS * 3];
-  sage_tracker_get_skeleton(tracker, parents, offsets);
+static void write_bvh(FILE* out, const int32_t* parents, const float* offsets, int world,
+                      const sage_body* bodies, size_t frames) {
   int order[SAGE_NUM_JOINTS], written = 0;
   fprintf(out, "HIERARCHY\n");
   write_joint(out, 0, 0, parents, offsets, order, &written);
@@ -146,10 +157,78 @@ static void write_bvh(FILE* out, sage_tracker* tracker, int world, const sage_bo
   }
 }
 
+/* Whether a and b are the same file, by whatever name or link: what an output must never be. */
+static int same_file(const char* a, const char* b) {
+  struct stat x, y;
+  return stat(a, &x) == 0 && stat(b, &y) == 0 && x.st_dev == y.st_dev && x.st_ino == y.st_ino;
+}
+
+/* An output being written: to `temporary` (renamed to `path` at the end) for a regular file,
+ * directly for a special one (/dev/stdout, a FIFO), which a rename would replace. */
+typedef struct {
+  const char* path;
+  char* temporary; /* NULL when writing `path` directly */
+  FILE* file;
+} output;
+
+static int output_open(output* o, const char* path) {
+  struct stat st;
+  o->path = path;
+  o->temporary = NULL;
+  if (stat(path, &st) == 0 && !S_ISREG(st.st_mode)) {
+    o->file = fopen(path, "w");
+  } else {
+    const size_t size = strlen(path) + 32;
+    o->temporary = malloc(size);
+    if (!o->temporary) return -1;
+    snprintf(o->temporary, size, "%s.tmp%ld", path, (long)getpid());
+    /* O_EXCL: a file or link already at that name is never followed or written through. */
+    const int fd = open(o->temporary, O_WRONLY | O_CREAT | O_EXCL, 0666);
+    o->file = fd < 0 ? NULL : fdopen(fd, "w");
+    if (fd >= 0 && !o->file) close(fd);
+  }
+  if (!o->file) {
+    fprintf(stderr, "%s: cannot open for writing: %s\n", path, strerror(errno));
+    if (o->temporary) unlink(o->temporary);
+    free(o->temporary);
+    return -1;
+  }
+  return 0;
+}
+
+/* Flushes, closes and renames into place; 0 when every byte reached the file. stdio keeps a
+ * failed write's error (ferror) until the end, so one check here covers every fprintf. */
+static int output_close(output* o) {
+  int failed = fflush(o->file) != 0 || ferror(o->file) || (o->temporary && fsync(fileno(o->file)) != 0);
+  int error = errno;
+  if (fclose(o->file) != 0 && !failed) {
+    failed = 1;
+    error = errno;
+  }
+  if (!failed && o->temporary && rename(o->temporary, o->path) != 0) {
+    failed = 1;
+    error = errno;
+  }
+  if (failed) {
+    fprintf(stderr, "%s: cannot write: %s\n", o->path, error ? strerror(error) : "write error");
+    if (o->temporary) unlink(o->temporary);
+  }
+  free(o->temporary);
+  return failed ? -1 : 0;
+}
+
 int main(int argc, char** argv) {
-  if (argc < 4 || !strcmp(argv[1], "--help")) {
+  if (argc < 4 || argc > 5 || !strcmp(argv[1], "--help")) {
     fprintf(stderr, "usage: %s MODEL.sage RECORDING.csv OUT.bvh|OUT.csv [amass|openxr|unity]\n", argv[0]);
-    return argc < 4 ? 2 : 0;
+    return argc < 4 || argc > 5 ? 2 : 0;
+  }
+  const char *model_path = argv[1], *recording_path = argv[2], *out_path = argv[3];
+  const size_t out_length = strlen(out_path);
+  const int write_as_csv = out_length >= 4 && !strcmp(out_path + out_length - 4, ".csv");
+  if (same_file(out_path, model_path) || same_file(out_path, recording_path)) {
+    fprintf(stderr, "%s: is an input (%s); choose another output path\n", out_path,
+            same_file(out_path, model_path) ? model_path : recording_path);
+    return 2;
   }
   sage_options options;
   sage_options_default(&options);
@@ -159,31 +238,34 @@ int main(int argc, char** argv) {
     else if (!strcmp(argv[4], "unity"))
       options.world = SAGE_WORLD_UNITY;
     else if (strcmp(argv[4], "amass")) {
-      fprintf(stderr, "unknown world '%s'\n", argv[4]);
+      fprintf(stderr, "unknown world '%s' (expected amass, openxr or unity)\n", argv[4]);
       return 2;
     }
   }
-  sage_tracker* tracker = NULL;
-  sage_status status = sage_tracker_create(argv[1], &options, &tracker);
-  if (status != SAGE_OK) {
-    fprintf(stderr, "sage_tracker_create: %s: %s\n", sage_status_string(status), sage_last_error());
+  FILE* in = fopen(recording_path, "r");
+  if (!in) {
+    fprintf(stderr, "%s: cannot open: %s\n", recording_path, strerror(errno));
     return 1;
   }
-  FILE* in = fopen(argv[2], "r");
-  if (!in) {
-    fprintf(stderr, "%s: cannot open\n", argv[2]);
-    sage_tracker_destroy(tracker);
+  sage_tracker* tracker = NULL;
+  sage_status status = sage_tracker_create(model_path, &options, &tracker);
+  if (status != SAGE_OK) {
+    fprintf(stderr, "sage_tracker_create: %s: %s\n", sage_status_string(status), sage_last_error());
+    fclose(in);
     return 1;
   }
 
-  size_t capacity = 1024, frames = 0, pushes = 0;
+  size_t capacity = 1024, frames = 0, pushes = 0, skipped = 0, stale = 0, restarts = 0;
   sage_body* bodies = malloc(capacity * sizeof *bodies);
   double* latencies = malloc(capacity * sizeof *latencies);
-  char line[4096];
-  int line_number = 0;
-  while (fgets(line, sizeof line, in)) {
+  int failed = !bodies || !latencies;
+  char* line = NULL; /* getline: a line of any length is one row */
+  size_t line_capacity = 0;
+  long line_number = 0;
+  double previous_time = 0;
+  while (!failed && getline(&line, &line_capacity, in) >= 0) {
     ++line_number;
-    if (line[0] == '#' || line[0] == '\n' || !strncmp(line, "timestamp", 9)) continue;
+    if (line[0] == '#' || line[0] == '\n' || line[0] == '\r' || !strncmp(line, "timestamp", 9)) continue;
     double v[22];
     char* p = line;
     int n = 0;
@@ -194,7 +276,8 @@ int main(int argc, char** argv) {
       p = (*end == ',') ? end + 1 : end;
     }
     if (n != 22) {
-      fprintf(stderr, "%s:%d: expected 22 numbers\n", argv[2], line_number);
+      fprintf(stderr, "%s:%ld: expected 22 numbers, found %d; row skipped\n", recording_path, line_number, n);
+      ++skipped;
       continue;
     }
     sage_pose poses[3];
@@ -207,43 +290,82 @@ int main(int argc, char** argv) {
     status = sage_tracker_push(tracker, v[0], &poses[0], &poses[1], &poses[2]);
     double elapsed = now_seconds() - start;
     if (status < 0) {
-      fprintf(stderr, "%s:%d: %s\n", argv[2], line_number, sage_last_error());
+      fprintf(stderr, "%s:%ld: %s; row skipped\n", recording_path, line_number, sage_last_error());
+      ++skipped;
       continue;
     }
+    if (status == SAGE_IGNORED_STALE) {
+      fprintf(stderr, "%s:%ld: timestamp %.17g is not after the previous push's (%.17g); ignored\n",
+              recording_path, line_number, v[0], previous_time);
+      ++stale;
+    } else if (status == SAGE_RESTARTED) {
+      fprintf(stderr,
+              "%s:%ld: %.3f s after the previous push, longer than max_gap_seconds (%g s): the motion "
+              "history restarted here\n",
+              recording_path, line_number, v[0] - previous_time, options.max_gap_seconds);
+      ++restarts;
+    }
+    if (status != SAGE_IGNORED_STALE) previous_time = v[0];
     if (pushes == capacity || frames == capacity) {
       capacity *= 2;
-      bodies = realloc(bodies, capacity * sizeof *bodies);
-      latencies = realloc(latencies, capacity * sizeof *latencies);
+      sage_body* more_bodies = realloc(bodies, capacity * sizeof *bodies);
+      if (more_bodies) bodies = more_bodies;
+      double* more_latencies = more_bodies ? realloc(latencies, capacity * sizeof *latencies) : NULL;
+      if (more_latencies) latencies = more_latencies;
+      if (!more_bodies || !more_latencies) {
+        failed = 1;
+        break;
+      }
     }
     latencies[pushes++] = elapsed;
+    /* A restarted push produced a frame too (the first of the new history). */
     sage_body body;
-    if (status == SAGE_OK && sage_tracker_get_body(tracker, &body) == SAGE_OK &&
+    if ((status == SAGE_OK || status == SAGE_RESTARTED) && sage_tracker_get_body(tracker, &body) == SAGE_OK &&
         (frames == 0 || body.frame_index != bodies[frames - 1].frame_index))
       bodies[frames++] = body;
   }
+  free(line);
+  if (failed) {
+    fprintf(stderr, "%s: out of memory at line %ld\n", recording_path, line_number);
+  } else if (ferror(in)) {
+    fprintf(stderr, "%s: cannot read: %s\n", recording_path, strerror(errno));
+    failed = 1;
+  }
   fclose(in);
 
-  FILE* out = fopen(argv[3], "w");
-  if (!out) {
-    fprintf(stderr, "%s: cannot open for writing\n", argv[3]);
-    return 1;
+  if (!failed && frames == 0) {
+    fprintf(stderr, "%s: no body frames (%zu pushes, %zu rows skipped): %s not written\n", recording_path,
+            pushes, skipped, out_path);
+    failed = 1;
   }
-  const size_t out_length = strlen(argv[3]);
-  if (out_length >= 4 && !strcmp(argv[3] + out_length - 4, ".csv"))
-    write_csv(out, bodies, frames);
-  else
-    write_bvh(out, tracker, options.world, bodies, frames);
-  fclose(out);
+  int32_t parents[SAGE_NUM_JOINTS];
+  float offsets[SAGE_NUM_JOINTS * 3];
+  if (!failed && !write_as_csv && sage_tracker_get_skeleton(tracker, parents, offsets) != SAGE_OK) {
+    fprintf(stderr, "sage_tracker_get_skeleton: %s\n", sage_last_error());
+    failed = 1;
+  }
+  output out;
+  if (!failed && output_open(&out, out_path) == 0) {
+    if (write_as_csv)
+      write_csv(out.file, bodies, frames);
+    else
+      write_bvh(out.file, parents, offsets, options.world, bodies, frames);
+    failed = output_close(&out) != 0;
+  } else {
+    failed = 1;
+  }
 
-  qsort(latencies, pushes, sizeof *latencies, compare_doubles);
-  if (pushes) {
-    double median = latencies[pushes / 2] * 1e3;
-    double p99 = latencies[(size_t)((pushes - 1) * 0.99)] * 1e3;
-    printf("%zu pushes, %zu body frames -> %s\n", pushes, frames, argv[3]);
-    printf("push latency: median %.2f ms, p99 %.2f ms\n", median, p99);
+  if (!failed) {
+    qsort(latencies, pushes, sizeof *latencies, compare_doubles);
+    printf("%zu pushes, %zu body frames -> %s\n", pushes, frames, out_path);
+    if (skipped || stale || restarts)
+      printf("%zu rows skipped, %zu pushes ignored (out of order), %zu restarts after a tracking gap\n",
+             skipped, stale, restarts);
+    printf("push latency: median %.2f ms, p99 %.2f ms\n", latencies[pushes / 2] * 1e3,
+           latencies[(size_t)((pushes - 1) * 0.99)] * 1e3);
   }
   free(bodies);
   free(latencies);
   sage_tracker_destroy(tracker);
-  return 0;
+  return failed ? 1 : 0;
 }

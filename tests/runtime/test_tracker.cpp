@@ -198,11 +198,13 @@ TEST(Tracker, TimeIsKeptRelativeToTheFirstPush) {
     EXPECT_LT(body_distance(a, b), 1e-6) << "push " << i;
     EXPECT_NEAR(b.timestamp - 1.7e9, a.timestamp, 1e-6);
   }
-  // Nanoseconds passed as seconds, or absurd magnitudes: one body per push, never a hang.
+  // Nanoseconds passed as seconds, or absurd magnitudes, are refused and change nothing: kept,
+  // one would make every later push stale.
   for (double start : {1.7e18, 1e300}) {
     sage::Tracker tracker(path);
-    EXPECT_EQ(push_frame(tracker, start, m, 0), sage::PushResult::Accepted);
-    EXPECT_EQ(push_frame(tracker, start * 1.5, m, 1), sage::PushResult::Restarted);
+    EXPECT_EQ(push_frame(tracker, 1.0, m, 0), sage::PushResult::Accepted);
+    EXPECT_THROW(push_frame(tracker, start, m, 1), sage::Error);
+    EXPECT_EQ(push_frame(tracker, 1.0 + 1 / 60.0, m, 1), sage::PushResult::Accepted);
     sage::BodyPose body;
     ASSERT_TRUE(tracker.latest(body));
     EXPECT_EQ(body.frame_index, 1);

@@ -296,7 +296,9 @@ public sealed class Tracker : IDisposable {
   /// <summary>
   /// Measures the user from frames of poses standing upright (better: in a T-pose, arms out):
   /// poses[3 * i + 0, 1, 2] = head, left wrist, right wrist of frame i, in `world` with the floor
-  /// at height 0. Writes the body file `bodyPath` for TrackerSettings.BodyPath (sage_calibrate).
+  /// at height 0. Writes the body file `bodyPath` for TrackerSettings.BodyPath (sage_calibrate);
+  /// a `bodyPath` that is the model file (by any name or link) throws SageException
+  /// InvalidArgument and leaves the model as it was.
   /// </summary>
   public static void Calibrate(string modelPath, World world, TrackedPose[] poses, string bodyPath) {
     if (modelPath == null) throw new ArgumentNullException(nameof(modelPath));

@@ -77,6 +77,7 @@ static class ReplayCheck {
       Console.Error.WriteLine("Tracker: " + e.Status + ": " + e.Message);
       return 1;
     }
+    CheckCalibrateKeepsTheModel(modelPath, outPath);
     WriteCsv(outPath, bodies, frames);
     Console.WriteLine(recording.Rows + " pushes, " + frames + " body frames -> " + outPath);
     Console.WriteLine("allocated on the managed heap by pushes " + (WarmUpPushes + 1) + ".." +
@@ -106,7 +107,7 @@ static class ReplayCheck {
         Console.Error.WriteLine(path + ":" + recording.LineNumbers[row] + ": " + e.Message);
         continue;
       }
-      if (status == Status.Ok && tracker.TryGetBody(ref bodies[frames]) &&
+      if ((status == Status.Ok || status == Status.Restarted) && tracker.TryGetBody(ref bodies[frames]) &&
           (frames == 0 || bodies[frames].frameIndex != bodies[frames - 1].frameIndex))
         ++frames;
     }
@@ -168,12 +169,8 @@ static class ReplayCheck {
                       Status.InvalidArgument, "options.world");
     ExpectCreateFails(missingModel, new TrackerSettings { Backend = (Backend)7 },
                       Status.InvalidArgument, "options.backend");
-    var standing = new TrackedPose[3];
-    standing[0].Set(0, 0, 1.6f, 0, 0, 0, 1);
-    standing[1].Set(0.2f, 0, 1.0f, 0, 0, 0, 1);
-    standing[2].Set(-0.2f, 0, 1.0f, 0, 0, 0, 1);
     try {
-      Tracker.Calibrate(missingModel, World.Amass, standing, missingModel + ".body.json");
+      Tracker.Calibrate(missingModel, World.Amass, Standing(), missingModel + ".body.json");
       failures.Add("Calibrate(" + missingModel + "): expected SageException File");
     } catch (SageException e) {
       Expect(e.Status == Status.File && e.Message.Contains(missingModel),
@@ -188,6 +185,35 @@ static class ReplayCheck {
     Expect(Tracker.JointName(21) == "r_wrist", "JointName(21) '" + Tracker.JointName(21) + "'");
     Expect(Tracker.StatusString(Status.NotReady) == "no body yet", "StatusString(NotReady)");
     Expect(!string.IsNullOrEmpty(Tracker.Version), "Version is empty");
+  }
+
+  // One frame of someone standing (AMASS), for Calibrate.
+  static TrackedPose[] Standing() {
+    var standing = new TrackedPose[3];
+    standing[0].Set(0, 0, 1.6f, 0, 0, 0, 1);
+    standing[1].Set(0.2f, 0, 1.0f, 0, 0, 0, 1);
+    standing[2].Set(-0.2f, 0, 1.0f, 0, 0, 0, 1);
+    return standing;
+  }
+
+  // Calibrate never writes its body file over the model it scales: here a copy of the model,
+  // named another way ("dir/./model").
+  static void CheckCalibrateKeepsTheModel(string modelPath, string outPath) {
+    string copy = Path.GetFullPath(outPath + ".model.sage");
+    File.Copy(modelPath, copy, true);
+    string sameFile = Path.Combine(Path.GetDirectoryName(copy), ".", Path.GetFileName(copy));
+    try {
+      Tracker.Calibrate(copy, World.Amass, Standing(), sameFile);
+      failures.Add("Calibrate(" + copy + ", bodyPath " + sameFile + "): expected SageException InvalidArgument");
+    } catch (SageException e) {
+      Expect(e.Status == Status.InvalidArgument && e.Message.Contains(sameFile + ": is an input"),
+             "Calibrate over the model: " + e.Status + " '" + e.Message + "'");
+    }
+    byte[] before = File.ReadAllBytes(modelPath), after = File.ReadAllBytes(copy);
+    bool same = before.Length == after.Length;
+    for (int i = 0; same && i < before.Length; ++i) same = before[i] == after[i];
+    Expect(same, "Calibrate changed the model " + copy);
+    File.Delete(copy);
   }
 
   static void ExpectCreateFails(string model, TrackerSettings settings, Status status,
