@@ -7,9 +7,16 @@
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
+#include <pybind11/stl/filesystem.h>
 
 #include <torch/torch.h>
 
+#include <algorithm>
+#include <cctype>
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
 #include <optional>
 #include <string>
 #include <vector>
@@ -21,13 +28,47 @@
 #include "geometry/skeleton.h"
 #include "geometry/t_pose.h"
 #include "io/model_file.h"
+#include "io/recording.h"
 #include "model/model_loading.h"
+#include "model/runtime.h"
 #include "sage/error.h"
 #include "sage/tracker.h"
 
 namespace py = pybind11;
+namespace fs = std::filesystem;
 
 namespace {
+
+// The most frames one array may hold: two hours at 60 fps. Past it the copies and the outputs
+// (some 3 KB a frame) would exhaust memory and fail with an allocator's message instead.
+constexpr int64_t kMaxFrames = int64_t(2) * 60 * 60 * 60;
+// As the CLI's --init-noise-sigma and the tracker check it.
+constexpr double kMaxInitNoiseSigma = 10.0;
+
+std::string number(double v) {
+  char text[32];
+  std::snprintf(text, sizeof text, "%g", v);
+  return text;
+}
+
+// A missing input file: raised as sage.MissingFileError, a sage.FileError that is also a
+// FileNotFoundError with errno and filename, as Python's own file functions raise.
+struct MissingFile {
+  std::string path;
+};
+
+// `path` (str or os.PathLike) as a string; a missing file raises MissingFile before a reader
+// turns it into a message.
+std::string existing(const fs::path& path) {
+  std::error_code ec;
+  if (!fs::exists(path, ec)) throw MissingFile{path.string()};
+  return path.string();
+}
+
+// An optional path argument (None or "" for none), which must exist when given.
+std::string existing_or_empty(const std::optional<fs::path>& path) {
+  return path && !path->empty() ? existing(*path) : std::string();
+}
 
 // A copy of a CPU tensor as a numpy array of the same shape (float32 or float64).
 py::array to_numpy(const at::Tensor& tensor) {
@@ -44,8 +85,14 @@ py::array to_numpy(const at::Tensor& tensor) {
   return std::move(out);
 }
 
-// A numpy array (any real dtype) as a float32 tensor of its shape, copied.
-at::Tensor float_tensor(const py::array& array, const std::string& what) {
+// An array of frames (numpy, any real dtype, or nested sequences) as a float32 tensor of its
+// shape, copied; refused past kMaxFrames before the copy.
+at::Tensor float_tensor(const py::object& object, const std::string& what) {
+  const py::array array = py::array::ensure(object);  // a numpy array as it is, no copy
+  if (array && array.ndim() >= 1 && array.shape(0) > kMaxFrames)
+    sage::fail(what, std::to_string(array.shape(0)) + " frames is more than the " +
+                         std::to_string(kMaxFrames) +
+                         " (two hours at 60 fps) one call takes; pass the input in pieces");
   const auto values = py::array_t<float, py::array::c_style | py::array::forcecast>::ensure(array);
   if (!values) sage::fail(what, "expected an array of numbers");
   std::vector<int64_t> shape(values.shape(), values.shape() + values.ndim());
@@ -79,28 +126,46 @@ struct Prediction {
 
 class Model {
  public:
-  Model(const std::string& path, const std::string& device) : path_(path), device_(device) {
-    file_ = sage::io::load_model_file(path);
-    model_ = sage::model::sage_model_from_file(file_, device_, path);
-    skeleton_ = sage::eval::skeleton_from_model_meta(file_.meta_json, path);
+  Model(const fs::path& path, const std::string& device)
+      : path_(existing(path)), device_(sage::parse_device(device, "device=")) {
+    file_ = sage::io::load_model_file(path_);
+    model_ = sage::model::sage_model_from_file(file_, device_, path_);
+    skeleton_ = sage::eval::skeleton_from_model_meta(file_.meta_json, path_);
   }
 
   Prediction infer(const py::object& input, const std::string& frame, bool ik, bool foot_lock,
                    std::optional<bool> refiner, bool smoothing, std::optional<double> init_noise_sigma,
-                   uint64_t seed, const std::string& backend, const std::string& skeleton_path,
-                   const std::string& body_path, const std::string& output) {
+                   uint64_t seed, const std::string& backend, const std::optional<fs::path>& skeleton_file,
+                   const std::optional<fs::path>& body_file, const std::optional<fs::path>& output_path) {
     const auto& config = model_->config();
+    const std::string skeleton_path = existing_or_empty(skeleton_file),
+                      body_path = existing_or_empty(body_file);
+    const std::string output = output_path ? output_path->string() : "";
     if (!output.empty()) sage::eval::motion_format_for(output);  // before any work
+    if (init_noise_sigma && !(*init_noise_sigma >= 0 && *init_noise_sigma <= kMaxInitNoiseSigma))
+      sage::fail("init_noise_sigma=", "expected a value in [0, " + number(kMaxInitNoiseSigma) +
+                                          "] (0: deterministic; the paper samples with 0.01), got " +
+                                          number(*init_noise_sigma));
+    const bool is_path = py::isinstance<py::str>(input) || py::isinstance<py::bytes>(input) ||
+                         py::hasattr(input, "__fspath__");
+    const std::string where = is_path ? existing(input.cast<fs::path>()) : "input=";
+    // frame= is checked here, so that its messages name this argument, not the CLI's --frame.
+    if (!frame.empty()) {
+      sage::io::parse_tracker_frame(frame, "frame=");
+      std::string ext = fs::path(where).extension().string();
+      std::transform(ext.begin(), ext.end(), ext.begin(),
+                     [](unsigned char c) { return char(std::tolower(c)); });
+      if (!is_path || (ext != ".csv" && ext != ".json"))
+        sage::fail("frame=", "applies to tracker recordings (.csv, .json), not to " +
+                                 (is_path ? where : std::string("an array of sparse features")));
+    }
     sage::eval::SparseInput sparse;
-    std::string where;
-    if (py::isinstance<py::str>(input) || py::hasattr(input, "__fspath__")) {
-      where = py::str(input);
+    if (is_path) {
       if (!output.empty())
-        sage::require_not_an_input(output, {where, path_, skeleton_path, body_path}, "output");
+        sage::require_not_an_input(output, {where, path_, skeleton_path, body_path}, "output=");
       sparse = sage::eval::read_sparse_input(where, frame, config.window);
     } else {
-      where = "sparse";
-      sparse.sparse = float_tensor(py::array::ensure(input), where);
+      sparse.sparse = float_tensor(input, where);
       if (sparse.sparse.dim() != 2)
         sage::fail(where, "expected a (T, " + std::to_string(config.sparse_dim()) + ") array, got " +
                               std::to_string(sparse.sparse.dim()) + " dimensions");
@@ -205,16 +270,18 @@ py::array_t<float> array_of(const std::array<float, N>& row) {
   return out;
 }
 
-py::dict metrics(const std::string& sequence_path, const py::object& prediction) {
+py::dict metrics(const fs::path& sequence_file, const py::object& prediction) {
+  const std::string sequence_path = existing(sequence_file);
   const auto sequence = sage::data::read_sequence(sequence_path);
   std::string where;
   at::Tensor values;
-  if (py::isinstance<py::str>(prediction) || py::hasattr(prediction, "__fspath__")) {
-    where = py::str(prediction);
+  if (py::isinstance<py::str>(prediction) || py::isinstance<py::bytes>(prediction) ||
+      py::hasattr(prediction, "__fspath__")) {
+    where = existing(prediction.cast<fs::path>());
     values = sage::eval::read_prediction(where);
   } else {
-    where = "prediction";
-    values = float_tensor(py::array::ensure(prediction), where);
+    where = "prediction=";
+    values = float_tensor(prediction, where);
   }
   const auto rotations = sage::eval::prediction_to_rotations(values, sequence.num_frames(), where);
   const auto result = sage::eval::evaluate_sequence(sequence, rotations, sequence_path);
@@ -237,11 +304,23 @@ PYBIND11_MODULE(sage, m) {
       PyErr_NewException("sage.FileError", py::make_tuple(error, py::handle(PyExc_OSError)).ptr(), nullptr));
   static py::object version_error =
       py::reinterpret_steal<py::object>(PyErr_NewException("sage.ModelVersionError", error.ptr(), nullptr));
+  static py::object missing_file_error = py::reinterpret_steal<py::object>(
+      PyErr_NewException("sage.MissingFileError",
+                         py::make_tuple(file_error, py::handle(PyExc_FileNotFoundError)).ptr(), nullptr));
   m.attr("FileError") = file_error;
   m.attr("ModelVersionError") = version_error;
+  m.attr("MissingFileError") = missing_file_error;
   py::register_exception_translator([](std::exception_ptr p) {
     try {
       if (p) std::rethrow_exception(p);
+    } catch (const MissingFile& e) {
+      // Set by hand: sage.Error's RuntimeError comes before OSError in the class's MRO, so
+      // OSError's own reading of (errno, strerror, filename) never runs.
+      const py::object error = missing_file_error(ENOENT, std::strerror(ENOENT), e.path);
+      error.attr("errno") = ENOENT;
+      error.attr("strerror") = std::strerror(ENOENT);
+      error.attr("filename") = e.path;
+      PyErr_SetObject(missing_file_error.ptr(), error.ptr());
     } catch (const sage::Error& e) {
       PyObject* type = e.kind() == sage::ErrorKind::File           ? file_error.ptr()
                        : e.kind() == sage::ErrorKind::ModelVersion ? version_error.ptr()
@@ -260,49 +339,60 @@ PYBIND11_MODULE(sage, m) {
       .def_readonly("joint_positions", &Prediction::joint_positions,
                     "(T,22,3) float64 world joint positions, AMASS world (z-up), metres")
       .def_readonly("trans", &Prediction::trans, "(T,3) SMPL root translation (AMASS-style)")
-      .def_readonly("fps", &Prediction::fps)
+      .def_readonly("fps", &Prediction::fps,
+                    "frames per second of the prediction (the input's: 60 for a recording)")
       .def_readonly("segment_starts", &Prediction::segment_starts,
                     "first frame of each segment (a recording's long gaps restart the history)")
       .def_readonly("locked", &Prediction::locked,
                     "True when hands and head were locked to the tracked poses (IK)")
       .def_readonly("feet_locked", &Prediction::feet_locked,
                     "True when the foot lock held planted feet and kept both above the floor")
-      .def_readonly("warnings", &Prediction::warnings)
+      .def_readonly("warnings", &Prediction::warnings,
+                    "what reading the input noticed and worked around (a recording's resampling, gaps "
+                    "and dropped rows), one sentence each")
       .def("__repr__", [](const Prediction& p) {
         return "<sage.Prediction " + std::to_string(p.rotation_6d.shape(0)) + " frames at " +
                std::to_string(int(p.fps)) + " fps" + (p.locked ? ", IK" : "") + ">";
       });
 
   py::class_<Model>(m, "Model", "A model file (.sage) loaded for whole-sequence inference")
-      .def(py::init<const std::string&, const std::string&>(), py::arg("path"), py::arg("device") = "cpu")
+      .def(py::init<const fs::path&, const std::string&>(), py::arg("path"), py::arg("device") = "cpu",
+           "Loads the model file `path` (str or os.PathLike) onto `device` ('cpu', 'cuda' or "
+           "'cuda:N'). A missing file raises sage.MissingFileError (a FileNotFoundError); a damaged "
+           "one sage.FileError, one of another format version sage.ModelVersionError.")
       .def("infer", &Model::infer, py::arg("input"), py::kw_only(), py::arg("frame") = "",
            py::arg("ik") = true, py::arg("foot_lock") = true, py::arg("refiner") = py::none(),
            py::arg("smoothing") = true, py::arg("init_noise_sigma") = py::none(), py::arg("seed") = 0,
-           py::arg("backend") = "auto", py::arg("skeleton") = "", py::arg("body") = "",
-           py::arg("output") = "",
+           py::arg("backend") = "auto", py::arg("skeleton") = py::none(), py::arg("body") = py::none(),
+           py::arg("output") = py::none(),
            "Full-body motion from a sparse input: a (T,54) array (feature-major, as `sage "
            "infer`'s .npy), or the path of a .npy, a prepared sequence .npz or a tracker "
-           "recording .csv/.json (`frame`: its world, default the file's). `backend`: the engine's "
+           "recording .csv/.json (paths as str or os.PathLike; `frame`: a recording's world, amass, "
+           "openxr or unity, default the file's). At most 432,000 frames (two hours at 60 fps) a call. "
+           "`init_noise_sigma` in [0, 10]: None is the model's, 0 deterministic. `backend`: the engine's "
            "(auto, generic, avx2, avx512, avx512-bf16) or libtorch (the reference). `ik` locks hands "
            "and head to the tracked poses; `foot_lock` holds a planted foot where it landed and "
            "keeps both above the floor (height 0); `refiner` None is the model's choice; `smoothing` the "
            "model's output smoothing (pelvis, spine and legs), where it has one; `skeleton` an "
-           "npz body to place the motion on (default the model's); `output` also writes the motion "
-           "as `sage infer` does, by extension: .npy, .npz, .bvh or .glb.")
-      .def_property_readonly("path", &Model::path)
+           "npz body to place the motion on (default the model's); `body` a body file (sage "
+           "calibrate) that scales it to the user; `output` also writes the motion as `sage infer` "
+           "does, by extension: .npy, .npz, .bvh or .glb (never over one of the inputs).")
+      .def_property_readonly("path", &Model::path, "the model file's path, as given")
       .def_property_readonly("config", &Model::config, "the model file's configuration")
-      .def_property_readonly("skeleton_parents", &Model::skeleton_parents)
+      .def_property_readonly("skeleton_parents", &Model::skeleton_parents,
+                             "the parent of each of the 22 joints (-1 for the root), or None when the "
+                             "model carries no skeleton")
       .def_property_readonly("skeleton_offsets", &Model::skeleton_offsets,
                              "(22,3) rest offsets the motion is placed on, metres");
 
   py::class_<sage::Tracker>(m, "Tracker",
                             "The streaming tracker: push the three tracked poses each frame, read "
                             "the body (the C++ sage::Tracker)")
-      .def(py::init([](const std::string& path, const std::string& world, int threads, bool ik,
-                       bool foot_lock, std::optional<bool> refiner, bool smoothing, int diffusion_steps,
+      .def(py::init([](const fs::path& path, const std::string& world, int threads, bool ik, bool foot_lock,
+                       std::optional<bool> refiner, bool smoothing, int diffusion_steps,
                        double init_noise_sigma, uint64_t seed, double max_gap_seconds,
-                       const std::string& skeleton, const std::string& body, const std::string& backend,
-                       const std::string& device, int realtime_priority) {
+                       const std::optional<fs::path>& skeleton, const std::optional<fs::path>& body,
+                       const std::string& backend, const std::string& device, int realtime_priority) {
              sage::TrackerOptions options;
              options.frame = world_of(world);
              options.threads = threads;
@@ -314,19 +404,26 @@ PYBIND11_MODULE(sage, m) {
              options.init_noise_sigma = init_noise_sigma;
              options.seed = seed;
              options.max_gap_seconds = max_gap_seconds;
-             options.skeleton_path = skeleton;
-             options.body_path = body;
+             options.skeleton_path = existing_or_empty(skeleton);
+             options.body_path = existing_or_empty(body);
              options.backend = backend;
              options.device = device;
              options.realtime_priority = realtime_priority;
-             return new sage::Tracker(path, options);
+             return new sage::Tracker(existing(path), options);
            }),
            py::arg("path"), py::kw_only(), py::arg("world") = "amass", py::arg("threads") = 1,
            py::arg("ik") = true, py::arg("foot_lock") = true, py::arg("refiner") = py::none(),
            py::arg("smoothing") = true, py::arg("diffusion_steps") = 0, py::arg("init_noise_sigma") = 0.0,
-           py::arg("seed") = 0, py::arg("max_gap_seconds") = 0.5, py::arg("skeleton") = "",
-           py::arg("body") = "", py::arg("backend") = "auto", py::arg("device") = "cpu",
-           py::arg("realtime_priority") = sage::TrackerOptions{}.realtime_priority)
+           py::arg("seed") = 0, py::arg("max_gap_seconds") = 0.5, py::arg("skeleton") = py::none(),
+           py::arg("body") = py::none(), py::arg("backend") = "auto", py::arg("device") = "cpu",
+           py::arg("realtime_priority") = sage::TrackerOptions{}.realtime_priority,
+           "A tracker on the model file `path` (str or os.PathLike): `world` of the pushed poses "
+           "and the bodies (amass, openxr, unity); `threads` 1 (the pushing thread), N up to the "
+           "machine's cores, 0 one per core; `ik` and `foot_lock` as in Model.infer; "
+           "`diffusion_steps` 0 is the model's; `init_noise_sigma` in [0, 10]; `max_gap_seconds` "
+           "in (0, 10]: a longer gap between pushes restarts the motion; `skeleton` an npz body, "
+           "`body` a body file (sage calibrate); `realtime_priority` SCHED_FIFO priority of each "
+           "push with threads=1 (0: off). Bad options raise sage.Error naming them.")
       .def(
           "push",
           [](sage::Tracker& tracker, double timestamp, const FloatArray& head, const FloatArray& left,
@@ -358,7 +455,8 @@ PYBIND11_MODULE(sage, m) {
           "The latest body as a dict of numpy arrays (local_rotations (22,4) x y z w, "
           "joint_positions (22,3), root_position, root_rotation, timestamp, frame_index), or "
           "None before the first model frame")
-      .def("reset", &sage::Tracker::reset)
+      .def("reset", &sage::Tracker::reset,
+           "Forgets the motion history and the body: the next push starts afresh, as after creation")
       .def(
           "skeleton",
           [](const sage::Tracker& tracker) {

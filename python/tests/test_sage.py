@@ -3,9 +3,11 @@
 Inputs: the shipped model, the first seconds of the example recording, and a prepared sequence
 made by `sage prepare bvh` from a small generated BVH (Bandai-Namco naming, centimetres, 30 fps).
 """
+import errno
 import json
 import math
 import os
+import pathlib
 import subprocess
 
 import numpy as np
@@ -271,3 +273,97 @@ def test_errors_are_python_exceptions_with_the_projects_messages(model, tmp_path
         sage.Tracker(MODEL, world="zup")
     with pytest.raises(sage.Error, match="realtime_priority"):
         sage.Tracker(MODEL, realtime_priority=100)
+
+
+def test_an_array_past_two_hours_is_refused_before_any_copy(model, sequence):
+    # A broadcast view: 1e7 frames with 4 bytes behind them.
+    huge = np.broadcast_to(np.float32(0), (10_000_000, 54))
+    with pytest.raises(sage.Error, match=r"^input=: 10000000 frames is more than the 432000 \(two hours"):
+        model.infer(huge)
+    with pytest.raises(sage.Error, match=r"^prediction=: 10000000 frames is more than the 432000"):
+        sage.metrics(sequence, np.broadcast_to(np.float32(0), (10_000_000, 132)))
+
+
+def test_init_noise_sigma_outside_0_to_10_is_refused(model, recording):
+    for sigma in (float("nan"), float("inf"), -0.5, 10.5):
+        with pytest.raises(sage.Error, match=r"^init_noise_sigma=: expected a value in \[0, 10\]"):
+            model.infer(recording, init_noise_sigma=sigma)
+    with pytest.raises(sage.Error, match="got nan"):
+        model.infer(np.zeros((30, 54), np.float32), init_noise_sigma=float("nan"))
+
+
+class FsPath:
+    """A path-like object that is no pathlib.Path: only os.fspath knows its path."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __fspath__(self):
+        return self.path
+
+
+def test_paths_may_be_any_path_like(model, recording, sequence, tmp_path):
+    loaded = sage.Model(pathlib.Path(MODEL))
+    assert loaded.path == MODEL
+    out = tmp_path / "out.npy"
+    prediction = loaded.infer(FsPath(recording), output=out, body=None, skeleton=None)
+    np.testing.assert_array_equal(np.load(out), prediction.rotation_6d)
+    np.testing.assert_array_equal(prediction.rotation_6d, model.infer(recording).rotation_6d)
+    _, offsets = sage.Tracker(FsPath(MODEL), skeleton=None).skeleton()
+    _, expected = sage.Tracker(MODEL).skeleton()
+    np.testing.assert_array_equal(offsets, expected)
+    model.infer(pathlib.Path(sequence), output=FsPath(tmp_path / "seq.npy"))
+    assert sage.metrics(pathlib.Path(sequence), FsPath(tmp_path / "seq.npy")) == \
+        sage.metrics(sequence, str(tmp_path / "seq.npy"))
+
+
+def test_a_missing_file_is_a_file_not_found_error_with_errno_and_filename(model, sequence, tmp_path):
+    missing = tmp_path / "missing"
+    calls = {
+        str(missing) + ".sage": lambda path: sage.Model(path),
+        str(missing) + ".model": lambda path: sage.Tracker(pathlib.Path(path)),
+        str(missing) + ".csv": lambda path: model.infer(path),
+        str(missing) + ".npz": lambda path: model.infer(np.zeros((30, 54), np.float32), skeleton=path),
+        str(missing) + ".json": lambda path: sage.Tracker(MODEL, body=path),
+        str(missing) + ".seq.npz": lambda path: sage.metrics(path, np.zeros((30, 132), np.float32)),
+        str(missing) + ".npy": lambda path: sage.metrics(sequence, path),
+    }
+    for path, call in calls.items():
+        with pytest.raises(FileNotFoundError) as caught:
+            call(path)
+        error = caught.value
+        assert (error.errno, error.filename) == (errno.ENOENT, path)
+        assert isinstance(error, sage.FileError) and isinstance(error, sage.Error)
+        assert str(error) == "[Errno 2] No such file or directory: '%s'" % path
+
+
+def test_messages_name_the_python_argument(model, recording, tmp_path):
+    with pytest.raises(sage.Error, match="^frame=: unknown frame 'zup', expected amass, openxr or unity"):
+        model.infer(recording, frame="zup")
+    with pytest.raises(sage.Error, match=r"^frame=: applies to tracker recordings \(.csv, .json\), not to an "
+                                         "array of sparse features"):
+        model.infer(np.zeros((30, 54), np.float32), frame="openxr")
+    with pytest.raises(sage.Error, match="^device=: unknown device 'gpu'"):
+        sage.Model(MODEL, device="gpu")
+    features = tmp_path / "features.npy"
+    np.save(features, np.zeros((30, 54), np.float32))
+    with pytest.raises(sage.Error, match="^output= .*features.npy: is an input of this command"):
+        model.infer(features, output=features)
+
+
+def test_every_public_method_and_property_has_a_docstring():
+    undocumented = []
+    for cls in (sage.Model, sage.Tracker, sage.Prediction):
+        for name, member in vars(cls).items():
+            # Prediction is made by Model.infer only: its __init__ is pybind11's refusal.
+            if name.startswith("_") and (name != "__init__" or cls is sage.Prediction):
+                continue
+            doc = member.__doc__ or ""
+            # pybind11 puts the signature first: the text is what follows it.
+            text = doc if isinstance(member, property) else doc.partition("\n")[2]
+            if not text.strip():
+                undocumented.append(cls.__name__ + "." + name)
+    for function in (sage.metrics,):
+        if not function.__doc__.partition("\n")[2].strip():
+            undocumented.append(function.__name__)
+    assert undocumented == []

@@ -41,15 +41,15 @@ int configure_threads(int n) {
   return at::get_num_threads();
 }
 
-c10::Device parse_device(const std::string& name) {
+c10::Device parse_device(const std::string& name, const std::string& where) {
   c10::Device device(c10::kCPU);
   try {
     device = c10::Device(name);
   } catch (const std::exception&) {
-    fail("--device", "unknown device '" + name + "', expected cpu or cuda[:N]");
+    fail(where, "unknown device '" + name + "', expected cpu or cuda[:N]");
   }
   if (device.is_cuda() && !torch::cuda::is_available())
-    fail("--device", "CUDA was asked for but this LibTorch build sees no CUDA device");
+    fail(where, "CUDA was asked for but this LibTorch build sees no CUDA device");
   return device;
 }
 

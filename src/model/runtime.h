@@ -16,8 +16,9 @@ int configure_threads(int n);
 // where the C library refused (not glibc).
 bool keep_freed_memory();
 
-// "cpu", "cuda", "cuda:1"; fails clearly when CUDA is asked for but not available.
-c10::Device parse_device(const std::string& name);
+// "cpu", "cuda", "cuda:1"; fails clearly, naming `where` (the option or argument), when the name
+// is none of those or CUDA is asked for but not available.
+c10::Device parse_device(const std::string& name, const std::string& where = "--device");
 
 // The BLAS LibTorch dispatches to, read from its build configuration.
 std::string blas_backend();
