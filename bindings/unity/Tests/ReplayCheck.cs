@@ -204,7 +204,8 @@ static class ReplayCheck {
     string sameFile = Path.Combine(Path.GetDirectoryName(copy), ".", Path.GetFileName(copy));
     try {
       Tracker.Calibrate(copy, World.Amass, Standing(), sameFile);
-      failures.Add("Calibrate(" + copy + ", bodyPath " + sameFile + "): expected SageException InvalidArgument");
+      failures.Add("Calibrate(" + copy + ", bodyPath " + sameFile +
+                   "): expected SageException InvalidArgument");
     } catch (SageException e) {
       Expect(e.Status == Status.InvalidArgument && e.Message.Contains(sameFile + ": is an input"),
              "Calibrate over the model: " + e.Status + " '" + e.Message + "'");
