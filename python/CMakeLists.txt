@@ -18,3 +18,6 @@ if(SAGE_BUILD_TESTS)
   set_tests_properties(python.pytest PROPERTIES TIMEOUT 600 COST 1000 ENVIRONMENT
     "PYTHONPATH=${CMAKE_BINARY_DIR}/python;SAGE_BINARY=$<TARGET_FILE:sage>;SAGE_SOURCE_DIR=${PROJECT_SOURCE_DIR};OMP_NUM_THREADS=2;${SAGE_TEST_ENVIRONMENT}")
 endif()
+if(TARGET test_cli)  # its imported-model test runs the module
+  add_dependencies(test_cli sage_python)
+endif()

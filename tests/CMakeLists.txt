@@ -53,7 +53,13 @@ endif()
 # End-to-end tests of the `sage` command itself (tests/cli/): they run the built binary.
 sage_test_suite(cli LIBS sage_train sage_runtime sage_render)
 if(TARGET test_cli)
-  add_dependencies(test_cli sage)
+  # The imported-model test runs every runtime path: the replay example, C# and Python
+  # (python/CMakeLists.txt adds the module).
+  add_dependencies(test_cli sage sage_replay)
+  if(SAGE_CSHARP_REPLAY)
+    target_compile_definitions(test_cli PRIVATE SAGE_CSHARP_REPLAY="${SAGE_CSHARP_REPLAY}")
+    add_dependencies(test_cli sage_csharp)
+  endif()
 endif()
 
 # glTF as engines and the web read it: the Khronos validator and three.js's GLTFLoader in

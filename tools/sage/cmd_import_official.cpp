@@ -8,6 +8,7 @@
 #include "command.h"
 #include "io/model_file.h"
 #include "io/torch_checkpoint.h"
+#include "engine/body.h"
 #include "engine/config.h"
 #include "model/model_loading.h"
 #include "model/sage_model.h"
@@ -17,7 +18,7 @@
 namespace {
 
 struct ImportArgs {
-  std::string dir, output, preset = "sage";
+  std::string dir, output, preset = "sage", body;
   bool half = false;
 };
 
@@ -51,8 +52,20 @@ int64_t count_elements(const std::vector<torch::Tensor>& tensors) {
   return n;
 }
 
+// The model file's body (meta skeleton_parents and skeleton_offsets, as `sage train all` writes
+// them), in SMPL's rest: the frames the released rotations are relative to.
+nlohmann::json body_meta(const sage::engine::IkBody& body) {
+  nlohmann::json offsets = nlohmann::json::array();
+  for (const auto& o : body.offsets) offsets.push_back({o[0], o[1], o[2]});
+  return {{"skeleton_parents", body.parents}, {"skeleton_offsets", offsets}};
+}
+
 void run(const ImportArgs& args) {
   const bool quiet = sage::cli::global_options().quiet;
+  // Read first: a bad body file fails before the large checkpoints are.
+  const sage::engine::IkBody body = args.body.empty()
+                                        ? sage::engine::default_smpl_rest_body()
+                                        : sage::engine::in_smpl_rest(sage::engine::read_body(args.body));
   sage::model::ModelConfig config = sage::model::load_model_config(args.preset);
   sage::model::SageModel model(config);
 
@@ -77,7 +90,10 @@ void run(const ImportArgs& args) {
   nlohmann::json meta = {{"source", "official SAGE release (github.com/Wenchao-M/SAGE)"},
                          {"imported_from", std::filesystem::absolute(args.dir).lexically_normal().string()},
                          {"preset", args.preset},
-                         {"half_precision", args.half}};
+                         {"half_precision", args.half},
+                         {"body", args.body.empty() ? "default (sage import-official --help)"
+                                                    : std::filesystem::absolute(args.body).lexically_normal().string()}};
+  meta.update(body_meta(body));
   sage::io::save_model_file(args.output, sage::model::model_file_of(*model, meta.dump()), args.half);
   if (!quiet)
     std::printf("wrote %s: %lld parameters%s\n", args.output.c_str(),
@@ -96,6 +112,11 @@ sage::cli::CommandRegistrar register_import_official(50, [](CLI::App& app) {
   cmd->add_option("-o,--output", args->output, "Model file to write (.sage)")->required();
   cmd->add_option("--preset", args->preset, "Model preset (name or JSON file) the checkpoints must match")
       ->capture_default_str();
+  cmd->add_option("--body", args->body,
+                  "The body to place motion on (npz: a prepared sequence, an exported motion or an SMPL "
+                  "body model); default: the project's mean training skeleton in SMPL's rest pose "
+                  "(README: Using the released weights)")
+      ->check(CLI::ExistingFile);
   cmd->add_flag("--half", args->half, "Store the weights in float16 (half the size)");
   cmd->callback([args] { run(*args); });
 });
