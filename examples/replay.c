@@ -19,7 +19,7 @@
  * Exit status 0 only when OUT was written in full. OUT is never one of the inputs, and never
  * half written: it is written to a temporary beside it and renamed over it once every byte is
  * on disk, so a full disk leaves the previous OUT (or none), never a truncated one. */
-#define _POSIX_C_SOURCE 200809L /* getline, fsync, fileno */
+#define _XOPEN_SOURCE 700 /* POSIX 2008 and XSI: getline, fsync, fileno, realpath */
 
 #include <errno.h>
 #include <fcntl.h>
@@ -163,25 +163,33 @@ static int same_file(const char* a, const char* b) {
   return stat(a, &x) == 0 && stat(b, &y) == 0 && x.st_dev == y.st_dev && x.st_ino == y.st_ino;
 }
 
-/* An output being written: to `temporary` (renamed to `path` at the end) for a regular file,
- * directly for a special one (/dev/stdout, a FIFO), which a rename would replace. */
+/* An output being written: to `temporary` beside the file (renamed over it at the end) for a
+ * regular file, directly for a special one (/dev/stdout, a FIFO), which a rename would replace.
+ * A link is followed: the file it names is replaced and the link stays. */
 typedef struct {
   const char* path;
-  char* temporary; /* NULL when writing `path` directly */
+  char* target;    /* the file `path` names, links followed (NULL when writing directly) */
+  char* temporary; /* beside `target` */
   FILE* file;
 } output;
 
 static int output_open(output* o, const char* path) {
   struct stat st;
   o->path = path;
-  o->temporary = NULL;
-  if (stat(path, &st) == 0 && !S_ISREG(st.st_mode)) {
+  o->target = o->temporary = NULL;
+  const int exists = stat(path, &st) == 0;
+  if (exists && !S_ISREG(st.st_mode)) {
     o->file = fopen(path, "w");
   } else {
-    const size_t size = strlen(path) + 32;
-    o->temporary = malloc(size);
-    if (!o->temporary) return -1;
-    snprintf(o->temporary, size, "%s.tmp%ld", path, (long)getpid());
+    o->target = exists ? realpath(path, NULL) : strdup(path);
+    const size_t size = o->target ? strlen(o->target) + 32 : 0;
+    o->temporary = o->target ? malloc(size) : NULL;
+    if (!o->temporary) {
+      fprintf(stderr, "%s: %s\n", path, strerror(errno));
+      free(o->target);
+      return -1;
+    }
+    snprintf(o->temporary, size, "%s.tmp%ld", o->target, (long)getpid());
     /* O_EXCL: a file or link already at that name is never followed or written through. */
     const int fd = open(o->temporary, O_WRONLY | O_CREAT | O_EXCL, 0666);
     o->file = fd < 0 ? NULL : fdopen(fd, "w");
@@ -190,6 +198,7 @@ static int output_open(output* o, const char* path) {
   if (!o->file) {
     fprintf(stderr, "%s: cannot open for writing: %s\n", path, strerror(errno));
     if (o->temporary) unlink(o->temporary);
+    free(o->target);
     free(o->temporary);
     return -1;
   }
@@ -205,7 +214,7 @@ static int output_close(output* o) {
     failed = 1;
     error = errno;
   }
-  if (!failed && o->temporary && rename(o->temporary, o->path) != 0) {
+  if (!failed && o->temporary && rename(o->temporary, o->target) != 0) {
     failed = 1;
     error = errno;
   }
@@ -213,14 +222,17 @@ static int output_close(output* o) {
     fprintf(stderr, "%s: cannot write: %s\n", o->path, error ? strerror(error) : "write error");
     if (o->temporary) unlink(o->temporary);
   }
+  free(o->target);
   free(o->temporary);
   return failed ? -1 : 0;
 }
 
 int main(int argc, char** argv) {
-  if (argc < 4 || argc > 5 || !strcmp(argv[1], "--help")) {
-    fprintf(stderr, "usage: %s MODEL.sage RECORDING.csv OUT.bvh|OUT.csv [amass|openxr|unity]\n", argv[0]);
-    return argc < 4 || argc > 5 ? 2 : 0;
+  const int help = argc > 1 && !strcmp(argv[1], "--help");
+  if (help || argc < 4 || argc > 5) {
+    fprintf(help ? stdout : stderr,
+            "usage: %s MODEL.sage RECORDING.csv OUT.bvh|OUT.csv [amass|openxr|unity]\n", argv[0]);
+    return help ? 0 : 2;
   }
   const char *model_path = argv[1], *recording_path = argv[2], *out_path = argv[3];
   const size_t out_length = strlen(out_path);

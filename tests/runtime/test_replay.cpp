@@ -72,6 +72,30 @@ TEST(Replay, NeverWritesOverItsInputs) {
   EXPECT_TRUE(sage::test::read_bytes(kModel) == model_before);
 }
 
+// An output that is a link to a file: the file is replaced, the link stays; the temporary is
+// made beside the file, never followed through a link planted at its name.
+TEST(Replay, ALinkedOutputIsWrittenThroughAndStaysALink) {
+  TempDir dir;
+  const std::string rec = dir.file("rec.csv"), link = dir.file("link.csv");
+  fs::create_directories(dir.file("takes"));
+  const std::string target = dir.file("takes/out.csv");
+  sage::test::write_bytes(rec, recording(4));
+  sage::test::write_bytes(target, "previous\n");
+  fs::create_symlink(target, link);
+  auto run = replay(rec, link);
+  ASSERT_EQ(run.exit_code, 0) << run.out;
+  EXPECT_TRUE(fs::is_symlink(link));
+  EXPECT_EQ(count_lines(sage::test::read_bytes(target)), 1u + 4u);
+  int files = 0;
+  for ([[maybe_unused]] const auto& entry : fs::directory_iterator(dir.file("takes"))) ++files;
+  EXPECT_EQ(files, 1);
+  // --help is no error; a wrong count of arguments is.
+  auto help = sage::test::run_command(shell_word(kReplay) + " --help");
+  EXPECT_EQ(help.exit_code, 0) << help.out;
+  EXPECT_CONTAINS(help.out, "usage: ");
+  EXPECT_EQ(sage::test::run_command(shell_word(kReplay) + " a b").exit_code, 2);
+}
+
 TEST(Replay, AFullDiskFailsAndLeavesNoHalfFile) {
   TempDir dir;
   const std::string rec = dir.file("rec.csv"), out = dir.file("out.bvh");
