@@ -1,11 +1,14 @@
 #include "core/files.h"
 
+#include <fcntl.h>
 #include <signal.h>
+#include <sys/stat.h>
 #include <unistd.h>
 #include <zlib.h>
 
 #include <cerrno>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <random>
@@ -27,13 +30,26 @@ void require_regular_file(const std::string& path) {
   if (!fs::is_regular_file(st)) fail(path, "not a regular file", ErrorKind::File);
 }
 
-void require_not_an_input(const std::string& output, const std::vector<std::string>& inputs,
-                          const std::string& option) {
-  std::error_code ec;
-  if (output.empty() || !fs::exists(output, ec)) return;
-  for (const auto& input : inputs)
-    if (!input.empty() && fs::equivalent(output, input, ec))
-      fail(option + " " + output, "is an input of this command (" + input + "); choose another output path");
+InputFiles::InputFiles(const std::vector<std::string>& paths) {
+  for (const auto& path : paths) add(path);
+}
+
+void InputFiles::add(const std::string& path) {
+  struct stat st;
+  if (!path.empty() && ::stat(path.c_str(), &st) == 0)
+    files_.emplace(std::make_pair(st.st_dev, st.st_ino), path);
+}
+
+const std::string* InputFiles::find(const std::string& path) const {
+  struct stat st;
+  if (path.empty() || ::stat(path.c_str(), &st) != 0) return nullptr;
+  auto it = files_.find({st.st_dev, st.st_ino});
+  return it == files_.end() ? nullptr : &it->second;
+}
+
+void require_not_an_input(const std::string& output, const InputFiles& inputs, const std::string& option) {
+  if (const std::string* input = inputs.find(output))
+    fail(option + " " + output, "is an input of this command (" + *input + "); choose another output path");
 }
 
 bool is_gzip(const std::string& data) {
@@ -130,31 +146,71 @@ int remove_stale_temporaries(const std::string& folder) {
   return removed;
 }
 
+namespace {
+
+// Writes all of `data` to `fd`; false on an error (errno says which).
+bool write_all(int fd, const std::string& data) {
+  for (size_t done = 0; done < data.size();) {
+    const ssize_t n = ::write(fd, data.data() + done, data.size() - done);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) return false;
+    done += size_t(n);
+  }
+  return true;
+}
+
+std::string errno_text() { return std::strerror(errno); }
+
+// A device, FIFO or socket (/dev/null, /dev/stdout's target, a named pipe) takes the data as
+// a stream: replacing it by a regular file would break what it is.
+void write_special_file(const std::string& path, const std::string& data) {
+  const int fd = ::open(path.c_str(), O_WRONLY | O_CLOEXEC);
+  if (fd < 0) fail(path, "cannot open for writing: " + errno_text());
+  const bool written = write_all(fd, data);
+  std::string error = written ? "" : errno_text();
+  if (::close(fd) != 0 && written) error = errno_text();
+  if (!error.empty()) fail(path, "write failed: " + error);
+}
+
+}  // namespace
+
 void write_file_atomic(const std::string& path, const std::string& data) {
   fs::path target(path);
+  std::error_code ec;
+  const auto status = fs::status(target, ec);  // of what a link leads to
+  if (fs::is_directory(status)) fail(path, "is a directory, expected a file");
+  if (fs::exists(status) && !fs::is_regular_file(status)) return write_special_file(path, data);
+  // A link to a file stays a link, to the new file.
+  if (fs::exists(status) && fs::is_symlink(fs::symlink_status(target, ec))) {
+    target = fs::canonical(target, ec);
+    if (ec) fail(path, "cannot resolve the link: " + ec.message());
+  }
   if (target.has_parent_path()) {
-    std::error_code ec;
     fs::create_directories(target.parent_path(), ec);
     if (ec) fail(path, "cannot create folder: " + ec.message());
   }
   std::random_device rd;
-  fs::path tmp = target;
-  tmp += ".tmp" + std::to_string(getpid()) + "-" + std::to_string(rd());
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) fail(path, "cannot open for writing");
-    out.write(data.data(), static_cast<std::streamsize>(data.size()));
-    out.flush();
-    if (!out) {
-      out.close();
-      fs::remove(tmp);
-      fail(path, "write failed (disk full?)");
-    }
-  }
+  write_file_through(target.string(),
+                     target.string() + ".tmp" + std::to_string(getpid()) + "-" + std::to_string(rd()), data);
+}
+
+void write_file_through(const std::string& path, const std::string& temporary, const std::string& data) {
+  // Exclusive and not through a link: a file or link planted at the temporary's name fails the
+  // write instead of being written through.
+  const int fd = ::open(temporary.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_NOFOLLOW | O_CLOEXEC, 0666);
+  if (fd < 0) fail(path, "cannot create the temporary file " + temporary + ": " + errno_text());
+  const bool written = write_all(fd, data);
+  std::string error = written ? "" : errno_text();
+  if (::close(fd) != 0 && written) error = errno_text();
   std::error_code ec;
-  fs::rename(tmp, target, ec);
+  if (!error.empty()) {
+    fs::remove(temporary, ec);
+    fail(path, "write failed (disk full?): " + error);
+  }
+  fs::rename(temporary, path, ec);
   if (ec) {
-    fs::remove(tmp);
+    std::error_code remove_error;
+    fs::remove(temporary, remove_error);
     fail(path, "cannot replace file: " + ec.message());
   }
 }
