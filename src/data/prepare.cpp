@@ -226,11 +226,23 @@ std::map<std::string, std::pair<std::string, std::string>> earlier_conversion_no
   return notes;
 }
 
+// `other_inputs`: what the conversion reads beside the jobs' sources (a body model, a joint map).
 PrepareReport run_jobs(std::vector<Job> jobs, const Converter& convert, const std::string& kind,
-                       const std::string& fingerprint, const PrepareCommon& common) {
+                       const std::string& fingerprint, const PrepareCommon& common,
+                       const std::vector<std::string>& other_inputs) {
   auto start = std::chrono::steady_clock::now();
   if (common.out_dir.empty()) fail("--out", "an output folder is required");
   validate_split_options(common.split);
+  // No output replaces an input (--out the input folder, --manifest naming a take).
+  InputFiles inputs(other_inputs);
+  for (const auto& job : jobs) inputs.add(job.source);
+  const std::string manifest_path = (fs::path(common.out_dir) / common.manifest_name).string();
+  require_not_an_input(manifest_path, inputs, "--manifest");
+  for (auto& job : jobs) {
+    const std::string out_path = (fs::path(common.out_dir) / job.output).string();
+    if (const std::string* input = job.skip.empty() ? inputs.find(out_path) : nullptr)
+      job.skip = "its output " + out_path + " is an input of this command (" + *input + ")";
+  }
 
   // Two inputs must not write the same output.
   std::sort(jobs.begin(), jobs.end(), [](const Job& a, const Job& b) { return a.output < b.output; });
@@ -247,7 +259,7 @@ PrepareReport run_jobs(std::vector<Job> jobs, const Converter& convert, const st
   for (const auto& folder : folders) remove_stale_temporaries(folder);  // from a killed run
 
   std::vector<FileOutcome> outcomes(jobs.size());
-  const auto earlier = earlier_conversion_notes((fs::path(common.out_dir) / common.manifest_name).string());
+  const auto earlier = earlier_conversion_notes(manifest_path);
   int workers = common.threads > 0 ? common.threads : int(std::max(1u, std::thread::hardware_concurrency()));
   workers = std::max(1, std::min<int>(workers, int(jobs.size())));
   std::optional<Progress> progress;
@@ -292,8 +304,11 @@ PrepareReport run_jobs(std::vector<Job> jobs, const Converter& convert, const st
       report.max_fk_error_file = f.output;
     }
   }
-  report.manifest_path = (fs::path(common.out_dir) / common.manifest_name).string();
-  write_manifest(report, kind, fingerprint, common);
+  // A manifest of nothing would pass for a prepared folder; the caller fails instead.
+  if (report.sequences > 0) {
+    report.manifest_path = manifest_path;
+    write_manifest(report, kind, fingerprint, common);
+  }
   report.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return report;
 }
@@ -499,7 +514,8 @@ std::string PrepareReport::summary() const {
     if (f.status == "skipped") out << "skipped " << f.source << ": " << f.reason << "\n";
   if (excluded)
     out << format_count(excluded) << " files under the root are outside the protocol's datasets\n";
-  out << "wall time " << format_duration(wall_seconds) << "; manifest " << manifest_path << "\n";
+  out << "wall time " << format_duration(wall_seconds) << "; manifest "
+      << (manifest_path.empty() ? "not written (no sequence)" : manifest_path) << "\n";
   return out.str();
 }
 
@@ -542,7 +558,7 @@ PrepareReport prepare_amass(const AmassOptions& options, const PrepareCommon& co
     out.sequence.source = "amass " + path + " (" + buf + ")";
     return out;
   };
-  auto report = run_jobs(std::move(jobs), convert, "amass", fingerprint, c);
+  auto report = run_jobs(std::move(jobs), convert, "amass", fingerprint, c, {options.body_model});
   report.excluded = excluded;
   return report;
 }
@@ -597,7 +613,7 @@ PrepareReport prepare_bvh(const BvhOptions& options, const PrepareCommon& common
     out.resampling = result.resampling;
     return out;
   };
-  return run_jobs(std::move(jobs), convert, "bvh", fingerprint, common);
+  return run_jobs(std::move(jobs), convert, "bvh", fingerprint, common, {options.map_path});
 }
 
 }  // namespace sage::data

@@ -70,7 +70,7 @@ struct PrepareReport {
   double max_fk_error = 0;
   std::string max_fk_error_file;
   double wall_seconds = 0;
-  std::string manifest_path;
+  std::string manifest_path;  // empty when no sequence was written or up to date: none is written
   // Human-readable summary: counts, splits, units, worst FK errors, skipped files.
   std::string summary() const;
 };

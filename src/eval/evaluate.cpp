@@ -139,12 +139,19 @@ std::string group_of(const std::string& relative_path, const std::regex& pattern
   return group.empty() ? "other" : group;
 }
 
-std::vector<std::string> list_sequences(const std::string& data_dir, const std::string& split,
-                                        std::vector<std::string>& notes) {
+namespace {
+
+struct Listing {
+  std::vector<std::string> all, in_split;  // relative paths
+  bool from_manifest = false;
+};
+
+Listing read_listing(const std::string& data_dir, const std::string& split) {
   if (!fs::is_directory(data_dir)) fail(data_dir, "not a folder of prepared sequences");
   const fs::path manifest_path = fs::path(data_dir) / "manifest.json";
-  std::vector<std::string> all, selected;
-  if (fs::exists(manifest_path)) {
+  Listing listing;
+  listing.from_manifest = fs::exists(manifest_path);
+  if (listing.from_manifest) {
     const std::string where = manifest_path.string();
     nlohmann::json manifest;
     try {
@@ -161,25 +168,46 @@ std::vector<std::string> list_sequences(const std::string& data_dir, const std::
       if (!e.is_object() || !e.contains("path") || !e["path"].is_string())
         fail(at, "expected an object with a string \"path\"");
       const std::string path = e["path"].get<std::string>();
-      all.push_back(path);
+      // Predictions are written to <--predictions>/<path>: a path must stay inside the folder.
+      const fs::path normal = fs::path(path).lexically_normal();
+      if (path.empty() || normal.is_absolute() || normal.has_root_name() || *normal.begin() == "..")
+        fail(at + ".path", "'" + path + "' leads outside " + data_dir + "; expected a path relative to it");
+      listing.all.push_back(path);
       if (e.contains("split") && e["split"].is_string() && e["split"].get<std::string>() == split)
-        selected.push_back(path);
+        listing.in_split.push_back(path);
     }
   } else {
     for (const auto& entry : fs::recursive_directory_iterator(data_dir))
       if (entry.is_regular_file() && entry.path().extension() == ".npz")
-        all.push_back(fs::relative(entry.path(), data_dir).string());
-    notes.push_back("no manifest.json in " + data_dir + ": evaluating every .npz below it");
+        listing.all.push_back(fs::relative(entry.path(), data_dir).string());
   }
-  if (all.empty()) fail(data_dir, "no prepared sequences found");
+  return listing;
+}
+
+}  // namespace
+
+std::vector<std::string> list_sequences(const std::string& data_dir, const std::string& split,
+                                        std::vector<std::string>& notes) {
+  Listing listing = read_listing(data_dir, split);
+  if (!listing.from_manifest)
+    notes.push_back("no manifest.json in " + data_dir + ": evaluating every .npz below it");
+  if (listing.all.empty()) fail(data_dir, "no prepared sequences found");
+  std::vector<std::string> selected = std::move(listing.in_split);
   if (selected.empty()) {
-    if (fs::exists(manifest_path))
-      notes.push_back("no sequence in split '" + split + "': evaluating all " + std::to_string(all.size()) +
-                      " sequences");
-    selected = all;
+    if (listing.from_manifest)
+      notes.push_back("no sequence in split '" + split + "': evaluating all " +
+                      std::to_string(listing.all.size()) + " sequences");
+    selected = listing.all;
   }
   std::sort(selected.begin(), selected.end());
   return selected;
+}
+
+std::vector<std::string> dataset_files(const std::string& data_dir) {
+  std::vector<std::string> files = {(fs::path(data_dir) / "manifest.json").string()};
+  for (const auto& relative : read_listing(data_dir, "").all)
+    files.push_back((fs::path(data_dir) / relative).string());
+  return files;
 }
 
 EvalReport evaluate_dataset(const std::string& data_dir, const Predictor& predictor,

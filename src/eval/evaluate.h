@@ -85,9 +85,14 @@ struct EvalOptions {
 };
 
 // Sequences of DIR: from DIR/manifest.json (entries with "path" and "split"), else every .npz
-// below DIR. Paths relative to DIR, sorted. `notes` receives the split fallback.
+// below DIR. Paths relative to DIR, sorted. `notes` receives the split fallback. A manifest
+// entry leading outside DIR (an absolute path, "..") fails naming it: outputs mirror them.
 std::vector<std::string> list_sequences(const std::string& data_dir, const std::string& split,
                                         std::vector<std::string>& notes);
+
+// The files an evaluation of DIR reads, whatever the split: its manifest and every sequence
+// (full paths), for outputs to be checked against.
+std::vector<std::string> dataset_files(const std::string& data_dir);
 
 // The source a sequence counts under: the first folder of its relative path, else `fallback`.
 std::string source_of(const std::string& relative_path, const std::string& fallback);

@@ -92,9 +92,11 @@ int64_t render_count(const EvalArgs& args) {
 }
 
 void run(const EvalArgs& args) {
-  sage::require_not_an_input(args.json, {args.model}, "--json");
-  sage::require_not_an_input(args.json_ik, {args.model}, "--json-ik");
-  sage::require_not_an_input(args.json_locks, {args.model}, "--json-locks");
+  sage::InputFiles inputs(sage::eval::dataset_files(args.data));
+  inputs.add(args.model);
+  sage::require_not_an_input(args.json, inputs, "--json");
+  sage::require_not_an_input(args.json_ik, inputs, "--json-ik");
+  sage::require_not_an_input(args.json_locks, inputs, "--json-locks");
   if ((!args.json_ik.empty() || !args.json_locks.empty()) && (args.ik || args.foot_lock))
     sage::fail(args.json_ik.empty() ? "--json-locks" : "--json-ik",
                "needs the plain report (drop --ik and --foot-lock)");

@@ -5,6 +5,7 @@
 
 #include "command.h"
 #include "data/prepare.h"
+#include "sage/error.h"
 
 namespace {
 
@@ -45,6 +46,9 @@ void run(const std::function<sage::data::PrepareReport()>& prepare, sage::data::
   common.quiet = global.quiet;
   auto report = prepare();
   std::fputs(report.summary().c_str(), stdout);
+  if (report.sequences == 0)
+    sage::fail(common.out_dir,
+               "no sequence written: every input was skipped (reasons above); no manifest written");
 }
 
 sage::cli::CommandRegistrar register_prepare(20, [](CLI::App& app) {
