@@ -151,10 +151,24 @@ std::string serialize_npy(const at::Tensor& tensor) {
 
 std::string serialize_npy_string(const std::string& value) { return format::npy_string_bytes(value); }
 
+namespace {
+
+// The writers' outputs are motion and data, where NaN or Inf only ever means a failed
+// computation: such an array is refused (as the BVH writer does), not written for a reader to
+// trip over. Model files keep whatever their weights are (model_file.cpp).
+std::string finite_npy(const at::Tensor& tensor) {
+  if (at::isFloatingType(tensor.scalar_type()) && tensor.numel() > 0 &&
+      !at::isfinite(tensor).all().item<bool>())
+    fail("array of shape " + c10::str(tensor.sizes()), "holds NaN or infinite values; nothing written");
+  return serialize_npy(tensor);
+}
+
+}  // namespace
+
 void write_npy(const std::string& path, const at::Tensor& tensor) {
   std::string bytes;
   try {
-    bytes = serialize_npy(tensor);
+    bytes = finite_npy(tensor);
   } catch (const Error& e) {
     fail(path, e.what());
   }
@@ -166,7 +180,7 @@ void write_npz(const std::string& path, const std::map<std::string, at::Tensor>&
   format::ZipWriter zip;
   for (const auto& [key, tensor] : arrays) {
     try {
-      zip.add(key + ".npy", serialize_npy(tensor), deflate);
+      zip.add(key + ".npy", finite_npy(tensor), deflate);
     } catch (const Error& e) {
       fail(path + "[" + key + "]", e.what());
     }

@@ -7,6 +7,7 @@
 
 #include "io/npy.h"
 #include "format/zip.h"
+#include "hostile_npz.h"
 #include "test_util.h"
 
 using sage::test::run_command;
@@ -21,13 +22,13 @@ TEST(Inspect, Npz) {
   std::string path = dir.file("motion.npz");
   at::Tensor poses = torch::arange(12, torch::kDouble).reshape({4, 3});  // 0..11
   at::Tensor with_nan = torch::tensor({1.0, std::nan(""), 3.0}, torch::kDouble);
-  sage::io::write_npz(path,
-                      {{"poses", poses},
-                       {"rate", torch::tensor(30.0, torch::kDouble)},
-                       {"mask", torch::tensor({true, false, true})},
-                       {"gaps", with_nan},
-                       {"none", torch::zeros({0, 3})}},
-                      {{"gender", "female"}});
+  sage::test::write_unchecked_npz(path,
+                                  {{"poses", poses},
+                                   {"rate", torch::tensor(30.0, torch::kDouble)},
+                                   {"mask", torch::tensor({true, false, true})},
+                                   {"gaps", with_nan},
+                                   {"none", torch::zeros({0, 3})}},
+                                  {{"gender", "female"}});
   auto r = run_command(inspect(path));
   ASSERT_EQ(r.exit_code, 0) << r.out;
   EXPECT_CONTAINS(r.out, "motion.npz: npz archive, 6 arrays");

@@ -9,6 +9,7 @@
 #include "data/features.h"
 #include "data/sequence.h"
 #include "data_test_util.h"
+#include "hostile_npz.h"
 #include "geometry/rotation.h"
 #include "io/npy.h"
 #include "sage/error.h"
@@ -200,7 +201,7 @@ TEST(BuildSequence, NonFiniteOrAbsurdValuesAreNeitherWrittenNorRead) {
       tensors[key] = value.tensor;
   tensors["sparse"] = tensors["sparse"].clone();
   tensors["sparse"][1][0] = NAN;
-  io::write_npz(dir / "nan.npz", tensors, strings);
+  sage::test::write_unchecked_npz(dir / "nan.npz", tensors, strings);
   try {
     data::read_sequence(dir / "nan.npz");
     FAIL() << "a NaN was read";

@@ -6,6 +6,7 @@
 #include "io/body_model.h"
 #include "io/npy.h"
 #include "sage/error.h"
+#include "hostile_npz.h"
 #include "test_util.h"
 
 using namespace sage::io;
@@ -170,7 +171,7 @@ TEST(Amass, BadFilesNameTheKey) {
   at::Tensor trans = torch::zeros({10, 3}, torch::kDouble);
   at::Tensor rate = torch::tensor(30.0, torch::kDouble);
   auto load_error = [&](const std::string& name, const std::map<std::string, at::Tensor>& arrays) {
-    write_npz(dir.file(name), arrays, {{"gender", "male"}});
+    sage::test::write_unchecked_npz(dir.file(name), arrays, {{"gender", "male"}});
     return error_of([&] { load_amass(dir.file(name)); });
   };
   EXPECT_CONTAINS(load_error("a.npz", {{"trans", trans}, {"mocap_framerate", rate}}),

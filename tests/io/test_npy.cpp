@@ -195,6 +195,26 @@ TEST(Npy, ReadsNumpyFortranBigEndianVersionsAndStrings) {
   EXPECT_EQ(z.at("e").shape, (std::vector<int64_t>{0, 3}));
 }
 
+// NaN or Inf in an output means a failed computation: the writers refuse it, as the BVH writer
+// does, and leave no file.
+TEST(Npy, WritersRefuseNonFiniteValues) {
+  TempDir dir;
+  at::Tensor poses = torch::zeros({3, 2});
+  poses[1][1] = std::numeric_limits<float>::quiet_NaN();
+  EXPECT_EQ(error_of([&] { write_npy(dir.file("p.npy"), poses); }),
+            dir.file("p.npy") + ": array of shape [3, 2]: holds NaN or infinite values; nothing written");
+  EXPECT_EQ(
+      error_of([&] {
+        write_npz(dir.file("m.npz"),
+                  {{"fps", torch::tensor(60.0)}, {"trans", torch::full({2, 3}, INFINITY, torch::kDouble)}});
+      }),
+      dir.file("m.npz") + "[trans]: array of shape [2, 3]: holds NaN or infinite values; nothing written");
+  EXPECT_FALSE(std::filesystem::exists(dir.file("p.npy")));
+  EXPECT_FALSE(std::filesystem::exists(dir.file("m.npz")));
+  write_npz(dir.file("ok.npz"), {{"count", torch::tensor({1, 2}, torch::kLong)}, {"x", torch::ones({2})}});
+  EXPECT_EQ(read_npz(dir.file("ok.npz")).size(), 2u);
+}
+
 TEST(Npy, ClearErrors) {
   std::string good = serialize_npy(torch::arange(6, torch::kFloat).reshape({2, 3}));
   EXPECT_CONTAINS(error_of([&] { parse_npy("PK\x03\x04 not npy at all", "f.npy"); }), "f.npy: bad magic");
