@@ -16,6 +16,9 @@ inline constexpr uint64_t kMaxInflatedBytes = 128 * kMiB;
 inline constexpr uint64_t kMaxZipEntryBytes = 512 * kMiB;
 // BVH frames x channels (16 M values: 25 minutes of a 180-channel skeleton at 60 fps).
 inline constexpr uint64_t kMaxBvhValues = uint64_t(16) << 20;
+// A tracked or motion position farther from the origin is an input error (other units,
+// uninitialised memory): recordings, sparse inputs, sequences and the tracker refuse it.
+inline constexpr double kMaxPositionMetres = 1e4;
 
 // "512 MiB" for messages.
 std::string format_bytes(uint64_t bytes);

@@ -3,6 +3,7 @@
 #include <cmath>
 #include <limits>
 
+#include "core/limits.h"
 #include "data/features.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
@@ -82,7 +83,7 @@ PreparedSequence build_sequence(const at::Tensor& local_rotations, const at::Ten
 }
 
 namespace {
-constexpr double kMaxMetres = 1e4, kMaxFps = 1000;
+constexpr double kMaxFps = 1000;
 }  // namespace
 
 int64_t first_bad_frame(const at::Tensor& t, double limit) {
@@ -99,12 +100,12 @@ void require_usable_sequence(const PreparedSequence& s, const std::string& where
   const double any = std::numeric_limits<double>::infinity();
   const std::pair<const char*, std::pair<const at::Tensor*, double>> arrays[] = {
       {"rotation_local", {&s.rotation_local, any}},
-      {"sparse", {&s.sparse, kMaxMetres}},
-      {"joints_world", {&s.joints_world, kMaxMetres}},
-      {"head_transform", {&s.head_transform, kMaxMetres}},
+      {"sparse", {&s.sparse, kMaxPositionMetres}},
+      {"joints_world", {&s.joints_world, kMaxPositionMetres}},
+      {"head_transform", {&s.head_transform, kMaxPositionMetres}},
       {"root_orient", {&s.root_orient, any}},
       {"pose_body", {&s.pose_body, any}},
-      {"trans", {&s.trans, kMaxMetres}}};
+      {"trans", {&s.trans, kMaxPositionMetres}}};
   for (const auto& [key, array] : arrays) {
     const int64_t frame = first_bad_frame(*array.first, array.second);
     if (frame >= 0)
@@ -112,7 +113,7 @@ void require_usable_sequence(const PreparedSequence& s, const std::string& where
                                         (array.second < any ? " or a value beyond 1e4 m" : std::string()) +
                                         " (a sequence must be finite to train or evaluate on)");
   }
-  if (first_bad_frame(s.skeleton.offsets.reshape({1, -1}), kMaxMetres) >= 0)
+  if (first_bad_frame(s.skeleton.offsets.reshape({1, -1}), kMaxPositionMetres) >= 0)
     fail(where + "[skeleton_offsets]", "holds NaN, Inf or a bone longer than 1e4 m");
 }
 

@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "core/files.h"
+#include "core/limits.h"
 #include "engine/world.h"
 #include "geometry/rotation.h"
 #include "sage/error.h"
@@ -64,6 +65,16 @@ void require_finite(double v, const std::string& where, const std::string& field
 
 std::string column_name(int tracker, int component) {
   return std::string(kTrackers[tracker]) + "_" + kComponents[component];
+}
+
+void check_positions(const std::vector<Row>& rows) {
+  for (const auto& row : rows)
+    for (int slot = 0; slot < kValuesPerRow; ++slot)
+      if (slot % 7 < 3 && std::fabs(row.values[size_t(slot)]) > kMaxPositionMetres)
+        fail(row.where, column_name(slot / 7, slot % 7) + " = " +
+                            format_field_value(row.values[size_t(slot)]) + " m is beyond the " +
+                            format_field_value(kMaxPositionMetres) +
+                            " m a tracked position may lie from the origin (metres expected)");
 }
 
 std::vector<Row> parse_csv(const std::string& text, const std::string& path) {
@@ -368,6 +379,7 @@ TrackerRecording parse_recording(const std::string& text, const std::string& pat
                    tracker_frame_name(*options.frame) + "' was asked for");
   rec.frame = options.frame ? *options.frame : file_frame.value_or(TrackerFrame::Amass);
 
+  check_positions(rows);
   check_quaternions(rows, rec.warnings);
   rec.source_fps = check_timestamps(rows, path, options, rec.warnings);
   rec.fps = options.target_fps;

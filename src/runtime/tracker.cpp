@@ -20,6 +20,7 @@
 #include "engine/weights.h"
 #include "engine/world.h"
 #include "core/files.h"
+#include "core/limits.h"
 #include "format/gltf.h"
 #include "format/model_archive.h"
 #include "sage/error.h"
@@ -31,8 +32,6 @@ namespace en = engine;
 
 // The longest gap interpolated across (TrackerOptions::max_gap_seconds): 600 model frames.
 constexpr double kMaxGapSeconds = 10.0;
-// Tracked positions farther from the origin are input errors (units, uninitialised memory).
-constexpr double kMaxPositionMetres = 1e4;
 // Timestamps beyond 1e10 s (317 years of seconds; Unix time is 1.8e9) are input errors: kept,
 // one would make every later push stale, and a double no longer resolves a 60 fps tick there.
 constexpr double kMaxTimestampSeconds = 1e10;
