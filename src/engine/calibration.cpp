@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <vector>
 
 #include "core/files.h"
@@ -15,8 +16,6 @@ namespace {
 
 // The head joint lies at about this share of standing height (the crown above it).
 constexpr double kHeadShareOfHeight = 0.9;
-// Scales a body file may carry: beyond them it is not a person.
-constexpr double kMaxScale = 3.0;
 
 double quantile(std::vector<double> values, double q) {
   std::sort(values.begin(), values.end());
@@ -45,6 +44,15 @@ double head_above_feet(const IkBody& body) {
   for (const Vec3& p : rest) lowest = std::min(lowest, p[1]);
   return rest[size_t(smpl::kHead)][1] - lowest;
 }
+
+// "[0.2, 3]": the range of body scales, for messages.
+std::string scale_range() {
+  char text[64];
+  std::snprintf(text, sizeof text, "[%g, %g]", kMinBodyScale, kMaxBodyScale);
+  return text;
+}
+
+bool valid_scale(double v) { return v >= kMinBodyScale && v <= kMaxBodyScale; }
 
 }  // namespace
 
@@ -89,6 +97,22 @@ BodyCalibration calibrate_body(const IkBody& model_body, const Vec3* head, const
     c.arm_scale = c.scale;
   }
   c.height = c.head_height / kHeadShareOfHeight;
+  // What read_body_file refuses is never written.
+  char what[256];
+  if (!valid_scale(c.scale)) {
+    std::snprintf(what, sizeof what,
+                  "the tracked head is %.3f m above the floor: the body x%.3g of the model's (standing "
+                  "head height %.3f m), outside ",
+                  c.head_height, c.scale, c.model_head_height);
+    fail(where, what + scale_range() + " (is the floor at height 0 and the user standing?)");
+  }
+  if (!valid_scale(c.arm_scale)) {
+    std::snprintf(what, sizeof what,
+                  "the wrists are %.3f m apart: the arms x%.3g of the model's (a T-pose span of %.3f m), "
+                  "outside ",
+                  c.wrist_span, c.arm_scale, c.model_wrist_span);
+    fail(where, what + scale_range() + " (are the tracked points the head and the wrists?)");
+  }
   return c;
 }
 
@@ -132,10 +156,11 @@ BodyCalibration read_body_file(const std::string& path) {
     if (!doc.contains(key) || !doc[key].is_number())
       fail(path + "[" + key + "]", "expected a number (a body file from sage calibrate)", ErrorKind::File);
     const double v = doc[key].get<double>();
-    if (!(v > 0 && v <= kMaxScale))
-      fail(path + "[" + key + "]",
-           "expected a scale in (0, " + std::to_string(int(kMaxScale)) + "], got " + std::to_string(v),
-           ErrorKind::File);
+    if (!valid_scale(v)) {
+      char got[32];
+      std::snprintf(got, sizeof got, "%g", v);
+      fail(path + "[" + key + "]", "expected a scale in " + scale_range() + ", got " + got, ErrorKind::File);
+    }
     return v;
   };
   c.scale = number("scale");

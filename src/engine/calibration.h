@@ -40,8 +40,14 @@ double standing_head_height(const IkBody& body);
 double standing_foot_height(const IkBody& body);
 double t_pose_wrist_span(const IkBody& body);
 
+// The scales a body file holds, of the body and of the arms, written and read alike: a person
+// from a fifth of the model's size to three times it.
+inline constexpr double kMinBodyScale = 0.2;
+inline constexpr double kMaxBodyScale = 3.0;
+
 // From `count` samples of head and wrist positions (AMASS frame). Fails naming `where` when
-// there are none, a value is not finite or the head is not above the floor.
+// there are none, a value is not finite, the head is not above the floor, or a scale lies
+// outside [kMinBodyScale, kMaxBodyScale].
 BodyCalibration calibrate_body(const IkBody& model_body, const Vec3* head, const Vec3* left_wrist,
                                const Vec3* right_wrist, int64_t count, const std::string& where);
 
@@ -50,7 +56,7 @@ IkBody scaled_body(const IkBody& body, const BodyCalibration& calibration);
 
 // The body file (JSON, docs/streaming.md "The user's body"): the measurement, the model whose
 // body it scales and where the poses came from. read_body_file needs only "scale" and
-// "arm_scale" (positive, at most 3) and fails (kind File) naming the file and the field.
+// "arm_scale" (in [kMinBodyScale, kMaxBodyScale]) and fails (kind File) naming the file and the field.
 std::string body_file_json(const BodyCalibration& calibration, const std::string& model,
                            const std::string& source);
 BodyCalibration read_body_file(const std::string& path);

@@ -89,6 +89,32 @@ TEST(Calibration, ATPoseMeasuresTheArms) {
   EXPECT_NEAR(c.wrist_span, en::t_pose_wrist_span(en::scaled_body(model, user)), 1e-9);
 }
 
+// A measurement outside what read_body_file takes is refused when it is made, not written.
+TEST(Calibration, ScalesABodyFileCannotHoldAreRefused) {
+  const en::IkBody model = lying_ik_body();
+  auto error = [&](double scale, double arm_scale) {
+    en::BodyCalibration user;
+    user.scale = scale;
+    user.arm_scale = arm_scale;
+    try {
+      calibrate(model, standing(en::scaled_body(model, user), true));
+    } catch (const sage::Error& e) {
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  const std::string tall = error(3.5, 3.5);
+  EXPECT_EQ(tall.rfind("test: the tracked head is ", 0), 0u) << tall;
+  EXPECT_NE(tall.find("the body x3.5 of the model's"), std::string::npos) << tall;
+  EXPECT_NE(tall.find("outside [0.2, 3] (is the floor at height 0 and the user standing?)"),
+            std::string::npos)
+      << tall;
+  const std::string arms = error(1, 5);
+  EXPECT_EQ(arms.rfind("test: the wrists are ", 0), 0u) << arms;
+  EXPECT_NE(arms.find("outside [0.2, 3]"), std::string::npos) << arms;
+  EXPECT_EQ(error(2.9, 2.9), "no error");
+}
+
 TEST(Calibration, ScaledBodyScalesTheArmBonesOnTheirOwn) {
   const en::IkBody model = lying_ik_body();
   en::BodyCalibration c;
@@ -134,7 +160,9 @@ TEST(Calibration, BodyFileReadsBackAndBadOnesNameTheField) {
     }
   };
   expect_error("{\"arm_scale\": 1}", "[scale]");
-  expect_error("{\"scale\": 0, \"arm_scale\": 1}", "(0, 3]");
+  expect_error("{\"scale\": 0, \"arm_scale\": 1}", "[scale]: expected a scale in [0.2, 3], got 0");
+  expect_error("{\"scale\": 1e-300, \"arm_scale\": 1}", "[scale]: expected a scale in [0.2, 3], got 1e-300");
+  expect_error("{\"scale\": 1, \"arm_scale\": 3.5}", "[arm_scale]: expected a scale in [0.2, 3], got 3.5");
   expect_error("{\"scale\": 1, \"arm_scale\": \"long\"}", "[arm_scale]");
   expect_error("not json", "not a body file");
   std::remove(path.c_str());

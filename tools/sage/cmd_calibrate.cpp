@@ -2,6 +2,7 @@
 // T-pose), written as a body file that `sage infer --body`, TrackerOptions::body_path and
 // sage_options.body_path take (engine/calibration.h).
 #include <cstdio>
+#include <cstdlib>
 
 #include "command.h"
 #include "core/files.h"
@@ -28,8 +29,8 @@ void run(const CalibrateArgs& args) {
   const auto input = sage::eval::read_sparse_input(args.input, args.frame, 1);
   for (const auto& w : input.warnings) std::fprintf(stderr, "sage: warning: %s\n", w.c_str());
   at::Tensor tracked = sage::eval::tracked_positions_from_sparse(input.sparse.to(at::kDouble));
-  if (args.seconds > 0)
-    tracked = tracked.narrow(0, 0, std::min<int64_t>(tracked.size(0), int64_t(args.seconds * input.fps) + 1));
+  if (args.seconds > 0 && args.seconds * input.fps + 1 < double(tracked.size(0)))
+    tracked = tracked.narrow(0, 0, int64_t(args.seconds * input.fps) + 1);
   tracked = tracked.contiguous();
   const int64_t T = tracked.size(0);
   std::vector<sage::engine::Vec3> points[3];
@@ -77,9 +78,16 @@ sage::cli::CommandRegistrar register_calibrate(38, [](CLI::App& app) {
                   "World convention of a recording: amass, openxr or unity (default: the file's, "
                   "else amass)")
       ->check(CLI::IsMember({"amass", "openxr", "unity"}, CLI::ignore_case));
+  // A day at most: no standing takes longer, and the limit reads plainly in the message.
+  const CLI::Validator at_most_a_day(
+      [](std::string& text) {
+        const double v = std::strtod(text.c_str(), nullptr);
+        return v >= 0 && v <= 86400 ? std::string() : "expected 0 to 86400 seconds (0: all), got " + text;
+      },
+      "0..86400");
   cmd->add_option("--seconds", args->seconds, "Use only the first SECONDS of the input (0: all)")
       ->capture_default_str()
-      ->check(sage::cli::finite_number() & CLI::NonNegativeNumber);
+      ->check(sage::cli::finite_number() & at_most_a_day);
   cmd->callback([args] { run(*args); });
 });
 
