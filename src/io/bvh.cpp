@@ -152,6 +152,9 @@ class Lexer {
 
 constexpr long long kMaxChannelsPerJoint = 1 << 16;
 constexpr long long kMaxFrames = 1LL << 40;
+// Joints from the root to the deepest one. A human skeleton with fingers and a face is some 20
+// deep; readers of the hierarchy walk parent chains, so a chain 100,000 deep cost minutes.
+constexpr size_t kMaxJointDepth = 256;
 
 // Parses "ROOT"/"JOINT" blocks iteratively (no recursion, so deep nesting cannot overflow the
 // stack) into `joints`.
@@ -168,6 +171,9 @@ void parse_hierarchy(Lexer& lex, std::vector<BvhJoint>* joints) {
       while (!name.empty() && is_space(name.back())) name.pop_back();
     }
     if (name.empty()) fail(lex.at(), "expected a joint name");
+    if (open.size() >= kMaxJointDepth)
+      fail(lex.at(), "joint " + quote(name) + " lies deeper than " + std::to_string(kMaxJointDepth) +
+                         " joints below the root (a human skeleton is some 20 deep)");
     if (!brace_on_line) lex.expect("{");
     BvhJoint joint;
     joint.name = name;

@@ -223,6 +223,27 @@ TEST(Bvh, BombsStopAtTheLimits) {
             "values any motion of this project holds");
 }
 
+// A chain of `depth` joints, one frame.
+std::string chain_bvh(int depth) {
+  std::string text = "HIERARCHY\nROOT j0\n";
+  for (int i = 0; i < depth; ++i)
+    text += (i ? "JOINT j" + std::to_string(i) + "\n" : "") + "{\nOFFSET 0 1 0\nCHANNELS 1 Zrotation\n";
+  text += "End Site\n{\nOFFSET 0 1 0\n}\n";
+  for (int i = 0; i < depth; ++i) text += "}\n";
+  text += "MOTION\nFrames: 1\nFrame Time: 0.0166667\n";
+  for (int i = 0; i < depth; ++i) text += "0 ";
+  return text + "\n";
+}
+
+// A chain 100,000 deep took a minute to render: the reader stops at 256 joints deep, the line
+// of the first joint beyond named.
+TEST(Bvh, DeepChainsAreRefused) {
+  EXPECT_EQ(io::parse_bvh(chain_bvh(256), "test.bvh").joints.size(), 256u);
+  EXPECT_EQ(parse_error(chain_bvh(100000)),
+            "test.bvh:1026: joint 'j256' lies deeper than 256 joints below the root (a human skeleton is "
+            "some 20 deep)");
+}
+
 TEST(Bvh, MalformedFilesNameTheLineAndTheProblem) {
   const std::string good = kMixedBvh;
   struct Case {
