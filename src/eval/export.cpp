@@ -263,7 +263,8 @@ std::optional<PlacedMotion> write_prediction(const std::string& path, const at::
 SparseInput read_sparse_input(const std::string& path, const std::string& frame, int64_t window) {
   SparseInput input;
   const std::string ext = lower_extension(path);
-  if (ext == ".csv" || ext == ".json") {
+  const std::string unzipped = ext == ".gz" ? lower_extension(path.substr(0, path.size() - 3)) : ext;
+  if (unzipped == ".csv" || unzipped == ".json") {  // read_recording inflates gzip
     io::RecordingOptions options;
     if (!frame.empty()) options.frame = io::parse_tracker_frame(frame, "--frame");
     options.window = window;
@@ -282,6 +283,10 @@ SparseInput read_sparse_input(const std::string& path, const std::string& frame,
     input.warnings = std::move(recording.warnings);
     return input;
   }
+  if (ext != ".npy" && ext != ".npz")
+    fail(path, "unknown input format '" + ext +
+                   "': expected a tracker recording (.csv or .json, gzipped too: .csv.gz), sparse "
+                   "features (.npy) or a prepared sequence (.npz)");
   if (!frame.empty())
     fail(path, "--frame applies to tracker recordings (.csv, .json), not to sparse features");
   // A prepared sequence (sage prepare) carries its sparse input under "sparse".

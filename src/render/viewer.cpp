@@ -40,10 +40,19 @@ std::string hex_colour(Rgb c) {
   return buf;
 }
 
-// JSON inside a <script> element must not contain "</" (it could close the element).
-std::string script_safe(std::string json) {
-  for (size_t i = 0; (i = json.find("</", i)) != std::string::npos; i += 3) json.replace(i, 2, "<\\/");
-  return json;
+// JSON inside a <script> element holds no '<' at all: "</script", "<!--" and "<script" in a
+// file name would end the element or switch the parser into its escaped states (a blank page).
+// '<' only occurs in JSON strings, where \u003c reads back as the same character.
+std::string script_safe(const std::string& json) {
+  std::string out;
+  out.reserve(json.size());
+  for (char c : json) {
+    if (c == '<')
+      out += "\\u003c";
+    else
+      out += c;
+  }
+  return out;
 }
 
 std::string html_escape(const std::string& s) {
@@ -132,7 +141,8 @@ std::string viewer_html(const std::vector<Motion>& motions, const ViewerOptions&
     data["tracks"].push_back(t);
   }
 
-  const std::string json = script_safe(data.dump());
+  // A file name that is no UTF-8 shows with U+FFFD where its bytes are not, rather than fail.
+  const std::string json = script_safe(data.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace));
   const std::string title = html_escape(options.title);
   return fill_template(assets::text(assets::viewer_html, assets::viewer_html_size),
                        {{"SAGE_TITLE", title},

@@ -38,9 +38,33 @@ std::string format_number(double v) {
   return ss.str();
 }
 
+// Text from a file as the terminal may show it: control characters (escape sequences among
+// them, C1 ones too) and bytes that are no UTF-8 become \xNN; other UTF-8 stays as it is.
+std::string printable(const std::string& s) {
+  std::string out;
+  for (size_t i = 0; i < s.size();) {
+    const auto c = static_cast<unsigned char>(s[i]);
+    const size_t n = c < 0x80 ? 1 : (c >> 5) == 6 ? 2 : (c >> 4) == 14 ? 3 : (c >> 3) == 30 ? 4 : 0;
+    bool ok = n > 0 && i + n <= s.size();
+    for (size_t k = 1; ok && k < n; ++k) ok = (static_cast<unsigned char>(s[i + k]) & 0xc0) == 0x80;
+    if (n == 1) ok = c >= 0x20 && c != 0x7f;
+    if (ok && n == 2 && c == 0xc2 && static_cast<unsigned char>(s[i + 1]) < 0xa0) ok = false;  // U+0080-9F
+    if (!ok) {
+      char hex[8];
+      std::snprintf(hex, sizeof hex, "\\x%02x", c);
+      out += hex;
+      ++i;
+      continue;
+    }
+    out.append(s, i, n);
+    i += n;
+  }
+  return out;
+}
+
 std::string quoted(const std::string& s) {
   constexpr size_t kMaxShown = 60;
-  return "'" + (s.size() > kMaxShown ? s.substr(0, kMaxShown) + "..." : s) + "'";
+  return "'" + printable(s.size() > kMaxShown ? s.substr(0, kMaxShown) + "..." : s) + "'";
 }
 
 // One line per array: name, dtype, shape, then value (scalars, strings) or min/max/mean.
@@ -87,20 +111,21 @@ void print_arrays(const std::string& title, const sage::io::NpzArchive& arrays) 
   std::printf("%s\n", title.c_str());
   size_t name_width = 0, dtype_width = 0, shape_width = 0;
   for (const auto& [name, v] : arrays) {
-    name_width = std::max(name_width, name.size());
+    name_width = std::max(name_width, printable(name).size());
     dtype_width = std::max(dtype_width, v.dtype.size());
     shape_width = std::max(shape_width, sage::format::npy_shape_text(v.shape).size());
   }
   for (const auto& [name, v] : arrays)
-    std::printf("  %-*s  %-*s  %-*s  %s\n", int(name_width), name.c_str(), int(dtype_width), v.dtype.c_str(),
-                int(shape_width), sage::format::npy_shape_text(v.shape).c_str(), describe_array(v).c_str());
+    std::printf("  %-*s  %-*s  %-*s  %s\n", int(name_width), printable(name).c_str(), int(dtype_width),
+                v.dtype.c_str(), int(shape_width), sage::format::npy_shape_text(v.shape).c_str(),
+                describe_array(v).c_str());
 }
 
 void print_bvh(const std::string& path) {
   sage::io::BvhMotion motion = sage::io::read_bvh(path);
   std::printf("%s: BVH motion\n", path.c_str());
   std::string names;
-  for (const auto& j : motion.joints) names += (names.empty() ? "" : ", ") + j.name;
+  for (const auto& j : motion.joints) names += (names.empty() ? "" : ", ") + printable(j.name);
   std::printf("  joints    %zu: %s\n", motion.joints.size(), names.c_str());
   std::printf("  channels  %d\n", motion.num_channels());
   std::printf("  frames    %d\n", motion.num_frames());
