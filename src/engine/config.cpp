@@ -2,6 +2,7 @@
 
 #include <unistd.h>
 
+#include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <set>
@@ -160,6 +161,12 @@ void section_from_json(const json& in, Config& config, const std::string& where,
   }
 }
 
+std::string number(double v) {
+  char text[32];
+  std::snprintf(text, sizeof text, "%g", v);
+  return text;
+}
+
 void require(bool ok, const std::string& where, const std::string& what) {
   if (!ok) fail(where, what);
 }
@@ -213,8 +220,17 @@ void ModelConfig::validate(const std::string& where) const {
   require(d.beta_schedule == "squaredcos_cap_v2" || d.beta_schedule == "linear" ||
               d.beta_schedule == "scaled_linear",
           where, "model.diffusion.beta_schedule: expected squaredcos_cap_v2, linear or scaled_linear");
-  require(d.eta >= 0 && d.init_noise_sigma >= 0, where,
-          "model.diffusion: eta and init_noise_sigma must be >= 0");
+  require(d.inference_steps <= kMaxInferenceSteps, where,
+          "model.diffusion.inference_steps: " + std::to_string(d.inference_steps) +
+              " is beyond the limit of " + std::to_string(kMaxInferenceSteps) +
+              " (the paper samples with 5)");
+  require(d.beta_start > 0 && d.beta_start <= d.beta_end && d.beta_end < 1, where,
+          "model.diffusion: expected 0 < beta_start <= beta_end < 1");
+  require(d.eta >= 0 && d.eta <= 1, where,
+          "model.diffusion.eta: expected a value in [0, 1] (0: DDIM, 1: DDPM's noise), got " + number(d.eta));
+  require(d.init_noise_sigma >= 0 && d.init_noise_sigma <= kMaxInitNoiseSigma, where,
+          "model.diffusion.init_noise_sigma: expected a value in [0, " + number(kMaxInitNoiseSigma) +
+              "] (the paper samples with 0.01), got " + number(d.init_noise_sigma));
   const auto& c = decoder;
   require(c.width > 0 && c.heads > 0 && c.width % c.heads == 0, where,
           "model.decoder: width must be a positive multiple of heads");
@@ -254,7 +270,6 @@ void ModelConfig::validate(const std::string& where) const {
   at_most(d.timestep_frequencies, 65536, "model.diffusion.timestep_frequencies");
   at_most(std::max(d.condition_rows, c.condition_rows), 4096, "model condition_rows");
   at_most(d.train_steps, 100000, "model.diffusion.train_steps");
-  at_most(d.inference_steps, 1000, "model.diffusion.inference_steps");
 }
 
 nlohmann::json model_config_to_json(const ModelConfig& config) {

@@ -51,6 +51,12 @@ struct DiffusionConfig {
   double init_noise_sigma = 0.01;
 };
 
+// What sampling may ask: every DDIM step runs both latent diffusion networks once more over every
+// window, and the paper samples with 5 (1000 steps made 60 frames take 90 s). The noise is the
+// paper's 0.01 at most a thousand times over; beyond, outputs lose precision, then turn NaN.
+inline constexpr int64_t kMaxInferenceSteps = 50;
+inline constexpr double kMaxInitNoiseSigma = 10.0;
+
 // Full-body decoder (section 5).
 struct DecoderConfig {
   int64_t width = 256;

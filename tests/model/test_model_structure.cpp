@@ -148,6 +148,19 @@ TEST(ModelConfig, RejectsBadFieldsWithTheirName) {
   EXPECT_NE(
       message(R"({"model": {"decoder": {"width": 1048576, "heads": 4}}})").find("beyond the limit of 16384"),
       std::string::npos);
+  // Sampling settings within what a real model needs: 1000 DDIM steps made 60 frames take 90 s,
+  // a noise of 1e308 made every output NaN.
+  EXPECT_EQ(
+      message(R"({"model": {"diffusion": {"inference_steps": 1000}}})"),
+      "cfg.json: model.diffusion.inference_steps: 1000 is beyond the limit of 50 (the paper samples with 5)");
+  EXPECT_EQ(message(R"({"model": {"diffusion": {"inference_steps": 50}}})"), "no error");
+  EXPECT_EQ(message(R"({"model": {"diffusion": {"init_noise_sigma": 1e308}}})"),
+            "cfg.json: model.diffusion.init_noise_sigma: expected a value in [0, 10] (the paper samples with "
+            "0.01), got 1e+308");
+  EXPECT_EQ(message(R"({"model": {"diffusion": {"eta": 2}}})"),
+            "cfg.json: model.diffusion.eta: expected a value in [0, 1] (0: DDIM, 1: DDPM's noise), got 2");
+  EXPECT_EQ(message(R"({"model": {"diffusion": {"beta_end": 1e300}}})"),
+            "cfg.json: model.diffusion: expected 0 < beta_start <= beta_end < 1");
 }
 
 TEST(ModelConfig, InferenceStepsOverrideKeepsOrReplacesAndIsValidated) {
