@@ -1,8 +1,12 @@
 #!/usr/bin/env bash
 # The hostile inputs of the hardening work, made full size, each command timed with its peak
 # memory: decompression bombs, a recording with an hour-long gap, tracker timestamps of
-# nanoseconds since the epoch and beyond. Every case must end in under a second or two, in
-# bounded memory, with a clear error or a bounded result. Needs the main build (build/).
+# nanoseconds since the epoch and beyond, a pickle nested 100,000 deep, model configurations
+# asking 1000 DDIM steps or a noise of 1e308, a BVH joint chain 100,000 deep, positions of
+# 1e22 m. Every case must end in under a second or two, in bounded memory, with a clear error
+# or a bounded result. Needs the main build (build/). Before the second hardening pass (issue
+# 38) the deep pickle crashed import-official (rc 139), the 1000 steps took infer of 60 frames
+# past 90 s, the deep chain took render 53 s and view 63 s, and the noise wrote NaN.
 #   scripts/worst_cases.sh [WORK_DIR]   (default: a temporary folder, removed at the end)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -61,6 +65,37 @@ write("gap.csv", [i / 60 + (3600.0 if i >= 60 else 0.0) for i in range(len(rows)
 write("epoch_ns.csv", [1.7e18 + i * 16_666_667.0 for i in range(len(rows))])
 write("epoch_s.csv", [1.7e9 + i / 60 for i in range(len(rows))])
 write("huge_time.csv", [1e300 * (1 + i * 1e-10) for i in range(len(rows))])
+write("second.csv", [i / 60 for i in range(60)])
+rows[0][1] = "1e22"  # the head 1e22 m along x
+write("far.csv", [i / 60 for i in range(60)])
+
+import io, json, os
+# The released checkpoints' layout, the first one a pickle nested 100,000 deep.
+os.makedirs(f"{work}/official/upper_vqvae", exist_ok=True)
+with zipfile.ZipFile(f"{work}/official/upper_vqvae/best.pth.tar", "w") as z:
+    z.writestr("archive/data.pkl", b"\x80\x02]" + b"\x85" * 100_000 + b".")
+    z.writestr("archive/version", "3\n")
+# The shipped model with a configuration no real model has.
+with zipfile.ZipFile("models/sage-small.sage") as src:
+    for name, field, value in [("steps1000", "inference_steps", 1000), ("sigma1e308", "init_noise_sigma", 1e308)]:
+        with zipfile.ZipFile(f"{work}/{name}.sage", "w") as dst:
+            for item in src.infolist():
+                data = src.read(item)
+                if item.filename == "config.npy":
+                    config = json.loads(str(np.load(io.BytesIO(data))))
+                    config["model"]["diffusion"][field] = value
+                    out = io.BytesIO()
+                    np.save(out, np.array(json.dumps(config)))
+                    data = out.getvalue()
+                dst.writestr(item.filename, data)
+# A joint chain 100,000 deep, one frame.
+depth = 100_000
+with open(f"{work}/chain.bvh", "w") as f:
+    f.write("HIERARCHY\nROOT j0\n")
+    for i in range(depth):
+        f.write((f"JOINT j{i}\n" if i else "") + "{\nOFFSET 0 1 0\nCHANNELS 1 Zrotation\n")
+    f.write("End Site\n{\nOFFSET 0 1 0\n}\n" + "}\n" * depth)
+    f.write("MOTION\nFrames: 1\nFrame Time: 0.0166667\n" + "0 " * depth + "\n")
 PY
 
 printf '%-34s %8s %10s  %s\n' case seconds "peak MB" "exit and last line"
@@ -87,3 +122,10 @@ measure "infer gap.csv (3600 s gap)" "$SAGE" -q infer --model "$MODEL" --input "
 measure "replay epoch_ns.csv (1.7e18)" "$REPLAY" "$MODEL" "$WORK/epoch_ns.csv" "$WORK/ns.csv"
 measure "replay epoch_s.csv (1.7e9 s)" "$REPLAY" "$MODEL" "$WORK/epoch_s.csv" "$WORK/s.csv"
 measure "replay huge_time.csv (1e300 s)" "$REPLAY" "$MODEL" "$WORK/huge_time.csv" "$WORK/huge.csv"
+measure "import-official pickle 100,000 deep" "$SAGE" import-official "$WORK/official" -o "$WORK/official.sage"
+measure "infer 1 s, config of 1000 steps" "$SAGE" -q infer --model "$WORK/steps1000.sage" --input "$WORK/second.csv" --output "$WORK/steps.npy"
+measure "infer 1 s, init_noise_sigma 1e308" "$SAGE" -q infer --model "$WORK/sigma1e308.sage" --input "$WORK/second.csv" --output "$WORK/sigma.npy"
+measure "render chain.bvh (100,000 deep)" "$SAGE" render "$WORK/chain.bvh" -o "$WORK/chain.png"
+measure "view chain.bvh (100,000 deep)" "$SAGE" view "$WORK/chain.bvh" -o "$WORK/chain.html"
+measure "infer far.csv (head at 1e22 m)" "$SAGE" -q infer --model "$MODEL" --input "$WORK/far.csv" --output "$WORK/far.npy"
+measure "calibrate --seconds 1e308" "$SAGE" calibrate "$WORK/second.csv" -o "$WORK/body.json" --seconds 1e308
