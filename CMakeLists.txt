@@ -1,5 +1,13 @@
 cmake_minimum_required(VERSION 3.18)
-project(sage VERSION 0.1.0 LANGUAGES C CXX)
+# The release and the ABI are include/sage/sage.h's SAGE_VERSION_MAJOR/MINOR/PATCH and
+# SAGE_ABI_VERSION: one place for the numbers a program sees at compile time and at run time.
+file(STRINGS include/sage/sage.h sage_h_versions REGEX "^#define SAGE_(VERSION_[A-Z]+|ABI_VERSION) [0-9]+$")
+foreach(line IN LISTS sage_h_versions)
+  string(REGEX MATCH "^#define (SAGE_[A-Z_]+) ([0-9]+)$" matched "${line}")
+  set(${CMAKE_MATCH_1} ${CMAKE_MATCH_2})
+endforeach()
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS include/sage/sage.h)
+project(sage VERSION ${SAGE_VERSION_MAJOR}.${SAGE_VERSION_MINOR}.${SAGE_VERSION_PATCH} LANGUAGES C CXX)
 
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -81,8 +89,14 @@ add_library(sage_capi OBJECT ${PROJECT_SOURCE_DIR}/src/capi/c_api.cpp)
 target_link_libraries(sage_capi PUBLIC sage_runtime)
 target_compile_definitions(sage_capi PRIVATE SAGE_BUILDING_LIBRARY)
 add_library(sage_shared SHARED $<TARGET_OBJECTS:sage_capi>)
+# The soname is libsage.so.<SAGE_ABI_VERSION>. The rule: SAGE_ABI_VERSION goes up by one with any
+# incompatible ABI change (a function removed or its parameters or meaning changed, a struct's
+# layout changed other than fields appended to sage_options with their size added to the sizes
+# c_api.cpp takes), so that a program built against the old header never loads the new library.
+# Compatible changes (new functions, appended options) keep it; c_api.cpp's static_asserts catch
+# a layout change.
 set_target_properties(sage_shared PROPERTIES OUTPUT_NAME sage VERSION ${PROJECT_VERSION}
-  SOVERSION ${PROJECT_VERSION_MAJOR}.${PROJECT_VERSION_MINOR})
+  SOVERSION ${SAGE_ABI_VERSION})
 target_link_libraries(sage_shared PRIVATE sage_runtime OpenMP::OpenMP_CXX)
 target_link_options(sage_shared PRIVATE -Wl,--version-script=${PROJECT_SOURCE_DIR}/cmake/libsage.map
   -Wl,--as-needed -Wl,--gc-sections)

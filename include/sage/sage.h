@@ -1,11 +1,37 @@
 /* sage.h: C API of the SAGE streaming body tracker, for engines (Unity P/Invoke, Unreal, Godot).
  *
+ * Basic usage (examples/replay.c is a whole program):
+ *
+ *   sage_options options;
+ *   sage_options_default(&options);  // every field, options.size included
+ *   options.world = SAGE_WORLD_OPENXR;
+ *   sage_tracker* tracker;
+ *   if (sage_tracker_create("model.sage", &options, &tracker) != SAGE_OK) {
+ *     fprintf(stderr, "sage: %s\n", sage_last_error());
+ *     return 1;
+ *   }
+ *   for (;;) {  // each time the headset reports new poses
+ *     sage_status status = sage_tracker_push(tracker, timestamp, &head, &left_wrist, &right_wrist);
+ *     sage_body body;
+ *     if (status >= 0 && sage_tracker_get_body(tracker, &body) == SAGE_OK) {
+ *       // body.local_rotations, body.joint_positions, body.root_position, ...
+ *     }
+ *   }
+ *   sage_tracker_destroy(tracker);
+ *
  * Opaque handles, status codes, no exceptions or C++ types across the boundary.
  * Units: metres; quaternions (x, y, z, w); world convention chosen at creation.
  * Thread safety: a tracker may be used from any thread; calls on one tracker are serialised by
  * an internal lock. sage_last_error() is per thread: it describes the last failed call made on
  * the calling thread. Its string belongs to the library and stays valid, unchanged, until the
  * next failed sage_* call on that thread (or the thread's exit): copy it to keep it longer.
+ *
+ * Versions: SAGE_VERSION_* is the release, sage_version() the loaded library's. SAGE_ABI_VERSION
+ * is the binary interface, the library's soname (libsage.so.1) and sage_abi_version(): it goes up
+ * with any change a program built against the previous header could not survive (CMakeLists.txt
+ * has the rule), so such a program never loads a library it does not fit. sage_options grows
+ * without a new ABI: its `size` tells the library which of its fields the caller knows.
+ * ABI 0 (libsage.so.0.1) had no size field; its programs need rebuilding against this header.
  */
 #ifndef SAGE_H
 #define SAGE_H
@@ -26,6 +52,12 @@ extern "C" {
 #else
 #define SAGE_API __attribute__((visibility("default")))
 #endif
+
+/* CMakeLists.txt reads these four lines: the project's version and the soname come from here. */
+#define SAGE_VERSION_MAJOR 0
+#define SAGE_VERSION_MINOR 1
+#define SAGE_VERSION_PATCH 0
+#define SAGE_ABI_VERSION 1
 
 #define SAGE_NUM_JOINTS 22
 
@@ -59,10 +91,18 @@ typedef struct sage_pose {
   int32_t valid;     /* 0: tracking lost for this device, its last pose is held */
 } sage_pose;
 
+/* Callers start from sage_options_default and change the fields they need.
+ * `size` is sizeof(sage_options) in the caller's sage.h. Fields are only ever appended (they are
+ * in the order they came in); the library reads the fields the caller's size covers, takes the
+ * defaults for the rest, and refuses a size that is not where one of those additions ended
+ * (SAGE_ERROR_INVALID_ARGUMENT, naming options.size and the sizes it takes). On 64-bit targets:
+ * 56 bytes (through skeleton_path), 64 (use_ik), 72 (body_path), 80 (use_smoothing) and 88
+ * (use_foot_lock: this header). */
 typedef struct sage_options {
-  const char* device;      /* "cpu" (default; the engine runs on the CPU) */
+  uint32_t size;           /* sizeof(sage_options) of the caller's header (sage_options_default sets it) */
   int32_t threads;         /* 1 (default): all work on the calling thread; N: a team of N, at most the
                               machine's cores (creation fails above); 0: one per core */
+  const char* device;      /* "cpu" (default; the engine runs on the CPU) */
   int32_t world;           /* sage_world */
   int32_t diffusion_steps; /* 0 = the model's */
   int32_t use_refiner;     /* -1 (default): the model's choice; 1 on; 0 off */
@@ -90,8 +130,25 @@ typedef struct sage_body {
   float root_rotation[4];
 } sage_body;
 
+/* The structs a binding in another language mirrors, for sage_struct_size. */
+typedef enum sage_struct { SAGE_STRUCT_POSE = 0, SAGE_STRUCT_BODY = 1, SAGE_STRUCT_OPTIONS = 2 } sage_struct;
+
+/* "MAJOR.MINOR.PATCH" of the loaded library. */
 SAGE_API const char* sage_version(void);
-SAGE_API void sage_options_default(sage_options* options);
+/* The loaded library's SAGE_ABI_VERSION. */
+SAGE_API int32_t sage_abi_version(void);
+/* sizeof the library's struct `kind` (sage_struct); 0 for any other kind. For bindings, to check
+   their mirrors of sage_pose and sage_body; sage_options takes any of its sizes (above). */
+SAGE_API uint32_t sage_struct_size(int32_t kind);
+/* Writes the defaults into the first `size` bytes of `options`, options->size = size. `size` is
+   sizeof(sage_options) as the caller declares it; another size writes nothing and returns
+   SAGE_ERROR_INVALID_ARGUMENT. Bindings call it; C and C++ call sage_options_default. */
+SAGE_API sage_status sage_options_init(sage_options* options, uint32_t size);
+/* The defaults, for this header's sage_options. */
+static inline void sage_options_default(sage_options* options) {
+  sage_options_init(options, (uint32_t)sizeof *options);
+}
+/* `options`: NULL for the defaults; else its fields as far as options->size covers them. */
 SAGE_API sage_status sage_tracker_create(const char* model_path, const sage_options* options,
                                          sage_tracker** out_tracker);
 SAGE_API void sage_tracker_destroy(sage_tracker* tracker);

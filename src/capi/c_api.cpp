@@ -1,7 +1,10 @@
 // The C ABI over sage::Tracker: every exception stops here and becomes a status code plus a
 // per-thread message.
+#include <cstddef>
+#include <cstdint>
 #include <cstring>
 #include <exception>
+#include <iterator>
 #include <memory>
 #include <string>
 #include <vector>
@@ -46,6 +49,56 @@ sage_status guarded(F&& body) {
   }
 }
 
+// sizeof a sage_options that ends with `field`: where it ends, padded as the compiler pads it.
+#define SAGE_OPTIONS_SIZE_THROUGH(field)                                                               \
+  uint32_t((offsetof(sage_options, field) + sizeof(sage_options::field) + alignof(sage_options) - 1) / \
+           alignof(sage_options) * alignof(sage_options))
+
+// The sizes sage_options takes: each where an addition of fields ended (sage.h), oldest first.
+constexpr uint32_t kOptionsSizes[] = {
+    SAGE_OPTIONS_SIZE_THROUGH(skeleton_path), SAGE_OPTIONS_SIZE_THROUGH(use_ik),
+    SAGE_OPTIONS_SIZE_THROUGH(body_path),     SAGE_OPTIONS_SIZE_THROUGH(use_smoothing),
+    SAGE_OPTIONS_SIZE_THROUGH(use_foot_lock),
+};
+static_assert(kOptionsSizes[std::size(kOptionsSizes) - 1] == sizeof(sage_options),
+              "the last size is this header's");
+
+// The ABI the header promises, checked where libsage is built. On 64-bit targets (x86-64, arm64:
+// the layouts sage.h, docs/streaming.md and the C# binding state) every struct's size and offsets
+// are pinned: a failure here is an ABI change. Appending a field to sage_options is not (add its
+// size to kOptionsSizes); anything else needs SAGE_ABI_VERSION + 1 (CMakeLists.txt).
+#if UINTPTR_MAX == UINT64_MAX
+static_assert(sizeof(sage_pose) == 32 && offsetof(sage_pose, position) == 0 &&
+              offsetof(sage_pose, rotation) == 12 && offsetof(sage_pose, valid) == 28);
+static_assert(sizeof(sage_body) == 664 && offsetof(sage_body, timestamp) == 0 &&
+              offsetof(sage_body, frame_index) == 8 && offsetof(sage_body, local_rotations) == 16 &&
+              offsetof(sage_body, joint_positions) == 368 && offsetof(sage_body, root_position) == 632 &&
+              offsetof(sage_body, root_rotation) == 644);
+static_assert(sizeof(sage_options) == 88 && offsetof(sage_options, size) == 0 &&
+              offsetof(sage_options, threads) == 4 && offsetof(sage_options, device) == 8 &&
+              offsetof(sage_options, world) == 16 && offsetof(sage_options, diffusion_steps) == 20 &&
+              offsetof(sage_options, use_refiner) == 24 && offsetof(sage_options, init_noise_sigma) == 28 &&
+              offsetof(sage_options, seed) == 32 && offsetof(sage_options, max_gap_seconds) == 40 &&
+              offsetof(sage_options, skeleton_path) == 48 && offsetof(sage_options, backend) == 56 &&
+              offsetof(sage_options, use_ik) == 60 && offsetof(sage_options, body_path) == 64 &&
+              offsetof(sage_options, realtime_priority) == 72 &&
+              offsetof(sage_options, use_smoothing) == 76 && offsetof(sage_options, use_foot_lock) == 80);
+static_assert(kOptionsSizes[0] == 56 && kOptionsSizes[1] == 64 && kOptionsSizes[2] == 72 &&
+              kOptionsSizes[3] == 80);
+#endif
+
+// Refuses a size sage_options never had, naming `what` and the sizes it takes.
+sage_status check_options_size(uint32_t size, const char* what) {
+  for (uint32_t known : kOptionsSizes)
+    if (size == known) return SAGE_OK;
+  std::string sizes = std::to_string(kOptionsSizes[0]);
+  for (size_t i = 1; i < std::size(kOptionsSizes); ++i)
+    sizes += (i + 1 < std::size(kOptionsSizes) ? ", " : " or ") + std::to_string(kOptionsSizes[i]);
+  return set_error(SAGE_ERROR_INVALID_ARGUMENT,
+                   std::string(what) + " " + std::to_string(size) + ": expected " + sizes +
+                       " (sizeof(sage_options) in the caller's sage.h; sage_options_default sets it)");
+}
+
 sage::TrackedPose to_pose(const sage_pose& p) {
   sage::TrackedPose pose;
   std::memcpy(pose.position.data(), p.position, sizeof p.position);
@@ -60,18 +113,35 @@ extern "C" {
 
 const char* sage_version(void) { return SAGE_VERSION; }
 
-void sage_options_default(sage_options* options) {
-  if (!options) return;
-  std::memset(options, 0, sizeof *options);
-  options->device = "cpu";
-  options->threads = 1;
-  options->world = SAGE_WORLD_AMASS;
-  options->use_refiner = -1;
-  options->use_ik = 1;
-  options->use_smoothing = 1;
-  options->use_foot_lock = 1;
-  options->realtime_priority = 1;
-  options->max_gap_seconds = 0.5f;
+int32_t sage_abi_version(void) { return SAGE_ABI_VERSION; }
+
+uint32_t sage_struct_size(int32_t kind) {
+  switch (kind) {
+    case SAGE_STRUCT_POSE: return sizeof(sage_pose);
+    case SAGE_STRUCT_BODY: return sizeof(sage_body);
+    case SAGE_STRUCT_OPTIONS: return sizeof(sage_options);
+  }
+  return 0;
+}
+
+sage_status sage_options_init(sage_options* options, uint32_t size) {
+  if (!options) return set_error(SAGE_ERROR_INVALID_ARGUMENT, "options is NULL");
+  return guarded([&] {
+    if (check_options_size(size, "sage_options_init: size") != SAGE_OK) return SAGE_ERROR_INVALID_ARGUMENT;
+    sage_options defaults{};
+    defaults.size = size;
+    defaults.device = "cpu";
+    defaults.threads = 1;
+    defaults.world = SAGE_WORLD_AMASS;
+    defaults.use_refiner = -1;
+    defaults.use_ik = 1;
+    defaults.use_smoothing = 1;
+    defaults.use_foot_lock = 1;
+    defaults.realtime_priority = 1;
+    defaults.max_gap_seconds = 0.5f;
+    std::memcpy(options, &defaults, size);
+    return SAGE_OK;
+  });
 }
 
 sage_status sage_tracker_create(const char* model_path, const sage_options* options,
@@ -80,9 +150,15 @@ sage_status sage_tracker_create(const char* model_path, const sage_options* opti
   *out_tracker = nullptr;
   if (!model_path) return set_error(SAGE_ERROR_INVALID_ARGUMENT, "model_path is NULL");
   return guarded([&] {
-    sage_options defaults;
-    sage_options_default(&defaults);
-    const sage_options& o = options ? *options : defaults;
+    // The caller's fields over the defaults: only the bytes its size covers are read.
+    sage_options o;
+    sage_options_default(&o);
+    if (options) {
+      uint32_t size;
+      std::memcpy(&size, options, sizeof size);
+      if (check_options_size(size, "options.size") != SAGE_OK) return SAGE_ERROR_INVALID_ARGUMENT;
+      std::memcpy(&o, options, size);
+    }
     if (o.world < SAGE_WORLD_AMASS || o.world > SAGE_WORLD_UNITY)
       return set_error(SAGE_ERROR_INVALID_ARGUMENT,
                        "options.world: expected 0 (AMASS), 1 (OpenXR) or 2 (Unity)");
