@@ -95,13 +95,18 @@ public unsafe struct Body {
 /// <summary>sage_options. Tracker builds it from TrackerSettings.</summary>
 [StructLayout(LayoutKind.Sequential)]
 internal struct Options {
-  public IntPtr device;        // const char*
+  // What `size` says: this mirror's size. The library reads the fields it covers, so a newer
+  // library gives the fields this binding does not know their defaults.
+  public static readonly uint Size = (uint)Marshal.SizeOf(typeof(Options));
+
+  public uint size;
   public int threads;
+  public IntPtr device;        // const char*
   public int world;
   public int diffusionSteps;
   public int useRefiner;
   public float initNoiseSigma;
-  public ulong seed;           // 8-aligned: 4 bytes of padding before it, as in C
+  public ulong seed;
   public float maxGapSeconds;
   public IntPtr skeletonPath;  // const char*, 8-aligned on 64-bit: padding before it, as in C
   public int backend;
@@ -122,6 +127,9 @@ internal sealed class TrackerHandle : SafeHandleZeroOrMinusOneIsInvalid {
   }
 }
 
+/// <summary>sage_struct: the structs sage_struct_size measures.</summary>
+internal enum Struct { Pose = 0, Body = 1, Options = 2 }
+
 /// <summary>
 /// The C API as declared in sage.h. Strings cross as UTF-8 byte pointers. Const pointers are
 /// `ref`, never `in`: Mono's marshaller (6.8 at least) passes NULL for an `in` parameter.
@@ -133,7 +141,13 @@ internal static class Native {
   public static extern IntPtr sage_version();
 
   [DllImport(Library, CallingConvention = CallingConvention.Cdecl)]
-  public static extern void sage_options_default(out Options options);
+  public static extern int sage_abi_version();
+
+  [DllImport(Library, CallingConvention = CallingConvention.Cdecl)]
+  public static extern uint sage_struct_size(Struct kind);
+
+  [DllImport(Library, CallingConvention = CallingConvention.Cdecl)]
+  public static extern Status sage_options_init(out Options options, uint size);
 
   [DllImport(Library, CallingConvention = CallingConvention.Cdecl)]
   public static extern Status sage_tracker_create(IntPtr modelPath, ref Options options,
@@ -169,6 +183,40 @@ internal static class Native {
 
   [DllImport(Library, CallingConvention = CallingConvention.Cdecl)]
   public static extern IntPtr sage_last_error();
+}
+
+/// <summary>
+/// The loaded library against this binding: the ABI it mirrors, and sage_pose and sage_body as
+/// the library lays them out (they cross as they are; sage_options carries its size).
+/// </summary>
+internal static class Abi {
+  public const int Version = 1;  // SAGE_ABI_VERSION of the sage.h this binding mirrors
+
+  static volatile bool checkedOnce;
+
+  /// <summary>Throws InvalidOperationException where the library is not one this binding fits.</summary>
+  public static void Check() {
+    if (checkedOnce) return;
+    int version;
+    try {
+      version = Native.sage_abi_version();
+    } catch (EntryPointNotFoundException) {
+      version = 0;  // before sage_abi_version: ABI 0
+    }
+    if (version != Version)
+      throw new InvalidOperationException("libsage has ABI " + version + ", this binding is for ABI " +
+                                          Version + ": use the library of the binding's release");
+    ExpectSize(Struct.Pose, typeof(TrackedPose));
+    ExpectSize(Struct.Body, typeof(Body));
+    checkedOnce = true;
+  }
+
+  static void ExpectSize(Struct kind, Type mirror) {
+    uint inC = Native.sage_struct_size(kind), here = (uint)Marshal.SizeOf(mirror);
+    if (inC != here)
+      throw new InvalidOperationException("libsage's " + kind + " is " + inC + " bytes, this binding's " +
+                                          mirror.Name + " " + here);
+  }
 }
 
 /// <summary>The C API's NUL-terminated UTF-8 (Marshal's ANSI is a code page on Windows).</summary>
@@ -225,7 +273,9 @@ public sealed class TrackerSettings {
   public bool UseFootLock { get; set; }              // planted feet stay put, no foot under the floor
 
   public TrackerSettings() {
-    Native.sage_options_default(out Options defaults);
+    Abi.Check();
+    Status status = Native.sage_options_init(out Options defaults, Options.Size);
+    if (status != Status.Ok) throw SageException.FromLastError(status);
     Device = Utf8.Read(defaults.device);
     Threads = defaults.threads;
     World = (World)defaults.world;
@@ -257,12 +307,14 @@ public sealed class Tracker : IDisposable {
   /// <summary>Loads the model; throws SageException (Status.File, ModelVersion, ...).</summary>
   public Tracker(string modelPath, TrackerSettings settings = null) {
     if (modelPath == null) throw new ArgumentNullException(nameof(modelPath));
+    Abi.Check();
     settings = settings ?? new TrackerSettings();
     // The library copies every string during create, so these copies live only for the call.
     IntPtr model = Utf8.Copy(modelPath), device = Utf8.Copy(settings.Device),
            skeleton = Utf8.Copy(settings.SkeletonPath), body = Utf8.Copy(settings.BodyPath);
     try {
       var options = new Options {
+        size = Options.Size,
         device = device,
         threads = settings.Threads,
         world = (int)settings.World,
@@ -305,6 +357,7 @@ public sealed class Tracker : IDisposable {
     if (bodyPath == null) throw new ArgumentNullException(nameof(bodyPath));
     if (poses == null || poses.Length == 0 || poses.Length % 3 != 0)
       throw new ArgumentException("needs 3 poses (head, left, right) per frame", nameof(poses));
+    Abi.Check();
     IntPtr model = Utf8.Copy(modelPath), body = Utf8.Copy(bodyPath);
     try {
       Status status = Native.sage_calibrate(model, (int)world, poses, poses.Length / 3, body);
@@ -370,6 +423,9 @@ public sealed class Tracker : IDisposable {
   }
 
   public static string Version { get { return Utf8.Read(Native.sage_version()); } }
+
+  /// <summary>The loaded library's SAGE_ABI_VERSION.</summary>
+  public static int AbiVersion { get { return Native.sage_abi_version(); } }
 
   /// <summary>The message of the last failed call made on the calling thread.</summary>
   public static string LastError { get { return Utf8.Read(Native.sage_last_error()); } }

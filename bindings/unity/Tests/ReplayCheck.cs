@@ -123,12 +123,18 @@ static class ReplayCheck {
            "GC.GetAllocatedBytesForCurrentThread does not count allocations");
   }
 
-  // sage.h's layout on 64-bit targets (x86-64, arm64), as a C compiler lays it out.
+  // The mirrors against the library's structs (sage_struct_size), and sage_options' offsets on
+  // 64-bit targets (x86-64, arm64) as c_api.cpp pins them.
   static void CheckLayout() {
-    ExpectLayout(Marshal.SizeOf(typeof(TrackedPose)), 32, "sizeof(TrackedPose)");
-    ExpectLayout(Marshal.SizeOf(typeof(Body)), 664, "sizeof(Body)");
+    Expect(Tracker.AbiVersion == Abi.Version,
+           "library ABI " + Tracker.AbiVersion + ", binding ABI " + Abi.Version);
+    ExpectLayout(Marshal.SizeOf(typeof(TrackedPose)), (int)Native.sage_struct_size(Struct.Pose),
+                 "sizeof(TrackedPose)");
+    ExpectLayout(Marshal.SizeOf(typeof(Body)), (int)Native.sage_struct_size(Struct.Body), "sizeof(Body)");
+    ExpectLayout((int)Options.Size, (int)Native.sage_struct_size(Struct.Options), "sizeof(Options)");
+    Expect(Native.sage_struct_size((Struct)3) == 0, "sage_struct_size(3): expected 0");
     if (IntPtr.Size != 8) return;
-    ExpectLayout(Marshal.SizeOf(typeof(Options)), 88, "sizeof(Options)");
+    ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "device"), 8, "offsetof(Options, device)");
     ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "seed"), 32, "offsetof(Options, seed)");
     ExpectLayout((int)Marshal.OffsetOf(typeof(Options), "skeletonPath"), 48,
                  "offsetof(Options, skeletonPath)");
@@ -159,6 +165,8 @@ static class ReplayCheck {
     Expect(d.UseIk, "default UseIk false, expected true");
     Expect(d.BodyPath == null, "default BodyPath '" + d.BodyPath + "', expected null");
     Expect(d.RealtimePriority == 1, "default RealtimePriority " + d.RealtimePriority + ", expected 1");
+    Expect(d.UseSmoothing, "default UseSmoothing false, expected true");
+    Expect(d.UseFootLock, "default UseFootLock false, expected true");
   }
 
   static void CheckErrors(string missingModel) {
@@ -169,6 +177,18 @@ static class ReplayCheck {
                       Status.InvalidArgument, "options.world");
     ExpectCreateFails(missingModel, new TrackerSettings { Backend = (Backend)7 },
                       Status.InvalidArgument, "options.backend");
+    // A size sage_options never had is refused before anything is read (84: between two layouts).
+    Native.sage_options_init(out Options options, Options.Size);
+    options.size = 84;
+    IntPtr model = Utf8.Copy(missingModel);
+    Status status = Native.sage_tracker_create(model, ref options, out TrackerHandle handle);
+    Marshal.FreeHGlobal(model);
+    Expect(status == Status.InvalidArgument && Tracker.LastError.StartsWith("options.size 84: expected "),
+           "options.size 84: " + status + " '" + Tracker.LastError + "'");
+    handle.Dispose();
+    Expect(Native.sage_options_init(out options, 84) == Status.InvalidArgument &&
+               Tracker.LastError.StartsWith("sage_options_init: size 84: expected "),
+           "sage_options_init(84): '" + Tracker.LastError + "'");
     try {
       Tracker.Calibrate(missingModel, World.Amass, Standing(), missingModel + ".body.json");
       failures.Add("Calibrate(" + missingModel + "): expected SageException File");
