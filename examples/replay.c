@@ -243,7 +243,7 @@ int main(int argc, char** argv) {
     return 2;
   }
   sage_options options;
-  sage_options_default(&options);
+  sage_options_default(&options); /* every field, and options.size: what this header's struct holds */
   if (argc > 4) {
     if (!strcmp(argv[4], "openxr"))
       options.world = SAGE_WORLD_OPENXR;
