@@ -93,7 +93,7 @@ typedef struct sage_pose {
 
 /* Callers start from sage_options_default and change the fields they need.
  * `size` is sizeof(sage_options) in the caller's sage.h. Fields are only ever appended (they are
- * in the order they came in); the library reads the fields the caller's size covers, takes the
+ * in the order releases added them, threads moved up beside size); the library reads the fields the caller's size covers, takes the
  * defaults for the rest, and refuses a size that is not where one of those additions ended
  * (SAGE_ERROR_INVALID_ARGUMENT, naming options.size and the sizes it takes). On 64-bit targets:
  * 56 bytes (through skeleton_path), 64 (use_ik), 72 (body_path), 80 (use_smoothing) and 88
@@ -141,8 +141,8 @@ SAGE_API int32_t sage_abi_version(void);
    their mirrors of sage_pose and sage_body; sage_options takes any of its sizes (above). */
 SAGE_API uint32_t sage_struct_size(int32_t kind);
 /* Writes the defaults into the first `size` bytes of `options`, options->size = size. `size` is
-   sizeof(sage_options) as the caller declares it; another size writes nothing and returns
-   SAGE_ERROR_INVALID_ARGUMENT. Bindings call it; C and C++ call sage_options_default. */
+   sizeof(sage_options) as the caller declares it; a size sage_options never had (above) writes
+   nothing and returns SAGE_ERROR_INVALID_ARGUMENT. Bindings call it; C and C++ call sage_options_default. */
 SAGE_API sage_status sage_options_init(sage_options* options, uint32_t size);
 /* The defaults, for this header's sage_options. */
 static inline void sage_options_default(sage_options* options) {
