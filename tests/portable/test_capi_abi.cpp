@@ -57,7 +57,7 @@ static_assert(sizeof(OptionsThroughSmoothing) == 80 && sizeof(OptionsThroughSkel
 const char* const kSizes = "56, 64, 72, 80 or 88";
 #endif
 
-// The joint positions of 40 pushes of someone standing, through a tracker created with the
+// The joint positions of 3 pushes of someone standing, through a tracker created with the
 // options at `options` (NULL: the defaults). The poses are 0.6 m low, the feet predicted under
 // the floor: the foot lock shows.
 std::vector<float> standing_bodies(const void* options) {
@@ -67,7 +67,7 @@ std::vector<float> standing_bodies(const void* options) {
       << sage_last_error();
   std::vector<float> positions;
   if (!tracker) return positions;
-  for (int i = 0; i < 40; ++i) {
+  for (int i = 0; i < 3; ++i) {  // few: a push takes seconds under qemu (scripts/arm64.sh)
     auto standing = sage::test::standing_poses(i);
     for (auto& pose : standing) pose.position[2] -= 0.6f;
     const auto p = sage::test::c_poses(standing);
