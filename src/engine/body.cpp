@@ -141,7 +141,8 @@ IkBody in_smpl_rest(const IkBody& body) {
   }
   if (in_rest) return body;
   IkBody rest = pose.body;
-  for (const int foot : {10, 11}) rest.offsets[size_t(foot)] = scale(foot_direction, norm(rest.offsets[size_t(foot)]));
+  for (const int foot : {10, 11})
+    rest.offsets[size_t(foot)] = scale(foot_direction, norm(rest.offsets[size_t(foot)]));
   return rest;
 }
 

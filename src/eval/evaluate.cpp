@@ -267,9 +267,10 @@ EvalReport evaluate_dataset(const std::string& data_dir, const Predictor& predic
     report.predict_seconds += result.predict_seconds;
     report.sequences.push_back(std::move(result));
     if (progress) {
+      // The pass's own rate (inference and metrics): a replay of kept predictions infers nothing.
+      const double seconds = progress->elapsed_seconds();
       char extra[64];
-      std::snprintf(extra, sizeof extra, "%.0f frames/s",
-                    report.predict_seconds > 0 ? report.frames / report.predict_seconds : 0.0);
+      std::snprintf(extra, sizeof extra, "%.0f frames/s", seconds > 0 ? report.frames / seconds : 0.0);
       progress->advance(1, extra);
     }
   }

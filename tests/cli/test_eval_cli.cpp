@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <regex>
 
 #include <nlohmann/json.hpp>
 
@@ -158,9 +159,17 @@ TEST_F(EvalCli, EvalWithIkLocksTheHandsToTheTrackedWrists) {
 
   // --json-ik: both reports from one inference, equal to the two separate runs.
   const std::string both = dir.file("both.json"), both_ik = dir.file("both-ik.json");
-  auto r = run_command(sage_binary() + " -q eval --model " + model_path + " --data " + data_dir + " --json " +
+  auto r = run_command(sage_binary() + " eval --model " + model_path + " --data " + data_dir + " --json " +
                        both + " --json-ik " + both_ik + " --init-noise-sigma 0 --steps 2");
   ASSERT_EQ(r.exit_code, 0) << r.out;
+  // Each pass's progress reports its own rate: the replay under the lock, which infers nothing,
+  // no more than a real one (this tiny model runs some thousands of frames a second).
+  const std::regex rate(R"(([0-9]+) frames/s)");
+  int rates = 0;
+  for (auto m = std::sregex_iterator(r.out.begin(), r.out.end(), rate); m != std::sregex_iterator();
+       ++m, ++rates)
+    EXPECT_LT(std::stod((*m)[1].str()), 1e6) << r.out;
+  EXPECT_GE(rates, 2) << r.out;
   auto one = nlohmann::json::parse(sage::test::read_bytes(both));
   auto one_ik = nlohmann::json::parse(sage::test::read_bytes(both_ik));
   EXPECT_EQ(one_ik["settings"]["ik"], true);

@@ -132,8 +132,9 @@ TEST_F(ImportOfficial, ImportedModelReproducesTheReferencePipeline) {
 
   // float32: the default bf16 products are not meant to hold 1e-4. The network's own output:
   // the imported model carries a body, so the locks would apply by default.
-  auto inferred = sage_cli("-q infer --model " + file("tiny.sage") + " --input " + file("sparse.npy") +
-                           " --output " + file("out.npy") + " --init-noise-sigma 0 --backend generic --no-ik --no-foot-lock");
+  auto inferred =
+      sage_cli("-q infer --model " + file("tiny.sage") + " --input " + file("sparse.npy") + " --output " +
+               file("out.npy") + " --init-noise-sigma 0 --backend generic --no-ik --no-foot-lock");
   ASSERT_EQ(inferred.exit_code, 0) << inferred.out;
   at::Tensor got = sage::io::read_npy(file("out.npy")).tensor;
   at::Tensor want = sage::io::read_npy(file("expected.npy")).tensor;
@@ -149,8 +150,9 @@ TEST_F(ImportOfficial, HalfPrecisionModelStaysClose) {
   ASSERT_EQ(imported.exit_code, 0) << imported.out;
   EXPECT_LT(std::filesystem::file_size(file("half.sage")),
             std::filesystem::file_size(file("tiny.sage")) * 0.6);
-  auto inferred = sage_cli("-q infer --model " + file("half.sage") + " --input " + file("sparse.npy") +
-                           " --output " + file("half_out.npy") + " --init-noise-sigma 0 --backend generic --no-ik --no-foot-lock");
+  auto inferred =
+      sage_cli("-q infer --model " + file("half.sage") + " --input " + file("sparse.npy") + " --output " +
+               file("half_out.npy") + " --init-noise-sigma 0 --backend generic --no-ik --no-foot-lock");
   ASSERT_EQ(inferred.exit_code, 0) << inferred.out;
   at::Tensor got = sage::io::read_npy(file("half_out.npy")).tensor;
   at::Tensor want = sage::io::read_npy(file("expected.npy")).tensor;
@@ -194,7 +196,8 @@ TEST_F(ImportOfficial, InspectSummarisesTheModelFile) {
 
 // The body an imported model carries: meta skeleton_offsets (22x3) as a trained model's.
 sage::engine::IkBody meta_body(const std::string& model_path) {
-  const auto body = sage::engine::body_from_model_meta(sage::io::load_model_file(model_path).meta_json, model_path);
+  const auto body =
+      sage::engine::body_from_model_meta(sage::io::load_model_file(model_path).meta_json, model_path);
   if (!body) throw std::runtime_error(model_path + " carries no body");
   return *body;
 }
@@ -215,10 +218,11 @@ TEST_F(ImportOfficial, BodyFileIsPutInSmplRest) {
   // A prepared sequence's skeleton (Bandai-Namco's lying rest) is stood up in SMPL's rest.
   std::vector<double> lying_flat;
   for (const auto& o : sage::test::kLyingBodyOffsets) lying_flat.insert(lying_flat.end(), o.begin(), o.end());
-  sage::io::write_npz(file("lying.npz"),
-                      {{"skeleton_parents", torch::tensor(std::vector<int64_t>(sage::engine::smpl::kParents.begin(),
-                                                                              sage::engine::smpl::kParents.end()))},
-                       {"skeleton_offsets", torch::tensor(lying_flat, torch::kDouble).reshape({22, 3})}});
+  sage::io::write_npz(
+      file("lying.npz"),
+      {{"skeleton_parents", torch::tensor(std::vector<int64_t>(sage::engine::smpl::kParents.begin(),
+                                                               sage::engine::smpl::kParents.end()))},
+       {"skeleton_offsets", torch::tensor(lying_flat, torch::kDouble).reshape({22, 3})}});
   auto r = sage_cli("-q import-official " + file("release") + " -o " + file("lying.sage") + " --preset " +
                     file("tiny.json") + " --body " + file("lying.npz"));
   ASSERT_EQ(r.exit_code, 0) << r.out;
@@ -252,7 +256,8 @@ TEST_F(ImportOfficial, StandingNetworksStandOnTheDefaultBody) {
     const bool z_up = frame == sage::WorldConvention::Amass;
     auto point = [&](float left, float up, float forward) {
       sage::TrackedPose pose;
-      pose.position = z_up ? std::array<float, 3>{left, -forward, up} : std::array<float, 3>{-left, up, -forward};
+      pose.position =
+          z_up ? std::array<float, 3>{left, -forward, up} : std::array<float, 3>{-left, up, -forward};
       return pose;
     };
     for (int t = 0; t < 30; ++t)
@@ -294,8 +299,8 @@ TEST_F(ImportOfficial, EveryRuntimePathRunsTheImportedModel) {
   // sage calibrate, then sage infer with the body file.
   auto calibrated = sage_cli("-q calibrate " + recording + " --model " + model + " -o " + file("body.json"));
   ASSERT_EQ(calibrated.exit_code, 0) << calibrated.out;
-  auto with_body = sage_cli("-q infer --model " + model + " --input " + recording + " --body " + file("body.json") +
-                            " --output " + file("calibrated.bvh"));
+  auto with_body = sage_cli("-q infer --model " + model + " --input " + recording + " --body " +
+                            file("body.json") + " --output " + file("calibrated.bvh"));
   EXPECT_EQ(with_body.exit_code, 0) << with_body.out;
   // The C API (the replay example) and, where Mono is, the C# binding.
   const std::filesystem::path build = std::filesystem::path(SAGE_BINARY).parent_path();

@@ -142,7 +142,7 @@ constexpr int kLFHD = 0, kRBHD = 3, kLOWR = 12, kLIWR = 13, kROWR = 20, kRIWR = 
 
 struct StanceErrors {
   double knee = 0, ankle = 0, wrist = 0, head = 0;  // worst distances to the markers (m)
-  double lowest_toe = 1e9, highest_toe = -1e9;     // z (m)
+  double lowest_toe = 1e9, highest_toe = -1e9;      // z (m)
   bool legs_cross = false;
 };
 

@@ -87,12 +87,13 @@ void run(const ImportArgs& args) {
   }
   root.reset();
 
-  nlohmann::json meta = {{"source", "official SAGE release (github.com/Wenchao-M/SAGE)"},
-                         {"imported_from", std::filesystem::absolute(args.dir).lexically_normal().string()},
-                         {"preset", args.preset},
-                         {"half_precision", args.half},
-                         {"body", args.body.empty() ? "default (sage import-official --help)"
-                                                    : std::filesystem::absolute(args.body).lexically_normal().string()}};
+  nlohmann::json meta = {
+      {"source", "official SAGE release (github.com/Wenchao-M/SAGE)"},
+      {"imported_from", std::filesystem::absolute(args.dir).lexically_normal().string()},
+      {"preset", args.preset},
+      {"half_precision", args.half},
+      {"body", args.body.empty() ? "default (sage import-official --help)"
+                                 : std::filesystem::absolute(args.body).lexically_normal().string()}};
   meta.update(body_meta(body));
   sage::io::save_model_file(args.output, sage::model::model_file_of(*model, meta.dump()), args.half);
   if (!quiet)
