@@ -23,6 +23,7 @@
 
 #include "core/files.h"
 #include "data/sequence.h"
+#include "engine/config.h"
 #include "eval/evaluate.h"
 #include "eval/export.h"
 #include "geometry/skeleton.h"
@@ -43,7 +44,7 @@ namespace {
 // (some 3 KB a frame) would exhaust memory and fail with an allocator's message instead.
 constexpr int64_t kMaxFrames = int64_t(2) * 60 * 60 * 60;
 // As the CLI's --init-noise-sigma and the tracker check it.
-constexpr double kMaxInitNoiseSigma = 10.0;
+using sage::model::kMaxInitNoiseSigma;
 
 std::string number(double v) {
   char text[32];
