@@ -13,10 +13,8 @@
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
 #include "geometry/t_pose.h"
-#include "io/body_model.h"
 #include "io/bvh.h"
 #include "io/gltf.h"
-#include "io/motion_npz.h"
 #include "io/npy.h"
 #include "io/recording.h"
 #include "sage/error.h"
@@ -110,32 +108,20 @@ at::Tensor lock_feet_to_floor(const geo::Skeleton& skeleton, const at::Tensor& r
       sixd);
 }
 
-geo::Skeleton read_skeleton(const std::string& path) {
-  auto npz = io::read_npz(path);
-  if (!io::npz_has(npz, "skeleton_offsets")) {
-    if (io::npz_has(npz, "J_regressor") && io::npz_has(npz, "v_template"))
-      return io::load_body_model(path).body_skeleton();
-    fail(path,
-         "expected skeleton_parents and skeleton_offsets (a prepared sequence or an "
-         "exported motion) or an SMPL body model (J_regressor, v_template)");
-  }
-  const auto& parents = io::npz_get(npz, "skeleton_parents", path);
-  const auto& offsets = io::npz_get(npz, "skeleton_offsets", path);
-  if (parents.is_string() || offsets.is_string())
-    fail(path, "skeleton_parents and skeleton_offsets must be numeric arrays");
-  auto p = parents.tensor.to(at::kLong).contiguous();
-  if (p.numel() != geo::smpl::kNumJoints)
-    fail(path + "[skeleton_parents]",
-         "expected the 22-joint SMPL body, got " + std::to_string(p.numel()) + " joints");
+namespace {
+
+// The 22-joint SMPL skeleton of an engine body (engine/body.h reads every kind of body file).
+geo::Skeleton skeleton_of(const engine::IkBody& body) {
   geo::Skeleton skeleton;
-  skeleton.parents.assign(p.data_ptr<int64_t>(), p.data_ptr<int64_t>() + p.numel());
-  skeleton.offsets = offsets.tensor.to(at::kDouble);
   skeleton.names.assign(geo::smpl::kJointNames.begin(), geo::smpl::kJointNames.end());
-  skeleton.validate(path);
-  if (!io::npz_has(npz, engine::kModelFramesKey)) return skeleton;
-  // A motion this module wrote: its skeleton is the T-pose; the model's body is had back.
-  return geo::skeleton_from_t_pose(io::read_t_pose(npz, path), skeleton);
+  skeleton.parents.assign(body.parents.begin(), body.parents.end());
+  skeleton.offsets = geo::offsets_tensor(body);
+  return skeleton;
 }
+
+}  // namespace
+
+geo::Skeleton read_skeleton(const std::string& path) { return skeleton_of(engine::read_body(path)); }
 
 at::Tensor tracked_positions_from_sparse(const at::Tensor& sparse) {
   // joint-major per joint: [rot 6, drot 6, position 3, position change 3]
@@ -224,13 +210,7 @@ std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_js
                                                       const std::string& where) {
   const std::optional<engine::IkBody> body = engine::body_from_model_meta(meta_json, where);
   if (!body) return std::nullopt;
-  geo::Skeleton skeleton;
-  skeleton.names.assign(geo::smpl::kJointNames.begin(), geo::smpl::kJointNames.end());
-  skeleton.parents.assign(geo::smpl::kParents.begin(), geo::smpl::kParents.end());
-  std::vector<double> flat;
-  for (const auto& offset : body->offsets) flat.insert(flat.end(), offset.begin(), offset.end());
-  skeleton.offsets = at::tensor(flat, at::kDouble).reshape({geo::smpl::kNumJoints, 3});
-  return skeleton;
+  return skeleton_of(*body);
 }
 
 std::optional<geo::Skeleton> prediction_skeleton(const std::string& skeleton_path,

@@ -88,13 +88,6 @@ at::Tensor from_t_pose(const engine::TPose& pose, const at::Tensor& local_rotati
   return convert_frames(pose, local_rotations, engine::from_t_pose);
 }
 
-Skeleton skeleton_from_t_pose(engine::TPose pose, const Skeleton& t_pose) {
-  pose.body = ik_body(t_pose, "T-pose skeleton");
-  Skeleton out = t_pose;
-  out.offsets = offsets_tensor(engine::body_from_t_pose(pose));
-  return out;
-}
-
 at::Tensor place_folded_joints(const engine::TPose& pose, const at::Tensor& positions) {
   if (std::none_of(pose.folded.begin(), pose.folded.end(), [](bool f) { return f; })) return positions;
   if (positions.dim() < 2 || positions.size(-2) != smpl::kNumJoints || positions.size(-1) != 3)

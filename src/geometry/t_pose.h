@@ -30,9 +30,6 @@ engine::TPose t_pose_from(const at::Tensor& frames, const at::Tensor& folded_joi
 // Rotations (..,22,3,3) relative to a T-pose back to its model's rest.
 at::Tensor from_t_pose(const engine::TPose& pose, const at::Tensor& local_rotations);
 
-// The model's body back from a T-pose skeleton and its frames and folds.
-Skeleton skeleton_from_t_pose(engine::TPose pose, const Skeleton& t_pose);
-
 // World positions (..,22,3) of the model's body made the T-pose skeleton's (folded joints midway
 // between parent and child).
 at::Tensor place_folded_joints(const engine::TPose& pose, const at::Tensor& positions);
