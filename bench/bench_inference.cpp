@@ -23,7 +23,7 @@
 #include "engine/config.h"
 #include "model/engine_bridge.h"
 #include "model/sage_model.h"
-#include "model/sparse_layout.h"
+#include "data/features.h"
 #include "model/state_dict.h"
 #include "sage/error.h"
 
@@ -110,7 +110,7 @@ double percentile(std::vector<double> v, double q) {
 
 // The sequence's windows (T, N, S, 18) as SageModelImpl::infer_unrefined builds them.
 torch::Tensor windows_of(const sm::ModelConfig& c, const torch::Tensor& sequence) {
-  return sm::sliding_windows(sm::sparse_to_joint_major(sequence), c.window);
+  return sm::sliding_windows(sage::data::sparse_to_joint_major(sequence), c.window);
 }
 
 PathResult run_path(const std::string& name, sm::SageModel& model, const std::string& backend,

@@ -44,25 +44,26 @@ at::Tensor sparse_features(const at::Tensor& rotations, const at::Tensor& positi
 }
 
 at::Tensor sparse_to_joint_major(const at::Tensor& features) {
-  if (!features.defined() || features.dim() < 1 || features.size(-1) != kSparseFeatures)
-    fail("sparse_to_joint_major", "expected (...,54) features");
+  if (!features.defined() || features.dim() < 1 || features.size(-1) == 0 ||
+      features.size(-1) % kSparseFeaturesPerJoint != 0)
+    fail("sparse_to_joint_major", "expected (...,S*18) features");
+  const int64_t joints = features.size(-1) / kSparseFeaturesPerJoint;
   auto lead = features.sizes().slice(0, features.dim() - 1).vec();
   auto part = [&](int64_t start, int64_t width) {
     auto shape = lead;
-    shape.insert(shape.end(), {kSparseJoints, width});
-    return features.narrow(-1, start, kSparseJoints * width).reshape(shape);
+    shape.insert(shape.end(), {joints, width});
+    return features.narrow(-1, start * joints, joints * width).reshape(shape);
   };
-  return at::cat({part(0, 6), part(18, 6), part(36, 3), part(45, 3)}, -1);
+  return at::cat({part(0, 6), part(6, 6), part(12, 3), part(15, 3)}, -1);
 }
 
 at::Tensor sparse_to_feature_major(const at::Tensor& joint_major) {
-  if (!joint_major.defined() || joint_major.dim() < 2 || joint_major.size(-2) != kSparseJoints ||
-      joint_major.size(-1) != kSparseFeaturesPerJoint)
-    fail("sparse_to_feature_major", "expected (...,3,18) features");
+  if (!joint_major.defined() || joint_major.dim() < 2 || joint_major.size(-1) != kSparseFeaturesPerJoint)
+    fail("sparse_to_feature_major", "expected (...,S,18) features");
   auto lead = joint_major.sizes().slice(0, joint_major.dim() - 2).vec();
   auto part = [&](int64_t start, int64_t width) {
     auto shape = lead;
-    shape.push_back(kSparseJoints * width);
+    shape.push_back(joint_major.size(-2) * width);
     return joint_major.narrow(-1, start, width).reshape(shape);
   };
   return at::cat({part(0, 6), part(6, 6), part(12, 3), part(15, 3)}, -1);

@@ -25,8 +25,8 @@ at::Tensor sparse_features(const at::Tensor& rotations, const at::Tensor& positi
 at::Tensor sparse_features(const at::Tensor& rotations, const at::Tensor& positions,
                            const at::Tensor& previous_rotations, const at::Tensor& previous_positions);
 
-// Feature-major (...,54) <-> joint-major (...,3,18) = per joint [rot, drot, p, dp], the layout
-// inside the networks.
+// Feature-major (...,S*18) <-> joint-major (...,S,18) = per joint [rot, drot, p, dp], the layout
+// inside the networks (S observed joints: 3 for SAGE's head and wrists).
 at::Tensor sparse_to_joint_major(const at::Tensor& features);
 at::Tensor sparse_to_feature_major(const at::Tensor& joint_major);
 

@@ -5,7 +5,7 @@
 #include <sstream>
 
 #include "model/engine_bridge.h"
-#include "model/sparse_layout.h"
+#include "data/features.h"
 #include "sage/error.h"
 
 namespace sage::model {
@@ -53,7 +53,7 @@ torch::Tensor SageModelImpl::initial_latent(int64_t batch, double sigma,
 torch::Tensor SageModelImpl::joint_major(const torch::Tensor& sparse, int64_t frame_dims) const {
   const int64_t s = int64_t(config_.sparse_joints.size());
   torch::Tensor x = sparse.to(device(), torch::kFloat);
-  if (x.dim() == frame_dims + 1 && x.size(-1) == s * 18) return sparse_to_joint_major(x);
+  if (x.dim() == frame_dims + 1 && x.size(-1) == s * 18) return data::sparse_to_joint_major(x);
   if (x.dim() == frame_dims + 2 && x.size(-2) == s && x.size(-1) == 18) return x;
   fail("sparse input", "expected (..., " + std::to_string(s * 18) + ") feature-major or (..., " +
                            std::to_string(s) + ", 18) joint-major with " + std::to_string(frame_dims) +
@@ -183,7 +183,7 @@ torch::Tensor SageStream::push(const torch::Tensor& frame) {
   const int64_t s = int64_t(config.sparse_joints.size());
   torch::Tensor x = frame.to(model_->device(), torch::kFloat);
   if (x.dim() == 1 && x.size(0) == s * 18) {
-    x = sparse_to_joint_major(x);
+    x = data::sparse_to_joint_major(x);
   } else if (!(x.dim() == 2 && x.size(0) == s && x.size(1) == 18)) {
     fail("sparse frame", "expected (" + std::to_string(s * 18) + ") or (" + std::to_string(s) +
                              ", 18), got " + shape_string(frame));

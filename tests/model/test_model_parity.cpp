@@ -9,7 +9,7 @@
 
 #include "io/npy.h"
 #include "model/sage_model.h"
-#include "model/sparse_layout.h"
+#include "data/features.h"
 #include "model/transformer_stack.h"
 #include "model_test_util.h"
 #include "test_util.h"
@@ -158,7 +158,7 @@ TEST_F(ModelParity, DdimSamplingAndDecoderWithGivenAndZeroNoise) {
     EXPECT_LT(diff(p.motion, ref(tag + ".motion")), kTolerance) << tag;
   }
   // The feature-major file layout gives the same result.
-  sm::WindowPrediction p = model().predict_windows(sm::sparse_to_feature_major(sparse), up0, low0);
+  sm::WindowPrediction p = model().predict_windows(sage::data::sparse_to_feature_major(sparse), up0, low0);
   EXPECT_LT(diff(p.motion, ref("pw.motion")), kTolerance);
   // Options with init_noise_sigma 0 are the zero start, on the modules and the float32 engine.
   for (const std::string& backend : float32_backends()) {
@@ -200,8 +200,9 @@ TEST_F(ModelParity, WholeSequenceAndStreamingOnlinePipeline) {
     options.batch_size = 8;  // several batches of windows
     EXPECT_LT(diff(model().infer_sequence(sparse, options), ref("seq.out")), kTolerance) << backend;
     // Joint-major input is accepted as well.
-    EXPECT_LT(diff(model().infer_sequence(sm::sparse_to_joint_major(sparse), options), ref("seq.out")),
-              kTolerance)
+    EXPECT_LT(
+        diff(model().infer_sequence(sage::data::sparse_to_joint_major(sparse), options), ref("seq.out")),
+        kTolerance)
         << backend;
     sm::SageStream stream(*model_, options);
     std::vector<torch::Tensor> frames;

@@ -9,7 +9,7 @@
 #include "model/ddim_scheduler.h"
 #include "model/latent_diffusion.h"
 #include "model/sage_model.h"
-#include "model/sparse_layout.h"
+#include "data/features.h"
 #include "model/vqvae.h"
 #include "model_test_util.h"
 #include "sage/error.h"
@@ -228,13 +228,14 @@ TEST(DdimScheduler, ReleasedScheduleAndStepArithmetic) {
 TEST(SparseLayout, FeatureMajorAndJointMajorRoundTrip) {
   // Frame: [rot h, rot l, rot r | drot x3 | p x3 | dp x3] with value = feature index.
   torch::Tensor f = torch::arange(54, torch::kFloat);
-  torch::Tensor j = sm::sparse_to_joint_major(f);
+  torch::Tensor j = sage::data::sparse_to_joint_major(f);
   ASSERT_EQ(j.sizes(), (std::vector<int64_t>{3, 18}));
   // Left wrist (joint 1): rot 6..11, drot 24..29, p 39..41, dp 48..50.
   std::vector<float> wrist{6, 7, 8, 9, 10, 11, 24, 25, 26, 27, 28, 29, 39, 40, 41, 48, 49, 50};
   EXPECT_TRUE(torch::equal(j[1], torch::tensor(wrist)));
   torch::Tensor batch = torch::randn({4, 20, 54});
-  EXPECT_TRUE(torch::equal(sm::sparse_to_feature_major(sm::sparse_to_joint_major(batch)), batch));
+  EXPECT_TRUE(
+      torch::equal(sage::data::sparse_to_feature_major(sage::data::sparse_to_joint_major(batch)), batch));
 }
 
 TEST(SlidingWindows, LeftPadWithTheFirstFrame) {
