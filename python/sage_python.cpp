@@ -22,6 +22,7 @@
 #include <vector>
 
 #include "core/files.h"
+#include "core/limits.h"
 #include "data/sequence.h"
 #include "engine/config.h"
 #include "eval/evaluate.h"
@@ -45,12 +46,6 @@ namespace {
 constexpr int64_t kMaxFrames = int64_t(2) * 60 * 60 * 60;
 // As the CLI's --init-noise-sigma and the tracker check it.
 using sage::model::kMaxInitNoiseSigma;
-
-std::string number(double v) {
-  char text[32];
-  std::snprintf(text, sizeof text, "%g", v);
-  return text;
-}
 
 // A missing input file: raised as sage.MissingFileError, a sage.FileError that is also a
 // FileNotFoundError with errno and filename, as Python's own file functions raise.
@@ -144,9 +139,9 @@ class Model {
     const std::string output = output_path ? output_path->string() : "";
     if (!output.empty()) sage::eval::motion_format_for(output);  // before any work
     if (init_noise_sigma && !(*init_noise_sigma >= 0 && *init_noise_sigma <= kMaxInitNoiseSigma))
-      sage::fail("init_noise_sigma=", "expected a value in [0, " + number(kMaxInitNoiseSigma) +
+      sage::fail("init_noise_sigma=", "expected a value in [0, " + sage::format_number(kMaxInitNoiseSigma) +
                                           "] (0: deterministic; the paper samples with 0.01), got " +
-                                          number(*init_noise_sigma));
+                                          sage::format_number(*init_noise_sigma));
     const bool is_path = py::isinstance<py::str>(input) || py::isinstance<py::bytes>(input) ||
                          py::hasattr(input, "__fspath__");
     const std::string where = is_path ? existing(input.cast<fs::path>()) : "input=";

@@ -22,5 +22,7 @@ inline constexpr double kMaxPositionMetres = 1e4;
 
 // "512 MiB" for messages.
 std::string format_bytes(uint64_t bytes);
+// A number as messages print a limit or a refused value (printf's %g: "0.5", "1e+308").
+std::string format_number(double value);
 
 }  // namespace sage

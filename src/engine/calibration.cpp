@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "core/files.h"
+#include "core/limits.h"
 #include "engine/t_pose.h"
 #include "sage/error.h"
 
@@ -47,9 +48,7 @@ double head_above_feet(const IkBody& body) {
 
 // "[0.2, 3]": the range of body scales, for messages.
 std::string scale_range() {
-  char text[64];
-  std::snprintf(text, sizeof text, "[%g, %g]", kMinBodyScale, kMaxBodyScale);
-  return text;
+  return "[" + format_number(kMinBodyScale) + ", " + format_number(kMaxBodyScale) + "]";
 }
 
 bool valid_scale(double v) { return v >= kMinBodyScale && v <= kMaxBodyScale; }
@@ -156,11 +155,9 @@ BodyCalibration read_body_file(const std::string& path) {
     if (!doc.contains(key) || !doc[key].is_number())
       fail(path + "[" + key + "]", "expected a number (a body file from sage calibrate)", ErrorKind::File);
     const double v = doc[key].get<double>();
-    if (!valid_scale(v)) {
-      char got[32];
-      std::snprintf(got, sizeof got, "%g", v);
-      fail(path + "[" + key + "]", "expected a scale in " + scale_range() + ", got " + got, ErrorKind::File);
-    }
+    if (!valid_scale(v))
+      fail(path + "[" + key + "]", "expected a scale in " + scale_range() + ", got " + format_number(v),
+           ErrorKind::File);
     return v;
   };
   c.scale = number("scale");

@@ -8,6 +8,7 @@
 #include <set>
 
 #include "core/files.h"
+#include "core/limits.h"
 #include "sage/error.h"
 
 namespace sage::model {
@@ -161,12 +162,6 @@ void section_from_json(const json& in, Config& config, const std::string& where,
   }
 }
 
-std::string number(double v) {
-  char text[32];
-  std::snprintf(text, sizeof text, "%g", v);
-  return text;
-}
-
 void require(bool ok, const std::string& where, const std::string& what) {
   if (!ok) fail(where, what);
 }
@@ -227,10 +222,11 @@ void ModelConfig::validate(const std::string& where) const {
   require(d.beta_start > 0 && d.beta_start <= d.beta_end && d.beta_end < 1, where,
           "model.diffusion: expected 0 < beta_start <= beta_end < 1");
   require(d.eta >= 0 && d.eta <= 1, where,
-          "model.diffusion.eta: expected a value in [0, 1] (0: DDIM, 1: DDPM's noise), got " + number(d.eta));
+          "model.diffusion.eta: expected a value in [0, 1] (0: DDIM, 1: DDPM's noise), got " +
+              format_number(d.eta));
   require(d.init_noise_sigma >= 0 && d.init_noise_sigma <= kMaxInitNoiseSigma, where,
-          "model.diffusion.init_noise_sigma: expected a value in [0, " + number(kMaxInitNoiseSigma) +
-              "] (the paper samples with 0.01), got " + number(d.init_noise_sigma));
+          "model.diffusion.init_noise_sigma: expected a value in [0, " + format_number(kMaxInitNoiseSigma) +
+              "] (the paper samples with 0.01), got " + format_number(d.init_noise_sigma));
   const auto& c = decoder;
   require(c.width > 0 && c.heads > 0 && c.width % c.heads == 0, where,
           "model.decoder: width must be a positive multiple of heads");

@@ -257,12 +257,9 @@ Tracker::~Tracker() = default;
 PushResult Tracker::push(double timestamp, const TrackedPose& head, const TrackedPose& left,
                          const TrackedPose& right) {
   if (!std::isfinite(timestamp)) fail("push", "timestamp is not finite");
-  if (std::fabs(timestamp) > kMaxTimestampSeconds) {
-    char value[32];
-    std::snprintf(value, sizeof value, "%g", timestamp);
-    fail("push", std::string("timestamp ") + value +
+  if (std::fabs(timestamp) > kMaxTimestampSeconds)
+    fail("push", "timestamp " + format_number(timestamp) +
                      " s is beyond the 1e10 s a clock in seconds reaches (timestamps are in seconds)");
-  }
   const TrackedPose* poses[3] = {&head, &left, &right};
   const char* names[3] = {"head", "left wrist", "right wrist"};
   for (int i = 0; i < 3; ++i)
