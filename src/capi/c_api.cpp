@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "engine/backend.h"
 #include "sage/error.h"
 #include "sage/sage.h"
 #include "sage/tracker.h"
@@ -162,11 +163,10 @@ sage_status sage_tracker_create(const char* model_path, const sage_options* opti
     if (o.world < SAGE_WORLD_AMASS || o.world > SAGE_WORLD_UNITY)
       return set_error(SAGE_ERROR_INVALID_ARGUMENT,
                        "options.world: expected 0 (AMASS), 1 (OpenXR) or 2 (Unity)");
-    static const char* const kBackends[] = {"auto", "generic", "avx512", "avx512-bf16", "avx2"};
-    if (o.backend < SAGE_BACKEND_AUTO || o.backend > SAGE_BACKEND_AVX2)
+    const char* backend = sage::engine::backend_name_of_c_value(o.backend);
+    if (!backend)
       return set_error(SAGE_ERROR_INVALID_ARGUMENT,
-                       "options.backend: expected 0 (auto), 1 (generic), 2 (avx512), 3 (avx512-bf16) "
-                       "or 4 (avx2)");
+                       "options.backend: expected " + sage::engine::backend_c_values_listed());
     sage::TrackerOptions to;
     to.device = o.device ? o.device : "cpu";
     to.threads = o.threads;
@@ -183,7 +183,7 @@ sage_status sage_tracker_create(const char* model_path, const sage_options* opti
     to.max_gap_seconds = o.max_gap_seconds == 0 ? 0.5 : o.max_gap_seconds;
     if (o.skeleton_path) to.skeleton_path = o.skeleton_path;
     if (o.body_path) to.body_path = o.body_path;
-    to.backend = kBackends[o.backend];
+    to.backend = backend;
     to.realtime_priority = o.realtime_priority;
     auto handle = std::make_unique<sage_tracker>();
     handle->tracker = std::make_unique<sage::Tracker>(model_path, to);

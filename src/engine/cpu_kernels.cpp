@@ -58,6 +58,25 @@ PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, in
   return p;
 }
 
+std::shared_ptr<const PackedWeights> pack_linear_handle(const float* weight, const float* bias, int64_t out,
+                                                        int64_t in) {
+  auto p = std::make_shared<LinearHandle>();
+  p->w = pack_linear_f32(weight, bias, out, in);
+  return p;
+}
+
+std::shared_ptr<const PackedWeights> pack_stack_f32(const DitShape& shape,
+                                                    std::vector<DitBlockWeights> blocks) {
+  auto p = std::make_shared<StackHandle<BlockF32>>();
+  p->shape = shape;
+  const int64_t W = shape.width, H = shape.hidden;
+  for (DitBlockWeights& b : blocks)
+    p->blocks.push_back({pack_linear_f32(b.qkv, b.qkv_bias, 3 * W, W),
+                         pack_linear_f32(b.proj, b.proj_bias, W, W), pack_linear_f32(b.fc1, b.fc1_bias, H, W),
+                         pack_linear_f32(b.fc2, b.fc2_bias, W, H), std::move(b.modulation)});
+  return p;
+}
+
 PackedLinearF32 pack_linear_f32(const float* weight, const float* bias, int64_t out, int64_t in) {
   PackedLinearF32 p;
   p.in = in;
@@ -370,4 +389,64 @@ void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<Bl
 
 #endif
 
+namespace {
+
+void linear_avx512(const PackedWeights& w, const float* x, int64_t rows, float* y, bool accumulate,
+                   int threads) {
+  linear_f32(x, rows, static_cast<const LinearHandle&>(w).w, y, accumulate, threads);
+}
+
+bool stack_supports_f32(const DitShape& s) { return supports(s.width, s.heads, s.hidden, false); }
+bool stack_supports_bf16(const DitShape& s) { return supports(s.width, s.heads, s.hidden, true); }
+
+std::shared_ptr<const PackedWeights> pack_stack_bf16(const DitShape& shape,
+                                                     std::vector<DitBlockWeights> blocks) {
+  auto p = std::make_shared<StackHandle<Block>>();
+  p->shape = shape;
+  const int64_t W = shape.width, H = shape.hidden;
+  for (DitBlockWeights& b : blocks)
+    p->blocks.push_back({pack_linear(b.qkv, b.qkv_bias, 3 * W, W), pack_linear(b.proj, b.proj_bias, W, W),
+                         pack_linear(b.fc1, b.fc1_bias, H, W), pack_linear(b.fc2, b.fc2_bias, W, H),
+                         std::move(b.modulation)});
+  return p;
+}
+
+template <typename B>
+void run_stack(const PackedWeights& packed, float* x, int64_t batch, int64_t tokens, size_t step,
+               int threads) {
+  const auto& s = static_cast<const StackHandle<B>&>(packed);
+  run_blocks(x, batch, tokens, s.shape.width, s.shape.heads, s.blocks, step, threads);
+}
+
+}  // namespace
+
 }  // namespace sage::engine::cpu_kernels
+
+namespace sage::engine {
+
+const BackendTable& avx512_backend() {
+  namespace ck = cpu_kernels;
+  static const BackendTable table{Backend::Avx512,
+                                  "avx512",
+                                  2,
+                                  "AVX-512",
+                                  ck::float32_available,
+                                  ck::pack_linear_handle,
+                                  ck::linear_avx512,
+                                  ck::stack_supports_f32,
+                                  ck::pack_stack_f32,
+                                  ck::run_stack<ck::BlockF32>};
+  return table;
+}
+
+// The DiT's bf16 products live in its fused blocks; its other layers run in float32, as avx512.
+const BackendTable& avx512_bf16_backend() {
+  namespace ck = cpu_kernels;
+  static const BackendTable table{Backend::Avx512Bf16,     "avx512-bf16",           3,
+                                  "AVX512-BF16",           ck::bf16_available,      ck::pack_linear_handle,
+                                  ck::linear_avx512,       ck::stack_supports_bf16, ck::pack_stack_bf16,
+                                  ck::run_stack<ck::Block>};
+  return table;
+}
+
+}  // namespace sage::engine

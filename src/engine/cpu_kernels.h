@@ -14,10 +14,15 @@
 // avx512-bf16), or float32 throughout with AVX-512 F (backend avx512). Residual stream,
 // LayerNorm statistics, softmax and accumulation are float32 in both; product outputs are not
 // rounded to bf16 before the residual. Compiled with target attributes and chosen at run time,
-// so the build runs on any CPU (and other architectures get the stubs below).
+// so the build runs on any CPU (and other architectures get the stubs below). The backend
+// tables avx512, avx512-bf16 (cpu_kernels.cpp) and avx2 (cpu_kernels_avx2.cpp) hand these
+// layouts out as the handles below.
 #include <cstddef>
 #include <cstdint>
+#include <memory>
 #include <vector>
+
+#include "engine/backend.h"
 
 namespace sage::engine::cpu_kernels {
 
@@ -68,6 +73,20 @@ void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t 
                 const std::vector<Block>& blocks, size_t step, int threads);
 void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
                 const std::vector<BlockF32>& blocks, size_t step, int threads);
+
+// The backends' handles: a float32 linear layer (avx2, avx512), a fused stack of blocks.
+struct LinearHandle final : PackedWeights {
+  PackedLinearF32 w;
+};
+template <typename Block>
+struct StackHandle final : PackedWeights {
+  DitShape shape;
+  std::vector<Block> blocks;
+};
+std::shared_ptr<const PackedWeights> pack_linear_handle(const float* weight, const float* bias, int64_t out,
+                                                        int64_t in);
+std::shared_ptr<const PackedWeights> pack_stack_f32(const DitShape& shape,
+                                                    std::vector<DitBlockWeights> blocks);
 
 // The same float32 products and blocks with AVX2 and FMA (engine/cpu_kernels_avx2.cpp, backend
 // avx2): for the many CPUs without AVX-512. Same packed weights, same results up to rounding.

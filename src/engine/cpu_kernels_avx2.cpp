@@ -272,4 +272,40 @@ void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<Bl
 
 #endif
 
+namespace {
+
+void linear(const PackedWeights& w, const float* x, int64_t rows, float* y, bool accumulate, int threads) {
+  avx2::linear_f32(x, rows, static_cast<const LinearHandle&>(w).w, y, accumulate, threads);
+}
+
+bool stack_supports(const DitShape& s) { return supports(s.width, s.heads, s.hidden); }
+
+void run_stack(const PackedWeights& packed, float* x, int64_t batch, int64_t tokens, size_t step,
+               int threads) {
+  const auto& s = static_cast<const StackHandle<BlockF32>&>(packed);
+  avx2::run_blocks(x, batch, tokens, s.shape.width, s.shape.heads, s.blocks, step, threads);
+}
+
+}  // namespace
+
 }  // namespace sage::engine::cpu_kernels::avx2
+
+namespace sage::engine {
+
+// The layouts of avx512's float32 kernels, with 8-lane products.
+const BackendTable& avx2_backend() {
+  namespace a = cpu_kernels::avx2;
+  static const BackendTable table{Backend::Avx2,
+                                  "avx2",
+                                  4,
+                                  "AVX2 and FMA",
+                                  a::available,
+                                  cpu_kernels::pack_linear_handle,
+                                  a::linear,
+                                  a::stack_supports,
+                                  cpu_kernels::pack_stack_f32,
+                                  a::run_stack};
+  return table;
+}
+
+}  // namespace sage::engine

@@ -41,8 +41,7 @@ float sigmoid(float v) { return 1.0f / (1.0f + std::exp(-v)); }
 // --- DitStack
 
 DitStack::DitStack(const Weights& w, const std::string& prefix, const model::DiffusionConfig& c,
-                   int64_t layers, const Ddim& ddim, Backend backend)
-    : width_(c.width), heads_(c.heads) {
+                   int64_t layers, const Ddim& ddim, Backend backend) {
   const int64_t W = c.width, F = c.timestep_frequencies, half = F / 2, hidden = c.mlp_ratio * W;
   // The timestep embedding of every DDIM step: sinusoids as LibTorch computes them in float32,
   // then mlp.0, SiLU, mlp.2 (built first: their shapes check the sizes the buffers take).
@@ -65,16 +64,14 @@ DitStack::DitStack(const Weights& w, const std::string& prefix, const model::Dif
   mlp2.apply(hidden_embedding.data(), S, embedding.data(), false, 1);
   silu(embedding.data(), S * W);  // adaLN_modulation = Linear(SiLU(c))
 
-  const bool bf16 = backend == Backend::Avx512Bf16;
-  fused_avx2_ = backend == Backend::Avx2;
-  const bool fused = fused_avx2_
-                         ? cpu_kernels::avx2::supports(W, c.heads, hidden)
-                         : backend != Backend::Generic && cpu_kernels::supports(W, c.heads, hidden, bf16);
   const float scale = float(std::pow(double(W / c.heads), -0.5));
+  std::vector<std::vector<float>> scaled_qkv;  // (3 W, W) then (3 W) per block
+  scaled_qkv.reserve(size_t(2 * layers));      // references into it stay valid
+  std::vector<DitBlockWeights> blocks;
   for (int64_t b = 0; b < layers; ++b) {
     const std::string p = prefix + "blocks." + std::to_string(b) + ".";
-    std::vector<float> qkv_w = copy_of(w, p + "attn.qkv.weight", {3 * W, W});
-    std::vector<float> qkv_b = copy_of(w, p + "attn.qkv.bias", {3 * W});
+    std::vector<float>& qkv_w = scaled_qkv.emplace_back(copy_of(w, p + "attn.qkv.weight", {3 * W, W}));
+    std::vector<float>& qkv_b = scaled_qkv.emplace_back(copy_of(w, p + "attn.qkv.bias", {3 * W}));
     for (int64_t i = 0; i < W * W; ++i) qkv_w[size_t(i)] *= scale;
     for (int64_t i = 0; i < W; ++i) qkv_b[size_t(i)] *= scale;
     std::vector<float> m(static_cast<size_t>(S * 6 * W));
@@ -89,42 +86,34 @@ DitStack::DitStack(const Weights& w, const std::string& prefix, const model::Dif
       }
       modulation.push_back(std::move(step));
     }
-    const float* proj_w = w.values(p + "attn.proj.weight", {W, W});
-    const float* proj_b = w.values(p + "attn.proj.bias", {W});
-    const float* fc1_w = w.values(p + "mlp.fc1.weight", {hidden, W});
-    const float* fc1_b = w.values(p + "mlp.fc1.bias", {hidden});
-    const float* fc2_w = w.values(p + "mlp.fc2.weight", {W, hidden});
-    const float* fc2_b = w.values(p + "mlp.fc2.bias", {W});
-    if (fused && bf16) {
-      fused_bf16_.push_back({cpu_kernels::pack_linear(qkv_w.data(), qkv_b.data(), 3 * W, W),
-                             cpu_kernels::pack_linear(proj_w, proj_b, W, W),
-                             cpu_kernels::pack_linear(fc1_w, fc1_b, hidden, W),
-                             cpu_kernels::pack_linear(fc2_w, fc2_b, W, hidden), std::move(modulation)});
-    } else if (fused) {
-      fused_f32_.push_back({cpu_kernels::pack_linear_f32(qkv_w.data(), qkv_b.data(), 3 * W, W),
-                            cpu_kernels::pack_linear_f32(proj_w, proj_b, W, W),
-                            cpu_kernels::pack_linear_f32(fc1_w, fc1_b, hidden, W),
-                            cpu_kernels::pack_linear_f32(fc2_w, fc2_b, W, hidden), std::move(modulation)});
-    } else {
-      blocks_.push_back({Linear(qkv_w.data(), qkv_b.data(), 3 * W, W, backend),
-                         Linear(proj_w, proj_b, W, W, backend), Linear(fc1_w, fc1_b, hidden, W, backend),
-                         Linear(fc2_w, fc2_b, W, hidden, backend), std::move(modulation)});
-    }
+    blocks.push_back({qkv_w.data(), qkv_b.data(), w.values(p + "attn.proj.weight", {W, W}),
+                      w.values(p + "attn.proj.bias", {W}), w.values(p + "mlp.fc1.weight", {hidden, W}),
+                      w.values(p + "mlp.fc1.bias", {hidden}), w.values(p + "mlp.fc2.weight", {W, hidden}),
+                      w.values(p + "mlp.fc2.bias", {W}), std::move(modulation)});
   }
+  *this = DitStack({W, c.heads, hidden}, std::move(blocks), backend);
+}
+
+DitStack::DitStack(const DitShape& shape, std::vector<DitBlockWeights> blocks, Backend backend)
+    : shape_(shape) {
+  const BackendTable& table = backend_table(backend);
+  if (table.dit_stack && table.dit_stack_supports(shape)) {
+    fused_ = table.pack_dit_stack(shape, std::move(blocks));
+    run_fused_ = table.dit_stack;
+    return;
+  }
+  const int64_t W = shape.width, hidden = shape.hidden;
+  for (DitBlockWeights& b : blocks)
+    blocks_.push_back({Linear(b.qkv, b.qkv_bias, 3 * W, W, backend),
+                       Linear(b.proj, b.proj_bias, W, W, backend),
+                       Linear(b.fc1, b.fc1_bias, hidden, W, backend),
+                       Linear(b.fc2, b.fc2_bias, W, hidden, backend), std::move(b.modulation)});
 }
 
 void DitStack::run(float* x, int64_t batch, int64_t tokens, size_t step, int threads) const {
-  if (!fused_bf16_.empty())
-    cpu_kernels::run_blocks(x, batch, tokens, width_, heads_, fused_bf16_, step, threads);
-  if (!fused_f32_.empty()) {
-    if (fused_avx2_) {
-      cpu_kernels::avx2::run_blocks(x, batch, tokens, width_, heads_, fused_f32_, step, threads);
-    } else {
-      cpu_kernels::run_blocks(x, batch, tokens, width_, heads_, fused_f32_, step, threads);
-    }
-  }
+  if (fused_) return run_fused_(*fused_, x, batch, tokens, step, threads);
   if (blocks_.empty()) return;
-  const int64_t W = width_, rows = batch * tokens, hidden = blocks_.front().fc1.out();
+  const int64_t W = shape_.width, rows = batch * tokens, hidden = shape_.hidden;
   ScratchScope scratch;
   std::vector<float>&h = scratch.zeros(size_t(rows * W)), &qkv = scratch.zeros(size_t(rows * 3 * W)),
   &y = scratch.zeros(size_t(rows * W)), &t = scratch.zeros(size_t(rows * W)),
@@ -138,7 +127,7 @@ void DitStack::run(float* x, int64_t batch, int64_t tokens, size_t step, int thr
     const float* m = b.modulation[step].data();
     modulate(m, m + W);
     b.qkv.apply(h.data(), rows, qkv.data(), false, threads);
-    attention(qkv.data(), batch, tokens, W, heads_, y.data());
+    attention(qkv.data(), batch, tokens, W, shape_.heads, y.data());
     b.proj.apply(y.data(), rows, t.data(), false, threads);
     add_scaled(x, m + 2 * W, t.data(), rows, W);
     modulate(m + 3 * W, m + 4 * W);

@@ -4,12 +4,12 @@
 // shapes are in each declaration (B windows, N frames per window, S observed joints, D latent
 // width). Every network is equal to its LibTorch module in eval mode (tests/engine/).
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
 #include "engine/backend.h"
 #include "engine/config.h"
-#include "engine/cpu_kernels.h"
 #include "engine/ddim.h"
 #include "engine/ops.h"
 #include "engine/random.h"
@@ -19,15 +19,17 @@ namespace sage::engine {
 
 // A stack of adaLN DiT blocks whose modulation depends only on the DDIM step: every block's
 // (shift1, 1 + scale1, gate1, shift2, 1 + scale2, gate2) is computed once per step from the
-// timestep embedding, and the attention scale is folded into the queries. On the AVX-512
-// backends the stack runs as one fused kernel per pass (engine/cpu_kernels.h) where its shape
-// allows.
+// timestep embedding, and the attention scale is folded into the queries. It runs as its
+// backend's fused stack (BackendTable::dit_stack) where the backend has one for its shape, else
+// op by op on the backend's linear layers.
 class DitStack {
  public:
   DitStack() = default;
   // `prefix` ends with "denoiser_upper.": its embed_timestep and blocks.<i> are read.
   DitStack(const Weights& w, const std::string& prefix, const model::DiffusionConfig& config, int64_t layers,
            const Ddim& ddim, Backend backend);
+  // The blocks (weights read here, not kept) of `shape`, every block with the same steps.
+  DitStack(const DitShape& shape, std::vector<DitBlockWeights> blocks, Backend backend);
   // x (batch * tokens, width), updated in place by every block at DDIM step index `step`.
   void run(float* x, int64_t batch, int64_t tokens, size_t step, int threads) const;
 
@@ -36,11 +38,10 @@ class DitStack {
     Linear qkv, proj, fc1, fc2;
     std::vector<std::vector<float>> modulation;  // per step, 6 * width
   };
-  int64_t width_ = 0, heads_ = 0;
-  std::vector<Block> blocks_;  // when the fused kernels do not run the stack
-  std::vector<cpu_kernels::Block> fused_bf16_;
-  std::vector<cpu_kernels::BlockF32> fused_f32_;
-  bool fused_avx2_ = false;  // fused_f32_ on the AVX2 kernels (else AVX-512)
+  DitShape shape_;
+  std::shared_ptr<const PackedWeights> fused_;  // the backend's fused stack, or null
+  decltype(BackendTable::dit_stack) run_fused_ = nullptr;
+  std::vector<Block> blocks_;  // without a fused stack
 };
 
 // One latent diffusion model: its condition encoder (cond_encoder, cond_encoder2) and denoiser,

@@ -57,36 +57,55 @@ void generic_tile(const float* x, int64_t in, const float* wt, int64_t out, cons
   for (int64_t r = 0; r < nr; ++r) std::copy(acc[r], acc[r] + nc, y + (r0 + r) * out + c0);
 }
 
-}  // namespace
+// The generic layout: W^T (in, out) and the bias, zeros without one.
+struct Transposed final : PackedWeights {
+  int64_t in = 0, out = 0;
+  std::vector<float> weight_t, bias;
+};
 
-Linear::Linear(const float* weight, const float* bias, int64_t out, int64_t in, Backend backend)
-    // The DiT's bf16 products live in its fused blocks; its other layers run in float32.
-    : in_(in), out_(out), backend_(backend == Backend::Avx512Bf16 ? Backend::Avx512 : backend) {
-  bias_.assign(size_t(out), 0.0f);
-  if (bias) bias_.assign(bias, bias + out);
-  if (backend_ != Backend::Generic) {
-    packed_ = cpu_kernels::pack_linear_f32(weight, bias, out, in);
-    return;
-  }
-  transposed_.resize(size_t(in * out));
+std::shared_ptr<const PackedWeights> pack_transposed(const float* weight, const float* bias, int64_t out,
+                                                     int64_t in) {
+  auto p = std::make_shared<Transposed>();
+  p->in = in;
+  p->out = out;
+  p->bias.assign(size_t(out), 0.0f);
+  if (bias) p->bias.assign(bias, bias + out);
+  p->weight_t.resize(size_t(in * out));
   for (int64_t o = 0; o < out; ++o)
-    for (int64_t k = 0; k < in; ++k) transposed_[size_t(k * out + o)] = weight[o * in + k];
+    for (int64_t k = 0; k < in; ++k) p->weight_t[size_t(k * out + o)] = weight[o * in + k];
+  return p;
 }
 
-void Linear::apply(const float* x, int64_t rows, float* y, bool accumulate, int threads) const {
-  if (backend_ == Backend::Avx2)
-    return cpu_kernels::avx2::linear_f32(x, rows, packed_, y, accumulate, threads);
-  if (backend_ == Backend::Avx512) return cpu_kernels::linear_f32(x, rows, packed_, y, accumulate, threads);
-  const int64_t row_tiles = (rows + kRows - 1) / kRows, column_tiles = (out_ + kColumns - 1) / kColumns;
+void generic_linear(const PackedWeights& packed, const float* x, int64_t rows, float* y, bool accumulate,
+                    int threads) {
+  const auto& w = static_cast<const Transposed&>(packed);
+  const int64_t row_tiles = (rows + kRows - 1) / kRows, column_tiles = (w.out + kColumns - 1) / kColumns;
   const int64_t tiles = row_tiles * column_tiles;
   // Threads only where the product is worth waking them for.
-  const bool parallel = threads > 1 && rows * in_ * out_ >= (1 << 16);
+  const bool parallel = threads > 1 && rows * w.in * w.out >= (1 << 16);
 #pragma omp parallel for num_threads(std::max(threads, 1)) if (parallel) schedule(static)
   for (int64_t t = 0; t < tiles; ++t) {
     const int64_t r0 = (t % row_tiles) * kRows, c0 = (t / row_tiles) * kColumns;
-    generic_tile(x, in_, transposed_.data(), out_, bias_.data(), y, accumulate, r0,
-                 std::min(kRows, rows - r0), c0, std::min(kColumns, out_ - c0));
+    generic_tile(x, w.in, w.weight_t.data(), w.out, w.bias.data(), y, accumulate, r0,
+                 std::min(kRows, rows - r0), c0, std::min(kColumns, w.out - c0));
   }
+}
+
+bool always() { return true; }
+
+}  // namespace
+
+const BackendTable& generic_backend() {
+  static const BackendTable table{Backend::Generic, "generic",      1,       "nothing", always,
+                                  pack_transposed,  generic_linear, nullptr, nullptr,   nullptr};
+  return table;
+}
+
+Linear::Linear(const float* weight, const float* bias, int64_t out, int64_t in, Backend backend)
+    : in_(in), out_(out) {
+  const BackendTable& table = backend_table(backend).linear ? backend_table(backend) : generic_backend();
+  run_ = table.linear;
+  packed_ = table.pack_linear(weight, bias, out, in);
 }
 
 void layer_norm(const float* x, int64_t rows, int64_t width, const float* gamma, const float* beta, float eps,

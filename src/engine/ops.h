@@ -2,10 +2,10 @@
 // The engine's operations on row-major float32 buffers, shared by every network and backend.
 // Shapes are given in each declaration; "rows" are the flattened leading dimensions.
 #include <cstdint>
+#include <memory>
 #include <vector>
 
 #include "engine/backend.h"
-#include "engine/cpu_kernels.h"
 
 namespace sage::engine {
 
@@ -27,24 +27,24 @@ class ScratchScope {
   size_t start_;
 };
 
-// A linear layer y = x W^T + b packed once in its backend's layout: W^T (in, out) for generic,
-// panels for the AVX-512 float32 kernel.
+// A linear layer y = x W^T + b packed once by its backend (BackendTable::pack_linear), in that
+// backend's layout.
 class Linear {
  public:
   Linear() = default;
   // weight (out, in) row-major; bias (out) or null.
   Linear(const float* weight, const float* bias, int64_t out, int64_t in, Backend backend);
   // y (rows, out) = x (rows, in) W^T + b, or y += x W^T + b when `accumulate`.
-  void apply(const float* x, int64_t rows, float* y, bool accumulate, int threads) const;
+  void apply(const float* x, int64_t rows, float* y, bool accumulate, int threads) const {
+    run_(*packed_, x, rows, y, accumulate, threads);
+  }
   int64_t in() const { return in_; }
   int64_t out() const { return out_; }
 
  private:
   int64_t in_ = 0, out_ = 0;
-  Backend backend_ = Backend::Generic;  // avx2, avx512: packed_ on cpu_kernels' linear_f32
-  std::vector<float> transposed_;       // generic: W^T (in, out)
-  std::vector<float> bias_;             // (out), zeros without a bias
-  cpu_kernels::PackedLinearF32 packed_;
+  decltype(BackendTable::linear) run_ = nullptr;
+  std::shared_ptr<const PackedWeights> packed_;
 };
 
 // y (rows, width) = (x - mean) / sqrt(var + eps) * gamma + beta; gamma/beta null for none.

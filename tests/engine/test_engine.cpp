@@ -66,8 +66,9 @@ TEST_F(Engine, UnknownOrUnavailableBackendsFailClearly) {
     se::resolve_backend("cuda", "--backend");
     FAIL() << "accepted an unknown backend";
   } catch (const sage::Error& e) {
-    EXPECT_STREQ(e.what(),
-                 "--backend: unknown backend 'cuda' (expected auto, generic, avx2, avx512 or avx512-bf16)");
+    EXPECT_STREQ(
+        e.what(),
+        "--backend: unknown backend 'cuda' (expected auto, generic, avx2, avx512, avx512-bf16 or neon)");
   }
   for (se::Backend b : {se::Backend::Avx2, se::Backend::Avx512, se::Backend::Avx512Bf16}) {
     if (se::backend_available(b)) continue;

@@ -80,8 +80,10 @@ double largest_position_difference(const std::vector<sage::BodyPose>& a,
 TEST(Portable, GenericBackendRunsEverywhere) {
   EXPECT_TRUE(en::backend_available(en::Backend::Generic));
   EXPECT_EQ(en::available_backends().front(), en::Backend::Generic);
-#if !defined(__x86_64__)
-  EXPECT_EQ(en::best_backend(), en::Backend::Generic);  // the AVX-512 kernels are x86 only
+#if defined(__aarch64__)
+  EXPECT_EQ(en::best_backend(), en::Backend::Neon);
+#elif !defined(__x86_64__)
+  EXPECT_EQ(en::best_backend(), en::Backend::Generic);  // the other kernels are x86 and arm64 only
 #endif
 }
 

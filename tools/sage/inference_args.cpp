@@ -1,6 +1,7 @@
 #include "inference_args.h"
 
 #include "command.h"
+#include "engine/backend.h"
 
 namespace sage::cli {
 
@@ -11,13 +12,18 @@ void InferenceArgs::add_to(CLI::App* cmd) {
       ->check(finite_number() & CLI::Range(0.0, model::kMaxInitNoiseSigma));
   cmd->add_option("--device", device, "cpu, cuda or cuda:N")->capture_default_str();
   cmd->add_option("--seed", seed, "Seed of the initial noise")->capture_default_str();
+  cmd->add_option("--steps", steps, "DDIM inference steps (default: the model's)")
+      ->check(CLI::PositiveNumber);
   cmd->add_option("--batch-size", batch_size, "Windows per batch")
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
+  std::vector<std::string> backends = engine::backend_choices();  // the engine's, and the reference
+  backends.push_back("libtorch");
   cmd->add_option("--backend", backend,
-                  "The engine's backend on the CPU: auto (the fastest this CPU runs), generic, "
-                  "avx2, avx512 or avx512-bf16; libtorch: the networks' LibTorch forward (the reference)")
-      ->check(CLI::IsMember({"auto", "generic", "avx2", "avx512", "avx512-bf16", "libtorch"}))
+                  "The engine's backend on the CPU: " + engine::backend_choices_listed() +
+                      " (auto: the fastest this CPU runs); libtorch: the networks' LibTorch forward (the "
+                      "reference)")
+      ->check(CLI::IsMember(backends))
       ->capture_default_str();
   auto* off = cmd->add_flag("--no-refiner", no_refiner,
                             "Skip the refiner: the decoder's frames as they are (default: the "

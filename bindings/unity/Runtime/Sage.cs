@@ -38,6 +38,7 @@ public enum Backend {
   Avx512 = 2,      // float32 on AVX-512 kernels
   Avx512Bf16 = 3,  // bf16 products in the DiT blocks (AVX512-BF16)
   Avx2 = 4,        // float32 on AVX2 + FMA kernels (CPUs without AVX-512)
+  Neon = 5,        // float32 on NEON kernels (arm64)
 }
 
 /// <summary>sage_pose: a tracked joint's global transform (a wrist, not a controller).</summary>
