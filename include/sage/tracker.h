@@ -50,7 +50,7 @@ struct TrackerOptions {
   // that with the head on the headset the feet reach the floor.
   std::string body_path;
   // The engine's backend on the CPU: "auto" (the fastest this CPU runs), "generic", "avx2",
-  // "avx512", "avx512-bf16"; "libtorch": the networks' LibTorch forward (the reference).
+  // "avx512", "avx512-bf16", "neon"; "libtorch": the networks' LibTorch forward (the reference).
   std::string backend = "auto";
   // With threads == 1: each push runs at SCHED_FIFO at this priority (1-99; 0: off) and the
   // pushing thread's own policy comes back after it, so that a busy game's threads cannot
