@@ -113,7 +113,12 @@ if(SAGE_LIBTORCH)
   sage_concern_library(data     DEPS sage_io)
   sage_concern_library(model    DEPS sage_io sage_engine sage_data)
   sage_concern_library(eval     DEPS sage_data sage_model)
-  sage_concern_library(train    DEPS sage_eval sage_render)
+  # Data-parallel training on c10d (LibTorch's TCPStore, Gloo and, in a CUDA build, NCCL).
+  sage_concern_library(dist     DEPS sage_core)
+  if(TARGET torch_cuda)
+    target_compile_definitions(sage_dist PRIVATE SAGE_WITH_NCCL USE_C10D_NCCL)
+  endif()
+  sage_concern_library(train    DEPS sage_eval sage_render sage_dist)
   sage_concern_library(render   DEPS sage_data)
   # The viewer's page template and three.js travel inside the binary (no network at build or run).
   include(cmake/embed_assets.cmake)

@@ -6,6 +6,7 @@ set -euo pipefail
 PACKAGES=(
   build-essential cmake ninja-build pkg-config
   libtorch-dev libopenblas0-openmp
+  libgloo-dev  # the headers of LibTorch's c10d Gloo process group (data-parallel training)
   zlib1g-dev nlohmann-json3-dev libcli11-dev
   googletest libgtest-dev libgmock-dev libbenchmark-dev
   python3-torch python3-numpy

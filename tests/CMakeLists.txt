@@ -27,7 +27,7 @@ function(sage_test_suite concern)
     ENVIRONMENT ${SAGE_TEST_ENVIRONMENT})
 endfunction()
 
-foreach(concern geometry io data model eval train render)
+foreach(concern geometry io data model eval dist train render)
   sage_test_suite(${concern})
 endforeach()
 # Libraries without LibTorch; their tests share the suites' precompiled torch header all the same.
