@@ -15,12 +15,14 @@
 #include <filesystem>
 #include <fstream>
 #include <functional>
+#include <optional>
 #include <sstream>
 
 #include "model/runtime.h"
 #include "geometry/rotation.h"
 #include "io/npy.h"
 #include "engine/config.h"
+#include "engine/stream.h"
 #include "model/engine_bridge.h"
 #include "model/sage_model.h"
 #include "data/features.h"
@@ -121,10 +123,33 @@ PathResult run_path(const std::string& name, sm::SageModel& model, const std::st
   sm::InferenceOptions options;
   options.backend = backend;
   options.generator = sm::make_generator(1);
-  sm::SageStream stream(model, options);
+  const auto& c = model->config();
+  // One stream, frame by frame: the engine's (engine/stream.h), or for the modules one window,
+  // its last decoder frame and the refiner with its state carried, per frame.
+  std::function<void(int64_t)> push;
+  std::optional<sage::engine::Stream> stream;
+  const torch::Tensor frames = sage::data::sparse_to_joint_major(stream_input).contiguous();
+  const torch::Tensor windows = windows_of(c, stream_input);
+  std::vector<float> motion(size_t(c.motion_dim()));
+  torch::Tensor hidden;
+  if (backend != "libtorch") {
+    sage::engine::Stream::Options stream_options;
+    stream_options.init_noise_sigma = c.diffusion.init_noise_sigma;
+    stream_options.seed = 1;
+    stream_options.refine = model->refines(options);
+    stream_options.threads = options.engine_threads();
+    stream.emplace(model->engine_model(sage::engine::resolve_backend(backend, "--paths")), stream_options);
+    push = [&](int64_t t) { stream->push(frames[t].data_ptr<float>(), motion.data()); };
+  } else {
+    push = [&](int64_t t) {
+      c10::InferenceMode guard;
+      torch::Tensor last = model->predict_windows(windows[t].unsqueeze(0), options).motion.select(1, -1);
+      if (model->refines(options)) hidden = model->refine(last.unsqueeze(0), hidden, options).hidden;
+    };
+  }
   for (int64_t t = 0; t < stream_input.size(0); ++t) {
     auto start = Clock::now();
-    stream.push(stream_input[t]);
+    push(t);
     if (t >= sizes.warmup) r.frame_seconds.push_back(seconds_since(start));
   }
   options.batch_size = sizes.batch_size;

@@ -27,11 +27,10 @@
 #include "engine/config.h"
 #include "eval/evaluate.h"
 #include "eval/export.h"
+#include "eval/inference.h"
 #include "geometry/skeleton.h"
 #include "geometry/t_pose.h"
-#include "io/model_file.h"
 #include "io/recording.h"
-#include "model/model_loading.h"
 #include "model/runtime.h"
 #include "sage/error.h"
 #include "sage/tracker.h"
@@ -123,21 +122,22 @@ struct Prediction {
 class Model {
  public:
   Model(const fs::path& path, const std::string& device)
-      : path_(existing(path)), device_(sage::parse_device(device, "device=")) {
-    file_ = sage::io::load_model_file(path_);
-    model_ = sage::model::sage_model_from_file(file_, device_, path_);
-    skeleton_ = sage::eval::skeleton_from_model_meta(file_.meta_json, path_);
-  }
+      : model_(existing(path), sage::parse_device(device, "device=")) {}
 
   Prediction infer(const py::object& input, const std::string& frame, bool ik, bool foot_lock,
                    std::optional<bool> refiner, bool smoothing, std::optional<double> init_noise_sigma,
                    uint64_t seed, const std::string& backend, const std::optional<fs::path>& skeleton_file,
                    const std::optional<fs::path>& body_file, const std::optional<fs::path>& output_path) {
-    const auto& config = model_->config();
-    const std::string skeleton_path = existing_or_empty(skeleton_file),
-                      body_path = existing_or_empty(body_file);
-    const std::string output = output_path ? output_path->string() : "";
-    if (!output.empty()) sage::eval::motion_format_for(output);  // before any work
+    const auto& config = model_.config();
+    sage::eval::MotionRequest request;
+    request.skeleton = existing_or_empty(skeleton_file);
+    request.body = existing_or_empty(body_file);
+    request.output = output_path ? output_path->string() : "";
+    request.output_option = "output=";
+    request.frame = frame;
+    request.ik = ik;
+    request.foot_lock = foot_lock;
+    if (!request.output.empty()) sage::eval::motion_format_for(request.output);  // before any work
     if (init_noise_sigma && !(*init_noise_sigma >= 0 && *init_noise_sigma <= kMaxInitNoiseSigma))
       sage::fail("init_noise_sigma=", "expected a value in [0, " + sage::format_number(kMaxInitNoiseSigma) +
                                           "] (0: deterministic; the paper samples with 0.01), got " +
@@ -145,7 +145,7 @@ class Model {
     const bool is_path = py::isinstance<py::str>(input) || py::isinstance<py::bytes>(input) ||
                          py::hasattr(input, "__fspath__");
     const std::string where = is_path ? existing(input.cast<fs::path>()) : "input=";
-    // frame= is checked here, so that its messages name this argument, not the CLI's --frame.
+    // frame= is checked here, so that its messages name this argument, not the CLI's --world.
     if (!frame.empty()) {
       sage::io::parse_tracker_frame(frame, "frame=");
       std::string ext = fs::path(where).extension().string();
@@ -156,11 +156,7 @@ class Model {
                                  (is_path ? where : std::string("an array of sparse features")));
     }
     sage::eval::SparseInput sparse;
-    if (is_path) {
-      if (!output.empty())
-        sage::require_not_an_input(output, {where, path_, skeleton_path, body_path}, "output=");
-      sparse = sage::eval::read_sparse_input(where, frame, config.window);
-    } else {
+    if (!is_path) {
       sparse.sparse = float_tensor(input, where);
       if (sparse.sparse.dim() != 2)
         sage::fail(where, "expected a (T, " + std::to_string(config.sparse_dim()) + ") array, got " +
@@ -171,67 +167,55 @@ class Model {
       if (sparse.sparse.size(0) < config.window)
         sage::fail(where, "needs at least " + std::to_string(config.window) + " frames, has " +
                               std::to_string(sparse.sparse.size(0)));
+      if (sparse.sparse.size(1) == config.sparse_dim())
+        sparse.head_positions = sage::eval::head_positions_from_sparse(sparse.sparse);
     }
-    if (sparse.sparse.size(1) != config.sparse_dim())
-      sage::fail(where, "the model expects " + std::to_string(config.sparse_dim()) +
-                            " sparse features per frame, the input has " +
-                            std::to_string(sparse.sparse.size(1)));
-    if (!sparse.head_positions.defined())
-      sparse.head_positions = sage::eval::head_positions_from_sparse(sparse.sparse);
 
-    sage::model::InferenceOptions options;
-    options.init_noise_sigma = init_noise_sigma;
-    options.generator = sage::model::make_generator(seed);
-    options.refine = refiner;
-    options.smooth = smoothing;
-    options.backend = backend;
-    const auto skeleton = sage::eval::prediction_skeleton(skeleton_path, skeleton_, body_path);
-    at::Tensor rotations;
-    Prediction out;
+    request.options.init_noise_sigma = init_noise_sigma;
+    request.options.generator = sage::model::make_generator(seed);
+    request.options.refine = refiner;
+    request.options.smooth = smoothing;
+    request.options.backend = backend;
+    sage::eval::MotionPrediction prediction;
     {
       py::gil_scoped_release release;
-      torch::InferenceMode inference;
-      rotations = sage::eval::infer_input(*model_, sparse, options);
-      out.locked = ik && skeleton.has_value();
-      if (out.locked) rotations = sage::eval::lock_to_sparse(*skeleton, rotations, sparse.sparse);
-      out.feet_locked = foot_lock && skeleton.has_value();
-      if (out.feet_locked) rotations = sage::eval::lock_feet_to_floor(*skeleton, rotations, sparse.sparse);
+      prediction = is_path ? sage::eval::predict_motion(model_, where, request)
+                           : sage::eval::predict_motion(model_, std::move(sparse), where, request);
     }
-    out.rotation_6d = to_numpy(rotations.to(at::kFloat));
+    Prediction out;
+    out.rotation_6d = to_numpy(prediction.rotation_6d.to(at::kFloat));
     out.local_rotations = out.joint_positions = out.trans = py::none();
-    if (skeleton) {
-      const auto placed = sage::eval::place_motion(rotations, sparse.head_positions, *skeleton);
+    if (prediction.placed) {
+      const auto& placed = *prediction.placed;
       // Relative to the T-pose of skeleton_offsets(), as every file written holds them.
-      const auto t_pose = sage::geo::to_t_pose(*skeleton, placed.local_rotations);
+      const auto t_pose = sage::geo::to_t_pose(*prediction.skeleton, placed.local_rotations);
       out.local_rotations = to_numpy(t_pose.local_rotations);
       out.joint_positions = to_numpy(sage::geo::place_folded_joints(t_pose.pose, placed.positions));
       out.trans = to_numpy(placed.trans);
     }
-    if (!output.empty())
-      sage::eval::write_prediction(output, rotations, sparse.head_positions, skeleton, sparse.fps);
-    out.fps = sparse.fps;
-    out.segment_starts = sparse.segment_starts;
-    out.warnings = sparse.warnings;
+    out.locked = prediction.locked;
+    out.feet_locked = prediction.feet_locked;
+    out.fps = prediction.input.fps;
+    out.segment_starts = prediction.input.segment_starts;
+    out.warnings = prediction.input.warnings;
     return out;
   }
 
-  py::dict config() const { return py::module_::import("json").attr("loads")(file_.config_json); }
+  py::dict config() const { return py::module_::import("json").attr("loads")(model_.config_json()); }
   py::object skeleton_parents() const {
-    return skeleton_ ? py::cast(skeleton_->parents) : py::object(py::none());
+    const auto& skeleton = model_.skeleton();
+    return skeleton ? py::cast(skeleton->parents) : py::object(py::none());
   }
   py::object skeleton_offsets() const {
-    if (!skeleton_) return py::none();
+    const auto& skeleton = model_.skeleton();
+    if (!skeleton) return py::none();
     const auto rest = at::eye(3, at::kDouble).expand({1, sage::geo::smpl::kNumJoints, 3, 3});
-    return to_numpy(sage::geo::to_t_pose(*skeleton_, rest).skeleton.offsets);
+    return to_numpy(sage::geo::to_t_pose(*skeleton, rest).skeleton.offsets);
   }
-  const std::string& path() const { return path_; }
+  const std::string& path() const { return model_.path(); }
 
  private:
-  std::string path_;
-  c10::Device device_;
-  sage::io::ModelFile file_;
-  sage::model::SageModel model_{nullptr};
-  std::optional<sage::geo::Skeleton> skeleton_;
+  sage::eval::InferenceModel model_;
 };
 
 sage::WorldConvention world_of(const std::string& name) {

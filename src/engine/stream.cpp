@@ -65,4 +65,31 @@ void Stream::push(const float* frame, float* motion) {
   smoother_.push(motion);
 }
 
+void infer_sequence(const Model& model, const float* sparse, int64_t frames, const SequenceOptions& options,
+                    SequenceNoise& noise, float* motion) {
+  const auto& c = model.config();
+  const int64_t width = c.sparse_dim(), N = c.window, M = c.motion_dim();
+  const int64_t step = std::min(std::max<int64_t>(1, options.batch_size), frames);
+  const size_t latent = size_t(c.latent_length() * c.vqvae.latent_dim);
+  std::vector<float> windows(size_t(step * N * width)), upper(size_t(step) * latent), lower(upper.size());
+  std::vector<float> decoded(options.refine ? size_t(frames * M) : 0);
+  float* out = options.refine ? decoded.data() : motion;
+  for (int64_t start = 0; start < frames; start += step) {
+    const int64_t batch = std::min(step, frames - start);
+    for (int64_t b = 0; b < batch; ++b)
+      for (int64_t k = 0; k < N; ++k) {
+        const int64_t t = std::max<int64_t>(0, start + b - (N - 1) + k);
+        std::copy(sparse + t * width, sparse + (t + 1) * width, windows.begin() + (b * N + k) * width);
+      }
+    noise.starts(batch, upper.data(), lower.data());
+    model.predict(windows.data(), batch, upper.data(), lower.data(), out + start * M, /*last_only=*/true,
+                  noise.step_noise(), options.threads);
+  }
+  if (options.refine) {
+    std::vector<float> hidden(size_t(c.refiner.layers * c.refiner.hidden), 0.0f);
+    model.refiner().forward(decoded.data(), frames, hidden.data(), motion, options.threads);
+  }
+  if (options.smooth) MotionSmoother(c.smoothing.joint_weights).smooth_sequence(motion, frames);
+}
+
 }  // namespace sage::engine

@@ -3,7 +3,8 @@
 // sparse features of the tracked poses, the window of the last N frames (the first ones padded
 // with copies of frame 0), both diffusion chains from fresh initial latents, the decoder's last
 // frame, the refiner with its state carried and the output smoothing (engine/smoothing.h).
-// Equal to whole-sequence inference over the same frames (up to the noise draws).
+// Equal to whole-sequence inference (infer_sequence below) over the same frames (up to the noise
+// draws).
 #include <cstdint>
 #include <vector>
 
@@ -48,5 +49,31 @@ class Stream {
   int64_t frames_ = 0;
   std::vector<float> window_, upper_, lower_, decoded_, hidden_;
 };
+
+// Where whole-sequence inference takes its noise from, batch by batch: the caller decides the
+// draws (the LibTorch reference's generator, so that a seed gives the same motion on every
+// backend).
+class SequenceNoise {
+ public:
+  virtual ~SequenceNoise() = default;
+  // upper, lower (batch, N/2, D): the starting latents of the next `batch` windows, in order.
+  virtual void starts(int64_t batch, float* upper, float* lower) = 0;
+  // The DDIM step noise (eta > 0) of the batch whose starts were drawn last; nullptr: none.
+  virtual NormalSource* step_noise() = 0;
+};
+
+struct SequenceOptions {
+  int64_t batch_size = 1024;  // windows per batch
+  bool refine = true;
+  bool smooth = true;  // the model's output smoothing (model.smoothing), where it has one
+  int threads = 1;
+};
+
+// A whole sequence by the online protocol (SAGE.md section 7): sparse (T, S, 18) joint-major,
+// T > 0 -> motion (T, 132). Frame t sees the last N frames (the first windows left-padded with
+// copies of frame 0); windows run in batches, the last decoder frame of each goes through the
+// refiner over the sequence from a zero state, then the output smoothing from a fresh state.
+void infer_sequence(const Model& model, const float* sparse, int64_t frames, const SequenceOptions& options,
+                    SequenceNoise& noise, float* motion);
 
 }  // namespace sage::engine

@@ -246,7 +246,7 @@ SparseInput read_sparse_input(const std::string& path, const std::string& frame,
   const std::string unzipped = ext == ".gz" ? lower_extension(path.substr(0, path.size() - 3)) : ext;
   if (unzipped == ".csv" || unzipped == ".json") {  // read_recording inflates gzip
     io::RecordingOptions options;
-    if (!frame.empty()) options.frame = io::parse_tracker_frame(frame, "--frame");
+    if (!frame.empty()) options.frame = io::parse_tracker_frame(frame, "--world");
     options.window = window;
     auto recording = io::read_recording(path, options);
     // Features per segment: velocities never span a gap.
@@ -268,7 +268,7 @@ SparseInput read_sparse_input(const std::string& path, const std::string& frame,
                    "': expected a tracker recording (.csv or .json, gzipped too: .csv.gz), sparse "
                    "features (.npy) or a prepared sequence (.npz)");
   if (!frame.empty())
-    fail(path, "--frame applies to tracker recordings (.csv, .json), not to sparse features");
+    fail(path, "--world applies to tracker recordings (.csv, .json), not to sparse features");
   // A prepared sequence (sage prepare) carries its sparse input under "sparse".
   const bool prepared = ext == ".npz";
   const std::string where = prepared ? path + "[sparse]" : path;
@@ -293,19 +293,6 @@ SparseInput read_sparse_input(const std::string& path, const std::string& frame,
   input.sparse = value.tensor.to(at::kFloat);
   input.head_positions = head_positions_from_sparse(value.tensor.to(at::kDouble));
   return input;
-}
-
-at::Tensor infer_input(model::SageModelImpl& model, const SparseInput& input,
-                       const model::InferenceOptions& options) {
-  std::vector<at::Tensor> segments;
-  for (size_t i = 0; i < input.segment_starts.size(); ++i) {
-    const auto [begin, end] = io::segment_bounds(input.segment_starts, i, input.sparse.size(0));
-    // Every segment draws its noise from the generator's starting state, as if inferred alone.
-    model::InferenceOptions segment = options;
-    if (options.generator) segment.generator = options.generator->clone();
-    segments.push_back(model.infer_sequence(input.sparse.slice(0, begin, end), segment).to(at::kCPU));
-  }
-  return at::cat(segments);
 }
 
 }  // namespace sage::eval

@@ -19,7 +19,7 @@
 
 #include "geometry/ik.h"
 #include "geometry/skeleton.h"
-#include "model/sage_model.h"
+#include "engine/foot_lock.h"
 
 namespace sage::eval {
 
@@ -114,10 +114,5 @@ struct SparseInput {
 constexpr double kMaxSparseFeature = 1e4;
 
 SparseInput read_sparse_input(const std::string& path, const std::string& frame, int64_t window);
-
-// The model's prediction (T,132) 6D, CPU float32, of a whole input: each segment on its own, so
-// that after a long gap the motion history restarts, as in streaming (its noise draws too).
-at::Tensor infer_input(model::SageModelImpl& model, const SparseInput& input,
-                       const model::InferenceOptions& options);
 
 }  // namespace sage::eval

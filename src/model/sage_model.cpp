@@ -19,13 +19,25 @@ std::string shape_string(const torch::Tensor& t) {
 
 torch::Tensor last_frames(const WindowPrediction& p) { return p.motion.select(1, -1); }
 
-int engine_threads(const InferenceOptions& options) {
-  return options.threads > 0 ? options.threads : at::get_num_threads();
-}
-
 }  // namespace
 
+int InferenceOptions::engine_threads() const { return threads > 0 ? threads : at::get_num_threads(); }
+
 at::Generator make_generator(uint64_t seed) { return at::detail::createCPUGenerator(seed); }
+
+torch::Tensor initial_latents(at::IntArrayRef shape, double sigma, c10::optional<at::Generator> generator,
+                              const torch::TensorOptions& options) {
+  const torch::TensorOptions floats = options.dtype(torch::kFloat);
+  if (sigma == 0) return torch::zeros(shape, floats);
+  return draw_normal(shape, generator, floats) * sigma;
+}
+
+std::optional<engine::NormalSource> engine_step_noise(const ModelConfig& config,
+                                                      c10::optional<at::Generator> generator) {
+  if (!(config.diffusion.eta > 0)) return std::nullopt;
+  return engine::NormalSource(
+      uint64_t(torch::randint(int64_t(1) << 62, {1}, generator, torch::kLong).item<int64_t>()));
+}
 
 SageModelImpl::SageModelImpl(const ModelConfig& config) : config_(config) {
   config.validate("model configuration");
@@ -44,10 +56,8 @@ torch::Device SageModelImpl::device() const { return parameters().front().device
 
 torch::Tensor SageModelImpl::initial_latent(int64_t batch, double sigma,
                                             c10::optional<at::Generator> generator) const {
-  auto options = torch::TensorOptions().dtype(torch::kFloat).device(device());
-  std::vector<int64_t> shape{batch, config_.latent_length(), config_.vqvae.latent_dim};
-  if (sigma == 0) return torch::zeros(shape, options);
-  return draw_normal(shape, generator, options) * sigma;
+  return initial_latents({batch, config_.latent_length(), config_.vqvae.latent_dim}, sigma, generator,
+                         torch::TensorOptions().device(device()));
 }
 
 torch::Tensor SageModelImpl::joint_major(const torch::Tensor& sparse, int64_t frame_dims) const {
@@ -100,7 +110,7 @@ RefinerOutput SageModelImpl::refine(const torch::Tensor& x, const torch::Tensor&
                                     const InferenceOptions& options) {
   if (!runs_on_engine(options)) return refiner(x, hidden);
   const engine::Model& engine = engine_model(engine::resolve_backend(options.backend, "backend"));
-  return engine_refine(engine.refiner(), x, hidden, engine_threads(options));
+  return engine_refine(engine.refiner(), x, hidden, options.engine_threads());
 }
 
 WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
@@ -111,12 +121,9 @@ WindowPrediction SageModelImpl::predict_windows(const torch::Tensor& windows,
   torch::Tensor lower_start = initial_latent(batch, sigma, options.generator);
   if (!runs_on_engine(options)) return predict_windows(windows, upper_start, lower_start, options.generator);
   const engine::Model& engine = engine_model(engine::resolve_backend(options.backend, "backend"));
-  std::optional<engine::NormalSource> step_noise;
-  if (config_.diffusion.eta > 0)  // seeded from the generator, for reproducible runs
-    step_noise.emplace(
-        uint64_t(torch::randint(int64_t(1) << 62, {1}, options.generator, torch::kLong).item<int64_t>()));
+  std::optional<engine::NormalSource> step_noise = engine_step_noise(config_, options.generator);
   return engine_predict(engine, window_batch(windows), upper_start, lower_start,
-                        step_noise ? &*step_noise : nullptr, engine_threads(options));
+                        step_noise ? &*step_noise : nullptr, options.engine_threads());
 }
 
 torch::Tensor sliding_windows(const torch::Tensor& sequence, int64_t window) {
@@ -171,36 +178,6 @@ torch::Tensor SageModelImpl::infer_sequence(const torch::Tensor& sparse, const I
   }
   engine::MotionSmoother smoothing = smoother(options);
   return smoothed(smoothing, frames);
-}
-
-SageStream::SageStream(SageModel model, InferenceOptions options)
-    : model_(std::move(model)), options_(std::move(options)), smoother_(model_->smoother(options_)) {}
-
-torch::Tensor SageStream::push(const torch::Tensor& frame) {
-  if (model_->is_training()) fail("inference", "the model is in training mode; call eval() first");
-  c10::InferenceMode guard;
-  const auto& config = model_->config();
-  const int64_t s = int64_t(config.sparse_joints.size());
-  torch::Tensor x = frame.to(model_->device(), torch::kFloat);
-  if (x.dim() == 1 && x.size(0) == s * 18) {
-    x = data::sparse_to_joint_major(x);
-  } else if (!(x.dim() == 2 && x.size(0) == s && x.size(1) == 18)) {
-    fail("sparse frame", "expected (" + std::to_string(s * 18) + ") or (" + std::to_string(s) +
-                             ", 18), got " + shape_string(frame));
-  }
-  if (state_.frames == 0) {
-    state_.window = x.unsqueeze(0).repeat({config.window, 1, 1});
-  } else {
-    state_.window = torch::cat({state_.window.narrow(0, 1, config.window - 1), x.unsqueeze(0)}, 0);
-  }
-  ++state_.frames;
-  torch::Tensor motion = last_frames(model_->predict_windows(state_.window.unsqueeze(0), options_));
-  if (model_->refines(options_)) {
-    RefinerOutput refined = model_->refine(motion.unsqueeze(0), state_.refiner_hidden, options_);
-    state_.refiner_hidden = refined.hidden;
-    motion = refined.refined;
-  }
-  return smoothed(smoother_, motion.reshape({config.motion_dim()})).to(frame.device());
 }
 
 }  // namespace sage::model

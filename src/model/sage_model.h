@@ -33,10 +33,25 @@ struct InferenceOptions {
   // "libtorch": the modules' own forward, the reference. CUDA models run the modules' forward.
   std::string backend = "auto";
   int threads = 0;  // the engine's threads; 0: LibTorch's intra-op thread count
+
+  // Whether the refiner runs for a model of `config`.
+  bool refines(const ModelConfig& config) const { return refine.value_or(config.refiner.on_by_default); }
+  // `threads`, or LibTorch's intra-op thread count.
+  int engine_threads() const;
 };
 
 // A seeded CPU generator for InferenceOptions::generator.
 at::Generator make_generator(uint64_t seed);
+
+// Starting latents sigma * N(0, I) of `shape` (batch, N/2, D) float32 with `options`' device,
+// drawn from `generator` (unset: the global one); zeros when sigma is 0.
+torch::Tensor initial_latents(at::IntArrayRef shape, double sigma, c10::optional<at::Generator> generator,
+                              const torch::TensorOptions& options = {});
+// The DDIM step noise of one batch of windows on the engine, where the configuration's eta > 0
+// asks for it: seeded by one draw from `generator`, after the batch's starting latents, so that
+// runs repeat.
+std::optional<engine::NormalSource> engine_step_noise(const ModelConfig& config,
+                                                      c10::optional<at::Generator> generator);
 
 struct WindowPrediction {
   torch::Tensor upper_latent;  // (B, N/2, D)
@@ -87,9 +102,7 @@ class SageModelImpl : public torch::nn::Module {
                           : engine::MotionSmoother();
   }
   // Whether inference with `options` runs the refiner (InferenceOptions::refine).
-  bool refines(const InferenceOptions& options) const {
-    return options.refine.value_or(config_.refiner.on_by_default);
-  }
+  bool refines(const InferenceOptions& options) const { return options.refines(config_); }
 
   Vqvae vqvae_upper{nullptr}, vqvae_lower{nullptr};
   LatentDiffusion diffusion_upper{nullptr}, diffusion_lower{nullptr};
@@ -110,31 +123,5 @@ TORCH_MODULE(SageModel);
 // The N-frame windows of a sequence (T, S, 18) -> (T, N, S, 18), window t ending at frame t,
 // the first ones left-padded with copies of frame 0.
 torch::Tensor sliding_windows(const torch::Tensor& sequence, int64_t window);
-
-// Streaming: one frame in, one refined (and smoothed) frame out, with the window, the refiner's
-// GRU state and the smoothing's last frame carried across calls. Equal to infer_sequence over the same frames (up to the noise draws).
-struct StreamState {
-  torch::Tensor window;          // (N, S, 18) last N frames, undefined before the first frame
-  torch::Tensor refiner_hidden;  // (layers, 1, hidden), undefined before the first frame
-  int64_t frames = 0;
-};
-
-class SageStream {
- public:
-  explicit SageStream(SageModel model, InferenceOptions options = {});
-  // frame (S*18) feature-major or (S, 18) -> (132) refined, on the frame's device.
-  torch::Tensor push(const torch::Tensor& frame);
-  void reset() {
-    state_ = StreamState();
-    smoother_.reset();
-  }
-  const StreamState& state() const { return state_; }
-
- private:
-  SageModel model_;
-  InferenceOptions options_;
-  StreamState state_;
-  engine::MotionSmoother smoother_;
-};
 
 }  // namespace sage::model

@@ -7,7 +7,9 @@
 #include <map>
 #include <string>
 
+#include "data/features.h"
 #include "engine/config.h"
+#include "engine/stream.h"
 #include "model/state_dict.h"
 #include "tensor_test_util.h"
 
@@ -52,6 +54,16 @@ inline void randomize_weights(torch::nn::Module& module, uint64_t seed) {
 inline std::map<std::string, torch::Tensor> state_map(const torch::nn::Module& module) {
   std::map<std::string, torch::Tensor> out;
   for (const auto& [name, tensor] : model::named_state(module)) out[name] = tensor.detach().contiguous();
+  return out;
+}
+
+// The engine's stream (engine/stream.h) frame by frame over sparse (T, S*18) feature-major:
+// (T, motion_dim), each frame as the stream gives it.
+inline torch::Tensor stream_frames(engine::Stream& stream, const torch::Tensor& sparse, int64_t motion_dim) {
+  const torch::Tensor joints = data::sparse_to_joint_major(sparse.to(torch::kFloat)).contiguous();
+  torch::Tensor out = torch::empty({sparse.size(0), motion_dim});
+  for (int64_t t = 0; t < sparse.size(0); ++t)
+    stream.push(joints[t].data_ptr<float>(), out[t].data_ptr<float>());
   return out;
 }
 

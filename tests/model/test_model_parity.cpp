@@ -204,11 +204,14 @@ TEST_F(ModelParity, WholeSequenceAndStreamingOnlinePipeline) {
         diff(model().infer_sequence(sage::data::sparse_to_joint_major(sparse), options), ref("seq.out")),
         kTolerance)
         << backend;
-    sm::SageStream stream(*model_, options);
-    std::vector<torch::Tensor> frames;
-    for (int64_t t = 0; t < sparse.size(0); ++t) frames.push_back(stream.push(sparse[t]));
-    EXPECT_EQ(stream.state().frames, sparse.size(0));
-    EXPECT_LT(diff(torch::stack(frames), ref("seq.out")), kTolerance) << backend;
+    if (backend == "libtorch") continue;  // streaming runs on the engine alone
+    sage::engine::Stream::Options stream_options;
+    stream_options.refine = model().refines(options);
+    sage::engine::Stream stream(model().engine_model(sage::engine::resolve_backend(backend, "backend")),
+                                stream_options);
+    const torch::Tensor frames = sage::test::stream_frames(stream, sparse, model().config().motion_dim());
+    EXPECT_EQ(stream.frames(), sparse.size(0));
+    EXPECT_LT(diff(frames, ref("seq.out")), kTolerance) << backend;
   }
 }
 

@@ -200,9 +200,10 @@ TEST(ModelConfig, TheRefinerRunsAsTheModelSaysUnlessTold) {
   EXPECT_GT((model->infer_sequence(sparse, options) - unrefined).abs().max().item<double>(), 1e-4);
   // Streaming follows the same choice.
   options.refine.reset();
-  sm::SageStream stream(model, options);
-  torch::Tensor last;
-  for (int64_t t = 0; t < sparse.size(0); ++t) last = stream.push(sparse[t]);
+  sage::engine::Stream::Options stream_options;
+  stream_options.refine = model->refines(options);
+  sage::engine::Stream stream(model->engine_model(sage::engine::Backend::Generic), stream_options);
+  const torch::Tensor last = sage::test::stream_frames(stream, sparse, again.motion_dim())[-1];
   EXPECT_LT((last - unrefined[-1]).abs().max().item<double>(), 1e-4);
 }
 
@@ -239,11 +240,16 @@ TEST(ModelConfig, TheOutputSmoothingFollowsTheConfiguration) {
     }
   EXPECT_LT((smoothed - expected).abs().max().item<double>(), 1e-6);
   EXPECT_GT((smoothed - unsmoothed).abs().max().item<double>(), 1e-3);
-  sm::SageStream stream(model, options);
+  sage::engine::Stream stream(model->engine_model(sage::engine::Backend::Generic), {});
+  const torch::Tensor streamed = sage::test::stream_frames(stream, sparse, again.motion_dim());
   for (int64_t t = 0; t < sparse.size(0); ++t)
-    ASSERT_LT((stream.push(sparse[t]) - smoothed[t]).abs().max().item<double>(), 1e-4) << "frame " << t;
+    ASSERT_LT((streamed[t] - smoothed[t]).abs().max().item<double>(), 1e-4) << "frame " << t;
   stream.reset();
-  EXPECT_LT((stream.push(sparse[0]) - smoothed[0]).abs().max().item<double>(), 1e-4);
+  EXPECT_LT((sage::test::stream_frames(stream, sparse.narrow(0, 0, 1), again.motion_dim())[0] - smoothed[0])
+                .abs()
+                .max()
+                .item<double>(),
+            1e-4);
 }
 
 TEST(ModelLoading, ModelFileRoundTripGivesTheSameModel) {

@@ -11,9 +11,7 @@
 #include "model/runtime.h"
 #include "eval/evaluate.h"
 #include "eval/export.h"
-#include "io/model_file.h"
-#include "engine/config.h"
-#include "model/model_loading.h"
+#include "eval/inference.h"
 #include "render/render.h"
 #include "sage/error.h"
 
@@ -61,19 +59,14 @@ void render_worst(const sage::eval::EvalReport& report, const sage::eval::Predic
 }
 
 // The model file with the evaluation's overrides applied to its configuration.
-sage::model::SageModel load_model(const EvalArgs& args, const c10::Device& device) {
-  auto file = sage::io::load_model_file(args.model);
-  auto config = sage::model::parse_model_config(file.config_json, args.model + "[config]");
+sage::eval::InferenceModel load_model(const EvalArgs& args, const c10::Device& device) {
+  sage::eval::InferenceModel model(args.model, device, args.steps);
   // The window is built into the weights (the decoder treats the N frames as channels).
-  if (args.window > 0 && args.window != config.window)
-    sage::fail(args.model, "the model was trained with a window of " + std::to_string(config.window) +
+  if (args.window > 0 && args.window != model.config().window)
+    sage::fail(args.model, "the model was trained with a window of " + std::to_string(model.config().window) +
                                " frames; --window " + std::to_string(args.window) +
                                " needs a model trained with it");
-  if (args.steps > 0) {
-    config.override_inference_steps(args.steps, "--steps");
-    file.config_json = sage::model::model_config_document(config);
-  }
-  return sage::model::sage_model_from_file(file, device, args.model);
+  return model;
 }
 
 // --render N DIR: the count, checked before the evaluation runs.
@@ -106,7 +99,7 @@ void run(const EvalArgs& args) {
   const bool quiet = sage::cli::global_options().quiet;
   c10::Device device = sage::parse_device(args.inference.device);
   auto model = load_model(args, device);
-  const auto& config = model->config();
+  const auto& config = model.config();
 
   sage::model::InferenceOptions options = args.inference.options();
   // With --json-ik or --json-locks the predictions are kept and evaluated again under the locks:
@@ -117,7 +110,7 @@ void run(const EvalArgs& args) {
   bool replay = false;
   sage::eval::Predictor predictor = [&](const at::Tensor& sparse) {
     if (replay) return kept.at(replayed++);
-    at::Tensor prediction = model->infer_sequence(sparse.to(device), options);
+    at::Tensor prediction = model.infer_sequence(sparse, options);
     if (!args.json_ik.empty() || !args.json_locks.empty()) kept.push_back(prediction.to(at::kCPU));
     return prediction;
   };
@@ -133,8 +126,8 @@ void run(const EvalArgs& args) {
   auto report = sage::eval::evaluate_dataset(args.data, predictor, eval_options);
   report.settings = {
       {"model", args.model},
-      {"refiner", model->refines(options)},
-      {"smoothing", model->smoother(options).active()},
+      {"refiner", model.refines(options)},
+      {"smoothing", model.smooths(options)},
       {"ik", args.ik},
       {"foot_lock", args.foot_lock},
       {"window", config.window},

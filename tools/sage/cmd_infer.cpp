@@ -5,16 +5,10 @@
 
 #include "command.h"
 #include "inference_args.h"
-#include "core/files.h"
 #include "engine/calibration.h"
-#include "model/runtime.h"
-#include "eval/export.h"
+#include "eval/inference.h"
 #include "geometry/ik.h"
-#include "io/model_file.h"
-#include "io/recording.h"
-#include "io/npy.h"
-#include "model/model_loading.h"
-#include "sage/error.h"
+#include "model/runtime.h"
 
 namespace {
 
@@ -29,34 +23,26 @@ struct InferArgs {
 };
 
 void run(const InferArgs& args) {
-  c10::Device device = sage::parse_device(args.inference.device);
-  sage::io::ModelFile file = sage::io::load_model_file(args.model);
-  sage::model::SageModel model = sage::model::sage_model_from_file(file, device, args.model);
-  const auto& config = model->config();
-
-  sage::eval::motion_format_for(args.output);  // an unknown extension fails before inference
-  sage::require_not_an_input(args.output, {args.input, args.model, args.skeleton, args.body}, "--output");
-  auto input = sage::eval::read_sparse_input(args.input, args.frame, config.window);
+  sage::eval::InferenceModel model(args.model, sage::parse_device(args.inference.device));
+  sage::eval::MotionRequest request;
+  request.frame = args.frame;
+  request.skeleton = args.skeleton;
+  request.body = args.body;
+  request.ik = !args.no_ik;
+  request.foot_lock = !args.no_foot_lock;
+  request.output = args.output;
+  request.options = args.inference.options();
+  const sage::eval::MotionPrediction prediction = sage::eval::predict_motion(model, args.input, request);
+  const auto& input = prediction.input;
   for (const auto& w : input.warnings) std::fprintf(stderr, "sage: warning: %s\n", w.c_str());
-  if (input.sparse.size(1) != config.sparse_dim())
-    sage::fail(args.input, "the model expects " + std::to_string(config.sparse_dim()) +
-                               " sparse features per frame, the input has " +
-                               std::to_string(input.sparse.size(1)));
-
-  const auto skeleton = sage::eval::prediction_skeleton(
-      args.skeleton, sage::eval::skeleton_from_model_meta(file.meta_json, args.model), args.body);
-  at::Tensor rotations = sage::eval::infer_input(*model, input, args.inference.options());
-  const bool lock = !args.no_ik && skeleton.has_value();
-  if (!args.no_ik && !skeleton)
+  if (!args.no_ik && !prediction.skeleton)
     std::fprintf(stderr,
                  "sage: warning: no skeleton to lock the hands and head on (the model "
                  "carries none and no --skeleton was given): writing the motion as "
                  "predicted\n");
-  if (lock) rotations = sage::eval::lock_to_sparse(*skeleton, rotations, input.sparse);
-  const bool foot_lock = !args.no_foot_lock && skeleton.has_value();
-  if (foot_lock) rotations = sage::eval::lock_feet_to_floor(*skeleton, rotations, input.sparse);
-  const auto placement =
-      sage::eval::write_prediction(args.output, rotations, input.head_positions, skeleton, input.fps);
+  const auto& skeleton = prediction.skeleton;
+  const auto& placement = prediction.placed;
+  const bool lock = prediction.locked, foot_lock = prediction.feet_locked;
   if (sage::cli::global_options().quiet) return;
   if (placement) {
     // How well the body fits: the tracked points it reaches, and where its feet end up with the
@@ -74,7 +60,7 @@ void run(const InferArgs& args) {
                 args.body.empty() ? "; sage calibrate and --body fit the body to the user" : "");
   }
   std::printf("wrote %s (%lld frames%s, %s)\n", args.output.c_str(),
-              static_cast<long long>(rotations.size(0)),
+              static_cast<long long>(prediction.rotation_6d.size(0)),
               input.segment_starts.size() > 1
                   ? (" in " + std::to_string(input.segment_starts.size()) + " segments").c_str()
                   : "",
