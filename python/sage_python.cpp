@@ -25,12 +25,12 @@
 #include "core/limits.h"
 #include "data/sequence.h"
 #include "engine/config.h"
+#include "engine/world.h"
 #include "eval/evaluate.h"
 #include "eval/export.h"
 #include "eval/inference.h"
 #include "geometry/skeleton.h"
 #include "geometry/t_pose.h"
-#include "io/recording.h"
 #include "model/runtime.h"
 #include "sage/error.h"
 #include "sage/tracker.h"
@@ -147,7 +147,7 @@ class Model {
     const std::string where = is_path ? existing(input.cast<fs::path>()) : "input=";
     // frame= is checked here, so that its messages name this argument, not the CLI's --world.
     if (!frame.empty()) {
-      sage::io::parse_tracker_frame(frame, "frame=");
+      sage::engine::parse_world(frame, "frame=");
       std::string ext = fs::path(where).extension().string();
       std::transform(ext.begin(), ext.end(), ext.begin(),
                      [](unsigned char c) { return char(std::tolower(c)); });
@@ -217,13 +217,6 @@ class Model {
  private:
   sage::eval::InferenceModel model_;
 };
-
-sage::WorldConvention world_of(const std::string& name) {
-  if (name == "amass") return sage::WorldConvention::Amass;
-  if (name == "openxr") return sage::WorldConvention::OpenXR;
-  if (name == "unity") return sage::WorldConvention::Unity;
-  sage::fail("world", "expected amass, openxr or unity, got '" + name + "'");
-}
 
 const char* push_result_name(sage::PushResult result) {
   switch (result) {
@@ -374,7 +367,7 @@ PYBIND11_MODULE(sage, m) {
                        const std::optional<fs::path>& skeleton, const std::optional<fs::path>& body,
                        const std::string& backend, const std::string& device, int realtime_priority) {
              sage::TrackerOptions options;
-             options.frame = world_of(world);
+             options.frame = static_cast<sage::WorldConvention>(sage::engine::parse_world(world, "world"));
              options.threads = threads;
              options.ik = ik;
              options.foot_lock = foot_lock;

@@ -246,7 +246,7 @@ SparseInput read_sparse_input(const std::string& path, const std::string& frame,
   const std::string unzipped = ext == ".gz" ? lower_extension(path.substr(0, path.size() - 3)) : ext;
   if (unzipped == ".csv" || unzipped == ".json") {  // read_recording inflates gzip
     io::RecordingOptions options;
-    if (!frame.empty()) options.frame = io::parse_tracker_frame(frame, "--world");
+    if (!frame.empty()) options.frame = engine::parse_world(frame, "--world");
     options.window = window;
     auto recording = io::read_recording(path, options);
     // Features per segment: velocities never span a gap.

@@ -127,7 +127,7 @@ std::vector<Row> parse_csv(const std::string& text, const std::string& path) {
 }
 
 std::vector<Row> parse_json(const std::string& text, const std::string& path,
-                            std::optional<TrackerFrame>& file_frame) {
+                            std::optional<engine::World>& file_frame) {
   nlohmann::json doc;
   try {
     doc = nlohmann::json::parse(text);
@@ -137,7 +137,7 @@ std::vector<Row> parse_json(const std::string& text, const std::string& path,
   if (!doc.is_object()) fail(path, "expected a JSON object with a \"frames\" array");
   if (doc.contains("frame")) {
     if (!doc["frame"].is_string()) fail(path + "[frame]", "expected a string");
-    file_frame = parse_tracker_frame(doc["frame"].get<std::string>(), path + "[frame]");
+    file_frame = engine::parse_world(doc["frame"].get<std::string>(), path + "[frame]");
   }
   if (!doc.contains("frames") || !doc["frames"].is_array())
     fail(path, "expected a \"frames\" array (docs/recording-format.md)");
@@ -286,8 +286,8 @@ struct FrameChange {
   at::Tensor world, joint;
 };
 
-FrameChange frame_change(TrackerFrame frame) {
-  const engine::WorldChange change = engine::world_change(static_cast<engine::World>(frame));
+FrameChange frame_change(engine::World frame) {
+  const engine::WorldChange change = engine::world_change(frame);
   auto matrix = [](const engine::Mat3& m) {
     return at::tensor(std::vector<double>(m.begin(), m.end()), at::kDouble).view({3, 3});
   };
@@ -296,51 +296,34 @@ FrameChange frame_change(TrackerFrame frame) {
 
 }  // namespace
 
-TrackerFrame parse_tracker_frame(const std::string& name, const std::string& where) {
-  const std::string n = lower(name);
-  if (n == "amass") return TrackerFrame::Amass;
-  if (n == "openxr") return TrackerFrame::OpenXR;
-  if (n == "unity") return TrackerFrame::Unity;
-  fail(where, "unknown frame '" + name + "', expected amass, openxr or unity");
-}
-
-std::string tracker_frame_name(TrackerFrame frame) {
-  switch (frame) {
-    case TrackerFrame::Amass: return "amass";
-    case TrackerFrame::OpenXR: return "openxr";
-    case TrackerFrame::Unity: return "unity";
-  }
-  return "?";
-}
-
-at::Tensor rotation_to_amass(const at::Tensor& rotations, TrackerFrame frame) {
+at::Tensor rotation_to_amass(const at::Tensor& rotations, engine::World frame) {
   auto change = frame_change(frame);
   auto R = rotations.to(at::kDouble);
   return at::matmul(at::matmul(change.world, R), change.joint);
 }
 
-at::Tensor position_to_amass(const at::Tensor& positions, TrackerFrame frame) {
+at::Tensor position_to_amass(const at::Tensor& positions, engine::World frame) {
   auto change = frame_change(frame);
   return at::matmul(change.world, positions.to(at::kDouble).unsqueeze(-1)).squeeze(-1);
 }
 
-at::Tensor rotation_from_amass(const at::Tensor& rotations, TrackerFrame frame) {
+at::Tensor rotation_from_amass(const at::Tensor& rotations, engine::World frame) {
   auto change = frame_change(frame);
   auto R = rotations.to(at::kDouble);
   return at::matmul(at::matmul(change.world.t(), R), change.joint.t());
 }
 
-at::Tensor position_from_amass(const at::Tensor& positions, TrackerFrame frame) {
+at::Tensor position_from_amass(const at::Tensor& positions, engine::World frame) {
   auto change = frame_change(frame);
   return at::matmul(change.world.t(), positions.to(at::kDouble).unsqueeze(-1)).squeeze(-1);
 }
 
-at::Tensor local_rotation_from_amass(const at::Tensor& local_rotations, TrackerFrame frame) {
+at::Tensor local_rotation_from_amass(const at::Tensor& local_rotations, engine::World frame) {
   auto change = frame_change(frame);
   return at::matmul(at::matmul(change.joint, local_rotations.to(at::kDouble)), change.joint.t());
 }
 
-at::Tensor joint_offset_from_amass(const at::Tensor& offsets, TrackerFrame frame) {
+at::Tensor joint_offset_from_amass(const at::Tensor& offsets, engine::World frame) {
   auto change = frame_change(frame);
   return at::matmul(change.joint, offsets.to(at::kDouble).unsqueeze(-1)).squeeze(-1);
 }
@@ -364,7 +347,7 @@ TrackerRecording parse_recording(const std::string& text, const std::string& pat
     auto dot = stem.find_last_of('.');
     ext = dot == std::string::npos ? "" : lower(stem.substr(dot));
   }
-  std::optional<TrackerFrame> file_frame;
+  std::optional<engine::World> file_frame;
   std::vector<Row> rows;
   if (ext == ".csv")
     rows = parse_csv(text, path);
@@ -375,9 +358,9 @@ TrackerRecording parse_recording(const std::string& text, const std::string& pat
 
   TrackerRecording rec;
   if (options.frame && file_frame && *options.frame != *file_frame)
-    fail(path, "the file says frame '" + tracker_frame_name(*file_frame) + "' but '" +
-                   tracker_frame_name(*options.frame) + "' was asked for");
-  rec.frame = options.frame ? *options.frame : file_frame.value_or(TrackerFrame::Amass);
+    fail(path, "the file says frame '" + std::string(engine::world_name(*file_frame)) + "' but '" +
+                   engine::world_name(*options.frame) + "' was asked for");
+  rec.frame = options.frame ? *options.frame : file_frame.value_or(engine::World::Amass);
 
   check_positions(rows);
   check_quaternions(rows, rec.warnings);

@@ -16,17 +16,12 @@
 #include <utility>
 #include <vector>
 
+#include "engine/world.h"
+
 namespace sage::io {
 
-// engine/world.h's conventions, the same three in the same order.
-enum class TrackerFrame { Amass, OpenXR, Unity };
-
-// "amass", "openxr", "unity" (case-insensitive); fails naming `where` otherwise.
-TrackerFrame parse_tracker_frame(const std::string& name, const std::string& where);
-std::string tracker_frame_name(TrackerFrame frame);
-
 struct RecordingOptions {
-  std::optional<TrackerFrame> frame;  // unset: the file's own "frame" (JSON), else AMASS
+  std::optional<engine::World> frame;  // unset: the file's own "frame" (JSON), else AMASS
   double target_fps = 60.0;
   int64_t window = 20;      // shorter recordings are accepted with a warning
   double gap_factor = 2.5;  // an interval above this many median intervals is a gap
@@ -40,9 +35,9 @@ struct TrackerRecording {
   at::Tensor rotations;  // (T,3,3,3) global rotation matrices
   at::Tensor positions;  // (T,3,3) metres
   double fps = 60.0;
-  double source_fps = 0;                     // median rate of the file's timestamps
-  bool resampled = false;                    // timestamps were not already uniform at `fps`
-  TrackerFrame frame = TrackerFrame::Amass;  // the convention the file was read in
+  double source_fps = 0;                       // median rate of the file's timestamps
+  bool resampled = false;                      // timestamps were not already uniform at `fps`
+  engine::World frame = engine::World::Amass;  // the convention the file was read in
   // First frame of each segment (ascending, the first is 0): the frames of a segment are
   // uniform in time; between segments lies a gap longer than max_gap_seconds, left out.
   std::vector<int64_t> segment_starts{0};
@@ -68,16 +63,16 @@ TrackerRecording parse_recording(const std::string& text, const std::string& pat
 
 // Conversion of one world convention to the AMASS frame, exposed for tests and for callers with
 // poses in memory: rotations (...,3,3), positions (...,3), float64.
-at::Tensor rotation_to_amass(const at::Tensor& rotations, TrackerFrame frame);
-at::Tensor position_to_amass(const at::Tensor& positions, TrackerFrame frame);
+at::Tensor rotation_to_amass(const at::Tensor& rotations, engine::World frame);
+at::Tensor position_to_amass(const at::Tensor& positions, engine::World frame);
 // The inverses, for results given back in the caller's convention: global rotations, world
 // positions, and joint-local rotations (a local rotation L becomes B L B^T).
-at::Tensor rotation_from_amass(const at::Tensor& rotations, TrackerFrame frame);
-at::Tensor position_from_amass(const at::Tensor& positions, TrackerFrame frame);
-at::Tensor local_rotation_from_amass(const at::Tensor& local_rotations, TrackerFrame frame);
+at::Tensor rotation_from_amass(const at::Tensor& rotations, engine::World frame);
+at::Tensor position_from_amass(const at::Tensor& positions, engine::World frame);
+at::Tensor local_rotation_from_amass(const at::Tensor& local_rotations, engine::World frame);
 // Skeleton rest offsets (vectors in the parent joint's frame) become B v, so that FK with the
 // converted local rotations and offsets gives the converted world positions.
-at::Tensor joint_offset_from_amass(const at::Tensor& offsets, TrackerFrame frame);
+at::Tensor joint_offset_from_amass(const at::Tensor& offsets, engine::World frame);
 
 // Writes a recording (AMASS frame) as CSV with the documented columns, e.g. to export the
 // observed joints of a prepared sequence as a test input for `sage infer`. Atomic.

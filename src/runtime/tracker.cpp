@@ -40,6 +40,11 @@ constexpr double kMaxTimestampSeconds = 1e10;
 // only waits at its barriers (4096 on 2 cores: seconds a push).
 int max_threads() { return int(std::max(1u, std::thread::hardware_concurrency())); }
 
+// The public enum and the C API's constants hold engine::World's conventions in its order.
+static_assert(int(WorldConvention::Amass) == int(en::World::Amass) &&
+              int(WorldConvention::OpenXR) == int(en::World::OpenXR) &&
+              int(WorldConvention::Unity) == int(en::World::Unity));
+
 en::World world_of(WorldConvention c) {
   switch (c) {
     case WorldConvention::Amass: return en::World::Amass;

@@ -107,14 +107,14 @@ TEST(Recording, ParsesJsonWithItsFrame) {
   }
   sage::test::write_bytes(path, "{\"frame\": \"openxr\", \"frames\": [" + frames + "]}");
   auto rec = read_recording(path);
-  EXPECT_EQ(rec.frame, TrackerFrame::OpenXR);
+  EXPECT_EQ(rec.frame, engine::World::OpenXR);
   ASSERT_EQ(rec.num_frames(), 4);
   // OpenXR (x, y, z) -> AMASS (x, -z, y): y-up 1.6 becomes z, -z forward becomes +y
   EXPECT_NEAR(rec.positions[3][0][2].item<double>(), 1.6, 1e-12);
   EXPECT_NEAR(rec.positions[3][0][1].item<double>(), 0.3, 1e-6);
 
   RecordingOptions unity;
-  unity.frame = TrackerFrame::Unity;
+  unity.frame = engine::World::Unity;
   EXPECT_TRUE(contains(error_of(path, unity), "the file says frame 'openxr' but 'unity'"));
 }
 
@@ -273,9 +273,9 @@ TEST(Recording, WarnsWhenShorterThanTheWindow) {
 TEST(RecordingFrames, OpenXrIdentityHeadIsUprightFacingPlusY) {
   // OpenXR identity: looking along -z, y up. In AMASS (z-up) that is facing +y; the SMPL head's
   // axes (left, up, forward) become the columns (-1,0,0), (0,0,1), (0,1,0).
-  auto R = rotation_to_amass(at::eye(3, at::kDouble), TrackerFrame::OpenXR);
+  auto R = rotation_to_amass(at::eye(3, at::kDouble), engine::World::OpenXR);
   EXPECT_TRUE(at::allclose(R, columns({-1, 0, 0}, {0, 0, 1}, {0, 1, 0})));
-  auto p = position_to_amass(at::tensor({1.0, 2.0, 3.0}, at::kDouble), TrackerFrame::OpenXR);
+  auto p = position_to_amass(at::tensor({1.0, 2.0, 3.0}, at::kDouble), engine::World::OpenXR);
   EXPECT_TRUE(at::allclose(p, at::tensor({1.0, -3.0, 2.0}, at::kDouble)));
 }
 
@@ -283,20 +283,20 @@ TEST(RecordingFrames, OpenXrTurnLeftFacesMinusX) {
   // +90 deg about OpenXR's y turns the view from -z to -x: in AMASS forward (-1,0,0), up z,
   // left = up x forward = (0,-1,0).
   auto turn = geo::axis_angle_to_matrix(at::tensor({0.0, M_PI / 2, 0.0}, at::kDouble));
-  auto R = rotation_to_amass(turn, TrackerFrame::OpenXR);
+  auto R = rotation_to_amass(turn, engine::World::OpenXR);
   EXPECT_TRUE(at::allclose(R, columns({0, -1, 0}, {0, 0, 1}, {-1, 0, 0}), 1e-9, 1e-9));
 }
 
 TEST(RecordingFrames, UnityIdentityAndTurnRight) {
   // Unity identity: looking along +z, y up, x right (left-handed). AMASS: forward (0,-1,0),
   // up z, left (1,0,0).
-  auto R = rotation_to_amass(at::eye(3, at::kDouble), TrackerFrame::Unity);
+  auto R = rotation_to_amass(at::eye(3, at::kDouble), engine::World::Unity);
   EXPECT_TRUE(at::allclose(R, columns({1, 0, 0}, {0, 0, 1}, {0, -1, 0})));
-  auto p = position_to_amass(at::tensor({1.0, 2.0, 3.0}, at::kDouble), TrackerFrame::Unity);
+  auto p = position_to_amass(at::tensor({1.0, 2.0, 3.0}, at::kDouble), engine::World::Unity);
   EXPECT_TRUE(at::allclose(p, at::tensor({-1.0, -3.0, 2.0}, at::kDouble)));
   // Unity's Quaternion.Euler(0, 90, 0) = (x 0, y sin45, z 0, w cos45) turns right: forward +z -> +x.
   auto q = at::tensor({std::cos(M_PI / 4), 0.0, std::sin(M_PI / 4), 0.0}, at::kDouble);  // w,x,y,z
-  auto turned = rotation_to_amass(geo::quaternion_to_matrix(q), TrackerFrame::Unity);
+  auto turned = rotation_to_amass(geo::quaternion_to_matrix(q), engine::World::Unity);
   // Unity +x (right of the start pose) is AMASS -x, so forward (-1,0,0), up z and
   // left = up x forward = (0,-1,0).
   EXPECT_TRUE(at::allclose(turned, columns({0, -1, 0}, {0, 0, 1}, {-1, 0, 0}), 1e-9, 1e-9));
@@ -305,7 +305,7 @@ TEST(RecordingFrames, UnityIdentityAndTurnRight) {
 
 TEST(RecordingFrames, AmassIsPassedThrough) {
   auto R = geo::axis_angle_to_matrix(at::tensor({0.3, -0.2, 0.9}, at::kDouble));
-  EXPECT_TRUE(at::allclose(rotation_to_amass(R, TrackerFrame::Amass), R));
+  EXPECT_TRUE(at::allclose(rotation_to_amass(R, engine::World::Amass), R));
 }
 
 TEST(RecordingFrames, UnityCsvComesOutInTheAmassFrame) {
@@ -315,12 +315,12 @@ TEST(RecordingFrames, UnityCsvComesOutInTheAmassFrame) {
   for (int i = 0; i < 3; ++i) body += row(i / 60.0, {0.2, 1.7, 0.5});
   sage::test::write_bytes(path, kHeader + body);
   RecordingOptions options;
-  options.frame = TrackerFrame::Unity;
+  options.frame = engine::World::Unity;
   auto rec = read_recording(path, options);
   EXPECT_TRUE(at::allclose(rec.positions[1][0], at::tensor({-0.2, -0.5, 1.7}, at::kDouble)));
   EXPECT_TRUE(at::allclose(rec.rotations[1][0], columns({1, 0, 0}, {0, 0, 1}, {0, -1, 0})));
-  EXPECT_EQ(parse_tracker_frame("OpenXR", "x"), TrackerFrame::OpenXR);
-  EXPECT_THROW(parse_tracker_frame("blender", "x"), sage::Error);
+  EXPECT_EQ(engine::parse_world("OpenXR", "x"), engine::World::OpenXR);
+  EXPECT_THROW(engine::parse_world("blender", "x"), sage::Error);
 }
 
 TEST(Recording, CsvWriterRoundTrips) {

@@ -332,8 +332,8 @@ TEST(Tracker, OpenXRInputGivesTheAmassBodyInOpenXRAxes) {
   xr_options.frame = sage::WorldConvention::OpenXR;
   sage::Tracker amass(path, amass_options), xr(path, xr_options);
   Motion m = synthetic_motion(8);
-  at::Tensor xr_rot = sage::io::rotation_from_amass(m.rotations, sage::io::TrackerFrame::OpenXR);
-  at::Tensor xr_pos = sage::io::position_from_amass(m.positions, sage::io::TrackerFrame::OpenXR);
+  at::Tensor xr_rot = sage::io::rotation_from_amass(m.rotations, sage::engine::World::OpenXR);
+  at::Tensor xr_pos = sage::io::position_from_amass(m.positions, sage::engine::World::OpenXR);
   for (int64_t i = 0; i < 8; ++i) {
     push_frame(amass, i / 60.0, m, i);
     xr.push(i / 60.0, pose_of(xr_rot[i][0], xr_pos[i][0]), pose_of(xr_rot[i][1], xr_pos[i][1]),
@@ -361,9 +361,7 @@ TEST(Tracker, GlbOfItsBodiesReadsBackWhereTheyWere) {
     sage::TrackerOptions options;
     options.frame = frame;
     sage::Tracker tracker(path, options);
-    const auto io_frame = frame == sage::WorldConvention::Amass    ? sage::io::TrackerFrame::Amass
-                          : frame == sage::WorldConvention::OpenXR ? sage::io::TrackerFrame::OpenXR
-                                                                   : sage::io::TrackerFrame::Unity;
+    const auto io_frame = static_cast<sage::engine::World>(frame);  // the same three, in order
     at::Tensor rot = sage::io::rotation_from_amass(m.rotations, io_frame);
     at::Tensor pos = sage::io::position_from_amass(m.positions, io_frame);
     std::vector<sage::BodyPose> bodies;
