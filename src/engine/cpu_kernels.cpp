@@ -65,16 +65,26 @@ std::shared_ptr<const PackedWeights> pack_linear_handle(const float* weight, con
   return p;
 }
 
-std::shared_ptr<const PackedWeights> pack_stack_f32(const DitShape& shape,
-                                                    std::vector<DitBlockWeights> blocks) {
-  auto p = std::make_shared<StackHandle<BlockF32>>();
+namespace {
+// Blocks of `shape` with each product packed by `pack` (pack_linear or pack_linear_f32).
+template <typename Linear>
+std::shared_ptr<const PackedWeights> pack_stack(const DitShape& shape, std::vector<DitBlockWeights> blocks,
+                                                Linear (*pack)(const float*, const float*, int64_t,
+                                                               int64_t)) {
+  auto p = std::make_shared<StackHandle<BlockOf<Linear>>>();
   p->shape = shape;
   const int64_t W = shape.width, H = shape.hidden;
   for (DitBlockWeights& b : blocks)
-    p->blocks.push_back({pack_linear_f32(b.qkv, b.qkv_bias, 3 * W, W),
-                         pack_linear_f32(b.proj, b.proj_bias, W, W), pack_linear_f32(b.fc1, b.fc1_bias, H, W),
-                         pack_linear_f32(b.fc2, b.fc2_bias, W, H), std::move(b.modulation)});
+    p->blocks.push_back({pack(b.qkv, b.qkv_bias, 3 * W, W), pack(b.proj, b.proj_bias, W, W),
+                         pack(b.fc1, b.fc1_bias, H, W), pack(b.fc2, b.fc2_bias, W, H),
+                         std::move(b.modulation)});
   return p;
+}
+}  // namespace
+
+std::shared_ptr<const PackedWeights> pack_stack_f32(const DitShape& shape,
+                                                    std::vector<DitBlockWeights> blocks) {
+  return pack_stack(shape, std::move(blocks), pack_linear_f32);
 }
 
 PackedLinearF32 pack_linear_f32(const float* weight, const float* bias, int64_t out, int64_t in) {
@@ -401,14 +411,7 @@ bool stack_supports_bf16(const DitShape& s) { return supports(s.width, s.heads, 
 
 std::shared_ptr<const PackedWeights> pack_stack_bf16(const DitShape& shape,
                                                      std::vector<DitBlockWeights> blocks) {
-  auto p = std::make_shared<StackHandle<Block>>();
-  p->shape = shape;
-  const int64_t W = shape.width, H = shape.hidden;
-  for (DitBlockWeights& b : blocks)
-    p->blocks.push_back({pack_linear(b.qkv, b.qkv_bias, 3 * W, W), pack_linear(b.proj, b.proj_bias, W, W),
-                         pack_linear(b.fc1, b.fc1_bias, H, W), pack_linear(b.fc2, b.fc2_bias, W, H),
-                         std::move(b.modulation)});
-  return p;
+  return pack_stack(shape, std::move(blocks), pack_linear);
 }
 
 template <typename B>

@@ -99,28 +99,28 @@ void linear(const PackedWeights& packed, const float* x, int64_t rows, float* y,
   }
 }
 
-bool always() { return true; }
+constexpr bool kBuilt = true;
 
 }  // namespace
-
-const BackendTable& neon_backend() {
-  static const BackendTable table{Backend::Neon, "neon", 5,       "NEON (arm64)", always,
-                                  pack,          linear, nullptr, nullptr,        nullptr};
-  return table;
-}
 
 #else  // not arm64: registered by name, never available
 
 namespace {
-bool never() { return false; }
+constexpr decltype(BackendTable::pack_linear) pack = nullptr;
+constexpr decltype(BackendTable::linear) linear = nullptr;
+constexpr bool kBuilt = false;
+}  // namespace
+
+#endif
+
+namespace {
+bool built() { return kBuilt; }
 }  // namespace
 
 const BackendTable& neon_backend() {
-  static const BackendTable table{Backend::Neon, "neon",  5,       "NEON (arm64)", never,
-                                  nullptr,       nullptr, nullptr, nullptr,        nullptr};
+  static const BackendTable table{Backend::Neon, "neon", 5,       "NEON (arm64)", built,
+                                  pack,          linear, nullptr, nullptr,        nullptr};
   return table;
 }
-
-#endif
 
 }  // namespace sage::engine
