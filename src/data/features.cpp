@@ -1,6 +1,9 @@
 #include "data/features.h"
 
-#include "geometry/rotation.h"
+#include <algorithm>
+#include <vector>
+
+#include "engine/stream.h"
 #include "sage/error.h"
 
 namespace sage::data {
@@ -23,12 +26,21 @@ void check_shapes(const at::Tensor& rotations, const at::Tensor& positions) {
 at::Tensor sparse_features(const at::Tensor& rotations, const at::Tensor& positions) {
   check_shapes(rotations, positions);
   const int64_t T = rotations.size(0);
-  auto pos = positions.to(rotations.dtype());
-  auto rot6d = geo::matrix_to_6d(rotations).reshape({T, 18});
-  auto drot6d = geo::matrix_to_6d(geo::rotation_change(rotations)).reshape({T, 18});
-  auto dpos = at::zeros_like(pos);
-  if (T > 1) dpos.narrow(0, 1, T - 1).copy_(pos.narrow(0, 1, T - 1) - pos.narrow(0, 0, T - 1));
-  return at::cat({rot6d, drot6d, pos.reshape({T, 9}), dpos.reshape({T, 9})}, 1);
+  const at::Tensor R = rotations.to(at::kCPU, at::kDouble).contiguous();
+  const at::Tensor p = positions.to(at::kCPU, at::kDouble).contiguous();
+  // Frame by frame through the engine's rule (engine::sparse_frame), float64.
+  std::vector<engine::Mat3> frame_rotations(size_t(T) * kSparseJoints);
+  std::vector<engine::Vec3> frame_positions(frame_rotations.size());
+  std::copy_n(R.data_ptr<double>(), R.numel(), frame_rotations.data()->data());
+  std::copy_n(p.data_ptr<double>(), p.numel(), frame_positions.data()->data());
+  at::Tensor joint_major = at::empty({T, kSparseJoints, kSparseFeaturesPerJoint}, at::kDouble);
+  for (int64_t t = 0; t < T; ++t)
+    engine::sparse_frame(&frame_rotations[size_t(t * kSparseJoints)],
+                         &frame_positions[size_t(t * kSparseJoints)],
+                         t > 0 ? &frame_rotations[size_t((t - 1) * kSparseJoints)] : nullptr,
+                         t > 0 ? &frame_positions[size_t((t - 1) * kSparseJoints)] : nullptr,
+                         joint_major.data_ptr<double>() + t * kSparseFeatures);
+  return sparse_to_feature_major(joint_major).to(rotations.options());
 }
 
 at::Tensor sparse_features(const at::Tensor& rotations, const at::Tensor& positions,

@@ -17,7 +17,9 @@ constexpr int kSparseFeatures = kSparseJoints * kSparseFeaturesPerJoint;  // 54
 
 // rotations (T,3,3,3) and positions (T,3,3), joints in observed order (head, lwrist, rwrist).
 // Frame 0 has no predecessor: its drot is the identity and its dp is zero (dataset preparation
-// drops that frame, so every frame it keeps has true velocities). Returns (T,54), the input dtype.
+// drops that frame, so every frame it keeps has true velocities). Returns (T,54), the input dtype
+// and device. The rule is the engine's (engine::sparse_frame, float64), which the tracker runs
+// frame by frame.
 at::Tensor sparse_features(const at::Tensor& rotations, const at::Tensor& positions);
 
 // The same with the frame before the first given explicitly, (3,3,3) and (3,3): for streaming,

@@ -7,9 +7,9 @@
 namespace sage::engine {
 
 void sparse_frame(const Mat3 rotations[3], const Vec3 positions[3], const Mat3* previous_rotations,
-                  const Vec3* previous_positions, float* features) {
+                  const Vec3* previous_positions, double* features) {
   for (int j = 0; j < 3; ++j) {
-    double values[18];
+    double* values = features + j * 18;
     matrix_to_6d(rotations[j], values);
     const Mat3 change = previous_rotations ? transpose_mul(previous_rotations[j], rotations[j]) : kIdentity;
     matrix_to_6d(change, values + 6);
@@ -17,7 +17,6 @@ void sparse_frame(const Mat3 rotations[3], const Vec3 positions[3], const Mat3* 
       values[12 + k] = positions[j][size_t(k)];
       values[15 + k] = previous_positions ? positions[j][size_t(k)] - previous_positions[j][size_t(k)] : 0.0;
     }
-    for (int k = 0; k < 18; ++k) features[j * 18 + k] = float(values[k]);
   }
 }
 

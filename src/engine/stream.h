@@ -15,12 +15,12 @@
 
 namespace sage::engine {
 
-// One frame's sparse features in the networks' joint-major layout (3, 18): per observed joint
-// (head, left wrist, right wrist) [R as 6D, R_prev^T R as 6D, p, p - p_prev]. Without a previous
-// frame the change is the identity and the position change zero (float64 throughout, float32
-// out, as data/features.h).
+// One frame's sparse features (SAGE.md section 2) in the networks' joint-major layout (3, 18):
+// per observed joint (head, left wrist, right wrist) [R as 6D, R_prev^T R as 6D, p, p - p_prev].
+// Without a previous frame the change is the identity and the position change zero. The one
+// implementation: data::sparse_features is its tensor wrapper for whole sequences.
 void sparse_frame(const Mat3 rotations[3], const Vec3 positions[3], const Mat3* previous_rotations,
-                  const Vec3* previous_positions, float* features);
+                  const Vec3* previous_positions, double* features);
 
 class Stream {
  public:

@@ -170,8 +170,10 @@ struct Tracker::Impl {
   void step(double time, const std::array<en::Quat, 3>& quats, const std::array<en::Vec3, 3>& positions) {
     en::Mat3 rotations[3];
     for (int i = 0; i < 3; ++i) rotations[i] = en::quaternion_to_matrix(quats[size_t(i)]);
+    double sparse[54];
     en::sparse_frame(rotations, positions.data(), has_previous ? previous_rotations : nullptr,
-                     has_previous ? previous_positions : nullptr, features.data());
+                     has_previous ? previous_positions : nullptr, sparse);
+    std::copy(sparse, sparse + 54, features.begin());  // float32, as the networks take them
     std::copy(rotations, rotations + 3, previous_rotations);
     std::copy(positions.begin(), positions.end(), previous_positions);
     has_previous = true;
