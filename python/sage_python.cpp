@@ -24,6 +24,7 @@
 #include "core/files.h"
 #include "core/limits.h"
 #include "data/sequence.h"
+#include "engine/backend.h"
 #include "engine/config.h"
 #include "engine/world.h"
 #include "eval/evaluate.h"
@@ -270,6 +271,16 @@ PYBIND11_MODULE(sage, m) {
   m.attr("__version__") = SAGE_VERSION;
   m.attr("joint_names") = py::cast(
       std::vector<std::string>(sage::Tracker::joint_names().begin(), sage::Tracker::joint_names().end()));
+  m.attr("backends") = py::cast(sage::engine::backend_choices());  // "auto" first
+  m.def(
+      "available_backends",
+      [] {
+        std::vector<std::string> names;
+        for (sage::engine::Backend b : sage::engine::available_backends())
+          names.push_back(sage::engine::backend_name(b));
+        return names;
+      },
+      "the engine's backends this CPU runs, slowest to fastest (\"auto\" takes the last)");
 
   // sage.Error for bad input; sage.FileError (also an OSError) and sage.ModelVersionError.
   static py::exception<sage::Error> error(m, "Error", PyExc_RuntimeError);
@@ -343,7 +354,8 @@ PYBIND11_MODULE(sage, m) {
            "recording .csv/.json (paths as str or os.PathLike; `frame`: a recording's world, amass, "
            "openxr or unity, default the file's). At most 432,000 frames (two hours at 60 fps) a call. "
            "`init_noise_sigma` in [0, 10]: None is the model's, 0 deterministic. `backend`: the engine's "
-           "(auto, generic, avx2, avx512, avx512-bf16) or libtorch (the reference). `ik` locks hands "
+           "(one of sage.backends; sage.available_backends() those this CPU runs) or libtorch (the "
+           "reference). `ik` locks hands "
            "and head to the tracked poses; `foot_lock` holds a planted foot where it landed and "
            "keeps both above the floor (height 0); `refiner` None is the model's choice; `smoothing` the "
            "model's output smoothing (pelvis, spine and legs), where it has one; `skeleton` an "

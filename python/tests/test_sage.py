@@ -253,6 +253,15 @@ def test_a_body_file_scales_the_body_as_the_cli_does(model, recording, tmp_path)
     np.testing.assert_allclose(fitted, scale * plain, atol=1e-5)
 
 
+def test_backend_names_are_the_engines_table():
+    assert sage.backends == ["auto", "generic", "avx2", "avx512", "avx512-bf16", "neon"]
+    available = sage.available_backends()
+    assert available[0] == "generic" and set(available) <= set(sage.backends)
+    sage.Tracker(MODEL, backend=available[-1])
+    with pytest.raises(sage.Error, match="unknown backend 'fast'"):
+        sage.Tracker(MODEL, backend="fast")
+
+
 def test_errors_are_python_exceptions_with_the_projects_messages(model, tmp_path):
     missing = str(tmp_path / "missing.sage")
     with pytest.raises(sage.FileError, match="missing.sage") as caught:
