@@ -8,6 +8,7 @@
 #include <set>
 
 #include "core/files.h"
+#include "core/json_fields.h"
 #include "core/limits.h"
 #include "sage/error.h"
 
@@ -119,47 +120,20 @@ json section_to_json(Config& config) {
 
 template <class Config>
 void section_from_json(const json& in, Config& config, const std::string& where, const std::string& path) {
-  if (!in.is_object()) fail(where, "\"" + path + "\": expected a JSON object");
+  json_fields::require_object(in, where, path);
   std::set<std::string> known;
   visit_fields(config, [&](const char* key, auto& value) {
     known.insert(key);
     auto it = in.find(key);
     if (it == in.end()) return;
-    std::string field = path + "." + key;
-    using T = std::decay_t<decltype(value)>;
-    if constexpr (is_section<T>) {
+    const std::string field = path + "." + key;
+    if constexpr (is_section<std::decay_t<decltype(value)>>) {
       section_from_json(*it, value, where, field);
-    } else if constexpr (std::is_same_v<T, std::string>) {
-      if (!it->is_string()) fail(where, "\"" + field + "\": expected a string");
-      value = it->template get<std::string>();
-    } else if constexpr (std::is_same_v<T, std::vector<int64_t>>) {
-      if (!it->is_array()) fail(where, "\"" + field + "\": expected an array of integers");
-      value.clear();
-      for (const auto& item : *it) {
-        if (!item.is_number_integer()) fail(where, "\"" + field + "\": expected integers");
-        value.push_back(item.template get<int64_t>());
-      }
-    } else if constexpr (std::is_same_v<T, std::vector<double>>) {
-      if (!it->is_array()) fail(where, "\"" + field + "\": expected an array of numbers");
-      value.clear();
-      for (const auto& item : *it) {
-        if (!item.is_number()) fail(where, "\"" + field + "\": expected numbers");
-        value.push_back(item.template get<double>());
-      }
-    } else if constexpr (std::is_same_v<T, bool>) {
-      if (!it->is_boolean()) fail(where, "\"" + field + "\": expected true or false");
-      value = it->template get<bool>();
-    } else if constexpr (std::is_same_v<T, int64_t>) {
-      if (!it->is_number_integer()) fail(where, "\"" + field + "\": expected an integer");
-      value = it->template get<int64_t>();
     } else {
-      if (!it->is_number()) fail(where, "\"" + field + "\": expected a number");
-      value = it->template get<double>();
+      json_fields::read(*it, where, field, value);
     }
   });
-  for (const auto& item : in.items()) {
-    if (!known.count(item.key())) fail(where, "\"" + path + "." + item.key() + "\": unknown field");
-  }
+  json_fields::reject_unknown(in, known, where, path + ".");
 }
 
 void require(bool ok, const std::string& where, const std::string& what) {
@@ -290,14 +264,9 @@ ModelConfig parse_model_config(const std::string& json_text, const std::string& 
   if (!doc.is_object()) fail(where, "expected a JSON object");
   if (!doc.contains("model")) return model_config_from_json(doc, where);
   ModelConfig config = model_config_from_json(doc["model"], where);
-  if (doc.contains("name")) {
-    if (!doc["name"].is_string()) fail(where, "\"name\": expected a string");
-    config.name = doc["name"].get<std::string>();
-  }
-  if (doc.contains("description")) {
-    if (!doc["description"].is_string()) fail(where, "\"description\": expected a string");
-    config.description = doc["description"].get<std::string>();
-  }
+  if (doc.contains("name")) json_fields::read(doc["name"], where, "name", config.name);
+  if (doc.contains("description"))
+    json_fields::read(doc["description"], where, "description", config.description);
   return config;
 }
 

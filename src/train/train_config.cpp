@@ -3,6 +3,7 @@
 #include <cmath>
 #include <set>
 
+#include "core/json_fields.h"
 #include "sage/error.h"
 
 namespace sage::train {
@@ -152,16 +153,6 @@ struct Writer {
   }
 };
 
-std::string type_word(const json& j) {
-  if (j.is_number_integer()) return "an integer";
-  if (j.is_number()) return "a number";
-  if (j.is_array()) return "an array";
-  if (j.is_string()) return "a string";
-  if (j.is_object()) return "an object";
-  if (j.is_boolean()) return "a boolean";
-  return "null";
-}
-
 struct Reader {
   Reader(const json& in, std::string where, std::string prefix)
       : in(in), where(std::move(where)), prefix(std::move(prefix)) {}
@@ -169,56 +160,22 @@ struct Reader {
   std::string where, prefix;
   std::set<std::string> known;
 
-  void get(const std::string& key, const json& j, double& value) {
-    if (!j.is_number()) fail(where, "train." + key + ": expected a number, got " + type_word(j));
-    value = j.get<double>();
-  }
-  void get(const std::string& key, const json& j, int64_t& value) {
-    if (!j.is_number_integer()) fail(where, "train." + key + ": expected an integer, got " + type_word(j));
-    value = j.get<int64_t>();
-  }
-  void get(const std::string& key, const json& j, uint64_t& value) {
-    if (!j.is_number_integer() || j.get<int64_t>() < 0)
-      fail(where, "train." + key + ": expected a non-negative integer");
-    value = j.get<uint64_t>();
-  }
-  void get(const std::string& key, const json& j, bool& value) {
-    if (!j.is_boolean()) fail(where, "train." + key + ": expected true or false, got " + type_word(j));
-    value = j.get<bool>();
-  }
-  void get(const std::string& key, const json& j, std::string& value) {
-    if (!j.is_string()) fail(where, "train." + key + ": expected a string, got " + type_word(j));
-    value = j.get<std::string>();
-  }
-  template <class T>
-  void get(const std::string& key, const json& j, std::vector<T>& value) {
-    if (!j.is_array()) fail(where, "train." + key + ": expected an array, got " + type_word(j));
-    value.clear();
-    for (size_t i = 0; i < j.size(); ++i) {
-      T item{};
-      get(key + "[" + std::to_string(i) + "]", j[i], item);
-      value.push_back(item);
-    }
-  }
   template <class T>
   void operator()(const char* key, T& value) {
     known.insert(key);
-    if (in.contains(key)) get(prefix + key, in.at(key), value);
+    if (in.contains(key)) json_fields::read(in.at(key), where, "train." + prefix + key, value);
   }
   template <class S>
   void section(const char* key, S& s) {
     known.insert(key);
     if (!in.contains(key)) return;
     const json& sub = in.at(key);
-    if (!sub.is_object()) fail(where, std::string("train.") + key + ": expected an object");
+    json_fields::require_object(sub, where, "train." + prefix + key);
     Reader r{sub, where, prefix + key + "."};
     visit_fields(s, r);
     r.reject_unknown();
   }
-  void reject_unknown() const {
-    for (const auto& item : in.items())
-      if (!known.count(item.key())) fail(where, "train." + prefix + item.key() + ": unknown key");
-  }
+  void reject_unknown() const { json_fields::reject_unknown(in, known, where, "train." + prefix); }
 };
 
 void require(bool ok, const std::string& where, const std::string& what) {
@@ -309,7 +266,7 @@ json train_config_to_json(const TrainConfig& config) {
 TrainConfig train_config_from_json(const json& train, const std::string& where) {
   TrainConfig config;
   if (train.is_null()) return config;
-  if (!train.is_object()) fail(where, "train: expected an object");
+  json_fields::require_object(train, where, "train");
   Reader r{train, where, ""};
   r("seed", config.seed);
   r("precision", config.precision);
@@ -347,7 +304,7 @@ json apply_overrides(const json& train, const std::vector<std::string>& sets) {
         (node->is_number() && value.is_number()) || (node->is_array() && value.is_array()) ||
         (node->is_string() && value.is_string()) || (node->is_boolean() && value.is_boolean());
     if (!same_kind || (node->is_number_integer() && !value.is_number_integer()))
-      fail(where, "expected " + type_word(*node) + ", got " + type_word(value));
+      fail(where, "expected " + json_fields::type_word(*node) + ", got " + json_fields::type_word(value));
     *node = value;
   }
   return out;

@@ -123,13 +123,13 @@ TEST(ModelConfig, RejectsBadFieldsWithTheirName) {
     }
     return std::string("no error");
   };
-  EXPECT_NE(message(R"({"model": {"vqvae": {"widht": 3}}})").find("model.vqvae.widht\": unknown field"),
+  EXPECT_NE(message(R"({"model": {"vqvae": {"widht": 3}}})").find("model.vqvae.widht: unknown key"),
             std::string::npos);
   EXPECT_NE(message(R"({"model": {"vqvae": {"heads": "4"}}})").find("model.vqvae.heads"), std::string::npos);
   EXPECT_NE(message(R"({"model": {"window": 7}})").find("model.window"), std::string::npos);
   EXPECT_NE(message(R"({"model": {"vqvae": {"latent_dim": 100}}})").find("cfg.json"), std::string::npos);
   EXPECT_NE(message(R"({"model": {"refiner": {"on_by_default": 1}}})")
-                .find("model.refiner.on_by_default\": expected true or false"),
+                .find("model.refiner.on_by_default: expected true or false, got an integer"),
             std::string::npos);
   EXPECT_NE(message("{oops").find("invalid JSON"), std::string::npos);
   EXPECT_EQ(message(R"({"model": {"smoothing": {"joint_weights": [0.5, 1]}}})"),
@@ -139,7 +139,7 @@ TEST(ModelConfig, RejectsBadFieldsWithTheirName) {
                 .find("model.smoothing.joint_weights[0]: expected a weight in (0, 1]"),
             std::string::npos);
   EXPECT_NE(message(R"({"model": {"smoothing": {"joint_weights": ["a"]}}})")
-                .find("model.smoothing.joint_weights\": expected numbers"),
+                .find("model.smoothing.joint_weights[0]: expected a number, got a string"),
             std::string::npos);
   EXPECT_THROW(sm::find_preset("no-such-preset"), sage::Error);
   // Sizes no real model has fail before anything is sized by them.
