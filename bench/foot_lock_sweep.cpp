@@ -1,5 +1,5 @@
 // foot_lock_sweep: the foot lock's settings measured on predictions already made. `sage eval
-// --predictions DIR` writes each sequence's predicted frames; this replays them under the
+// --prediction-dir DIR` writes each sequence's predicted frames; this replays them under the
 // tracked-point lock and the foot lock with every combination of the settings given, scored by
 // the evaluation `sage eval` runs (eval/evaluate.h), one row per combination. For choosing the
 // lock's defaults (engine/foot_lock.h) on a validation split, without a second inference.
@@ -111,12 +111,12 @@ int main(int argc, char** argv) {
   Args args;
   CLI::App app{
       "foot_lock_sweep: the foot lock's settings (engine/foot_lock.h) on predictions sage eval "
-      "--predictions wrote, one row of metrics per combination of the --grid values"};
+      "--prediction-dir wrote, one row of metrics per combination of the --grid values"};
   app.add_option("--data", args.data, "Folder of prepared sequences (sage prepare)")
       ->required()
       ->check(CLI::ExistingDirectory);
   app.add_option("--split", args.split, "Manifest split")->capture_default_str();
-  app.add_option("--predictions", args.predictions, "The folder sage eval --predictions wrote")
+  app.add_option("--prediction-dir", args.predictions, "The folder sage eval --prediction-dir wrote")
       ->required()
       ->check(CLI::ExistingDirectory);
   app.add_option("--grid", args.grid,

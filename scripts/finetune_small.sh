@@ -110,7 +110,7 @@ CONFIG=configs/sage-small-fast.json round finetune-small-13 "$WORK/finetune-smal
 # and the "sad" and "tired" styles beside "elderly" and "exhausted"), and two more copies of
 # each training sequence: mirrored, and for locomotion played backwards.
 DATA1=${DATA1:-../shared/data}
-"$SAGE" prepare bvh --in "$DATA1/bandai-namco-2" "$DATA1/bandai-namco-1" "$DATA1/cmu" --out "$WORK/bandai-v2" \
+"$SAGE" prepare bvh --input "$DATA1/bandai-namco-2" "$DATA1/bandai-namco-1" "$DATA1/cmu" --output "$WORK/bandai-v2" \
   --val-fraction 0 --test-fraction 0 --split lateral=dataset-1_walk-left_ --split 'content=_wave-|dataset-1_bye' \
   --split 'validation=_elderly_|_sad_' --split 'test=_exhausted_|_tired_'
 NOTE="Trained on Bandai-Namco-Research-Motiondataset-1 and -2 (Bandai Namco Research Inc., CC BY-NC 4.0; see models/LICENSE) and CMU Graphics Lab motion capture (subject 131)"

@@ -25,7 +25,7 @@ printf '%-42s %5s  %-22s %-22s %s\n' take size "feet, model body (cm)" "feet, --
 for size in 0.9 1.0 1.1; do
   out="$WORK/size-$size"
   # Bandai-Namco's BVH is in centimetres: --scale 0.01 is the people as recorded.
-  "$SAGE" -q prepare bvh --in "${files[@]}" --out "$out" --scale "$(awk "BEGIN {print $size / 100}")" \
+  "$SAGE" -q prepare bvh --input "${files[@]}" --output "$out" --scale "$(awk "BEGIN {print $size / 100}")" \
     --val-fraction 0 --test-fraction 0 >/dev/null
   for t in "${TAKES[@]}"; do
     seq="$out/$t.npz"

@@ -12,4 +12,4 @@ mkdir -p out
   --output out/example.bvh
 ./build/sage -q infer --model models/sage-small.sage --input examples/walk-elderly.csv \
   --output out/example.glb
-./build/sage render out/example.bvh --out out/example.gif
+./build/sage render -i out/example.bvh -o out/example.gif

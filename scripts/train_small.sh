@@ -16,7 +16,7 @@ WORK=${2:-work}
 SAGE=./build/sage
 
 ./scripts/build.sh --target sage >/dev/null
-"$SAGE" prepare bvh --in "$DATA/bandai-namco-2" "$DATA/cmu" --out "$WORK/bandai" \
+"$SAGE" prepare bvh --input "$DATA/bandai-namco-2" "$DATA/cmu" --output "$WORK/bandai" \
   --val-fraction 0 --test-fraction 0 \
   --split content=_wave- --split validation=_elderly_ --split test=_exhausted_
 

@@ -116,7 +116,7 @@ measure "sage version (the binary alone)" "$SAGE" version
 measure "inspect bomb.npz (600 MB entry)" "$SAGE" inspect "$WORK/bomb.npz"
 measure "inspect bomb.bvh.gz (200 MB)" "$SAGE" inspect "$WORK/bomb.bvh.gz"
 mkdir -p "$WORK/bvh_in" && cp "$WORK/bomb.bvh.gz" "$WORK/bvh_in/"
-measure "prepare bvh bomb.bvh.gz" "$SAGE" prepare bvh --in "$WORK/bvh_in" --out "$WORK/prepared"
+measure "prepare bvh bomb.bvh.gz" "$SAGE" prepare bvh --input "$WORK/bvh_in" --output "$WORK/prepared"
 measure "render bomb.bvh.gz" "$SAGE" render "$WORK/bomb.bvh.gz" -o "$WORK/bomb.png"
 measure "infer gap.csv (3600 s gap)" "$SAGE" -q infer --model "$MODEL" --input "$WORK/gap.csv" --output "$WORK/gap.npy"
 measure "replay epoch_ns.csv (1.7e18)" "$REPLAY" "$MODEL" "$WORK/epoch_ns.csv" "$WORK/ns.csv"

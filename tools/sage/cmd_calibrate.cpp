@@ -61,9 +61,10 @@ sage::cli::CommandRegistrar register_calibrate(38, [](CLI::App& app) {
       app.add_subcommand("calibrate",
                          "The user's body (height, arm span, eye height) from a few seconds of tracked "
                          "poses standing or in a T-pose, as a body file for infer --body and the tracker");
-  cmd->add_option("input", args->input,
-                  "Tracker recording .csv/.json (floor at height 0), a sparse input .npy or a "
-                  "prepared sequence .npz: the user standing upright, best in a T-pose (arms out)")
+  sage::cli::add_option(cmd, "-i,--input", args->input,
+                        "Tracker recording .csv/.json (floor at height 0), a sparse input .npy or a "
+                        "prepared sequence .npz: the user standing upright, best in a T-pose (arms out)",
+                        {"input"})
       ->required()
       ->check(CLI::ExistingFile);
   cmd->add_option("-o,--output", args->output, "Body file to write (.json)")->required();
@@ -74,9 +75,10 @@ sage::cli::CommandRegistrar register_calibrate(38, [](CLI::App& app) {
                   "Body to scale instead of the model's: a prepared sequence, an exported motion or "
                   "an SMPL body model .npz")
       ->check(CLI::ExistingFile);
-  cmd->add_option("--frame", args->frame,
-                  "World convention of a recording: amass, openxr or unity (default: the file's, "
-                  "else amass)")
+  sage::cli::add_option(cmd, "--world", args->frame,
+                        "World convention of a recording: amass, openxr or unity (default: the file's, "
+                        "else amass)",
+                        {"--frame"})
       ->check(CLI::IsMember({"amass", "openxr", "unity"}, CLI::ignore_case));
   // A day at most: no standing takes longer, and the limit reads plainly in the message.
   const CLI::Validator at_most_a_day(

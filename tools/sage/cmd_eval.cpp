@@ -23,11 +23,8 @@ struct EvalArgs {
   std::string json_locks;   // the same predictions with IK and the foot lock, a third
   std::string predictions;  // folder for each sequence's predicted frames (.npy)
   std::string group_by;     // regular expression: a breakdown by the kind in each name
-  int64_t steps = 0;        // 0: the model's
   int64_t window = 0;       // 0: the model's
   int64_t max_sequences = 0;
-  bool ik = false;
-  bool foot_lock = false;
   sage::cli::InferenceArgs inference;
   std::vector<std::string> render;  // N DIR: GIFs of the N sequences with the largest MPJPE
 };
@@ -60,7 +57,7 @@ void render_worst(const sage::eval::EvalReport& report, const sage::eval::Predic
 
 // The model file with the evaluation's overrides applied to its configuration.
 sage::eval::InferenceModel load_model(const EvalArgs& args, const c10::Device& device) {
-  sage::eval::InferenceModel model(args.model, device, args.steps);
+  sage::eval::InferenceModel model(args.model, device, args.inference.steps);
   // The window is built into the weights (the decoder treats the N frames as channels).
   if (args.window > 0 && args.window != model.config().window)
     sage::fail(args.model, "the model was trained with a window of " + std::to_string(model.config().window) +
@@ -90,7 +87,7 @@ void run(const EvalArgs& args) {
   sage::require_not_an_input(args.json, inputs, "--json");
   sage::require_not_an_input(args.json_ik, inputs, "--json-ik");
   sage::require_not_an_input(args.json_locks, inputs, "--json-locks");
-  if ((!args.json_ik.empty() || !args.json_locks.empty()) && (args.ik || args.foot_lock))
+  if ((!args.json_ik.empty() || !args.json_locks.empty()) && (args.inference.ik || args.inference.foot_lock))
     sage::fail(args.json_ik.empty() ? "--json-locks" : "--json-ik",
                "needs the plain report (drop --ik and --foot-lock)");
   const int64_t render = render_count(args);
@@ -119,8 +116,8 @@ void run(const EvalArgs& args) {
   eval_options.split = args.split;
   eval_options.progress = !quiet;
   eval_options.max_sequences = args.max_sequences;
-  eval_options.ik = args.ik;
-  eval_options.foot_lock = args.foot_lock;
+  eval_options.ik = args.inference.ik;
+  eval_options.foot_lock = args.inference.foot_lock;
   eval_options.predictions_dir = args.predictions;
   eval_options.group_by = args.group_by;
   auto report = sage::eval::evaluate_dataset(args.data, predictor, eval_options);
@@ -128,8 +125,8 @@ void run(const EvalArgs& args) {
       {"model", args.model},
       {"refiner", model.refines(options)},
       {"smoothing", model.smooths(options)},
-      {"ik", args.ik},
-      {"foot_lock", args.foot_lock},
+      {"ik", args.inference.ik},
+      {"foot_lock", args.inference.foot_lock},
       {"window", config.window},
       {"steps", config.diffusion.inference_steps},
       {"init_noise_sigma", options.init_noise_sigma.value_or(config.diffusion.init_noise_sigma)},
@@ -167,7 +164,8 @@ void run(const EvalArgs& args) {
   if (!args.json_locks.empty())
     replay_locked(true, args.json_locks, "with the tracked-point lock (IK) and the foot lock");
   if (render > 0)
-    render_worst(report, predictor, args.data, render, args.render[1], args.ik, args.foot_lock, quiet);
+    render_worst(report, predictor, args.data, render, args.render[1], args.inference.ik,
+                 args.inference.foot_lock, quiet);
 }
 
 sage::cli::CommandRegistrar register_eval(50, [](CLI::App& app) {
@@ -187,24 +185,18 @@ sage::cli::CommandRegistrar register_eval(50, [](CLI::App& app) {
   cmd->add_option("--json-locks", args->json_locks,
                   "Also evaluate the same predictions with both locks, the tracked-point lock and "
                   "the foot lock (as sage infer and the tracker apply them), and write that report here");
-  cmd->add_option("--predictions", args->predictions,
-                  "Write each sequence's predicted frames ((T,132) 6D, before IK) as DIR/<name>.npy, "
-                  "for sage metrics or your own analysis");
-  cmd->add_option("--steps", args->steps, "DDIM inference steps (default: the model's, 5)")
-      ->check(CLI::PositiveNumber);
+  sage::cli::add_option(cmd, "--prediction-dir", args->predictions,
+                        "Write each sequence's predicted frames ((T,132) 6D, before IK) as DIR/<name>.npy, "
+                        "for sage metrics or your own analysis",
+                        {"--predictions"});
   cmd->add_option("--window", args->window,
                   "Window length; must be the model's (checked, default: the model's)")
       ->check(CLI::PositiveNumber);
-  cmd->add_flag("--ik", args->ik,
-                "Lock the hands and head to the tracked poses (IK, as sage infer and the tracker "
-                "do) before the metrics; off by default, the published protocol");
-  cmd->add_flag("--foot-lock", args->foot_lock,
-                "Hold planted feet and keep the soles above the floor (the foot lock, as sage infer "
-                "and the tracker do; after --ik where both are given) before the metrics; off by default");
   cmd->add_option("--group-by", args->group_by,
                   "REGEX: also break the results down by group, the first capture group of REGEX "
                   "(else the whole match) in each sequence's path, 'other' where it does not match; "
                   "e.g. 'dataset-\\d+_([a-z-]+)_' for the kind of Bandai-Namco motion");
+  args->inference.ik = args->inference.foot_lock = false;
   args->inference.add_to(cmd);
   cmd->add_option("--max-sequences", args->max_sequences, "Evaluate only the first N sequences (0: all)")
       ->check(CLI::NonNegativeNumber);

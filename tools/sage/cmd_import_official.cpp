@@ -107,7 +107,7 @@ sage::cli::CommandRegistrar register_import_official(50, [](CLI::App& app) {
       "import-official",
       "Convert the released SAGE checkpoints (DIR/{upper_vqvae,lower_vqvae,decoder,refiner}/best.pth.tar) "
       "into a model file");
-  cmd->add_option("dir", args->dir, "Folder of the released checkpoints")
+  sage::cli::add_option(cmd, "-i,--input", args->dir, "Folder of the released checkpoints", {"dir"})
       ->required()
       ->check(CLI::ExistingDirectory);
   cmd->add_option("-o,--output", args->output, "Model file to write (.sage)")->required();
@@ -118,7 +118,7 @@ sage::cli::CommandRegistrar register_import_official(50, [](CLI::App& app) {
                   "body model); default: the project's mean training skeleton in SMPL's rest pose "
                   "(README: Using the released weights)")
       ->check(CLI::ExistingFile);
-  cmd->add_flag("--half", args->half, "Store the weights in float16 (half the size)");
+  sage::cli::add_precision_option(cmd, args->half, "--half");
   cmd->callback([args] { run(*args); });
 });
 

@@ -14,28 +14,27 @@ namespace {
 
 struct InferArgs {
   std::string model, input, output;
-  std::string frame;          // recordings: amass, openxr or unity ("" = the file's, else amass)
-  std::string skeleton;       // .npz/.bvh/.glb outputs: the body to place the motion on
-  std::string body;           // a body file (sage calibrate): that body scaled to the user
-  bool no_ik = false;         // the body as predicted, not locked to the tracked points
-  bool no_foot_lock = false;  // the legs as predicted: no planted feet, no floor
+  std::string frame;     // recordings: amass, openxr or unity ("" = the file's, else amass)
+  std::string skeleton;  // .npz/.bvh/.glb outputs: the body to place the motion on
+  std::string body;      // a body file (sage calibrate): that body scaled to the user
   sage::cli::InferenceArgs inference;
 };
 
 void run(const InferArgs& args) {
-  sage::eval::InferenceModel model(args.model, sage::parse_device(args.inference.device));
+  sage::eval::InferenceModel model(args.model, sage::parse_device(args.inference.device),
+                                   args.inference.steps);
   sage::eval::MotionRequest request;
   request.frame = args.frame;
   request.skeleton = args.skeleton;
   request.body = args.body;
-  request.ik = !args.no_ik;
-  request.foot_lock = !args.no_foot_lock;
+  request.ik = args.inference.ik;
+  request.foot_lock = args.inference.foot_lock;
   request.output = args.output;
   request.options = args.inference.options();
   const sage::eval::MotionPrediction prediction = sage::eval::predict_motion(model, args.input, request);
   const auto& input = prediction.input;
   for (const auto& w : input.warnings) std::fprintf(stderr, "sage: warning: %s\n", w.c_str());
-  if (!args.no_ik && !prediction.skeleton)
+  if (args.inference.ik && !prediction.skeleton)
     std::fprintf(stderr,
                  "sage: warning: no skeleton to lock the hands and head on (the model "
                  "carries none and no --skeleton was given): writing the motion as "
@@ -74,18 +73,21 @@ sage::cli::CommandRegistrar register_infer(40, [](CLI::App& app) {
   auto* cmd = app.add_subcommand(
       "infer", "Full-body motion from a sparse input (T,54) or a tracker recording with a model file");
   cmd->add_option("--model", args->model, "Model file (.sage)")->required();
-  cmd->add_option("--input", args->input,
-                  "Sparse input .npy (T,54) feature-major, a prepared sequence .npz (its sparse "
-                  "input), or a tracker recording .csv/.json")
+  sage::cli::add_option(cmd, "-i,--input", args->input,
+                        "Sparse input .npy (T,54) feature-major, a prepared sequence .npz (its sparse "
+                        "input), or a tracker recording .csv/.json",
+                        {})
       ->required();
-  cmd->add_option("--output", args->output,
-                  "Output by extension: .npy (T,132) 6D, root then 21 joints; .npz AMASS-style "
-                  "(poses, trans); .bvh (y-up, for Blender); .glb glTF 2.0 (skinned body, 60 fps "
-                  "animation, y-up, for engines and the web)")
+  sage::cli::add_option(cmd, "-o,--output", args->output,
+                        "Output by extension: .npy (T,132) 6D, root then 21 joints; .npz AMASS-style "
+                        "(poses, trans); .bvh (y-up, for Blender); .glb glTF 2.0 (skinned body, 60 fps "
+                        "animation, y-up, for engines and the web)",
+                        {})
       ->required();
-  cmd->add_option("--frame", args->frame,
-                  "World convention of a recording: amass, openxr or unity (default: the "
-                  "file's, else amass)")
+  sage::cli::add_option(cmd, "--world", args->frame,
+                        "World convention of a recording: amass, openxr or unity (default: the "
+                        "file's, else amass)",
+                        {"--frame"})
       ->check(CLI::IsMember({"amass", "openxr", "unity"}, CLI::ignore_case));
   cmd->add_option("--skeleton", args->skeleton,
                   "Body for .npz/.bvh/.glb outputs: a prepared sequence, an exported motion or an "
@@ -95,12 +97,6 @@ sage::cli::CommandRegistrar register_infer(40, [](CLI::App& app) {
                   "Body file from sage calibrate: the body (the model's or --skeleton's) scaled to "
                   "the user, so that with the head on the headset the feet reach the floor")
       ->check(CLI::ExistingFile);
-  cmd->add_flag("--no-ik", args->no_ik,
-                "Write the body as the network predicts it, without the tracked-point lock (by "
-                "default IK puts the wrists and head on their tracked poses)");
-  cmd->add_flag("--no-foot-lock", args->no_foot_lock,
-                "Write the legs as the network predicts them (by default a planted foot stays where "
-                "it landed until it lifts, and no foot goes under the floor at height 0)");
   args->inference.add_to(cmd);
   cmd->callback([args] { run(*args); });
 });

@@ -221,7 +221,7 @@ void inspect(const std::string& path) {
 sage::cli::CommandRegistrar register_inspect(80, [](CLI::App& app) {
   auto* cmd = app.add_subcommand("inspect", "Summarise a BVH, npz or npy file");
   auto path = std::make_shared<std::string>();
-  cmd->add_option("file", *path, "The file to summarise")->required();
+  sage::cli::add_option(cmd, "-i,--input", *path, "The file to summarise", {"file"})->required();
   cmd->callback([path] { inspect(*path); });
 });
 

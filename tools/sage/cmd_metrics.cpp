@@ -44,7 +44,8 @@ sage::cli::CommandRegistrar register_metrics(60, [](CLI::App& app) {
       "metrics",
       "Evaluation metrics (MPJRE, MPJPE, MPJVE, jitter, foot skating...) of one prepared sequence "
       "against a prediction (.npy (T,132) 6D or (T,66) axis-angle, or .npz poses)");
-  cmd->add_option("--data", args->data, "Prepared sequence (.npz from sage prepare)")
+  sage::cli::add_option(cmd, "--gt", args->data,
+                        "Ground truth: the prepared sequence (.npz from sage prepare)", {"--data"})
       ->required()
       ->check(CLI::ExistingFile);
   cmd->add_option("--prediction", args->prediction, "Predicted local rotations")

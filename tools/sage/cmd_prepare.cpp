@@ -10,7 +10,9 @@
 namespace {
 
 void add_common_options(CLI::App* cmd, sage::data::PrepareCommon& c) {
-  cmd->add_option("--out", c.out_dir, "Output folder (one .npz per sequence + manifest)")->required();
+  sage::cli::add_option(cmd, "-o,--output", c.out_dir, "Output folder (one .npz per sequence + manifest)",
+                        {"--out"})
+      ->required();
   cmd->add_option("--val-fraction", c.split.val_fraction, "Share of files (or groups) for validation")
       ->check(sage::cli::finite_number() & CLI::Range(0.0, 1.0));
   cmd->add_option("--test-fraction", c.split.test_fraction, "Share of files (or groups) for test")
@@ -36,7 +38,7 @@ void add_common_options(CLI::App* cmd, sage::data::PrepareCommon& c) {
          "the first matching rule wins), e.g. --split content=raise-up- --split "
          "validation=_elderly_")
       ->allow_extra_args(false);
-  cmd->add_option("--manifest", c.manifest_name, "Manifest file name inside --out")->capture_default_str();
+  cmd->add_option("--manifest", c.manifest_name, "Manifest file name inside --output")->capture_default_str();
   cmd->add_flag("--force", c.force, "Rewrite outputs even when up to date");
 }
 
@@ -77,7 +79,9 @@ sage::cli::CommandRegistrar register_prepare(20, [](CLI::App& app) {
   auto bvh_common = std::make_shared<sage::data::PrepareCommon>();
   auto bvh = std::make_shared<sage::data::BvhOptions>();
   auto* b = prepare->add_subcommand("bvh", "BVH files (.bvh, .bvh.gz), any naming with --map");
-  b->add_option("--in", bvh->inputs, "BVH files or folders")->required()->expected(1, -1);
+  sage::cli::add_option(b, "-i,--input", bvh->inputs, "BVH files or folders", {"--in"})
+      ->required()
+      ->expected(1, -1);
   b->add_option("--map", bvh->map_path, "JSON joint map: SMPL joint name -> source joint name");
   b->add_option("--scale", bvh->scale, "Metres per file unit (default: from skeleton height)")
       ->check(sage::cli::finite_number() & CLI::Range(1e-6, 1e3));

@@ -22,14 +22,18 @@ sage::cli::CommandRegistrar register_record(35, [](CLI::App& app) {
   auto args = std::make_shared<RecordArgs>();
   auto* cmd = app.add_subcommand(
       "record", "Write the head and wrist poses of a prepared sequence as a tracker recording (CSV)");
-  cmd->add_option("sequence", args->sequence, "Prepared sequence (.npz from sage prepare)")->required();
-  cmd->add_option("--out,-o", args->out, "Recording to write (.csv, docs/recording-format.md)")->required();
+  sage::cli::add_option(cmd, "-i,--input", args->sequence, "Prepared sequence (.npz from sage prepare)",
+                        {"sequence"})
+      ->required();
+  sage::cli::add_option(cmd, "-o,--output", args->out, "Recording to write (.csv, docs/recording-format.md)",
+                        {"--out"})
+      ->required();
   cmd->add_option("--start", args->start, "First second to keep")
       ->check(sage::cli::finite_number() & CLI::NonNegativeNumber);
   cmd->add_option("--seconds", args->seconds, "Seconds to keep (0: to the end)")
       ->check(sage::cli::finite_number() & CLI::NonNegativeNumber);
   cmd->callback([args] {
-    sage::require_not_an_input(args->out, {args->sequence}, "--out");
+    sage::require_not_an_input(args->out, {args->sequence}, "--output");
     sage::data::PreparedSequence seq = sage::data::read_sequence(args->sequence);
     const int64_t T = seq.num_frames();
     const int64_t first = int64_t(args->start * seq.fps + 0.5);

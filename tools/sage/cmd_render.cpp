@@ -36,7 +36,7 @@ void parse_frames(const std::string& text, sage::render::RenderOptions& o) {
 }
 
 void run(const RenderArgs& args) {
-  sage::require_not_an_input(args.out, {args.input, args.gt, args.pred}, "--out");
+  sage::require_not_an_input(args.out, {args.input, args.gt, args.pred}, "--output");
   sage::render::RenderOptions options;
   parse_size(args.size, options);
   if (!args.frames.empty()) parse_frames(args.frames, options);
@@ -58,13 +58,15 @@ sage::cli::CommandRegistrar register_render(70, [](CLI::App& app) {
       "render",
       "Render motion to PNG (one frame), GIF or MP4 (ffmpeg): a prepared sequence, a prediction "
       "with its sequence (--gt), or a BVH");
-  cmd->add_option("input", args->input,
-                  "prepared sequence .npz, prediction .npy/.npz (with --gt), or .bvh/.bvh.gz")
+  sage::cli::add_option(cmd, "-i,--input", args->input,
+                        "prepared sequence .npz, prediction .npy/.npz (with --gt), or .bvh/.bvh.gz",
+                        {"input"})
       ->required();
   cmd->add_option("--gt", args->gt,
                   "ground truth drawn first: the prepared sequence of a prediction, or a motion file");
-  cmd->add_option("--pred", args->pred, "a prediction .npy/.npz for the INPUT sequence");
-  cmd->add_option("-o,--out", args->out, "output .png, .gif or .mp4")->required();
+  sage::cli::add_option(cmd, "--prediction", args->pred, "a prediction .npy/.npz for the --input sequence",
+                        {"--pred"});
+  sage::cli::add_option(cmd, "-o,--output", args->out, "output .png, .gif or .mp4", {"--out"})->required();
   cmd->add_option("--layout", args->layout, "side (one panel per motion) or overlay")
       ->check(CLI::IsMember({"side", "overlay"}))
       ->capture_default_str();

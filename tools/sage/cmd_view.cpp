@@ -17,7 +17,7 @@ struct ViewArgs {
 void run(const ViewArgs& args) {
   std::vector<std::string> inputs = args.files;
   inputs.push_back(args.gt);
-  sage::require_not_an_input(args.out, inputs, "--out");
+  sage::require_not_an_input(args.out, inputs, "--output");
   auto motions = sage::render::load_motions(args.files, args.gt);
   sage::render::ViewerOptions options;
   options.layout = args.layout == "side" ? sage::render::Layout::kSide : sage::render::Layout::kOverlay;
@@ -40,7 +40,7 @@ sage::cli::CommandRegistrar register_view(71, [](CLI::App& app) {
                   "prepared sequences .npz, predictions .npy/.npz (after their sequence), .bvh")
       ->required();
   cmd->add_option("--gt", args->gt, "prepared sequence for the predictions (shown first)");
-  cmd->add_option("-o,--out", args->out, "output .html")->required();
+  sage::cli::add_option(cmd, "-o,--output", args->out, "output .html", {"--out"})->required();
   cmd->add_option("--layout", args->layout, "initial layout: overlay or side")
       ->check(CLI::IsMember({"side", "overlay"}))
       ->capture_default_str();

@@ -4,7 +4,9 @@
 #include <CLI/CLI.hpp>
 
 #include <functional>
+#include <memory>
 #include <string>
+#include <vector>
 
 namespace sage::cli {
 
@@ -19,10 +21,38 @@ GlobalOptions& global_options();
 // it with them: ->check(finite_number() & CLI::NonNegativeNumber).
 CLI::Validator finite_number();
 
+// An option under `names` ("-o,--output") that also parses the spellings an earlier release
+// used (`old_names`: "--out", or a bare word for a positional argument), kept for one release
+// and left out of --help by help_formatter(), so each thing has one name users see.
+template <typename T>
+CLI::Option* add_option(CLI::App* cmd, const std::string& names, T& value, const std::string& help,
+                        const std::vector<std::string>& old_names);
+// The flag form of add_option.
+CLI::Option* add_flag(CLI::App* cmd, const std::string& names, bool& value, const std::string& help,
+                      const std::vector<std::string>& old_names);
+// Leaves `old_names` of `option` out of the help (add_option and add_flag call it).
+void hide_names(const CLI::Option* option, const std::vector<std::string>& old_names);
+// --precision float16|float32: how a written model file stores its weights (train all,
+// import-official), defaulting to `half_precision`'s value; `old_flag` ("--half" for float16,
+// "--full-precision" for float32) is the earlier release's spelling, kept hidden.
+void add_precision_option(CLI::App* cmd, bool& half_precision, const std::string& old_flag);
+// CLI11's help without the hidden names; main sets it on the app (subcommands inherit it).
+std::shared_ptr<CLI::Formatter> help_formatter();
+
 using CommandSetup = std::function<void(CLI::App& app)>;
 
 struct CommandRegistrar {
   CommandRegistrar(int order, CommandSetup setup);
 };
+
+template <typename T>
+CLI::Option* add_option(CLI::App* cmd, const std::string& names, T& value, const std::string& help,
+                        const std::vector<std::string>& old_names) {
+  std::string all = names;
+  for (const auto& name : old_names) all += "," + name;
+  CLI::Option* option = cmd->add_option(all, value, help);
+  hide_names(option, old_names);
+  return option;
+}
 
 }  // namespace sage::cli

@@ -32,6 +32,15 @@ void InferenceArgs::add_to(CLI::App* cmd) {
   cmd->add_flag("--no-smoothing", no_smoothing,
                 "Skip the model's output smoothing (model.smoothing: a causal low-pass of the "
                 "pelvis, spine and leg rotations, where the model has one)");
+  const std::string by_default = ik ? "on by default" : "off by default, the published protocol";
+  cmd->add_flag("--ik,!--no-ik", ik,
+                "The tracked-point lock: IK puts the wrists and head on their tracked poses (" + by_default +
+                    "; --no-ik: the body as the network predicts it)");
+  cmd->add_flag("--foot-lock,!--no-foot-lock", foot_lock,
+                "The foot lock, after the tracked-point lock: a planted foot stays where it landed until it "
+                "lifts, and no sole goes under the floor at height 0 (" +
+                    std::string(foot_lock ? "on by default" : "off by default") +
+                    "; --no-foot-lock: the legs as predicted)");
 }
 
 model::InferenceOptions InferenceArgs::options() const {

@@ -31,6 +31,7 @@ int main(int argc, char** argv) {
   using namespace sage::cli;
   CLI::App app{"sage: full-body avatar motion from headset and controller poses (SAGE, CVPR 2024)"};
   app.set_version_flag("-V,--version", SAGE_VERSION);
+  app.formatter(help_formatter());
   app.require_subcommand(1);
   auto& opts = global_options();
   app.add_option("-j,--threads", opts.threads, "CPU threads (default: all cores)")
