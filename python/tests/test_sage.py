@@ -94,7 +94,7 @@ def recording(tmp_path_factory):
 def sequence(tmp_path_factory):
     folder = tmp_path_factory.mktemp("prepared")
     (folder / "walk.bvh").write_text(bandai_bvh(frames=48))
-    run("prepare", "bvh", "--in", str(folder / "walk.bvh"), "--out", str(folder / "data"))
+    run("prepare", "bvh", "--input", str(folder / "walk.bvh"), "--output", str(folder / "data"))
     [path] = list((folder / "data").rglob("*.npz"))
     return str(path)
 

@@ -231,9 +231,9 @@ PrepareReport run_jobs(std::vector<Job> jobs, const Converter& convert, const st
                        const std::string& fingerprint, const PrepareCommon& common,
                        const std::vector<std::string>& other_inputs) {
   auto start = std::chrono::steady_clock::now();
-  if (common.out_dir.empty()) fail("--out", "an output folder is required");
+  if (common.out_dir.empty()) fail("--output", "an output folder is required");
   validate_split_options(common.split);
-  // No output replaces an input (--out the input folder, --manifest naming a take).
+  // No output replaces an input (--output the input folder, --manifest naming a take).
   InputFiles inputs(other_inputs);
   for (const auto& job : jobs) inputs.add(job.source);
   const std::string manifest_path = (fs::path(common.out_dir) / common.manifest_name).string();
@@ -564,7 +564,7 @@ PrepareReport prepare_amass(const AmassOptions& options, const PrepareCommon& co
 }
 
 PrepareReport prepare_bvh(const BvhOptions& options, const PrepareCommon& common) {
-  if (options.inputs.empty()) fail("--in", "at least one BVH file or folder is required");
+  if (options.inputs.empty()) fail("--input", "at least one BVH file or folder is required");
   if (options.scale < 0) fail("--scale", "must be positive");
   std::optional<JointMap> map;
   std::string map_text = "auto";

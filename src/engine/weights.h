@@ -1,7 +1,7 @@
 #pragma once
 // A model's weights as the engine takes them: float32 arrays by their state-dict names
 // ("diffusion_upper.denoiser_upper.blocks.0.attn.qkv.weight", ...), from a model file or
-// exported by the LibTorch modules (model/engine_export.h).
+// exported by the LibTorch modules (model/engine_bridge.h).
 #include <cstdint>
 #include <map>
 #include <string>

@@ -168,7 +168,7 @@ Listing read_listing(const std::string& data_dir, const std::string& split) {
       if (!e.is_object() || !e.contains("path") || !e["path"].is_string())
         fail(at, "expected an object with a string \"path\"");
       const std::string path = e["path"].get<std::string>();
-      // Predictions are written to <--predictions>/<path>: a path must stay inside the folder.
+      // Predictions are written to <--prediction-dir>/<path>: a path must stay inside the folder.
       const fs::path normal = fs::path(path).lexically_normal();
       if (path.empty() || normal.is_absolute() || normal.has_root_name() || *normal.begin() == "..")
         fail(at + ".path", "'" + path + "' leads outside " + data_dir + "; expected a path relative to it");

@@ -1,4 +1,4 @@
-// sage inspect FILE: a short human-readable summary of a motion or array file.
+// sage inspect -i FILE: a short human-readable summary of a motion or array file.
 // Each file kind is a (sniff, print) pair tried in order; adding a kind is one entry in kinds().
 #include <cmath>
 #include <cstdio>
