@@ -138,6 +138,14 @@ Quat slerp(const Quat& a_in, const Quat& b_in, double u) {
       {wa * a[0] + wb * b[0], wa * a[1] + wb * b[1], wa * a[2] + wb * b[2], wa * a[3] + wb * b[3]});
 }
 
+void interpolate_poses(const Quat* qa, const Vec3* pa, const Quat* qb, const Vec3* pb, int n, double u,
+                       Quat* q, Vec3* p) {
+  for (int i = 0; i < n; ++i) {
+    q[i] = slerp(qa[i], qb[i], u);
+    p[i] = add(pa[i], scale(sub(pb[i], pa[i]), u));
+  }
+}
+
 Mat3 sixd_to_matrix(const double* d6) {
   auto unit = [](const Vec3& v) { return scale(v, 1 / std::max(norm(v), 1e-12)); };
   const Vec3 b1 = unit({d6[0], d6[1], d6[2]});

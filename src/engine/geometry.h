@@ -42,6 +42,11 @@ Mat3 quaternion_to_matrix(const Quat& q);
 Quat matrix_to_quaternion(const Mat3& R);
 // Spherical interpolation along the shortest path, u in [0, 1].
 Quat slerp(const Quat& a, const Quat& b, double u);
+// `n` poses a fraction u in [0, 1] of the way from (qa, pa) to (qb, pb): rotations by slerp,
+// positions linearly. The one resampling rule between two timestamps, of recordings
+// (io/recording.h) and of the tracker (sage/tracker.h) alike.
+void interpolate_poses(const Quat* qa, const Vec3* pa, const Quat* qb, const Vec3* pb, int n, double u,
+                       Quat* q, Vec3* p);
 // The networks' 6D rotation (the first two columns, column by column) to its matrix by
 // Gram-Schmidt, and back.
 Mat3 sixd_to_matrix(const double* d6);

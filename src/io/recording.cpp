@@ -12,6 +12,7 @@
 
 #include "core/files.h"
 #include "core/limits.h"
+#include "engine/geometry.h"
 #include "engine/world.h"
 #include "geometry/rotation.h"
 #include "sage/error.h"
@@ -258,27 +259,38 @@ void rows_to_tensors(const std::vector<Row>& rows, at::Tensor& positions, at::Te
   }
 }
 
-// Uniform samples at `fps` from the first timestamp to the last: positions interpolated
-// linearly, rotations by slerp (shortest path).
+// Uniform samples at `fps` from the first timestamp to the last, each between the rows around
+// it by the engine's rule (engine::interpolate_poses): positions (N,3,3), quaternions (N,3,4)
+// (w,x,y,z) in, the samples' out.
 void resample(const std::vector<Row>& rows, double fps, at::Tensor& positions, at::Tensor& quats) {
   const double t0 = rows.front().time, span = rows.back().time - t0;
   const int64_t M = int64_t(std::floor(span * fps + 1e-6)) + 1;
-  std::vector<int64_t> segments(static_cast<size_t>(M));
-  std::vector<double> fractions(static_cast<size_t>(M));
+  const at::Tensor p_in = positions.contiguous(), q_in = quats.contiguous();
+  const double *p_rows = p_in.data_ptr<double>(), *q_rows = q_in.data_ptr<double>();
+  positions = at::empty({M, 3, 3}, at::kDouble);
+  quats = at::empty({M, 3, 4}, at::kDouble);
+  double *p_out = positions.data_ptr<double>(), *q_out = quats.data_ptr<double>();
   size_t seg = 0;
   for (int64_t k = 0; k < M; ++k) {
     double tau = t0 + double(k) / fps;
     while (seg + 2 < rows.size() && rows[seg + 1].time <= tau) ++seg;
-    double w = (tau - rows[seg].time) / (rows[seg + 1].time - rows[seg].time);
-    segments[size_t(k)] = int64_t(seg);
-    fractions[size_t(k)] = std::clamp(w, 0.0, 1.0);
+    const double w = (tau - rows[seg].time) / (rows[seg + 1].time - rows[seg].time);
+    engine::Quat qa[3], qb[3];
+    engine::Vec3 pa[3], pb[3];
+    for (int t = 0; t < 3; ++t) {
+      std::copy_n(q_rows + (seg * 3 + size_t(t)) * 4, 4, qa[t].begin());
+      std::copy_n(q_rows + ((seg + 1) * 3 + size_t(t)) * 4, 4, qb[t].begin());
+      std::copy_n(p_rows + (seg * 3 + size_t(t)) * 3, 3, pa[t].begin());
+      std::copy_n(p_rows + ((seg + 1) * 3 + size_t(t)) * 3, 3, pb[t].begin());
+    }
+    engine::Quat q[3];
+    engine::Vec3 p[3];
+    engine::interpolate_poses(qa, pa, qb, pb, 3, std::clamp(w, 0.0, 1.0), q, p);
+    for (int t = 0; t < 3; ++t) {
+      std::copy_n(q[t].begin(), 4, q_out + (k * 3 + t) * 4);
+      std::copy_n(p[t].begin(), 3, p_out + (k * 3 + t) * 3);
+    }
   }
-  auto index = at::tensor(segments, at::kLong);
-  auto weight = at::tensor(fractions, at::kDouble).view({M, 1, 1});
-  auto p0 = positions.index_select(0, index), p1 = positions.index_select(0, index + 1);
-  auto q0 = quats.index_select(0, index), q1 = quats.index_select(0, index + 1);
-  positions = p0 + (p1 - p0) * weight;
-  quats = geo::quaternion_slerp(q0, q1, weight.view({M, 1}));  // u per leading index
 }
 
 // engine/world.h's change of basis (R_amass = W R B, v_amass = W v) as tensors.

@@ -312,13 +312,10 @@ PushResult Tracker::push(double timestamp, const TrackedPose& head, const Tracke
     if (!s.has_last || result == PushResult::Restarted || t >= now - eps) {
       s.step(s.grid_origin + t, quats, positions);
     } else {
-      const double u = (t - last) / (now - last);
       std::array<en::Quat, 3> q;
       std::array<en::Vec3, 3> pos;
-      for (size_t i = 0; i < 3; ++i) {
-        q[i] = en::slerp(s.last_quats[i], quats[i], u);
-        pos[i] = en::add(s.last_positions[i], en::scale(en::sub(positions[i], s.last_positions[i]), u));
-      }
+      en::interpolate_poses(s.last_quats.data(), s.last_positions.data(), quats.data(), positions.data(), 3,
+                            (t - last) / (now - last), q.data(), pos.data());
       s.step(s.grid_origin + t, q, pos);
     }
     if (result == PushResult::Buffered) result = PushResult::Accepted;
