@@ -2,11 +2,12 @@
 // its batch, float32 against bf16 (train.precision) against PyTorch eager fp32
 // (bench/pytorch_training.py on the reference modules), side by side in one run on identical
 // starting weights and synthetic data of the preset's shapes. With --curves N, both precisions
-// also train N steps from the same start and the loss curves are written (CSV and PNG).
-// See README "Performance".
+// also train N steps from the same start and the loss curves are written (CSV and PNG). The
+// distributed table times the same global batches on 1 rank x 2 threads against 2 local ranks
+// x 1 thread (Gloo), with the all-reduce's share of a step. See README "Performance".
 //
 //   bench_training [--preset sage-small] [--stages a,b] [--steps 12] [--warmup 2]
-//                  [--curves N --out DIR] [--threads 2] [--no-python]
+//                  [--curves N --out DIR] [--threads 2] [--no-python] [--no-distributed]
 #include <ATen/Parallel.h>
 #include <unistd.h>
 
@@ -19,6 +20,7 @@
 #include <map>
 #include <sstream>
 
+#include "dist/group.h"
 #include "engine/backend.h"
 #include "model/runtime.h"
 #include "io/npy.h"
@@ -46,6 +48,8 @@ struct Settings {
   std::string out_dir = "bench-training";
   std::string work_dir;   // kept and reused when given; else a temporary folder
   std::string child_dir;  // internal: time float32 with the C library's default allocator here
+  bool distributed = true;
+  std::string rank_dir;  // internal: time float32 as a rank of the world the environment sets
 };
 
 // A row of the table: a stage at one phase (the decoder's joint fine-tuning is its own row).
@@ -164,6 +168,22 @@ std::map<std::string, double> run_default_allocator(const Settings& settings, co
   return row_seconds_from(command, "the default-allocator run");
 }
 
+// 2 local ranks x 1 thread on the run in `dir` (this program again, a process a rank): rank 0's
+// seconds per step of each row, and under "<row> all-reduce" the all-reduce's share of them.
+std::map<std::string, double> run_two_ranks(const Settings& settings, const std::vector<Row>& rows,
+                                            const fs::path& dir) {
+  const std::string self = fs::read_symlink("/proc/self/exe").string();
+  const std::string port = std::to_string(sage::dist::free_port());
+  auto rank = [&](int r) {
+    return "env RANK=" + std::to_string(r) + " WORLD_SIZE=2 LOCAL_RANK=" + std::to_string(r) +
+           " LOCAL_WORLD_SIZE=2 MASTER_ADDR=127.0.0.1 MASTER_PORT=" + port + " " + shell_quote(self) +
+           " --rank-child " + shell_quote(dir.string()) + " --threads 1 --stages " + rows_argument(rows) +
+           " --steps " + std::to_string(settings.steps) + " --warmup " + std::to_string(settings.warmup);
+  };
+  return row_seconds_from("(" + rank(1) + " > /dev/null 2>&1 &) ; " + rank(0) + " 2>&1; wait",
+                          "the 2-rank run");
+}
+
 // PyTorch eager fp32 seconds per step of each row, from bench/pytorch_training.py on the run's
 // initial weights; empty when it could not run.
 std::map<std::string, double> run_eager(const Settings& settings, const st::RunOptions& options,
@@ -247,7 +267,8 @@ Settings parse_args(int argc, char** argv) {
           "  --work DIR         prepare the run in DIR and keep it (reused when present)\n"
           "  --threads N        CPU threads (default: 2)\n"
           "  --python PATH      interpreter with torch for the eager reference (/usr/bin/python3)\n"
-          "  --no-python        skip PyTorch eager\n");
+          "  --no-python        skip PyTorch eager\n"
+          "  --no-distributed   skip 2 ranks x 1 thread against 1 rank x 2 threads\n");
       std::exit(0);
     } else if (a == "--preset") {
       s.preset = value();
@@ -273,6 +294,10 @@ Settings parse_args(int argc, char** argv) {
       s.work_dir = value();
     } else if (a == "--child") {
       s.child_dir = value();
+    } else if (a == "--no-distributed") {
+      s.distributed = false;
+    } else if (a == "--rank-child") {
+      s.rank_dir = value();
     } else {
       sage::fail("bench_training", "unknown argument '" + a + "' (see --help)");
     }
@@ -297,6 +322,22 @@ int main(int argc, char** argv) {
       std::printf("%s\n", out.dump().c_str());
       return 0;
     }
+    if (!settings.rank_dir.empty()) {
+      const auto world = sage::dist::world_from_environment();
+      if (!world) sage::fail("--rank-child", "needs the torchrun variables (WORLD_SIZE, RANK, ...)");
+      st::RunOptions options = run_options(settings.rank_dir);
+      options.group = std::make_shared<sage::dist::Group>(*world, "cpu", std::chrono::minutes(10));
+      nlohmann::json out = nlohmann::json::object();
+      for (const auto& row : rows) {
+        const st::StepTimes times = time_stage(options, row, "fp32", settings.warmup, settings.steps);
+        double total = 0;
+        for (double t : times.seconds) total += t;
+        out[row.name] = median(times.seconds);
+        out[row.name + " all-reduce"] = times.reduce_seconds / std::max(1e-12, total);
+      }
+      std::printf("%s\n", out.dump().c_str());
+      return 0;
+    }
     const fs::path dir = settings.work_dir.empty()
                              ? fs::temp_directory_path() / ("sage_bench_training_" + std::to_string(getpid()))
                              : fs::path(settings.work_dir);
@@ -315,8 +356,9 @@ int main(int argc, char** argv) {
                 std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count());
     std::fflush(stdout);
     std::map<std::string, double> libc = run_default_allocator(settings, rows, dir);
-    std::map<std::string, double> eager;
+    std::map<std::string, double> eager, ranks;
     if (settings.python) eager = run_eager(settings, options, rows, dir);
+    if (settings.distributed) ranks = run_two_ranks(settings, rows, dir);
     if (!sage::keep_freed_memory()) std::printf("(keep_freed_memory: not available here)\n");
     std::printf(
         "seconds per step (median); fp32 libc: float32 with the C library's default "
@@ -329,14 +371,33 @@ int main(int argc, char** argv) {
       if (m.count(key)) std::snprintf(text, sizeof text, format, scale > 0 ? m.at(key) / scale : m.at(key));
       return std::string(text);
     };
+    std::map<std::string, double> fp32_seconds;
     for (const auto& row : rows) {
       const double fp32 = median(time_stage(options, row, "fp32", settings.warmup, settings.steps).seconds);
+      fp32_seconds[row.name] = fp32;
       const double bf16 = median(time_stage(options, row, "bf16", settings.warmup, settings.steps).seconds);
       std::printf("%-16s %9s %9.3f %9.3f %9.2f %8s %8.2f %9s %8s\n", row.name.c_str(),
                   cell(libc, row.name, 0, "%.3f").c_str(), fp32, bf16, 1 / bf16,
                   cell(libc, row.name, bf16, "%.2f").c_str(), fp32 / bf16,
                   cell(eager, row.name, 0, "%.3f").c_str(), cell(eager, row.name, bf16, "%.2f").c_str());
       std::fflush(stdout);
+    }
+    if (settings.distributed) {
+      std::printf(
+          "distributed, fp32, the same global batches: 1 rank x %d threads against 2 local ranks x 1 "
+          "thread (Gloo), each rank on half of every batch; all-reduce: its share of a step on rank 0\n",
+          settings.threads);
+      std::printf("%-16s %11s %11s %8s %11s\n", "stage", "1x2 st/s", "2x1 st/s", "x 1x2", "all-reduce");
+      for (const auto& row : rows) {
+        const double one = fp32_seconds.at(row.name);
+        if (!ranks.count(row.name)) {
+          std::printf("%-16s %11.2f %11s %8s %11s\n", row.name.c_str(), 1 / one, "-", "-", "-");
+          continue;
+        }
+        const double two = ranks.at(row.name);
+        std::printf("%-16s %11.2f %11.2f %8.2f %10.1f%%\n", row.name.c_str(), 1 / one, 1 / two, one / two,
+                    100 * ranks[row.name + " all-reduce"]);
+      }
     }
     if (settings.curves > 0) {
       std::printf("loss curves, %lld steps from the same start:\n", (long long)settings.curves);

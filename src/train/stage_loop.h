@@ -57,6 +57,8 @@ class RunContext {
   const std::string& precision_note() const { return precision_note_; }
   // The model file every network started from (absolute path), or empty.
   const std::string& init_model() const { return init_model_; }
+  // Whether this process writes the run's files: rank 0 of a data-parallel run, or the only one.
+  bool writes_files() const;
 
  private:
   RunOptions options_;
@@ -95,6 +97,10 @@ struct StageSpec {
   // is better; the largest double: not acceptable), keeps the best weights in RUN/<stage>/best.sage and
   // writes them as the stage's weights.
   std::function<double(const nlohmann::json& record, const nlohmann::json& start)> score;
+  // Whether the forward pass changes trained weights outside the optimizer (the VQ-VAEs'
+  // codebooks follow their batch): each rank's would then drift from the others', so after
+  // every step of a data-parallel run all ranks take rank 0's.
+  bool forward_changes_weights = false;
 };
 
 StageSpec make_stage(RunContext& run, Stage stage);

@@ -183,6 +183,7 @@ torch::Tensor pipeline_outputs(RunContext& run, const MotionSet& set, const std:
   if (progress) progress->finish();
   model->eval();
   torch::Tensor all = torch::cat(outputs, 0).detach();
+  if (!run.writes_files()) return all;
   std::ostringstream out;
   torch::save(all.cpu(), out);
   write_file_atomic(cache, out.str());
@@ -224,6 +225,7 @@ StageSpec vqvae_stage(RunContext& run, bool upper) {
   spec.epochs = cfg.epochs;
   spec.batch_size = cfg.batch_size;
   spec.saved = {{upper ? "vqvae_upper" : "vqvae_lower", vqvae}};
+  spec.forward_changes_weights = true;
   spec.make_optimizer = [&run, vqvae](int) {
     const auto& o = run.config().vqvae.optimizer;
     return make_adamw(vqvae->parameters(), o, o.lr);

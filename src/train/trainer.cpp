@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "core/files.h"
+#include "dist/group.h"
 #include "engine/backend.h"
 #include "core/progress.h"
 #include "model/runtime.h"
@@ -181,7 +182,20 @@ RunContext::RunContext(const RunOptions& options) : options_(options), device_(p
   config_ = train_config_from_json(train, "--set");
   document_["train"] = train_config_to_json(config_);
   model_config_ = model::parse_model_config(document_.dump(), where);
-  write_file_atomic(config_path, document_.dump(2) + "\n");
+  if (options.group) {
+    // The run's document and what else of the command every rank must share.
+    json checked = document_;
+    std::vector<std::string> stages;
+    for (Stage stage : options.stages) stages.push_back(stage_name(stage));
+    checked["command"] = {{"--run", fs::absolute(options.run_dir).lexically_normal().string()},
+                          {"--data", fs::absolute(options.data_dir).lexically_normal().string()},
+                          {"--device", device_.type() == torch::kCUDA ? "cuda" : "cpu"},
+                          {"--resume", options.resume},
+                          {"--stop-after-steps", options.stop_after_steps},
+                          {"stages", stages}};
+    options.group->require_same("configuration", checked);
+  }
+  if (writes_files()) write_file_atomic(config_path, document_.dump(2) + "\n");
   bf16_ = config_.precision == "bf16" && device_.is_cpu() &&
           engine::backend_available(engine::Backend::Avx512Bf16);
   if (bf16_)
@@ -258,6 +272,8 @@ const std::vector<data::PreparedSequence>& RunContext::metric_sequences() {
   }
   return *metric_sequences_;
 }
+
+bool RunContext::writes_files() const { return !options_.group || options_.group->leads(); }
 
 std::string RunContext::stage_dir(Stage stage) const {
   return (fs::path(options_.run_dir) / stage_name(stage)).string();
@@ -388,23 +404,97 @@ uint64_t stage_seed(const RunContext& run, Stage stage) {
   return run.config().seed * 1000003ULL + uint64_t(stage) + 1;
 }
 
-// One optimizer step on crops [begin, begin + count) of `plan`; the step's loss terms.
-LossTerms optimizer_step(StageSpec& spec, torch::optim::Optimizer& optimizer, const std::vector<Crop>& plan,
-                         int64_t begin, int64_t count, int64_t epoch) {
-  LossTerms terms = spec.step(plan, begin, count, epoch);
+// The settings key of a stage ("vqvae", "diffusion_upper", ...), for errors.
+std::string stage_settings(Stage stage) {
+  switch (stage) {
+    case Stage::VqvaeUpper:
+    case Stage::VqvaeLower: return "vqvae";
+    default: return stage_module(stage);
+  }
+}
+
+// Rank `rank`'s part {offset, count} of a global batch of `count` crops (the first ranks take
+// one more where it does not divide).
+std::pair<int64_t, int64_t> shard_of(int64_t count, int rank, int ranks) {
+  const int64_t base = count / ranks, extra = count % ranks;
+  return {rank * base + std::min<int64_t>(rank, extra), base + (rank < extra ? 1 : 0)};
+}
+
+// One optimizer step on crops [begin, begin + count) of `plan`; the step's loss terms. In a
+// data-parallel run each rank takes its shard of them: its loss weighted by its share of the
+// batch, the gradients and the terms summed over the ranks, every rank then steps as one process
+// would on the whole batch. `stop`: in, whether this process wants to stop after the step; out,
+// whether any rank does.
+LossTerms optimizer_step(RunContext& run, StageSpec& spec, torch::optim::Optimizer& optimizer,
+                         const std::vector<Crop>& plan, int64_t begin, int64_t count, int64_t epoch,
+                         bool& stop) {
+  const int64_t step = begin / std::max<int64_t>(1, count);
+  const std::string where = std::string(stage_name(spec.stage)) + " epoch " + std::to_string(epoch + 1) +
+                            " step " + std::to_string(step + 1);
   // A non-finite loss would turn every weight NaN: stop before the step, while the checkpoint
   // still holds the last good weights.
-  const double loss = terms.front().second.item<double>();
-  if (!std::isfinite(loss))
-    fail(std::string(stage_name(spec.stage)) + " epoch " + std::to_string(epoch + 1) + " step " +
-             std::to_string(begin / std::max<int64_t>(1, count) + 1),
-         std::string("the loss is ") + (std::isnan(loss) ? "NaN" : "infinite") +
-             ": training stopped before this step changed the weights; the stage's checkpoint "
-             "holds the last epoch's (check the data, then continue with --resume)");
+  auto require_finite = [&](double loss) {
+    if (!std::isfinite(loss))
+      fail(where, std::string("the loss is ") + (std::isnan(loss) ? "NaN" : "infinite") +
+                      ": training stopped before this step changed the weights; the stage's checkpoint "
+                      "holds the last epoch's (check the data, then continue with --resume)");
+  };
+  dist::Group* group = run.options().group.get();
+  if (!group || group->size() == 1) {
+    LossTerms terms = spec.step(plan, begin, count, epoch);
+    require_finite(terms.front().second.item<double>());
+    optimizer.zero_grad();
+    terms.front().second.backward();
+    optimizer.step();
+    return terms;
+  }
+  const int ranks = group->size(), rank = group->rank();
+  if (count < ranks)
+    fail("train." + stage_settings(spec.stage) + ".batch_size",
+         std::to_string(count) + " crops per step cannot be shared by " + std::to_string(ranks) +
+             " ranks: use a batch of at least WORLD_SIZE");
+  // Rank 0 draws from the stage's generator as one process does (and checkpoints it); the others
+  // from one seeded by their place, so that a resumed run repeats their draws too.
+  if (rank > 0)
+    torch::manual_seed(stage_seed(run, spec.stage) ^
+                       ((uint64_t(rank) << 48) + (uint64_t(epoch) << 24) + uint64_t(step)) *
+                           0x9E3779B97F4A7C15ULL);
+  const auto [offset, local] = shard_of(count, rank, ranks);
+  LossTerms terms = spec.step(plan, begin + offset, local, epoch);
+  const double share = double(local) / double(count);
   optimizer.zero_grad();
-  terms.front().second.backward();
+  (terms.front().second * share).backward();
+  std::vector<torch::Tensor> reduced;
+  for (auto& param_group : optimizer.param_groups())
+    for (auto& param : param_group.params())
+      if (param.grad().defined()) reduced.push_back(param.grad());
+  std::vector<double> figures;
+  for (const auto& [key, value] : terms) figures.push_back(value.item<double>() * share);
+  figures.push_back(stop ? 1.0 : 0.0);
+  const torch::Tensor sums = torch::tensor(figures, torch::kDouble);
+  reduced.push_back(sums);
+  group->all_reduce_sum(reduced, where);
+  for (size_t i = 0; i < terms.size(); ++i) terms[i].second = sums[int64_t(i)];
+  stop = sums[int64_t(terms.size())].item<double>() > 0;
+  require_finite(sums[0].item<double>());
   optimizer.step();
+  std::vector<torch::Tensor> state;
+  for (const auto& [name, module] : spec.saved) {
+    for (const auto& buffer : module->buffers()) state.push_back(buffer);
+    if (spec.forward_changes_weights)
+      for (const auto& param : module->parameters()) state.push_back(param);
+  }
+  if (!state.empty()) group->broadcast(state, where + " (rank 0's weights)");
   return terms;
+}
+
+// Whether any rank wants to stop (every rank calls it at the same point).
+bool any_rank(RunContext& run, bool mine, const std::string& where) {
+  dist::Group* group = run.options().group.get();
+  if (!group || group->size() == 1) return mine;
+  const torch::Tensor flag = torch::full({1}, mine ? 1.0 : 0.0, torch::kDouble);
+  group->all_reduce_sum({flag}, where);
+  return flag.item<double>() > 0;
 }
 
 // The record with the lowest "score" (the first of equals), null when none has one.
@@ -432,177 +522,242 @@ void save_weights(RunContext& run, const StageSpec& spec, const std::string& pat
   io::save_model_file(path, file, /*half_precision=*/false);
 }
 
-}  // namespace
-
-StageResult run_stage(RunContext& run, StageSpec& spec) {
-  StageResult result;
-  result.stage = spec.stage;
-  const auto started = std::chrono::steady_clock::now();
-  const std::string name = stage_name(spec.stage);
-  const std::string dir = run.stage_dir(spec.stage);
-  fs::create_directories(dir);
-  remove_stale_temporaries(dir);  // a checkpoint half-written when a run was killed
-  remove_stale_temporaries(run.options().run_dir);
-  const std::string checkpoint = (fs::path(dir) / kCheckpoint).string();
-  const std::string weights = (fs::path(dir) / kWeights).string();
-  const RunOptions& options = run.options();
-  std::error_code ec;
-  const bool have_checkpoint = fs::is_regular_file(checkpoint, ec);
-
-  const uint64_t seed = stage_seed(run, spec.stage);
-  std::mt19937_64 sampler(seed);
-  torch::manual_seed(seed);
-  int64_t epoch = 0, first_step = 0;
-  int phase = spec.phase(0);
-  std::vector<std::pair<std::string, double>> sums;
-  json history = json::array();
-  std::unique_ptr<torch::optim::AdamW> optimizer;
-  if (have_checkpoint) {
-    json info = read_checkpoint_info(checkpoint);
-    phase = info.at("phase").get<int>();
-    optimizer = spec.make_optimizer(phase);
-    load_checkpoint(checkpoint, spec.saved, *optimizer, run.device());
-    epoch = info.at("epoch").get<int64_t>();
-    first_step = info.at("step").get<int64_t>();
-    restore_sampler(sampler, info.at("sampler").get<std::string>());
-    for (const auto& item : info.at("sums"))
-      sums.emplace_back(item[0].get<std::string>(), item[1].get<double>());
-    history = info.at("history");
-    if (epoch >= spec.epochs && fs::is_regular_file(weights, ec)) {
-      result.already_done = true;
-      const json* best = spec.score ? best_record(history) : nullptr;
-      if (best)
-        result.last_epoch = *best;
-      else if (!history.empty())
-        result.last_epoch = history.back();
-      if (!options.quiet) std::fprintf(stderr, "%s: already trained (%s)\n", name.c_str(), weights.c_str());
-      return result;
-    }
-    if (!options.quiet)
-      std::fprintf(stderr, "%s: resuming at epoch %lld step %lld\n", name.c_str(), (long long)epoch + 1,
-                   (long long)first_step);
-  } else {
-    optimizer = spec.make_optimizer(phase);
+// One stage's loop as it runs: resume (or start), one epoch after another, then keep the best
+// (or the last) weights. What the checkpoint holds lives here.
+class StageLoop {
+ public:
+  StageLoop(RunContext& run, StageSpec& spec)
+      : run_(run),
+        spec_(spec),
+        options_(run.options()),
+        name_(stage_name(spec.stage)),
+        dir_(run.stage_dir(spec.stage)),
+        checkpoint_((fs::path(dir_) / kCheckpoint).string()),
+        weights_((fs::path(dir_) / kWeights).string()),
+        best_weights_((fs::path(dir_) / kBestWeights).string()),
+        started_(std::chrono::steady_clock::now()) {
+    result_.stage = spec.stage;
   }
 
-  auto save = [&](int64_t at_epoch, int64_t at_step, const std::string& epoch_start) {
+  StageResult run() {
+    if (!resume()) return result_;
+    if (run_.writes_files()) validate_start();
+    if (!options_.quiet && epoch_ < spec_.epochs)
+      std::fprintf(stderr, "%s: %s\n", name_.c_str(), run_.precision_note().c_str());
+    for (; epoch_ < spec_.epochs; ++epoch_) {
+      if (!run_epoch()) return result_;  // stopped mid-epoch
+      if (result_.interrupted) break;
+    }
+    json shipped = history_.empty() ? json() : history_.back();
+    if (!result_.interrupted && run_.writes_files()) shipped = keep_the_best();
+    result_.last_epoch = shipped;
+    result_.wall_seconds = seconds_since(started_);
+    return result_;
+  }
+
+ private:
+  static double seconds_since(std::chrono::steady_clock::time_point t) {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t).count();
+  }
+
+  // Where the stage's checkpoint left it, else its start; every rank from rank 0's weights.
+  // False when the stage is already done.
+  bool resume() {
+    fs::create_directories(dir_);
+    if (run_.writes_files()) {
+      remove_stale_temporaries(dir_);  // a checkpoint half-written when a run was killed
+      remove_stale_temporaries(options_.run_dir);
+    }
+    std::error_code ec;
+    const uint64_t seed = stage_seed(run_, spec_.stage);
+    sampler_.seed(seed);
+    torch::manual_seed(seed);
+    phase_ = spec_.phase(0);
+    if (fs::is_regular_file(checkpoint_, ec)) {
+      json info = read_checkpoint_info(checkpoint_);
+      phase_ = info.at("phase").get<int>();
+      optimizer_ = spec_.make_optimizer(phase_);
+      load_checkpoint(checkpoint_, spec_.saved, *optimizer_, run_.device());
+      epoch_ = info.at("epoch").get<int64_t>();
+      first_step_ = info.at("step").get<int64_t>();
+      restore_sampler(sampler_, info.at("sampler").get<std::string>());
+      for (const auto& item : info.at("sums"))
+        sums_.emplace_back(item[0].get<std::string>(), item[1].get<double>());
+      history_ = info.at("history");
+      if (epoch_ >= spec_.epochs && fs::is_regular_file(weights_, ec)) {
+        result_.already_done = true;
+        const json* best = spec_.score ? best_record(history_) : nullptr;
+        if (best)
+          result_.last_epoch = *best;
+        else if (!history_.empty())
+          result_.last_epoch = history_.back();
+        if (!options_.quiet)
+          std::fprintf(stderr, "%s: already trained (%s)\n", name_.c_str(), weights_.c_str());
+        return false;
+      }
+      if (!options_.quiet)
+        std::fprintf(stderr, "%s: resuming at epoch %lld step %lld\n", name_.c_str(), (long long)epoch_ + 1,
+                     (long long)first_step_);
+    } else {
+      optimizer_ = spec_.make_optimizer(phase_);
+    }
+    if (dist::Group* group = options_.group.get(); group && group->size() > 1) {
+      std::vector<torch::Tensor> state;
+      for (const auto& param : run_.model()->parameters()) state.push_back(param);
+      for (const auto& buffer : run_.model()->buffers()) state.push_back(buffer);
+      group->broadcast(state, name_ + " start (rank 0's weights)");
+    }
+    return true;
+  }
+
+  void save(int64_t at_epoch, int64_t at_step, const std::string& epoch_start) {
+    if (!run_.writes_files()) return;
     json sums_json = json::array();
-    for (const auto& [key, value] : sums) sums_json.push_back({key, value});
-    save_checkpoint(checkpoint, spec.saved, *optimizer, run.device(),
-                    {{"stage", name},
+    for (const auto& [key, value] : sums_) sums_json.push_back({key, value});
+    save_checkpoint(checkpoint_, spec_.saved, *optimizer_, run_.device(),
+                    {{"stage", name_},
                      {"epoch", at_epoch},
                      {"step", at_step},
-                     {"phase", phase},
+                     {"phase", phase_},
                      {"sampler", epoch_start},
                      {"sums", sums_json},
-                     {"history", history}});
-  };
-
-  // Best-epoch selection: the starting weights are the first candidate.
-  const std::string best_weights = (fs::path(dir) / kBestWeights).string();
-  if (spec.score && history.empty()) {
-    json start = {{"epoch", 0}, {"phase", phase}, {"lr", 0.0}, {"steps", 0}};
-    {
-      torch::NoGradGuard no_grad;
-      for (const auto& [key, value] : spec.validate(-1)) start[key] = value;
-    }
-    start["score"] = spec.score(start, start);
-    history.push_back(start);
-    save_weights(run, spec, best_weights, start);
-    if (!options.quiet) std::fprintf(stderr, "%s before training: %s\n", name.c_str(), start.dump().c_str());
+                     {"history", history_}});
   }
 
-  if (!options.quiet && epoch < spec.epochs)
-    std::fprintf(stderr, "%s: %s\n", name.c_str(), run.precision_note().c_str());
-  int64_t steps_this_call = 0;
-  for (; epoch < spec.epochs; ++epoch) {
-    const auto epoch_started = std::chrono::steady_clock::now();
-    if (spec.phase(epoch) != phase) {
-      phase = spec.phase(epoch);
-      optimizer = spec.make_optimizer(phase);
+  // Best-epoch selection: the starting weights are the first candidate.
+  void validate_start() {
+    if (!spec_.score || !history_.empty()) return;
+    json start = {{"epoch", 0}, {"phase", phase_}, {"lr", 0.0}, {"steps", 0}};
+    {
+      torch::NoGradGuard no_grad;
+      for (const auto& [key, value] : spec_.validate(-1)) start[key] = value;
     }
-    const double lr = spec.learning_rate(epoch);
-    set_learning_rate(*optimizer, lr);
-    const std::string epoch_start = sampler_state(sampler);
-    const std::vector<Crop> plan = spec.plan(sampler);
-    const int64_t batch = std::min<int64_t>(spec.batch_size, int64_t(plan.size()));
+    start["score"] = spec_.score(start, start);
+    history_.push_back(start);
+    save_weights(run_, spec_, best_weights_, start);
+    if (!options_.quiet)
+      std::fprintf(stderr, "%s before training: %s\n", name_.c_str(), start.dump().c_str());
+  }
+
+  bool stop_requested() const {
+    return interrupt_flag().load() ||
+           (options_.stop_after_steps >= 0 && steps_this_call_ >= options_.stop_after_steps);
+  }
+
+  // Epoch `epoch_` from step `first_step_`: its steps, validation, logs and checkpoint. False when
+  // it stopped mid-epoch (checkpoint saved); result_.interrupted when it stopped at its end.
+  bool run_epoch() {
+    const auto epoch_started = std::chrono::steady_clock::now();
+    if (spec_.phase(epoch_) != phase_) {
+      phase_ = spec_.phase(epoch_);
+      optimizer_ = spec_.make_optimizer(phase_);
+    }
+    const double lr = spec_.learning_rate(epoch_);
+    set_learning_rate(*optimizer_, lr);
+    const std::string epoch_start = sampler_state(sampler_);
+    const std::vector<Crop> plan = spec_.plan(sampler_);
+    const int64_t batch = std::min<int64_t>(spec_.batch_size, int64_t(plan.size()));
     const int64_t steps = batch > 0 ? int64_t(plan.size()) / batch : 0;
-    spec.set_modes(epoch);
+    spec_.set_modes(epoch_);
     std::optional<Progress> progress;
-    if (!options.quiet)
-      progress.emplace(name + " " + std::to_string(epoch + 1) + "/" + std::to_string(spec.epochs), steps,
+    if (!options_.quiet)
+      progress.emplace(name_ + " " + std::to_string(epoch_ + 1) + "/" + std::to_string(spec_.epochs), steps,
                        "step");
-    for (int64_t s = first_step; s < steps; ++s) {
-      LossTerms terms = optimizer_step(spec, *optimizer, plan, s * batch, batch, epoch);
-      if (sums.empty())
-        for (const auto& [key, value] : terms) sums.emplace_back(key, 0.0);
-      for (size_t i = 0; i < terms.size(); ++i) sums[i].second += terms[i].second.item<double>();
-      result.step_losses.push_back(terms.front().second.item<double>());
-      ++steps_this_call;
-      if (progress) progress->update(s + 1, running_summary(sums, s + 1));
-      const bool stop = interrupt_flag().load() ||
-                        (options.stop_after_steps >= 0 && steps_this_call >= options.stop_after_steps);
+    for (int64_t s = first_step_; s < steps; ++s) {
+      ++steps_this_call_;
+      bool stop = stop_requested();
+      LossTerms terms = optimizer_step(run_, spec_, *optimizer_, plan, s * batch, batch, epoch_, stop);
+      // One process also heeds a Ctrl-C that came during the step; ranks decided before it.
+      if (!options_.group) stop = stop_requested();
+      if (sums_.empty())
+        for (const auto& [key, value] : terms) sums_.emplace_back(key, 0.0);
+      for (size_t i = 0; i < terms.size(); ++i) sums_[i].second += terms[i].second.item<double>();
+      result_.step_losses.push_back(terms.front().second.item<double>());
+      if (progress) progress->update(s + 1, running_summary(sums_, s + 1));
       if (stop && s + 1 < steps) {
-        save(epoch, s + 1, epoch_start);
-        result.interrupted = true;
-        result.wall_seconds =
-            std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+        save(epoch_, s + 1, epoch_start);
+        result_.interrupted = true;
+        result_.wall_seconds = seconds_since(started_);
         if (progress) {
           progress->finish("interrupted");
           std::fprintf(stderr,
                        "%s: stopped at epoch %lld step %lld; checkpoint %s (continue with --resume)\n",
-                       name.c_str(), (long long)epoch + 1, (long long)s + 1, checkpoint.c_str());
+                       name_.c_str(), (long long)epoch_ + 1, (long long)s + 1, checkpoint_.c_str());
         }
-        return result;
+        return false;
       }
     }
-    if (progress) progress->finish(running_summary(sums, steps));
-    first_step = 0;
-    json record = {{"epoch", epoch + 1}, {"phase", phase}, {"lr", lr}, {"steps", steps}};
-    for (const auto& [key, value] : sums)
+    if (progress) progress->finish(running_summary(sums_, steps));
+    first_step_ = 0;
+    json record = {{"epoch", epoch_ + 1}, {"phase", phase_}, {"lr", lr}, {"steps", steps}};
+    for (const auto& [key, value] : sums_)
       record["train_" + key] = value / double(std::max<int64_t>(1, steps));
-    {
-      torch::NoGradGuard no_grad;
-      for (const auto& [key, value] : spec.validate(epoch)) record[key] = value;
+    if (run_.writes_files()) {
+      {
+        torch::NoGradGuard no_grad;
+        for (const auto& [key, value] : spec_.validate(epoch_)) record[key] = value;
+      }
+      record["seconds"] = seconds_since(epoch_started);
+      if (spec_.score) {
+        const json* best = best_record(history_);
+        record["score"] = spec_.score(record, history_.front());
+        if (!best || record["score"].get<double>() < (*best)["score"].get<double>())
+          save_weights(run_, spec_, best_weights_, record);
+      }
     }
-    record["seconds"] =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - epoch_started).count();
-    if (spec.score) {
-      const json* best = best_record(history);
-      record["score"] = spec.score(record, history.front());
-      if (!best || record["score"].get<double>() < (*best)["score"].get<double>())
-        save_weights(run, spec, best_weights, record);
+    history_.push_back(record);
+    sums_.clear();
+    if (run_.writes_files()) {
+      write_logs(dir_, history_);
+      write_curves(dir_, name_, history_);
     }
-    history.push_back(record);
-    sums.clear();
-    write_logs(dir, history);
-    write_curves(dir, name, history);
-    save(epoch + 1, 0, sampler_state(sampler));
-    ++result.epochs_run;
-    if (!options.quiet)
-      std::fprintf(stderr, "%s epoch %lld: %s\n", name.c_str(), (long long)epoch + 1, record.dump().c_str());
-    const bool stop = interrupt_flag().load() ||
-                      (options.stop_after_steps >= 0 && steps_this_call >= options.stop_after_steps);
-    if (stop && epoch + 1 < spec.epochs) {
-      result.interrupted = true;
-      break;
-    }
+    save(epoch_ + 1, 0, sampler_state(sampler_));
+    ++result_.epochs_run;
+    if (!options_.quiet)
+      std::fprintf(stderr, "%s epoch %lld: %s\n", name_.c_str(), (long long)epoch_ + 1,
+                   record.dump().c_str());
+    // The ranks decide together (rank 0 was validating meanwhile).
+    const bool stop =
+        any_rank(run_, stop_requested(), name_ + " epoch " + std::to_string(epoch_ + 1) + " end");
+    if (stop && epoch_ + 1 < spec_.epochs) result_.interrupted = true;
+    return true;
   }
-  json shipped = history.empty() ? json() : history.back();
-  if (!result.interrupted) {
-    if (const json* best = spec.score ? best_record(history) : nullptr) {
-      // The best candidate's weights become the stage's (the starting weights when no epoch
-      // beat them).
+
+  // The stage's weights.sage: the best candidate's weights where the stage selects (the
+  // starting weights when no epoch beat them), else the last epoch's. Its history record.
+  json keep_the_best() {
+    json shipped = history_.empty() ? json() : history_.back();
+    if (const json* best = spec_.score ? best_record(history_) : nullptr) {
       shipped = *best;
-      load_module_weights(best_weights, spec.saved);
-      if (!options.quiet)
-        std::fprintf(stderr, "%s: shipping the weights of epoch %lld (score %g)\n", name.c_str(),
+      load_module_weights(best_weights_, spec_.saved);
+      if (!options_.quiet)
+        std::fprintf(stderr, "%s: shipping the weights of epoch %lld (score %g)\n", name_.c_str(),
                      (long long)shipped["epoch"].get<int64_t>(), shipped["score"].get<double>());
     }
-    save_weights(run, spec, weights, shipped);
+    save_weights(run_, spec_, weights_, shipped);
+    return shipped;
   }
-  result.last_epoch = shipped;
-  result.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+
+  RunContext& run_;
+  StageSpec& spec_;
+  const RunOptions& options_;
+  const std::string name_, dir_, checkpoint_, weights_, best_weights_;
+  const std::chrono::steady_clock::time_point started_;
+  StageResult result_;
+  std::mt19937_64 sampler_;
+  int64_t epoch_ = 0, first_step_ = 0, steps_this_call_ = 0;
+  int phase_ = 0;
+  std::vector<std::pair<std::string, double>> sums_;
+  json history_ = json::array();
+  std::unique_ptr<torch::optim::AdamW> optimizer_;
+};
+
+}  // namespace
+
+StageResult run_stage(RunContext& run, StageSpec& spec) {
+  StageResult result = StageLoop(run, spec).run();
+  // The next stage reads this one's weights on every rank: wait until rank 0 wrote them.
+  if (dist::Group* group = run.options().group.get()) group->barrier(stage_name(spec.stage) + " end");
   return result;
 }
 
@@ -644,13 +799,16 @@ StepTimes time_training_steps(Stage stage, const RunOptions& options, int64_t ep
     }
     const int64_t count = std::min<int64_t>(spec.batch_size, int64_t(plan.size()));
     const auto started = std::chrono::steady_clock::now();
-    LossTerms terms = detail::optimizer_step(spec, *optimizer, plan, next, count, epoch);
+    const double reduced_before = options.group ? options.group->reduce_seconds() : 0.0;
+    bool stop = false;
+    LossTerms terms = detail::optimizer_step(run, spec, *optimizer, plan, next, count, epoch, stop);
     const double loss = terms.front().second.item<double>();
     const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
     next += count;
     if (i < warmup) continue;
     out.seconds.push_back(seconds);
     out.losses.push_back(loss);
+    if (options.group) out.reduce_seconds += options.group->reduce_seconds() - reduced_before;
   }
   return out;
 }
@@ -677,6 +835,7 @@ std::vector<StageResult> train_all(const RunOptions& options) {
     results.push_back(detail::run_stage(run, spec));
     if (results.back().interrupted) return results;
   }
+  if (!run.writes_files()) return results;  // rank 0 writes the model
   // The whole model: every stage's weights, loaded in training order.
   for (Stage stage : all_stages()) run.load_stage_weights(stage);
   io::ModelFile file;

@@ -14,11 +14,16 @@
 // Stages: vqvae-upper, vqvae-lower, diffusion-upper, diffusion-lower, decoder, refiner.
 #include <atomic>
 #include <cstdint>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
 
 #include <nlohmann/json.hpp>
+
+namespace sage::dist {
+class Group;
+}
 
 namespace sage::train {
 
@@ -50,8 +55,12 @@ struct RunOptions {
   // changed (e.g. a wider decoder); where only the depth did (e.g. 3 DiT blocks, not 4), from the
   // tensors both have (its first blocks and every other layer), the rest fresh.
   std::vector<Stage> stages;
-  // Tests: behave as if interrupted once this many optimizer steps ran in this call.
+  // Behave as if interrupted once this many optimizer steps ran in this call.
   int64_t stop_after_steps = -1;
+  // Data-parallel training (null: this process alone). Every rank runs the same call: each
+  // trains on its shard of every global batch, the gradients and loss terms summed over the
+  // ranks; rank 0 alone validates and writes checkpoints, logs, curves and weights.
+  std::shared_ptr<dist::Group> group;
 };
 
 struct StageResult {
@@ -78,6 +87,7 @@ struct StepTimes {
   std::vector<double> seconds;  // wall seconds of each timed step (loss read back included)
   std::vector<double> losses;   // its total loss
   std::string precision;        // the run's precision note
+  double reduce_seconds = 0;    // of the timed steps, in the all-reduce (options.group)
 };
 StepTimes time_training_steps(Stage stage, const RunOptions& options, int64_t epoch, int64_t warmup,
                               int64_t steps);

@@ -1,10 +1,16 @@
 // sage train: every SAGE training stage from prepared sequences into one run folder.
+#include <unistd.h>
+
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <iterator>
 #include <memory>
 
 #include "command.h"
 #include "core/progress.h"
+#include "dist/group.h"
 #include "model/runtime.h"
 #include "sage/error.h"
 #include "train/trainer.h"
@@ -26,6 +32,8 @@ struct TrainArgs {
   int64_t val_sequences = -1;
   int64_t seed = -1;
   std::vector<std::string> stages;
+  int nproc = 0;
+  double dist_timeout = 1800;
 };
 
 void add_common(CLI::App* cmd, TrainArgs& a) {
@@ -55,27 +63,90 @@ void add_common(CLI::App* cmd, TrainArgs& a) {
                   "Validation sequences for the per-epoch metrics (0: all; same as --set "
                   "validation.sequences=N)")
       ->check(CLI::NonNegativeNumber);
+  cmd->add_option("--stop-after-steps", a.run.stop_after_steps,
+                  "Stop after N optimizer steps of this call with a checkpoint, as Ctrl-C does "
+                  "(for time-limited jobs; continue with --resume)")
+      ->check(CLI::NonNegativeNumber);
+  cmd->add_option("--nproc", a.nproc,
+                  "Train data-parallel as N local ranks: starts N copies of this command with the "
+                  "torchrun variables set (launchers such as torchrun or srun set them instead)")
+      ->check(CLI::PositiveNumber);
+  cmd->add_option("--dist-timeout", a.dist_timeout,
+                  "Seconds a rank of a data-parallel run waits for the others before it stops, "
+                  "naming the rank that does not answer")
+      ->check(CLI::PositiveNumber)
+      ->capture_default_str();
 }
 
-void finish_options(TrainArgs& a) {
+// This command's arguments without --nproc, for the ranks it starts.
+std::vector<std::string> rank_command() {
+  std::vector<std::string> args;
+  std::ifstream in("/proc/self/cmdline", std::ios::binary);  // its size reads as 0: read to the end
+  const std::string cmdline{std::istreambuf_iterator<char>(in), {}};
+  for (size_t at = 0; at < cmdline.size();) {
+    const size_t end = cmdline.find('\0', at);
+    args.push_back(cmdline.substr(at, end - at));
+    at = end == std::string::npos ? cmdline.size() : end + 1;
+  }
+  std::vector<std::string> out;
+  char exe[4096];
+  const ssize_t n = ::readlink("/proc/self/exe", exe, sizeof exe - 1);
+  out.push_back(n > 0 ? std::string(exe, size_t(n)) : args.front());
+  for (size_t i = 1; i < args.size(); ++i) {
+    if (args[i] == "--nproc") {
+      ++i;
+      continue;
+    }
+    if (args[i].rfind("--nproc=", 0) == 0) continue;
+    out.push_back(args[i]);
+  }
+  return out;
+}
+
+// Joins the data-parallel run the environment describes, if any. False when this process
+// started the ranks itself (--nproc) and they are done.
+bool join_world(TrainArgs& a) {
+  if (a.nproc > 0) {
+    if (std::getenv("WORLD_SIZE"))
+      sage::fail("--nproc", "WORLD_SIZE is set: a launcher started this rank already; leave out --nproc");
+    const int code = sage::dist::run_local_ranks(a.nproc, rank_command(), a.dist_timeout + 10);
+    if (code != 0) throw CLI::RuntimeError(code);
+    return false;
+  }
+  const auto world = sage::dist::world_from_environment();
+  if (!world || world->size == 1) return true;
+  if (sage::cli::global_options().threads == 0) sage::configure_threads(sage::dist::threads_per_rank(*world));
+  if (a.run.device == "cuda") a.run.device = "cuda:" + std::to_string(world->local_rank);  // one GPU a rank
+  a.run.group = std::make_shared<sage::dist::Group>(
+      *world, a.run.device, std::chrono::milliseconds(int64_t(a.dist_timeout * 1000.0)));
+  if (world->rank > 0) a.run.quiet = true;  // rank 0 reports
+  return true;
+}
+
+// False when the ranks this process started did the training (--nproc).
+bool finish_options(TrainArgs& a) {
   a.run.quiet = sage::cli::global_options().quiet;
   if (a.val_sequences >= 0)
     a.run.overrides.push_back("validation.sequences=" + std::to_string(a.val_sequences));
   if (a.seed >= 0) a.run.seed = uint64_t(a.seed);
   a.run.stages.clear();
   for (const auto& name : a.stages) a.run.stages.push_back(sage::train::parse_stage(name, "--stages"));
+  if (!join_world(a)) return false;
   sage::keep_freed_memory();
   std::signal(SIGINT, on_interrupt);
+  return true;
 }
 
 void report(const std::vector<sage::train::StageResult>& results, const RunOptions& run) {
+  const bool reports = !run.group || run.group->leads();
   for (const auto& r : results) {
+    if (!reports) break;
     std::printf("%-16s %s  %s\n", sage::train::stage_name(r.stage).c_str(),
                 r.already_done ? "already trained" : sage::format_duration(r.wall_seconds).c_str(),
                 r.last_epoch.is_null() ? "" : r.last_epoch.dump().c_str());
   }
   if (!results.empty() && results.back().interrupted) {
-    std::printf("interrupted: checkpoint saved; continue with the same command and --resume\n");
+    if (reports) std::printf("interrupted: checkpoint saved; continue with the same command and --resume\n");
     throw CLI::RuntimeError(130);
   }
 }
@@ -93,7 +164,7 @@ sage::cli::CommandRegistrar register_train(40, [](CLI::App& app) {
         ->check(CLI::IsMember({"upper", "lower"}))
         ->capture_default_str();
     cmd->callback([args, upper, lower] {
-      finish_options(*args);
+      if (!finish_options(*args)) return;
       Stage stage = args->part == "upper" ? upper : lower;
       args->run.stages = {stage};
       report({sage::train::train_stage(stage, args->run)}, args->run);
@@ -107,7 +178,7 @@ sage::cli::CommandRegistrar register_train(40, [](CLI::App& app) {
     auto* cmd = train->add_subcommand(name, help);
     add_common(cmd, *args);
     cmd->callback([args, stage] {
-      finish_options(*args);
+      if (!finish_options(*args)) return;
       args->run.stages = {stage};
       report({sage::train::train_stage(stage, args->run)}, args->run);
     });
@@ -128,10 +199,11 @@ sage::cli::CommandRegistrar register_train(40, [](CLI::App& app) {
                   "--init's weights")
       ->delimiter(',');
   all->callback([args] {
-    finish_options(*args);
+    if (!finish_options(*args)) return;
     auto results = sage::train::train_all(args->run);
     report(results, args->run);
-    std::printf("model %s/model.sage\n", args->run.run_dir.c_str());
+    if (!args->run.group || args->run.group->leads())
+      std::printf("model %s/model.sage\n", args->run.run_dir.c_str());
   });
 });
 
