@@ -4,6 +4,7 @@
 
 #include <sstream>
 
+#include "engine/smoothing.h"
 #include "model/engine_bridge.h"
 #include "data/features.h"
 #include "sage/error.h"
@@ -156,28 +157,18 @@ torch::Tensor SageModelImpl::infer_unrefined(const torch::Tensor& sparse, const 
   return torch::cat(frames, 0).to(sparse.device());
 }
 
-namespace {
-
-// frames (..., 132) through `smoother` in order, one 132-value frame after another, on a float
-// CPU copy; the result has the input's dtype and device.
-torch::Tensor smoothed(engine::MotionSmoother& smoother, const torch::Tensor& frames) {
-  if (!smoother.active()) return frames;
-  torch::Tensor values = frames.to(torch::kCPU, torch::kFloat).contiguous().clone();
-  const int64_t dim = values.size(-1);
-  for (int64_t i = 0; i < values.numel() / dim; ++i) smoother.push(values.data_ptr<float>() + i * dim);
-  return values.to(frames.options());
-}
-
-}  // namespace
-
 torch::Tensor SageModelImpl::infer_sequence(const torch::Tensor& sparse, const InferenceOptions& options) {
   torch::Tensor frames = infer_unrefined(sparse, options);
   if (refines(options)) {
     c10::InferenceMode guard;
     frames = refine(frames.to(device()).unsqueeze(0), {}, options).refined.squeeze(0).to(sparse.device());
   }
-  engine::MotionSmoother smoothing = smoother(options);
-  return smoothed(smoothing, frames);
+  engine::MotionSmoother smoother(config_.smoothing.joint_weights);
+  if (!options.smooth || !smoother.active()) return frames;
+  // Frame after frame on a float CPU copy; the result has the frames' dtype and device.
+  torch::Tensor values = frames.to(torch::kCPU, torch::kFloat).contiguous().clone();
+  smoother.smooth_sequence(values.data_ptr<float>(), values.size(0));
+  return values.to(frames.options());
 }
 
 }  // namespace sage::model

@@ -12,7 +12,6 @@
 #include "model/refiner.h"
 #include "model/vqvae.h"
 #include "engine/model.h"
-#include "engine/smoothing.h"
 
 namespace sage::model {
 
@@ -96,11 +95,6 @@ class SageModelImpl : public torch::nn::Module {
   // The refiner over x (B, T, 132) from `hidden` (undefined: zeros), on the engine when
   // `options` choose it and inference allows it, as predict_windows.
   RefinerOutput refine(const torch::Tensor& x, const torch::Tensor& hidden, const InferenceOptions& options);
-  // The smoother `options` ask for (pass-through where the model has none or they turn it off).
-  engine::MotionSmoother smoother(const InferenceOptions& options) const {
-    return options.smooth ? engine::MotionSmoother(config_.smoothing.joint_weights)
-                          : engine::MotionSmoother();
-  }
   // Whether inference with `options` runs the refiner (InferenceOptions::refine).
   bool refines(const InferenceOptions& options) const { return options.refines(config_); }
 
