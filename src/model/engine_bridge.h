@@ -1,7 +1,10 @@
 #pragma once
 // Between the LibTorch modules and the inference engine (engine/model.h): the modules export
 // their weights by their state-dict names, and tensors go in and out of the engine's networks.
-// CPU inference and the frozen networks of a training stage run on the engine through here.
+// The modules' CPU inference (SageModelImpl with an engine backend: the refiner's training
+// input, the parity tests) and the frozen networks of a training stage run on the engine through
+// here; `sage infer`, `sage eval` and Python build the engine from the model file instead
+// (eval/inference.h).
 #include <torch/torch.h>
 
 #include <memory>
