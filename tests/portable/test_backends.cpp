@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <ostream>
 #include <random>
 #include <set>
 #include <string>
@@ -18,6 +19,11 @@
 #include "sage/sage.h"
 
 namespace en = sage::engine;
+
+namespace sage::engine {
+// Test lists and failures show a backend by its name.
+void PrintTo(Backend backend, std::ostream* out) { *out << backend_name(backend); }
+}  // namespace sage::engine
 
 namespace {
 
