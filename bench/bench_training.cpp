@@ -329,7 +329,13 @@ int main(int argc, char** argv) {
       options.group = std::make_shared<sage::dist::Group>(*world, "cpu", std::chrono::minutes(10));
       nlohmann::json out = nlohmann::json::object();
       for (const auto& row : rows) {
-        const st::StepTimes times = time_stage(options, row, "fp32", settings.warmup, settings.steps);
+        st::StepTimes times;
+        try {
+          times = time_stage(options, row, "fp32", settings.warmup, settings.steps);
+        } catch (const sage::Error& e) {  // e.g. a batch of 1 (the refiner's), which 2 ranks cannot share
+          std::fprintf(stderr, "bench_training: %s on 2 ranks: %s\n", row.name.c_str(), e.what());
+          continue;
+        }
         double total = 0;
         for (double t : times.seconds) total += t;
         out[row.name] = median(times.seconds);

@@ -60,15 +60,15 @@ Group::Group(const World& world, const std::string& device, std::chrono::millise
                             " within " + std::to_string(timeout.count() / 1000) + " s: " + error_text(e));
   }
   beat_store_ = connect(world, false, timeout);
-  beating_ = std::thread([this] {
+  beating_.thread = std::thread([this] {
     const std::string key = "beat/" + std::to_string(world_.rank);
-    for (int64_t n = 0; !stop_beating_.load(); ++n) {
+    for (int64_t n = 0; !beating_.stop.load(); ++n) {
       try {
         beat_store_->set(key, bytes_of(std::to_string(n)));
       } catch (const std::exception&) {
         return;  // the store is gone (rank 0 stopped): the next collective says so
       }
-      for (int i = 0; i < 10 && !stop_beating_.load(); ++i)
+      for (int i = 0; i < 10 && !beating_.stop.load(); ++i)
         std::this_thread::sleep_for(std::chrono::milliseconds(50));
     }
   });
@@ -97,14 +97,24 @@ Group::Group(const World& world, const std::string& device, std::chrono::millise
   } catch (const sage::Error&) {
     throw;
   } catch (const std::exception& e) {
+    std::string missing;
+    try {
+      for (int r = 0; r < world.size; ++r)
+        if (!store_->check({"beat/" + std::to_string(r)}))
+          missing += (missing.empty() ? "" : ", ") + std::to_string(r);
+    } catch (const std::exception&) {
+      missing = "0";
+    }
+    if (!missing.empty())
+      fail("rank " + missing,
+           "did not join the world of " + std::to_string(world.size) + " ranks at " + at + " within " +
+               std::to_string(timeout.count() / 1000) +
+               " s (is it started, with the same MASTER_ADDR and MASTER_PORT?): " + error_text(e));
     fail_collective("joining the world of " + std::to_string(world.size) + " ranks", error_text(e));
   }
 }
 
-Group::~Group() {
-  stop_beating_.store(true);
-  if (beating_.joinable()) beating_.join();
-}
+Group::~Group() = default;
 
 void Group::fail_collective(const std::string& what, const std::string& error) {
   // Ranks whose beat stands still for a few of their beat periods are gone.

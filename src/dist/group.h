@@ -63,8 +63,15 @@ class Group {
   // A second store client beats every half second under "beat/<rank>", so that a rank whose
   // collective fails can tell which ranks are gone.
   c10::intrusive_ptr<c10d::Store> beat_store_;
-  std::atomic<bool> stop_beating_{false};
-  std::thread beating_;
+  // Joined on destruction, also when the constructor fails after starting it.
+  struct Beating {
+    std::atomic<bool> stop{false};
+    std::thread thread;
+    ~Beating() {
+      stop.store(true);
+      if (thread.joinable()) thread.join();
+    }
+  } beating_;
   int64_t checks_ = 0;
   double reduce_seconds_ = 0;
 };

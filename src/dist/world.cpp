@@ -138,11 +138,13 @@ int run_local_ranks(int nproc, const std::vector<std::string>& command, double t
     const int code = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
     if (code == 0 || result != 0) continue;
     result = code;
-    if (WIFSIGNALED(status))
-      std::fprintf(stderr, "sage: error: rank %zu was killed by signal %d (%s)\n", rank, WTERMSIG(status),
-                   strsignal(WTERMSIG(status)));
-    else
-      std::fprintf(stderr, "sage: error: rank %zu failed (exit code %d)\n", rank, code);
+    if (code != 130) {  // 130: stopped with a checkpoint (Ctrl-C, --stop-after-steps), as the others do
+      if (WIFSIGNALED(status))
+        std::fprintf(stderr, "sage: error: rank %zu was killed by signal %d (%s)\n", rank, WTERMSIG(status),
+                     strsignal(WTERMSIG(status)));
+      else
+        std::fprintf(stderr, "sage: error: rank %zu failed (exit code %d)\n", rank, code);
+    }
     deadline =
         std::chrono::steady_clock::now() + std::chrono::milliseconds(int64_t(timeout_seconds * 1000.0));
   }
