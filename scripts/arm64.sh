@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The engine for standalone headsets: builds the engine, the tracker, libsage.so, the replay
 # example and the portable tests for arm64 (Debian's cross compiler, no LibTorch) into
-# build-arm64/, runs the tests under qemu-user, and checks that the arm64 bodies equal the x86
-# ones (generic backend on both; the x86 run comes from build/).
+# build-arm64/, runs the tests under qemu-user (the neon backend's against generic's among them,
+# tests/portable/test_backends.cpp), and checks that the arm64 bodies equal the x86 ones
+# (generic backend on both; the x86 run comes from build/).
 #   scripts/arm64.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
