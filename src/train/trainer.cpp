@@ -471,7 +471,8 @@ LossTerms optimizer_step(RunContext& run, StageSpec& spec, torch::optim::Optimiz
   std::vector<double> figures;
   for (const auto& [key, value] : terms) figures.push_back(value.item<double>() * share);
   figures.push_back(stop ? 1.0 : 0.0);
-  const torch::Tensor sums = torch::tensor(figures, torch::kDouble);
+  // On the run's device: NCCL reduces CUDA tensors only.
+  const torch::Tensor sums = torch::tensor(figures, torch::kDouble).to(run.device());
   reduced.push_back(sums);
   group->all_reduce_sum(reduced, where);
   for (size_t i = 0; i < terms.size(); ++i) terms[i].second = sums[int64_t(i)];
@@ -492,7 +493,7 @@ LossTerms optimizer_step(RunContext& run, StageSpec& spec, torch::optim::Optimiz
 bool any_rank(RunContext& run, bool mine, const std::string& where) {
   dist::Group* group = run.options().group.get();
   if (!group || group->size() == 1) return mine;
-  const torch::Tensor flag = torch::full({1}, mine ? 1.0 : 0.0, torch::kDouble);
+  const torch::Tensor flag = torch::full({1}, mine ? 1.0 : 0.0, torch::kDouble).to(run.device());
   group->all_reduce_sum({flag}, where);
   return flag.item<double>() > 0;
 }

@@ -121,7 +121,7 @@ struct TrainDistributed : ::testing::Test {
 
 TEST_F(TrainDistributed, TwoRanksTrainEveryStageAsOneRankOnTheWholeBatch) {
   const std::string one = dir.file("one");
-  expect_ok(train("all --run " + one));
+  for (const auto& [stage, command] : kStages) expect_ok(train(command + " --run " + one));
   // Each stage on 2 ranks from the same earlier stages as the 1-rank run had.
   std::vector<std::string> before;
   for (const auto& [stage, command] : kStages) {
