@@ -41,8 +41,8 @@ struct DitBlockWeights {
 
 // One backend's operations. An entry left null is one the backend does not provide: the
 // generic backend's runs instead (linear), or the stack runs op by op on the backend's linear
-// (dit_stack). Each entry gets the caller's thread budget and spreads it as it sees fit (an
-// OpenMP team, a pool of its own), so a fused entry can keep one team across a whole stack.
+// (dit_stack). Each entry gets the caller's thread budget and spreads it over the engine's
+// worker pool (worker_pool.h), whose helpers a preempted one cannot stall.
 struct BackendTable {
   Backend id;
   const char* name;     // as --backend, TrackerOptions::backend and Python's backend= take it

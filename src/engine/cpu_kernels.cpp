@@ -12,7 +12,6 @@
 #pragma GCC diagnostic ignored "-Wuninitialized"
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #include <immintrin.h>
-#include <omp.h>
 
 #include "engine/dit_stack.h"
 // One target for both variants: the float32 instantiations contain no BF16 instruction.
@@ -241,14 +240,12 @@ SAGE_BF16 void tile_rows(int rows, const T* a, int64_t in, const T* panel, const
   tile<R, E, T>(a, in, panel, bias, col, cols, row, out);
 }
 
-using stack::share;
-
-// Thread `id`'s share of the panels of a (rows, in) times w.
+// Part `part` of `parts` of the panels of a (rows, in) times w, every row.
 template <Epilogue E, typename T>
 SAGE_BF16 void product(const T* a, int64_t rows, const typename Operands<T>::Linear& w, const Output<T>& out,
-                       int id, int team) {
+                       int64_t part, int64_t parts) {
   const int64_t panel_size = w.in * kPanel;
-  const auto [first, last] = share((w.out + kPanel - 1) / kPanel, id, team);
+  const auto [first, last] = share((w.out + kPanel - 1) / kPanel, part, parts);
   for (int64_t block = 0; block < rows; block += kRowBlock) {
     const int64_t block_end = std::min(rows, block + kRowBlock);
     for (int64_t p = first; p < last; ++p) {
@@ -331,16 +328,17 @@ struct Kernels {
                                  T* h) {
     norm_modulate(x, width, shift, scale, h);
   }
-  SAGE_BF16 static void store(const T* a, int64_t rows, const Linear& w, float* y, int64_t ld, int id,
-                              int team) {
-    product<Epilogue::kStore, T>(a, rows, w, {y, nullptr, ld, nullptr}, id, team);
+  SAGE_BF16 static void store(const T* a, int64_t rows, const Linear& w, float* y, int64_t ld, int64_t part,
+                              int64_t parts) {
+    product<Epilogue::kStore, T>(a, rows, w, {y, nullptr, ld, nullptr}, part, parts);
   }
   SAGE_BF16 static void gated_add(const T* a, int64_t rows, const Linear& w, float* x, int64_t ld,
-                                  const float* gate, int id, int team) {
-    product<Epilogue::kGatedAdd, T>(a, rows, w, {x, nullptr, ld, gate}, id, team);
+                                  const float* gate, int64_t part, int64_t parts) {
+    product<Epilogue::kGatedAdd, T>(a, rows, w, {x, nullptr, ld, gate}, part, parts);
   }
-  SAGE_BF16 static void gelu(const T* a, int64_t rows, const Linear& w, T* y, int64_t ld, int id, int team) {
-    product<Epilogue::kGelu, T>(a, rows, w, {nullptr, y, ld, nullptr}, id, team);
+  SAGE_BF16 static void gelu(const T* a, int64_t rows, const Linear& w, T* y, int64_t ld, int64_t part,
+                             int64_t parts) {
+    product<Epilogue::kGelu, T>(a, rows, w, {nullptr, y, ld, nullptr}, part, parts);
   }
   SAGE_BF16 static void attend(const float* qkv, int64_t tokens, int64_t width, int64_t head_size, T* y,
                                float* scores) {
@@ -356,15 +354,14 @@ bool float32_available() { return __builtin_cpu_supports("avx512f"); }
 void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y, bool accumulate,
                 int threads) {
   const Output<float> out{y, nullptr, w.out, nullptr};
-#pragma omp parallel num_threads(std::max(threads, 1))
-  {
-    const int id = omp_get_thread_num(), team = omp_get_num_threads();
+  const int64_t parts = threads > 1 ? (w.out + kPanel - 1) / kPanel : 1;
+  worker_pool().parallel_for(parts, threads, [&](int64_t part, int) {
     if (accumulate) {
-      product<Epilogue::kAccumulate, float>(x, rows, w, out, id, team);
+      product<Epilogue::kAccumulate, float>(x, rows, w, out, part, parts);
     } else {
-      product<Epilogue::kStore, float>(x, rows, w, out, id, team);
+      product<Epilogue::kStore, float>(x, rows, w, out, part, parts);
     }
-  }
+  });
 }
 
 bool supports(int64_t width, int64_t heads, int64_t hidden, bool bf16) {

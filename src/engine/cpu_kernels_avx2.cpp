@@ -12,7 +12,6 @@
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 12
 #define SAGE_AVX2_KERNELS 1
 #include <immintrin.h>
-#include <omp.h>
 
 #include "engine/dit_stack.h"
 #define SAGE_AVX2 __attribute__((target("avx2,fma")))
@@ -137,14 +136,12 @@ SAGE_AVX2 void tile_rows(int rows, const float* a, int64_t in, const float* pane
   tile<R, E>(a, in, panel, bias, col, cols, row, out);
 }
 
-using stack::share;
-
-// Thread `id`'s share of the panels of a (rows, in) times w.
+// Part `part` of `parts` of the panels of a (rows, in) times w, every row.
 template <Epilogue E>
-SAGE_AVX2 void product(const float* a, int64_t rows, const PackedLinearF32& w, const Output& out, int id,
-                       int team) {
+SAGE_AVX2 void product(const float* a, int64_t rows, const PackedLinearF32& w, const Output& out,
+                       int64_t part, int64_t parts) {
   const int64_t panel_size = w.in * kPanel;
-  const auto [first, last] = share((w.out + kPanel - 1) / kPanel, id, team);
+  const auto [first, last] = share((w.out + kPanel - 1) / kPanel, part, parts);
   for (int64_t block = 0; block < rows; block += kRowBlock) {
     const int64_t block_end = std::min(rows, block + kRowBlock);
     for (int64_t p = first; p < last; ++p) {
@@ -212,16 +209,16 @@ struct Kernels {
     norm_modulate(x, width, shift, scale, h);
   }
   SAGE_AVX2 static void store(const float* a, int64_t rows, const PackedLinearF32& w, float* y, int64_t ld,
-                              int id, int team) {
-    product<Epilogue::kStore>(a, rows, w, {y, ld, nullptr}, id, team);
+                              int64_t part, int64_t parts) {
+    product<Epilogue::kStore>(a, rows, w, {y, ld, nullptr}, part, parts);
   }
   SAGE_AVX2 static void gated_add(const float* a, int64_t rows, const PackedLinearF32& w, float* x,
-                                  int64_t ld, const float* gate, int id, int team) {
-    product<Epilogue::kGatedAdd>(a, rows, w, {x, ld, gate}, id, team);
+                                  int64_t ld, const float* gate, int64_t part, int64_t parts) {
+    product<Epilogue::kGatedAdd>(a, rows, w, {x, ld, gate}, part, parts);
   }
   SAGE_AVX2 static void gelu(const float* a, int64_t rows, const PackedLinearF32& w, float* y, int64_t ld,
-                             int id, int team) {
-    product<Epilogue::kGelu>(a, rows, w, {y, ld, nullptr}, id, team);
+                             int64_t part, int64_t parts) {
+    product<Epilogue::kGelu>(a, rows, w, {y, ld, nullptr}, part, parts);
   }
   SAGE_AVX2 static void attend(const float* qkv, int64_t tokens, int64_t width, int64_t head_size, float* y,
                                float* scores) {
@@ -243,15 +240,14 @@ void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y
   const Output out{y, w.out, nullptr};
   // Threads only where the product is worth waking them for (as the generic loops).
   const bool parallel = threads > 1 && rows * w.in * w.out >= (1 << 16);
-#pragma omp parallel num_threads(parallel ? threads : 1)
-  {
-    const int id = omp_get_thread_num(), team = omp_get_num_threads();
+  const int64_t parts = parallel ? (w.out + kPanel - 1) / kPanel : 1;
+  worker_pool().parallel_for(parts, threads, [&](int64_t part, int) {
     if (accumulate) {
-      product<Epilogue::kAccumulate>(x, rows, w, out, id, team);
+      product<Epilogue::kAccumulate>(x, rows, w, out, part, parts);
     } else {
-      product<Epilogue::kStore>(x, rows, w, out, id, team);
+      product<Epilogue::kStore>(x, rows, w, out, part, parts);
     }
-  }
+  });
 }
 
 void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,

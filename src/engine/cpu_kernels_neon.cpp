@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "engine/backend.h"
+#include "engine/worker_pool.h"
 
 #if defined(__aarch64__)
 #include <arm_neon.h>
@@ -89,14 +90,16 @@ void linear(const PackedWeights& packed, const float* x, int64_t rows, float* y,
   const int64_t panels = (w.out + kPanel - 1) / kPanel;
   // Threads only where the product is worth waking them for (as the generic loops).
   const bool parallel = threads > 1 && rows * w.in * w.out >= (1 << 16);
-#pragma omp parallel for num_threads(std::max(threads, 1)) if (parallel) schedule(static)
-  for (int64_t p = 0; p < panels; ++p) {
-    const int cols = int(std::min(kPanel, w.out - p * kPanel));
-    for (int64_t row = 0; row < rows; row += kTileRows)
-      tile_rows(int(std::min<int64_t>(kTileRows, rows - row)), x + row * w.in, w.in,
-                w.panels.data() + p * w.in * kPanel, w.bias.data() + p * kPanel, y + row * w.out + p * kPanel,
-                w.out, cols, accumulate);
-  }
+  worker_pool().parallel_for(parallel ? panels : 1, threads, [&](int64_t part, int) {
+    const auto [first, last] = share(panels, part, parallel ? panels : 1);
+    for (int64_t p = first; p < last; ++p) {
+      const int cols = int(std::min(kPanel, w.out - p * kPanel));
+      for (int64_t row = 0; row < rows; row += kTileRows)
+        tile_rows(int(std::min<int64_t>(kTileRows, rows - row)), x + row * w.in, w.in,
+                  w.panels.data() + p * w.in * kPanel, w.bias.data() + p * kPanel,
+                  y + row * w.out + p * kPanel, w.out, cols, accumulate);
+    }
+  });
 }
 
 constexpr bool kBuilt = true;

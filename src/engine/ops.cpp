@@ -4,6 +4,8 @@
 #include <cmath>
 #include <memory>
 
+#include "engine/worker_pool.h"
+
 namespace sage::engine {
 
 namespace {
@@ -83,12 +85,14 @@ void generic_linear(const PackedWeights& packed, const float* x, int64_t rows, f
   const int64_t tiles = row_tiles * column_tiles;
   // Threads only where the product is worth waking them for.
   const bool parallel = threads > 1 && rows * w.in * w.out >= (1 << 16);
-#pragma omp parallel for num_threads(std::max(threads, 1)) if (parallel) schedule(static)
-  for (int64_t t = 0; t < tiles; ++t) {
-    const int64_t r0 = (t % row_tiles) * kRows, c0 = (t / row_tiles) * kColumns;
-    generic_tile(x, w.in, w.weight_t.data(), w.out, w.bias.data(), y, accumulate, r0,
-                 std::min(kRows, rows - r0), c0, std::min(kColumns, w.out - c0));
-  }
+  worker_pool().parallel_for(parallel ? tiles : 1, threads, [&](int64_t part, int) {
+    const auto [first, last] = share(tiles, part, parallel ? tiles : 1);
+    for (int64_t t = first; t < last; ++t) {
+      const int64_t r0 = (t % row_tiles) * kRows, c0 = (t / row_tiles) * kColumns;
+      generic_tile(x, w.in, w.weight_t.data(), w.out, w.bias.data(), y, accumulate, r0,
+                   std::min(kRows, rows - r0), c0, std::min(kColumns, w.out - c0));
+    }
+  });
 }
 
 bool always() { return true; }
