@@ -3,7 +3,8 @@
 // measured side by side in one run on identical random weights (README "Performance"). Pushes
 // come on a 60 Hz clock (the tracker sleeping between frames, as in a game) and back to back, at
 // the tracker's default push priority (SCHED_FIFO 1 with one thread, TrackerOptions::
-// realtime_priority) and with it off (0: the pushing thread's own policy).
+// realtime_priority; with more threads the pushing thread raised by the caller, the pool's
+// helpers following it) and with it off (0: the pushing thread's own policy).
 //
 //   bench_contention [--presets sage-small,sage] [--frames 300] [--backend auto]
 //                    [--threads 1,2] [--nice N] [--realtime-priority 1,0] [--steps N]
@@ -84,6 +85,9 @@ std::vector<double> stream_frames(const sage::engine::Model& model, int threads,
   sage::engine::Stream::Options options;
   options.threads = threads;
   options.realtime_priority = priority;
+  // A stream raises its pushes with one thread only; with more, the caller raises its own thread
+  // (as a game's real-time thread would be), and the worker pool's helpers follow it.
+  const sage::engine::ScopedRealtimePriority caller(threads > 1 ? priority : 0);
   sage::engine::Stream stream(model, options);
   const auto& c = model.config();
   std::vector<float> input(size_t(c.sparse_dim())), motion(size_t(c.motion_dim()));
@@ -182,8 +186,7 @@ int main(int argc, char** argv) {
                         percentile(v, 0.99) / quiet_median);
           };
           row("-", false, quiet);
-          // A stream raises its pushes with one thread only (a team would inherit the priority).
-          for (int priority : threads == 1 ? s.priorities : std::vector<int>{0}) {
+          for (int priority : s.priorities) {
             std::vector<double> loaded = stream_frames(*engine, threads, s.frames, true, paced, priority);
             const std::string name = priority > 0 ? "fifo " + std::to_string(priority) : "own";
             row(name.c_str(), true, loaded);

@@ -21,8 +21,13 @@ class ScopedRealtimePriority {
 
  private:
   bool raised_ = false;
+  int outer_ = 0;   // this_thread_realtime_priority() before it
   int policy_ = 0;  // the thread's own, restored at the end
   int priority_ = 0;
 };
+
+// The SCHED_FIFO priority the innermost live ScopedRealtimePriority of the calling thread raised
+// it to or found it at, 0 where none did: the worker pool's helpers run a push's chunks at it.
+int this_thread_realtime_priority();
 
 }  // namespace sage::engine

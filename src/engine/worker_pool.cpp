@@ -2,6 +2,14 @@
 
 #include <chrono>
 
+#include "engine/thread_priority.h"
+
+#if defined(__unix__) || defined(__APPLE__)
+#include <pthread.h>
+#include <sched.h>
+#define SAGE_HAS_POSIX_PRIORITY 1
+#endif
+
 #if defined(__x86_64__) || defined(__i386__)
 #include <immintrin.h>
 #define SAGE_SPIN_PAUSE() _mm_pause()
@@ -22,6 +30,17 @@ constexpr auto kSpin = std::chrono::microseconds(200);
 
 uint32_t generation_of(uint64_t state) { return uint32_t(state >> 32); }
 uint64_t index_of(uint64_t state) { return state & kClosed; }
+
+// The calling helper at SCHED_FIFO `priority`, or its default policy for 0; a refusal leaves it.
+void run_at(int priority) {
+#ifdef SAGE_HAS_POSIX_PRIORITY
+  sched_param param{};
+  param.sched_priority = priority;
+  pthread_setschedparam(pthread_self(), priority > 0 ? SCHED_FIFO : SCHED_OTHER, &param);
+#else
+  (void)priority;
+#endif
+}
 
 }  // namespace
 
@@ -54,6 +73,7 @@ void WorkerPool::run(int64_t chunks, int threads, Invoke invoke, void* body) {
   body_.store(body, std::memory_order_relaxed);
   chunks_.store(chunks, std::memory_order_relaxed);
   helpers_wanted_.store(helpers, std::memory_order_relaxed);
+  priority_.store(this_thread_realtime_priority(), std::memory_order_relaxed);
   done_.store(0, std::memory_order_relaxed);
   state_.store(uint64_t(generation) << 32);
   if (sleepers_.load() > 0) {
@@ -93,6 +113,7 @@ void WorkerPool::claim(uint32_t generation, int worker) {
 
 void WorkerPool::helper(int index) {
   uint32_t seen = 0;
+  int priority = -1;  // unknown: inherited from whichever thread started the helper
   const auto offered = [&](uint64_t state) {
     return index_of(state) != kClosed && generation_of(state) != seen;
   };
@@ -100,14 +121,22 @@ void WorkerPool::helper(int index) {
     uint64_t state = state_.load(std::memory_order_acquire);
     if (offered(state)) {
       seen = generation_of(state);
-      if (index < helpers_wanted_.load(std::memory_order_relaxed) && !held_.load(std::memory_order_relaxed))
+      if (index < helpers_wanted_.load(std::memory_order_relaxed) && !held_.load(std::memory_order_relaxed)) {
+        // A system call only when the caller's priority changes (a stale read of the next job's
+        // is harmless: claim checks the generation).
+        const int wanted = priority_.load(std::memory_order_relaxed);
+        if (wanted != priority) run_at(priority = wanted);
         claim(seen, index + 1);
+      }
       continue;
     }
     const auto until = std::chrono::steady_clock::now() + kSpin;
     for (int spins = 0; !offered(state_.load(std::memory_order_relaxed)); ++spins) {
       SAGE_SPIN_PAUSE();
-      if (spins % 64 == 63 && std::chrono::steady_clock::now() > until) {
+      if (spins % 64 != 63) continue;
+      // A real-time caller waiting on this core gets it back (FIFO has no time slices).
+      std::this_thread::yield();
+      if (std::chrono::steady_clock::now() > until) {
         // The caller publishes its state, then looks for sleepers; a helper counts itself a
         // sleeper, then looks at the state: one of the two sees the other.
         std::unique_lock<std::mutex> lock(sleep_);

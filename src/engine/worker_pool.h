@@ -4,7 +4,9 @@
 // claims chunks too, so a helper that the scheduler has preempted (a busy neighbour on its core)
 // never holds the phase up: the caller takes every chunk no helper has started, and waits only
 // for chunks a helper is running. An OpenMP team instead waits at every barrier for each member.
-// Helpers spin briefly between phases, then sleep on a condition variable.
+// Helpers spin briefly between phases, then sleep on a condition variable. They run a job at the
+// caller's real-time priority (this_thread_realtime_priority(), thread_priority.h), so that a
+// push raised above a busy game's threads has its helpers raised too.
 #include <atomic>
 #include <condition_variable>
 #include <cstdint>
@@ -58,6 +60,7 @@ class WorkerPool {
   std::atomic<void*> body_{nullptr};
   std::atomic<int64_t> chunks_{0};
   std::atomic<int> helpers_wanted_{0};  // helpers 0 .. helpers_wanted_ - 1 join this job
+  std::atomic<int> priority_{0};        // the caller's SCHED_FIFO priority, 0: none
   std::atomic<int64_t> done_{0};        // chunks of the current job finished
   std::atomic<bool> held_{false};
   std::atomic<bool> stop_{false};
