@@ -56,8 +56,7 @@ WorkerPool::~WorkerPool() {
 }
 
 void WorkerPool::run(int64_t chunks, int threads, Invoke invoke, void* body) {
-  std::unique_lock<std::mutex> busy(caller_, std::try_to_lock);
-  if (!busy.owns_lock()) {
+  if (busy_.exchange(true, std::memory_order_acquire)) {
     for (int64_t c = 0; c < chunks; ++c) invoke(body, c, 0);
     return;
   }
@@ -91,6 +90,7 @@ void WorkerPool::run(int64_t chunks, int threads, Invoke invoke, void* body) {
   // Close the job before the next one's fields are written, so that a helper which read this
   // job's state late cannot claim from a mix of the two.
   state_.store((uint64_t(generation + 1) << 32) | kClosed);
+  busy_.store(false, std::memory_order_release);
 }
 
 void WorkerPool::claim(uint32_t generation, int worker) {

@@ -29,7 +29,7 @@ class WorkerPool {
   // and up to threads - 1 helpers; worker (0 for the caller, < threads) tells apart those that
   // run at the same time (scratch space per worker). Returns when every chunk has finished. With
   // threads <= 1 or one chunk, the caller runs them in order and starts nothing. A second caller
-  // while the pool is busy runs all its chunks itself.
+  // while the pool is busy (another thread, or a body) runs all its chunks itself.
   template <class Body>
   void parallel_for(int64_t chunks, int threads, Body&& body) {
     if (threads <= 1 || chunks <= 1) {
@@ -51,7 +51,9 @@ class WorkerPool {
   // Claims chunks of the job of generation `generation` until none is left or a newer job began.
   void claim(uint32_t generation, int worker);
 
-  std::mutex caller_;  // one parallel_for at a time
+  // One parallel_for at a time; a flag, not a mutex, so that a body's own parallel_for (on the
+  // caller or a helper) just runs its chunks on that thread.
+  std::atomic<bool> busy_{false};
   // (generation << 32) | next chunk to claim: a helper claims with one compare-and-swap, which
   // fails once the job it read has been replaced, so it never runs a chunk of a finished job.
   std::atomic<uint64_t> state_{0};

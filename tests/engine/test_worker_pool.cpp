@@ -112,6 +112,22 @@ TEST(WorkerPool, ConcurrentCallersEachGetEveryChunk) {
   EXPECT_EQ(failures.load(), 0);
 }
 
+TEST(WorkerPool, ABodysOwnParallelForRunsOnItsThread) {
+  en::WorkerPool pool;
+  Tally outer(16), inner(16 * 5);
+  pool.parallel_for(16, 2, [&](int64_t c, int w) {
+    outer.record(c, w, 2);
+    const auto self = std::this_thread::get_id();
+    pool.parallel_for(5, 2, [&](int64_t i, int iw) {
+      inner.record(c * 5 + i, iw, 1);
+      EXPECT_EQ(std::this_thread::get_id(), self);
+    });
+  });
+  EXPECT_TRUE(outer.each_once());
+  EXPECT_TRUE(inner.each_once());
+  EXPECT_EQ(inner.bad_worker.load(), 0);
+}
+
 std::vector<float> normal(size_t n, uint32_t seed, float sigma = 1.0f) {
   std::mt19937 generator(seed);
   std::normal_distribution<float> d(0.0f, sigma);
