@@ -49,7 +49,7 @@ int main(int argc, char** argv) {
   auto positions = truth.positions.index_select(1, observed).contiguous();
 
   // Per frame through the allocation-free core, as the tracker calls it.
-  const auto body = sage::geo::ik_body(skeleton);
+  const auto body = sage::geo::body_of(skeleton);
   auto work = local.clone();
   auto* L = reinterpret_cast<sage::geo::Mat3*>(work.data_ptr<double>());
   const double* R = rotations.data_ptr<double>();

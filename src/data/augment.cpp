@@ -88,7 +88,7 @@ PreparedSequence crouch(const PreparedSequence& sequence, double metres) {
     fail(where, "expected a crouch of 0 to 0.5 m, got " + std::to_string(metres));
   const int64_t T = sequence.num_frames();
   auto local = local_rotations(sequence, where).contiguous();
-  const engine::IkBody body = geo::ik_body(sequence.skeleton, "crouch");
+  const engine::Body body = geo::body_of(sequence.skeleton, "crouch");
   auto trans = sequence.trans.to(at::kDouble).contiguous().clone();
   // The legs' IK options: no forearm roll, a hard reach.
   engine::IkOptions legs;

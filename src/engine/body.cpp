@@ -14,8 +14,8 @@
 namespace sage::engine {
 namespace {
 
-IkBody body_from_offsets(const std::vector<double>& offsets, const std::string& where) {
-  IkBody body;
+Body body_from_offsets(const std::vector<double>& offsets, const std::string& where) {
+  Body body;
   for (int j = 0; j < smpl::kNumJoints; ++j)
     for (int k = 0; k < 3; ++k) {
       const double v = offsets[size_t(j * 3 + k)];
@@ -31,7 +31,7 @@ std::string shape_of(const format::NpyArray& a) {
 
 }  // namespace
 
-std::optional<IkBody> body_from_model_meta(const std::string& meta_json, const std::string& where) {
+std::optional<Body> body_from_model_meta(const std::string& meta_json, const std::string& where) {
   auto meta = nlohmann::json::parse(meta_json, nullptr, false);
   if (meta.is_discarded() || !meta.is_object() || !meta.contains("skeleton_offsets")) return std::nullopt;
   const std::string field = where + "[meta.skeleton_offsets]";
@@ -45,7 +45,7 @@ std::optional<IkBody> body_from_model_meta(const std::string& meta_json, const s
   return body_from_offsets(flat, field);
 }
 
-IkBody read_body(const std::string& path) {
+Body read_body(const std::string& path) {
   format::ZipReader zip(path);
   std::map<std::string, format::NpyArray> arrays;
   auto array = [&](const std::string& key) -> const format::NpyArray* {
@@ -72,7 +72,7 @@ IkBody read_body(const std::string& path) {
         fail(path + "[skeleton_parents]",
              "joint " + std::to_string(j) + " has parent " + std::to_string(int64_t(parents[size_t(j)])) +
                  ", SMPL's body has " + std::to_string(smpl::kParents[size_t(j)]));
-    IkBody body = body_from_offsets(numbers("skeleton_offsets", {J, 3}).first, path + "[skeleton_offsets]");
+    Body body = body_from_offsets(numbers("skeleton_offsets", {J, 3}).first, path + "[skeleton_offsets]");
     if (!array(kModelFramesKey)) return body;
     // A motion the project wrote: its offsets are the T-pose's; the model's body is had back.
     const auto values = numbers(kModelFramesKey, {J, 3, 3}).first;
@@ -124,7 +124,7 @@ IkBody read_body(const std::string& path) {
   return body_from_offsets(offsets, path + "[J_regressor]");
 }
 
-IkBody in_smpl_rest(const IkBody& body) {
+Body in_smpl_rest(const Body& body) {
   const double pitch = kRestFootPitchDegrees * kPi / 180;
   const Vec3 foot_direction{0, -std::sin(pitch), std::cos(pitch)};
   const TPose pose = t_pose(body);
@@ -140,14 +140,14 @@ IkBody in_smpl_rest(const IkBody& body) {
     }
   }
   if (in_rest) return body;
-  IkBody rest = pose.body;
+  Body rest = pose.body;
   for (const int foot : {10, 11})
     rest.offsets[size_t(foot)] = scale(foot_direction, norm(rest.offsets[size_t(foot)]));
   return rest;
 }
 
-IkBody default_smpl_rest_body() {
-  IkBody body;
+Body default_smpl_rest_body() {
+  Body body;
   body.offsets = {{
       {0.0, -0.21, 0.03},                                     // pelvis: its rest position
       {0.0647, -0.09, 0.0},      {-0.0647, -0.09, 0.0},       // hips

@@ -28,7 +28,7 @@ double quantile(std::vector<double> values, double q) {
 
 bool finite(const Vec3& v) { return std::isfinite(v[0]) && std::isfinite(v[1]) && std::isfinite(v[2]); }
 
-std::array<Vec3, 22> t_pose_rest(const IkBody& body) {
+std::array<Vec3, 22> t_pose_rest(const Body& body) {
   const TPose pose = t_pose(body);
   std::array<Vec3, 22> p;
   for (size_t j = 0; j < 22; ++j) {
@@ -39,7 +39,7 @@ std::array<Vec3, 22> t_pose_rest(const IkBody& body) {
 }
 
 // The T-pose head above the body's lowest joint.
-double head_above_feet(const IkBody& body) {
+double head_above_feet(const Body& body) {
   const auto rest = t_pose_rest(body);  // SMPL's axes: y up
   double lowest = rest[0][1];
   for (const Vec3& p : rest) lowest = std::min(lowest, p[1]);
@@ -55,16 +55,16 @@ bool valid_scale(double v) { return v >= kMinBodyScale && v <= kMaxBodyScale; }
 
 }  // namespace
 
-double standing_head_height(const IkBody& body) { return head_above_feet(body) * (1 + kStandingFootShare); }
+double standing_head_height(const Body& body) { return head_above_feet(body) * (1 + kStandingFootShare); }
 
-double standing_foot_height(const IkBody& body) { return head_above_feet(body) * kStandingFootShare; }
+double standing_foot_height(const Body& body) { return head_above_feet(body) * kStandingFootShare; }
 
-double t_pose_wrist_span(const IkBody& body) {
+double t_pose_wrist_span(const Body& body) {
   const auto rest = t_pose_rest(body);
   return norm(sub(rest[size_t(smpl::kLeftWrist)], rest[size_t(smpl::kRightWrist)]));
 }
 
-BodyCalibration calibrate_body(const IkBody& model_body, const Vec3* head, const Vec3* left_wrist,
+BodyCalibration calibrate_body(const Body& model_body, const Vec3* head, const Vec3* left_wrist,
                                const Vec3* right_wrist, int64_t count, const std::string& where) {
   if (count < 1) fail(where, "no poses to calibrate the body from");
   std::vector<double> heights, spans;
@@ -115,8 +115,8 @@ BodyCalibration calibrate_body(const IkBody& model_body, const Vec3* head, const
   return c;
 }
 
-IkBody scaled_body(const IkBody& body, const BodyCalibration& calibration) {
-  IkBody out = body;
+Body scaled_body(const Body& body, const BodyCalibration& calibration) {
+  Body out = body;
   for (size_t j = 0; j < 22; ++j) {
     const bool arm = j == 18 || j == 19 || j == 20 || j == 21;  // elbows and wrists: arm bones
     out.offsets[j] = scale(body.offsets[j], arm ? calibration.arm_scale : calibration.scale);

@@ -36,9 +36,9 @@ struct BodyCalibration {
 // The standing head height of `body` (its T-pose head above its lowest joint, plus the foot
 // joints' height) and its T-pose wrist span: both scale with the body;
 // standing_foot_height is that height of its foot joints.
-double standing_head_height(const IkBody& body);
-double standing_foot_height(const IkBody& body);
-double t_pose_wrist_span(const IkBody& body);
+double standing_head_height(const Body& body);
+double standing_foot_height(const Body& body);
+double t_pose_wrist_span(const Body& body);
 
 // The scales a body file holds, of the body and of the arms, written and read alike: a person
 // from a fifth of the model's size to three times it.
@@ -48,11 +48,11 @@ inline constexpr double kMaxBodyScale = 3.0;
 // From `count` samples of head and wrist positions (AMASS frame). Fails naming `where` when
 // there are none, a value is not finite, the head is not above the floor, or a scale lies
 // outside [kMinBodyScale, kMaxBodyScale].
-BodyCalibration calibrate_body(const IkBody& model_body, const Vec3* head, const Vec3* left_wrist,
+BodyCalibration calibrate_body(const Body& model_body, const Vec3* head, const Vec3* left_wrist,
                                const Vec3* right_wrist, int64_t count, const std::string& where);
 
 // `body` with every offset times scale, and the upper arms' and forearms' times arm_scale.
-IkBody scaled_body(const IkBody& body, const BodyCalibration& calibration);
+Body scaled_body(const Body& body, const BodyCalibration& calibration);
 
 // The body file (JSON, docs/streaming.md "The user's body"): the measurement, the model whose
 // body it scales and where the poses came from. read_body_file needs only "scale" and

@@ -17,7 +17,7 @@ constexpr double kToesPull = 0.02;
 double horizontal_distance(const Vec3& a, const Vec3& b) { return std::hypot(a[0] - b[0], a[1] - b[1]); }
 
 // The toes follow their ankle (their local rotation is the network's).
-void pose_toes(const IkBody& body, const Mat3* local, Posed& posed, int foot) {
+void pose_toes(const Body& body, const Mat3* local, Posed& posed, int foot) {
   const int ankle = kLegs[foot].wrist, toes = kToes[foot];
   posed.global[toes] = mul(posed.global[ankle], local[toes]);
   posed.position[toes] = add(posed.position[ankle], rotate(posed.global[ankle], body.offsets[toes]));
@@ -51,7 +51,7 @@ void validate(const FootLockOptions& o, const char* where) {
   if (!(o.fps > 0 && o.fps <= 1000)) fail(w, "fps must be in (0, 1000]");
 }
 
-FootLock::FootLock(const IkBody& body, const FootLockOptions& options) : body_(body), options_(options) {
+FootLock::FootLock(const Body& body, const FootLockOptions& options) : body_(body), options_(options) {
   validate(options, "FootLock");
 }
 

@@ -49,7 +49,7 @@ void validate(const FootLockOptions& options, const char* where);
 
 class FootLock {
  public:
-  explicit FootLock(const IkBody& body, const FootLockOptions& options = {});
+  explicit FootLock(const Body& body, const FootLockOptions& options = {});
   // One frame: `local` (22 local rotations, SMPL order) and `posed` (the body placed in the
   // world, e.g. by place_by_head) are corrected in place: hips, knees, ankles and the toes'
   // positions. Call once per model frame, in order.
@@ -69,7 +69,7 @@ class FootLock {
     Vec3 ease_offset{};          // at the release: anchor minus predicted ankle
     Quat ease_turn{1, 0, 0, 0};  // at the release: anchor rotation times predicted's inverse
   };
-  IkBody body_;
+  Body body_;
   FootLockOptions options_;
   Foot feet_[2];
 };

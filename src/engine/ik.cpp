@@ -28,7 +28,7 @@ Vec3 swivel_direction(const Vec3& elbow_from_shoulder, const Vec3& u) {
 
 }  // namespace
 
-void turn_collar(const IkBody& body, const Limb& arm, const TrackedPoint& target, Mat3* local, Posed& posed,
+void turn_collar(const Body& body, const Limb& arm, const TrackedPoint& target, Mat3* local, Posed& posed,
                  const IkOptions& options) {
   const double reach = norm(body.offsets[arm.elbow]) + norm(body.offsets[arm.wrist]);
   const double collar_length = norm(body.offsets[arm.shoulder]);
@@ -61,8 +61,8 @@ void turn_collar(const IkBody& body, const Limb& arm, const TrackedPoint& target
   }
 }
 
-void solve_two_bone(const IkBody& body, const Limb& arm, const TrackedPoint& target,
-                    const Vec3& bend_direction, Mat3* local, Posed& posed, const IkOptions& options) {
+void solve_two_bone(const Body& body, const Limb& arm, const TrackedPoint& target, const Vec3& bend_direction,
+                    Mat3* local, Posed& posed, const IkOptions& options) {
   const double upper = norm(body.offsets[arm.elbow]);
   const double lower = norm(body.offsets[arm.wrist]);
   const double reach = upper + lower;
@@ -118,7 +118,7 @@ void solve_two_bone(const IkBody& body, const Limb& arm, const TrackedPoint& tar
   local[arm.wrist] = transpose_mul(posed.global[arm.elbow], target.rotation);
 }
 
-void forward(const IkBody& body, const Mat3* local, Posed& posed, int from) {
+void forward(const Body& body, const Mat3* local, Posed& posed, int from) {
   for (int j = from; j < 22; ++j) {
     const int p = body.parents[j];
     if (p < 0) {
@@ -131,7 +131,7 @@ void forward(const IkBody& body, const Mat3* local, Posed& posed, int from) {
   }
 }
 
-void place_by_head(const IkBody& body, const Mat3* local, const Vec3& head, Posed& posed) {
+void place_by_head(const Body& body, const Mat3* local, const Vec3& head, Posed& posed) {
   forward(body, local, posed);
   translate(posed, sub(head, posed.position[smpl::kHead]));
 }
@@ -153,7 +153,7 @@ TrackedFrame tracked_frame(const double* rotations, const double* positions) {
   return frame;
 }
 
-void lock_frame(const IkBody& body, const TrackedFrame& targets, Mat3* local, const IkOptions& options) {
+void lock_frame(const Body& body, const TrackedFrame& targets, Mat3* local, const IkOptions& options) {
   constexpr int kNeck = 12;
   Posed posed;
   forward(body, local, posed);

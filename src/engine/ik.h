@@ -20,7 +20,7 @@
 #include <array>
 
 #include "engine/geometry.h"
-#include "engine/smpl.h"
+#include "engine/body.h"
 
 namespace sage::engine {
 
@@ -53,12 +53,6 @@ struct TrackedFrame {
 // positions 3 x 3, in the order head, left wrist, right wrist.
 TrackedFrame tracked_frame(const double* rotations, const double* positions);
 
-// The SMPL body: parents (SMPL's) and rest offsets of each joint from its parent.
-struct IkBody {
-  std::array<int, 22> parents = smpl::kParents;
-  std::array<Vec3, 22> offsets{};  // offsets[0]: rest position of the root
-};
-
 // Global rotations and world positions of every joint.
 struct Posed {
   std::array<Mat3, 22> global;
@@ -66,12 +60,12 @@ struct Posed {
 };
 // FK of local rotations (22, SMPL order) with the root at its rest position, for joints from
 // `from` on (those before it already posed).
-void forward(const IkBody& body, const Mat3* local, Posed& posed, int from = 0);
+void forward(const Body& body, const Mat3* local, Posed& posed, int from = 0);
 // Every joint of `posed` moved by `shift` (world).
 void translate(Posed& posed, const Vec3& shift);
 // FK, then the body translated so that its head joint lies on `head` (the evaluation's
 // placement, SAGE.md section 7).
-void place_by_head(const IkBody& body, const Mat3* local, const Vec3& head, Posed& posed);
+void place_by_head(const Body& body, const Mat3* local, const Vec3& head, Posed& posed);
 
 // A chain of two bones below a base joint: collar, shoulder, elbow, wrist for an arm; pelvis, hip,
 // knee, ankle for a leg.
@@ -82,15 +76,15 @@ struct Limb {
 // updates `local` and the limb's joints in `posed` (not the joints below the wrist).
 // The collar's bounded turn towards a target beyond the soft reach (none with
 // options.collar_max_degrees 0).
-void turn_collar(const IkBody& body, const Limb& limb, const TrackedPoint& target, Mat3* local, Posed& posed,
+void turn_collar(const Body& body, const Limb& limb, const TrackedPoint& target, Mat3* local, Posed& posed,
                  const IkOptions& options);
 // Two-bone IK: the wrist on the target, with the target's global rotation, and the elbow in the
 // plane of the shoulder, the target and `bend_direction` (world; its part across the
 // shoulder-target line is the way the elbow bends out).
-void solve_two_bone(const IkBody& body, const Limb& limb, const TrackedPoint& target,
+void solve_two_bone(const Body& body, const Limb& limb, const TrackedPoint& target,
                     const Vec3& bend_direction, Mat3* local, Posed& posed, const IkOptions& options);
 // One frame: local rotations (22, SMPL order) corrected in place.
-void lock_frame(const IkBody& body, const TrackedFrame& targets, Mat3* local_rotations,
+void lock_frame(const Body& body, const TrackedFrame& targets, Mat3* local_rotations,
                 const IkOptions& options = {});
 bool all_finite(const Mat3* m, int count);
 

@@ -39,7 +39,7 @@ Mat3 level_frame(const Vec3& up, const Vec3& lateral) {
 
 }  // namespace
 
-TPose t_pose(const IkBody& body) {
+TPose t_pose(const Body& body) {
   std::array<int, 22> only_child;
   only_child.fill(-1);
   std::array<int, 22> children{};
@@ -128,8 +128,8 @@ void place_folded_joints(const TPose& pose, Vec3* positions) {
   }
 }
 
-IkBody body_from_t_pose(const TPose& pose) {
-  IkBody body = pose.body;
+Body body_from_t_pose(const TPose& pose) {
+  Body body = pose.body;
   const auto& t = pose.body.offsets;
   for (int j = 1; j < 22; ++j) {
     const int p = body.parents[size_t(j)];

@@ -32,14 +32,14 @@ namespace sage::engine {
 
 struct TPose {
   std::array<Mat3, 22> frames;    // C_j
-  IkBody body;                    // the same body with T-pose offsets C_parent o_j
+  Body body;                      // the same body with T-pose offsets C_parent o_j
   std::array<bool, 22> folded{};  // joints whose zero-length bone is folded into their parent
 };
 
 // A bone shorter than this (metres) is a zero-length one.
 constexpr double kFoldLength = 1e-4;
 
-TPose t_pose(const IkBody& body);
+TPose t_pose(const Body& body);
 
 // Local rotations (22, SMPL order) relative to the body's own rest, re-expressed relative to
 // the T-pose, and back. `in` and `out` may be the same buffer.
@@ -62,7 +62,7 @@ constexpr const char* kFoldedJointsKey = "skeleton_folded_joints";
 // split that product back with them, so that the model's rotations return exactly.
 constexpr const char* kFoldedPosesKey = "folded_joint_poses";
 // The model's body from `pose.frames`, `pose.folded` and the T-pose `pose.body`.
-IkBody body_from_t_pose(const TPose& pose);
+Body body_from_t_pose(const TPose& pose);
 
 // The offset of a joint without a child to the End Site a BVH or a mesh ends it with: along
 // the joint's own bone (`offset`, from its parent, in the T-pose), half its length and at

@@ -111,7 +111,7 @@ at::Tensor lock_feet_to_floor(const geo::Skeleton& skeleton, const at::Tensor& r
 namespace {
 
 // The 22-joint SMPL skeleton of an engine body (engine/body.h reads every kind of body file).
-geo::Skeleton skeleton_of(const engine::IkBody& body) {
+geo::Skeleton skeleton_of(const engine::Body& body) {
   geo::Skeleton skeleton;
   skeleton.names.assign(geo::smpl::kJointNames.begin(), geo::smpl::kJointNames.end());
   skeleton.parents.assign(body.parents.begin(), body.parents.end());
@@ -137,8 +137,8 @@ namespace {
 // `skeleton` (the 22-joint SMPL body) scaled to the user of a body file (`sage calibrate`,
 // engine/calibration.h); fails naming the file.
 geo::Skeleton scaled_skeleton(const geo::Skeleton& skeleton, const std::string& body_path) {
-  const engine::IkBody body =
-      engine::scaled_body(geo::ik_body(skeleton, body_path.c_str()), engine::read_body_file(body_path));
+  const engine::Body body =
+      engine::scaled_body(geo::body_of(skeleton, body_path.c_str()), engine::read_body_file(body_path));
   geo::Skeleton out = skeleton;
   out.offsets = geo::offsets_tensor(body);
   return out;
@@ -208,7 +208,7 @@ void write_motion(const std::string& path, const at::Tensor& rotation_6d, const 
 
 std::optional<geo::Skeleton> skeleton_from_model_meta(const std::string& meta_json,
                                                       const std::string& where) {
-  const std::optional<engine::IkBody> body = engine::body_from_model_meta(meta_json, where);
+  const std::optional<engine::Body> body = engine::body_from_model_meta(meta_json, where);
   if (!body) return std::nullopt;
   return skeleton_of(*body);
 }

@@ -4,12 +4,12 @@
 
 namespace sage::geo {
 
-IkBody ik_body(const Skeleton& skeleton, const char* where) {
+Body body_of(const Skeleton& skeleton, const char* where) {
   skeleton.validate(where);
   if (skeleton.num_joints() != smpl::kNumJoints)
     fail(where, "the tracked-point lock needs the 22-joint SMPL body, got " +
                     std::to_string(skeleton.num_joints()) + " joints");
-  IkBody body;
+  Body body;
   auto offsets = skeleton.offsets.to(at::kCPU, at::kDouble).contiguous();
   const double* o = offsets.data_ptr<double>();
   for (int j = 0; j < smpl::kNumJoints; ++j) {
@@ -22,7 +22,7 @@ IkBody ik_body(const Skeleton& skeleton, const char* where) {
   return body;
 }
 
-at::Tensor offsets_tensor(const IkBody& body) {
+at::Tensor offsets_tensor(const Body& body) {
   std::vector<double> flat;
   for (const Vec3& o : body.offsets) flat.insert(flat.end(), o.begin(), o.end());
   return at::tensor(flat, at::kDouble).view({smpl::kNumJoints, 3});
@@ -46,7 +46,7 @@ int64_t require_local_rotations(const at::Tensor& local_rotations, const char* w
 at::Tensor lock_to_tracked_points(const Skeleton& skeleton, const at::Tensor& local_rotations,
                                   const at::Tensor& tracked_rotations, const at::Tensor& tracked_positions,
                                   const IkOptions& options) {
-  const IkBody body = ik_body(skeleton, "tracked-point lock");
+  const Body body = body_of(skeleton, "tracked-point lock");
   const int64_t T = require_local_rotations(local_rotations, "tracked-point lock");
   if (!tracked_rotations.defined() || tracked_rotations.sizes() != at::IntArrayRef({T, 3, 3, 3}))
     fail("tracked-point lock",
@@ -74,7 +74,7 @@ at::Tensor lock_to_tracked_points(const Skeleton& skeleton, const at::Tensor& lo
 
 at::Tensor lock_feet(const Skeleton& skeleton, const at::Tensor& local_rotations,
                      const at::Tensor& head_positions, const engine::FootLockOptions& options) {
-  const IkBody body = ik_body(skeleton, "foot lock");
+  const Body body = body_of(skeleton, "foot lock");
   const int64_t T = require_local_rotations(local_rotations, "foot lock");
   if (!head_positions.defined() || head_positions.sizes() != at::IntArrayRef({T, 3}))
     fail("foot lock", "expected head positions (" + std::to_string(T) + ",3), got " + shape(head_positions));

@@ -9,7 +9,7 @@
 
 namespace sage::geo {
 
-using engine::IkBody;
+using engine::Body;
 using engine::IkOptions;
 using engine::lock_frame;
 using engine::Mat3;
@@ -19,9 +19,9 @@ using engine::TrackedPoint;
 using engine::Vec3;
 
 // Fails naming `where` unless `skeleton` is the 22-joint SMPL tree.
-IkBody ik_body(const Skeleton& skeleton, const char* where = "ik");
+Body body_of(const Skeleton& skeleton, const char* where = "ik");
 // The other way: a body's offsets as a (22,3) float64 tensor.
-at::Tensor offsets_tensor(const IkBody& body);
+at::Tensor offsets_tensor(const Body& body);
 
 // Batched over frames: local rotations (T,22,3,3), tracked rotations (T,3,3,3) and positions
 // (T,3,3) in the order head, left wrist, right wrist. Returns corrected local rotations

@@ -44,7 +44,7 @@ void check_rotations(const at::Tensor& r, const char* where) {
 TPoseMotion to_t_pose(const Skeleton& skeleton, const at::Tensor& local_rotations, const char* where) {
   check_rotations(local_rotations, where);
   TPoseMotion out;
-  out.pose = engine::t_pose(ik_body(skeleton, where));
+  out.pose = engine::t_pose(body_of(skeleton, where));
   out.skeleton = skeleton;
   out.skeleton.offsets = offsets_tensor(out.pose.body);
   out.local_rotations = convert_frames(out.pose, local_rotations, engine::to_t_pose);

@@ -85,8 +85,8 @@ en::Model load_model(const std::string& path, const TrackerOptions& options, std
 }
 
 // The body motion is placed on: `skeleton_path`'s when given, else the model file's meta.
-en::IkBody model_body(const std::string& model_path, const std::string& meta_json,
-                      const std::string& skeleton_path) {
+en::Body model_body(const std::string& model_path, const std::string& meta_json,
+                    const std::string& skeleton_path) {
   if (!skeleton_path.empty()) return en::read_body(skeleton_path);
   if (auto body = en::body_from_model_meta(meta_json, model_path)) return *body;
   fail(model_path,
@@ -100,7 +100,7 @@ BodyMeasurement calibrate_body(const std::string& model_path,
                                const std::vector<std::array<TrackedPose, 3>>& poses, WorldConvention frame,
                                const std::string& body_path, const std::string& skeleton_path) {
   require_not_an_input(body_path, {model_path, skeleton_path}, "calibrate_body: body_path");
-  const en::IkBody body =
+  const en::Body body =
       model_body(model_path, format::read_model_header(model_path).meta_json, skeleton_path);
   const en::WorldChange change = en::world_change(world_of(frame));
   std::array<std::vector<en::Vec3>, 3> positions;  // AMASS frame
@@ -130,7 +130,7 @@ struct Tracker::Impl {
   std::optional<en::Model> model;
   std::optional<en::Stream> stream;
   std::optional<en::FootLock> foot_lock;  // when options.foot_lock
-  en::IkBody body;                        // AMASS frame, the model's rest frames
+  en::Body body;                          // AMASS frame, the model's rest frames
   en::TPose t_pose;                       // the body as the caller sees it (engine/t_pose.h)
   en::WorldChange change;
   TrackerOptions options;

@@ -314,7 +314,7 @@ TEST_F(EvalCli, CalibrateFitsTheBodyToTheUser) {
   std::ifstream in(body);
   const auto doc = nlohmann::json::parse(in);
   auto skeleton = sage::eval::read_skeleton(seq_path);
-  const double model_head = sage::engine::standing_head_height(sage::geo::ik_body(skeleton));
+  const double model_head = sage::engine::standing_head_height(sage::geo::body_of(skeleton));
   const double scale = doc["scale"].get<double>();
   EXPECT_NEAR(doc["head_height_m"].get<double>(), 1.40, 1e-6);
   EXPECT_NEAR(scale, doc["head_height_m"].get<double>() / model_head, 1e-9);

@@ -195,14 +195,14 @@ TEST_F(ImportOfficial, InspectSummarisesTheModelFile) {
 }
 
 // The body an imported model carries: meta skeleton_offsets (22x3) as a trained model's.
-sage::engine::IkBody meta_body(const std::string& model_path) {
+sage::engine::Body meta_body(const std::string& model_path) {
   const auto body =
       sage::engine::body_from_model_meta(sage::io::load_model_file(model_path).meta_json, model_path);
   if (!body) throw std::runtime_error(model_path + " carries no body");
   return *body;
 }
 
-void expect_same_body(const sage::engine::IkBody& got, const sage::engine::IkBody& want) {
+void expect_same_body(const sage::engine::Body& got, const sage::engine::Body& want) {
   for (size_t j = 0; j < 22; ++j)
     for (size_t k = 0; k < 3; ++k) EXPECT_NEAR(got.offsets[j][k], want.offsets[j][k], 1e-9) << j << "," << k;
 }
@@ -226,7 +226,7 @@ TEST_F(ImportOfficial, BodyFileIsPutInSmplRest) {
   auto r = sage_cli("-q import-official " + file("release") + " -o " + file("lying.sage") + " --preset " +
                     file("tiny.json") + " --body " + file("lying.npz"));
   ASSERT_EQ(r.exit_code, 0) << r.out;
-  const sage::engine::IkBody lying = sage::engine::read_body(file("lying.npz"));
+  const sage::engine::Body lying = sage::engine::read_body(file("lying.npz"));
   expect_same_body(meta_body(file("lying.sage")), sage::engine::in_smpl_rest(lying));
   const auto stood = meta_body(file("lying.sage"));
   EXPECT_LT(stood.offsets[4][1], -0.35);  // the thigh points down SMPL's y

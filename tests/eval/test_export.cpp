@@ -146,7 +146,7 @@ TEST(Export, NpzOfALyingBodyReadsBackTheModelsBody) {
   EXPECT_EQ(folded.item<int64_t>(), 6);
   const geo::Skeleton body = read_skeleton(path);
   EXPECT_LT((body.offsets - m.skeleton.offsets).abs().max().item<double>(), 1e-12);
-  const engine::IkBody engine_body = engine::read_body(path);  // the tracker's reader
+  const engine::Body engine_body = engine::read_body(path);  // the tracker's reader
   for (size_t j = 0; j < 22; ++j)
     for (size_t k = 0; k < 3; ++k)
       EXPECT_NEAR(engine_body.offsets[j][k], sage::test::kLyingBodyOffsets[j][k], 1e-12) << j;

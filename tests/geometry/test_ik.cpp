@@ -221,7 +221,7 @@ std::array<Mat3, 22> bent_left_elbow(double radians) {
 
 TEST(TrackedPointLock, UnreachableTargetGivesAStraightArmPointingAtIt) {
   Skeleton skeleton = sage::test::smpl_like_skeleton();
-  const IkBody body = ik_body(skeleton);
+  const Body body = body_of(skeleton);
   auto rest = skeleton.rest_positions();
   const double reach = left_arm_reach(skeleton);
   auto pose = bent_left_elbow(1.0);  // the lock has to straighten it
@@ -245,7 +245,7 @@ TEST(TrackedPointLock, UnreachableTargetGivesAStraightArmPointingAtIt) {
 
 TEST(TrackedPointLock, NoSnapAcrossTheReach) {
   Skeleton skeleton = sage::test::smpl_like_skeleton();
-  const IkBody body = ik_body(skeleton);
+  const Body body = body_of(skeleton);
   auto rest = skeleton.rest_positions();
   const double reach = left_arm_reach(skeleton);
   auto pose = bent_left_elbow(0.8);
@@ -271,7 +271,7 @@ TEST(TrackedPointLock, NoSnapAcrossTheReach) {
 
 TEST(TrackedPointLock, DegenerateInputGivesNoNaN) {
   Skeleton skeleton = sage::test::smpl_like_skeleton();
-  const IkBody body = ik_body(skeleton);
+  const Body body = body_of(skeleton);
   auto rest = skeleton.rest_positions();
   auto check = [&](const std::array<Mat3, 22>& pose, const TrackedFrame& targets, const char* what) {
     auto locked = pose;
@@ -308,7 +308,7 @@ TEST(TrackedPointLock, DegenerateInputGivesNoNaN) {
   flat.offsets[18].zero_();
   flat.offsets[20].zero_();
   auto locked = identity_pose();
-  lock_frame(ik_body(flat), rest_targets(skeleton), locked.data());
+  lock_frame(body_of(flat), rest_targets(skeleton), locked.data());
   for (const auto& m : locked)
     for (double v : m) EXPECT_TRUE(std::isfinite(v));
 }
@@ -317,7 +317,7 @@ TEST(TrackedPointLock, RejectsOtherSkeletonsAndShapes) {
   Skeleton skeleton = sage::test::smpl_like_skeleton();
   Skeleton other = skeleton;
   other.parents[20] = 16;
-  EXPECT_THROW(ik_body(other), sage::Error);
+  EXPECT_THROW(body_of(other), sage::Error);
   auto R = at::eye(3, at::kDouble).expand({4, 22, 3, 3});
   EXPECT_THROW(lock_to_tracked_points(skeleton, R, at::zeros({4, 3, 3, 3}, at::kDouble),
                                       at::zeros({3, 3, 3}, at::kDouble)),

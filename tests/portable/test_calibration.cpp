@@ -32,7 +32,7 @@ using sage::test::lying_ik_body;
 struct Samples {
   std::vector<en::Vec3> head, left, right;
 };
-Samples standing(const en::IkBody& body, bool t_pose, int count = 30) {
+Samples standing(const en::Body& body, bool t_pose, int count = 30) {
   const en::TPose pose = en::t_pose(body);
   std::array<en::Vec3, 22> rest;  // SMPL axes (x left, y up, z forward) -> AMASS (x, -z, y)
   for (size_t j = 0; j < 22; ++j) {
@@ -56,7 +56,7 @@ Samples standing(const en::IkBody& body, bool t_pose, int count = 30) {
   return s;
 }
 
-en::BodyCalibration calibrate(const en::IkBody& model, const Samples& s) {
+en::BodyCalibration calibrate(const en::Body& model, const Samples& s) {
   return en::calibrate_body(model, s.head.data(), s.left.data(), s.right.data(), int64_t(s.head.size()),
                             "test");
 }
@@ -64,7 +64,7 @@ en::BodyCalibration calibrate(const en::IkBody& model, const Samples& s) {
 }  // namespace
 
 TEST(Calibration, StandingMeasuresTheHeightAndScalesTheArmsWithIt) {
-  const en::IkBody model = lying_ik_body();
+  const en::Body model = lying_ik_body();
   for (double scale : {0.9, 1.1}) {
     en::BodyCalibration user;
     user.scale = user.arm_scale = scale;
@@ -78,7 +78,7 @@ TEST(Calibration, StandingMeasuresTheHeightAndScalesTheArmsWithIt) {
 }
 
 TEST(Calibration, ATPoseMeasuresTheArms) {
-  const en::IkBody model = lying_ik_body();
+  const en::Body model = lying_ik_body();
   en::BodyCalibration user;
   user.scale = 0.95;
   user.arm_scale = 1.1;  // long arms for the height
@@ -91,7 +91,7 @@ TEST(Calibration, ATPoseMeasuresTheArms) {
 
 // A measurement outside what read_body_file takes is refused when it is made, not written.
 TEST(Calibration, ScalesABodyFileCannotHoldAreRefused) {
-  const en::IkBody model = lying_ik_body();
+  const en::Body model = lying_ik_body();
   auto error = [&](double scale, double arm_scale) {
     en::BodyCalibration user;
     user.scale = scale;
@@ -116,11 +116,11 @@ TEST(Calibration, ScalesABodyFileCannotHoldAreRefused) {
 }
 
 TEST(Calibration, ScaledBodyScalesTheArmBonesOnTheirOwn) {
-  const en::IkBody model = lying_ik_body();
+  const en::Body model = lying_ik_body();
   en::BodyCalibration c;
   c.scale = 0.9;
   c.arm_scale = 1.2;
-  const en::IkBody body = en::scaled_body(model, c);
+  const en::Body body = en::scaled_body(model, c);
   for (size_t j = 0; j < 22; ++j) {
     const double want = (j >= 18) ? 1.2 : 0.9;
     for (size_t k = 0; k < 3; ++k) EXPECT_DOUBLE_EQ(body.offsets[j][k], want * model.offsets[j][k]) << j;
@@ -131,7 +131,7 @@ TEST(Calibration, ScaledBodyScalesTheArmBonesOnTheirOwn) {
 }
 
 TEST(Calibration, BodyFileReadsBackAndBadOnesNameTheField) {
-  const en::IkBody model = lying_ik_body();
+  const en::Body model = lying_ik_body();
   en::BodyCalibration user;
   user.scale = user.arm_scale = 0.9;
   const auto c = calibrate(model, standing(en::scaled_body(model, user), false));
@@ -169,7 +169,7 @@ TEST(Calibration, BodyFileReadsBackAndBadOnesNameTheField) {
 }
 
 TEST(Calibration, RefusesSamplesItCannotUse) {
-  const en::IkBody model = lying_ik_body();
+  const en::Body model = lying_ik_body();
   EXPECT_THROW(en::calibrate_body(model, nullptr, nullptr, nullptr, 0, "test"), sage::Error);
   Samples s = standing(model, false, 3);
   s.left[1][0] = std::nan("");

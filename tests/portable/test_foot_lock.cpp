@@ -21,8 +21,8 @@ constexpr int kLeftAnkle = 7, kRightAnkle = 8, kLeftToes = 10, kRightToes = 11, 
 
 // A body standing upright in its rest pose (z up, facing +y, left at +x): ankles 11 cm and
 // toes 4 cm above the floor (FootLockOptions' flat foot) when the pelvis is at 0.95 m.
-en::IkBody standing_body() {
-  en::IkBody body;
+en::Body standing_body() {
+  en::Body body;
   auto& o = body.offsets;
   o[0] = {0, 0, 0.95};
   o[1] = {0.09, 0, -0.06};
@@ -56,7 +56,7 @@ Frame rest_frame() {
 }
 
 // The head where the rest pose puts it, moved by `shift`.
-en::Vec3 head_at(const en::IkBody& body, const Frame& local, const en::Vec3& shift) {
+en::Vec3 head_at(const en::Body& body, const Frame& local, const en::Vec3& shift) {
   en::Posed posed;
   en::forward(body, local.data(), posed);
   return en::add(posed.position[kHead], shift);
@@ -68,7 +68,7 @@ struct Result {
 };
 
 // One frame through place_by_head, then the lock.
-Result lock_frame(en::FootLock& lock, const en::IkBody& body, Frame local, const en::Vec3& head) {
+Result lock_frame(en::FootLock& lock, const en::Body& body, Frame local, const en::Vec3& head) {
   Result r;
   en::place_by_head(body, local.data(), head, r.posed);
   lock.apply(local.data(), r.posed);
@@ -81,7 +81,7 @@ double distance(const en::Vec3& a, const en::Vec3& b) { return en::norm(en::sub(
 }  // namespace
 
 TEST(FootLock, AStandingFootDoesNotMoveWhileThePredictionJitters) {
-  const en::IkBody body = standing_body();
+  const en::Body body = standing_body();
   en::FootLock lock(body);
   std::mt19937 rng(3);
   std::normal_distribution<double> noise(0, 1);
@@ -110,7 +110,7 @@ TEST(FootLock, AStandingFootDoesNotMoveWhileThePredictionJitters) {
 }
 
 TEST(FootLock, ALiftedFootIsFreeAndTheBodyStaysOnTheHead) {
-  const en::IkBody body = standing_body();
+  const en::Body body = standing_body();
   en::FootLock lock(body);
   const en::Vec3 head = head_at(body, rest_frame(), {0, 0, 0});
   for (int t = 0; t < 30; ++t) {
@@ -134,7 +134,7 @@ TEST(FootLock, ALiftedFootIsFreeAndTheBodyStaysOnTheHead) {
 }
 
 TEST(FootLock, AFootThatLiftsEasesToThePredictionAndAFootThatLandsPlants) {
-  const en::IkBody body = standing_body();
+  const en::Body body = standing_body();
   en::FootLockOptions options;
   en::FootLock lock(body, options);
   const en::Vec3 head = head_at(body, rest_frame(), {0, 0, 0});
@@ -173,7 +173,7 @@ TEST(FootLock, AFootThatLiftsEasesToThePredictionAndAFootThatLandsPlants) {
 }
 
 TEST(FootLock, NoFootGoesUnderTheFloor) {
-  const en::IkBody body = standing_body();
+  const en::Body body = standing_body();
   en::FootLock lock(body);
   // The head 6 cm lower than the body stands: the soles as predicted are 6 cm under the floor.
   const en::Vec3 head = head_at(body, rest_frame(), {0, 0, -0.06});
@@ -189,7 +189,7 @@ TEST(FootLock, NoFootGoesUnderTheFloor) {
 }
 
 TEST(FootLock, ALegThatCannotReachStaysFiniteAndStraight) {
-  const en::IkBody body = standing_body();
+  const en::Body body = standing_body();
   en::FootLock lock(body);
   const en::Vec3 head = head_at(body, rest_frame(), {0, 0, 0});
   lock_frame(lock, body, rest_frame(), head);  // both feet plant
@@ -205,7 +205,7 @@ TEST(FootLock, ALegThatCannotReachStaysFiniteAndStraight) {
 }
 
 TEST(FootLock, ResetForgetsWhereAFootWasPlanted) {
-  const en::IkBody body = standing_body();
+  const en::Body body = standing_body();
   en::FootLock lock(body);
   const en::Vec3 head = head_at(body, rest_frame(), {0, 0, 0});
   lock_frame(lock, body, rest_frame(), head);

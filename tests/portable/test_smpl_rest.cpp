@@ -26,8 +26,8 @@ double degrees_below_horizontal(const en::Vec3& v) {
 }
 
 TEST(SmplRest, DefaultBodyStandsInSmplRest) {
-  const en::IkBody body = en::default_smpl_rest_body();
-  const en::IkBody again = en::in_smpl_rest(body);
+  const en::Body body = en::default_smpl_rest_body();
+  const en::Body again = en::in_smpl_rest(body);
   for (size_t j = 0; j < 22; ++j)
     for (size_t k = 0; k < 3; ++k) EXPECT_EQ(again.offsets[j][k], body.offsets[j][k]) << j;
   const auto p = rest_positions(body);
@@ -58,8 +58,8 @@ TEST(SmplRest, DefaultBodyStandsInSmplRest) {
 }
 
 TEST(SmplRest, LyingBodyIsStoodUpWithItsBoneLengths) {
-  const en::IkBody lying = lying_body();
-  const en::IkBody rest = en::in_smpl_rest(lying);
+  const en::Body lying = lying_body();
+  const en::Body rest = en::in_smpl_rest(lying);
   const en::TPose pose = en::t_pose(lying);
   const auto p = rest_positions(rest);
   EXPECT_EQ(rest.offsets[0], lying.offsets[0]);  // the root's rest position stays
@@ -75,9 +75,9 @@ TEST(SmplRest, LyingBodyIsStoodUpWithItsBoneLengths) {
   }
   EXPECT_GT(p[15][1], p[0][1] + 0.3);  // head up
   // A body in SMPL's rest already stays as it is, even a few degrees off it.
-  en::IkBody bent = en::default_smpl_rest_body();
+  en::Body bent = en::default_smpl_rest_body();
   bent.offsets[4] = {0.05, -0.388, 0.0};
-  const en::IkBody kept = en::in_smpl_rest(bent);
+  const en::Body kept = en::in_smpl_rest(bent);
   EXPECT_EQ(kept.offsets[4], bent.offsets[4]);
 }
 
@@ -106,7 +106,7 @@ AmassSample read_amass_sample(const std::string& path) {
 
 // World joints of frame t placed on `body` as AMASS places them: the root at trans +
 // offsets[0], turned by its rotation.
-std::array<en::Vec3, 22> amass_joints(const AmassSample& s, int64_t t, const en::IkBody& body) {
+std::array<en::Vec3, 22> amass_joints(const AmassSample& s, int64_t t, const en::Body& body) {
   std::array<en::Mat3, 22> global;
   std::array<en::Vec3, 22> position;
   for (size_t j = 0; j < 22; ++j) {
@@ -146,7 +146,7 @@ struct StanceErrors {
   bool legs_cross = false;
 };
 
-StanceErrors stance_errors(const AmassSample& s, const en::IkBody& body) {
+StanceErrors stance_errors(const AmassSample& s, const en::Body& body) {
   StanceErrors e;
   for (int64_t t = 0; t < s.frames; t += 20) {
     const auto p = amass_joints(s, t, body);
@@ -188,7 +188,7 @@ TEST(SmplRest, AmassGroundTruthOnTheDefaultBodyMeetsItsMarkers) {
   EXPECT_LT(e.highest_toe, 0.06);  // nor above
   EXPECT_FALSE(e.legs_cross);
   // The same rotations on a body of other rest frames (Bandai-Namco's, lying) land nowhere near.
-  en::IkBody lying = lying_body();
+  en::Body lying = lying_body();
   lying.offsets[0] = en::default_smpl_rest_body().offsets[0];
   const StanceErrors wrong = stance_errors(sample, lying);
   EXPECT_GT(wrong.knee, 0.2);

@@ -67,7 +67,7 @@ void expect_t_pose(const std::array<en::Vec3, 22>& p, double tolerance) {
 }  // namespace
 
 TEST(TPose, TurnsALyingBodyUprightWithItsBoneLengths) {
-  const en::IkBody body = lying_ik_body();
+  const en::Body body = lying_ik_body();
   const en::TPose pose = en::t_pose(body);
   expect_t_pose(rest_positions(pose.body), 1e-9);
   // spine2 sits on spine1 (a zero-length bone): folded, it takes half of spine3's bone.
@@ -86,7 +86,7 @@ TEST(TPose, TurnsALyingBodyUprightWithItsBoneLengths) {
 }
 
 TEST(TPose, KeepsEveryJointWhereItWasForAnyPose) {
-  const en::IkBody body = lying_ik_body();
+  const en::Body body = lying_ik_body();
   const en::TPose pose = en::t_pose(body);
   std::mt19937 rng(7);
   for (int trial = 0; trial < 20; ++trial) {
@@ -132,7 +132,7 @@ TEST(TPose, ABodyInTheTPoseStaysAsItIs) {
     EXPECT_LT(en::norm(en::sub(again.body.offsets[j], first.body.offsets[j])), 1e-12) << j;
   }
   // The model's body comes back from the T-pose, its frames and its folds.
-  const en::IkBody back = en::body_from_t_pose(first);
+  const en::Body back = en::body_from_t_pose(first);
   for (size_t j = 0; j < 22; ++j)
     EXPECT_LT(en::norm(en::sub(back.offsets[j], sage::test::kLyingBodyOffsets[j])), 1e-12) << j;
 }

@@ -38,7 +38,7 @@ void run(const CalibrateArgs& args) {
   for (int64_t t = 0; t < T; ++t)
     for (int d = 0; d < 3; ++d, p += 3) points[d].push_back({p[0], p[1], p[2]});
   const sage::engine::BodyCalibration c =
-      sage::engine::calibrate_body(sage::geo::ik_body(*skeleton, args.model.c_str()), points[0].data(),
+      sage::engine::calibrate_body(sage::geo::body_of(*skeleton, args.model.c_str()), points[0].data(),
                                    points[1].data(), points[2].data(), T, args.input);
   sage::write_file_atomic(args.output, sage::engine::body_file_json(c, args.model, args.input));
   if (sage::cli::global_options().quiet) return;

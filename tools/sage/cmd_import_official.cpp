@@ -54,7 +54,7 @@ int64_t count_elements(const std::vector<torch::Tensor>& tensors) {
 
 // The model file's body (meta skeleton_parents and skeleton_offsets, as `sage train all` writes
 // them), in SMPL's rest: the frames the released rotations are relative to.
-nlohmann::json body_meta(const sage::engine::IkBody& body) {
+nlohmann::json body_meta(const sage::engine::Body& body) {
   nlohmann::json offsets = nlohmann::json::array();
   for (const auto& o : body.offsets) offsets.push_back({o[0], o[1], o[2]});
   return {{"skeleton_parents", body.parents}, {"skeleton_offsets", offsets}};
@@ -63,9 +63,9 @@ nlohmann::json body_meta(const sage::engine::IkBody& body) {
 void run(const ImportArgs& args) {
   const bool quiet = sage::cli::global_options().quiet;
   // Read first: a bad body file fails before the large checkpoints are.
-  const sage::engine::IkBody body = args.body.empty()
-                                        ? sage::engine::default_smpl_rest_body()
-                                        : sage::engine::in_smpl_rest(sage::engine::read_body(args.body));
+  const sage::engine::Body body = args.body.empty()
+                                      ? sage::engine::default_smpl_rest_body()
+                                      : sage::engine::in_smpl_rest(sage::engine::read_body(args.body));
   sage::model::ModelConfig config = sage::model::load_model_config(args.preset);
   sage::model::SageModel model(config);
 

@@ -55,7 +55,7 @@ void run(const InferArgs& args) {
                 1000 * distance[2].item<double>());
     std::printf("feet: the lower foot joint %.1f cm above the floor (median; standing: about %.1f cm%s)\n",
                 100 * sage::eval::median_foot_height(placed),
-                100 * sage::engine::standing_foot_height(sage::geo::ik_body(*skeleton)),
+                100 * sage::engine::standing_foot_height(sage::geo::body_of(*skeleton)),
                 args.body.empty() ? "; sage calibrate and --body fit the body to the user" : "");
   }
   std::printf("wrote %s (%lld frames%s, %s)\n", args.output.c_str(),
