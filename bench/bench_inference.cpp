@@ -18,7 +18,7 @@
 #include <optional>
 #include <sstream>
 
-#include "model/runtime.h"
+#include "model/torch_runtime.h"
 #include "geometry/rotation.h"
 #include "io/npy.h"
 #include "engine/config.h"

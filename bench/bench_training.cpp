@@ -22,7 +22,7 @@
 
 #include "dist/group.h"
 #include "engine/backend.h"
-#include "model/runtime.h"
+#include "model/torch_runtime.h"
 #include "io/npy.h"
 #include "engine/config.h"
 #include "model/model_loading.h"

@@ -14,7 +14,7 @@
 #include "data/sequence.h"
 #include "eval/evaluate.h"
 #include "eval/knn_baseline.h"
-#include "model/runtime.h"
+#include "model/torch_runtime.h"
 #include "sage/error.h"
 
 namespace {

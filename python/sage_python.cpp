@@ -32,7 +32,7 @@
 #include "eval/inference.h"
 #include "geometry/skeleton.h"
 #include "geometry/t_pose.h"
-#include "model/runtime.h"
+#include "model/torch_runtime.h"
 #include "sage/error.h"
 #include "sage/tracker.h"
 

@@ -14,7 +14,7 @@
 #include "dist/group.h"
 #include "engine/backend.h"
 #include "core/progress.h"
-#include "model/runtime.h"
+#include "model/torch_runtime.h"
 #include "eval/metrics.h"
 #include "io/model_file.h"
 #include "render/plot.h"

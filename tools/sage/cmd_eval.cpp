@@ -8,7 +8,7 @@
 #include "command.h"
 #include "core/files.h"
 #include "inference_args.h"
-#include "model/runtime.h"
+#include "model/torch_runtime.h"
 #include "eval/evaluate.h"
 #include "eval/export.h"
 #include "eval/inference.h"

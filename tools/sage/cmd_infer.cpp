@@ -8,7 +8,7 @@
 #include "engine/calibration.h"
 #include "eval/inference.h"
 #include "geometry/ik.h"
-#include "model/runtime.h"
+#include "model/torch_runtime.h"
 
 namespace {
 

@@ -11,7 +11,7 @@
 #include "command.h"
 #include "core/progress.h"
 #include "dist/group.h"
-#include "model/runtime.h"
+#include "model/torch_runtime.h"
 #include "sage/error.h"
 #include "train/trainer.h"
 

@@ -8,7 +8,7 @@
 
 #include "command.h"
 #include "engine/backend.h"
-#include "model/runtime.h"
+#include "model/torch_runtime.h"
 
 namespace {
 sage::cli::CommandRegistrar register_version(100, [](CLI::App& app) {

@@ -4,7 +4,7 @@
 #include <vector>
 
 #include "command.h"
-#include "model/runtime.h"
+#include "model/torch_runtime.h"
 #include "sage/error.h"
 
 namespace sage::cli {

@@ -1,4 +1,4 @@
-#include "model/runtime.h"
+#include "model/torch_runtime.h"
 
 #include <ATen/Parallel.h>
 #include <ATen/Version.h>

@@ -1,5 +1,6 @@
 #pragma once
-// Process-wide runtime settings: thread count and device selection.
+// LibTorch's process-wide setup: its thread counts, the allocator's habits, device selection and
+// the BLAS it uses.
 #include <c10/core/Device.h>
 
 #include <string>
