@@ -7,7 +7,6 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
-#include <random>
 #include <string>
 #include <thread>
 #include <vector>
@@ -15,11 +14,14 @@
 #include "engine/backend.h"
 #include "engine/networks.h"
 #include "engine/ops.h"
+#include "random_dit.h"
 #include "engine/worker_pool.h"
 
 namespace en = sage::engine;
 
 namespace {
+
+using sage::test::normal;
 
 // How often each chunk ran, and whether every worker number was one of the threads.
 struct Tally {
@@ -128,14 +130,6 @@ TEST(WorkerPool, ABodysOwnParallelForRunsOnItsThread) {
   EXPECT_EQ(inner.bad_worker.load(), 0);
 }
 
-std::vector<float> normal(size_t n, uint32_t seed, float sigma = 1.0f) {
-  std::mt19937 generator(seed);
-  std::normal_distribution<float> d(0.0f, sigma);
-  std::vector<float> out(n);
-  for (float& v : out) v = d(generator);
-  return out;
-}
-
 class ThreadedBackend : public ::testing::TestWithParam<en::Backend> {
  protected:
   void SetUp() override {
@@ -168,24 +162,10 @@ TEST_P(ThreadedBackend, LinearEqualsOneThread) {
 TEST_P(ThreadedBackend, DitStackEqualsOneThread) {
   // Several panels per product and more (window, head) pairs than threads.
   const en::DitShape shape{64, 2, 128};
-  const int64_t W = shape.width, H = shape.hidden, layers = 2, steps = 2, batch = 3, tokens = 5;
+  const int64_t W = shape.width, layers = 2, steps = 2, batch = 3, tokens = 5;
   std::vector<std::vector<float>> storage;
-  uint32_t seed = 100;
-  auto weights = [&](int64_t n, float sigma) {
-    return storage.emplace_back(normal(size_t(n), seed++, sigma)).data();
-  };
-  std::vector<en::DitBlockWeights> blocks;
-  for (int64_t b = 0; b < layers; ++b) {
-    en::DitBlockWeights block{weights(3 * W * W, 0.2f), weights(3 * W, 0.1f), weights(W * W, 0.2f),
-                              weights(W, 0.1f),         weights(H * W, 0.2f), weights(H, 0.1f),
-                              weights(W * H, 0.1f),     weights(W, 0.1f),     {}};
-    for (int64_t s = 0; s < steps; ++s) {
-      std::vector<float> m = normal(size_t(6 * W), seed++, 0.3f);
-      for (int64_t i = 0; i < W; ++i) m[size_t(W + i)] += 1.0f, m[size_t(4 * W + i)] += 1.0f;
-      block.modulation.push_back(std::move(m));
-    }
-    blocks.push_back(std::move(block));
-  }
+  const auto blocks = sage::test::random_dit_blocks(shape, layers, steps, storage);
+  uint32_t seed = 1000;  // the inputs' draws, after the weights'
   const en::DitStack stack(shape, blocks, GetParam());
   for (size_t step = 0; step < size_t(steps); ++step) {
     const std::vector<float> x = normal(size_t(batch * tokens * W), seed++);

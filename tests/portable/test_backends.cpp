@@ -7,7 +7,6 @@
 #include <algorithm>
 #include <cmath>
 #include <ostream>
-#include <random>
 #include <set>
 #include <string>
 #include <vector>
@@ -15,6 +14,7 @@
 #include "engine/backend.h"
 #include "engine/networks.h"
 #include "engine/ops.h"
+#include "random_dit.h"
 #include "sage/error.h"
 #include "sage/sage.h"
 
@@ -27,13 +27,7 @@ void PrintTo(Backend backend, std::ostream* out) { *out << backend_name(backend)
 
 namespace {
 
-std::vector<float> normal(size_t n, uint32_t seed, float sigma = 1.0f, float mean = 0.0f) {
-  std::mt19937 generator(seed);
-  std::normal_distribution<float> d(mean, sigma);
-  std::vector<float> out(n);
-  for (float& v : out) v = d(generator);
-  return out;
-}
+using sage::test::normal;
 
 double max_abs_diff(const std::vector<float>& a, const std::vector<float>& b) {
   double worst = 0;
@@ -87,24 +81,10 @@ TEST_P(EveryBackend, LinearEqualsGeneric) {
 TEST_P(EveryBackend, DitStackEqualsGeneric) {
   // The smallest shape every fused stack takes: widths of one 32-column panel, heads of 16.
   const en::DitShape shape{32, 2, 64};
-  const int64_t W = shape.width, H = shape.hidden, layers = 2, steps = 2, batch = 2, tokens = 3;
+  const int64_t W = shape.width, layers = 2, steps = 2, batch = 2, tokens = 3;
   std::vector<std::vector<float>> storage;
-  uint32_t seed = 100;
-  auto weights = [&](int64_t n, float sigma) {
-    return storage.emplace_back(normal(size_t(n), seed++, sigma)).data();
-  };
-  std::vector<en::DitBlockWeights> blocks;
-  for (int64_t b = 0; b < layers; ++b) {
-    en::DitBlockWeights block{weights(3 * W * W, 0.2f), weights(3 * W, 0.1f), weights(W * W, 0.2f),
-                              weights(W, 0.1f),         weights(H * W, 0.2f), weights(H, 0.1f),
-                              weights(W * H, 0.1f),     weights(W, 0.1f),     {}};
-    for (int64_t s = 0; s < steps; ++s) {
-      std::vector<float> m = normal(size_t(6 * W), seed++, 0.3f);
-      for (int64_t i = 0; i < W; ++i) m[size_t(W + i)] += 1.0f, m[size_t(4 * W + i)] += 1.0f;
-      block.modulation.push_back(std::move(m));
-    }
-    blocks.push_back(std::move(block));
-  }
+  const auto blocks = sage::test::random_dit_blocks(shape, layers, steps, storage);
+  uint32_t seed = 1000;  // the inputs' draws, after the weights'
   const en::DitStack mine(shape, blocks, GetParam()), generic(shape, blocks, en::Backend::Generic);
   for (size_t step = 0; step < size_t(steps); ++step) {
     std::vector<float> want = normal(size_t(batch * tokens * W), seed++), got = want;

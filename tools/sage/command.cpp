@@ -79,15 +79,6 @@ void hide_names(const CLI::Option* option, const std::vector<std::string>& old_n
   names.insert(names.end(), old_names.begin(), old_names.end());
 }
 
-CLI::Option* add_flag(CLI::App* cmd, const std::string& names, bool& value, const std::string& help,
-                      const std::vector<std::string>& old_names) {
-  std::string all = names;
-  for (const auto& name : old_names) all += "," + name;
-  CLI::Option* option = cmd->add_flag(all, value, help);
-  hide_names(option, old_names);
-  return option;
-}
-
 void add_precision_option(CLI::App* cmd, bool& half_precision, const std::string& old_flag) {
   cmd->add_option_function<std::string>(
          "--precision", [&half_precision](const std::string& name) { half_precision = name == "float16"; },

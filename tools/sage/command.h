@@ -27,10 +27,7 @@ CLI::Validator finite_number();
 template <typename T>
 CLI::Option* add_option(CLI::App* cmd, const std::string& names, T& value, const std::string& help,
                         const std::vector<std::string>& old_names);
-// The flag form of add_option.
-CLI::Option* add_flag(CLI::App* cmd, const std::string& names, bool& value, const std::string& help,
-                      const std::vector<std::string>& old_names);
-// Leaves `old_names` of `option` out of the help (add_option and add_flag call it).
+// Leaves `old_names` of `option` out of the help (add_option calls it).
 void hide_names(const CLI::Option* option, const std::vector<std::string>& old_names);
 // --precision float16|float32: how a written model file stores its weights (train all,
 // import-official), defaulting to `half_precision`'s value; `old_flag` ("--half" for float16,
