@@ -36,8 +36,8 @@ constexpr double kMaxGapSeconds = 10.0;
 // one would make every later push stale, and a double no longer resolves a 60 fps tick there.
 constexpr double kMaxTimestampSeconds = 1e10;
 
-// The most threads a team may have: the cores this machine runs at once. A larger OpenMP team
-// only waits at its barriers (4096 on 2 cores: seconds a push).
+// The most threads a push may use: the cores this machine runs at once. More helpers than
+// cores only take turns on them (4096 on 2 cores took seconds a push).
 int max_threads() { return int(std::max(1u, std::thread::hardware_concurrency())); }
 
 // The public enum and the C API's constants hold engine::World's conventions in its order.
