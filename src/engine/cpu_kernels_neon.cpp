@@ -15,8 +15,11 @@
 
 namespace sage::engine {
 
+// The kernels' own namespace: engine sources may be compiled as one unit (unity builds), where
+// an anonymous namespace's `linear` would meet networks.cpp's.
+namespace neon {
+
 #if defined(__aarch64__)
-namespace {
 
 constexpr int64_t kPanel = 16;  // output columns per panel: four q registers per row
 constexpr int kTileRows = 6;    // rows per micro-tile: 24 accumulators + 4 weights + 1 of 32
@@ -104,25 +107,21 @@ void linear(const PackedWeights& packed, const float* x, int64_t rows, float* y,
 
 constexpr bool kBuilt = true;
 
-}  // namespace
-
 #else  // not arm64: registered by name, never available
 
-namespace {
 constexpr decltype(BackendTable::pack_linear) pack = nullptr;
 constexpr decltype(BackendTable::linear) linear = nullptr;
 constexpr bool kBuilt = false;
-}  // namespace
 
 #endif
 
-namespace {
 bool built() { return kBuilt; }
-}  // namespace
+
+}  // namespace neon
 
 const BackendTable& neon_backend() {
-  static const BackendTable table{Backend::Neon, "neon", 5,       "NEON (arm64)", built,
-                                  pack,          linear, nullptr, nullptr,        nullptr};
+  static const BackendTable table{Backend::Neon, "neon",       5,       "NEON (arm64)", neon::built,
+                                  neon::pack,    neon::linear, nullptr, nullptr,        nullptr};
   return table;
 }
 
