@@ -166,7 +166,7 @@ int main(int argc, char** argv) {
                         : "refused or not available: those rows run at the thread's own policy");
     for (const auto& preset : s.presets) {
       torch::manual_seed(0);
-      sage::model::ModelConfig config = sage::model::load_model_config(preset);
+      sage::engine::ModelConfig config = sage::engine::load_model_config(preset);
       config.override_inference_steps(s.steps, preset + " with --steps " + std::to_string(s.steps));
       sage::model::SageModel model(config);
       model->eval();

@@ -52,14 +52,14 @@ struct Sizes {
 };
 
 // Frames measured per preset: enough for a stable median, the whole run under ~5 minutes.
-Sizes sizes_for(const sm::ModelConfig& c, bool quick) {
+Sizes sizes_for(const sage::engine::ModelConfig& c, bool quick) {
   const bool large = c.diffusion.width >= 512;
   if (quick) return large ? Sizes{2, 8, 64} : Sizes{3, 30, 128};
   return large ? Sizes{3, 20, 128} : Sizes{5, 100, 384};
 }
 
 // Multiply-adds of one frame's useful work (the engine's: adaLN modulations excluded).
-double frame_flops(const sm::ModelConfig& c) {
+double frame_flops(const sage::engine::ModelConfig& c) {
   const double T = double(c.latent_length()), N = double(c.window), D = double(c.vqvae.latent_dim);
   const double S = double(c.sparse_joints.size());
   const auto& d = c.diffusion;
@@ -111,7 +111,7 @@ double percentile(std::vector<double> v, double q) {
 }
 
 // The sequence's windows (T, N, S, 18) as SageModelImpl::infer_unrefined builds them.
-torch::Tensor windows_of(const sm::ModelConfig& c, const torch::Tensor& sequence) {
+torch::Tensor windows_of(const sage::engine::ModelConfig& c, const torch::Tensor& sequence) {
   return sm::sliding_windows(sage::data::sparse_to_joint_major(sequence), c.window);
 }
 
@@ -169,7 +169,7 @@ PathResult run_eager(const Settings& settings, sm::SageModel& model, const torch
   PathResult r;
   r.name = "PyTorch eager fp32";
   const auto& c = model->config();
-  std::ofstream(dir / "config.json") << sm::model_config_document(c);
+  std::ofstream(dir / "config.json") << sage::engine::model_config_document(c);
   std::map<std::string, torch::Tensor> weights;
   for (const auto& [key, t] : sm::named_state(*model)) weights[key] = t.detach().contiguous();
   sage::io::write_npz((dir / "weights.npz").string(), weights);
@@ -244,7 +244,7 @@ void print_stage_breakdown(sm::SageModel& model, sage::engine::Backend backend,
 }
 
 void bench_preset(const Settings& settings, const std::string& preset, double bf16_peak) {
-  sm::ModelConfig c = sm::load_model_config(preset);
+  sage::engine::ModelConfig c = sage::engine::load_model_config(preset);
   const Sizes sizes = sizes_for(c, settings.quick);
   torch::manual_seed(0);
   sm::SageModel model(c);  // the modules' default (random) initialisation

@@ -102,7 +102,7 @@ st::RunOptions prepare_run(const Settings& settings, const fs::path& dir) {
   // 8 training sequences of 520 frames: crops of the refiner's full 500 frames; many windows
   // drawn per sequence, so that every draw fills several batches of the preset's size.
   sage::test::write_training_data((dir / "data").string(), 8, 1, 520);
-  nlohmann::json preset = sage::model::load_preset_document(settings.preset);
+  nlohmann::json preset = sage::engine::load_preset_document(settings.preset);
   for (const char* stage : {"vqvae", "diffusion_upper", "diffusion_lower", "decoder"})
     preset["train"][stage]["windows_per_sequence"] = 128;
   preset["train"]["refiner"]["crops_per_sequence"] = 4;

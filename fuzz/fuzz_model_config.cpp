@@ -5,5 +5,5 @@
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   return sage::fuzz::refuse_only_with_sage_errors(
-      [&] { sage::model::parse_model_config(sage::fuzz::bytes_of(data, size), "fuzz.json"); });
+      [&] { sage::engine::parse_model_config(sage::fuzz::bytes_of(data, size), "fuzz.json"); });
 }

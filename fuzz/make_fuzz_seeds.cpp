@@ -54,7 +54,7 @@ int main(int argc, char** argv) {
     return 2;
   }
   try {
-    const sage::model::ModelConfig config = sage::model::parse_model_config(kTinyConfig, "tiny");
+    const sage::engine::ModelConfig config = sage::engine::parse_model_config(kTinyConfig, "tiny");
     sage::io::ModelFile file;
     file.config_json = kTinyConfig;
     file.meta_json = R"({"source": "make_fuzz_seeds"})";

@@ -45,7 +45,7 @@ namespace {
 // (some 3 KB a frame) would exhaust memory and fail with an allocator's message instead.
 constexpr int64_t kMaxFrames = int64_t(2) * 60 * 60 * 60;
 // As the CLI's --init-noise-sigma and the tracker check it.
-using sage::model::kMaxInitNoiseSigma;
+using sage::engine::kMaxInitNoiseSigma;
 
 // A missing input file: raised as sage.MissingFileError, a sage.FileError that is also a
 // FileNotFoundError with errno and filename, as Python's own file functions raise.

@@ -12,7 +12,7 @@
 #include "core/limits.h"
 #include "sage/error.h"
 
-namespace sage::model {
+namespace sage::engine {
 namespace {
 
 using nlohmann::json;
@@ -321,4 +321,4 @@ ModelConfig load_model_config(const std::string& name_or_path) {
   return parse_model_config(read_file(path), path);
 }
 
-}  // namespace sage::model
+}  // namespace sage::engine

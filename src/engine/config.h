@@ -9,7 +9,7 @@
 #include <string>
 #include <vector>
 
-namespace sage::model {
+namespace sage::engine {
 
 // Both part VQ-VAEs (section 3).
 struct VqvaeConfig {
@@ -129,4 +129,4 @@ std::string find_preset(const std::string& name_or_path);
 nlohmann::json load_preset_document(const std::string& name_or_path);
 ModelConfig load_model_config(const std::string& name_or_path);
 
-}  // namespace sage::model
+}  // namespace sage::engine

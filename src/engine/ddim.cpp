@@ -16,7 +16,7 @@ std::vector<float> linspace(float start, float end, int64_t n) {
 }
 
 // Betas as diffusers makes them (the cosine one in double precision, then float32).
-std::vector<float> make_betas(const model::DiffusionConfig& c) {
+std::vector<float> make_betas(const DiffusionConfig& c) {
   const int64_t n = c.train_steps;
   if (c.beta_schedule == "linear") return linspace(float(c.beta_start), float(c.beta_end), n);
   if (c.beta_schedule == "scaled_linear") {
@@ -36,7 +36,7 @@ std::vector<float> make_betas(const model::DiffusionConfig& c) {
 
 }  // namespace
 
-Ddim::Ddim(const model::DiffusionConfig& c) : step_ratio_(c.train_steps / c.inference_steps), eta_(c.eta) {
+Ddim::Ddim(const DiffusionConfig& c) : step_ratio_(c.train_steps / c.inference_steps), eta_(c.eta) {
   // cumprod(1 - betas) with a double accumulator, each value rounded to float32 (as LibTorch).
   double product = 1.0;
   for (float beta : make_betas(c)) {

@@ -12,7 +12,7 @@ namespace sage::engine {
 
 class Ddim {
  public:
-  explicit Ddim(const model::DiffusionConfig& config);
+  explicit Ddim(const DiffusionConfig& config);
 
   // alphabar_t for t in [0, train_steps), float32 as diffusers computes them.
   const std::vector<float>& alphas_cumprod() const { return alphas_cumprod_; }

@@ -4,7 +4,7 @@
 
 namespace sage::engine {
 
-Model::Model(const model::ModelConfig& config, const Weights& weights, Backend backend)
+Model::Model(const ModelConfig& config, const Weights& weights, Backend backend)
     : config_(config),
       backend_(backend),
       upper_(weights, "diffusion_upper.", config, /*lower=*/false, backend),
@@ -12,7 +12,7 @@ Model::Model(const model::ModelConfig& config, const Weights& weights, Backend b
       decoder_(weights, "decoder.", config, backend),
       refiner_(weights, "refiner.", config, backend) {}
 
-std::map<std::string, std::vector<int64_t>> expected_weights(const model::ModelConfig& config) {
+std::map<std::string, std::vector<int64_t>> expected_weights(const ModelConfig& config) {
   Weights stand_in = Weights::stand_in();
   Model(config, stand_in, Backend::Generic);
   std::map<std::string, std::vector<int64_t>> out;

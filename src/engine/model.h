@@ -24,15 +24,15 @@ struct StageSeconds {
 // The float weights the engine reads for `config` (state-dict names, shapes), as its networks
 // ask for them: a subset of the LibTorch modules' state dict (inference needs no VQ-VAE
 // encoder). Builds the networks once on stand-in zeros, so it allocates the model's size.
-std::map<std::string, std::vector<int64_t>> expected_weights(const model::ModelConfig& config);
+std::map<std::string, std::vector<int64_t>> expected_weights(const ModelConfig& config);
 
 class Model {
  public:
-  Model(const model::ModelConfig& config, const Weights& weights, Backend backend);
+  Model(const ModelConfig& config, const Weights& weights, Backend backend);
   // The model file's configuration and weights; `backend` as resolve_backend takes it.
   static Model load(const std::string& path, const std::string& backend = "auto");
 
-  const model::ModelConfig& config() const { return config_; }
+  const ModelConfig& config() const { return config_; }
   Backend backend() const { return backend_; }
 
   // windows (B, N, S, 18) joint-major. upper, lower (B, N/2, D): the starting latents in, the
@@ -48,7 +48,7 @@ class Model {
   const Refiner& refiner() const { return refiner_; }
 
  private:
-  model::ModelConfig config_;
+  ModelConfig config_;
   Backend backend_;
   Diffusion upper_, lower_;
   Decoder decoder_;

@@ -40,8 +40,8 @@ float sigmoid(float v) { return 1.0f / (1.0f + std::exp(-v)); }
 
 // --- DitStack
 
-DitStack::DitStack(const Weights& w, const std::string& prefix, const model::DiffusionConfig& c,
-                   int64_t layers, const Ddim& ddim, Backend backend) {
+DitStack::DitStack(const Weights& w, const std::string& prefix, const DiffusionConfig& c, int64_t layers,
+                   const Ddim& ddim, Backend backend) {
   const int64_t W = c.width, F = c.timestep_frequencies, half = F / 2, hidden = c.mlp_ratio * W;
   // The timestep embedding of every DDIM step: sinusoids as LibTorch computes them in float32,
   // then mlp.0, SiLU, mlp.2 (built first: their shapes check the sizes the buffers take).
@@ -140,8 +140,8 @@ void DitStack::run(float* x, int64_t batch, int64_t tokens, size_t step, int thr
 
 // --- Diffusion
 
-Diffusion::Diffusion(const Weights& w, const std::string& prefix, const model::ModelConfig& config,
-                     bool lower, Backend backend)
+Diffusion::Diffusion(const Weights& w, const std::string& prefix, const ModelConfig& config, bool lower,
+                     Backend backend)
     : lower_(lower),
       window_(config.window),
       joints_(int64_t(config.sparse_joints.size())),
@@ -236,8 +236,7 @@ void Diffusion::sample(const float* sparse, int64_t batch, const float* upper, f
 
 // --- Decoder
 
-Decoder::Decoder(const Weights& w, const std::string& prefix, const model::ModelConfig& config,
-                 Backend backend)
+Decoder::Decoder(const Weights& w, const std::string& prefix, const ModelConfig& config, Backend backend)
     : window_(config.window),
       joints_(int64_t(config.sparse_joints.size())),
       rows_(config.decoder.condition_rows),
@@ -368,8 +367,7 @@ void Decoder::forward(const float* upper, const float* lower, const float* spars
 
 // --- Refiner
 
-Refiner::Refiner(const Weights& w, const std::string& prefix, const model::ModelConfig& config,
-                 Backend backend)
+Refiner::Refiner(const Weights& w, const std::string& prefix, const ModelConfig& config, Backend backend)
     : hidden_(config.refiner.hidden), motion_(config.motion_dim()) {
   const int64_t H = hidden_;
   for (int64_t l = 0; l < config.refiner.layers; ++l) {

@@ -26,7 +26,7 @@ class DitStack {
  public:
   DitStack() = default;
   // `prefix` ends with "denoiser_upper.": its embed_timestep and blocks.<i> are read.
-  DitStack(const Weights& w, const std::string& prefix, const model::DiffusionConfig& config, int64_t layers,
+  DitStack(const Weights& w, const std::string& prefix, const DiffusionConfig& config, int64_t layers,
            const Ddim& ddim, Backend backend);
   // The blocks (weights read here, not kept) of `shape`, every block with the same steps.
   DitStack(const DitShape& shape, std::vector<DitBlockWeights> blocks, Backend backend);
@@ -52,7 +52,7 @@ class Diffusion {
  public:
   Diffusion() = default;
   // `prefix`: "diffusion_upper." or "diffusion_lower." (`lower`).
-  Diffusion(const Weights& w, const std::string& prefix, const model::ModelConfig& config, bool lower,
+  Diffusion(const Weights& w, const std::string& prefix, const ModelConfig& config, bool lower,
             Backend backend);
   // sparse (B, N, S, 18); x (B, N/2, D): the start x_T in, the sampled latent out; upper
   // (B, N/2, D) for the lower model, null for the upper. `step_noise` draws the DDIM noise
@@ -77,7 +77,7 @@ class Diffusion {
 
   bool lower_ = false;
   int64_t window_ = 0, joints_ = 0, rows_ = 0, width_ = 0, latent_ = 0;
-  Ddim ddim_{model::DiffusionConfig{}};
+  Ddim ddim_{DiffusionConfig{}};
   std::vector<float> cond_w_, cond_b_, up_w_, up_b_, align_w_, align_b_;
   Linear cond2_, down_cond_, down_latent_, init_upper_, init_noisy_, last_;
   DitStack stack_;
@@ -88,7 +88,7 @@ class Diffusion {
 class Decoder {
  public:
   Decoder() = default;
-  Decoder(const Weights& w, const std::string& prefix, const model::ModelConfig& config, Backend backend);
+  Decoder(const Weights& w, const std::string& prefix, const ModelConfig& config, Backend backend);
   // upper, lower (B, N/2, D), sparse (B, N, S, 18) -> motion (B, N, 132), or only each window's
   // last frame (B, 132) when `last_only` (what inference uses).
   void forward(const float* upper, const float* lower, const float* sparse, int64_t batch, bool last_only,
@@ -109,7 +109,7 @@ class Decoder {
 class Refiner {
  public:
   Refiner() = default;
-  Refiner(const Weights& w, const std::string& prefix, const model::ModelConfig& config, Backend backend);
+  Refiner(const Weights& w, const std::string& prefix, const ModelConfig& config, Backend backend);
   // One sequence: x (frames, 132) -> refined (frames, 132) = x + linear(gru(x)); `hidden`
   // (layers, H) is the state before the first frame, and after the last on return.
   void forward(const float* x, int64_t frames, float* hidden, float* refined, int threads) const;

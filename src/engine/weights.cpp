@@ -39,9 +39,9 @@ const Array& Weights::get(const std::string& name, const std::vector<int64_t>& s
   return it->second;
 }
 
-model::ModelConfig ModelWeights::config() const {
+ModelConfig ModelWeights::config() const {
   try {
-    return model::parse_model_config(config_json, weights.where() + "[config]");
+    return parse_model_config(config_json, weights.where() + "[config]");
   } catch (const Error& e) {
     throw Error(e.what(), ErrorKind::File);
   }

@@ -45,7 +45,7 @@ struct ModelWeights {
   std::string config_json, meta_json;
   Weights weights;
   // The configuration, parsed and validated; a bad one is a damaged file (ErrorKind::File).
-  model::ModelConfig config() const;
+  ModelConfig config() const;
 };
 ModelWeights read_model_weights(const std::string& path);
 

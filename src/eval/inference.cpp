@@ -19,7 +19,7 @@ namespace {
 // the upper starting latents, the lower ones, then the DDIM step noise's seed.
 class GeneratorNoise final : public engine::SequenceNoise {
  public:
-  GeneratorNoise(const model::ModelConfig& config, double sigma, c10::optional<at::Generator> generator)
+  GeneratorNoise(const engine::ModelConfig& config, double sigma, c10::optional<at::Generator> generator)
       : config_(config), sigma_(sigma), generator_(std::move(generator)) {}
 
   void starts(int64_t batch, float* upper, float* lower) override {
@@ -34,7 +34,7 @@ class GeneratorNoise final : public engine::SequenceNoise {
   engine::NormalSource* step_noise() override { return step_noise_ ? &*step_noise_ : nullptr; }
 
  private:
-  const model::ModelConfig& config_;
+  const engine::ModelConfig& config_;
   double sigma_;
   c10::optional<at::Generator> generator_;
   std::optional<engine::NormalSource> step_noise_;
@@ -63,7 +63,7 @@ at::Tensor InferenceModel::infer_sequence(const at::Tensor& sparse, const model:
   if (options.backend == "libtorch" || !device_.is_cpu()) {
     if (!reference_) {
       io::ModelFile file = io::load_model_file(path_);
-      file.config_json = model::model_config_document(config_);
+      file.config_json = engine::model_config_document(config_);
       reference_ = model::sage_model_from_file(file, device_, path_);
     }
     return reference_->infer_sequence(sparse.to(device_), options).to(at::kCPU, at::kFloat);

@@ -25,7 +25,7 @@ class InferenceModel {
   InferenceModel(const std::string& path, const c10::Device& device, int64_t steps = 0);
 
   const std::string& path() const { return path_; }
-  const model::ModelConfig& config() const { return config_; }
+  const engine::ModelConfig& config() const { return config_; }
   const std::string& config_json() const { return file_.config_json; }
   // The body the model file carries (skeleton_from_model_meta); unset when it has none.
   const std::optional<geo::Skeleton>& skeleton() const { return skeleton_; }
@@ -43,7 +43,7 @@ class InferenceModel {
   std::string path_;
   c10::Device device_;
   engine::ModelWeights file_;
-  model::ModelConfig config_;  // the file's, with the steps asked for
+  engine::ModelConfig config_;  // the file's, with the steps asked for
   std::optional<geo::Skeleton> skeleton_;
   std::optional<engine::Model> engine_;  // built for the backend asked for last
   model::SageModel reference_{nullptr};  // built when first asked for

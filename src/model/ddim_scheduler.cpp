@@ -2,7 +2,7 @@
 
 namespace sage::model {
 
-DdimScheduler::DdimScheduler(const DiffusionConfig& c)
+DdimScheduler::DdimScheduler(const engine::DiffusionConfig& c)
     : ddim_(c), alphas_cumprod_(torch::tensor(ddim_.alphas_cumprod(), torch::kFloat)) {}
 
 torch::Tensor DdimScheduler::add_noise(const torch::Tensor& z0, const torch::Tensor& noise,

@@ -10,7 +10,7 @@ namespace sage::model {
 
 class DdimScheduler {
  public:
-  explicit DdimScheduler(const DiffusionConfig& config);
+  explicit DdimScheduler(const engine::DiffusionConfig& config);
 
   // alphabar_t for t in [0, train_steps), float32 on the CPU.
   const torch::Tensor& alphas_cumprod() const { return alphas_cumprod_; }

@@ -4,7 +4,7 @@ namespace sage::model {
 
 namespace nn = torch::nn;
 
-FullBodyDecoderImpl::FullBodyDecoderImpl(const ModelConfig& config)
+FullBodyDecoderImpl::FullBodyDecoderImpl(const engine::ModelConfig& config)
     : sparse_joints_(int64_t(config.sparse_joints.size())), condition_rows_(config.decoder.condition_rows) {
   const auto& c = config.decoder;
   const int64_t w = c.width;

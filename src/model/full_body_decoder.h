@@ -10,7 +10,7 @@ namespace sage::model {
 
 class FullBodyDecoderImpl : public torch::nn::Module {
  public:
-  explicit FullBodyDecoderImpl(const ModelConfig& config);
+  explicit FullBodyDecoderImpl(const engine::ModelConfig& config);
   // upper, lower (B, N/2, D), sparse (B, N, S, 18) -> (B, N, 132) = [root 6D, 21 joints 6D].
   torch::Tensor forward(const torch::Tensor& upper, const torch::Tensor& lower, const torch::Tensor& sparse);
 

@@ -68,8 +68,8 @@ torch::Tensor DitBlockImpl::forward(const torch::Tensor& x, const torch::Tensor&
   return h + m[5].unsqueeze(1) * mlp(modulate(h, m[3], m[4]));
 }
 
-DenoiserImpl::DenoiserImpl(const DiffusionConfig& c, int64_t layers, int64_t window, int64_t latent_dim,
-                           bool lower)
+DenoiserImpl::DenoiserImpl(const engine::DiffusionConfig& c, int64_t layers, int64_t window,
+                           int64_t latent_dim, bool lower)
     : lower_(lower) {
   const int64_t half = window / 2;
   embed_timestep = register_module("embed_timestep", TimestepEmbedder(c.width, c.timestep_frequencies));
@@ -108,7 +108,7 @@ torch::Tensor DenoiserImpl::forward(const torch::Tensor& noisy, const torch::Ten
   return last(x);
 }
 
-LatentDiffusionImpl::LatentDiffusionImpl(const ModelConfig& config, bool lower)
+LatentDiffusionImpl::LatentDiffusionImpl(const engine::ModelConfig& config, bool lower)
     : config_(config.diffusion),
       scheduler_(config.diffusion),
       latent_dim_(config.vqvae.latent_dim),

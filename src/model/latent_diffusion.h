@@ -70,7 +70,8 @@ TORCH_MODULE(DitBlock);
 class DenoiserImpl : public torch::nn::Module {
  public:
   // `lower`: the lower model, conditioned on upper latents (down_dim_init + upper_align_net).
-  DenoiserImpl(const DiffusionConfig& config, int64_t layers, int64_t window, int64_t latent_dim, bool lower);
+  DenoiserImpl(const engine::DiffusionConfig& config, int64_t layers, int64_t window, int64_t latent_dim,
+               bool lower);
   // noisy (B, N/2, D), timesteps (B,) int64, condition (B, N, W), upper (B, N/2, D) for the
   // lower model. Returns the predicted clean latent (B, N/2, D).
   torch::Tensor forward(const torch::Tensor& noisy, const torch::Tensor& timesteps,
@@ -93,7 +94,7 @@ TORCH_MODULE(Denoiser);
 
 class LatentDiffusionImpl : public torch::nn::Module {
  public:
-  LatentDiffusionImpl(const ModelConfig& config, bool lower);
+  LatentDiffusionImpl(const engine::ModelConfig& config, bool lower);
 
   // Condition (B, N, W) from sparse (B, N, S, 18). In training, per sample, condition_mask_rows
   // random rows (drawn with replacement, as released) of the cond_encoder output are set to
@@ -122,7 +123,7 @@ class LatentDiffusionImpl : public torch::nn::Module {
   torch::nn::Conv1d cond_encoder{nullptr};
   torch::nn::Linear cond_encoder2{nullptr};
   Denoiser denoiser_upper{nullptr};
-  DiffusionConfig config_;
+  engine::DiffusionConfig config_;
   DdimScheduler scheduler_;
   int64_t latent_dim_, sparse_joints_;
 };

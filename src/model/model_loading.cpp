@@ -9,7 +9,7 @@ SageModel sage_model_from_file(const io::ModelFile& file, const c10::Device& dev
                                const std::string& where) {
   SageModel model(nullptr);
   try {
-    model = SageModel(parse_model_config(file.config_json, where + "[config]"));
+    model = SageModel(engine::parse_model_config(file.config_json, where + "[config]"));
     load_state_dict(*model, file.tensors, where);
   } catch (const sage::Error& e) {
     // A configuration or tensor that does not fit is a damaged model file.
@@ -26,7 +26,7 @@ SageModel load_sage_model(const std::string& path, const c10::Device& device) {
 
 io::ModelFile model_file_of(SageModelImpl& model, const std::string& meta_json) {
   io::ModelFile file;
-  file.config_json = model_config_document(model.config());
+  file.config_json = engine::model_config_document(model.config());
   file.meta_json = meta_json;
   for (const auto& [name, tensor] : named_state(model))
     file.tensors.emplace_back(name, tensor.detach().to(torch::kCPU).contiguous());

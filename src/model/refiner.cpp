@@ -6,7 +6,7 @@ namespace sage::model {
 
 namespace nn = torch::nn;
 
-RefinerImpl::RefinerImpl(int64_t motion_dim, const RefinerConfig& config) {
+RefinerImpl::RefinerImpl(int64_t motion_dim, const engine::RefinerConfig& config) {
   refine_net = register_module(
       "refine_net",
       nn::GRU(nn::GRUOptions(motion_dim, config.hidden).num_layers(config.layers).batch_first(true)));

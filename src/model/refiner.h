@@ -14,7 +14,7 @@ struct RefinerOutput {
 
 class RefinerImpl : public torch::nn::Module {
  public:
-  RefinerImpl(int64_t motion_dim, const RefinerConfig& config);
+  RefinerImpl(int64_t motion_dim, const engine::RefinerConfig& config);
   // x (B, T, 132); `hidden` undefined starts from zeros.
   RefinerOutput forward(const torch::Tensor& x, const torch::Tensor& hidden = {});
   // Its residual layer set to zero: the refiner then passes its input through unchanged.

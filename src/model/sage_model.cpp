@@ -33,14 +33,14 @@ torch::Tensor initial_latents(at::IntArrayRef shape, double sigma, c10::optional
   return draw_normal(shape, generator, floats) * sigma;
 }
 
-std::optional<engine::NormalSource> engine_step_noise(const ModelConfig& config,
+std::optional<engine::NormalSource> engine_step_noise(const engine::ModelConfig& config,
                                                       c10::optional<at::Generator> generator) {
   if (!(config.diffusion.eta > 0)) return std::nullopt;
   return engine::NormalSource(
       uint64_t(torch::randint(int64_t(1) << 62, {1}, generator, torch::kLong).item<int64_t>()));
 }
 
-SageModelImpl::SageModelImpl(const ModelConfig& config) : config_(config) {
+SageModelImpl::SageModelImpl(const engine::ModelConfig& config) : config_(config) {
   config.validate("model configuration");
   const int64_t sparse_joints = int64_t(config.sparse_joints.size());
   vqvae_upper =

@@ -34,7 +34,9 @@ struct InferenceOptions {
   int threads = 0;  // the engine's threads; 0: LibTorch's intra-op thread count
 
   // Whether the refiner runs for a model of `config`.
-  bool refines(const ModelConfig& config) const { return refine.value_or(config.refiner.on_by_default); }
+  bool refines(const engine::ModelConfig& config) const {
+    return refine.value_or(config.refiner.on_by_default);
+  }
   // `threads`, or LibTorch's intra-op thread count.
   int engine_threads() const;
 };
@@ -49,7 +51,7 @@ torch::Tensor initial_latents(at::IntArrayRef shape, double sigma, c10::optional
 // The DDIM step noise of one batch of windows on the engine, where the configuration's eta > 0
 // asks for it: seeded by one draw from `generator`, after the batch's starting latents, so that
 // runs repeat.
-std::optional<engine::NormalSource> engine_step_noise(const ModelConfig& config,
+std::optional<engine::NormalSource> engine_step_noise(const engine::ModelConfig& config,
                                                       c10::optional<at::Generator> generator);
 
 struct WindowPrediction {
@@ -60,8 +62,8 @@ struct WindowPrediction {
 
 class SageModelImpl : public torch::nn::Module {
  public:
-  explicit SageModelImpl(const ModelConfig& config);
-  const ModelConfig& config() const { return config_; }
+  explicit SageModelImpl(const engine::ModelConfig& config);
+  const engine::ModelConfig& config() const { return config_; }
   torch::Device device() const;
 
   // x_T = sigma * N(0, I), (batch, N/2, D) on the model's device; zeros when sigma is 0.
@@ -106,7 +108,7 @@ class SageModelImpl : public torch::nn::Module {
  private:
   torch::Tensor joint_major(const torch::Tensor& sparse, int64_t frame_dims) const;
   torch::Tensor window_batch(const torch::Tensor& windows) const;  // checked, joint-major
-  ModelConfig config_;
+  engine::ModelConfig config_;
   // The engine's snapshot, the backend it was built for and the parameters' storage and
   // versions then.
   std::shared_ptr<const engine::Model> engine_;

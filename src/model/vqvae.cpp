@@ -10,7 +10,7 @@ namespace F = torch::nn::functional;
 constexpr double kReinitUsageScale = 10.0;
 constexpr double kReinitOffset = 1e-3;
 
-VectorQuantizerImpl::VectorQuantizerImpl(const VqvaeConfig& config) : config_(config) {
+VectorQuantizerImpl::VectorQuantizerImpl(const engine::VqvaeConfig& config) : config_(config) {
   const int64_t dim = config.latent_dim / config.codebooks;
   embed_prob = register_buffer("embed_prob", torch::zeros({config.codebook_size, config.codebooks}));
   embeddings = register_module("embeddings", nn::ModuleList());
@@ -106,7 +106,7 @@ torch::Tensor VectorQuantizerImpl::lookup(const torch::Tensor& indices) {
   return torch::cat(parts, -1);
 }
 
-VqvaeImpl::VqvaeImpl(const VqvaeConfig& config, int64_t part_joints, int64_t sparse_joints)
+VqvaeImpl::VqvaeImpl(const engine::VqvaeConfig& config, int64_t part_joints, int64_t sparse_joints)
     : part_joints_(part_joints), sparse_joints_(sparse_joints) {
   const int64_t w = config.width;
   emb = register_module("emb", nn::Linear(part_joints * 24, w));

@@ -21,7 +21,7 @@ struct QuantizerOutput {
 // onto their closest batch feature and adds a contrastive term (codebooks 0 and 1).
 class VectorQuantizerImpl : public torch::nn::Module {
  public:
-  explicit VectorQuantizerImpl(const VqvaeConfig& config);
+  explicit VectorQuantizerImpl(const engine::VqvaeConfig& config);
   QuantizerOutput forward(const torch::Tensor& z);
   // Entries for given indices (B, T, codebooks) -> (B, T, D).
   torch::Tensor lookup(const torch::Tensor& indices);
@@ -43,7 +43,7 @@ class VectorQuantizerImpl : public torch::nn::Module {
   void update_codebooks(const std::vector<torch::Tensor>& features,
                         const std::vector<torch::Tensor>& similarities,
                         const std::vector<torch::Tensor>& assignments);
-  VqvaeConfig config_;
+  engine::VqvaeConfig config_;
 };
 TORCH_MODULE(VectorQuantizer);
 
@@ -58,7 +58,7 @@ struct VqvaeOutput {
 
 class VqvaeImpl : public torch::nn::Module {
  public:
-  VqvaeImpl(const VqvaeConfig& config, int64_t part_joints, int64_t sparse_joints);
+  VqvaeImpl(const engine::VqvaeConfig& config, int64_t part_joints, int64_t sparse_joints);
 
   // x: part rotations (B, N, J*6) or (B, N, J, 6); sparse: (B, N, S, 18) joint-major.
   VqvaeOutput forward(const torch::Tensor& x, const torch::Tensor& sparse);

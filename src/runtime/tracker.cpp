@@ -77,7 +77,7 @@ std::array<float, 3> floats(const en::Vec3& v) { return {float(v[0]), float(v[1]
 // The model file's configuration (with `diffusion_steps` DDIM steps when > 0) and weights.
 en::Model load_model(const std::string& path, const TrackerOptions& options, std::string& meta_json) {
   en::ModelWeights file = en::read_model_weights(path);
-  model::ModelConfig config = file.config();
+  engine::ModelConfig config = file.config();
   config.override_inference_steps(options.diffusion_steps,
                                   path + " with diffusion_steps=" + std::to_string(options.diffusion_steps));
   meta_json = std::move(file.meta_json);

@@ -33,7 +33,7 @@ class RunContext {
 
   const RunOptions& options() const { return options_; }
   const nlohmann::json& document() const { return document_; }
-  const model::ModelConfig& model_config() const { return model_config_; }
+  const engine::ModelConfig& model_config() const { return model_config_; }
   const TrainConfig& config() const { return config_; }
   const torch::Device& device() const { return device_; }
   model::SageModel& model() { return model_; }
@@ -63,7 +63,7 @@ class RunContext {
  private:
   RunOptions options_;
   nlohmann::json document_;
-  model::ModelConfig model_config_;
+  engine::ModelConfig model_config_;
   TrainConfig config_;
   torch::Device device_;
   bool bf16_ = false;

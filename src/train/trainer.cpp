@@ -142,14 +142,14 @@ json load_run_document(const RunOptions& options, const std::string& config_path
       fail(config_path, std::string("invalid JSON: ") + e.what());
     }
     if (!options.config.empty()) {
-      json preset = model::load_preset_document(options.config);
+      json preset = engine::load_preset_document(options.config);
       if (preset["model"] != doc["model"])
         fail(config_path, "this run was made with another model configuration than --config " +
                               options.config + "; use a new --run folder");
     }
     return doc;
   }
-  return model::load_preset_document(options.config.empty() ? "sage" : options.config);
+  return engine::load_preset_document(options.config.empty() ? "sage" : options.config);
 }
 
 }  // namespace
@@ -181,7 +181,7 @@ RunContext::RunContext(const RunOptions& options) : options_(options), device_(p
   if (options.seed) train["seed"] = *options.seed;
   config_ = train_config_from_json(train, "--set");
   document_["train"] = train_config_to_json(config_);
-  model_config_ = model::parse_model_config(document_.dump(), where);
+  model_config_ = engine::parse_model_config(document_.dump(), where);
   if (options.group) {
     // The run's document and what else of the command every rank must share.
     json checked = document_;
@@ -846,7 +846,7 @@ std::vector<StageResult> train_all(const RunOptions& options) {
     // The init model's refiner ships, as that model ran it.
     const std::string init = io::load_model_file(run.init_model()).config_json;
     document["model"]["refiner"]["on_by_default"] =
-        model::parse_model_config(init, run.init_model()).refiner.on_by_default;
+        engine::parse_model_config(init, run.init_model()).refiner.on_by_default;
   }
   for (const auto& r : results)
     if (r.stage == Stage::Refiner && r.last_epoch.value("epoch", -1) == 0) {

@@ -59,7 +59,7 @@ class EvalCli : public ::testing::Test {
  protected:
   void SetUp() override {
     torch::manual_seed(3);
-    auto config = sage::model::parse_model_config(kTinyModel, "tiny");
+    auto config = sage::engine::parse_model_config(kTinyModel, "tiny");
     sage::model::SageModel model(config);
     model_path = dir.file("tiny.sage");
     sage::io::save_model_file(model_path, sage::model::model_file_of(*model));

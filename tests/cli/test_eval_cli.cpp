@@ -484,7 +484,7 @@ TEST_F(EvalCli, RenderPlacesAPredictionBvhWhereItsSequenceIs) {
 // A model with output smoothing: sage infer and sage eval run it unless --no-smoothing, and the
 // eval's settings say which.
 TEST_F(EvalCli, SmoothingRunsAsTheModelSaysUnlessTurnedOff) {
-  auto config = sage::model::parse_model_config(kTinyModel, "tiny");
+  auto config = sage::engine::parse_model_config(kTinyModel, "tiny");
   config.smoothing.joint_weights.assign(22, 0.3);
   config.smoothing.joint_weights[20] = config.smoothing.joint_weights[21] = 1.0;
   torch::manual_seed(3);

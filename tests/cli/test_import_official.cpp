@@ -90,7 +90,7 @@ class ImportOfficial : public ::testing::Test {
     dir_ = new sage::test::TempDir();
     // Complete (every field spelled out) for the reference, which reads no defaults.
     std::ofstream(dir_->file("tiny.json"))
-        << sage::model::model_config_document(sage::test::tiny_model_config());
+        << sage::engine::model_config_document(sage::test::tiny_model_config());
     setenv("SAGE_IMPORT_DIR", dir_->path().c_str(), 1);
     setenv("SAGE_SOURCE_DIR", SAGE_SOURCE_DIR, 1);
     written_ = sage::test::run_python(kReleaseWriter) == 0;

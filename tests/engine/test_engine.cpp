@@ -227,7 +227,7 @@ TEST_F(Engine, AWeightOfTheWrongShapeOrMissingIsAFileError) {
               std::string::npos)
         << e.what();
   }
-  sm::ModelConfig wider = model_->config();
+  sage::engine::ModelConfig wider = model_->config();
   wider.decoder.width *= 2;
   try {
     se::Model(wider, weights, se::Backend::Generic);
@@ -256,7 +256,7 @@ TEST_F(Engine, ExpectedWeightsAreTheModulesInferenceTensors) {
 
 TEST(EngineDdim, EqualsTheTensorScheduler) {
   for (const char* schedule : {"squaredcos_cap_v2", "linear", "scaled_linear"}) {
-    sm::DiffusionConfig c;
+    sage::engine::DiffusionConfig c;
     c.beta_schedule = schedule;
     c.eta = 0.5;
     se::Ddim ddim(c);

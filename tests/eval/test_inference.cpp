@@ -19,7 +19,7 @@ namespace sm = sage::model;
 // a random sparse input; `eta` > 0 draws DDIM step noise.
 struct TinyModel {
   TinyModel(double eta, int64_t frames) {
-    sm::ModelConfig config = sage::test::tiny_model_config();
+    sage::engine::ModelConfig config = sage::test::tiny_model_config();
     config.diffusion.eta = eta;
     model = sm::SageModel(config);
     sage::test::randomize_weights(*model, 5);

@@ -15,8 +15,8 @@
 
 namespace sage::test {
 
-inline model::ModelConfig tiny_model_config() {
-  return model::parse_model_config(R"({
+inline engine::ModelConfig tiny_model_config() {
+  return engine::parse_model_config(R"({
     "name": "tiny",
     "model": {
       "vqvae": {"width": 32, "heads": 4, "encoder_layers": 2, "decoder_layers": 2,
@@ -26,7 +26,7 @@ inline model::ModelConfig tiny_model_config() {
       "decoder": {"width": 32, "heads": 4, "layers": 2, "condition_dim": 24, "max_length": 64},
       "refiner": {"hidden": 32, "layers": 2}
     }})",
-                                   "tiny config");
+                                    "tiny config");
 }
 
 // Parameters ~ N(0, 1/fan_in) (LayerNorm weights around 1, biases and codebooks ~ N(0, 0.1^2)

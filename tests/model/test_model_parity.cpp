@@ -63,7 +63,7 @@ class ModelParity : public ::testing::Test {
     in["ref.x"] = torch::randn({2, 30, 132});
     in["seq.sparse"] = torch::randn({27, 54});
 
-    std::ofstream(dir_->file("config.json")) << sm::model_config_document(c);
+    std::ofstream(dir_->file("config.json")) << sage::engine::model_config_document(c);
     sage::io::write_npz(dir_->file("weights.npz"), sage::test::state_map(**model_));
     sage::io::write_npz(dir_->file("inputs.npz"), inputs_);
     const std::string script = std::string(SAGE_SOURCE_DIR) + "/tests/model/reference/sage_reference.py";

@@ -55,7 +55,7 @@ TEST(ModelStructure, FullPresetMatchesOfficialStateDict) {
   auto official = read_official_tsv(tsv);
   ASSERT_EQ(official.size(), 692u);
 
-  sm::SageModel model(sm::load_model_config("sage"));
+  sm::SageModel model(sage::engine::load_model_config("sage"));
   std::map<std::string, TsvEntry> ours;
   int64_t parameters = 0;
   for (const auto& p : model->named_parameters()) {
@@ -79,45 +79,46 @@ TEST(ModelStructure, FullPresetMatchesOfficialStateDict) {
 
 TEST(ModelConfig, PresetsRoundTripAndValidate) {
   for (const char* name : {"sage", "sage-small", "sage-small-fast"}) {
-    sm::ModelConfig config = sm::load_model_config(name);
+    sage::engine::ModelConfig config = sage::engine::load_model_config(name);
     EXPECT_EQ(config.name, name);
     EXPECT_FALSE(config.description.empty());
-    sm::ModelConfig again = sm::parse_model_config(sm::model_config_document(config), "doc");
-    EXPECT_EQ(sm::model_config_to_json(again), sm::model_config_to_json(config));
+    sage::engine::ModelConfig again =
+        sage::engine::parse_model_config(sage::engine::model_config_document(config), "doc");
+    EXPECT_EQ(sage::engine::model_config_to_json(again), sage::engine::model_config_to_json(config));
   }
   // The released preset is the defaults.
-  EXPECT_EQ(sm::model_config_to_json(sm::load_model_config("sage")),
-            sm::model_config_to_json(sm::ModelConfig{}));
+  EXPECT_EQ(sage::engine::model_config_to_json(sage::engine::load_model_config("sage")),
+            sage::engine::model_config_to_json(sage::engine::ModelConfig{}));
   // The size its description states.
-  sm::SageModel small(sm::load_model_config("sage-small"));
+  sm::SageModel small(sage::engine::load_model_config("sage-small"));
   int64_t parameters = 0;
   for (const auto& p : small->parameters()) parameters += p.numel();
   EXPECT_EQ(parameters, 13823944);
   // sage-small-fast: sage-small but for 3 blocks a DiT and 2 DDIM steps.
-  sm::ModelConfig fast = sm::load_model_config("sage-small-fast");
+  sage::engine::ModelConfig fast = sage::engine::load_model_config("sage-small-fast");
   EXPECT_EQ(fast.diffusion.upper_layers, 3);
   EXPECT_EQ(fast.diffusion.lower_layers, 3);
   EXPECT_EQ(fast.diffusion.inference_steps, 2);
-  sm::ModelConfig as_fast = sm::load_model_config("sage-small");
+  sage::engine::ModelConfig as_fast = sage::engine::load_model_config("sage-small");
   as_fast.name = fast.name;
   as_fast.description = fast.description;
   as_fast.diffusion.upper_layers = as_fast.diffusion.lower_layers = 3;
   as_fast.diffusion.inference_steps = 2;
-  EXPECT_EQ(sm::model_config_to_json(as_fast), sm::model_config_to_json(fast));
+  EXPECT_EQ(sage::engine::model_config_to_json(as_fast), sage::engine::model_config_to_json(fast));
   sm::SageModel fast_model(fast);
   parameters = 0;
   for (const auto& p : fast_model->parameters()) parameters += p.numel();
   EXPECT_EQ(parameters, 11456968);
   // A bare "model" object and a path are accepted; "train" is ignored.
-  EXPECT_EQ(sm::parse_model_config(R"({"window": 10})", "x").window, 10);
-  EXPECT_EQ(sm::parse_model_config(R"({"model": {}, "train": {"lr": 1}})", "x").window, 20);
-  EXPECT_EQ(sm::load_model_config(sm::find_preset("sage-small")).name, "sage-small");
+  EXPECT_EQ(sage::engine::parse_model_config(R"({"window": 10})", "x").window, 10);
+  EXPECT_EQ(sage::engine::parse_model_config(R"({"model": {}, "train": {"lr": 1}})", "x").window, 20);
+  EXPECT_EQ(sage::engine::load_model_config(sage::engine::find_preset("sage-small")).name, "sage-small");
 }
 
 TEST(ModelConfig, RejectsBadFieldsWithTheirName) {
   auto message = [](const std::string& text) {
     try {
-      sm::parse_model_config(text, "cfg.json");
+      sage::engine::parse_model_config(text, "cfg.json");
     } catch (const sage::Error& e) {
       return std::string(e.what());
     }
@@ -141,7 +142,7 @@ TEST(ModelConfig, RejectsBadFieldsWithTheirName) {
   EXPECT_NE(message(R"({"model": {"smoothing": {"joint_weights": ["a"]}}})")
                 .find("model.smoothing.joint_weights[0]: expected a number, got a string"),
             std::string::npos);
-  EXPECT_THROW(sm::find_preset("no-such-preset"), sage::Error);
+  EXPECT_THROW(sage::engine::find_preset("no-such-preset"), sage::Error);
   // Sizes no real model has fail before anything is sized by them.
   EXPECT_EQ(message(R"({"model": {"diffusion": {"train_steps": 1000000000000}}})"),
             "cfg.json: model.diffusion.train_steps: 1000000000000 is beyond the limit of 100000");
@@ -164,7 +165,7 @@ TEST(ModelConfig, RejectsBadFieldsWithTheirName) {
 }
 
 TEST(ModelConfig, InferenceStepsOverrideKeepsOrReplacesAndIsValidated) {
-  sm::ModelConfig config = sm::load_model_config("sage-small");
+  sage::engine::ModelConfig config = sage::engine::load_model_config("sage-small");
   config.override_inference_steps(0, "--steps");  // 0: the model's own
   EXPECT_EQ(config.diffusion.inference_steps, 5);
   config.override_inference_steps(2, "--steps");
@@ -179,10 +180,11 @@ TEST(ModelConfig, InferenceStepsOverrideKeepsOrReplacesAndIsValidated) {
 }
 
 TEST(ModelConfig, TheRefinerRunsAsTheModelSaysUnlessTold) {
-  sm::ModelConfig config = sage::test::tiny_model_config();
+  sage::engine::ModelConfig config = sage::test::tiny_model_config();
   EXPECT_TRUE(config.refiner.on_by_default);
   config.refiner.on_by_default = false;
-  const sm::ModelConfig again = sm::parse_model_config(sm::model_config_document(config), "doc");
+  const sage::engine::ModelConfig again =
+      sage::engine::parse_model_config(sage::engine::model_config_document(config), "doc");
   EXPECT_FALSE(again.refiner.on_by_default);
   sm::SageModel model(again);
   sage::test::randomize_weights(*model, 4);
@@ -210,12 +212,13 @@ TEST(ModelConfig, TheRefinerRunsAsTheModelSaysUnlessTold) {
 // The output smoothing runs after the refiner in whole sequences and streams alike, on the
 // joints the configuration names; InferenceOptions::smooth = false gives the network's frames.
 TEST(ModelConfig, TheOutputSmoothingFollowsTheConfiguration) {
-  sm::ModelConfig config = sage::test::tiny_model_config();
+  sage::engine::ModelConfig config = sage::test::tiny_model_config();
   EXPECT_TRUE(config.smoothing.joint_weights.empty());  // the released pipeline: none
   config.smoothing.joint_weights.assign(size_t(config.joints), 1.0);
   config.smoothing.joint_weights[0] = 0.5;
   config.smoothing.joint_weights[4] = 0.25;
-  const sm::ModelConfig again = sm::parse_model_config(sm::model_config_document(config), "doc");
+  const sage::engine::ModelConfig again =
+      sage::engine::parse_model_config(sage::engine::model_config_document(config), "doc");
   EXPECT_EQ(again.smoothing.joint_weights, config.smoothing.joint_weights);
   sm::SageModel model(again);
   sage::test::randomize_weights(*model, 4);
@@ -261,7 +264,8 @@ TEST(ModelLoading, ModelFileRoundTripGivesTheSameModel) {
   sage::io::save_model_file(path, sm::model_file_of(*model, R"({"source": "test"})"));
   sm::SageModel loaded = sm::load_sage_model(path, torch::kCPU);
   EXPECT_FALSE(loaded->is_training());
-  EXPECT_EQ(sm::model_config_to_json(loaded->config()), sm::model_config_to_json(model->config()));
+  EXPECT_EQ(sage::engine::model_config_to_json(loaded->config()),
+            sage::engine::model_config_to_json(model->config()));
   sm::InferenceOptions options;
   options.init_noise_sigma = 0.0;
   torch::Tensor sparse = torch::randn({5, 54});
@@ -269,6 +273,6 @@ TEST(ModelLoading, ModelFileRoundTripGivesTheSameModel) {
 
   // A file whose tensors do not fit its configuration fails clearly.
   sage::io::ModelFile wrong = sm::model_file_of(*model);
-  wrong.config_json = sm::model_config_document(sm::load_model_config("sage-small"));
+  wrong.config_json = sage::engine::model_config_document(sage::engine::load_model_config("sage-small"));
   EXPECT_THROW(sm::sage_model_from_file(wrong, torch::kCPU, "wrong.sage"), sage::Error);
 }

@@ -20,8 +20,8 @@ using sage::test::max_abs_diff;
 namespace {
 
 // Two codebooks of two 2-d entries (4 entries in all).
-sm::VqvaeConfig hand_quantizer_config() {
-  sm::VqvaeConfig c;
+sage::engine::VqvaeConfig hand_quantizer_config() {
+  sage::engine::VqvaeConfig c;
   c.latent_dim = 4;
   c.codebooks = 2;
   c.codebook_size = 2;
@@ -91,7 +91,7 @@ TEST(QuantizerTraining, UsageEmaReinitAndContrastiveOnHandMadeCase) {
 
 TEST(QuantizerTraining, RunsInFloat32UnderBf16Autocast) {
   // Training in bf16 runs the encoder under CPU autocast; the nearest-entry search must not.
-  sm::VqvaeConfig config = sage::test::tiny_model_config().vqvae;
+  sage::engine::VqvaeConfig config = sage::test::tiny_model_config().vqvae;
   sm::VectorQuantizer q(config);
   q->eval();
   torch::manual_seed(5);
@@ -113,7 +113,7 @@ TEST(QuantizerTraining, RunsInFloat32UnderBf16Autocast) {
 }
 
 TEST(QuantizerTraining, ContrastiveLogitsAverageTheNearestFewAndKeepTheFarthestHalf) {
-  sm::VqvaeConfig config = hand_quantizer_config();  // 4 entries in all
+  sage::engine::VqvaeConfig config = hand_quantizer_config();  // 4 entries in all
   sm::VectorQuantizer q(config);
   // M = 8 features, 1 entry: nearest max(1, 8 / 4) = 2 averaged, farthest 4 kept.
   torch::Tensor sim = torch::tensor({-3.f, -1.f, -8.f, -2.f, -5.f, -7.f, -4.f, -6.f}).unsqueeze(1);
@@ -131,7 +131,7 @@ TEST(QuantizerTraining, SimilarityIsMinusSquaredDistance) {
 }
 
 TEST(DiffusionTraining, ConditionMaskingSetsTwoRowsPerSampleInTrainingOnly) {
-  sm::ModelConfig config = sage::test::tiny_model_config();
+  sage::engine::ModelConfig config = sage::test::tiny_model_config();
   config.diffusion.width = 396;  // so that cond_encoder2 can be the identity
   config.diffusion.heads = 4;
   sm::LatentDiffusion diffusion(config, /*lower=*/false);
@@ -165,7 +165,7 @@ TEST(DiffusionTraining, ConditionMaskingSetsTwoRowsPerSampleInTrainingOnly) {
 }
 
 TEST(DiffusionTraining, ForwardIsReproducibleWithAGenerator) {
-  sm::ModelConfig config = sage::test::tiny_model_config();
+  sage::engine::ModelConfig config = sage::test::tiny_model_config();
   config.diffusion.condition_mask_rows = 0;
   sm::LatentDiffusion diffusion(config, /*lower=*/true);
   torch::Tensor clean = torch::randn({4, 10, 48}), upper = torch::randn({4, 10, 48});
@@ -195,7 +195,7 @@ TEST(StackTraining, DropoutOnlyInTraining) {
 }
 
 TEST(DdimScheduler, ReleasedScheduleAndStepArithmetic) {
-  sm::DiffusionConfig config;
+  sage::engine::DiffusionConfig config;
   sm::DdimScheduler scheduler(config);
   EXPECT_EQ(scheduler.timesteps(), (std::vector<int64_t>{800, 600, 400, 200, 0}));
   // Cosine schedule, in double precision.

@@ -77,7 +77,7 @@ TEST(Smoothing, WeightsOfOneOrNoneChangeNothing) {
 // unsmoothed stream passed through the smoother; Options::smooth = false turns it off.
 TEST(Smoothing, TheStreamSmoothsItsFramesWhereTheModelSaysSo) {
   en::ModelWeights file = en::read_model_weights(kShippedModel);
-  sage::model::ModelConfig config = file.config();
+  sage::engine::ModelConfig config = file.config();
   config.smoothing.joint_weights.assign(size_t(config.joints), 1.0);
   for (int j : {0, 3, 6, 9}) config.smoothing.joint_weights[size_t(j)] = 0.5;
   en::Model model(config, file.weights, en::Backend::Generic);

@@ -153,12 +153,12 @@ TEST_F(TrainRun, WritesLogsCurvesWeightsAndTheModelFile) {
   EXPECT_DOUBLE_EQ(references["model"]["mpjpe"].get<double>(),
                    (*results_)[5].last_epoch["mpjpe"].get<double>());
   io::ModelFile file = io::load_model_file(dir_->file("run/model.sage"));
-  EXPECT_EQ(model::parse_model_config(file.config_json, "model.sage").window, 8);
+  EXPECT_EQ(engine::parse_model_config(file.config_json, "model.sage").window, 8);
   auto meta = nlohmann::json::parse(file.meta_json);
   EXPECT_EQ(meta["license"], "synthetic test data");
   EXPECT_EQ(meta["training_data"]["sequences"], 4);
   // Every tensor of every module (stored in half precision, read back as float32).
-  model::SageModel reference(model::parse_model_config(file.config_json, "model.sage"));
+  model::SageModel reference(engine::parse_model_config(file.config_json, "model.sage"));
   EXPECT_EQ(file.tensors.size(), model::named_state(*reference).size());
   for (const auto& [name, tensor] : file.tensors)
     if (tensor.is_floating_point()) {
@@ -194,8 +194,8 @@ TEST_F(TrainRun, TheRefinerShipsItsBestEpochOrNone) {
   const auto& shipped = (*results_)[5].last_epoch;
   EXPECT_EQ(shipped["epoch"], (*best)["epoch"]);
   // The model runs the refiner by default only where an epoch of it was chosen.
-  const model::ModelConfig config =
-      model::parse_model_config(io::load_model_file(dir_->file("run/model.sage")).config_json, "model.sage");
+  const engine::ModelConfig config =
+      engine::parse_model_config(io::load_model_file(dir_->file("run/model.sage")).config_json, "model.sage");
   EXPECT_EQ(config.refiner.on_by_default, (*best)["epoch"].get<int64_t>() != 0);
   auto meta = nlohmann::json::parse(io::load_model_file(d + "/weights.sage").meta_json);
   EXPECT_EQ(meta["last_epoch"]["epoch"], (*best)["epoch"]);
@@ -439,7 +439,7 @@ TEST_F(TrainRun, AResizedNetworkOfATrainedStageStartsFreshFromTheInitModel) {
   }
   EXPECT_GT(kept, 100u);
   EXPECT_GT(resized, 5u);
-  EXPECT_EQ(model::parse_model_config(after.config_json, "model.sage").decoder.width, 32);
+  EXPECT_EQ(engine::parse_model_config(after.config_json, "model.sage").decoder.width, 32);
 
   RunOptions wrong = options("wide_vqvae");
   wrong.config = write_preset("wide_vqvae.json", "vqvae");
@@ -632,7 +632,7 @@ TEST_F(TrainRun, BentCopiesJoinTheTrainingSplitAsTheAugmentationMakesThem) {
 }
 
 TEST(TrainConfig, ReleasedPresetHoldsTheDefaults) {
-  auto doc = model::load_preset_document(std::string(SAGE_SOURCE_DIR) + "/configs/sage.json");
+  auto doc = engine::load_preset_document(std::string(SAGE_SOURCE_DIR) + "/configs/sage.json");
   ASSERT_TRUE(doc.contains("train"));
   TrainConfig released = train_config_from_json(doc["train"], "sage.json");
   EXPECT_EQ(train_config_to_json(released), train_config_to_json(TrainConfig()));
@@ -641,11 +641,11 @@ TEST(TrainConfig, ReleasedPresetHoldsTheDefaults) {
   EXPECT_DOUBLE_EQ(released.refiner.optimizer.lr_at(14), 8e-5);
   EXPECT_DOUBLE_EQ(released.refiner.optimizer.lr_at(15), 8e-5 * 0.2);
   EXPECT_DOUBLE_EQ(released.vqvae.optimizer.lr_at(50), 1e-4 * 0.25 * 0.25);
-  auto small = model::load_preset_document(std::string(SAGE_SOURCE_DIR) + "/configs/sage-small.json");
+  auto small = engine::load_preset_document(std::string(SAGE_SOURCE_DIR) + "/configs/sage-small.json");
   ASSERT_TRUE(small.contains("train"));
   EXPECT_NO_THROW(train_config_from_json(small["train"], "sage-small.json"));
   // sage-small-fast trains as sage-small does.
-  auto fast = model::load_preset_document(std::string(SAGE_SOURCE_DIR) + "/configs/sage-small-fast.json");
+  auto fast = engine::load_preset_document(std::string(SAGE_SOURCE_DIR) + "/configs/sage-small-fast.json");
   EXPECT_EQ(fast["train"], small["train"]);
 }
 

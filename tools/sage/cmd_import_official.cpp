@@ -66,7 +66,7 @@ void run(const ImportArgs& args) {
   const sage::engine::Body body = args.body.empty()
                                       ? sage::engine::default_smpl_rest_body()
                                       : sage::engine::in_smpl_rest(sage::engine::read_body(args.body));
-  sage::model::ModelConfig config = sage::model::load_model_config(args.preset);
+  sage::engine::ModelConfig config = sage::engine::load_model_config(args.preset);
   sage::model::SageModel model(config);
 
   std::string loaded_file;

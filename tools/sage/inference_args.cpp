@@ -9,7 +9,7 @@ void InferenceArgs::add_to(CLI::App* cmd) {
   cmd->add_option("--init-noise-sigma", init_noise_sigma,
                   "Scale of the initial diffusion noise (default: the model's, 0.01; 0 = "
                   "deterministic; at most 10, as in the tracker)")
-      ->check(finite_number() & CLI::Range(0.0, model::kMaxInitNoiseSigma));
+      ->check(finite_number() & CLI::Range(0.0, engine::kMaxInitNoiseSigma));
   cmd->add_option("--device", device, "cpu, cuda or cuda:N")->capture_default_str();
   cmd->add_option("--seed", seed, "Seed of the initial noise")->capture_default_str();
   cmd->add_option("--steps", steps, "DDIM inference steps (default: the model's)")
