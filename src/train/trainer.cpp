@@ -94,15 +94,18 @@ std::string stage_module(Stage stage) {
 
 // Loads the tensors "<module>.<key>" of a weights file into `modules` (those the file holds);
 // fails on a tensor of no module among them. A module in `may_start_fresh` whose keys or shapes
-// differ from the file's keeps its fresh initialisation (reported) instead of failing.
+// differ from the file's keeps its fresh initialisation (reported) instead of failing; a module
+// in `kept_fresh` keeps it whatever the file holds.
 void load_module_weights(const std::string& path, const NamedModules& modules,
-                         const std::set<std::string>& may_start_fresh = {}) {
+                         const std::set<std::string>& may_start_fresh = {},
+                         const std::set<std::string>& kept_fresh = {}) {
   io::ModelFile file = io::load_model_file(path);
   std::map<std::string, model::NamedTensors> by_module;
   for (auto& [name, tensor] : file.tensors) {
     const auto dot = name.find('.');
     if (dot == std::string::npos) fail(path, "tensor '" + name + "' names no module");
-    by_module[name.substr(0, dot)].emplace_back(name.substr(dot + 1), tensor);
+    if (!kept_fresh.count(name.substr(0, dot)))
+      by_module[name.substr(0, dot)].emplace_back(name.substr(dot + 1), tensor);
   }
   for (const auto& [name, module] : modules) {
     auto it = by_module.find(name);
@@ -175,6 +178,15 @@ RunContext::RunContext(const RunOptions& options) : options_(options), device_(p
   } else {
     init_model_ = recorded_init;
   }
+  if (!options.fresh.empty()) {
+    if (init_model_.empty()) fail("--fresh", "needs --init: without it every network starts fresh");
+    std::vector<std::string> names;
+    for (Stage stage : options.fresh) names.push_back(stage_name(stage));
+    if (document_.contains("fresh_stages") && document_["fresh_stages"] != json(names))
+      fail("--fresh",
+           "this run started fresh " + document_["fresh_stages"].dump() + "; use a new --run folder");
+    document_["fresh_stages"] = names;
+  }
   const std::string where = config_path;
   json train = train_config_to_json(train_config_from_json(document_.value("train", json::object()), where));
   train = apply_overrides(train, options.overrides);
@@ -213,7 +225,17 @@ RunContext::RunContext(const RunOptions& options) : options_(options), device_(p
     std::set<std::string> trained;
     for (Stage stage : options.stages.empty() ? all_stages() : options.stages)
       trained.insert(stage_module(stage));
-    load_module_weights(init_model_, modules, trained);
+    std::set<std::string> fresh;
+    for (const auto& name : document_.value("fresh_stages", std::vector<std::string>{}))
+      fresh.insert(stage_module(parse_stage(name, config_path + ": fresh_stages")));
+    for (const auto& name : fresh) {
+      if (!trained.count(name))
+        fail("--fresh",
+             "the " + name + " would keep no weights: name only stages this call trains (--stages)");
+      std::fprintf(stderr, "%s: starts from a fresh initialisation, not %s's\n", name.c_str(),
+                   init_model_.c_str());
+    }
+    load_module_weights(init_model_, modules, trained, fresh);
   }
   model_->to(device_);
 }

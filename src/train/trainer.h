@@ -55,6 +55,10 @@ struct RunOptions {
   // changed (e.g. a wider decoder); where only the depth did (e.g. 3 DiT blocks, not 4), from the
   // tensors both have (its first blocks and every other layer), the rest fresh.
   std::vector<Stage> stages;
+  // With init_model: these stages' networks start from a fresh initialisation all the same
+  // (retraining part of a model from scratch, e.g. the lower body). Each must be a stage this call
+  // trains. Kept in RUN/config.json like init_model.
+  std::vector<Stage> fresh;
   // Behave as if interrupted once this many optimizer steps ran in this call.
   int64_t stop_after_steps = -1;
   // Data-parallel training (null: this process alone). Every rank runs the same call: each

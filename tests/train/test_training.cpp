@@ -405,6 +405,50 @@ TEST_F(TrainRun, AnInitModelStartsTheStagesAndStandsInForTheUntrained) {
   EXPECT_LT(tuned.step_losses.front(), (*results_)[4].step_losses.front());
 }
 
+// --fresh retrains a stage from scratch inside a fine-tune: its network starts from the seed's
+// initialisation, not the init model's (another seed than the model's run, at a learning rate too
+// small to move a weight: its tensors differ from the model's); the others are the model's. A
+// fresh stage the call does not train is refused.
+TEST_F(TrainRun, AFreshStageStartsFromScratchInsideAFineTune) {
+  const std::string init = dir_->file("run/model.sage");
+  RunOptions o = options("fresh_refiner");
+  o.init_model = init;
+  o.stages = {Stage::Refiner};
+  o.fresh = {Stage::Refiner};
+  o.seed = 12345;
+  o.overrides = {"refiner.epochs=1", "refiner.lr=1e-30"};
+  train_all(o);
+  io::ModelFile before = io::load_model_file(init);
+  io::ModelFile after = io::load_model_file(o.run_dir + "/model.sage");
+  ASSERT_EQ(before.tensors.size(), after.tensors.size());
+  size_t fresh = 0, kept = 0;
+  for (size_t i = 0; i < after.tensors.size(); ++i) {
+    const auto& [name, tensor] = after.tensors[i];
+    const bool same = at::equal(before.tensors[i].second, tensor);
+    if (name.rfind("refiner.", 0) == 0) {
+      fresh += !same || tensor.abs().max().item<float>() == 0.0f;  // zero-initialised tensors agree
+    } else {
+      EXPECT_TRUE(same) << name;
+      ++kept;
+    }
+  }
+  EXPECT_GT(kept, 100u);
+  EXPECT_GT(fresh, 3u);
+  EXPECT_EQ(nlohmann::json::parse(read_file(o.run_dir + "/config.json"))["fresh_stages"],
+            nlohmann::json::array({"refiner"}));
+
+  RunOptions wrong = options("fresh_untrained");
+  wrong.init_model = init;
+  wrong.stages = {Stage::Refiner};
+  wrong.fresh = {Stage::Decoder};
+  try {
+    train_all(wrong);
+    FAIL() << "a fresh stage that this call does not train was accepted";
+  } catch (const Error& e) {
+    EXPECT_NE(std::string(e.what()).find("--fresh"), std::string::npos) << e.what();
+  }
+}
+
 // A run whose preset widens the network of the stage it trains (here the decoder) starts that
 // network fresh and takes every other one from the init model; widening one it does not train
 // is refused, naming the module.

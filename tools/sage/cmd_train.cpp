@@ -32,6 +32,7 @@ struct TrainArgs {
   int64_t val_sequences = -1;
   int64_t seed = -1;
   std::vector<std::string> stages;
+  std::vector<std::string> fresh;
   int nproc = 0;
   double dist_timeout = 1800;
 };
@@ -131,6 +132,8 @@ bool finish_options(TrainArgs& a) {
   if (a.seed >= 0) a.run.seed = uint64_t(a.seed);
   a.run.stages.clear();
   for (const auto& name : a.stages) a.run.stages.push_back(sage::train::parse_stage(name, "--stages"));
+  a.run.fresh.clear();
+  for (const auto& name : a.fresh) a.run.fresh.push_back(sage::train::parse_stage(name, "--fresh"));
   if (!join_world(a)) return false;
   sage::keep_freed_memory();
   std::signal(SIGINT, on_interrupt);
@@ -197,6 +200,11 @@ sage::cli::CommandRegistrar register_train(40, [](CLI::App& app) {
   all->add_option("--stages", args->stages,
                   "Train only these stages (e.g. decoder,refiner); the others keep the run's or "
                   "--init's weights")
+      ->delimiter(',');
+  all->add_option("--fresh", args->fresh,
+                  "With --init: these stages' networks start from a fresh initialisation, not the "
+                  "model's (retrain part of a model from scratch, e.g. --stages "
+                  "vqvae-lower,diffusion-lower,decoder --fresh vqvae-lower,diffusion-lower)")
       ->delimiter(',');
   all->callback([args] {
     if (!finish_options(*args)) return;
