@@ -15,7 +15,10 @@ namespace sage::data {
 
 namespace {
 
-constexpr int kLeftHip = 1, kRightHip = 2, kNeck = 12, kHead = 15;
+using geo::smpl::kHead;
+using geo::smpl::kLeftHip;
+using geo::smpl::kNeck;
+using geo::smpl::kRightHip;
 constexpr int kSpine[] = {3, 6, 9};
 // Each SMPL joint's mirror partner: left and right swap, the pelvis, spine, neck and head stay.
 constexpr int64_t kMirrorPartner[22] = {0,  2,  1,  3,  5,  4,  6,  8,  7,  9,  11,

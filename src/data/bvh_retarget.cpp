@@ -14,8 +14,8 @@ namespace sage::data {
 
 namespace {
 
+using geo::smpl::kLeftAnkle;
 using geo::smpl::kNumJoints;
-constexpr int kLeftAnkle = 7;
 using Names = std::array<const char*, kNumJoints>;
 
 // Per SMPL joint (pelvis, l_hip, r_hip, spine1, l_knee, r_knee, spine2, l_ankle, r_ankle,

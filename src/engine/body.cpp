@@ -134,14 +134,14 @@ Body in_smpl_rest(const Body& body) {
     if (j == 7 || j == 8) {  // the ankles (and the feet after them): their T-pose frame levels
       const Vec3& foot = body.offsets[size_t(j + 3)];  // the foot, which the rest pitches
       in_rest &= norm(foot) < kTiny || dot(foot, foot_direction) >= limit * norm(foot);
-    } else if (j != 10 && j != 11) {
+    } else if (j != smpl::kLeftToe && j != smpl::kRightToe) {
       const Mat3& c = pose.frames[size_t(j)];  // its angle's cosine is (trace - 1) / 2
       in_rest &= (c[0] + c[4] + c[8] - 1) / 2 >= limit;
     }
   }
   if (in_rest) return body;
   Body rest = pose.body;
-  for (const int foot : {10, 11})
+  for (const int foot : {smpl::kLeftToe, smpl::kRightToe})
     rest.offsets[size_t(foot)] = scale(foot_direction, norm(rest.offsets[size_t(foot)]));
   return rest;
 }

@@ -9,6 +9,8 @@
 #include <string>
 #include <vector>
 
+#include "engine/smpl.h"
+
 namespace sage::engine {
 
 // Both part VQ-VAEs (section 3).
@@ -91,10 +93,10 @@ struct ModelConfig {
   std::string description;
   int64_t window = 20;  // N, even
   int64_t joints = 22;
-  std::vector<int64_t> sparse_joints{15, 20, 21};
+  std::vector<int64_t> sparse_joints{smpl::kObserved.begin(), smpl::kObserved.end()};
   int64_t sparse_features = 18;  // per observed joint: rot 6, drot 6, p 3, dp 3
-  std::vector<int64_t> upper_joints{0, 3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21};
-  std::vector<int64_t> lower_joints{0, 1, 2, 4, 5, 7, 8, 10, 11};
+  std::vector<int64_t> upper_joints{smpl::kUpperPart.begin(), smpl::kUpperPart.end()};
+  std::vector<int64_t> lower_joints{smpl::kLowerPart.begin(), smpl::kLowerPart.end()};
   VqvaeConfig vqvae;
   DiffusionConfig diffusion;
   DecoderConfig decoder;

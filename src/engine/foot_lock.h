@@ -76,8 +76,9 @@ class FootLock {
 
 // The legs of the SMPL body: pelvis, hip, knee, ankle of the left and right leg, and each
 // foot's toe joint.
-constexpr Limb kLegs[2] = {{0, 1, 4, 7}, {0, 2, 5, 8}};
-constexpr int kToes[2] = {10, 11};
+constexpr Limb kLegs[2] = {{smpl::kPelvis, smpl::kLeftHip, smpl::kLeftKnee, smpl::kLeftAnkle},
+                           {smpl::kPelvis, smpl::kRightHip, smpl::kRightKnee, smpl::kRightAnkle}};
+constexpr int kToes[2] = {smpl::kLeftToe, smpl::kRightToe};
 
 // The direction a knee bends out in (world): the predicted knee's, pulled a little towards the
 // toes, so that a straight or overstretched leg folds forward as a knee does.

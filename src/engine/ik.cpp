@@ -154,7 +154,6 @@ TrackedFrame tracked_frame(const double* rotations, const double* positions) {
 }
 
 void lock_frame(const Body& body, const TrackedFrame& targets, Mat3* local, const IkOptions& options) {
-  constexpr int kNeck = 12;
   Posed posed;
   forward(body, local, posed);
 
@@ -162,11 +161,11 @@ void lock_frame(const Body& body, const TrackedFrame& targets, Mat3* local, cons
   const Mat3 correction = mul(targets.head.rotation, transpose(posed.global[smpl::kHead]));
   if (options.neck_share > 0) {
     const Mat3 neck_turn = partial_rotation(correction, std::min(options.neck_share, 1.0));
-    const int neck_parent = body.parents[kNeck];
-    local[kNeck] = transpose_mul(posed.global[neck_parent], mul(neck_turn, posed.global[kNeck]));
-    forward(body, local, posed, kNeck);
+    const int neck_parent = body.parents[smpl::kNeck];
+    local[smpl::kNeck] = transpose_mul(posed.global[neck_parent], mul(neck_turn, posed.global[smpl::kNeck]));
+    forward(body, local, posed, smpl::kNeck);
   }
-  local[smpl::kHead] = transpose_mul(posed.global[kNeck], targets.head.rotation);
+  local[smpl::kHead] = transpose_mul(posed.global[smpl::kNeck], targets.head.rotation);
   forward(body, local, posed, smpl::kHead);
   translate(posed, sub(targets.head.position, posed.position[smpl::kHead]));
 

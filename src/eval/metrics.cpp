@@ -15,6 +15,11 @@ constexpr double kCentimetres = 100.0;
 
 at::Tensor as_double(const at::Tensor& t) { return t.to(at::kDouble); }
 
+template <size_t N>
+std::vector<int> joint_list(const std::array<int, N>& joints) {
+  return {joints.begin(), joints.end()};
+}
+
 at::Tensor select_joints(const at::Tensor& t, const std::vector<int>& joints) {
   if (joints.empty()) return t;
   auto index = at::tensor(std::vector<int64_t>(joints.begin(), joints.end()),
@@ -187,14 +192,14 @@ Metrics compute_metrics(const at::Tensor& gt_axis_angle, const at::Tensor& gt_po
 
   Metrics m;
   m.mpjre = rotation_error_deg(gt_axis_angle, pred_axis_angle, non_root);
-  m.upperre = rotation_error_deg(gt_axis_angle, pred_axis_angle, smpl::kEvalUpper);
-  m.lowerre = rotation_error_deg(gt_axis_angle, pred_axis_angle, smpl::kEvalLower);
+  m.upperre = rotation_error_deg(gt_axis_angle, pred_axis_angle, joint_list(smpl::kEvalUpper));
+  m.lowerre = rotation_error_deg(gt_axis_angle, pred_axis_angle, joint_list(smpl::kEvalLower));
   m.mpjpe = position_error_cm(gt_positions, pred_positions);
   m.mpjve = velocity_error_cm_s(gt_positions, pred_positions, fps);
-  m.handpe = position_error_cm(gt_positions, pred_positions, smpl::kEvalHands);
-  m.upperpe = position_error_cm(gt_positions, pred_positions, smpl::kEvalUpper);
-  m.lowerpe = position_error_cm(gt_positions, pred_positions, smpl::kEvalLower);
-  m.rootpe = position_error_cm(gt_positions, pred_positions, smpl::kEvalRoot);
+  m.handpe = position_error_cm(gt_positions, pred_positions, joint_list(smpl::kEvalHands));
+  m.upperpe = position_error_cm(gt_positions, pred_positions, joint_list(smpl::kEvalUpper));
+  m.lowerpe = position_error_cm(gt_positions, pred_positions, joint_list(smpl::kEvalLower));
+  m.rootpe = position_error_cm(gt_positions, pred_positions, joint_list(smpl::kEvalRoot));
   m.pred_jitter = jitter_m_s3(pred_positions, fps);
   m.gt_jitter = jitter_m_s3(gt_positions, fps);
   // The prediction is to stand where the truth stands: one resting level for both bodies, so a

@@ -61,7 +61,10 @@ double jitter_m_s3(const at::Tensor& positions, double fps);
 
 // Foot joints, and the heights above the resting toe level under which each counts as near the
 // floor: EgoEgo's (compute_foot_sliding_for_smpl), serving skating and contact alike.
-constexpr int kLeftAnkle = 7, kRightAnkle = 8, kLeftToe = 10, kRightToe = 11;
+using geo::smpl::kLeftAnkle;
+using geo::smpl::kLeftToe;
+using geo::smpl::kRightAnkle;
+using geo::smpl::kRightToe;
 constexpr double kAnkleFloorHeight = 0.08;  // m
 constexpr double kToeFloorHeight = 0.04;    // m
 // A foot in contact moves its toe slower than this horizontally (walking swings it at >1 m/s).

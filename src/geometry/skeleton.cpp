@@ -39,14 +39,6 @@ void Skeleton::validate(const std::string& where) const {
 
 namespace smpl {
 
-const std::array<int, 3> kObserved = {kHead, kLeftWrist, kRightWrist};
-const std::vector<int> kUpperPart = {0, 3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21};
-const std::vector<int> kLowerPart = {0, 1, 2, 4, 5, 7, 8, 10, 11};
-const std::vector<int> kEvalUpper = {3, 6, 9, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21};
-const std::vector<int> kEvalLower = {0, 1, 2, 4, 5, 7, 8, 10, 11};
-const std::vector<int> kEvalHands = {20, 21};
-const std::vector<int> kEvalRoot = {0};
-
 Skeleton skeleton_from_rest_joints(const at::Tensor& joints) {
   if (!joints.defined() || joints.dim() != 2 || joints.size(0) != kNumJoints || joints.size(1) != 3)
     fail("smpl rest joints",

@@ -26,19 +26,7 @@ struct Skeleton {
 
 // SMPL body (22 joints), SAGE.md section 1.
 namespace smpl {
-using engine::smpl::kHead;
-using engine::smpl::kJointNames;
-using engine::smpl::kLeftWrist;
-using engine::smpl::kNumJoints;
-using engine::smpl::kParents;
-using engine::smpl::kRightWrist;
-extern const std::array<int, 3> kObserved;  // {15, 20, 21}
-extern const std::vector<int> kUpperPart;   // 14 joints, root included (model part)
-extern const std::vector<int> kLowerPart;   // 9 joints, root included (model part)
-extern const std::vector<int> kEvalUpper;   // 13 joints (evaluation group)
-extern const std::vector<int> kEvalLower;   // 9 joints
-extern const std::vector<int> kEvalHands;   // {20, 21}
-extern const std::vector<int> kEvalRoot;    // {0}
+using namespace engine::smpl;  // the joints and the joint lists
 // A skeleton with SMPL names/parents and the given (22,3) rest joint positions.
 Skeleton skeleton_from_rest_joints(const at::Tensor& joints);
 }  // namespace smpl

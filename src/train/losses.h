@@ -9,6 +9,8 @@
 #include <utility>
 #include <vector>
 
+#include "geometry/skeleton.h"
+
 namespace sage::train {
 
 using LossTerms = std::vector<std::pair<std::string, torch::Tensor>>;
@@ -28,8 +30,8 @@ torch::Tensor scatter_part(const torch::Tensor& part_6d, const std::vector<int64
 
 // The observed joints of the model: head first (it places the body), then the hands.
 struct ObservedJoints {
-  int64_t head = 15;
-  std::vector<int64_t> hands{20, 21};
+  int64_t head = geo::smpl::kHead;
+  std::vector<int64_t> hands{geo::smpl::kLeftWrist, geo::smpl::kRightWrist};
 };
 
 struct VqvaeLossWeights {

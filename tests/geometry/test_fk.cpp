@@ -4,6 +4,7 @@
 
 #include <cmath>
 
+#include "engine/config.h"
 #include "geometry/fk.h"
 #include "geometry/rotation.h"
 #include "geometry/skeleton.h"
@@ -115,6 +116,18 @@ TEST(Smpl, ConstantsFollowSage) {
   EXPECT_EQ(kEvalUpper.size(), 13u);
   EXPECT_EQ(kObserved[0], 15);
   EXPECT_EQ(kObserved[2], 21);
+  // Each named joint is the one of that name.
+  const std::pair<int, const char*> named[] = {
+      {kPelvis, "pelvis"},     {kLeftHip, "l_hip"},     {kRightHip, "r_hip"},     {kLeftKnee, "l_knee"},
+      {kRightKnee, "r_knee"},  {kLeftAnkle, "l_ankle"}, {kRightAnkle, "r_ankle"}, {kLeftToe, "l_foot"},
+      {kRightToe, "r_foot"},   {kNeck, "neck"},         {kHead, "head"},          {kLeftWrist, "l_wrist"},
+      {kRightWrist, "r_wrist"}};
+  for (const auto& [joint, name] : named) EXPECT_STREQ(kJointNames[size_t(joint)], name);
+  // The model's default parts are these lists.
+  const sage::engine::ModelConfig config;
+  EXPECT_EQ(config.upper_joints, std::vector<int64_t>(kUpperPart.begin(), kUpperPart.end()));
+  EXPECT_EQ(config.lower_joints, std::vector<int64_t>(kLowerPart.begin(), kLowerPart.end()));
+  EXPECT_EQ(config.sparse_joints, std::vector<int64_t>(kObserved.begin(), kObserved.end()));
   // Every joint is in exactly one model part, except the root, which is in both.
   std::vector<int> count(kNumJoints, 0);
   for (int j : kUpperPart) count[j]++;

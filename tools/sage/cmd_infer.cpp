@@ -49,7 +49,12 @@ void run(const InferArgs& args) {
     const at::Tensor& placed = placement->positions;
     const auto tracked = sage::eval::tracked_positions_from_sparse(input.sparse.to(at::kDouble));
     const auto distance =
-        (placed.index_select(1, at::tensor({15, 20, 21}, at::kLong)) - tracked).norm(2, -1).mean(0);
+        (placed.index_select(1, at::tensor(std::vector<int64_t>(sage::geo::smpl::kObserved.begin(),
+                                                                sage::geo::smpl::kObserved.end()),
+                                           at::kLong)) -
+         tracked)
+            .norm(2, -1)
+            .mean(0);
     std::printf("tracked points: head %.1f mm, left wrist %.1f mm, right wrist %.1f mm away (mean)\n",
                 1000 * distance[0].item<double>(), 1000 * distance[1].item<double>(),
                 1000 * distance[2].item<double>());
