@@ -47,6 +47,10 @@ Quat slerp(const Quat& a, const Quat& b, double u);
 // (io/recording.h) and of the tracker (sage/tracker.h) alike.
 void interpolate_poses(const Quat* qa, const Vec3* pa, const Quat* qb, const Vec3* pb, int n, double u,
                        Quat* q, Vec3* p);
+// A timestamp this close before a tick of the 60 fps grid lands on it (seconds): timestamps
+// written with fewer digits than a double holds (6 decimals: within 5e-7 s) keep their tick, in
+// recordings and in the tracker alike.
+constexpr double kTickToleranceSeconds = 1e-6;
 // The networks' 6D rotation (the first two columns, column by column) to its matrix by
 // Gram-Schmidt, and back.
 Mat3 sixd_to_matrix(const double* d6);

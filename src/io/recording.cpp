@@ -264,7 +264,7 @@ void rows_to_tensors(const std::vector<Row>& rows, at::Tensor& positions, at::Te
 // (w,x,y,z) in, the samples' out.
 void resample(const std::vector<Row>& rows, double fps, at::Tensor& positions, at::Tensor& quats) {
   const double t0 = rows.front().time, span = rows.back().time - t0;
-  const int64_t M = int64_t(std::floor(span * fps + 1e-6)) + 1;
+  const int64_t M = int64_t(std::floor((span + engine::kTickToleranceSeconds) * fps)) + 1;
   const at::Tensor p_in = positions.contiguous(), q_in = quats.contiguous();
   const double *p_rows = p_in.data_ptr<double>(), *q_rows = q_in.data_ptr<double>();
   positions = at::empty({M, 3, 3}, at::kDouble);

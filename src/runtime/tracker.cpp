@@ -302,8 +302,7 @@ PushResult Tracker::push(double timestamp, const TrackedPose& head, const Tracke
   }
 
   // Every 60 fps tick up to this push, interpolated between the previous push and this one.
-  // Timestamps written with fewer digits than a double holds still land on their tick.
-  const double eps = 1e-6;
+  const double eps = en::kTickToleranceSeconds;
   const double now = timestamp - s.grid_origin;  // 0 at a (re)start
   const double last = s.last_time - s.grid_origin;
   while (double(s.next_tick) * s.frame_time <= now + eps) {

@@ -219,6 +219,21 @@ TEST(Recording, Resamples30FpsTo60) {
   }
 }
 
+// A last timestamp written with 6 decimals (0.9999997 for 1 s) is a few tenths of a microsecond
+// short of its tick: the recording keeps that tick, as the tracker does
+// (engine::kTickToleranceSeconds).
+TEST(Recording, ATimestampJustShortOfItsTickLandsOnIt) {
+  TempDir dir;
+  auto path = dir.file("r.csv");
+  std::string body;
+  for (int i = 0; i < 30; ++i) body += row(i / 30.0, {i / 30.0, 0, 0});
+  body += row(1.0 - 3e-7, {1, 0, 0});
+  sage::test::write_bytes(path, kHeader + body);
+  auto rec = read_recording(path);
+  ASSERT_EQ(rec.num_frames(), 61);
+  EXPECT_NEAR(rec.positions[60][0][0].item<double>(), 1.0, 1e-9);
+}
+
 TEST(Recording, WarnsOnGapsAndFillsThem) {
   TempDir dir;
   auto path = dir.file("g.csv");
