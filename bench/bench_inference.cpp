@@ -21,6 +21,7 @@
 #include "model/torch_runtime.h"
 #include "geometry/rotation.h"
 #include "io/npy.h"
+#include "engine/backend.h"
 #include "engine/config.h"
 #include "engine/stream.h"
 #include "model/engine_bridge.h"
@@ -330,16 +331,20 @@ Settings parse_args(int argc, char** argv) {
       return argv[++i];
     };
     if (a == "--help" || a == "-h") {
+      std::string backends;
+      for (sage::engine::Backend b : sage::engine::registered_backends())
+        backends += std::string(backends.empty() ? "" : ", ") + sage::engine::backend_name(b);
       std::printf(
           "bench_inference: single-stream latency and batched throughput of the engine's backends,\n"
           "the LibTorch modules and PyTorch eager fp32, side by side on identical weights.\n"
           "  --quick            fewer frames (a rough look)\n"
           "  --presets a,b      presets to measure (default: sage,sage-small)\n"
-          "  --paths a,b        paths to measure: the engine's backends avx512-bf16, avx512, avx2, generic\n"
-          "                     (those this CPU runs), libtorch, eager (default: all)\n"
+          "  --paths a,b        paths to measure: the engine's backends (%s; those this CPU runs),\n"
+          "                     libtorch, eager (default: all)\n"
           "  --threads N        CPU threads (default: 2)\n"
           "  --python PATH      interpreter with torch for the eager reference (/usr/bin/python3)\n"
-          "  --no-python        skip PyTorch eager\n");
+          "  --no-python        skip PyTorch eager\n",
+          backends.c_str());
       std::exit(0);
     } else if (a == "--quick") {
       s.quick = true;

@@ -28,8 +28,9 @@ struct InferenceOptions {
   // model has one; the default) or off.
   bool smooth = true;
   // Inference (eval mode, no grad) of a CPU model runs on the engine (engine/model.h) with
-  // this backend: "auto" (the fastest this CPU runs), "generic", "avx512" or "avx512-bf16"; or
-  // "libtorch": the modules' own forward, the reference. CUDA models run the modules' forward.
+  // this backend: "auto" (the fastest this CPU runs) or a backend's name
+  // (engine::backend_choices()); or "libtorch": the modules' own forward, the reference. CUDA
+  // models run the modules' forward.
   std::string backend = "auto";
   int threads = 0;  // the engine's threads; 0: LibTorch's intra-op thread count
 
