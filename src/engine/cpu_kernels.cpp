@@ -166,10 +166,12 @@ struct Output {
 };
 
 // Rows [row, row + R) of activations a (rows, in) times one weight panel, with the epilogue on
-// the panel's `cols` valid columns (kGelu and kGatedAdd: all 32).
+// the panel's `cols` valid columns (kGelu and kGatedAdd: all 32). Step s fetches the weights
+// kPrefetchRows rows ahead, or from s - `fetch` rows into `then` (what this worker reads next)
+// once that runs past the end of the panels it reads now.
 template <int R, Epilogue E, typename T>
-SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, const float* bias, int64_t col, int cols,
-                    int64_t row, const Output<T>& out) {
+SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, int64_t fetch, const char* then,
+                    const float* bias, int64_t col, int cols, int64_t row, const Output<T>& out) {
   __m512 acc0[R], acc1[R];
   for (int r = 0; r < R; ++r) acc0[r] = acc1[r] = _mm512_setzero_ps();
   // Each step reads one 128-byte row of the panel; weights stream from memory once per pass,
@@ -179,8 +181,9 @@ SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, const float* bias, i
     const int32_t* pairs = reinterpret_cast<const int32_t*>(a + row * in);
     const int64_t row_pairs = in / 2;
     for (int64_t p = 0; p < row_pairs; ++p) {
-      _mm_prefetch(ahead + p * 128, _MM_HINT_T0);
-      _mm_prefetch(ahead + p * 128 + 64, _MM_HINT_T0);
+      const char* next = p < fetch ? ahead + p * 128 : then + (p - fetch) * 128;
+      _mm_prefetch(next, _MM_HINT_T0);
+      _mm_prefetch(next + 64, _MM_HINT_T0);
       const __m512bh b0 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel);
       const __m512bh b1 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel + kPanel);
       for (int r = 0; r < R; ++r) {
@@ -192,8 +195,9 @@ SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, const float* bias, i
   } else {
     const float* x = a + row * in;
     for (int64_t k = 0; k < in; ++k) {
-      _mm_prefetch(ahead + k * 128, _MM_HINT_T0);
-      _mm_prefetch(ahead + k * 128 + 64, _MM_HINT_T0);
+      const char* next = k < fetch ? ahead + k * 128 : then + (k - fetch) * 128;
+      _mm_prefetch(next, _MM_HINT_T0);
+      _mm_prefetch(next + 64, _MM_HINT_T0);
       const __m512 b0 = _mm512_loadu_ps(panel + k * kPanel);
       const __m512 b1 = _mm512_loadu_ps(panel + k * kPanel + 16);
       for (int r = 0; r < R; ++r) {
@@ -232,28 +236,31 @@ SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, const float* bias, i
 }
 
 template <Epilogue E, typename T, int R = kTileRows>
-SAGE_BF16 void tile_rows(int rows, const T* a, int64_t in, const T* panel, const float* bias, int64_t col,
-                         int cols, int64_t row, const Output<T>& out) {
+SAGE_BF16 void tile_rows(int rows, const T* a, int64_t in, const T* panel, int64_t fetch, const char* then,
+                         const float* bias, int64_t col, int cols, int64_t row, const Output<T>& out) {
   if constexpr (R > 1) {
-    if (rows < R) return tile_rows<E, T, R - 1>(rows, a, in, panel, bias, col, cols, row, out);
+    if (rows < R) return tile_rows<E, T, R - 1>(rows, a, in, panel, fetch, then, bias, col, cols, row, out);
   }
-  tile<R, E, T>(a, in, panel, bias, col, cols, row, out);
+  tile<R, E, T>(a, in, panel, fetch, then, bias, col, cols, row, out);
 }
 
-// Part `part` of `parts` of the panels of a (rows, in) times w, every row.
+// Output panels `panels` of a (rows, in) times w, every row; out points at row 0. The fetches
+// ahead run on into panel `then` of w, the one read next.
 template <Epilogue E, typename T>
 SAGE_BF16 void product(const T* a, int64_t rows, const typename Operands<T>::Linear& w, const Output<T>& out,
-                       int64_t part, int64_t parts) {
-  const int64_t panel_size = w.in * kPanel;
-  const auto [first, last] = share((w.out + kPanel - 1) / kPanel, part, parts);
+                       stack::Panels panels, int64_t then) {
+  // A panel is `steps` rows of 128 bytes (32 float32 or 32 bf16 pairs).
+  const int64_t panel_size = w.in * kPanel, steps = w.in * kPanel * int64_t(sizeof(T)) / 128;
+  const char* next = reinterpret_cast<const char*>(w.panels.data() + then * panel_size);
   for (int64_t block = 0; block < rows; block += kRowBlock) {
     const int64_t block_end = std::min(rows, block + kRowBlock);
-    for (int64_t p = first; p < last; ++p) {
+    for (int64_t p = panels.first; p < panels.last; ++p) {
       const int cols = int(std::min<int64_t>(kPanel, w.out - p * kPanel));
+      const int64_t fetch = (panels.last - p) * steps - kPrefetchRows;
       for (int64_t row = block; row < block_end; row += kTileRows)
         tile_rows<E, T>(int(std::min<int64_t>(kTileRows, block_end - row)), a, w.in,
-                        w.panels.data() + p * panel_size, w.bias.data() + p * kPanel, p * kPanel, cols, row,
-                        out);
+                        w.panels.data() + p * panel_size, fetch, next, w.bias.data() + p * kPanel, p * kPanel,
+                        cols, row, out);
     }
   }
 }
@@ -328,17 +335,17 @@ struct Kernels {
                                  T* h) {
     norm_modulate(x, width, shift, scale, h);
   }
-  SAGE_BF16 static void store(const T* a, int64_t rows, const Linear& w, float* y, int64_t ld, int64_t part,
-                              int64_t parts) {
-    product<Epilogue::kStore, T>(a, rows, w, {y, nullptr, ld, nullptr}, part, parts);
+  SAGE_BF16 static void store(const T* a, int64_t rows, const Linear& w, float* y, int64_t ld,
+                              stack::Panels panels, int64_t then) {
+    product<Epilogue::kStore, T>(a, rows, w, {y, nullptr, ld, nullptr}, panels, then);
   }
   SAGE_BF16 static void gated_add(const T* a, int64_t rows, const Linear& w, float* x, int64_t ld,
-                                  const float* gate, int64_t part, int64_t parts) {
-    product<Epilogue::kGatedAdd, T>(a, rows, w, {x, nullptr, ld, gate}, part, parts);
+                                  const float* gate, stack::Panels panels) {
+    product<Epilogue::kGatedAdd, T>(a, rows, w, {x, nullptr, ld, gate}, panels, panels.last);
   }
-  SAGE_BF16 static void gelu(const T* a, int64_t rows, const Linear& w, T* y, int64_t ld, int64_t part,
-                             int64_t parts) {
-    product<Epilogue::kGelu, T>(a, rows, w, {nullptr, y, ld, nullptr}, part, parts);
+  SAGE_BF16 static void gelu(const T* a, int64_t rows, const Linear& w, T* y, int64_t ld,
+                             stack::Panels panels) {
+    product<Epilogue::kGelu, T>(a, rows, w, {nullptr, y, ld, nullptr}, panels, panels.last);
   }
   SAGE_BF16 static void attend(const float* qkv, int64_t tokens, int64_t width, int64_t head_size, T* y,
                                float* scores) {
@@ -354,12 +361,13 @@ bool float32_available() { return __builtin_cpu_supports("avx512f"); }
 void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y, bool accumulate,
                 int threads) {
   const Output<float> out{y, nullptr, w.out, nullptr};
-  const int64_t parts = threads > 1 ? (w.out + kPanel - 1) / kPanel : 1;
+  const int64_t panels = (w.out + kPanel - 1) / kPanel, parts = threads > 1 ? panels : 1;
   worker_pool().parallel_for(parts, threads, [&](int64_t part, int) {
+    const auto [first, last] = share(panels, part, parts);
     if (accumulate) {
-      product<Epilogue::kAccumulate, float>(x, rows, w, out, part, parts);
+      product<Epilogue::kAccumulate, float>(x, rows, w, out, {first, last}, last);
     } else {
-      product<Epilogue::kStore, float>(x, rows, w, out, part, parts);
+      product<Epilogue::kStore, float>(x, rows, w, out, {first, last}, last);
     }
   });
 }

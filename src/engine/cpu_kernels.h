@@ -7,9 +7,10 @@
 // Fused DiT blocks (run_blocks): a stack of DiT blocks without one operator call per step.
 // At 10 latent tokens per window a block's products have 10 rows, where library GEMMs are far
 // from peak and the ~15 operator dispatches of a block cost as much as its arithmetic. Here one
-// call runs a whole stack of blocks on the worker pool (worker_pool.h): LayerNorm + modulate
-// (chunks of rows), each product with its epilogue fused (bias; GELU for fc1; gated residual add
-// for proj and fc2) on packed weights (chunks of output panels), attention over the few tokens.
+// call runs a whole stack of blocks on the worker pool (worker_pool.h), four jobs per block
+// (engine/dit_stack.h): each product with its epilogue fused (bias; GELU for fc1; gated residual
+// add for proj and fc2) on packed weights, LayerNorm + modulate before qkv and fc1, attention per
+// head right after that head's qkv columns.
 // Two variants: bf16 activations and weights with the AVX512-BF16 pair dot product (backend
 // avx512-bf16), or float32 throughout with AVX-512 F (backend avx512). Residual stream,
 // LayerNorm statistics, softmax and accumulation are float32 in both; product outputs are not

@@ -75,10 +75,12 @@ struct Output {
 };
 
 // Rows [row, row + R) of a (rows, in) times one zero-padded weight panel, with the epilogue on
-// the panel's `cols` valid columns (kGelu and kGatedAdd: all 32).
+// the panel's `cols` valid columns (kGelu and kGatedAdd: all 32). Step k fetches the weights
+// kPrefetchRows rows ahead, or from k - `fetch` rows into `then` (what this worker reads next)
+// once that runs past the end of the panels it reads now.
 template <int R, Epilogue E>
-SAGE_AVX2 void tile(const float* a, int64_t in, const float* panel, const float* bias, int64_t col, int cols,
-                    int64_t row, const Output& out) {
+SAGE_AVX2 void tile(const float* a, int64_t in, const float* panel, int64_t fetch, const char* then,
+                    const float* bias, int64_t col, int cols, int64_t row, const Output& out) {
   // Four 1-D accumulator arrays, not one 2-D one: GCC keeps these in registers (a 2-D array
   // went to the stack on every step).
   __m256 acc0[R], acc1[R], acc2[R], acc3[R];
@@ -90,8 +92,9 @@ SAGE_AVX2 void tile(const float* a, int64_t in, const float* panel, const float*
   const char* ahead = reinterpret_cast<const char*>(panel) + kPrefetchRows * 128;
   for (int64_t k = 0; k < in; ++k) {
     const float* w = panel + k * kPanel;
-    _mm_prefetch(ahead + k * 128, _MM_HINT_T0);
-    _mm_prefetch(ahead + k * 128 + 64, _MM_HINT_T0);
+    const char* next = k < fetch ? ahead + k * 128 : then + (k - fetch) * 128;
+    _mm_prefetch(next, _MM_HINT_T0);
+    _mm_prefetch(next + 64, _MM_HINT_T0);
     const __m256 w0 = _mm256_loadu_ps(w), w1 = _mm256_loadu_ps(w + 8);
     const __m256 w2 = _mm256_loadu_ps(w + 16), w3 = _mm256_loadu_ps(w + 24);
     _Pragma("GCC unroll 4") for (int r = 0; r < R; ++r) {
@@ -128,28 +131,31 @@ SAGE_AVX2 void tile(const float* a, int64_t in, const float* panel, const float*
 }
 
 template <Epilogue E, int R = kTileRows>
-SAGE_AVX2 void tile_rows(int rows, const float* a, int64_t in, const float* panel, const float* bias,
-                         int64_t col, int cols, int64_t row, const Output& out) {
+SAGE_AVX2 void tile_rows(int rows, const float* a, int64_t in, const float* panel, int64_t fetch,
+                         const char* then, const float* bias, int64_t col, int cols, int64_t row,
+                         const Output& out) {
   if constexpr (R > 1) {
-    if (rows < R) return tile_rows<E, R - 1>(rows, a, in, panel, bias, col, cols, row, out);
+    if (rows < R) return tile_rows<E, R - 1>(rows, a, in, panel, fetch, then, bias, col, cols, row, out);
   }
-  tile<R, E>(a, in, panel, bias, col, cols, row, out);
+  tile<R, E>(a, in, panel, fetch, then, bias, col, cols, row, out);
 }
 
-// Part `part` of `parts` of the panels of a (rows, in) times w, every row.
+// Output panels `panels` of a (rows, in) times w, every row; out points at row 0. The fetches
+// ahead run on into panel `then` of w, the one read next.
 template <Epilogue E>
 SAGE_AVX2 void product(const float* a, int64_t rows, const PackedLinearF32& w, const Output& out,
-                       int64_t part, int64_t parts) {
-  const int64_t panel_size = w.in * kPanel;
-  const auto [first, last] = share((w.out + kPanel - 1) / kPanel, part, parts);
+                       stack::Panels panels, int64_t then) {
+  const int64_t panel_size = w.in * kPanel;  // w.in rows of 128 bytes
+  const char* next = reinterpret_cast<const char*>(w.panels.data() + then * panel_size);
   for (int64_t block = 0; block < rows; block += kRowBlock) {
     const int64_t block_end = std::min(rows, block + kRowBlock);
-    for (int64_t p = first; p < last; ++p) {
+    for (int64_t p = panels.first; p < panels.last; ++p) {
       const int cols = int(std::min<int64_t>(kPanel, w.out - p * kPanel));
+      const int64_t fetch = (panels.last - p) * w.in - kPrefetchRows;
       for (int64_t row = block; row < block_end; row += kTileRows)
         tile_rows<E>(int(std::min<int64_t>(kTileRows, block_end - row)), a, w.in,
-                     w.panels.data() + p * panel_size, w.bias.data() + p * kPanel, p * kPanel, cols, row,
-                     out);
+                     w.panels.data() + p * panel_size, fetch, next, w.bias.data() + p * kPanel, p * kPanel,
+                     cols, row, out);
     }
   }
 }
@@ -209,16 +215,16 @@ struct Kernels {
     norm_modulate(x, width, shift, scale, h);
   }
   SAGE_AVX2 static void store(const float* a, int64_t rows, const PackedLinearF32& w, float* y, int64_t ld,
-                              int64_t part, int64_t parts) {
-    product<Epilogue::kStore>(a, rows, w, {y, ld, nullptr}, part, parts);
+                              stack::Panels panels, int64_t then) {
+    product<Epilogue::kStore>(a, rows, w, {y, ld, nullptr}, panels, then);
   }
   SAGE_AVX2 static void gated_add(const float* a, int64_t rows, const PackedLinearF32& w, float* x,
-                                  int64_t ld, const float* gate, int64_t part, int64_t parts) {
-    product<Epilogue::kGatedAdd>(a, rows, w, {x, ld, gate}, part, parts);
+                                  int64_t ld, const float* gate, stack::Panels panels) {
+    product<Epilogue::kGatedAdd>(a, rows, w, {x, ld, gate}, panels, panels.last);
   }
   SAGE_AVX2 static void gelu(const float* a, int64_t rows, const PackedLinearF32& w, float* y, int64_t ld,
-                             int64_t part, int64_t parts) {
-    product<Epilogue::kGelu>(a, rows, w, {y, ld, nullptr}, part, parts);
+                             stack::Panels panels) {
+    product<Epilogue::kGelu>(a, rows, w, {y, ld, nullptr}, panels, panels.last);
   }
   SAGE_AVX2 static void attend(const float* qkv, int64_t tokens, int64_t width, int64_t head_size, float* y,
                                float* scores) {
@@ -240,12 +246,13 @@ void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y
   const Output out{y, w.out, nullptr};
   // Threads only where the product is worth waking them for (as the generic loops).
   const bool parallel = threads > 1 && rows * w.in * w.out >= (1 << 16);
-  const int64_t parts = parallel ? (w.out + kPanel - 1) / kPanel : 1;
+  const int64_t panels = (w.out + kPanel - 1) / kPanel, parts = parallel ? panels : 1;
   worker_pool().parallel_for(parts, threads, [&](int64_t part, int) {
+    const auto [first, last] = share(panels, part, parts);
     if (accumulate) {
-      product<Epilogue::kAccumulate>(x, rows, w, out, part, parts);
+      product<Epilogue::kAccumulate>(x, rows, w, out, {first, last}, last);
     } else {
-      product<Epilogue::kStore>(x, rows, w, out, part, parts);
+      product<Epilogue::kStore>(x, rows, w, out, {first, last}, last);
     }
   });
 }

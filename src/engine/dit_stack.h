@@ -2,23 +2,34 @@
 // The fused DiT block stack's schedule, one for the CPU kernels of every instruction set
 // (cpu_kernels.cpp: AVX-512, cpu_kernels_avx2.cpp: AVX2). Per block: modulated LayerNorm, the
 // QKV product, attention per (window, head), the gated projection into the residual stream,
-// modulated LayerNorm again, the GELU MLP and its gated add. Each phase is one job of the
-// engine's worker pool (worker_pool.h) whose chunks are rows, weight panels or (window, head)
-// pairs: a preempted helper holds no phase up, the caller takes the chunks it has not started. Each instruction set supplies
+// modulated LayerNorm again, the GELU MLP and its gated add.
+//
+// Four jobs of the engine's worker pool (worker_pool.h) per block, each of independent chunks:
+//   1. per (row group, head group): LayerNorm, the group's query, key and value panels, its
+//      attention: a head needs no other head's columns, so attention waits for no other chunk;
+//   2. per (row group, panels): the projection's gated add;
+//   3. per (row group, panels): LayerNorm, fc1 with GELU;
+//   4. per (row group, panels): fc2's gated add.
+// A row group is whole windows. A worker normalises a row group once per job, in its own
+// buffer, where a job of its own would cost a wait per block for a few microseconds of work.
+// At one window per push a block's products stream their weights from memory (6 MB in the
+// released DiT) for 10 rows: the fewer waits, the closer two threads stay to the memory's rate. A preempted helper holds
+// no job up: the caller takes the chunks it has not started. Each instruction set supplies
 // the phases as `Kernels`, whose functions carry its target attribute:
 //   using Activation = ...;  // what the products read: float, or uint16_t (bf16)
 //   static void modulate(const float* x, int64_t width, const float* shift, const float* scale,
 //                        Activation* h);                                   // one row
 //   static void store(const Activation* a, int64_t rows, const Linear& w, float* y, int64_t ld,
-//                     int64_t part, int64_t parts);                        // y = a W^T + b
+//                     Panels panels, int64_t then);                        // y = a W^T + b
 //   static void gated_add(const Activation* a, int64_t rows, const Linear& w, float* x, int64_t ld,
-//                         const float* gate, int64_t part, int64_t parts); // x += gate (a W^T + b)
+//                         const float* gate, Panels panels);               // x += gate (a W^T + b)
 //   static void gelu(const Activation* a, int64_t rows, const Linear& w, Activation* y, int64_t ld,
-//                    int64_t part, int64_t parts);                         // y = GELU(a W^T + b)
+//                    Panels panels);                                       // y = GELU(a W^T + b)
 //   static void attend(const float* qkv, int64_t tokens, int64_t width, int64_t head_size,
 //                      Activation* y, float* scores);                      // one (window, head)
-// The products write the output panels of part `part` of `parts` (share of the 32-column
-// panels), every row.
+// The products write the output columns of `panels` (32 columns each) of `rows` rows from a,
+// y and x, which point at the first of them. Their weights stream from memory, fetched ahead of
+// use; past the last panel, store fetches from panel `then` on (the others: the next panel).
 // Included by those two files alone, inside their SAGE_*_KERNELS builds.
 #include <algorithm>
 #include <cstdint>
@@ -30,8 +41,31 @@
 
 namespace sage::engine::cpu_kernels::stack {
 
-// The panel width (output columns) of every instruction set's products: one chunk of work.
+// The panel width (output columns) of every instruction set's products.
 constexpr int64_t kStackPanel = 32;
+// Output panels [first, last) of a product.
+struct Panels {
+  int64_t first, last;
+};
+
+// Rows per row group: as many whole windows as fit, so that a group's activations stay in cache
+// while the chunks of a job stream their weights.
+constexpr int64_t kGroupRows = 240;
+
+// Bounds of the ranges `threads` workers claim of n units: one range on one thread; else ranges
+// that halve in size, `threads` of each size, so that large ranges stream their weights and the
+// last ones, small, leave no worker waiting long for another.
+inline void split(int64_t n, int threads, std::vector<int64_t>& bounds) {
+  bounds.assign(1, 0);
+  if (threads == 1) {
+    bounds.push_back(n);
+    return;
+  }
+  for (int64_t size = std::max<int64_t>(1, n / (2 * threads)); bounds.back() < n;
+       size = std::max<int64_t>(1, size / 2))
+    for (int t = 0; t < threads && bounds.back() < n; ++t)
+      bounds.push_back(std::min(n, bounds.back() + size));
+}
 
 // Runs `blocks` on the residual stream x (batch * tokens, width) in place, at DDIM step `step`.
 template <class Kernels, class Linear>
@@ -42,56 +76,94 @@ void run(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
   const int64_t rows = batch * tokens, hidden = blocks.front().fc1.out;
   const int64_t head_size = width / heads;
   threads = std::max(threads, 1);
+  const int64_t group_windows = std::max<int64_t>(1, kGroupRows / tokens);
+  const int64_t groups = (batch + group_windows - 1) / group_windows, group_rows = group_windows * tokens;
+  // The fewest heads whose columns fill whole panels (it divides heads: width fills panels).
+  int64_t heads_per_group = 1;
+  while (heads_per_group * head_size % kStackPanel != 0) ++heads_per_group;
+  const int64_t head_groups = heads / heads_per_group,
+                head_panels = heads_per_group * head_size / kStackPanel;
+  const int64_t width_panels = width / kStackPanel, hidden_panels = hidden / kStackPanel;
+
   struct Workspace {
     std::vector<T> normed, attended, hidden;
     std::vector<float> qkv, scores;
+    std::vector<int64_t> normed_group, head_split, width_split, hidden_split;
   };
   thread_local Workspace ws;
-  ws.normed.resize(size_t(rows * width));
+  ws.normed.resize(size_t(threads * group_rows * width));
   ws.attended.resize(size_t(rows * width));
   ws.hidden.resize(size_t(rows * hidden));
   ws.qkv.resize(size_t(rows * 3 * width));
   ws.scores.resize(size_t(threads * tokens));
-  T *normed = ws.normed.data(), *attended = ws.attended.data(), *act = ws.hidden.data();
+  ws.normed_group.resize(size_t(threads));
+  split(head_groups, threads, ws.head_split);
+  split(width_panels, threads, ws.width_split);
+  split(hidden_panels, threads, ws.hidden_split);
+  // Helpers see the caller's buffers through these (ws is each thread's own).
+  T *normed_rows = ws.normed.data(), *attended = ws.attended.data(), *act = ws.hidden.data();
   float *qkv = ws.qkv.data(), *scores = ws.scores.data();
+  int64_t* normed_group = ws.normed_group.data();
 
-  // One job per phase: its chunks are rows, weight panels or (window, head) pairs, each written
-  // by one worker alone, so any split gives the bodies a single thread does.
+  const auto first_row = [&](int64_t group) { return group * group_rows; };
+  const auto group_size = [&](int64_t group) {
+    return std::min(rows, first_row(group) + group_rows) - first_row(group);
+  };
+  // Worker `worker`'s LayerNorm of row group `group`, computed on its first chunk of that group
+  // in the job (`job` clears every worker's mark).
+  const auto normed = [&](int worker, int64_t group, const float* shift, const float* scale) {
+    T* h = normed_rows + worker * group_rows * width;
+    if (normed_group[worker] != group) {
+      for (int64_t r = 0; r < group_size(group); ++r)
+        Kernels::modulate(x + (first_row(group) + r) * width, width, shift, scale, h + r * width);
+      normed_group[worker] = group;
+    }
+    return static_cast<const T*>(h);
+  };
   WorkerPool& pool = worker_pool();
-  const int64_t pairs = batch * heads;
-  const int64_t row_parts = std::min<int64_t>(rows, 4 * int64_t(threads));
-  const auto modulate = [&](const float* shift, const float* scale) {
-    pool.parallel_for(threads > 1 ? row_parts : 1, threads, [&](int64_t part, int) {
-      const auto [first, last] = share(rows, part, threads > 1 ? row_parts : 1);
-      for (int64_t r = first; r < last; ++r)
-        Kernels::modulate(x + r * width, width, shift, scale, normed + r * width);
+  // One job: body(group, units, worker) for every row group and every range of `bounds` (from
+  // split), row group major, so that a worker normalises a group once.
+  const auto job = [&](const std::vector<int64_t>& bounds, auto&& body) {
+    std::fill(normed_group, normed_group + threads, -1);
+    const int64_t ranges = int64_t(bounds.size()) - 1;
+    pool.parallel_for(groups * ranges, threads, [&](int64_t chunk, int worker) {
+      const int64_t range = chunk % ranges;
+      body(chunk / ranges, Panels{bounds[size_t(range)], bounds[size_t(range + 1)]}, worker);
     });
   };
-  // Panel-sized chunks where threads share the product, the whole product in one otherwise.
-  const auto parts = [&](int64_t out) { return threads > 1 ? (out + kStackPanel - 1) / kStackPanel : 1; };
+
   for (const auto& b : blocks) {
     const float* mod = b.modulation[step].data();
-    modulate(mod, mod + width);
-    pool.parallel_for(parts(3 * width), threads, [&](int64_t part, int) {
-      Kernels::store(normed, rows, b.qkv, qkv, 3 * width, part, parts(3 * width));
-    });
-    pool.parallel_for(threads > 1 ? pairs : 1, threads, [&](int64_t part, int worker) {
-      const auto [first, last] = share(pairs, part, threads > 1 ? pairs : 1);
-      for (int64_t pair = first; pair < last; ++pair) {
-        const int64_t window = pair / heads, head = pair % heads;
-        Kernels::attend(qkv + window * tokens * 3 * width + head * head_size, tokens, width, head_size,
-                        attended + window * tokens * width + head * head_size, scores + worker * tokens);
+    job(ws.head_split, [&](int64_t group, Panels head_groups_here, int worker) {
+      const int64_t r0 = first_row(group), n = group_size(group);
+      const T* h = normed(worker, group, mod, mod + width);
+      for (int64_t g = head_groups_here.first; g < head_groups_here.last; ++g) {
+        for (int64_t part = 0; part < 3; ++part) {  // query, key, value columns of these heads
+          const int64_t p0 = part * width_panels + g * head_panels;
+          // After the values, the next group's queries: what this worker likely reads next.
+          const int64_t then = part < 2 ? p0 + width_panels : (g + 1) * head_panels;
+          Kernels::store(h, n, b.qkv, qkv + r0 * 3 * width, 3 * width, Panels{p0, p0 + head_panels}, then);
+        }
+        for (int64_t window = r0 / tokens; window < (r0 + n) / tokens; ++window)
+          for (int64_t head = g * heads_per_group; head < (g + 1) * heads_per_group; ++head)
+            Kernels::attend(qkv + window * tokens * 3 * width + head * head_size, tokens, width, head_size,
+                            attended + window * tokens * width + head * head_size, scores + worker * tokens);
       }
     });
-    pool.parallel_for(parts(width), threads, [&](int64_t part, int) {
-      Kernels::gated_add(attended, rows, b.proj, x, width, mod + 2 * width, part, parts(width));
+    job(ws.width_split, [&](int64_t group, Panels panels, int) {
+      const int64_t r0 = first_row(group);
+      Kernels::gated_add(attended + r0 * width, group_size(group), b.proj, x + r0 * width, width,
+                         mod + 2 * width, panels);
     });
-    modulate(mod + 3 * width, mod + 4 * width);
-    pool.parallel_for(parts(hidden), threads, [&](int64_t part, int) {
-      Kernels::gelu(normed, rows, b.fc1, act, hidden, part, parts(hidden));
+    job(ws.hidden_split, [&](int64_t group, Panels panels, int worker) {
+      const int64_t r0 = first_row(group);
+      Kernels::gelu(normed(worker, group, mod + 3 * width, mod + 4 * width), group_size(group), b.fc1,
+                    act + r0 * hidden, hidden, panels);
     });
-    pool.parallel_for(parts(width), threads, [&](int64_t part, int) {
-      Kernels::gated_add(act, rows, b.fc2, x, width, mod + 5 * width, part, parts(width));
+    job(ws.width_split, [&](int64_t group, Panels panels, int) {
+      const int64_t r0 = first_row(group);
+      Kernels::gated_add(act + r0 * hidden, group_size(group), b.fc2, x + r0 * width, width, mod + 5 * width,
+                         panels);
     });
   }
 }
