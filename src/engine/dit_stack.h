@@ -52,19 +52,33 @@ struct Panels {
 // while the chunks of a job stream their weights.
 constexpr int64_t kGroupRows = 240;
 
-// Bounds of the ranges `threads` workers claim of n units: one range on one thread; else ranges
-// that halve in size, `threads` of each size, so that large ranges stream their weights and the
-// last ones, small, leave no worker waiting long for another.
-inline void split(int64_t n, int threads, std::vector<int64_t>& bounds) {
-  bounds.assign(1, 0);
+// The ranges of n units that `threads` workers claim, in the order of claiming: one range on one
+// thread; else the units in `threads` contiguous streams, claim t (t < threads) taking 7/8 of
+// stream t, and the rest of every stream in pieces of half what remains, taken in turn. A worker
+// then reads one stream front to back, its fetches ahead running on into its own next panels
+// (a stream cut into many pieces that workers take as they come costs ~15% at one window); the
+// small last pieces leave no worker waiting long for another.
+inline void split(int64_t n, int threads, std::vector<Panels>& ranges) {
+  ranges.clear();
   if (threads == 1) {
-    bounds.push_back(n);
+    ranges.push_back({0, n});
     return;
   }
-  for (int64_t size = std::max<int64_t>(1, n / (2 * threads)); bounds.back() < n;
-       size = std::max<int64_t>(1, size / 2))
-    for (int t = 0; t < threads && bounds.back() < n; ++t)
-      bounds.push_back(std::min(n, bounds.back() + size));
+  for (int64_t piece = 0;; ++piece) {
+    bool any = false;
+    for (int t = 0; t < threads; ++t) {
+      const int64_t end = n * (t + 1) / threads;
+      int64_t first = n * t / threads, size = std::max<int64_t>(1, (end - first) * 7 / 8);
+      for (int64_t p = 0; p < piece && first < end; ++p) {
+        first += size;
+        size = std::max<int64_t>(1, (end - first) / 2);
+      }
+      if (first >= end) continue;
+      ranges.push_back({first, std::min(end, first + size)});
+      any = true;
+    }
+    if (!any) return;
+  }
 }
 
 // Runs `blocks` on the residual stream x (batch * tokens, width) in place, at DDIM step `step`.
@@ -88,7 +102,8 @@ void run(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
   struct Workspace {
     std::vector<T> normed, attended, hidden;
     std::vector<float> qkv, scores;
-    std::vector<int64_t> normed_group, head_split, width_split, hidden_split;
+    std::vector<int64_t> normed_group;
+    std::vector<Panels> head_split, width_split, hidden_split;
   };
   thread_local Workspace ws;
   ws.normed.resize(size_t(threads * group_rows * width));
@@ -121,15 +136,13 @@ void run(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
     return static_cast<const T*>(h);
   };
   WorkerPool& pool = worker_pool();
-  // One job: body(group, units, worker) for every row group and every range of `bounds` (from
+  // One job: body(group, units, worker) for every row group and every range of `ranges` (from
   // split), row group major, so that a worker normalises a group once.
-  const auto job = [&](const std::vector<int64_t>& bounds, auto&& body) {
+  const auto job = [&](const std::vector<Panels>& ranges, auto&& body) {
     std::fill(normed_group, normed_group + threads, -1);
-    const int64_t ranges = int64_t(bounds.size()) - 1;
-    pool.parallel_for(groups * ranges, threads, [&](int64_t chunk, int worker) {
-      const int64_t range = chunk % ranges;
-      body(chunk / ranges, Panels{bounds[size_t(range)], bounds[size_t(range + 1)]}, worker);
-    });
+    const int64_t n = int64_t(ranges.size());
+    pool.parallel_for(groups * n, threads,
+                      [&](int64_t chunk, int worker) { body(chunk / n, ranges[size_t(chunk % n)], worker); });
   };
 
   for (const auto& b : blocks) {
