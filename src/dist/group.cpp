@@ -194,6 +194,43 @@ void Group::all_reduce_sum(const std::vector<torch::Tensor>& tensors, const std:
   reduce_seconds_ += std::chrono::duration<double>(Clock::now() - started).count();
 }
 
+namespace {
+
+// The gathered rows: every rank's placed at its offset in zeros, then summed (exact: each value
+// meets only zeros). The backward sums the gradients over the ranks and keeps this rank's rows.
+struct GatherRows : torch::autograd::Function<GatherRows> {
+  static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& local,
+                               int64_t offset, int64_t total, Group* group, const std::string& what) {
+    ctx->saved_data["offset"] = offset;
+    ctx->saved_data["rows"] = local.size(0);
+    ctx->saved_data["group"] = reinterpret_cast<int64_t>(group);
+    ctx->saved_data["what"] = what;
+    std::vector<int64_t> sizes(local.sizes().begin(), local.sizes().end());
+    sizes[0] = total;
+    torch::Tensor all = torch::zeros(sizes, local.options());
+    all.narrow(0, offset, local.size(0)).copy_(local);
+    group->all_reduce_sum({all}, what);
+    return all;
+  }
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext* ctx,
+                                                 torch::autograd::variable_list grads) {
+    auto* group = reinterpret_cast<Group*>(ctx->saved_data["group"].toInt());
+    torch::Tensor grad = grads[0].contiguous().clone();
+    group->all_reduce_sum({grad}, ctx->saved_data["what"].toStringRef() + " (backward)");
+    return {grad.narrow(0, ctx->saved_data["offset"].toInt(), ctx->saved_data["rows"].toInt()),
+            torch::Tensor(), torch::Tensor(), torch::Tensor(), torch::Tensor()};
+  }
+};
+
+}  // namespace
+
+torch::Tensor Group::gather_rows(const torch::Tensor& local, int64_t offset, int64_t total,
+                                 const std::string& what) {
+  TORCH_CHECK(offset >= 0 && offset + local.size(0) <= total, "gather_rows: rows [", offset, ", ",
+              offset + local.size(0), ") outside ", total);
+  return GatherRows::apply(local, offset, total, this, what);
+}
+
 void Group::broadcast(const std::vector<torch::Tensor>& tensors, const std::string& what) {
   bucketed(tensors, what, [&](std::vector<torch::Tensor>& one) {
     c10d::BroadcastOptions options;

@@ -40,6 +40,12 @@ class Group {
   // Sums every tensor over the ranks in place, in buckets of about `bucket_bytes` of one dtype
   // and device flattened into one tensor each. `what` names the step for errors.
   void all_reduce_sum(const std::vector<torch::Tensor>& tensors, const std::string& what);
+  // Every rank's rows of `local` in rank order, this rank's at rows [offset, offset + its rows)
+  // of `total`: differentiable, the gradient of this rank's rows being the sum over the ranks of
+  // the gradients of the gathered tensor's rows there (an all-gather whose backward is a
+  // reduce-scatter). Every rank must call it, and run its backward, at the same point.
+  torch::Tensor gather_rows(const torch::Tensor& local, int64_t offset, int64_t total,
+                            const std::string& what);
   // Rank 0's values of `tensors` on every rank, in place (bucketed as above).
   void broadcast(const std::vector<torch::Tensor>& tensors, const std::string& what);
   void barrier(const std::string& what);

@@ -2,15 +2,19 @@
 
 #include <cmath>
 
+#include "model/batch_shard.h"
+
 namespace sage::model {
 
 namespace nn = torch::nn;
 
 torch::Tensor draw_normal(at::IntArrayRef sizes, c10::optional<at::Generator> generator,
                           const torch::TensorOptions& options) {
-  if (!generator) return torch::randn(sizes, options);
-  torch::Tensor cpu = at::randn(sizes, generator, options.device(generator->device()));
-  return cpu.to(options.device());
+  return draw_batch_rows(sizes, [&](at::IntArrayRef whole) {
+    if (!generator) return torch::randn(whole, options);
+    torch::Tensor cpu = at::randn(whole, generator, options.device(generator->device()));
+    return cpu.to(options.device());
+  });
 }
 
 TimestepEmbedderImpl::TimestepEmbedderImpl(int64_t width, int64_t frequencies) : frequencies_(frequencies) {
@@ -125,8 +129,9 @@ torch::Tensor LatentDiffusionImpl::condition(const torch::Tensor& sparse) {
   const int64_t B = sparse.size(0), N = sparse.size(1), rows = config_.condition_rows;
   torch::Tensor inter = cond_encoder(sparse.reshape({B * N, sparse_joints_, 18}));
   if (is_training() && config_.condition_mask_rows > 0) {
-    torch::Tensor picked =
-        torch::randint(rows, {B, config_.condition_mask_rows}, sparse.options().dtype(torch::kLong));
+    torch::Tensor picked = draw_batch_rows({B, config_.condition_mask_rows}, [&](at::IntArrayRef whole) {
+      return torch::randint(rows, whole, sparse.options().dtype(torch::kLong));
+    });
     torch::Tensor mask = torch::zeros({B, rows}, sparse.options().dtype(torch::kBool));
     mask.scatter_(1, picked, true);
     torch::Tensor keep = mask.view({B, 1, rows, 1}).expand({B, N, rows, 18});
@@ -143,10 +148,12 @@ torch::Tensor LatentDiffusionImpl::forward(const torch::Tensor& clean, const tor
   torch::Tensor cond = condition(sparse);
   torch::Tensor noise = draw_normal(clean.sizes(), generator, clean.options());
   auto long_options = clean.options().dtype(torch::kLong);
-  torch::Tensor t =
-      generator ? at::randint(config_.train_steps, {B}, generator, long_options.device(generator->device()))
-                      .to(clean.device())
-                : torch::randint(config_.train_steps, {B}, long_options);
+  torch::Tensor t = draw_batch_rows({B}, [&](at::IntArrayRef whole) {
+    return generator
+               ? at::randint(config_.train_steps, whole, generator, long_options.device(generator->device()))
+                     .to(clean.device())
+               : torch::randint(config_.train_steps, whole, long_options);
+  });
   torch::Tensor noisy = scheduler_.add_noise(clean, noise, t);
   return denoise(noisy, t, cond, upper);
 }

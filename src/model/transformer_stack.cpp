@@ -11,8 +11,8 @@ SelfAttentionImpl::SelfAttentionImpl(int64_t width, int64_t heads, double dropou
   query = register_module("query", nn::Linear(width, width));
   value = register_module("value", nn::Linear(width, width));
   proj = register_module("proj", nn::Linear(width, width));
-  attn_drop_ = register_module("attn_drop", nn::Dropout(dropout));
-  resid_drop_ = register_module("resid_drop", nn::Dropout(dropout));
+  attn_drop_ = register_module("attn_drop", BatchDropout(dropout));
+  resid_drop_ = register_module("resid_drop", BatchDropout(dropout));
 }
 
 torch::Tensor SelfAttentionImpl::forward(const torch::Tensor& x) {
@@ -30,7 +30,7 @@ TransformerBlockImpl::TransformerBlockImpl(int64_t width, int64_t heads, int64_t
   ln2 = register_module("ln2", nn::LayerNorm(nn::LayerNormOptions({width})));
   attn = register_module("attn", SelfAttention(width, heads, dropout));
   mlp = register_module("mlp", nn::Sequential(nn::Linear(width, mlp_ratio * width), nn::GELU(),
-                                              nn::Linear(mlp_ratio * width, width), nn::Dropout(dropout)));
+                                              nn::Linear(mlp_ratio * width, width), BatchDropout(dropout)));
 }
 
 torch::Tensor TransformerBlockImpl::forward(const torch::Tensor& x) {
@@ -87,7 +87,7 @@ torch::Tensor UpConvImpl::forward(const torch::Tensor& x) {
 }
 
 TransformerStackImpl::TransformerStackImpl(const StackOptions& o) {
-  drop_ = register_module("drop", nn::Dropout(o.input_dropout));
+  drop_ = register_module("drop", BatchDropout(o.input_dropout));
   blocks = register_module("blocks", nn::ModuleList());
   for (int64_t i = 0; i < o.layers; ++i)
     blocks->push_back(TransformerBlock(o.width, o.heads, o.mlp_ratio, o.block_dropout));

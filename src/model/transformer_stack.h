@@ -5,6 +5,8 @@
 //   down_conv.conv (encoder) or up_conv.conv (decoder).
 #include <torch/torch.h>
 
+#include "model/batch_shard.h"
+
 namespace sage::model {
 
 struct StackOptions {
@@ -27,7 +29,7 @@ class SelfAttentionImpl : public torch::nn::Module {
  private:
   torch::nn::Linear key{nullptr}, query{nullptr}, value{nullptr}, proj{nullptr};
   int64_t heads_;
-  torch::nn::Dropout attn_drop_{nullptr}, resid_drop_{nullptr};
+  BatchDropout attn_drop_{nullptr}, resid_drop_{nullptr};
 };
 TORCH_MODULE(SelfAttention);
 
@@ -93,7 +95,7 @@ class TransformerStackImpl : public torch::nn::Module {
   torch::nn::Linear head{nullptr};
   DownConv down_conv{nullptr};
   UpConv up_conv{nullptr};
-  torch::nn::Dropout drop_{nullptr};
+  BatchDropout drop_{nullptr};
 };
 TORCH_MODULE(TransformerStack);
 

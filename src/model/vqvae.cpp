@@ -1,5 +1,7 @@
 #include "model/vqvae.h"
 
+#include "model/batch_shard.h"
+
 namespace sage::model {
 
 namespace nn = torch::nn;
@@ -69,16 +71,22 @@ QuantizerOutput VectorQuantizerImpl::forward(const torch::Tensor& encoded) {
   c10::impl::ExcludeDispatchKeyGuard no_autocast(c10::DispatchKey::AutocastCPU);
   const torch::Tensor z = encoded.to(torch::kFloat);
   const int64_t dim = config_.latent_dim / config_.codebooks;
+  // In training the batch statistics (usage, restarts, contrastive term) are over the whole
+  // batch: in a data-parallel step every rank's features (model/batch_shard.h), so that each
+  // rank makes the same codebook updates one process makes.
+  const bool statistics = is_training();
   std::vector<torch::Tensor> quantized, indices, features, similarities;
   for (int64_t i = 0; i < config_.codebooks; ++i) {
     torch::Tensor chunk = z.narrow(2, i * dim, dim);
     torch::Tensor flat = chunk.reshape({-1, dim});
-    torch::Tensor sim = similarity(flat, i);
+    torch::Tensor all = statistics ? gather_batch_rows(flat) : flat;
+    torch::Tensor all_sim = similarity(all, i);
+    torch::Tensor sim = statistics ? own_batch_rows(all_sim) : all_sim;
     torch::Tensor idx = sim.argmax(1);
     quantized.push_back(codebook(i)->weight.index_select(0, idx).view(chunk.sizes()));
     indices.push_back(idx.view({z.size(0), z.size(1)}));
-    features.push_back(flat);
-    similarities.push_back(sim);
+    features.push_back(all);
+    similarities.push_back(all_sim);
   }
   torch::Tensor zq = torch::cat(quantized, 2);
   QuantizerOutput out;
@@ -93,7 +101,7 @@ QuantizerOutput VectorQuantizerImpl::forward(const torch::Tensor& encoded) {
       out.contrastive = out.contrastive + F::cross_entropy(logits, target);
     }
     std::vector<torch::Tensor> assignments;
-    for (const auto& idx : indices) assignments.push_back(idx.reshape({-1}));
+    for (const auto& sim : similarities) assignments.push_back(sim.argmax(1));
     update_codebooks(features, similarities, assignments);
   }
   return out;

@@ -11,6 +11,7 @@
 #include "data/augment.h"
 #include "data/features.h"
 #include "data/sequence.h"
+#include "model/batch_shard.h"
 #include "sage/error.h"
 
 namespace sage::train {
@@ -218,9 +219,10 @@ torch::Tensor gather_offsets(const MotionSet& set, const std::vector<Crop>& crop
 torch::Tensor mask_part_joints(const torch::Tensor& part_rotations, int64_t keep_slot, double probability,
                                double value, c10::optional<at::Generator> generator) {
   const int64_t B = part_rotations.size(0), P = part_rotations.size(2);
-  torch::Tensor draw = generator
-                           ? at::rand({B, P}, generator, torch::TensorOptions().device(generator->device()))
-                           : torch::rand({B, P}, part_rotations.options());
+  torch::Tensor draw = model::draw_batch_rows({B, P}, [&](at::IntArrayRef whole) {
+    return generator ? at::rand(whole, generator, torch::TensorOptions().device(generator->device()))
+                     : torch::rand(whole, part_rotations.options());
+  });
   torch::Tensor masked = (draw < probability).to(part_rotations.device());
   if (keep_slot >= 0) masked.select(1, keep_slot).fill_(false);
   return torch::where(masked.view({B, 1, P, 1}), torch::full({}, value, part_rotations.options()),

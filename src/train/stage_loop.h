@@ -75,6 +75,14 @@ class RunContext {
   std::vector<Crop> validation_windows_;
 };
 
+// One optimizer step's crops: plan rows [begin, begin + count) are the global batch; this process
+// computes its rows [begin + offset, begin + offset + local) (all of them alone). Random draws
+// over the batch and the VQ-VAE's batch statistics take the whole batch (model/batch_shard.h).
+struct StepBatch {
+  int64_t begin = 0, count = 0, offset = 0, local = 0;
+  int64_t first() const { return begin + offset; }
+};
+
 // A stage as the generic loop sees it.
 struct StageSpec {
   Stage stage = Stage::VqvaeUpper;
@@ -88,27 +96,35 @@ struct StageSpec {
   std::function<void(int64_t epoch)> set_modes;
   // The epoch's crops, drawn from the loop's sampler.
   std::function<std::vector<Crop>(std::mt19937_64& sampler)> plan;
-  // Loss terms ("total" first) of crops [begin, begin + count).
-  std::function<LossTerms(const std::vector<Crop>& plan, int64_t begin, int64_t count, int64_t epoch)> step;
-  // Validation losses and metrics after an epoch (the model is left in any mode).
+  // Loss terms ("total" first) of this process's crops of `batch`, each the mean over them.
+  std::function<LossTerms(const std::vector<Crop>& plan, const StepBatch& batch, int64_t epoch)> step;
+  // Validation losses and metrics after an epoch (the model is left in any mode). Every rank of a
+  // data-parallel run calls it: each takes its share of the windows and sequences, and every rank
+  // returns the figures of all of them (those one process gives, to rounding).
   std::function<Values(int64_t epoch)> validate;
   // Where set, the stage ships its best weights instead of its last: the loop validates the
   // starting weights too (as epoch 0), scores every epoch's record against that start (lower
   // is better; the largest double: not acceptable), keeps the best weights in RUN/<stage>/best.sage and
   // writes them as the stage's weights.
   std::function<double(const nlohmann::json& record, const nlohmann::json& start)> score;
-  // Whether the forward pass changes trained weights outside the optimizer (the VQ-VAEs'
-  // codebooks follow their batch): each rank's would then drift from the others', so after
-  // every step of a data-parallel run all ranks take rank 0's.
-  bool forward_changes_weights = false;
 };
+
+// This process's place among the ranks: {rank, ranks} ({0, 1} alone).
+std::pair<int, int> rank_of(const RunContext& run);
+// Rank `rank`'s part {offset, count} of `count` items (the first ranks take one more where it
+// does not divide).
+std::pair<int64_t, int64_t> shard_of(int64_t count, int rank, int ranks);
+// `sums` (named sums over this process's share of something, each rank's in the same order or
+// empty where it had no share) summed over the ranks: rank 0's names, in its order. Alone: as they are.
+Values sum_over_ranks(RunContext& run, const Values& sums, const std::string& where);
 
 StageSpec make_stage(RunContext& run, Stage stage);
 
 // Metrics on the validation metric sequences of the finished model, of the model without its
 // refiner, of the mean training pose placed at the tracked head (the same evaluation), and, to
 // show each stage's share of the error, of the VQ-VAEs' latents of the true motion decoded by
-// the full-body decoder (exact diffusion models) and by the VQ-VAEs' own decoders.
+// the full-body decoder (exact diffusion models) and by the VQ-VAEs' own decoders. One process
+// (rank 0) computes them all.
 nlohmann::json reference_metrics(RunContext& run);
 
 // AdamW over `params` with the settings of `optimizer`.

@@ -11,6 +11,7 @@
 #include "core/progress.h"
 #include "data/sequence.h"
 #include "eval/evaluate.h"
+#include "model/batch_shard.h"
 #include "model/engine_bridge.h"
 #include "model/sage_model.h"
 #include "sage/error.h"
@@ -99,7 +100,8 @@ torch::Tensor observed_positions(const torch::Tensor& sparse) {
   return sparse.select(1, -1).narrow(-1, 12, 3);
 }
 
-// Running means of loss terms over validation batches, weighted by batch size.
+// Running means of loss terms over validation batches, weighted by batch size; in a
+// data-parallel run over every rank's batches.
 class TermMeans {
  public:
   void add(const LossTerms& terms, int64_t weight) {
@@ -109,9 +111,15 @@ class TermMeans {
       sums_[i].second += terms[i].second.item<double>() * double(weight);
     count_ += weight;
   }
-  void add_to(Values& out, const std::string& prefix) const {
-    for (const auto& [key, value] : sums_)
-      out.emplace_back(prefix + key, value / double(std::max<int64_t>(1, count_)));
+  // Every rank calls it at the same point.
+  void add_to(RunContext& run, Values& out, const std::string& prefix) const {
+    Values mine = sums_;
+    if (!mine.empty()) mine.emplace_back("", double(count_));
+    const Values all = sum_over_ranks(run, mine, "validation");
+    if (all.empty()) return;
+    const double count = std::max(1.0, all.back().second);
+    for (size_t i = 0; i + 1 < all.size(); ++i)
+      out.emplace_back(prefix + all[i].first, all[i].second / count);
   }
 
  private:
@@ -119,12 +127,26 @@ class TermMeans {
   int64_t count_ = 0;
 };
 
-// Calls `fn(begin, count)` over the validation windows in batches.
+// Calls `fn(begin, count, counted)` over the validation windows in batches: in a data-parallel
+// run over this rank's part of each batch, its random draws those of the whole batch as one
+// process draws them (model/batch_shard.h), so that the ranks' figures together are one
+// process's. A batch of fewer windows than ranks runs whole on every rank (the same draws) and
+// counts on rank 0 (`counted`).
 template <class Fn>
 void over_validation_windows(RunContext& run, Fn fn) {
   const auto& windows = run.validation_windows();
   const int64_t n = int64_t(windows.size()), step = run.config().validation.batch_size;
-  for (int64_t begin = 0; begin < n; begin += step) fn(begin, std::min(step, n - begin));
+  const auto [rank, ranks] = rank_of(run);
+  for (int64_t begin = 0; begin < n; begin += step) {
+    const int64_t count = std::min(step, n - begin);
+    if (ranks == 1 || count < ranks) {
+      fn(begin, count, rank == 0);
+      continue;
+    }
+    const auto [offset, local] = shard_of(count, rank, ranks);
+    model::BatchShardScope shard({offset, local, count, nullptr});
+    fn(begin + offset, local, true);
+  }
 }
 
 // A fingerprint of the frozen networks before the refiner (every tensor but the refiner's):
@@ -225,7 +247,6 @@ StageSpec vqvae_stage(RunContext& run, bool upper) {
   spec.epochs = cfg.epochs;
   spec.batch_size = cfg.batch_size;
   spec.saved = {{upper ? "vqvae_upper" : "vqvae_lower", vqvae}};
-  spec.forward_changes_weights = true;
   spec.make_optimizer = [&run, vqvae](int) {
     const auto& o = run.config().vqvae.optimizer;
     return make_adamw(vqvae->parameters(), o, o.lr);
@@ -239,10 +260,9 @@ StageSpec vqvae_stage(RunContext& run, bool upper) {
     return draw_crops(run.train_set(), run.model_config().window, run.config().vqvae.windows_per_sequence,
                       rng);
   };
-  spec.step = [&run, vqvae, part, upper](const std::vector<Crop>& plan, int64_t begin, int64_t count,
-                                         int64_t) {
-    return vqvae_batch_loss(run, *vqvae, part, upper, gather_batch(run.train_set(), plan, begin, count),
-                            c10::nullopt);
+  spec.step = [&run, vqvae, part, upper](const std::vector<Crop>& plan, const StepBatch& batch, int64_t) {
+    return vqvae_batch_loss(run, *vqvae, part, upper,
+                            gather_batch(run.train_set(), plan, batch.first(), batch.local), c10::nullopt);
   };
   spec.validate = [&run, vqvae, part, upper](int64_t) {
     Values out;
@@ -250,11 +270,12 @@ StageSpec vqvae_stage(RunContext& run, bool upper) {
     vqvae->eval();
     at::Generator masks = model::make_generator(run.config().validation.seed);
     TermMeans means;
-    over_validation_windows(run, [&](int64_t begin, int64_t count) {
+    over_validation_windows(run, [&](int64_t begin, int64_t count, bool counted) {
       Batch b = gather_batch(run.validation_set(), run.validation_windows(), begin, count);
-      means.add(vqvae_batch_loss(run, *vqvae, part, upper, b, masks), count);
+      LossTerms terms = vqvae_batch_loss(run, *vqvae, part, upper, b, masks);
+      if (counted) means.add(terms, count);
     });
-    means.add_to(out, "val_");
+    means.add_to(run, out, "val_");
     return out;
   };
   return spec;
@@ -313,8 +334,8 @@ StageSpec diffusion_stage(RunContext& run, bool upper) {
                 : m->diffusion_upper->sample(b.sparse, start);
   };
   spec.step = [&run, vqvae, diffusion, part, upper_condition, frozen](const std::vector<Crop>& plan,
-                                                                      int64_t begin, int64_t count, int64_t) {
-    Batch b = gather_batch(run.train_set(), plan, begin, count);
+                                                                      const StepBatch& batch, int64_t) {
+    Batch b = gather_batch(run.train_set(), plan, batch.first(), batch.local);
     torch::Tensor target = target_latent(run, *vqvae, part, b);
     torch::Tensor upper = upper_condition(b, c10::nullopt, frozen.get());
     torch::Tensor predicted =
@@ -327,41 +348,64 @@ StageSpec diffusion_stage(RunContext& run, bool upper) {
     run.model()->eval();
     at::Generator generator = model::make_generator(run.config().validation.seed);
     TermMeans objective, sampled;
-    over_validation_windows(run, [&](int64_t begin, int64_t count) {
+    over_validation_windows(run, [&](int64_t begin, int64_t count, bool counted) {
       Batch b = gather_batch(run.validation_set(), run.validation_windows(), begin, count);
       torch::Tensor target = target_latent(run, *vqvae, part, b);
       torch::Tensor upper = upper_condition(b, generator, nullptr);
-      objective.add(diffusion_loss(diffusion->forward(target, b.sparse, upper, generator), target), count);
+      LossTerms objective_terms =
+          diffusion_loss(diffusion->forward(target, b.sparse, upper, generator), target);
       torch::Tensor start = run.model()->initial_latent(count, sigma, generator);
-      sampled.add(diffusion_loss(diffusion->sample(b.sparse, start, upper), target), count);
+      LossTerms sampled_terms = diffusion_loss(diffusion->sample(b.sparse, start, upper), target);
+      if (!counted) return;
+      objective.add(objective_terms, count);
+      sampled.add(sampled_terms, count);
     });
-    objective.add_to(out, "val_");
+    objective.add_to(run, out, "val_");
     // The reverse process as inference runs it, against the same target.
     Values s;
-    sampled.add_to(s, "");
-    out.emplace_back("val_sample", s.front().second);
+    sampled.add_to(run, s, "");
+    if (!s.empty()) out.emplace_back("val_sample", s.front().second);
     return out;
   };
   return spec;
 }
 
+// Whether metric sequence `i` is this rank's to evaluate (every rank calls it at the same
+// point): in a data-parallel run sequence i is rank i % ranks's; alone, every one.
+bool rank_takes_sequence(RunContext& run, int64_t i, bool over_ranks) {
+  const auto [rank, ranks] = rank_of(run);
+  return !over_ranks || i % ranks == rank;
+}
+
 // Evaluation metrics (SAGE.md section 7, the per-sequence evaluation of `sage eval`) of
-// per-frame 6D predictions (T, J*6) of the metric sequences, averaged over sequences.
-Values metrics_of(RunContext& run, const std::function<torch::Tensor(int64_t)>& predict) {
+// per-frame 6D predictions (T, J*6) of the metric sequences, averaged over sequences. With
+// `over_ranks` (every rank calls it at the same point), each rank evaluates its sequences and
+// every rank returns the mean over all of them.
+Values metrics_of(RunContext& run, const std::function<torch::Tensor(int64_t)>& predict,
+                  bool over_ranks = true) {
   const auto& sequences = run.metric_sequences();
-  std::vector<eval::Metrics> per_sequence;
+  Values sums;
+  int64_t count = 0;
   for (size_t i = 0; i < sequences.size(); ++i) {
     const data::PreparedSequence& seq = sequences[i];
-    if (seq.num_frames() < eval::kMinMetricFrames) continue;
+    if (seq.num_frames() < eval::kMinMetricFrames || !rank_takes_sequence(run, int64_t(i), over_ranks))
+      continue;
     const std::string& where = run.metric_set().paths[i];
     torch::Tensor rotations =
         eval::prediction_to_rotations(predict(int64_t(i)).cpu(), seq.num_frames(), where);
-    per_sequence.push_back(eval::evaluate_sequence(seq, rotations, where));
+    const eval::Metrics metrics = eval::evaluate_sequence(seq, rotations, where);
+    if (sums.empty())
+      for (const auto& field : eval::metric_fields()) sums.emplace_back(field.key, 0.0);
+    size_t f = 0;
+    for (const auto& field : eval::metric_fields()) sums[f++].second += metrics.*field.value;
+    ++count;
   }
+  if (!sums.empty()) sums.emplace_back("", double(count));
+  if (over_ranks) sums = sum_over_ranks(run, sums, "validation metrics");
   Values out;
-  if (per_sequence.empty()) return out;
-  const eval::Metrics mean = eval::mean_over_sequences(per_sequence);
-  for (const auto& field : eval::metric_fields()) out.emplace_back(field.key, mean.*field.value);
+  if (sums.empty()) return out;
+  for (size_t f = 0; f + 1 < sums.size(); ++f)
+    out.emplace_back(sums[f].first, sums[f].second / sums.back().second);
   return out;
 }
 
@@ -412,6 +456,9 @@ StageSpec decoder_stage(RunContext& run) {
   run.load_stage_weights(Stage::DiffusionLower);
   auto& model = run.model();
   const auto cfg = run.config().decoder;
+  // The encoded-latent epochs decode the trained VQ-VAEs' latents of the true motion.
+  if (cfg.encoded_latent_epochs > 0)
+    for (Stage s : {Stage::VqvaeUpper, Stage::VqvaeLower}) run.load_stage_weights(s);
   spec.epochs = cfg.epochs;
   spec.batch_size = cfg.batch_size;
   spec.saved = {{"diffusion_upper", model->diffusion_upper.get()},
@@ -442,13 +489,12 @@ StageSpec decoder_stage(RunContext& run) {
   };
   std::shared_ptr<const engine::Model> frozen =
       cfg.decoder_only_epochs > cfg.encoded_latent_epochs ? frozen_engine(run) : nullptr;
-  spec.step = [&run, cfg, frozen](const std::vector<Crop>& plan, int64_t begin, int64_t count,
-                                  int64_t epoch) {
+  spec.step = [&run, cfg, frozen](const std::vector<Crop>& plan, const StepBatch& batch, int64_t epoch) {
     const DecoderLatents latents = epoch < cfg.encoded_latent_epochs ? DecoderLatents::Encoded
                                    : epoch < cfg.decoder_only_epochs ? DecoderLatents::Sampled
                                                                      : DecoderLatents::Joint;
-    return decoder_batch_loss(run, gather_batch(run.train_set(), plan, begin, count), latents, c10::nullopt,
-                              frozen.get());
+    return decoder_batch_loss(run, gather_batch(run.train_set(), plan, batch.first(), batch.local), latents,
+                              c10::nullopt, frozen.get());
   };
   spec.validate = [&run](int64_t) {
     Values out;
@@ -457,11 +503,12 @@ StageSpec decoder_stage(RunContext& run) {
     m->eval();
     at::Generator generator = model::make_generator(run.config().validation.seed);
     TermMeans means;
-    over_validation_windows(run, [&](int64_t begin, int64_t count) {
+    over_validation_windows(run, [&](int64_t begin, int64_t count, bool counted) {
       Batch b = gather_batch(run.validation_set(), run.validation_windows(), begin, count);
-      means.add(decoder_batch_loss(run, b, DecoderLatents::Sampled, generator, nullptr), count);
+      LossTerms terms = decoder_batch_loss(run, b, DecoderLatents::Sampled, generator, nullptr);
+      if (counted) means.add(terms, count);
     });
-    means.add_to(out, "val_");
+    means.add_to(run, out, "val_");
     const MotionSet& set = run.metric_set();
     model::InferenceOptions options;
     options.batch_size = run.config().validation.batch_size;
@@ -520,15 +567,22 @@ StageSpec refiner_stage(RunContext& run) {
   };
   RefinerLossWeights w{cfg.recon_weight, cfg.velocity_weight, cfg.stride_velocity_weight, cfg.fk_weight,
                        cfg.hand_weight,  cfg.jitter_weight,   cfg.velocity_stride};
-  spec.step = [&run, train, inputs, w, noise = cfg.input_noise](const std::vector<Crop>& plan, int64_t begin,
-                                                                int64_t count, int64_t) {
-    // Crops of one step share the shortest one's length (sequences shorter than a crop).
-    std::vector<Crop> crops(plan.begin() + begin, plan.begin() + begin + count);
-    int64_t length = crops.front().length;
-    for (const auto& c : crops) length = std::min(length, c.length);
+  spec.step = [&run, train, inputs, w, noise = cfg.input_noise](const std::vector<Crop>& plan,
+                                                                const StepBatch& batch, int64_t) {
+    // Crops of one step share the shortest one's length (sequences shorter than a crop), over
+    // the whole batch.
+    int64_t length = plan[size_t(batch.begin)].length;
+    for (int64_t i = batch.begin; i < batch.begin + batch.count; ++i)
+      length = std::min(length, plan[size_t(i)].length);
+    std::vector<Crop> crops(plan.begin() + batch.first(), plan.begin() + batch.first() + batch.local);
     for (auto& c : crops) c.length = length;
+    const int64_t count = batch.local;
     torch::Tensor input = gather(*train, *inputs, crops, 0, count);
-    if (noise > 0) input = input + noise * torch::randn_like(input);
+    if (noise > 0)
+      input = input + noise * model::draw_batch_rows(input.sizes(), [&](at::IntArrayRef whole) {
+                        return model::current_batch_shard() ? torch::randn(whole, input.options())
+                                                            : torch::randn_like(input);
+                      });
     torch::Tensor target = gather(*train, train->rotations, crops, 0, count);
     torch::Tensor refined =
         trained_forward(run, [&] { return run.model()->refiner->forward(input).refined; });
@@ -546,13 +600,13 @@ StageSpec refiner_stage(RunContext& run) {
       return m->refiner->forward(set.rows_of(*val_inputs, i).unsqueeze(0)).refined.squeeze(0);
     };
     for (int64_t i = 0; i < set.size(); ++i) {
-      if (set.frames[size_t(i)] < 4) continue;
+      if (set.frames[size_t(i)] < 4 || !rank_takes_sequence(run, i, true)) continue;
       std::vector<Crop> whole{{i, 0, set.frames[size_t(i)]}};
       means.add(refiner_loss(refine(i).unsqueeze(0), gather(set, set.rotations, whole, 0, 1),
                              gather_offsets(set, whole, 0, 1), set.parents, run.observed(), w),
                 1);
     }
-    means.add_to(out, "val_");
+    means.add_to(run, out, "val_");
     for (const auto& v : metrics_of(run, refine)) out.push_back(v);
     return out;
   };
@@ -630,21 +684,24 @@ nlohmann::json reference_metrics(RunContext& run) {
                     run,
                     [&](int64_t i) {
                       return m->refiner->forward(set.rows_of(unrefined, i).unsqueeze(0)).refined.squeeze(0);
-                    }))},
-      {"without_refiner", values_json(metrics_of(run, [&](int64_t i) { return set.rows_of(unrefined, i); }))},
-      {"mean_training_pose",
-       values_json(metrics_of(run,
-                              [&](int64_t i) {
-                                return mean_pose.expand({set.frames[size_t(i)], mean_pose.size(0)});
-                              }))},
-      {"decoder_on_true_latents", values_json(metrics_of(run,
-                                                         [&](int64_t i) {
-                                                           return decoded_true_latents(
-                                                               run, i, TrueLatentDecoding::FullBodyDecoder);
-                                                         }))},
-      {"vqvae_reconstruction", values_json(metrics_of(run, [&](int64_t i) {
-         return decoded_true_latents(run, i, TrueLatentDecoding::VqvaeDecoders);
-       }))}};
+                    },
+                    false))},
+      {"without_refiner", values_json(metrics_of(
+                              run, [&](int64_t i) { return set.rows_of(unrefined, i); }, false))},
+      {"mean_training_pose", values_json(metrics_of(
+                                 run,
+                                 [&](int64_t i) {
+                                   return mean_pose.expand({set.frames[size_t(i)], mean_pose.size(0)});
+                                 },
+                                 false))},
+      {"decoder_on_true_latents",
+       values_json(metrics_of(
+           run, [&](int64_t i) { return decoded_true_latents(run, i, TrueLatentDecoding::FullBodyDecoder); },
+           false))},
+      {"vqvae_reconstruction",
+       values_json(metrics_of(
+           run, [&](int64_t i) { return decoded_true_latents(run, i, TrueLatentDecoding::VqvaeDecoders); },
+           false))}};
   return out;
 }
 

@@ -14,6 +14,7 @@
 #include "dist/group.h"
 #include "engine/backend.h"
 #include "core/progress.h"
+#include "model/batch_shard.h"
 #include "model/torch_runtime.h"
 #include "eval/metrics.h"
 #include "io/model_file.h"
@@ -435,12 +436,51 @@ std::string stage_settings(Stage stage) {
   }
 }
 
-// Rank `rank`'s part {offset, count} of a global batch of `count` crops (the first ranks take
-// one more where it does not divide).
+}  // namespace
+
 std::pair<int64_t, int64_t> shard_of(int64_t count, int rank, int ranks) {
   const int64_t base = count / ranks, extra = count % ranks;
   return {rank * base + std::min<int64_t>(rank, extra), base + (rank < extra ? 1 : 0)};
 }
+
+std::pair<int, int> rank_of(const RunContext& run) {
+  const dist::Group* group = run.options().group.get();
+  return group ? std::pair<int, int>{group->rank(), group->size()} : std::pair<int, int>{0, 1};
+}
+
+Values sum_over_ranks(RunContext& run, const Values& sums, const std::string& where) {
+  dist::Group* group = run.options().group.get();
+  if (!group || group->size() == 1) return sums;
+  // Rank 0's names: it has a share whenever any rank has one.
+  std::string names;
+  if (group->leads())
+    for (const auto& [key, value] : sums) names += key + "\n";
+  const auto on_device = torch::TensorOptions().device(run.device());
+  torch::Tensor length = torch::full({1}, int64_t(names.size()), on_device.dtype(torch::kLong));
+  group->broadcast({length}, where + " (names)");
+  torch::Tensor bytes = torch::zeros({length.item<int64_t>()}, torch::kUInt8);
+  std::copy(names.begin(), names.end(), bytes.data_ptr<uint8_t>());
+  bytes = bytes.to(run.device());
+  if (bytes.numel() > 0) group->broadcast({bytes}, where + " (names)");
+  bytes = bytes.cpu();
+  names.assign(reinterpret_cast<const char*>(bytes.data_ptr<uint8_t>()), size_t(bytes.numel()));
+  Values out;
+  for (size_t start = 0, end; (end = names.find('\n', start)) != std::string::npos; start = end + 1)
+    out.emplace_back(names.substr(start, end - start), 0.0);
+  if (out.empty()) return out;
+  if (!sums.empty() && sums.size() != out.size())
+    fail(where, "rank " + std::to_string(group->rank()) + " has " + std::to_string(sums.size()) +
+                    " figures, rank 0 " + std::to_string(out.size()));
+  std::vector<double> values(out.size(), 0.0);
+  for (size_t i = 0; i < sums.size(); ++i) values[i] = sums[i].second;
+  torch::Tensor reduced = torch::tensor(values, torch::kDouble).to(run.device());
+  group->all_reduce_sum({reduced}, where);
+  reduced = reduced.cpu();
+  for (size_t i = 0; i < out.size(); ++i) out[i].second = reduced[int64_t(i)].item<double>();
+  return out;
+}
+
+namespace {
 
 // One optimizer step on crops [begin, begin + count) of `plan`; the step's loss terms. In a
 // data-parallel run each rank takes its shard of them: its loss weighted by its share of the
@@ -463,7 +503,7 @@ LossTerms optimizer_step(RunContext& run, StageSpec& spec, torch::optim::Optimiz
   };
   dist::Group* group = run.options().group.get();
   if (!group || group->size() == 1) {
-    LossTerms terms = spec.step(plan, begin, count, epoch);
+    LossTerms terms = spec.step(plan, StepBatch{begin, count, 0, count}, epoch);
     require_finite(terms.front().second.item<double>());
     optimizer.zero_grad();
     terms.front().second.backward();
@@ -475,17 +515,23 @@ LossTerms optimizer_step(RunContext& run, StageSpec& spec, torch::optim::Optimiz
     fail("train." + stage_settings(spec.stage) + ".batch_size",
          std::to_string(count) + " crops per step cannot be shared by " + std::to_string(ranks) +
              " ranks: use a batch of at least WORLD_SIZE");
-  // Rank 0 draws from the stage's generator as one process does (and checkpoints it); the others
-  // from one seeded by their place, so that a resumed run repeats their draws too.
-  if (rank > 0)
-    torch::manual_seed(stage_seed(run, spec.stage) ^
-                       ((uint64_t(rank) << 48) + (uint64_t(epoch) << 24) + uint64_t(step)) *
-                           0x9E3779B97F4A7C15ULL);
+  // Every rank draws from the stage's generator as one process does, the whole batch's draws of
+  // which it keeps its rows, and the VQ-VAEs' batch statistics gather every rank's rows
+  // (model/batch_shard.h): the ranks' generators and weights stay in step with one process's
+  // (rank 0 checkpoints its generator).
   const auto [offset, local] = shard_of(count, rank, ranks);
-  LossTerms terms = spec.step(plan, begin + offset, local, epoch);
   const double share = double(local) / double(count);
-  optimizer.zero_grad();
-  (terms.front().second * share).backward();
+  LossTerms terms;
+  {
+    model::BatchShardScope shard(
+        {offset, local, count, [&, offset = offset, local = local](const torch::Tensor& x) {
+           const int64_t k = x.size(0) / local;
+           return group->gather_rows(x, offset * k, count * k, where + " (batch statistics)");
+         }});
+    terms = spec.step(plan, StepBatch{begin, count, offset, local}, epoch);
+    optimizer.zero_grad();
+    (terms.front().second * share).backward();
+  }
   std::vector<torch::Tensor> reduced;
   for (auto& param_group : optimizer.param_groups())
     for (auto& param : param_group.params())
@@ -501,13 +547,6 @@ LossTerms optimizer_step(RunContext& run, StageSpec& spec, torch::optim::Optimiz
   stop = sums[int64_t(terms.size())].item<double>() > 0;
   require_finite(sums[0].item<double>());
   optimizer.step();
-  std::vector<torch::Tensor> state;
-  for (const auto& [name, module] : spec.saved) {
-    for (const auto& buffer : module->buffers()) state.push_back(buffer);
-    if (spec.forward_changes_weights)
-      for (const auto& param : module->parameters()) state.push_back(param);
-  }
-  if (!state.empty()) group->broadcast(state, where + " (rank 0's weights)");
   return terms;
 }
 
@@ -564,7 +603,7 @@ class StageLoop {
 
   StageResult run() {
     if (!resume()) return result_;
-    if (run_.writes_files()) validate_start();
+    validate_start();
     if (!options_.quiet && epoch_ < spec_.epochs)
       std::fprintf(stderr, "%s: %s\n", name_.c_str(), run_.precision_note().c_str());
     for (; epoch_ < spec_.epochs; ++epoch_) {
@@ -657,7 +696,7 @@ class StageLoop {
     }
     start["score"] = spec_.score(start, start);
     history_.push_back(start);
-    save_weights(run_, spec_, best_weights_, start);
+    if (run_.writes_files()) save_weights(run_, spec_, best_weights_, start);
     if (!options_.quiet)
       std::fprintf(stderr, "%s before training: %s\n", name_.c_str(), start.dump().c_str());
   }
@@ -715,18 +754,17 @@ class StageLoop {
     json record = {{"epoch", epoch_ + 1}, {"phase", phase_}, {"lr", lr}, {"steps", steps}};
     for (const auto& [key, value] : sums_)
       record["train_" + key] = value / double(std::max<int64_t>(1, steps));
-    if (run_.writes_files()) {
-      {
-        torch::NoGradGuard no_grad;
-        for (const auto& [key, value] : spec_.validate(epoch_)) record[key] = value;
-      }
-      record["seconds"] = seconds_since(epoch_started);
-      if (spec_.score) {
-        const json* best = best_record(history_);
-        record["score"] = spec_.score(record, history_.front());
-        if (!best || record["score"].get<double>() < (*best)["score"].get<double>())
-          save_weights(run_, spec_, best_weights_, record);
-      }
+    {
+      // Every rank validates its share; each gets the figures of the whole.
+      torch::NoGradGuard no_grad;
+      for (const auto& [key, value] : spec_.validate(epoch_)) record[key] = value;
+    }
+    record["seconds"] = seconds_since(epoch_started);
+    if (spec_.score) {
+      const json* best = best_record(history_);
+      record["score"] = spec_.score(record, history_.front());
+      if (run_.writes_files() && (!best || record["score"].get<double>() < (*best)["score"].get<double>()))
+        save_weights(run_, spec_, best_weights_, record);
     }
     history_.push_back(record);
     sums_.clear();
@@ -739,7 +777,7 @@ class StageLoop {
     if (!options_.quiet)
       std::fprintf(stderr, "%s epoch %lld: %s\n", name_.c_str(), (long long)epoch_ + 1,
                    record.dump().c_str());
-    // The ranks decide together (rank 0 was validating meanwhile).
+    // The ranks decide together.
     const bool stop =
         any_rank(run_, stop_requested(), name_ + " epoch " + std::to_string(epoch_ + 1) + " end");
     if (stop && epoch_ + 1 < spec_.epochs) result_.interrupted = true;

@@ -63,7 +63,8 @@ struct RunOptions {
   int64_t stop_after_steps = -1;
   // Data-parallel training (null: this process alone). Every rank runs the same call: each
   // trains on its shard of every global batch, the gradients and loss terms summed over the
-  // ranks; rank 0 alone validates and writes checkpoints, logs, curves and weights.
+  // ranks; every rank validates its share of the validation data (the figures reduced over the
+  // ranks), rank 0 alone writes checkpoints, logs, curves and weights.
   std::shared_ptr<dist::Group> group;
 };
 

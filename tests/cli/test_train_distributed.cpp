@@ -1,7 +1,10 @@
 // Data-parallel `sage train` on localhost over Gloo: 2 ranks train every stage to the weights 1
-// rank gives on the same global batch, a checkpoint moves between world sizes, a killed rank
-// stops the other naming it, and bad settings fail before training.
+// rank gives on the same global batches (to float32 rounding, random terms included), with the
+// same loss and validation figures; a checkpoint moves between world sizes, a killed rank stops
+// the other naming it, and bad settings fail before training. Each process runs one thread
+// (-j 1), so that the runs stay quick beside other work.
 #include <gtest/gtest.h>
+#include <torch/torch.h>
 
 #include <arpa/inet.h>
 #include <netinet/in.h>
@@ -18,7 +21,6 @@
 
 #include "../train/train_fixtures.h"
 #include "dist/world.h"
-#include "io/model_file.h"
 #include "test_util.h"
 #include "train/checkpoint.h"
 
@@ -29,73 +31,120 @@ using nlohmann::json;
 using sage::test::run_command;
 using sage::test::TempDir;
 
-// The tiny preset without its random terms (dropout, masks, codebook-free noise: a linear
-// schedule of near-zero betas at one train step), one epoch of 4 steps per stage (2 for the
-// diffusion models, to resume within), so that how a batch is split cannot change the result.
-json deterministic_preset() {
+// The tiny preset in float32 (bf16 products would round each rank's half of a gradient apart
+// from the whole batch's), with every random term on (dropout, joint masks, diffusion noise,
+// timesteps and condition masks, step noise in sampling, the refiner's input noise): one epoch
+// of 4 steps per stage (2 for the upper diffusion model, to resume within; 2 for the decoder:
+// sampled latents, then joint fine-tuning), so that how a batch is split can change only the
+// rounding.
+json equivalence_preset() {
   json p = sage::test::tiny_preset();
-  p["model"]["vqvae"].update({{"decoder_dropout", 0.0}, {"block_dropout", 0.0}});
-  p["model"]["diffusion"].update({{"condition_mask_rows", 0},
-                                  {"train_steps", 1},
-                                  {"inference_steps", 1},
-                                  {"beta_schedule", "linear"},
-                                  {"beta_start", 1e-7},
-                                  {"beta_end", 1e-7},
-                                  {"init_noise_sigma", 0.0}});
-  p["model"]["decoder"].update({{"input_dropout", 0.0}, {"block_dropout", 0.0}});
-  p["train"]["vqvae"].update({{"epochs", 1}, {"mask_probability", 0.0}});
+  p["model"]["diffusion"].update({{"condition_mask_rows", 2}, {"eta", 0.5}});
+  p["train"]["precision"] = "fp32";
+  p["train"]["vqvae"]["epochs"] = 1;
   p["train"]["diffusion_upper"]["epochs"] = 2;
   p["train"]["diffusion_lower"]["epochs"] = 1;
-  p["train"]["decoder"].update({{"epochs", 1}, {"decoder_only_epochs", 1}, {"encoded_latent_epochs", 1}});
-  p["train"]["refiner"].update({{"epochs", 1}, {"milestones", json::array()}});
-  p["train"]["validation"].update({{"windows", 16}, {"sequences", 1}});
+  p["train"]["decoder"].update({{"epochs", 2}, {"decoder_only_epochs", 1}, {"encoded_latent_epochs", 0}});
+  p["train"]["refiner"].update(
+      {{"epochs", 1}, {"crops_per_sequence", 2}, {"input_noise", 0.01}, {"milestones", json::array()}});
+  p["train"]["validation"].update({{"windows", 24}, {"sequences", 2}});
   return p;
 }
 
-const std::vector<std::pair<std::string, std::string>> kStages = {
-    {"vqvae-upper", "vqvae --part upper"},
-    {"vqvae-lower", "vqvae --part lower"},
-    {"diffusion-upper", "diffusion --part upper"},
-    {"diffusion-lower", "diffusion --part lower"},
-    {"decoder", "decoder"},
-    {"refiner", "refiner"}};
+const std::vector<std::string> kStages = {"vqvae-upper",     "vqvae-lower", "diffusion-upper",
+                                          "diffusion-lower", "decoder",     "refiner"};
 
-// The difference between the tensors of two weights files: the norm of the differences over the
-// norm of the first's (Adam normalises every coordinate's step, so where the gradient is
-// rounding noise, as for attention's key bias, single coordinates may move apart by the
-// learning rate).
-double weights_difference(const std::string& a, const std::string& b) {
-  const auto fa = sage::io::load_model_file(a), fb = sage::io::load_model_file(b);
-  EXPECT_EQ(fa.tensors.size(), fb.tensors.size());
-  double differences = 0, norms = 0;
-  for (size_t i = 0; i < fa.tensors.size() && i < fb.tensors.size(); ++i) {
-    EXPECT_EQ(fa.tensors[i].first, fb.tensors[i].first);
-    const auto x = fa.tensors[i].second.to(torch::kDouble), y = fb.tensors[i].second.to(torch::kDouble);
-    differences += (x - y).pow(2).sum().item<double>();
-    norms += x.pow(2).sum().item<double>();
+// The tensors of a stage's checkpoint (its last epoch's weights) by name.
+std::vector<std::pair<std::string, torch::Tensor>> checkpoint_tensors(const std::string& path) {
+  torch::serialize::InputArchive archive;
+  archive.load_from(path);
+  c10::IValue info;
+  archive.read("info", info);
+  std::vector<std::pair<std::string, torch::Tensor>> out;
+  const json names = json::parse(info.toStringRef())["tensors"];
+  for (size_t i = 0; i < names.size(); ++i) {
+    torch::Tensor t;
+    archive.read("tensor_" + std::to_string(i), t, /*is_buffer=*/true);
+    out.emplace_back(names[i].get<std::string>(), t.to(torch::kDouble));
   }
-  return std::sqrt(differences / std::max(1e-30, norms));
+  return out;
 }
 
-// The epochs' mean training loss in RUN/<stage>/log.jsonl.
-std::vector<double> epoch_losses(const std::string& log) {
-  std::vector<double> out;
+// The coordinates of a tensor whose gradient is zero in exact arithmetic: the attention's key
+// biases (softmax ignores what a query adds to all its logits alike). Their float32 gradient is
+// rounding noise, which Adam normalises to steps of up to the learning rate, so that two runs
+// move them apart by the rounding of their sums: they are compared apart. Empty: none.
+torch::Tensor key_bias(const std::string& name, const torch::Tensor& t) {
+  auto ends_with = [&](const std::string& tail) {
+    return name.size() >= tail.size() && name.compare(name.size() - tail.size(), tail.size(), tail) == 0;
+  };
+  if (ends_with("attn.key.bias")) return t;
+  if (ends_with("attn.qkv.bias")) return t.narrow(0, t.size(0) / 3, t.size(0) / 3);  // query, key, value
+  return {};
+}
+
+// The other coordinates of `t`.
+torch::Tensor without_key_bias(const std::string& name, const torch::Tensor& t) {
+  if (!key_bias(name, t).defined()) return t;
+  if (t.size(0) % 3 == 0 && name.find("qkv") != std::string::npos)
+    return torch::cat({t.narrow(0, 0, t.size(0) / 3), t.narrow(0, 2 * t.size(0) / 3, t.size(0) / 3)});
+  return torch::Tensor();
+}
+
+// How far two runs' weights are apart: per tensor the largest difference of a coordinate over
+// the tensor's largest magnitude, the largest over the tensors (and which), the key biases
+// apart; the largest difference of a key bias's coordinate; the norm of all differences over
+// the norm of all weights.
+struct Difference {
+  double largest = 0, key_bias = 0, norm = 0;
+  std::string tensor;
+};
+
+Difference weights_difference(const std::string& a, const std::string& b) {
+  const auto ta = checkpoint_tensors(a), tb = checkpoint_tensors(b);
+  EXPECT_EQ(ta.size(), tb.size());
+  Difference out;
+  double differences = 0, norms = 0;
+  for (size_t i = 0; i < ta.size() && i < tb.size(); ++i) {
+    EXPECT_EQ(ta[i].first, tb[i].first);
+    const auto& x = ta[i].second;
+    const auto& y = tb[i].second;
+    const std::string& name = ta[i].first;
+    differences += (x - y).pow(2).sum().item<double>();
+    norms += x.pow(2).sum().item<double>();
+    if (const auto k = key_bias(name, x); k.defined())
+      out.key_bias = std::max(out.key_bias, (k - key_bias(name, y)).abs().max().item<double>());
+    const auto xs = without_key_bias(name, x), ys = without_key_bias(name, y);
+    if (!xs.defined() || xs.numel() == 0) continue;
+    const double scale = xs.abs().max().item<double>();
+    if (scale == 0) continue;
+    const double d = (xs - ys).abs().max().item<double>() / scale;
+    if (d > out.largest) {
+      out.largest = d;
+      out.tensor = name;
+    }
+  }
+  out.norm = std::sqrt(differences / std::max(1e-30, norms));
+  return out;
+}
+
+// The epochs' records in RUN/<stage>/log.jsonl.
+std::vector<json> epoch_records(const std::string& log) {
+  std::vector<json> out;
   std::istringstream lines(sage::test::read_bytes(log));
-  for (std::string line; std::getline(lines, line);)
-    if (const json record = json::parse(line); record.contains("train_total"))  // not the refiner's start
-      out.push_back(record["train_total"].get<double>());
+  for (std::string line; std::getline(lines, line);) out.push_back(json::parse(line));
   return out;
 }
 
 struct TrainDistributed : ::testing::Test {
   TempDir dir;
-  std::string data = dir.file("data"), preset = dir.file("deterministic.json");
+  std::string data = dir.file("data"), preset = dir.file("equivalence.json");
   void SetUp() override {
     sage::test::write_training_data(data);
-    std::ofstream(preset) << deterministic_preset().dump(1);
+    std::ofstream(preset) << equivalence_preset().dump(1);
   }
   std::string train(const std::string& args) const {
-    return std::string(SAGE_BINARY) + " -q train " + args + " --data " + data + " --config " + preset;
+    return std::string(SAGE_BINARY) + " -q -j 1 train " + args + " --data " + data + " --config " + preset;
   }
   // `env` ranks as a launcher starts them: RANK etc. set for one process.
   static std::string with_world(int rank, int size, int port) {
@@ -119,28 +168,42 @@ struct TrainDistributed : ::testing::Test {
   }
 };
 
+// `train all` on 2 ranks against 1 rank: every stage's weights after its last step agree to the
+// rounding of float32 sums (measured: the largest difference at most 1.2e-4 of a tensor's
+// largest magnitude, in the refiner's zero-started residual layer, elsewhere below 2e-5; the
+// norm of all differences below 1.2e-6 of the weights'), and so do the loss and validation
+// figures in the logs (below 3.2e-5), which rank 0 writes alone from the figures every rank
+// reduced.
 TEST_F(TrainDistributed, TwoRanksTrainEveryStageAsOneRankOnTheWholeBatch) {
-  const std::string one = dir.file("one");
-  for (const auto& [stage, command] : kStages) expect_ok(train(command + " --run " + one));
-  // Each stage on 2 ranks from the same earlier stages as the 1-rank run had.
-  std::vector<std::string> before;
-  for (const auto& [stage, command] : kStages) {
-    const std::string two = copy_run(one, "two_" + stage, before);
-    expect_ok(train(command + " --run " + two + " --nproc 2"));
-    const double difference =
-        weights_difference(one + "/" + stage + "/weights.sage", two + "/" + stage + "/weights.sage");
-    std::printf("%s: relative difference %.3g\n", stage.c_str(), difference);
-    // The VQ-VAEs' codebooks follow the batch in the forward pass (each rank's half; rank 0's
-    // kept), so they follow the 1-rank run only roughly.
-    const bool vqvae = stage.rfind("vqvae", 0) == 0;
-    EXPECT_LT(difference, vqvae ? 0.05 : 5e-3) << stage;
-    // One writer: rank 0's log holds each epoch once, with the loss of the whole batches.
-    const auto losses = epoch_losses(one + "/" + stage + "/log.jsonl");
-    const auto two_losses = epoch_losses(two + "/" + stage + "/log.jsonl");
-    ASSERT_EQ(two_losses.size(), losses.size()) << stage;
-    for (size_t i = 0; i < losses.size(); ++i)
-      EXPECT_NEAR(two_losses[i], losses[i], (vqvae ? 0.25 : 2e-3) * losses[i]) << stage;
-    before.push_back(stage);
+  const std::string one = dir.file("one"), two = dir.file("two");
+  expect_ok(train("all --run " + one));
+  expect_ok(train("all --run " + two + " --nproc 2"));
+  for (const std::string& stage : kStages) {
+    const Difference d =
+        weights_difference(one + "/" + stage + "/checkpoint.pt", two + "/" + stage + "/checkpoint.pt");
+    std::printf(
+        "%s: largest difference %.3g of %s's largest magnitude; key biases %.3g; norm of the differences "
+        "%.3g\n",
+        stage.c_str(), d.largest, d.tensor.c_str(), d.key_bias, d.norm);
+    EXPECT_LT(d.largest, 1e-3) << stage << ": " << d.tensor;
+    EXPECT_LT(d.key_bias, 1e-4) << stage;
+    EXPECT_LT(d.norm, 1e-5) << stage;
+    // One writer: rank 0's log holds each epoch once, with the figures of the whole batches and
+    // of all the validation data.
+    const auto records = epoch_records(one + "/" + stage + "/log.jsonl");
+    const auto two_records = epoch_records(two + "/" + stage + "/log.jsonl");
+    ASSERT_EQ(two_records.size(), records.size()) << stage;
+    size_t figures = 0;
+    for (size_t i = 0; i < records.size(); ++i)
+      for (const auto& item : records[i].items()) {
+        if (item.key() == "seconds" || !item.value().is_number_float()) continue;
+        ASSERT_TRUE(two_records[i].contains(item.key())) << stage << " " << item.key();
+        const double x = item.value().get<double>();
+        EXPECT_NEAR(two_records[i][item.key()].get<double>(), x, 1e-4 * std::abs(x) + 1e-5)
+            << stage << " epoch " << i << " " << item.key();
+        figures += item.key().rfind("val_", 0) == 0;
+      }
+    EXPECT_GT(figures, 0u) << stage;  // validation figures too
   }
 }
 
@@ -154,12 +217,16 @@ TEST_F(TrainDistributed, ACheckpointResumesOnAnotherWorldSize) {
   expect_ok(train("diffusion --part upper --run " + a + " --nproc 2 --stop-after-steps 3"), 130);
   ASSERT_FALSE(fs::exists(a + weights));
   expect_ok(train("diffusion --part upper --run " + a + " --resume"));
-  EXPECT_LT(weights_difference(one + weights, a + weights), 5e-3);
+  EXPECT_LT(weights_difference(one + "/diffusion-upper/checkpoint.pt", a + "/diffusion-upper/checkpoint.pt")
+                .largest,
+            1e-4);
   const std::string b = copy_run(one, "one_then_two", {"vqvae-upper"});
   expect_ok(train("diffusion --part upper --run " + b + " --stop-after-steps 5"), 130);
   ASSERT_FALSE(fs::exists(b + weights));
   expect_ok(train("diffusion --part upper --run " + b + " --resume --nproc 2"));
-  EXPECT_LT(weights_difference(one + weights, b + weights), 5e-3);
+  EXPECT_LT(weights_difference(one + "/diffusion-upper/checkpoint.pt", b + "/diffusion-upper/checkpoint.pt")
+                .largest,
+            1e-4);
 }
 
 TEST_F(TrainDistributed, AKilledRankStopsTheOtherNamingIt) {
