@@ -361,13 +361,15 @@ bool float32_available() { return __builtin_cpu_supports("avx512f"); }
 void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y, bool accumulate,
                 int threads) {
   const Output<float> out{y, nullptr, w.out, nullptr};
-  const int64_t panels = (w.out + kPanel - 1) / kPanel, parts = threads > 1 ? panels : 1;
-  worker_pool().parallel_for(parts, threads, [&](int64_t part, int) {
-    const auto [first, last] = share(panels, part, parts);
+  // As the DiT stack's products: one contiguous stream of panels per thread.
+  thread_local std::vector<stack::Panels> ranges;
+  stack::split((w.out + kPanel - 1) / kPanel, std::max(threads, 1), ranges);
+  const stack::Panels* range = ranges.data();
+  worker_pool().parallel_for(int64_t(ranges.size()), threads, [&](int64_t part, int) {
     if (accumulate) {
-      product<Epilogue::kAccumulate, float>(x, rows, w, out, {first, last}, last);
+      product<Epilogue::kAccumulate, float>(x, rows, w, out, range[part], range[part].last);
     } else {
-      product<Epilogue::kStore, float>(x, rows, w, out, {first, last}, last);
+      product<Epilogue::kStore, float>(x, rows, w, out, range[part], range[part].last);
     }
   });
 }

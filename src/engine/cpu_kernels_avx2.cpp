@@ -246,13 +246,15 @@ void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y
   const Output out{y, w.out, nullptr};
   // Threads only where the product is worth waking them for (as the generic loops).
   const bool parallel = threads > 1 && rows * w.in * w.out >= (1 << 16);
-  const int64_t panels = (w.out + kPanel - 1) / kPanel, parts = parallel ? panels : 1;
-  worker_pool().parallel_for(parts, threads, [&](int64_t part, int) {
-    const auto [first, last] = share(panels, part, parts);
+  // As the DiT stack's products: one contiguous stream of panels per thread.
+  thread_local std::vector<stack::Panels> ranges;
+  stack::split((w.out + kPanel - 1) / kPanel, parallel ? threads : 1, ranges);
+  const stack::Panels* range = ranges.data();
+  worker_pool().parallel_for(int64_t(ranges.size()), threads, [&](int64_t part, int) {
     if (accumulate) {
-      product<Epilogue::kAccumulate>(x, rows, w, out, {first, last}, last);
+      product<Epilogue::kAccumulate>(x, rows, w, out, range[part], range[part].last);
     } else {
-      product<Epilogue::kStore>(x, rows, w, out, {first, last}, last);
+      product<Epilogue::kStore>(x, rows, w, out, range[part], range[part].last);
     }
   });
 }
