@@ -319,8 +319,8 @@ TEST_F(TrainDistributed, BadSettingsFailBeforeTraining) {
   EXPECT_EQ(sage::test::read_bytes(dir.file("rank1.code")), "1\n");
   EXPECT_FALSE(fs::exists(run + "/vqvae-upper/checkpoint.pt"));
   // A batch the ranks cannot share.
-  expect_error(train("vqvae --part upper --run " + dir.file("small") + " --set vqvae.batch_size=2 --nproc 3"),
-               "sage: error: train.vqvae.batch_size: 2 crops per step cannot be shared by 3 ranks");
+  expect_error(train("vqvae --part upper --run " + dir.file("small") + " --set vqvae.batch_size=1 --nproc 2"),
+               "sage: error: train.vqvae.batch_size: 1 crops per step cannot be shared by 2 ranks");
 }
 
 }  // namespace
