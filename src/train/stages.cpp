@@ -10,6 +10,7 @@
 #include "core/files.h"
 #include "core/progress.h"
 #include "data/sequence.h"
+#include "dist/group.h"
 #include "eval/evaluate.h"
 #include "model/batch_shard.h"
 #include "model/engine_bridge.h"
@@ -173,9 +174,12 @@ std::string pipeline_fingerprint(model::SageModelImpl& model) {
 // `set`, aligned with its rows. Written to `cache` (with the pipeline's fingerprint beside it),
 // and read back from there when `reuse` and the fingerprint matches (a resumed stage trains on
 // the very same inputs; retrained networks make new ones). With `decoder_dropout` the decoder
-// runs with its dropout on (train.refiner.input_dropout).
+// runs with its dropout on (train.refiner.input_dropout). With `over_ranks` (every rank calls it
+// at the same point) the ranks share the sequences (sequence i: rank i % ranks), and every rank
+// gets all outputs; not with the decoder's dropout, which draws from the shared generator in
+// sequence order: then every rank runs every sequence.
 torch::Tensor pipeline_outputs(RunContext& run, const MotionSet& set, const std::string& cache, bool reuse,
-                               const std::string& label, bool decoder_dropout = false) {
+                               const std::string& label, bool over_ranks, bool decoder_dropout = false) {
   std::error_code ec;
   const std::string key_path = cache + ".key";
   const std::string key = pipeline_fingerprint(*run.model()) + (decoder_dropout ? " decoder dropout" : "");
@@ -194,17 +198,22 @@ torch::Tensor pipeline_outputs(RunContext& run, const MotionSet& set, const std:
     model->decoder->train();
     options.backend = "libtorch";  // the engine has no dropout
   }
-  std::vector<torch::Tensor> outputs;
+  const auto [rank, ranks] = rank_of(run);
+  const bool shared = over_ranks && ranks > 1 && !decoder_dropout;
+  torch::Tensor all = torch::zeros({set.rows(), run.model_config().motion_dim()},
+                                   torch::TensorOptions().device(run.device()));
   std::optional<Progress> progress;
   if (!run.options().quiet) progress.emplace(label, set.size(), "seq");
   for (int64_t i = 0; i < set.size(); ++i) {
+    if (shared && i % ranks != rank) continue;
     options.generator = model::make_generator(run.config().validation.seed + uint64_t(i));
-    outputs.push_back(model->infer_unrefined(set.rows_of(set.sparse, i), options));
+    set.rows_of(all, i).copy_(model->infer_unrefined(set.rows_of(set.sparse, i), options).detach());
     if (progress) progress->update(i + 1);
   }
   if (progress) progress->finish();
   model->eval();
-  torch::Tensor all = torch::cat(outputs, 0).detach();
+  // Each rank's sequences in zeros elsewhere: the sum is every output, exactly.
+  if (shared) run.options().group->all_reduce_sum({all}, label);
   if (!run.writes_files()) return all;
   std::ostringstream out;
   torch::save(all.cpu(), out);
@@ -384,7 +393,8 @@ bool rank_takes_sequence(RunContext& run, int64_t i, bool over_ranks) {
 Values metrics_of(RunContext& run, const std::function<torch::Tensor(int64_t)>& predict,
                   bool over_ranks = true) {
   const auto& sequences = run.metric_sequences();
-  Values sums;
+  Values sums;  // every field on every rank, so that rank 0 names them all
+  for (const auto& field : eval::metric_fields()) sums.emplace_back(field.key, 0.0);
   int64_t count = 0;
   for (size_t i = 0; i < sequences.size(); ++i) {
     const data::PreparedSequence& seq = sequences[i];
@@ -394,16 +404,14 @@ Values metrics_of(RunContext& run, const std::function<torch::Tensor(int64_t)>& 
     torch::Tensor rotations =
         eval::prediction_to_rotations(predict(int64_t(i)).cpu(), seq.num_frames(), where);
     const eval::Metrics metrics = eval::evaluate_sequence(seq, rotations, where);
-    if (sums.empty())
-      for (const auto& field : eval::metric_fields()) sums.emplace_back(field.key, 0.0);
     size_t f = 0;
     for (const auto& field : eval::metric_fields()) sums[f++].second += metrics.*field.value;
     ++count;
   }
-  if (!sums.empty()) sums.emplace_back("", double(count));
+  sums.emplace_back("", double(count));
   if (over_ranks) sums = sum_over_ranks(run, sums, "validation metrics");
   Values out;
-  if (sums.empty()) return out;
+  if (sums.empty() || sums.back().second == 0) return out;
   for (size_t f = 0; f + 1 < sums.size(); ++f)
     out.emplace_back(sums[f].first, sums[f].second / sums.back().second);
   return out;
@@ -546,11 +554,11 @@ StageSpec refiner_stage(RunContext& run) {
                                            : std::make_shared<const MotionSet>(select_sequences(all, chosen));
   auto inputs = std::make_shared<torch::Tensor>(
       pipeline_outputs(run, *train, (fs::path(dir) / "train_inputs.pt").string(), run.options().resume,
-                       "refiner inputs (train)", cfg.input_dropout));
+                       "refiner inputs (train)", /*over_ranks=*/true, cfg.input_dropout));
   auto val_inputs = std::make_shared<torch::Tensor>();
   if (run.metric_set().size() > 0)
     *val_inputs = pipeline_outputs(run, run.metric_set(), (fs::path(dir) / "validation_inputs.pt").string(),
-                                   run.options().resume, "refiner inputs (validation)");
+                                   run.options().resume, "refiner inputs (validation)", /*over_ranks=*/true);
   spec.epochs = cfg.epochs;
   spec.batch_size = cfg.batch_size;
   spec.saved = {{"refiner", model->refiner.get()}};
@@ -672,7 +680,7 @@ nlohmann::json reference_metrics(RunContext& run) {
   if (set.size() == 0) return nlohmann::json();
   torch::Tensor unrefined =
       pipeline_outputs(run, set, (fs::path(run.stage_dir(Stage::Refiner)) / "validation_inputs.pt").string(),
-                       /*reuse=*/true, "pipeline (validation)");
+                       /*reuse=*/true, "pipeline (validation)", /*over_ranks=*/false);
   auto& m = run.model();
   m->eval();
   torch::NoGradGuard no_grad;
