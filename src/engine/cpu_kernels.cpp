@@ -167,9 +167,10 @@ struct Output {
 
 // Rows [row, row + R) of activations a (rows, in) times one weight panel, with the epilogue on
 // the panel's `cols` valid columns (kGelu and kGatedAdd: all 32). Step s fetches the weights
-// kPrefetchRows rows ahead, or from s - `fetch` rows into `then` (what this worker reads next)
-// once that runs past the end of the panels it reads now.
-template <int R, Epilogue E, typename T>
+// kPrefetchRows rows ahead or, where `Then` (the last panel of a range), from s - `fetch` rows
+// into `then` (what this worker reads next) once that runs past the end of the range; the other
+// panels skip that choice (a few percent of a small model's time, whose weights stay in cache).
+template <int R, Epilogue E, typename T, bool Then>
 SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, int64_t fetch, const char* then,
                     const float* bias, int64_t col, int cols, int64_t row, const Output<T>& out) {
   __m512 acc0[R], acc1[R];
@@ -181,7 +182,7 @@ SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, int64_t fetch, const
     const int32_t* pairs = reinterpret_cast<const int32_t*>(a + row * in);
     const int64_t row_pairs = in / 2;
     for (int64_t p = 0; p < row_pairs; ++p) {
-      const char* next = p < fetch ? ahead + p * 128 : then + (p - fetch) * 128;
+      const char* next = !Then || p < fetch ? ahead + p * 128 : then + (p - fetch) * 128;
       _mm_prefetch(next, _MM_HINT_T0);
       _mm_prefetch(next + 64, _MM_HINT_T0);
       const __m512bh b0 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel);
@@ -195,7 +196,7 @@ SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, int64_t fetch, const
   } else {
     const float* x = a + row * in;
     for (int64_t k = 0; k < in; ++k) {
-      const char* next = k < fetch ? ahead + k * 128 : then + (k - fetch) * 128;
+      const char* next = !Then || k < fetch ? ahead + k * 128 : then + (k - fetch) * 128;
       _mm_prefetch(next, _MM_HINT_T0);
       _mm_prefetch(next + 64, _MM_HINT_T0);
       const __m512 b0 = _mm512_loadu_ps(panel + k * kPanel);
@@ -235,13 +236,14 @@ SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, int64_t fetch, const
   }
 }
 
-template <Epilogue E, typename T, int R = kTileRows>
+template <Epilogue E, typename T, bool Then, int R = kTileRows>
 SAGE_BF16 void tile_rows(int rows, const T* a, int64_t in, const T* panel, int64_t fetch, const char* then,
                          const float* bias, int64_t col, int cols, int64_t row, const Output<T>& out) {
   if constexpr (R > 1) {
-    if (rows < R) return tile_rows<E, T, R - 1>(rows, a, in, panel, fetch, then, bias, col, cols, row, out);
+    if (rows < R)
+      return tile_rows<E, T, Then, R - 1>(rows, a, in, panel, fetch, then, bias, col, cols, row, out);
   }
-  tile<R, E, T>(a, in, panel, fetch, then, bias, col, cols, row, out);
+  tile<R, E, T, Then>(a, in, panel, fetch, then, bias, col, cols, row, out);
 }
 
 // Output panels `panels` of a (rows, in) times w, every row; out points at row 0. The fetches
@@ -257,10 +259,17 @@ SAGE_BF16 void product(const T* a, int64_t rows, const typename Operands<T>::Lin
     for (int64_t p = panels.first; p < panels.last; ++p) {
       const int cols = int(std::min<int64_t>(kPanel, w.out - p * kPanel));
       const int64_t fetch = (panels.last - p) * steps - kPrefetchRows;
-      for (int64_t row = block; row < block_end; row += kTileRows)
-        tile_rows<E, T>(int(std::min<int64_t>(kTileRows, block_end - row)), a, w.in,
-                        w.panels.data() + p * panel_size, fetch, next, w.bias.data() + p * kPanel, p * kPanel,
-                        cols, row, out);
+      for (int64_t row = block; row < block_end; row += kTileRows) {
+        const int tile_rows_here = int(std::min<int64_t>(kTileRows, block_end - row));
+        const T* panel = w.panels.data() + p * panel_size;
+        if (fetch < steps) {
+          tile_rows<E, T, true>(tile_rows_here, a, w.in, panel, fetch, next, w.bias.data() + p * kPanel,
+                                p * kPanel, cols, row, out);
+        } else {
+          tile_rows<E, T, false>(tile_rows_here, a, w.in, panel, fetch, next, w.bias.data() + p * kPanel,
+                                 p * kPanel, cols, row, out);
+        }
+      }
     }
   }
 }
