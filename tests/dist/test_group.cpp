@@ -4,17 +4,18 @@
 
 #include <cstdlib>
 #include <functional>
-#include <future>
 #include <thread>
 
 #include "dist/group.h"
 #include "dist/world.h"
+#include "two_ranks.h"
 #include "sage/error.h"
 
 namespace {
 
 using sage::dist::Group;
 using sage::dist::World;
+using sage::test::on_two_ranks;
 
 // Sets the variables for the scope, restoring them after.
 class Environment {
@@ -84,22 +85,6 @@ TEST(World, BadVariablesAreNamed) {
             "MASTER_PORT: 70000 is out of range: expected 1 to 65535");
   EXPECT_EQ(error({{"WORLD_SIZE", "2"}, {"RANK", "1"}, {"LOCAL_WORLD_SIZE", "3"}, {"MASTER_PORT", "1"}}),
             "LOCAL_WORLD_SIZE: 3 is out of range: expected 1 to WORLD_SIZE");
-}
-
-// `fn(group)` on both ranks of a fresh 2-rank world, a thread each.
-void on_two_ranks(const std::function<void(Group&)>& fn) {
-  const int port = sage::dist::free_port();
-  auto rank = [&](int r) {
-    World world;
-    world.rank = r;
-    world.size = 2;
-    world.master_port = port;
-    Group group(world, "cpu", std::chrono::seconds(20));
-    fn(group);
-  };
-  auto other = std::async(std::launch::async, rank, 1);
-  rank(0);
-  other.get();
 }
 
 TEST(Group, SumsAndBroadcastsTensorsOfEveryDtype) {

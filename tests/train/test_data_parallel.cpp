@@ -4,10 +4,9 @@
 // process (a thread a rank).
 #include <gtest/gtest.h>
 
-#include <future>
-
 #include "dist/group.h"
 #include "dist/world.h"
+#include "two_ranks.h"
 #include "model/batch_shard.h"
 #include "model/latent_diffusion.h"
 #include "model/sage_model.h"
@@ -17,6 +16,7 @@
 namespace {
 
 using sage::dist::Group;
+using sage::test::on_two_ranks;
 namespace model = sage::model;
 
 // The draws of a training step over `rows` (batch first), then one draw after them.
@@ -54,22 +54,6 @@ TEST(BatchShard, ShardsDrawTheWholeBatchsRandomnessAndKeepTheirRows) {
   model::BatchShardScope shard({0, 3, B, nullptr});
   EXPECT_THROW(model::draw_normal({4, 2}, c10::nullopt, torch::TensorOptions()), c10::Error);
   EXPECT_THROW(model::gather_batch_rows(torch::zeros({3, 2})), c10::Error);  // no gather here
-}
-
-// `fn(group)` on both ranks of a fresh 2-rank world, a thread each.
-void on_two_ranks(const std::function<void(Group&)>& fn) {
-  const int port = sage::dist::free_port();
-  auto rank = [&](int r) {
-    sage::dist::World world;
-    world.rank = r;
-    world.size = 2;
-    world.master_port = port;
-    Group group(world, "cpu", std::chrono::seconds(20));
-    fn(group);
-  };
-  auto other = std::async(std::launch::async, rank, 1);
-  rank(0);
-  other.get();
 }
 
 TEST(BatchShard, GatheredRowsCarryTheirGradientsBackSummedOverTheRanks) {
