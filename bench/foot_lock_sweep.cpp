@@ -28,11 +28,15 @@ struct Args {
 // The settings a grid may vary, by the names FootLockOptions gives them.
 const std::map<std::string, double sage::engine::FootLockOptions::*>& settings() {
   using O = sage::engine::FootLockOptions;
-  static const std::map<std::string, double O::*> fields = {
-      {"ankle_height", &O::ankle_height}, {"toe_height", &O::toe_height},
-      {"plant_height", &O::plant_height}, {"plant_speed", &O::plant_speed},
-      {"lift_height", &O::lift_height},   {"lift_speed", &O::lift_speed},
-      {"max_drift", &O::max_drift}};
+  static const std::map<std::string, double O::*> fields = {{"ankle_height", &O::ankle_height},
+                                                            {"toe_height", &O::toe_height},
+                                                            {"plant_height", &O::plant_height},
+                                                            {"plant_speed", &O::plant_speed},
+                                                            {"lift_height", &O::lift_height},
+                                                            {"lift_speed", &O::lift_speed},
+                                                            {"max_drift", &O::max_drift},
+                                                            {"plant_body_share", &O::plant_body_share},
+                                                            {"lift_body_share", &O::lift_body_share}};
   return fields;
 }
 
@@ -121,7 +125,8 @@ int main(int argc, char** argv) {
       ->check(CLI::ExistingDirectory);
   app.add_option("--grid", args.grid,
                  "KEY=V1,V2,... for each setting to vary (plant_height, plant_speed, lift_height, "
-                 "lift_speed, max_drift, ankle_height, toe_height, release_frames); none: the defaults");
+                 "lift_speed, max_drift, plant_body_share, lift_body_share, ankle_height, toe_height, "
+                 "release_frames); none: the defaults");
   app.add_flag("--no-ik", args.no_ik, "The foot lock alone, without the tracked-point lock before it");
   try {
     app.parse(argc, argv);

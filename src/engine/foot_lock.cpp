@@ -39,7 +39,7 @@ Vec3 knee_bend_direction(const Posed& posed, int leg) {
 void validate(const FootLockOptions& o, const char* where) {
   const std::string w = std::string(where) + ": foot lock";
   for (double v : {o.floor_height, o.ankle_height, o.toe_height, o.plant_height, o.plant_speed, o.lift_height,
-                   o.lift_speed, o.max_drift, o.fps})
+                   o.lift_speed, o.max_drift, o.plant_body_share, o.lift_body_share, o.fps})
     if (!std::isfinite(v)) fail(w, "every option must be finite");
   if (std::fabs(o.floor_height) > 1e4) fail(w, "floor_height must lie within 1e4 m");
   if (!(o.ankle_height >= 0 && o.toe_height >= 0 && o.plant_height >= 0 && o.plant_speed >= 0 &&
@@ -47,6 +47,8 @@ void validate(const FootLockOptions& o, const char* where) {
     fail(w, "ankle_height, toe_height, plant_height and plant_speed must be >= 0 and max_drift > 0");
   if (!(o.lift_height >= o.plant_height && o.lift_speed >= o.plant_speed))
     fail(w, "lift_height and lift_speed must be at least plant_height and plant_speed");
+  if (!(o.plant_body_share >= 0 && o.lift_body_share >= o.plant_body_share && o.lift_body_share <= 10))
+    fail(w, "plant_body_share and lift_body_share must satisfy 0 <= plant <= lift <= 10");
   if (o.release_frames < 0 || o.release_frames > 600) fail(w, "release_frames must be in [0, 600]");
   if (!(o.fps > 0 && o.fps <= 1000)) fail(w, "fps must be in (0, 1000]");
 }
@@ -57,6 +59,7 @@ FootLock::FootLock(const Body& body, const FootLockOptions& options) : body_(bod
 
 void FootLock::reset() {
   for (Foot& f : feet_) f = Foot();
+  has_pelvis_ = false;
 }
 
 void FootLock::apply(Mat3* local, Posed& posed) {
@@ -64,6 +67,12 @@ void FootLock::apply(Mat3* local, Posed& posed) {
   leg_options.forearm_roll_share = 0;  // an ankle's rotation is set whole
   leg_options.reach_softness = 0;      // a straight leg stays straight, as long as it was
   const double floor = options_.floor_height;
+  const Vec3 pelvis = posed.position[smpl::kPelvis];
+  const double body_speed = has_pelvis_ ? horizontal_distance(pelvis, previous_pelvis_) * options_.fps : 0.0;
+  previous_pelvis_ = pelvis;
+  has_pelvis_ = true;
+  const double plant_speed = std::max(options_.plant_speed, options_.plant_body_share * body_speed);
+  const double lift_speed = std::max(options_.lift_speed, options_.lift_body_share * body_speed);
   for (int k = 0; k < 2; ++k) {
     Foot& f = feet_[k];
     const Limb& leg = kLegs[k];
@@ -75,7 +84,7 @@ void FootLock::apply(Mat3* local, Posed& posed) {
     f.previous = ankle;
     f.has_previous = true;
 
-    if (f.planted && (height > options_.lift_height || speed > options_.lift_speed ||
+    if (f.planted && (height > options_.lift_height || speed > lift_speed ||
                       horizontal_distance(ankle, f.anchor) > options_.max_drift)) {
       f.planted = false;
       f.easing = options_.release_frames;
@@ -90,7 +99,7 @@ void FootLock::apply(Mat3* local, Posed& posed) {
       target.rotation = mul(quaternion_to_matrix(slerp(identity_quat(), f.ease_turn, w)), ankle_rotation);
       --f.easing;
     }
-    if (!f.planted && height < options_.plant_height && speed < options_.plant_speed) {
+    if (!f.planted && height < options_.plant_height && speed < plant_speed) {
       f.planted = true;  // where it is shown now, so planting never jumps
       f.easing = 0;
       f.anchor = target.position;

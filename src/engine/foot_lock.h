@@ -5,9 +5,11 @@
 // network and the tracked-point lock, per frame and causally (the current frame and the state
 // of the last ones, no look-ahead):
 //   1. Contact: each foot is planted while its sole (from the ankle and toe joints) is near the floor
-//      and the foot as predicted barely moves; it lifts when the predicted foot rises, moves
-//      fast or has drifted too far from where it was planted (hysteresis: the thresholds to
-//      lift are wider than those to plant, so a foot does not flicker between the two).
+//      and the foot as predicted moves slowly, for a walking body slower than the body (a
+//      network's stance foot slides with the body, placed by the head); it lifts when the
+//      predicted foot rises, moves fast or has drifted too far from where it was planted
+//      (hysteresis: the thresholds to lift are wider than those to plant, so a foot does not
+//      flicker between the two).
 //   2. A planted foot keeps the world position and global rotation of its ankle from the frame
 //      it planted (so ankle and toes stand still); a lifted foot eases from where it stood to
 //      the predicted foot over `release_frames` frames.
@@ -33,15 +35,21 @@ struct FootLockOptions {
   double ankle_height = 0.11;
   double toe_height = 0.04;
   // Plant: the sole within plant_height of the floor and the predicted ankle's horizontal
-  // speed under plant_speed. Lift: the sole above lift_height, the ankle faster than
-  // lift_speed, or farther than max_drift (horizontally) from where it was planted.
+  // speed under plant_speed (or plant_body_share x the body's). Lift: the sole above
+  // lift_height, the ankle faster than lift_speed (or lift_body_share x the body's), or farther
+  // than max_drift (horizontally) from where it was planted.
   double plant_height = 0.05;
   double plant_speed = 0.9;  // m/s
   double lift_height = 0.06;
   double lift_speed = 1.1;  // m/s
-  double max_drift = 0.08;  // metres
-  int release_frames = 4;   // frames a lifted foot takes to reach the predicted one
-  double fps = 60;          // model frames per second (the speeds' time base)
+  double max_drift = 0.10;  // metres
+  // The body's horizontal speed (the pelvis's) raises both speed limits to these multiples of
+  // it: a stance foot that the network lets slide along with the body moves about as fast as
+  // the body, a swinging foot about twice as fast and then faster. 0: the fixed limits alone.
+  double plant_body_share = 2.0;
+  double lift_body_share = 2.5;
+  int release_frames = 2;  // frames a lifted foot takes to reach the predicted one
+  double fps = 60;         // model frames per second (the speeds' time base)
 };
 
 // Fails naming `where` on options no lock can use (non-finite, negative, lift below plant).
@@ -72,6 +80,8 @@ class FootLock {
   Body body_;
   FootLockOptions options_;
   Foot feet_[2];
+  bool has_pelvis_ = false;
+  Vec3 previous_pelvis_{};  // the pelvis's last position (world)
 };
 
 // The legs of the SMPL body: pelvis, hip, knee, ankle of the left and right leg, and each

@@ -172,6 +172,43 @@ TEST(FootLock, AFootThatLiftsEasesToThePredictionAndAFootThatLandsPlants) {
   EXPECT_TRUE(released);
 }
 
+TEST(FootLock, AFootSlidingWithAWalkingBodyIsHeldAndOneFasterThanTheBodyIsFree) {
+  // The body walks forward (+y) at 1.5 m/s, knees a little bent. The prediction's left foot
+  // slides along with the body (1.5 m/s, faster than plant_speed and lift_speed): a stance foot
+  // the network lets slide. Its right foot swings forward 3 m/s faster than the body. Without
+  // the body's shares the sliding foot lifts (1.5 m/s is over lift_speed) and follows it.
+  const en::Body body = standing_body();
+  constexpr double kBodySpeed = 1.5, kFps = 60;
+  for (const double share : {0.0, 2.0}) {
+    en::FootLockOptions options;
+    options.plant_body_share = share;
+    options.lift_body_share = share > 0 ? 2.5 : 0.0;
+    en::FootLock lock(body, options);
+    std::vector<Result> results;
+    for (int t = 0; t < 4; ++t) {
+      Frame local = rest_frame();
+      local[4] = local[5] = en::axis_angle({1, 0, 0}, -0.25);
+      local[2] = en::axis_angle({1, 0, 0}, std::asin(3.0 / kFps * t / 0.78));  // the right hip swings
+      const en::Vec3 head = head_at(body, rest_frame(), {0, kBodySpeed / kFps * t, 0});
+      results.push_back(lock_frame(lock, body, local, head));
+      if (t == 0) continue;
+      EXPECT_EQ(lock.planted(0), share > 0) << "share " << share << ", frame " << t;
+      EXPECT_FALSE(lock.planted(1)) << "share " << share << ", frame " << t;
+      if (share > 0) {
+        for (int joint : {kLeftAnkle, kLeftToes})
+          EXPECT_LT(distance(results[size_t(t)].posed.position[size_t(joint)],
+                             results[0].posed.position[size_t(joint)]),
+                    1e-9)
+              << "frame " << t << ", joint " << joint;
+      } else {
+        EXPECT_GT(results[size_t(t)].posed.position[kLeftAnkle][1],
+                  results[0].posed.position[kLeftAnkle][1] + 0.005)
+            << "frame " << t;
+      }
+    }
+  }
+}
+
 TEST(FootLock, NoFootGoesUnderTheFloor) {
   const en::Body body = standing_body();
   en::FootLock lock(body);
@@ -229,6 +266,9 @@ TEST(FootLock, BadOptionsAreRefused) {
   EXPECT_THROW(en::validate(o, "test"), std::exception);
   o = {};
   o.release_frames = -1;
+  EXPECT_THROW(en::validate(o, "test"), std::exception);
+  o = {};
+  o.lift_body_share = o.plant_body_share / 2;
   EXPECT_THROW(en::validate(o, "test"), std::exception);
   EXPECT_NO_THROW(en::validate(en::FootLockOptions{}, "test"));
 }
