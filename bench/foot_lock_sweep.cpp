@@ -76,8 +76,8 @@ void run(const Args& args) {
     file.replace_extension(".npy");
     predictions.push_back(sage::eval::read_prediction(file.string()));
   }
-  std::printf("%-60s %6s %7s %7s %7s %6s %6s %6s %6s %6s\n", "settings", "mpjpe", "lowerpe", "lowerre",
-              "skate", "gt", "prec", "recall", "bob", "gt_bob");
+  std::printf("%-60s %6s %7s %7s %7s %6s %6s %6s %6s %6s %7s %7s\n", "settings", "mpjpe", "lowerpe",
+              "lowerre", "skate", "gt", "prec", "recall", "bob", "gt_bob", "jitter", "gt_jit");
   std::vector<size_t> index(axes.size(), 0);
   for (;;) {
     sage::eval::EvalOptions options;
@@ -99,9 +99,9 @@ void run(const Args& args) {
     auto replay = [&](const at::Tensor&) { return predictions.at(next++); };
     const auto report = sage::eval::evaluate_dataset(args.data, replay, options);
     const auto& m = report.mean;
-    std::printf("%-60s %6.2f %7.2f %7.2f %7.2f %6.2f %6.3f %6.3f %6.2f %6.2f\n", label.c_str(), m.mpjpe,
-                m.lowerpe, m.lowerre, m.pred_foot_skate, m.gt_foot_skate, m.contact_precision,
-                m.contact_recall, m.pred_float_bob, m.gt_float_bob);
+    std::printf("%-60s %6.2f %7.2f %7.2f %7.2f %6.2f %6.3f %6.3f %6.2f %6.2f %7.1f %7.1f\n", label.c_str(),
+                m.mpjpe, m.lowerpe, m.lowerre, m.pred_foot_skate, m.gt_foot_skate, m.contact_precision,
+                m.contact_recall, m.pred_float_bob, m.gt_float_bob, m.pred_jitter, m.gt_jitter);
     std::fflush(stdout);
     size_t a = 0;
     while (a < axes.size() && ++index[a] == axes[a].values.size()) index[a++] = 0;

@@ -94,7 +94,9 @@ void FootLock::apply(Mat3* local, Posed& posed) {
     // A free foot: the predicted one, or on its way there from where it stood.
     TrackedPoint target{ankle_rotation, ankle};
     if (!f.planted && f.easing > 0) {
-      const double w = double(f.easing) / double(options_.release_frames + 1);
+      // Smoothstep: the eased foot's speed changes gradually at both ends (less jerk).
+      const double linear = double(f.easing) / double(options_.release_frames + 1);
+      const double w = linear * linear * (3 - 2 * linear);
       target.position = add(ankle, scale(f.ease_offset, w));
       target.rotation = mul(quaternion_to_matrix(slerp(identity_quat(), f.ease_turn, w)), ankle_rotation);
       --f.easing;

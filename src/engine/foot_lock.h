@@ -12,7 +12,7 @@
 //      flicker between the two).
 //   2. A planted foot keeps the world position and global rotation of its ankle from the frame
 //      it planted (so ankle and toes stand still); a lifted foot eases from where it stood to
-//      the predicted foot over `release_frames` frames.
+//      the predicted foot over `release_frames` frames (smoothstep: no sudden change of speed).
 //   3. No sole goes under the floor: the ankle target rises by what the sole lacks.
 //   4. Two-bone IK of hip, knee and ankle (solve_two_bone) puts each ankle on its target with
 //      the knee in the network's bend plane. The pelvis and everything above it are left as
@@ -42,13 +42,13 @@ struct FootLockOptions {
   double plant_speed = 0.9;  // m/s
   double lift_height = 0.06;
   double lift_speed = 1.1;  // m/s
-  double max_drift = 0.10;  // metres
+  double max_drift = 0.08;  // metres
   // The body's horizontal speed (the pelvis's) raises both speed limits to these multiples of
   // it: a stance foot that the network lets slide along with the body moves about as fast as
   // the body, a swinging foot about twice as fast and then faster. 0: the fixed limits alone.
-  double plant_body_share = 2.0;
-  double lift_body_share = 2.5;
-  int release_frames = 2;  // frames a lifted foot takes to reach the predicted one
+  double plant_body_share = 1.5;
+  double lift_body_share = 2.0;
+  int release_frames = 3;  // frames a lifted foot takes to reach the predicted one
   double fps = 60;         // model frames per second (the speeds' time base)
 };
 

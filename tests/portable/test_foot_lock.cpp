@@ -179,10 +179,10 @@ TEST(FootLock, AFootSlidingWithAWalkingBodyIsHeldAndOneFasterThanTheBodyIsFree) 
   // the body's shares the sliding foot lifts (1.5 m/s is over lift_speed) and follows it.
   const en::Body body = standing_body();
   constexpr double kBodySpeed = 1.5, kFps = 60;
-  for (const double share : {0.0, 2.0}) {
+  for (const double share : {0.0, 1.5}) {
     en::FootLockOptions options;
     options.plant_body_share = share;
-    options.lift_body_share = share > 0 ? 2.5 : 0.0;
+    options.lift_body_share = share > 0 ? 2.0 : 0.0;
     en::FootLock lock(body, options);
     std::vector<Result> results;
     for (int t = 0; t < 4; ++t) {
@@ -200,9 +200,9 @@ TEST(FootLock, AFootSlidingWithAWalkingBodyIsHeldAndOneFasterThanTheBodyIsFree) 
                              results[0].posed.position[size_t(joint)]),
                     1e-9)
               << "frame " << t << ", joint " << joint;
-      } else {
+      } else if (t >= 2) {  // easing from where it stood, past the first frame of the release
         EXPECT_GT(results[size_t(t)].posed.position[kLeftAnkle][1],
-                  results[0].posed.position[kLeftAnkle][1] + 0.005)
+                  results[0].posed.position[kLeftAnkle][1] + 0.01)
             << "frame " << t;
       }
     }
