@@ -85,6 +85,9 @@ std::vector<double> stream_frames(const sage::engine::Model& model, int threads,
   sage::engine::Stream::Options options;
   options.threads = threads;
   options.realtime_priority = priority;
+  // The game's busy threads start before the caller is raised, so they run at the normal policy
+  // (a thread inherits its creator's).
+  Load competing(load);
   // A stream raises its pushes with one thread only; with more, the caller raises its own thread
   // (as a game's real-time thread would be), and the worker pool's helpers follow it.
   const sage::engine::ScopedRealtimePriority caller(threads > 1 ? priority : 0);
@@ -92,7 +95,6 @@ std::vector<double> stream_frames(const sage::engine::Model& model, int threads,
   const auto& c = model.config();
   std::vector<float> input(size_t(c.sparse_dim())), motion(size_t(c.motion_dim()));
   sage::engine::NormalSource noise(5);
-  Load competing(load);
   std::vector<double> ms;
   auto tick = Clock::now();
   for (int t = 0; t < frames + 30; ++t) {
@@ -184,6 +186,7 @@ int main(int argc, char** argv) {
                         paced ? "60 Hz" : "back to back", threads, priority, load ? "busy" : "quiet",
                         percentile(v, 0.5), percentile(v, 0.9), percentile(v, 0.99),
                         percentile(v, 0.99) / quiet_median);
+            std::fflush(stdout);  // rows as they come, also into a pipe
           };
           row("-", false, quiet);
           for (int priority : s.priorities) {
