@@ -383,6 +383,26 @@ void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y
   });
 }
 
+void linear_bf16(const float* x, int64_t rows, const PackedLinear& w, float* y, bool accumulate,
+                 int threads) {
+  // The activations rounded to bf16 once, on the caller (a few thousand values at one window).
+  thread_local std::vector<uint16_t> rounded;
+  rounded.resize(size_t(rows * w.in));
+  for (size_t i = 0; i < rounded.size(); ++i) rounded[i] = to_bf16(x[i]);
+  const uint16_t* a = rounded.data();
+  const Output<uint16_t> out{y, nullptr, w.out, nullptr};
+  thread_local std::vector<stack::Panels> ranges;
+  stack::split(w.out / kPanel, std::max(threads, 1), ranges);
+  const stack::Panels* range = ranges.data();
+  worker_pool().parallel_for(int64_t(ranges.size()), threads, [&](int64_t part, int) {
+    if (accumulate) {
+      product<Epilogue::kAccumulate, uint16_t>(a, rows, w, out, range[part], range[part].last);
+    } else {
+      product<Epilogue::kStore, uint16_t>(a, rows, w, out, range[part], range[part].last);
+    }
+  });
+}
+
 bool supports(int64_t width, int64_t heads, int64_t hidden, bool bf16) {
   return (bf16 ? bf16_available() : float32_available()) && heads > 0 && width % kPanel == 0 &&
          hidden % kPanel == 0 && width % heads == 0 && (width / heads) % 16 == 0;
@@ -406,6 +426,9 @@ bool supports(int64_t, int64_t, int64_t, bool) { return false; }
 void linear_f32(const float*, int64_t, const PackedLinearF32&, float*, bool, int) {
   throw std::logic_error("cpu_kernels::linear_f32: not built for this CPU");
 }
+void linear_bf16(const float*, int64_t, const PackedLinear&, float*, bool, int) {
+  throw std::logic_error("cpu_kernels::linear_bf16: not built for this CPU");
+}
 void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<Block>&, size_t, int) {
   throw std::logic_error("cpu_kernels::run_blocks: not built for this CPU");
 }
@@ -420,6 +443,28 @@ namespace {
 void linear_avx512(const PackedWeights& w, const float* x, int64_t rows, float* y, bool accumulate,
                    int threads) {
   linear_f32(x, rows, static_cast<const LinearHandle&>(w).w, y, accumulate, threads);
+}
+
+// avx512-bf16's layers: bf16 products where the pair layout takes the shape (an even input
+// width, whole panels of outputs), float32 (LinearHandle) elsewhere.
+struct LinearBf16Handle final : PackedWeights {
+  PackedLinear w;
+};
+
+std::shared_ptr<const PackedWeights> pack_linear_bf16_handle(const float* weight, const float* bias,
+                                                             int64_t out, int64_t in) {
+  if (in % 2 != 0 || out % kPanel != 0) return pack_linear_handle(weight, bias, out, in);
+  const std::vector<float> zeros(bias ? 0 : size_t(out), 0.0f);
+  auto p = std::make_shared<LinearBf16Handle>();
+  p->w = pack_linear(weight, bias ? bias : zeros.data(), out, in);
+  return p;
+}
+
+void linear_avx512_bf16(const PackedWeights& w, const float* x, int64_t rows, float* y, bool accumulate,
+                        int threads) {
+  if (const auto* h = dynamic_cast<const LinearBf16Handle*>(&w))
+    return linear_bf16(x, rows, h->w, y, accumulate, threads);
+  linear_avx512(w, x, rows, y, accumulate, threads);
 }
 
 bool stack_supports_f32(const DitShape& s) { return supports(s.width, s.heads, s.hidden, false); }
@@ -458,13 +503,16 @@ const BackendTable& avx512_backend() {
   return table;
 }
 
-// The DiT's bf16 products live in its fused blocks; its other layers run in float32, as avx512.
+// bf16 products in the DiT's fused blocks and in every other layer the pair layout takes (the
+// decoder's, the refiner's, the diffusion models' projections): at one window each layer's
+// weights stream from memory, and bf16 halves the bytes.
 const BackendTable& avx512_bf16_backend() {
   namespace ck = cpu_kernels;
-  static const BackendTable table{Backend::Avx512Bf16,     "avx512-bf16",           3,
-                                  "AVX512-BF16",           ck::bf16_available,      ck::pack_linear_handle,
-                                  ck::linear_avx512,       ck::stack_supports_bf16, ck::pack_stack_bf16,
-                                  ck::run_stack<ck::Block>};
+  static const BackendTable table{
+      Backend::Avx512Bf16,     "avx512-bf16",           3,
+      "AVX512-BF16",           ck::bf16_available,      ck::pack_linear_bf16_handle,
+      ck::linear_avx512_bf16,  ck::stack_supports_bf16, ck::pack_stack_bf16,
+      ck::run_stack<ck::Block>};
   return table;
 }
 

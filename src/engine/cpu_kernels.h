@@ -1,8 +1,9 @@
 #pragma once
 // The kernels of the engine's AVX-512 backends (engine/backend.h), on weights packed once.
 //
-// Linear layers in float32 for few rows (linear_f32): library GEMMs repack the weight matrix on
-// every call, which at 10 rows costs more than the product itself.
+// Linear layers for few rows on weights packed once, in float32 (linear_f32) or bf16
+// (linear_bf16, backend avx512-bf16): library GEMMs repack the weight matrix on every call, which
+// at 10 rows costs more than the product itself.
 //
 // Fused DiT blocks (run_blocks): a stack of DiT blocks without one operator call per step.
 // At 10 latent tokens per window a block's products have 10 rows, where library GEMMs are far
@@ -39,6 +40,9 @@ struct PackedLinear {
 };
 // weight (out, in) row-major, bias (out). `in` even, `out` a multiple of 32.
 PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, int64_t in);
+// y (rows, out) = x (rows, in) W^T + b, or y += x W^T + b when `accumulate`: x rounded to bf16,
+// products accumulated in float32. Needs bf16_available().
+void linear_bf16(const float* x, int64_t rows, const PackedLinear& w, float* y, bool accumulate, int threads);
 
 // A float32 linear layer (out, in) in panels of 32 output columns, each (in, 32); the last
 // panel zero-padded.

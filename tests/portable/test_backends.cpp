@@ -53,10 +53,11 @@ class EveryBackend : public ::testing::TestWithParam<en::Backend> {
 };
 
 TEST_P(EveryBackend, LinearEqualsGeneric) {
-  // Outputs under, at and past one panel of every backend; rows under and past a tile.
+  // Outputs under, at and past one panel of every backend; rows under and past a tile; whole
+  // panels of an even input width (avx512-bf16's bf16 layout).
   uint32_t seed = 1;
-  for (int64_t out : {5, 16, 37})
-    for (int64_t in : {7, 33})
+  for (int64_t out : {5, 16, 37, 64})
+    for (int64_t in : {7, 33, 34})
       for (bool bias : {true, false}) {
         const std::vector<float> w = normal(size_t(out * in), seed++), b = normal(size_t(out), seed++);
         const en::Linear mine(w.data(), bias ? b.data() : nullptr, out, in, GetParam());
