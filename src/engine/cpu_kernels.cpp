@@ -367,20 +367,30 @@ struct Kernels {
 bool bf16_available() { return __builtin_cpu_supports("avx512bf16"); }
 bool float32_available() { return __builtin_cpu_supports("avx512f"); }
 
-void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y, bool accumulate,
-                int threads) {
-  const Output<float> out{y, nullptr, w.out, nullptr};
-  // As the DiT stack's products: one contiguous stream of panels per thread.
+namespace {
+// y = a W^T + b (or y += ... when `accumulate`) over every output panel of w, a in the
+// products' activations T. As the DiT stack's products: one contiguous stream of panels per
+// thread.
+template <typename T>
+void linear_rows(const T* a, int64_t rows, const typename Operands<T>::Linear& w, float* y, bool accumulate,
+                 int threads) {
+  const Output<T> out{y, nullptr, w.out, nullptr};
   thread_local std::vector<stack::Panels> ranges;
   stack::split((w.out + kPanel - 1) / kPanel, std::max(threads, 1), ranges);
   const stack::Panels* range = ranges.data();
   worker_pool().parallel_for(int64_t(ranges.size()), threads, [&](int64_t part, int) {
     if (accumulate) {
-      product<Epilogue::kAccumulate, float>(x, rows, w, out, range[part], range[part].last);
+      product<Epilogue::kAccumulate, T>(a, rows, w, out, range[part], range[part].last);
     } else {
-      product<Epilogue::kStore, float>(x, rows, w, out, range[part], range[part].last);
+      product<Epilogue::kStore, T>(a, rows, w, out, range[part], range[part].last);
     }
   });
+}
+}  // namespace
+
+void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y, bool accumulate,
+                int threads) {
+  linear_rows<float>(x, rows, w, y, accumulate, threads);
 }
 
 void linear_bf16(const float* x, int64_t rows, const PackedLinear& w, float* y, bool accumulate,
@@ -389,18 +399,7 @@ void linear_bf16(const float* x, int64_t rows, const PackedLinear& w, float* y, 
   thread_local std::vector<uint16_t> rounded;
   rounded.resize(size_t(rows * w.in));
   for (size_t i = 0; i < rounded.size(); ++i) rounded[i] = to_bf16(x[i]);
-  const uint16_t* a = rounded.data();
-  const Output<uint16_t> out{y, nullptr, w.out, nullptr};
-  thread_local std::vector<stack::Panels> ranges;
-  stack::split(w.out / kPanel, std::max(threads, 1), ranges);
-  const stack::Panels* range = ranges.data();
-  worker_pool().parallel_for(int64_t(ranges.size()), threads, [&](int64_t part, int) {
-    if (accumulate) {
-      product<Epilogue::kAccumulate, uint16_t>(a, rows, w, out, range[part], range[part].last);
-    } else {
-      product<Epilogue::kStore, uint16_t>(a, rows, w, out, range[part], range[part].last);
-    }
-  });
+  linear_rows<uint16_t>(rounded.data(), rows, w, y, accumulate, threads);
 }
 
 bool supports(int64_t width, int64_t heads, int64_t hidden, bool bf16) {
