@@ -38,15 +38,18 @@ uint16_t to_bf16(float f) {  // round to nearest even, as LibTorch's conversion
 
 }  // namespace
 
+bool fits_bf16_layout(int64_t out, int64_t in) { return in % 2 == 0 && out % kPanel == 0; }
+
 PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, int64_t in) {
-  if (in % 2 != 0 || out % kPanel != 0)
+  if (!fits_bf16_layout(out, in))
     throw std::invalid_argument(
         "cpu_kernels::pack_linear: needs an even input width and an "
         "output width that is a multiple of 32");
   PackedLinear p;
   p.in = in;
   p.out = out;
-  p.bias.assign(bias, bias + out);
+  p.bias.assign(size_t(out), 0.0f);
+  if (bias) p.bias.assign(bias, bias + out);
   p.panels.resize(size_t(in * out));
   const int64_t pairs = in / 2;
   for (int64_t panel = 0; panel < out / kPanel; ++panel)
@@ -452,10 +455,9 @@ struct LinearBf16Handle final : PackedWeights {
 
 std::shared_ptr<const PackedWeights> pack_linear_bf16_handle(const float* weight, const float* bias,
                                                              int64_t out, int64_t in) {
-  if (in % 2 != 0 || out % kPanel != 0) return pack_linear_handle(weight, bias, out, in);
-  const std::vector<float> zeros(bias ? 0 : size_t(out), 0.0f);
+  if (!fits_bf16_layout(out, in)) return pack_linear_handle(weight, bias, out, in);
   auto p = std::make_shared<LinearBf16Handle>();
-  p->w = pack_linear(weight, bias ? bias : zeros.data(), out, in);
+  p->w = pack_linear(weight, bias, out, in);
   return p;
 }
 

@@ -38,7 +38,9 @@ struct PackedLinear {
   std::vector<uint16_t> panels;
   std::vector<float> bias;
 };
-// weight (out, in) row-major, bias (out). `in` even, `out` a multiple of 32.
+// Whether a layer (out, in) takes that layout: `in` even, `out` a multiple of 32.
+bool fits_bf16_layout(int64_t out, int64_t in);
+// weight (out, in) row-major, bias (out) or null (zeros); fails unless fits_bf16_layout.
 PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, int64_t in);
 // y (rows, out) = x (rows, in) W^T + b, or y += x W^T + b when `accumulate`: x rounded to bf16,
 // products accumulated in float32. Needs bf16_available().
