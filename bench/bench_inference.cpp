@@ -3,7 +3,7 @@
 // one run on identical random weights and inputs, for the released preset and sage-small.
 // Prints a table; see README "Performance".
 //
-//   bench_inference [--quick] [--presets sage,sage-small] [--paths avx512-bf16,avx2,generic,libtorch,eager]
+//   bench_inference [--quick] [--presets sage,sage-small] [--paths avx512-q7,avx512-bf16,avx2,generic,libtorch,eager]
 //                   [--threads 2] [--no-python]
 #include <ATen/Parallel.h>
 #include <unistd.h>
@@ -44,7 +44,8 @@ struct Settings {
   bool quick = false, python = true;
   int threads = 2;
   std::vector<std::string> presets{"sage", "sage-small"};
-  std::vector<std::string> paths{"avx512-bf16", "avx512", "avx2", "generic", "libtorch", "eager"};
+  std::vector<std::string> paths{"avx512-q7", "avx512-bf16", "avx512", "avx2",
+                                 "generic",   "libtorch",    "eager"};
   std::string python_exe = "/usr/bin/python3";
 };
 

@@ -78,12 +78,13 @@ typedef enum sage_status {
 typedef enum sage_world { SAGE_WORLD_AMASS = 0, SAGE_WORLD_OPENXR = 1, SAGE_WORLD_UNITY = 2 } sage_world;
 /* The engine's compute backend: each number is its backend's table's (src/engine/backend.h). */
 typedef enum sage_backend {
-  SAGE_BACKEND_AUTO = 0,        /* the fastest this CPU runs (default) */
+  SAGE_BACKEND_AUTO = 0,        /* the fastest this CPU runs with the model's weights (default) */
   SAGE_BACKEND_GENERIC = 1,     /* portable float32, any CPU */
   SAGE_BACKEND_AVX512 = 2,      /* float32 on AVX-512 kernels */
   SAGE_BACKEND_AVX512_BF16 = 3, /* bf16 products in the DiT blocks (AVX512-BF16) */
   SAGE_BACKEND_AVX2 = 4,        /* float32 on AVX2 + FMA kernels (CPUs without AVX-512) */
-  SAGE_BACKEND_NEON = 5         /* float32 on NEON kernels (arm64) */
+  SAGE_BACKEND_NEON = 5,        /* float32 on NEON kernels (arm64) */
+  SAGE_BACKEND_AVX512_Q7 = 6    /* avx512-bf16 on 7-bit weights: faster, bodies within mm; never auto */
 } sage_backend;
 
 typedef struct sage_pose {

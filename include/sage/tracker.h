@@ -49,8 +49,9 @@ struct TrackerOptions {
   // Optional body file (calibrate_body, `sage calibrate`): the skeleton scaled to the user, so
   // that with the head on the headset the feet reach the floor.
   std::string body_path;
-  // The engine's backend on the CPU: "auto" (the fastest this CPU runs), "generic", "avx2",
-  // "avx512", "avx512-bf16", "neon"; "libtorch": the networks' LibTorch forward (the reference).
+  // The engine's backend on the CPU: "auto" (the fastest this CPU runs with the model's
+  // weights), "generic", "avx2", "avx512", "avx512-bf16", "neon", "avx512-q7" (7-bit weights,
+  // chosen only by name); "libtorch": the networks' LibTorch forward (the reference).
   std::string backend = "auto";
   // With threads == 1: each push runs at SCHED_FIFO at this priority (1-99; 0: off) and the
   // pushing thread's own policy comes back after it, so that a busy game's threads cannot

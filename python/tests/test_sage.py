@@ -254,7 +254,7 @@ def test_a_body_file_scales_the_body_as_the_cli_does(model, recording, tmp_path)
 
 
 def test_backend_names_are_the_engines_table():
-    assert sage.backends == ["auto", "generic", "avx2", "avx512", "avx512-bf16", "neon"]
+    assert sage.backends == ["auto", "generic", "avx2", "avx512", "avx512-bf16", "neon", "avx512-q7"]
     available = sage.available_backends()
     assert available[0] == "generic" and set(available) <= set(sage.backends)
     sage.Tracker(MODEL, backend=available[-1])

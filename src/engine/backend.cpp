@@ -8,10 +8,12 @@ namespace sage::engine {
 
 namespace {
 
-// In Backend's order, slowest to fastest on a CPU that runs them: "auto" takes the last available.
+// In Backend's order, slowest to fastest on a CPU that runs them: "auto" takes the last available
+// exact one.
 const std::vector<const BackendTable*>& registry() {
-  static const std::vector<const BackendTable*> tables{&generic_backend(), &avx2_backend(), &avx512_backend(),
-                                                       &avx512_bf16_backend(), &neon_backend()};
+  static const std::vector<const BackendTable*> tables{&generic_backend(), &avx2_backend(),
+                                                       &avx512_backend(),  &avx512_bf16_backend(),
+                                                       &neon_backend(),    &avx512_q7_backend()};
   return tables;
 }
 
@@ -44,7 +46,12 @@ std::vector<Backend> available_backends() {
   return out;
 }
 
-Backend best_backend() { return available_backends().back(); }
+Backend best_backend() {
+  Backend best = Backend::Generic;
+  for (Backend b : available_backends())
+    if (backend_table(b).exact) best = b;
+  return best;
+}
 
 std::vector<std::string> backend_choices() {
   std::vector<std::string> out{"auto"};

@@ -5,7 +5,8 @@
 //   generic      portable C++ (loops the compiler vectorises), float32, runs everywhere (ops.cpp)
 //   avx2         float32 kernels for AVX2 + FMA (cpu_kernels_avx2.cpp)
 //   avx512       float32 kernels for AVX-512 F (cpu_kernels.cpp)
-//   avx512-bf16  the DiT blocks with bf16 products (AVX512-BF16), the rest as avx512
+//   avx512-bf16  bf16 products (AVX512-BF16) in the DiT blocks and every layer whose shape fits
+//   avx512-q7    avx512-bf16 on 7-bit weights (half the bytes; chosen by name only)
 //   neon         float32 linear layers for arm64 NEON (cpu_kernels_neon.cpp)
 // Every build registers every backend; one whose kernels this build or CPU lacks is unavailable.
 #include <cstdint>
@@ -15,7 +16,7 @@
 
 namespace sage::engine {
 
-enum class Backend { Generic, Avx2, Avx512, Avx512Bf16, Neon };  // the registered tables
+enum class Backend { Generic, Avx2, Avx512, Avx512Bf16, Neon, Avx512Q7 };  // the registered tables
 
 // A linear layer's weights, or a DiT stack's, in the layout of the backend that packed them:
 // only that backend's entries read it.
@@ -64,6 +65,9 @@ struct BackendTable {
   // x (batch * tokens, width), updated in place by every block at DDIM step index `step`.
   void (*dit_stack)(const PackedWeights& stack, float* x, int64_t batch, int64_t tokens, size_t step,
                     int threads);
+  // Its weights as the model holds them (float32 or bf16 rounding): "auto" may choose it. A
+  // backend that quantises them (avx512-q7) runs only where named.
+  bool exact = true;
 };
 
 // Each backend's table, defined in its file; the registry (backend.cpp) lists them.
@@ -71,21 +75,22 @@ const BackendTable& generic_backend();      // ops.cpp
 const BackendTable& avx2_backend();         // cpu_kernels_avx2.cpp
 const BackendTable& avx512_backend();       // cpu_kernels.cpp
 const BackendTable& avx512_bf16_backend();  // cpu_kernels.cpp
+const BackendTable& avx512_q7_backend();    // cpu_kernels.cpp
 const BackendTable& neon_backend();         // cpu_kernels_neon.cpp
 
 const BackendTable& backend_table(Backend backend);
 std::vector<Backend> registered_backends();  // every table, generic first
 
-const char* backend_name(Backend backend);  // "generic", "avx2", "avx512", "avx512-bf16", "neon"
+const char* backend_name(Backend backend);  // "generic", "avx2", "avx512", "avx512-bf16", ...
 bool backend_available(Backend backend);    // this build and this CPU can run it
-Backend best_backend();                     // the fastest available
+Backend best_backend();                     // the fastest available exact one
 std::vector<Backend> available_backends();  // generic first
 // "auto" (the best available) or a backend's name; fails, naming `where`, for an unknown name
 // or one this CPU cannot run.
 Backend resolve_backend(const std::string& name, const std::string& where);
 // The names resolve_backend takes: "auto", then every table's, generic first.
 std::vector<std::string> backend_choices();
-std::string backend_choices_listed();  // "auto, generic, avx2, avx512, avx512-bf16 or neon"
+std::string backend_choices_listed();  // "auto, generic, avx2, avx512, avx512-bf16, neon or avx512-q7"
 
 // The C API's sage_backend numbers: 0 is "auto", the rest each table's c_value. The name for
 // `value`, or null for a number no backend has.

@@ -24,9 +24,9 @@ namespace {
 constexpr int64_t kPanel = 32;      // output columns per panel: two zmm accumulators per row
 constexpr int kTileRows = 12;       // rows per micro-tile: 24 accumulators + 2 weights + 1
 constexpr int64_t kRowBlock = 240;  // rows whose activations stay in cache across panels
-// Panel rows (128 bytes each) fetched ahead: 12 KB, the fastest of 4 to 192 when the weights
-// stream from memory (2.8 -> 1.9 ms per 12-block pass of the released DiT at 10 rows).
-constexpr int64_t kPrefetchRows = 96;
+// Weights fetched ahead: 12 KB, the fastest of 512 bytes to 24 KB when the weights stream from
+// memory (2.8 -> 1.9 ms per 12-block pass of the released DiT at 10 rows, bf16).
+constexpr int64_t kPrefetchBytes = 96 * 128;
 
 uint16_t to_bf16(float f) {  // round to nearest even, as LibTorch's conversion
   uint32_t u;
@@ -57,6 +57,43 @@ PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, in
       for (int64_t c = 0; c < kPanel; ++c)
         p.panels[size_t(((panel * pairs + k / 2) * kPanel + c) * 2 + (k & 1))] =
             to_bf16(weight[(panel * kPanel + c) * in + k]);
+  return p;
+}
+
+PackedLinearQ7 pack_linear_q7(const float* weight, const float* bias, int64_t out, int64_t in) {
+  if (!fits_bf16_layout(out, in))
+    throw std::invalid_argument(
+        "cpu_kernels::pack_linear_q7: needs an even input width and an "
+        "output width that is a multiple of 32");
+  PackedLinearQ7 p;
+  p.in = in;
+  p.out = out;
+  p.bias.assign(size_t(out), 0.0f);
+  if (bias) p.bias.assign(bias, bias + out);
+  p.scale.resize(size_t(out));
+  p.offset.resize(size_t(out));
+  std::vector<uint8_t> codes(size_t(out * in));
+  for (int64_t o = 0; o < out; ++o) {
+    const float* row = weight + o * in;
+    const auto [lo, hi] = std::minmax_element(row, row + in);
+    const float step = *hi > *lo ? (*hi - *lo) / 127.0f : 1.0f;
+    for (int64_t k = 0; k < in; ++k)
+      codes[size_t(o * in + k)] = uint8_t(std::clamp(std::lround((row[k] - *lo) / step), 0l, 127l));
+    p.scale[size_t(o)] = step;
+    p.offset[size_t(o)] = *lo - 128.0f * step;
+  }
+  // Byte j of a panel row (the pair k, k + 1): in 128-bit lane j / 16, the first 8 bytes are
+  // words 8 (j / 16) + i of the low half's pair layout (columns 0-15, word = 2 column + k's
+  // parity), the last 8 those of the high half (columns 16-31): what the byte interleave gives.
+  p.panels.resize(size_t(in * out));
+  const int64_t pairs = in / 2;
+  for (int64_t panel = 0; panel < out / kPanel; ++panel)
+    for (int64_t pair = 0; pair < pairs; ++pair)
+      for (int64_t j = 0; j < 2 * kPanel; ++j) {
+        const int64_t i = j % 16, word = 8 * (j / 16) + i % 8;
+        const int64_t col = panel * kPanel + (i < 8 ? 0 : 16) + word / 2, k = 2 * pair + word % 2;
+        p.panels[size_t((panel * pairs + pair) * 2 * kPanel + j)] = codes[size_t(col * in + k)];
+      }
   return p;
 }
 
@@ -136,16 +173,28 @@ SAGE_BF16 inline void store_bf16x32(uint16_t* dst, __m512 lo, __m512 hi) {
   _mm512_storeu_si512(dst, (__m512i)_mm512_cvtne2ps_pbh(hi, lo));
 }
 
-// Activations of the products: bf16 (uint16_t) with bf16 weight pairs, or float32 with float32.
-template <typename T>
-struct Operands;
+// Each weight layout's activations (what the products read: bf16 as uint16_t, or float32), its
+// weight element, and one step of its products: `kStepK` input columns of a panel, `kStepBytes`
+// of its weights.
+template <typename L>
+struct Layout;
 template <>
-struct Operands<uint16_t> {
-  using Linear = PackedLinear;
+struct Layout<PackedLinear> {
+  using Activation = uint16_t;
+  using Weight = uint16_t;
+  static constexpr int64_t kStepK = 2, kStepBytes = 128;
 };
 template <>
-struct Operands<float> {
-  using Linear = PackedLinearF32;
+struct Layout<PackedLinearQ7> {
+  using Activation = uint16_t;
+  using Weight = uint8_t;
+  static constexpr int64_t kStepK = 2, kStepBytes = 64;
+};
+template <>
+struct Layout<PackedLinearF32> {
+  using Activation = float;
+  using Weight = float;
+  static constexpr int64_t kStepK = 1, kStepBytes = 128;
 };
 
 SAGE_BF16 inline void store32(uint16_t* dst, __m512 lo, __m512 hi) { store_bf16x32(dst, lo, hi); }
@@ -168,28 +217,48 @@ struct Output {
   const float* gate = nullptr;  // kGatedAdd: (out)
 };
 
+// A panel's per-column terms of the epilogue: y = scale acc + offset sum + bias, scale and
+// offset (7-bit weights only) from column `col`, `sums` the tile's rows' activation sums.
+struct Columns {
+  const float *bias, *scale = nullptr, *offset = nullptr, *sums = nullptr;
+};
+
 // Rows [row, row + R) of activations a (rows, in) times one weight panel, with the epilogue on
 // the panel's `cols` valid columns (kGelu and kGatedAdd: all 32). Step s fetches the weights
-// kPrefetchRows rows ahead or, where `Then` (the last panel of a range), from s - `fetch` rows
+// kPrefetchBytes ahead or, where `Then` (the last panel of a range), from s - `fetch` steps
 // into `then` (what this worker reads next) once that runs past the end of the range; the other
 // panels skip that choice (a few percent of a small model's time, whose weights stay in cache).
-template <int R, Epilogue E, typename T, bool Then>
-SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, int64_t fetch, const char* then,
-                    const float* bias, int64_t col, int cols, int64_t row, const Output<T>& out) {
+template <int R, Epilogue E, typename L, bool Then>
+SAGE_BF16 void tile(const typename Layout<L>::Activation* a, int64_t in,
+                    const typename Layout<L>::Weight* panel, int64_t fetch, const char* then,
+                    const Columns& c, int64_t col, int cols, int64_t row,
+                    const Output<typename Layout<L>::Activation>& out) {
+  using T = typename Layout<L>::Activation;
+  constexpr int64_t kStepBytes = Layout<L>::kStepBytes;
   __m512 acc0[R], acc1[R];
   for (int r = 0; r < R; ++r) acc0[r] = acc1[r] = _mm512_setzero_ps();
-  // Each step reads one 128-byte row of the panel; weights stream from memory once per pass,
-  // so fetch ahead of the hardware prefetcher.
-  const char* ahead = reinterpret_cast<const char*>(panel) + kPrefetchRows * 128;
+  // Each step reads kStepBytes of the panel; weights stream from memory once per pass, so fetch
+  // ahead of the hardware prefetcher.
+  const char* ahead = reinterpret_cast<const char*>(panel) + kPrefetchBytes;
+  const auto prefetch = [&](int64_t step) {
+    const char* next = !Then || step < fetch ? ahead + step * kStepBytes : then + (step - fetch) * kStepBytes;
+    for (int64_t line = 0; line < kStepBytes; line += 64) _mm_prefetch(next + line, _MM_HINT_T0);
+  };
   if constexpr (std::is_same_v<T, uint16_t>) {
     const int32_t* pairs = reinterpret_cast<const int32_t*>(a + row * in);
     const int64_t row_pairs = in / 2;
+    const __m512i high = _mm512_set1_epi8(0x43);  // 7-bit weights: u below it is bf16 128 + u
     for (int64_t p = 0; p < row_pairs; ++p) {
-      const char* next = !Then || p < fetch ? ahead + p * 128 : then + (p - fetch) * 128;
-      _mm_prefetch(next, _MM_HINT_T0);
-      _mm_prefetch(next + 64, _MM_HINT_T0);
-      const __m512bh b0 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel);
-      const __m512bh b1 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel + kPanel);
+      prefetch(p);
+      __m512bh b0, b1;
+      if constexpr (std::is_same_v<L, PackedLinearQ7>) {
+        const __m512i codes = _mm512_loadu_si512(panel + p * 2 * kPanel);
+        b0 = (__m512bh)_mm512_unpacklo_epi8(codes, high);
+        b1 = (__m512bh)_mm512_unpackhi_epi8(codes, high);
+      } else {
+        b0 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel);
+        b1 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel + kPanel);
+      }
       for (int r = 0; r < R; ++r) {
         const __m512bh x = (__m512bh)_mm512_set1_epi32(pairs[r * row_pairs + p]);
         acc0[r] = _mm512_dpbf16_ps(acc0[r], x, b0);
@@ -199,9 +268,7 @@ SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, int64_t fetch, const
   } else {
     const float* x = a + row * in;
     for (int64_t k = 0; k < in; ++k) {
-      const char* next = !Then || k < fetch ? ahead + k * 128 : then + (k - fetch) * 128;
-      _mm_prefetch(next, _MM_HINT_T0);
-      _mm_prefetch(next + 64, _MM_HINT_T0);
+      prefetch(k);
       const __m512 b0 = _mm512_loadu_ps(panel + k * kPanel);
       const __m512 b1 = _mm512_loadu_ps(panel + k * kPanel + 16);
       for (int r = 0; r < R; ++r) {
@@ -215,10 +282,20 @@ SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, int64_t fetch, const
   const __mmask16 m1 = cols >= 32   ? __mmask16(0xffff)
                        : cols <= 16 ? __mmask16(0)
                                     : __mmask16((1u << (cols - 16)) - 1);
-  const __m512 bias0 = _mm512_maskz_loadu_ps(m0, bias);
-  const __m512 bias1 = _mm512_maskz_loadu_ps(m1, bias + 16);
+  const __m512 bias0 = _mm512_maskz_loadu_ps(m0, c.bias);
+  const __m512 bias1 = _mm512_maskz_loadu_ps(m1, c.bias + 16);
   for (int r = 0; r < R; ++r) {
-    __m512 v0 = _mm512_add_ps(acc0[r], bias0), v1 = _mm512_add_ps(acc1[r], bias1);
+    __m512 v0, v1;
+    if constexpr (std::is_same_v<L, PackedLinearQ7>) {
+      const __m512 sum = _mm512_set1_ps(c.sums[r]);
+      v0 = _mm512_fmadd_ps(acc0[r], _mm512_maskz_loadu_ps(m0, c.scale),
+                           _mm512_fmadd_ps(sum, _mm512_maskz_loadu_ps(m0, c.offset), bias0));
+      v1 = _mm512_fmadd_ps(acc1[r], _mm512_maskz_loadu_ps(m1, c.scale + 16),
+                           _mm512_fmadd_ps(sum, _mm512_maskz_loadu_ps(m1, c.offset + 16), bias1));
+    } else {
+      v0 = _mm512_add_ps(acc0[r], bias0);
+      v1 = _mm512_add_ps(acc1[r], bias1);
+    }
     const int64_t at = (row + r) * out.ld + col;
     if constexpr (E == Epilogue::kStore || E == Epilogue::kAccumulate) {
       float* y = out.f32 + at;
@@ -239,38 +316,58 @@ SAGE_BF16 void tile(const T* a, int64_t in, const T* panel, int64_t fetch, const
   }
 }
 
-template <Epilogue E, typename T, bool Then, int R = kTileRows>
-SAGE_BF16 void tile_rows(int rows, const T* a, int64_t in, const T* panel, int64_t fetch, const char* then,
-                         const float* bias, int64_t col, int cols, int64_t row, const Output<T>& out) {
+template <Epilogue E, typename L, bool Then, int R = kTileRows>
+SAGE_BF16 void tile_rows(int rows, const typename Layout<L>::Activation* a, int64_t in,
+                         const typename Layout<L>::Weight* panel, int64_t fetch, const char* then,
+                         const Columns& c, int64_t col, int cols, int64_t row,
+                         const Output<typename Layout<L>::Activation>& out) {
   if constexpr (R > 1) {
     if (rows < R)
-      return tile_rows<E, T, Then, R - 1>(rows, a, in, panel, fetch, then, bias, col, cols, row, out);
+      return tile_rows<E, L, Then, R - 1>(rows, a, in, panel, fetch, then, c, col, cols, row, out);
   }
-  tile<R, E, T, Then>(a, in, panel, fetch, then, bias, col, cols, row, out);
+  tile<R, E, L, Then>(a, in, panel, fetch, then, c, col, cols, row, out);
+}
+
+// sums[r] = the sum of bf16 row r of a (rows, in), in float32 as the pair dot product adds.
+SAGE_BF16 void row_sums(const uint16_t* a, int64_t rows, int64_t in, float* sums) {
+  const __m512bh ones = (__m512bh)_mm512_set1_epi16(0x3f80);
+  for (int64_t r = 0; r < rows; ++r) {
+    __m512 acc = _mm512_setzero_ps();
+    for (int64_t k = 0; k < in; k += 32) {
+      const __mmask32 m = in - k >= 32 ? ~__mmask32(0) : __mmask32((1u << (in - k)) - 1);
+      acc = _mm512_dpbf16_ps(acc, (__m512bh)_mm512_maskz_loadu_epi16(m, a + r * in + k), ones);
+    }
+    sums[r] = _mm512_reduce_add_ps(acc);
+  }
 }
 
 // Output panels `panels` of a (rows, in) times w, every row; out points at row 0. The fetches
 // ahead run on into panel `then` of w, the one read next.
-template <Epilogue E, typename T>
-SAGE_BF16 void product(const T* a, int64_t rows, const typename Operands<T>::Linear& w, const Output<T>& out,
-                       stack::Panels panels, int64_t then) {
-  // A panel is `steps` rows of 128 bytes (32 float32 or 32 bf16 pairs).
-  const int64_t panel_size = w.in * kPanel, steps = w.in * kPanel * int64_t(sizeof(T)) / 128;
+template <Epilogue E, typename L>
+SAGE_BF16 void product(const typename Layout<L>::Activation* a, int64_t rows, const L& w,
+                       const Output<typename Layout<L>::Activation>& out, stack::Panels panels,
+                       int64_t then) {
+  constexpr bool kQ7 = std::is_same_v<L, PackedLinearQ7>;
+  const int64_t panel_size = w.in * kPanel, steps = w.in / Layout<L>::kStepK;
+  const int64_t fetch_steps = kPrefetchBytes / Layout<L>::kStepBytes;
   const char* next = reinterpret_cast<const char*>(w.panels.data() + then * panel_size);
+  float sums[kRowBlock];
   for (int64_t block = 0; block < rows; block += kRowBlock) {
     const int64_t block_end = std::min(rows, block + kRowBlock);
+    if constexpr (kQ7) row_sums(a + block * w.in, block_end - block, w.in, sums);
     for (int64_t p = panels.first; p < panels.last; ++p) {
       const int cols = int(std::min<int64_t>(kPanel, w.out - p * kPanel));
-      const int64_t fetch = (panels.last - p) * steps - kPrefetchRows;
+      const int64_t fetch = (panels.last - p) * steps - fetch_steps;
       for (int64_t row = block; row < block_end; row += kTileRows) {
         const int tile_rows_here = int(std::min<int64_t>(kTileRows, block_end - row));
-        const T* panel = w.panels.data() + p * panel_size;
+        const auto* panel = w.panels.data() + p * panel_size;
+        Columns c{w.bias.data() + p * kPanel};
+        if constexpr (kQ7)
+          c = {c.bias, w.scale.data() + p * kPanel, w.offset.data() + p * kPanel, sums + (row - block)};
         if (fetch < steps) {
-          tile_rows<E, T, true>(tile_rows_here, a, w.in, panel, fetch, next, w.bias.data() + p * kPanel,
-                                p * kPanel, cols, row, out);
+          tile_rows<E, L, true>(tile_rows_here, a, w.in, panel, fetch, next, c, p * kPanel, cols, row, out);
         } else {
-          tile_rows<E, T, false>(tile_rows_here, a, w.in, panel, fetch, next, w.bias.data() + p * kPanel,
-                                 p * kPanel, cols, row, out);
+          tile_rows<E, L, false>(tile_rows_here, a, w.in, panel, fetch, next, c, p * kPanel, cols, row, out);
         }
       }
     }
@@ -338,26 +435,27 @@ SAGE_BF16 void attend(const float* qkv, int64_t tokens, int64_t width, int64_t h
   }
 }
 
-// The phases of stack::run with activations T (bf16 as uint16_t, or float).
-template <typename T>
+// The phases of stack::run on weights L (PackedLinear, PackedLinearQ7 or PackedLinearF32).
+template <typename L>
 struct Kernels {
-  using Activation = T;
-  using Linear = typename Operands<T>::Linear;
+  using Linear = L;
+  using Activation = typename Layout<L>::Activation;
+  using T = Activation;
   SAGE_BF16 static void modulate(const float* x, int64_t width, const float* shift, const float* scale,
                                  T* h) {
     norm_modulate(x, width, shift, scale, h);
   }
   SAGE_BF16 static void store(const T* a, int64_t rows, const Linear& w, float* y, int64_t ld,
                               stack::Panels panels, int64_t then) {
-    product<Epilogue::kStore, T>(a, rows, w, {y, nullptr, ld, nullptr}, panels, then);
+    product<Epilogue::kStore, L>(a, rows, w, {y, nullptr, ld, nullptr}, panels, then);
   }
   SAGE_BF16 static void gated_add(const T* a, int64_t rows, const Linear& w, float* x, int64_t ld,
                                   const float* gate, stack::Panels panels) {
-    product<Epilogue::kGatedAdd, T>(a, rows, w, {x, nullptr, ld, gate}, panels, panels.last);
+    product<Epilogue::kGatedAdd, L>(a, rows, w, {x, nullptr, ld, gate}, panels, panels.last);
   }
   SAGE_BF16 static void gelu(const T* a, int64_t rows, const Linear& w, T* y, int64_t ld,
                              stack::Panels panels) {
-    product<Epilogue::kGelu, T>(a, rows, w, {nullptr, y, ld, nullptr}, panels, panels.last);
+    product<Epilogue::kGelu, L>(a, rows, w, {nullptr, y, ld, nullptr}, panels, panels.last);
   }
   SAGE_BF16 static void attend(const float* qkv, int64_t tokens, int64_t width, int64_t head_size, T* y,
                                float* scores) {
@@ -372,20 +470,20 @@ bool float32_available() { return __builtin_cpu_supports("avx512f"); }
 
 namespace {
 // y = a W^T + b (or y += ... when `accumulate`) over every output panel of w, a in the
-// products' activations T. As the DiT stack's products: one contiguous stream of panels per
+// products' activations. As the DiT stack's products: one contiguous stream of panels per
 // thread.
-template <typename T>
-void linear_rows(const T* a, int64_t rows, const typename Operands<T>::Linear& w, float* y, bool accumulate,
+template <typename L>
+void linear_rows(const typename Layout<L>::Activation* a, int64_t rows, const L& w, float* y, bool accumulate,
                  int threads) {
-  const Output<T> out{y, nullptr, w.out, nullptr};
+  const Output<typename Layout<L>::Activation> out{y, nullptr, w.out, nullptr};
   thread_local std::vector<stack::Panels> ranges;
   stack::split((w.out + kPanel - 1) / kPanel, std::max(threads, 1), ranges);
   const stack::Panels* range = ranges.data();
   worker_pool().parallel_for(int64_t(ranges.size()), threads, [&](int64_t part, int) {
     if (accumulate) {
-      product<Epilogue::kAccumulate, T>(a, rows, w, out, range[part], range[part].last);
+      product<Epilogue::kAccumulate, L>(a, rows, w, out, range[part], range[part].last);
     } else {
-      product<Epilogue::kStore, T>(a, rows, w, out, range[part], range[part].last);
+      product<Epilogue::kStore, L>(a, rows, w, out, range[part], range[part].last);
     }
   });
 }
@@ -393,16 +491,29 @@ void linear_rows(const T* a, int64_t rows, const typename Operands<T>::Linear& w
 
 void linear_f32(const float* x, int64_t rows, const PackedLinearF32& w, float* y, bool accumulate,
                 int threads) {
-  linear_rows<float>(x, rows, w, y, accumulate, threads);
+  linear_rows(x, rows, w, y, accumulate, threads);
 }
 
-void linear_bf16(const float* x, int64_t rows, const PackedLinear& w, float* y, bool accumulate,
-                 int threads) {
-  // The activations rounded to bf16 once, on the caller (a few thousand values at one window).
+namespace {
+// The bf16 layouts' products: the activations rounded to bf16 once, on the caller (a few
+// thousand values at one window).
+template <typename L>
+void linear_rounded(const float* x, int64_t rows, const L& w, float* y, bool accumulate, int threads) {
   thread_local std::vector<uint16_t> rounded;
   rounded.resize(size_t(rows * w.in));
   for (size_t i = 0; i < rounded.size(); ++i) rounded[i] = to_bf16(x[i]);
-  linear_rows<uint16_t>(rounded.data(), rows, w, y, accumulate, threads);
+  linear_rows(rounded.data(), rows, w, y, accumulate, threads);
+}
+}  // namespace
+
+void linear_bf16(const float* x, int64_t rows, const PackedLinear& w, float* y, bool accumulate,
+                 int threads) {
+  linear_rounded(x, rows, w, y, accumulate, threads);
+}
+
+void linear_q7(const float* x, int64_t rows, const PackedLinearQ7& w, float* y, bool accumulate,
+               int threads) {
+  linear_rounded(x, rows, w, y, accumulate, threads);
 }
 
 bool supports(int64_t width, int64_t heads, int64_t hidden, bool bf16) {
@@ -412,12 +523,17 @@ bool supports(int64_t width, int64_t heads, int64_t hidden, bool bf16) {
 
 void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
                 const std::vector<Block>& blocks, size_t step, int threads) {
-  stack::run<Kernels<uint16_t>>(x, batch, tokens, width, heads, blocks, step, threads);
+  stack::run<Kernels<PackedLinear>>(x, batch, tokens, width, heads, blocks, step, threads);
+}
+
+void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
+                const std::vector<BlockQ7>& blocks, size_t step, int threads) {
+  stack::run<Kernels<PackedLinearQ7>>(x, batch, tokens, width, heads, blocks, step, threads);
 }
 
 void run_blocks(float* x, int64_t batch, int64_t tokens, int64_t width, int64_t heads,
                 const std::vector<BlockF32>& blocks, size_t step, int threads) {
-  stack::run<Kernels<float>>(x, batch, tokens, width, heads, blocks, step, threads);
+  stack::run<Kernels<PackedLinearF32>>(x, batch, tokens, width, heads, blocks, step, threads);
 }
 
 #else  // no kernel in this build: the generic backend runs instead
@@ -431,10 +547,16 @@ void linear_f32(const float*, int64_t, const PackedLinearF32&, float*, bool, int
 void linear_bf16(const float*, int64_t, const PackedLinear&, float*, bool, int) {
   throw std::logic_error("cpu_kernels::linear_bf16: not built for this CPU");
 }
+void linear_q7(const float*, int64_t, const PackedLinearQ7&, float*, bool, int) {
+  throw std::logic_error("cpu_kernels::linear_q7: not built for this CPU");
+}
 void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<Block>&, size_t, int) {
   throw std::logic_error("cpu_kernels::run_blocks: not built for this CPU");
 }
 void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<BlockF32>&, size_t, int) {
+  throw std::logic_error("cpu_kernels::run_blocks: not built for this CPU");
+}
+void run_blocks(float*, int64_t, int64_t, int64_t, int64_t, const std::vector<BlockQ7>&, size_t, int) {
   throw std::logic_error("cpu_kernels::run_blocks: not built for this CPU");
 }
 
@@ -447,8 +569,9 @@ void linear_avx512(const PackedWeights& w, const float* x, int64_t rows, float* 
   linear_f32(x, rows, static_cast<const LinearHandle&>(w).w, y, accumulate, threads);
 }
 
-// avx512-bf16's layers: bf16 products where the pair layout takes the shape (an even input
-// width, whole panels of outputs), float32 (LinearHandle) elsewhere.
+// avx512-bf16's layers (and avx512-q7's outside the DiT stack): bf16 products where the pair
+// layout takes the shape (an even input width, whole panels of outputs), float32
+// (LinearHandle) elsewhere.
 struct LinearBf16Handle final : PackedWeights {
   PackedLinear w;
 };
@@ -474,6 +597,11 @@ bool stack_supports_bf16(const DitShape& s) { return supports(s.width, s.heads, 
 std::shared_ptr<const PackedWeights> pack_stack_bf16(const DitShape& shape,
                                                      std::vector<DitBlockWeights> blocks) {
   return pack_stack(shape, std::move(blocks), pack_linear);
+}
+
+std::shared_ptr<const PackedWeights> pack_stack_q7(const DitShape& shape,
+                                                   std::vector<DitBlockWeights> blocks) {
+  return pack_stack(shape, std::move(blocks), pack_linear_q7);
 }
 
 template <typename B>
@@ -514,6 +642,26 @@ const BackendTable& avx512_bf16_backend() {
       "AVX512-BF16",           ck::bf16_available,      ck::pack_linear_bf16_handle,
       ck::linear_avx512_bf16,  ck::stack_supports_bf16, ck::pack_stack_bf16,
       ck::run_stack<ck::Block>};
+  return table;
+}
+
+// avx512-bf16 with the DiT stack on 7-bit weights (PackedLinearQ7): half the bytes that stream
+// from memory at one window (most of the released preset's). The other layers
+// stay bf16: on 7-bit weights the shipped model's smaller ones moved a wrist by 14 cm on a
+// synthetic input where bf16 moves it by 0.7. Chosen by name, never by "auto".
+const BackendTable& avx512_q7_backend() {
+  namespace ck = cpu_kernels;
+  static const BackendTable table{Backend::Avx512Q7,
+                                  "avx512-q7",
+                                  6,
+                                  "AVX512-BF16",
+                                  ck::bf16_available,
+                                  ck::pack_linear_bf16_handle,
+                                  ck::linear_avx512_bf16,
+                                  ck::stack_supports_bf16,
+                                  ck::pack_stack_q7,
+                                  ck::run_stack<ck::BlockQ7>,
+                                  /*exact=*/false};
   return table;
 }
 

@@ -72,6 +72,46 @@ TEST(CpuKernels, Bf16PackingRoundsAsLibTorchAndLaysOutPairs) {
   EXPECT_THROW(ck::pack_linear(w.data_ptr<float>(), b.data_ptr<float>(), 40, 6), std::invalid_argument);
 }
 
+TEST(CpuKernels, SevenBitWeightsOnTheirGridGiveTheBf16Products) {
+  if (!ck::bf16_available()) GTEST_SKIP() << "CPU without AVX512-BF16";
+  // Each column's weights on its own grid lo + step u, u in 0..127 with both ends present, step
+  // a power of two and lo -64 or -128 steps: the 7-bit codes hold them exactly, and so does
+  // bf16 (7 significant bits), so the two products differ by float32 rounding only, whatever
+  // the byte order and the correction by the rows' sums must get right. 40 inputs: a pair tail
+  // past the row sums' 32 lanes.
+  const int64_t out = 64, in = 40;
+  torch::Tensor u = torch::randint(0, 128, {out, in}, torch::TensorOptions().dtype(torch::kFloat));
+  u.select(1, 0).fill_(0);
+  u.select(1, 1).fill_(127);
+  torch::Tensor step = torch::pow(2.0, -(6 + torch::arange(out) % 4)),
+                lo = -64 * step * (1 + torch::arange(out) % 2);
+  torch::Tensor w = (lo.unsqueeze(1) + step.unsqueeze(1) * u).contiguous(), b = torch::randn({out});
+  const ck::PackedLinearQ7 q7 = ck::pack_linear_q7(w.data_ptr<float>(), b.data_ptr<float>(), out, in);
+  const ck::PackedLinear bf16 = ck::pack_linear(w.data_ptr<float>(), b.data_ptr<float>(), out, in);
+  for (int64_t o = 0; o < out; ++o) {
+    ASSERT_EQ(q7.scale[size_t(o)], step[o].item<float>()) << o;
+    ASSERT_EQ(q7.offset[size_t(o)], lo[o].item<float>() - 128 * step[o].item<float>()) << o;
+  }
+  for (int64_t rows : {1, 10, 13}) {
+    SCOPED_TRACE("rows " + std::to_string(rows));
+    torch::Tensor x = torch::randn({rows, in}), want = torch::empty({rows, out}),
+                  got = torch::empty({rows, out});
+    ck::linear_bf16(x.data_ptr<float>(), rows, bf16, want.data_ptr<float>(), false, 2);
+    ck::linear_q7(x.data_ptr<float>(), rows, q7, got.data_ptr<float>(), false, 2);
+    EXPECT_LT(max_abs_diff(got, want), 1e-4);
+    // And both are the float32 product of bf16 activations, to float32 rounding.
+    EXPECT_LT(max_abs_diff(got, at::linear(x.to(torch::kBFloat16).to(torch::kFloat), w, b)), 1e-4);
+  }
+  // Any weights: within half a step of each column's range per weight.
+  torch::Tensor any = torch::randn({32, 64});
+  const ck::PackedLinearQ7 rounded = ck::pack_linear_q7(any.data_ptr<float>(), nullptr, 32, 64);
+  torch::Tensor x = torch::eye(64), y = torch::empty({64, 32});
+  ck::linear_q7(x.data_ptr<float>(), 64, rounded, y.data_ptr<float>(), false, 1);  // rows of W^T
+  const torch::Tensor range = std::get<0>(any.max(1)) - std::get<0>(any.min(1));
+  EXPECT_TRUE((y.t() - any).abs().le(range.unsqueeze(1) / 254 * 1.001 + 1e-6).all().item<bool>());
+  EXPECT_THROW(ck::pack_linear_q7(w.data_ptr<float>(), nullptr, 40, in), std::invalid_argument);
+}
+
 // One DiT block in float32 LibTorch, as the kernel computes it (queries pre-scaled in qkv).
 struct ReferenceBlock {
   torch::Tensor qkv_w, qkv_b, proj_w, proj_b, fc1_w, fc1_b, fc2_w, fc2_b, modulation;
@@ -116,18 +156,24 @@ class FusedBlocks : public ::testing::Test {
       k.modulation.emplace_back(r.modulation.data_ptr<float>(), r.modulation.data_ptr<float>() + 6 * kWidth);
       ck::BlockF32 f{pack_f32(r.qkv_w, r.qkv_b), pack_f32(r.proj_w, r.proj_b), pack_f32(r.fc1_w, r.fc1_b),
                      pack_f32(r.fc2_w, r.fc2_b), k.modulation};
+      auto pack_q7 = [](const torch::Tensor& w, const torch::Tensor& b) {
+        return ck::pack_linear_q7(w.data_ptr<float>(), b.data_ptr<float>(), w.size(0), w.size(1));
+      };
+      blocks_q7_.push_back({pack_q7(r.qkv_w, r.qkv_b), pack_q7(r.proj_w, r.proj_b), pack_q7(r.fc1_w, r.fc1_b),
+                            pack_q7(r.fc2_w, r.fc2_b), k.modulation});
       reference_.push_back(r);
       blocks_.push_back(std::move(k));
       blocks_f32_.push_back(std::move(f));
     }
   }
 
-  // The variants this CPU runs: float32 on AVX2 and on AVX-512 F, bf16 on AVX512-BF16.
+  // The variants this CPU runs: float32 on AVX2 and on AVX-512 F, bf16 on bf16 or 7-bit
+  // weights on AVX512-BF16.
   static std::vector<std::string> variants() {
     std::vector<std::string> out;
     if (ck::avx2::supports(kWidth, kHeads, kHidden)) out.push_back("avx2");
     if (ck::supports(kWidth, kHeads, kHidden, false)) out.push_back("avx512");
-    if (ck::supports(kWidth, kHeads, kHidden, true)) out.push_back("bf16");
+    if (ck::supports(kWidth, kHeads, kHidden, true)) out.insert(out.end(), {"bf16", "q7"});
     return out;
   }
 
@@ -136,6 +182,8 @@ class FusedBlocks : public ::testing::Test {
     float* p = y.data_ptr<float>();
     if (variant == "bf16") {
       ck::run_blocks(p, y.size(0), y.size(1), kWidth, kHeads, blocks_, 0, 2);
+    } else if (variant == "q7") {
+      ck::run_blocks(p, y.size(0), y.size(1), kWidth, kHeads, blocks_q7_, 0, 2);
     } else if (variant == "avx512") {
       ck::run_blocks(p, y.size(0), y.size(1), kWidth, kHeads, blocks_f32_, 0, 2);
     } else {
@@ -147,6 +195,7 @@ class FusedBlocks : public ::testing::Test {
   std::vector<ReferenceBlock> reference_;
   std::vector<ck::Block> blocks_;
   std::vector<ck::BlockF32> blocks_f32_;
+  std::vector<ck::BlockQ7> blocks_q7_;
 };
 
 TEST_F(FusedBlocks, EqualFloat32LibTorchBlocks) {
@@ -156,11 +205,12 @@ TEST_F(FusedBlocks, EqualFloat32LibTorchBlocks) {
   const double scale = expected.abs().max().item<double>();
   for (const std::string& variant : variants()) {
     SCOPED_TRACE(variant);
-    const bool bf16 = variant == "bf16";
     torch::Tensor got = run(x, variant);
-    // bf16 operands (8-bit mantissa) through two blocks: ~1% of the largest value, far below
-    // what a wrong head, gate or shift gives (tens of percent). float32: summation order only.
-    EXPECT_LT(max_abs_diff(got, expected) / scale, bf16 ? 2e-2 : 1e-5);
+    // bf16 operands (8-bit mantissa) through two blocks: ~1% of the largest value, 7-bit weights
+    // (127 steps over a column of 64) ~5%, below what a wrong head, gate or shift gives (tens of
+    // percent). float32: summation order only.
+    const double limit = variant == "q7" ? 8e-2 : variant == "bf16" ? 2e-2 : 1e-5;
+    EXPECT_LT(max_abs_diff(got, expected) / scale, limit);
     EXPECT_GT(max_abs_diff(got, x) / scale, 0.1);  // the blocks did change x
   }
 }

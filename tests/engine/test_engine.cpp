@@ -21,14 +21,16 @@ using sage::test::max_abs_diff;
 namespace {
 
 constexpr double kFloat32Tolerance = 1e-4;
-// bf16 products (8-bit mantissa): relative to the largest magnitude of the reference.
+// bf16 products (8-bit mantissa; avx512-q7 on 7-bit weights): relative to the largest magnitude
+// of the reference.
 constexpr double kBf16RelativeTolerance = 3e-2;
 
 // Whether `got` is within the backend's tolerance of the LibTorch `want`.
 ::testing::AssertionResult close(const torch::Tensor& got, const torch::Tensor& want, se::Backend b) {
   const double diff = max_abs_diff(got, want);
   const double scale = want.abs().max().item<double>();
-  const double limit = b == se::Backend::Avx512Bf16 ? kBf16RelativeTolerance * scale : kFloat32Tolerance;
+  const bool bf16 = b == se::Backend::Avx512Bf16 || b == se::Backend::Avx512Q7;
+  const double limit = bf16 ? kBf16RelativeTolerance * scale : kFloat32Tolerance;
   if (diff <= limit && scale > 0) return ::testing::AssertionSuccess();
   return ::testing::AssertionFailure() << se::backend_name(b) << ": max |diff| " << diff << " (limit "
                                        << limit << ", reference scale " << scale << ")";
@@ -55,7 +57,11 @@ TEST_F(Engine, GenericIsAlwaysAvailableAndFirst) {
   const std::vector<se::Backend> backends = se::available_backends();
   ASSERT_FALSE(backends.empty());
   EXPECT_EQ(backends.front(), se::Backend::Generic);
-  EXPECT_EQ(se::best_backend(), backends.back());
+  // "auto": the last available that keeps the model's weights (avx512-q7 quantises them).
+  se::Backend last_exact = se::Backend::Generic;
+  for (se::Backend b : backends)
+    if (se::backend_table(b).exact) last_exact = b;
+  EXPECT_EQ(se::best_backend(), last_exact);
   EXPECT_EQ(se::resolve_backend("auto", "x"), se::best_backend());
   EXPECT_EQ(se::resolve_backend("generic", "x"), se::Backend::Generic);
   for (se::Backend b : backends) EXPECT_EQ(se::resolve_backend(se::backend_name(b), "x"), b);
@@ -68,9 +74,11 @@ TEST_F(Engine, UnknownOrUnavailableBackendsFailClearly) {
   } catch (const sage::Error& e) {
     EXPECT_STREQ(
         e.what(),
-        "--backend: unknown backend 'cuda' (expected auto, generic, avx2, avx512, avx512-bf16 or neon)");
+        "--backend: unknown backend 'cuda' (expected auto, generic, avx2, avx512, avx512-bf16, neon or "
+        "avx512-q7)");
   }
-  for (se::Backend b : {se::Backend::Avx2, se::Backend::Avx512, se::Backend::Avx512Bf16}) {
+  for (se::Backend b :
+       {se::Backend::Avx2, se::Backend::Avx512, se::Backend::Avx512Bf16, se::Backend::Avx512Q7}) {
     if (se::backend_available(b)) continue;
     EXPECT_THROW(se::resolve_backend(se::backend_name(b), "--backend"), sage::Error);
   }

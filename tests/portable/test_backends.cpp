@@ -47,9 +47,16 @@ class EveryBackend : public ::testing::TestWithParam<en::Backend> {
     const en::BackendTable& t = en::backend_table(GetParam());
     if (!t.available()) GTEST_SKIP() << t.name << ": this build or CPU lacks " << t.needs;
   }
-  // Float32 products differ from generic's by rounding; bf16 ones by their 8-bit mantissa,
-  // relative to the largest magnitude of the result.
-  double limit(double scale) const { return GetParam() == en::Backend::Avx512Bf16 ? 3e-2 * scale : 1e-4; }
+  // Float32 products differ from generic's by rounding; bf16 ones by their 8-bit mantissa and
+  // 7-bit weights by their 127 steps over each column's range, relative to the largest
+  // magnitude of the result.
+  double limit(double scale) const {
+    switch (GetParam()) {
+      case en::Backend::Avx512Bf16: return 3e-2 * scale;
+      case en::Backend::Avx512Q7: return 3e-2 * scale;
+      default: return 1e-4;
+    }
+  }
 };
 
 TEST_P(EveryBackend, LinearEqualsGeneric) {
@@ -122,16 +129,34 @@ TEST(Backends, OneTableNamesThemForEveryInterface) {
     }
   }
   EXPECT_EQ(en::backend_choices(), choices);
-  EXPECT_EQ(en::backend_choices_listed(), "auto, generic, avx2, avx512, avx512-bf16 or neon");
+  EXPECT_EQ(en::backend_choices_listed(), "auto, generic, avx2, avx512, avx512-bf16, neon or avx512-q7");
   EXPECT_STREQ(en::backend_name_of_c_value(SAGE_BACKEND_AUTO), "auto");
   EXPECT_STREQ(en::backend_name_of_c_value(SAGE_BACKEND_GENERIC), "generic");
   EXPECT_STREQ(en::backend_name_of_c_value(SAGE_BACKEND_AVX2), "avx2");
   EXPECT_STREQ(en::backend_name_of_c_value(SAGE_BACKEND_AVX512), "avx512");
   EXPECT_STREQ(en::backend_name_of_c_value(SAGE_BACKEND_AVX512_BF16), "avx512-bf16");
   EXPECT_STREQ(en::backend_name_of_c_value(SAGE_BACKEND_NEON), "neon");
+  EXPECT_STREQ(en::backend_name_of_c_value(SAGE_BACKEND_AVX512_Q7), "avx512-q7");
   EXPECT_EQ(en::backend_name_of_c_value(9), nullptr);
   EXPECT_EQ(en::backend_c_values_listed(),
-            "0 (auto), 1 (generic), 2 (avx512), 3 (avx512-bf16), 4 (avx2) or 5 (neon)");
+            "0 (auto), 1 (generic), 2 (avx512), 3 (avx512-bf16), 4 (avx2), 5 (neon) or 6 (avx512-q7)");
+}
+
+// "auto" takes the fastest backend that keeps the model's weights, never one that quantises
+// them (avx512-q7), even where that one is available and faster.
+TEST(Backends, AutoNeverQuantisesTheWeights) {
+  const en::Backend best = en::best_backend();
+  EXPECT_TRUE(en::backend_table(best).exact) << en::backend_name(best);
+  EXPECT_FALSE(en::backend_table(en::Backend::Avx512Q7).exact);
+  EXPECT_EQ(en::resolve_backend("auto", "x"), best);
+  for (en::Backend b : en::available_backends()) {
+    if (en::backend_table(b).exact) {
+      EXPECT_LE(int(b), int(best)) << en::backend_name(b);
+    }
+  }
+  if (en::backend_available(en::Backend::Avx512Bf16)) {
+    EXPECT_EQ(best, en::Backend::Avx512Bf16);
+  }
 }
 
 }  // namespace

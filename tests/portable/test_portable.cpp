@@ -166,8 +166,8 @@ TEST(Portable, EveryBackendGivesTheGenericBodies) {
   const std::vector<sage::BodyPose>& generic = run_tracker("generic", /*ik=*/false);
   for (en::Backend b : en::available_backends()) {
     if (b == en::Backend::Generic) continue;
-    // bf16 products move joints by millimetres; float32 ones by rounding only.
-    const double limit = b == en::Backend::Avx512Bf16 ? 0.03 : 1e-4;
+    // bf16 products (and 7-bit weights) move joints by millimetres; float32 ones by rounding only.
+    const double limit = b == en::Backend::Avx512Bf16 || b == en::Backend::Avx512Q7 ? 0.03 : 1e-4;
     EXPECT_LT(largest_position_difference(run_tracker(en::backend_name(b), false), generic), limit)
         << en::backend_name(b);
   }

@@ -39,6 +39,7 @@ public enum Backend {
   Avx512Bf16 = 3,  // bf16 products in the DiT blocks (AVX512-BF16)
   Avx2 = 4,        // float32 on AVX2 + FMA kernels (CPUs without AVX-512)
   Neon = 5,        // float32 on NEON kernels (arm64)
+  Avx512Q7 = 6,    // avx512-bf16 on 7-bit weights: faster, bodies within mm; never Auto
 }
 
 /// <summary>sage_pose: a tracked joint's global transform (a wrist, not a controller).</summary>
