@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstring>
 #include <stdexcept>
+#include <string>
 #include <type_traits>
 
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && __GNUC__ >= 12
@@ -40,16 +41,25 @@ uint16_t to_bf16(float f) {  // round to nearest even, as LibTorch's conversion
 
 bool fits_bf16_layout(int64_t out, int64_t in) { return in % 2 == 0 && out % kPanel == 0; }
 
-PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, int64_t in) {
+namespace {
+// A pair-layout layer (PackedLinear, PackedLinearQ7) of shape (out, in) with its bias (null:
+// zeros) and no weights yet; fails, naming `packer`, unless fits_bf16_layout.
+template <typename Packed>
+Packed pair_layout(const char* packer, const float* bias, int64_t out, int64_t in) {
   if (!fits_bf16_layout(out, in))
-    throw std::invalid_argument(
-        "cpu_kernels::pack_linear: needs an even input width and an "
-        "output width that is a multiple of 32");
-  PackedLinear p;
+    throw std::invalid_argument(std::string("cpu_kernels::") + packer +
+                                ": needs an even input width and an output width that is a multiple of 32");
+  Packed p;
   p.in = in;
   p.out = out;
   p.bias.assign(size_t(out), 0.0f);
   if (bias) p.bias.assign(bias, bias + out);
+  return p;
+}
+}  // namespace
+
+PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, int64_t in) {
+  auto p = pair_layout<PackedLinear>("pack_linear", bias, out, in);
   p.panels.resize(size_t(in * out));
   const int64_t pairs = in / 2;
   for (int64_t panel = 0; panel < out / kPanel; ++panel)
@@ -61,15 +71,7 @@ PackedLinear pack_linear(const float* weight, const float* bias, int64_t out, in
 }
 
 PackedLinearQ7 pack_linear_q7(const float* weight, const float* bias, int64_t out, int64_t in) {
-  if (!fits_bf16_layout(out, in))
-    throw std::invalid_argument(
-        "cpu_kernels::pack_linear_q7: needs an even input width and an "
-        "output width that is a multiple of 32");
-  PackedLinearQ7 p;
-  p.in = in;
-  p.out = out;
-  p.bias.assign(size_t(out), 0.0f);
-  if (bias) p.bias.assign(bias, bias + out);
+  auto p = pair_layout<PackedLinearQ7>("pack_linear_q7", bias, out, in);
   p.scale.resize(size_t(out));
   p.offset.resize(size_t(out));
   std::vector<uint8_t> codes(size_t(out * in));
