@@ -280,7 +280,8 @@ PYBIND11_MODULE(sage, m) {
           names.push_back(sage::engine::backend_name(b));
         return names;
       },
-      "the engine's backends this CPU runs, slowest to fastest (\"auto\" takes the last)");
+      "the engine's backends this CPU runs, slowest to fastest (\"auto\" takes the last that keeps the "
+      "model's weights: never avx512-q7)");
 
   // sage.Error for bad input; sage.FileError (also an OSError) and sage.ModelVersionError.
   static py::exception<sage::Error> error(m, "Error", PyExc_RuntimeError);

@@ -19,10 +19,12 @@ void InferenceArgs::add_to(CLI::App* cmd) {
       ->capture_default_str();
   std::vector<std::string> backends = engine::backend_choices();  // the engine's, and the reference
   backends.push_back("libtorch");
-  cmd->add_option("--backend", backend,
-                  "The engine's backend on the CPU: " + engine::backend_choices_listed() +
-                      " (auto: the fastest this CPU runs); libtorch: the networks' LibTorch forward (the "
-                      "reference)")
+  cmd->add_option(
+         "--backend", backend,
+         "The engine's backend on the CPU: " + engine::backend_choices_listed() +
+             " (auto: the fastest this CPU runs that keeps the model's weights, so never avx512-q7, whose "
+             "DiT weights are 7-bit); libtorch: the networks' LibTorch forward (the "
+             "reference)")
       ->check(CLI::IsMember(backends))
       ->capture_default_str();
   auto* off = cmd->add_flag("--no-refiner", no_refiner,
