@@ -176,8 +176,10 @@ SAGE_BF16 inline void store_bf16x32(uint16_t* dst, __m512 lo, __m512 hi) {
 }
 
 // Each weight layout's activations (what the products read: bf16 as uint16_t, or float32), its
-// weight element, and one step of its products: `kStepK` input columns of a panel, `kStepBytes`
-// of its weights.
+// weight element, one step of its products (`kStepK` input columns of a panel, `kStepBytes` of
+// its weights), and whether a column's result takes its scale and offset (kAffine: y = scale acc
+// + offset sum(x) + bias; else y = acc + bias). The bf16 layouts give a step's weights as the
+// pair dot product's two operands (columns 0-15 and 16-31).
 template <typename L>
 struct Layout;
 template <>
@@ -185,18 +187,31 @@ struct Layout<PackedLinear> {
   using Activation = uint16_t;
   using Weight = uint16_t;
   static constexpr int64_t kStepK = 2, kStepBytes = 128;
+  static constexpr bool kAffine = false;
+  SAGE_BF16 static void pairs(const Weight* panel, int64_t step, __m512bh& b0, __m512bh& b1) {
+    b0 = (__m512bh)_mm512_loadu_si512(panel + step * 2 * kPanel);
+    b1 = (__m512bh)_mm512_loadu_si512(panel + step * 2 * kPanel + kPanel);
+  }
 };
 template <>
 struct Layout<PackedLinearQ7> {
   using Activation = uint16_t;
   using Weight = uint8_t;
   static constexpr int64_t kStepK = 2, kStepBytes = 64;
+  static constexpr bool kAffine = true;
+  SAGE_BF16 static void pairs(const Weight* panel, int64_t step, __m512bh& b0, __m512bh& b1) {
+    const __m512i codes = _mm512_loadu_si512(panel + step * 2 * kPanel);
+    const __m512i high = _mm512_set1_epi8(0x43);  // below it a code u is the bf16 number 128 + u
+    b0 = (__m512bh)_mm512_unpacklo_epi8(codes, high);
+    b1 = (__m512bh)_mm512_unpackhi_epi8(codes, high);
+  }
 };
 template <>
 struct Layout<PackedLinearF32> {
   using Activation = float;
   using Weight = float;
   static constexpr int64_t kStepK = 1, kStepBytes = 128;
+  static constexpr bool kAffine = false;
 };
 
 SAGE_BF16 inline void store32(uint16_t* dst, __m512 lo, __m512 hi) { store_bf16x32(dst, lo, hi); }
@@ -219,8 +234,8 @@ struct Output {
   const float* gate = nullptr;  // kGatedAdd: (out)
 };
 
-// A panel's per-column terms of the epilogue: y = scale acc + offset sum + bias, scale and
-// offset (7-bit weights only) from column `col`, `sums` the tile's rows' activation sums.
+// A panel's per-column terms of the epilogue from column `col`: its bias and, for a kAffine
+// layout, its scale and offset, with `sums` the tile's rows' activation sums.
 struct Columns {
   const float *bias, *scale = nullptr, *offset = nullptr, *sums = nullptr;
 };
@@ -249,18 +264,10 @@ SAGE_BF16 void tile(const typename Layout<L>::Activation* a, int64_t in,
   if constexpr (std::is_same_v<T, uint16_t>) {
     const int32_t* pairs = reinterpret_cast<const int32_t*>(a + row * in);
     const int64_t row_pairs = in / 2;
-    const __m512i high = _mm512_set1_epi8(0x43);  // 7-bit weights: u below it is bf16 128 + u
     for (int64_t p = 0; p < row_pairs; ++p) {
       prefetch(p);
       __m512bh b0, b1;
-      if constexpr (std::is_same_v<L, PackedLinearQ7>) {
-        const __m512i codes = _mm512_loadu_si512(panel + p * 2 * kPanel);
-        b0 = (__m512bh)_mm512_unpacklo_epi8(codes, high);
-        b1 = (__m512bh)_mm512_unpackhi_epi8(codes, high);
-      } else {
-        b0 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel);
-        b1 = (__m512bh)_mm512_loadu_si512(panel + p * 2 * kPanel + kPanel);
-      }
+      Layout<L>::pairs(panel, p, b0, b1);
       for (int r = 0; r < R; ++r) {
         const __m512bh x = (__m512bh)_mm512_set1_epi32(pairs[r * row_pairs + p]);
         acc0[r] = _mm512_dpbf16_ps(acc0[r], x, b0);
@@ -288,7 +295,7 @@ SAGE_BF16 void tile(const typename Layout<L>::Activation* a, int64_t in,
   const __m512 bias1 = _mm512_maskz_loadu_ps(m1, c.bias + 16);
   for (int r = 0; r < R; ++r) {
     __m512 v0, v1;
-    if constexpr (std::is_same_v<L, PackedLinearQ7>) {
+    if constexpr (Layout<L>::kAffine) {
       const __m512 sum = _mm512_set1_ps(c.sums[r]);
       v0 = _mm512_fmadd_ps(acc0[r], _mm512_maskz_loadu_ps(m0, c.scale),
                            _mm512_fmadd_ps(sum, _mm512_maskz_loadu_ps(m0, c.offset), bias0));
@@ -349,14 +356,14 @@ template <Epilogue E, typename L>
 SAGE_BF16 void product(const typename Layout<L>::Activation* a, int64_t rows, const L& w,
                        const Output<typename Layout<L>::Activation>& out, stack::Panels panels,
                        int64_t then) {
-  constexpr bool kQ7 = std::is_same_v<L, PackedLinearQ7>;
+  constexpr bool kAffine = Layout<L>::kAffine;
   const int64_t panel_size = w.in * kPanel, steps = w.in / Layout<L>::kStepK;
   const int64_t fetch_steps = kPrefetchBytes / Layout<L>::kStepBytes;
   const char* next = reinterpret_cast<const char*>(w.panels.data() + then * panel_size);
   float sums[kRowBlock];
   for (int64_t block = 0; block < rows; block += kRowBlock) {
     const int64_t block_end = std::min(rows, block + kRowBlock);
-    if constexpr (kQ7) row_sums(a + block * w.in, block_end - block, w.in, sums);
+    if constexpr (kAffine) row_sums(a + block * w.in, block_end - block, w.in, sums);
     for (int64_t p = panels.first; p < panels.last; ++p) {
       const int cols = int(std::min<int64_t>(kPanel, w.out - p * kPanel));
       const int64_t fetch = (panels.last - p) * steps - fetch_steps;
@@ -364,7 +371,7 @@ SAGE_BF16 void product(const typename Layout<L>::Activation* a, int64_t rows, co
         const int tile_rows_here = int(std::min<int64_t>(kTileRows, block_end - row));
         const auto* panel = w.panels.data() + p * panel_size;
         Columns c{w.bias.data() + p * kPanel};
-        if constexpr (kQ7)
+        if constexpr (kAffine)
           c = {c.bias, w.scale.data() + p * kPanel, w.offset.data() + p * kPanel, sums + (row - block)};
         if (fetch < steps) {
           tile_rows<E, L, true>(tile_rows_here, a, w.in, panel, fetch, next, c, p * kPanel, cols, row, out);
